@@ -1,0 +1,384 @@
+"""The paper's positioning experiments (Table 2, Fig. 6), camera in the loop, and single runs.
+
+``table2(controller)`` runs the three experiments of the paper's Table 2,
+(0, 0) -> (50, 50), (40, -20) and (-20, 30) mm, on ``RigParams()`` (the rig
+with its imperfections) with rendered camera frames, detection and
+localisation in the loop.  Localisation uses the camera matrix estimated by
+the simulated three-tilt calibration of paper sec. 2
+(``ballplate.calibrate.simulate_calibration``), as on the real rig; only if
+that is unavailable does it fall back to the true matrix, and says so in
+``camera_source``.
+
+Row metrics (the CLI's JSON contract):
+
+* ``final_mm``: true ball position averaged over the last second of the run;
+* ``measured_mm``: the same from the vision pipeline (located positions);
+* ``error_mm``: ``|final - target|`` per axis;
+* ``settling_time_s``: when the true position enters, and stays within,
+  ``settle_band`` (2 mm) of the target; None if it never does;
+* ``overshoot_pct``: the largest excursion past the target along the step
+  direction, in percent of the step length;
+* ``tracking_rms_mm``: RMS distance to the moving reference after the first
+  period (trajectories only, else None).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ballplate import units
+from ballplate.control import make_controller, resolve_name
+from ballplate.loop import Loop, LoopResult, SimulatedRig, TruthLocator, VisionLocator
+from ballplate.params import RigParams
+from ballplate.reference import Step, parse_trajectory, trajectory_period
+
+TABLE2_CSV = Path(__file__).resolve().parents[2] / "data" / "table2.csv"
+SETTLE_BAND = 0.002
+"""Settling band around the target, m (the issue's 2 mm)."""
+
+
+class ExperimentError(ValueError):
+    """Bad experiment input; the message names the field and what to fix."""
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper's Table 2, mm."""
+
+    group: int
+    start: tuple[float, float]
+    target: tuple[float, float]
+    actual: tuple[float, float]
+    error: tuple[float, float]
+
+
+def load_table2(path: str | Path = TABLE2_CSV) -> list[PaperRow]:
+    """Read data/table2.csv (the paper's Table 2 as printed, mm; '#' lines are comments).
+
+    Raises
+    ------
+    ExperimentError
+        Missing file, or a row with a bad value (names the file and row).
+    """
+    p = Path(path)
+    try:
+        lines = [ln for ln in p.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    except OSError as exc:
+        raise ExperimentError(f"{p}: cannot read Table 2 ({exc.strerror})") from None
+    rows = []
+    for i, rec in enumerate(csv.DictReader(lines), start=1):
+        try:
+            f = {k: float(v) for k, v in rec.items() if k != "group"}
+            rows.append(PaperRow(
+                int(rec["group"]),
+                (f["start_x_mm"], f["start_y_mm"]), (f["target_x_mm"], f["target_y_mm"]),
+                (f["actual_x_mm"], f["actual_y_mm"]), (f["error_x_mm"], f["error_y_mm"]),
+            ))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ExperimentError(f"{p}: data row {i}: bad or missing value ({exc})") from None
+    return rows
+
+
+def calibrated_camera(params: RigParams, seed: int = 0):
+    """The camera used for localisation and where it came from.
+
+    Returns
+    -------
+    camera : ballplate.camera.Camera
+    source : str
+        ``"three-tilt calibration (seed N)"`` or a note that the true matrix is used.
+    """
+    from ballplate.camera import Camera
+
+    try:
+        from ballplate.calibrate import simulate_calibration
+
+        res = simulate_calibration(params, seed=seed)
+        M = np.asarray(res.M, float)
+        return Camera(M, params.camera.width, params.camera.height), (
+            f"three-tilt calibration (seed {seed})")
+    except (ImportError, AttributeError) as exc:
+        return Camera.from_params(params), f"true camera matrix (calibration unavailable: {exc})"
+
+
+@dataclass
+class RunOutcome:
+    """One closed-loop run: the result, its JSON row and what ran."""
+
+    result: LoopResult
+    row: dict[str, Any]
+    start: np.ndarray
+    target: np.ndarray
+    controller: str
+    plant_status: str
+    period: float | None = None
+
+
+def run_closed_loop(
+    params: RigParams,
+    controller: str,
+    reference,
+    start: np.ndarray,
+    duration: float,
+    seed: int = 0,
+    vision: bool = True,
+    camera=None,
+    recorder=None,
+) -> tuple[LoopResult, SimulatedRig]:
+    """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
+
+    With ``vision=False`` (the fast path) frames are not rendered and the
+    position comes from :class:`TruthLocator` (true capture-time position plus
+    the estimator's assumed measurement noise).
+    """
+    from ballplate.estimate import BallEstimator
+
+    rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
+    est = BallEstimator(params)
+    if vision:
+        locator = VisionLocator(camera if camera is not None else rig.camera, params)
+    else:
+        locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
+    loop = Loop(rig, rig, make_controller(controller, params), locator, params,
+                estimator=est, recorder=recorder)
+    try:
+        result = loop.run(reference, duration)
+    finally:
+        rig.level()
+        rig.close()
+    return result, rig
+
+
+def step_metrics(result: LoopResult, start, target, settle_band: float = SETTLE_BAND,
+                 period: float | None = None) -> dict[str, Any]:
+    """The JSON row (mm, s, %) of a run, as defined in the module docstring."""
+    t = result.t
+    true = result.xy()
+    meas = result.xy("meas")
+    target = np.asarray(target, float)
+    start = np.asarray(start, float)
+    last = t >= t[-1] - 1.0
+    final = np.nanmean(true[last], axis=0)
+    with np.errstate(all="ignore"):
+        measured = np.nanmean(meas[last], axis=0) if np.any(np.isfinite(meas[last])) else (
+            np.full(2, np.nan))
+    row: dict[str, Any] = {
+        "start_mm": _mm(start), "target_mm": _mm(target),
+        "final_mm": _mm(final), "measured_mm": _mm(measured),
+        "error_mm": _mm(np.abs(final - target)),
+    }
+    if period is None:
+        dist = np.linalg.norm(true - target, axis=1)
+        outside = np.nonzero(~(dist <= settle_band))[0]
+        if len(outside) == 0:
+            settle = 0.0
+        elif outside[-1] == len(t) - 1:
+            settle = None
+        else:
+            settle = float(t[outside[-1] + 1])
+        d = target - start
+        length = float(np.linalg.norm(d))
+        if length > 0:
+            s = (true - start) @ (d / length)
+            over = max(0.0, float(np.nanmax(s)) - length) / length * 100.0
+        else:
+            over = 0.0
+        row.update(settling_time_s=settle, overshoot_pct=round(over, 3), tracking_rms_mm=None)
+    else:
+        ref = result.xy("ref")
+        after = t >= period
+        err = np.linalg.norm(true[after] - ref[after], axis=1)
+        rms = float(np.sqrt(np.nanmean(err**2))) if np.any(after) else math.nan
+        row.update(settling_time_s=None, overshoot_pct=0.0,
+                   tracking_rms_mm=round(units.m_to_mm(rms), 4))
+    return row
+
+
+def _mm(v) -> list[float]:
+    return [round(float(units.m_to_mm(float(x))), 4) for x in v]
+
+
+def simulate(
+    start: tuple[float, float],
+    target: tuple[float, float],
+    duration: float | None = None,
+    controller: str = "default",
+    trajectory: str | None = None,
+    seed: int = 0,
+    params: RigParams | None = None,
+    vision: bool = True,
+    camera=None,
+    recorder=None,
+    smooth_time: float | None = None,
+) -> RunOutcome:
+    """One closed-loop run on the simulated rig.
+
+    Parameters
+    ----------
+    start, target : tuple of float
+        Initial ball position and target (or trajectory centre), m.
+    duration : float, optional
+        Run length, s.  Default: 8 s for a step; two periods plus 1 s for a
+        trajectory.
+    controller : str
+        "pid", "lqr" or "default".
+    trajectory : str, optional
+        ``"circle:R,T"``, ``"figure8:R,T"`` or ``"square:R,T"`` (R in mm, T in s),
+        centred on ``target``; the ball starts at ``start``.
+    seed : int
+        Seeds the plant, the camera noise and the fast-path noise.
+    params : RigParams, optional
+        Default ``RigParams()``.
+    vision : bool
+        Render and detect (default) or the fast path.
+    camera : ballplate.camera.Camera, optional
+        Camera model for localisation; default the simulated calibration's.
+    smooth_time : float, optional
+        Step smoothing, s; default the controller's own choice
+        (``step_smooth_time``: 0 for the paper's PID, a minimum-jerk move for LQR).
+
+    Raises
+    ------
+    ExperimentError
+        For positions off the plate, a bad trajectory or a bad duration.
+    """
+    params = params or RigParams()
+    name = resolve_name(controller)
+    start_a = np.asarray(start, float)
+    target_a = np.asarray(target, float)
+    hw = params.plate.half_width - params.ball.radius
+    for label, p in (("start", start_a), ("target", target_a)):
+        if p.shape != (2,) or not np.all(np.isfinite(p)) or np.any(np.abs(p) > hw):
+            raise ExperimentError(
+                f"{label} {units.m_to_mm(p).round(1).tolist()} mm is off the plate "
+                f"(each coordinate within +-{units.m_to_mm(hw):.0f} mm)")
+    period = None
+    if trajectory:
+        try:
+            ref = parse_trajectory(trajectory, tuple(target_a))
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from None
+        period = trajectory_period(ref)
+        if duration is None:
+            duration = 2 * period + 1.0
+    else:
+        ctrl_cls_smooth = make_controller(name, params).step_smooth_time
+        ref = Step(tuple(start_a), tuple(target_a),
+                   smooth_time=ctrl_cls_smooth if smooth_time is None else smooth_time)
+        if duration is None:
+            duration = 8.0
+    if not (duration > 1.0 and math.isfinite(duration)):
+        raise ExperimentError(f"duration {duration} s: must be more than 1 s")
+    if vision and camera is None:
+        camera, _ = calibrated_camera(params, seed)
+    result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
+                                  vision=vision, camera=camera, recorder=recorder)
+    row = step_metrics(result, start_a, target_a, period=period)
+    return RunOutcome(result, row, start_a, target_a, name, rig.status, period)
+
+
+@dataclass
+class Table2Result:
+    """Table 2 reproduced: our rows beside the paper's."""
+
+    controller: str
+    rows: list[dict[str, Any]]
+    paper: list[PaperRow]
+    runs: list[RunOutcome] = field(default_factory=list)
+    camera_source: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """The CLI's JSON object: ``{"controller": str, "rows": [...]}``."""
+        return {"controller": self.controller, "rows": self.rows}
+
+    def text(self) -> str:
+        """Human-readable table beside the paper's Table 2."""
+        lines = [
+            f"Table 2 reproduced, controller '{self.controller}' (camera: {self.camera_source})",
+            f"{'target mm':>14} | {'paper reached':>16} {'paper err':>12} | "
+            f"{'reached':>16} {'err X':>6} {'err Y':>6} {'settle s':>8} {'over %':>6}",
+        ]
+        for r, p in zip(self.rows, self.paper, strict=True):
+            st = "-" if r["settling_time_s"] is None else f"{r['settling_time_s']:.2f}"
+            lines.append(
+                f"{_pair(r['target_mm'], 0):>14} | {_pair(p.actual, 2):>16} "
+                f"{_pair(p.error, 2):>12} | {_pair(r['final_mm'], 2):>16} "
+                f"{r['error_mm'][0]:6.2f} {r['error_mm'][1]:6.2f} {st:>8} "
+                f"{r['overshoot_pct']:6.1f}")
+        return "\n".join(lines)
+
+
+def _pair(v, nd) -> str:
+    return f"({v[0]:.{nd}f},{v[1]:.{nd}f})"
+
+
+def table2(
+    controller: str = "default",
+    seed: int = 0,
+    params: RigParams | None = None,
+    duration: float = 8.0,
+    vision: bool = True,
+    out_dir: str | Path | None = None,
+) -> Table2Result:
+    """Run the paper's three positioning experiments (Table 2) camera in the loop.
+
+    Every controller runs on the same rig and seeds.  With ``out_dir`` each run
+    is recorded (``run1``..``run3``) and the Fig. 6-style figure is written.
+    """
+    params = params or RigParams()
+    paper = load_table2()
+    camera, source = calibrated_camera(params, seed) if vision else (None, "fast path")
+    name = resolve_name(controller)
+    rows, runs = [], []
+    for i, pr in enumerate(paper, start=1):
+        recorder = None
+        if out_dir is not None:
+            recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}")
+        try:
+            run = simulate(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
+                           duration=duration, controller=name, seed=seed, params=params,
+                           vision=vision, camera=camera, recorder=recorder)
+        except BaseException:
+            if recorder is not None:
+                recorder.close({"error": "run aborted"})
+            raise
+        if recorder is not None:
+            recorder.close({"controller": name, **run.row})
+        rows.append(run.row)
+        runs.append(run)
+    res = Table2Result(name, rows, paper, runs, source)
+    if out_dir is not None:
+        from ballplate.plots import plot_positioning
+
+        plot_positioning(runs, Path(out_dir) / "fig6.png",
+                         title=f"Table 2 runs, controller '{name}' (cf. paper Fig. 6)")
+    return res
+
+
+def make_recorder(out_dir: str | Path, name: str = "run"):
+    """A run-folder recorder (``ballplate.record.RunRecorder``)."""
+    from ballplate.record import RunRecorder
+
+    return RunRecorder(out_dir, name=name)
+
+
+__all__ = [
+    "SETTLE_BAND",
+    "ExperimentError",
+    "PaperRow",
+    "RunOutcome",
+    "Table2Result",
+    "calibrated_camera",
+    "load_table2",
+    "make_recorder",
+    "run_closed_loop",
+    "simulate",
+    "step_metrics",
+    "table2",
+]

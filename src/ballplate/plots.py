@@ -1,0 +1,112 @@
+"""Plots (matplotlib, imported inside each function so importing this module is cheap).
+
+Several modules add their figures here, one function each.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+# ---- run folders (helper H4) ---------------------------------------------------------------
+def plot_run(run_dir: str | Path) -> list[Path]:
+    """Draw a run folder's plots from its ``log.csv``; returns the files written.
+
+    ``path.png``: the ball's path on the plate (measured, and true in
+    simulation) with the reference; ``xy_t.png``: x and y against time;
+    ``tilt_t.png``: the plate tilts (encoder, and true in simulation) and the
+    commanded references against time.  Millimetres and degrees on the axes.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from ballplate.record import load_log
+
+    run_dir = Path(run_dir)
+    log = load_log(run_dir)
+    t = _first(log, "t_s", "t")
+    if t is None or t.size == 0:
+        return []
+    mm = 1000.0
+    deg = 180.0 / np.pi
+    out: list[Path] = []
+
+    def series(*names: str) -> np.ndarray | None:
+        v = _first(log, *names)
+        return None if v is None or not np.any(np.isfinite(v)) else v
+
+    meas = (series("x_meas_m"), series("y_meas_m"))
+    true = (series("x_m"), series("y_m"))
+    est = (series("x_est_m"), series("y_est_m"))
+    ref = (series("x_ref_m"), series("y_ref_m"))
+
+    fig, ax = plt.subplots(figsize=(5.2, 5.0))
+    for (xs, ys), style, label in (
+        (meas, dict(ls="", marker=".", ms=2, color="tab:blue"), "measured"),
+        (true, dict(lw=1.0, color="k"), "true"),
+        (ref, dict(lw=1.0, ls="--", color="tab:red"), "reference"),
+    ):
+        if xs is not None and ys is not None:
+            ax.plot(xs * mm, ys * mm, label=label, **style)
+    if ref[0] is not None:
+        ax.plot(ref[0][-1] * mm, ref[1][-1] * mm, "r+", ms=14, mew=2)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("Ball path on the plate")
+    out.append(_save(fig, run_dir / "path.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for i, (ax, name) in enumerate(zip(axes, ("x", "y"), strict=True)):
+        for pair, style, label in (
+            (meas, dict(ls="", marker=".", ms=2, color="tab:blue"), "measured"),
+            (est, dict(lw=0.8, color="tab:green"), "estimate"),
+            (true, dict(lw=1.0, color="k"), "true"),
+            (ref, dict(lw=1.0, ls="--", color="tab:red"), "reference"),
+        ):
+            if pair[i] is not None:
+                ax.plot(t, pair[i] * mm, label=label, **style)
+        ax.set_ylabel(f"{name} (mm)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[1].set_xlabel("t (s)")
+    out.append(_save(fig, run_dir / "xy_t.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for ax, name in zip(axes, ("alpha", "beta"), strict=True):
+        for col, style, label in (
+            (f"{name}_rad", dict(lw=1.0, color="tab:blue"), "encoder"),
+            (f"{name}_true_rad", dict(lw=0.8, color="k"), "true"),
+            (f"{name}_cmd_rad", dict(lw=1.0, ls="--", color="tab:red"), "command"),
+        ):
+            v = series(col)
+            if v is not None:
+                ax.plot(t, v * deg, label=label, **style)
+        ax.set_ylabel(f"{name} (deg)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[1].set_xlabel("t (s)")
+    out.append(_save(fig, run_dir / "tilt_t.png"))
+    return out
+
+
+def _first(log: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
+    for n in names:
+        if n in log:
+            return log[n]
+    return None
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

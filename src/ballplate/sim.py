@@ -1,0 +1,801 @@
+"""The simulated plant: ball + plate + crank linkages + geared DC motors.
+
+Fixed-step classical RK4 at ``params.rates.physics_hz`` (1 kHz by default), in
+numba-compiled kernels (``@njit(cache=True)``): one rollout runs a few thousand
+times faster than real time, a batch of rollouts is a plain loop over them.
+
+The plate does not feel the ball (the reaction is a few per cent, see
+:func:`ballplate.dynamics.ball_reaction_ratio`), so each step first integrates
+the two motor axes with RK4 and records the plate's tilt, rate and angular
+acceleration at the four RK4 stages, then integrates the ball with RK4 on those
+stage values.  This is exactly the RK4 step of the coupled system, and it lets
+the prescribed-tilt mode (:func:`simulate_tilt`) share the ball integrator.
+
+Discrete events are handled at step boundaries (their timing error is below one
+1 ms step): gear backlash contact and separation (inelastic impact that
+conserves angular momentum), the mechanical tilt stops (inelastic), the ball's
+stick/slip (static friction) and the ball leaving the plate.
+
+Ways to drive it: :class:`Plant` (motor voltages, step by step),
+:func:`simulate_voltage` (a voltage function of time), :func:`simulate_tilt`
+(a prescribed plate-angle trajectory, ball only) and :class:`BatchPlant`
+(many rollouts stepped together).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from ballplate import dynamics as dyn
+from ballplate.dynamics import (
+    P_BACKLASH,
+    P_CHI0,
+    P_CLO0,
+    P_COFF0,
+    P_COFF1,
+    P_D0,
+    P_G,
+    P_HALF,
+    P_JM,
+    P_JP,
+    P_K,
+    P_KB,
+    P_KT,
+    P_L0,
+    P_MU,
+    P_ROD0,
+    P_SOFF0,
+    P_SOFF1,
+    P_STATIC,
+    ROLL_EPS,
+    ball_core,
+    linkage_core,
+    motor_voltage_core,
+)
+
+if TYPE_CHECKING:
+    from ballplate.params import RigParams
+
+# ---- state vector layout ------------------------------------------------------------
+S_X = 0  # ball position, plate frame, m
+S_Y = 1
+S_VX = 2  # ball velocity relative to the plate, m/s
+S_VY = 3
+S_SPIN = 4  # ball spin about the plate normal relative to the plate, rad/s
+S_TM = 5  # motor-side gearbox output angle, axis 0 at 5, axis 1 at 6 (rad)
+S_WM = 7  # its rate, rad/s (7, 8)
+S_TC = 9  # crank angle (encoder shaft), rad (9, 10)
+S_WC = 11  # crank rate, rad/s (11, 12)
+S_MODE = 13  # backlash contact side per axis (13, 14): +1 / -1 in contact, 0 in the gap
+S_STUCK = 15  # 1 while static friction holds the ball
+S_STATUS = 16  # 0 ok, 1 past the plate edge, 2 lifted off the plate
+STATE_LEN = 17
+
+STATUS_OK = 0
+STATUS_EDGE = 1
+STATUS_LIFTOFF = 2
+_STATUS_TEXT = {STATUS_OK: "ok", STATUS_EDGE: "ball_left_plate", STATUS_LIFTOFF: "ball_left_plate"}
+_STATUS_DETAIL = {
+    STATUS_OK: "",
+    STATUS_EDGE: "the ball's centre went past the plate's edge (plate.half_width)",
+    STATUS_LIFTOFF: "the plate pulled away faster than gravity: the ball lifted off",
+}
+
+
+# ---- kernels ------------------------------------------------------------------------
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _axis_deriv(p, a, wm, tc, wc, v, engaged):  # pragma: no cover
+    sphi, cphi, f1, f2 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
+                                      math.sin(tc), math.cos(tc))
+    jl = p[P_JP] * f1 * f1
+    cent = p[P_JP] * f1 * f2 * wc * wc
+    tau = p[P_KT] * v - p[P_KB] * wm
+    if engaged:
+        acc = (tau - cent) / (p[P_JM] + jl)
+        dwm = acc
+        dwc = acc
+    else:
+        dwm = tau / p[P_JM]
+        dwc = -cent / max(jl, 1e-300)
+    return dwm, dwc, sphi, cphi, f1 * wc, f1 * dwc + f2 * wc * wc
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _axis_contact(p, a, s, v):  # pragma: no cover
+    """Backlash bookkeeping at the start of a step: impacts and separations."""
+    b = p[P_BACKLASH]
+    if b <= 0.0:
+        return True
+    tm = s[S_TM + a]
+    tc = s[S_TC + a]
+    mode = s[S_MODE + a]
+    if mode == 0.0:
+        gap = tm - tc
+        if gap >= 0.5 * b or gap <= -0.5 * b:
+            side = 1.0 if gap > 0.0 else -1.0
+            f1 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
+                              math.sin(tc), math.cos(tc))[2]
+            jl = p[P_JP] * f1 * f1
+            w = (p[P_JM] * s[S_WM + a] + jl * s[S_WC + a]) / (p[P_JM] + jl)
+            s[S_WM + a] = w
+            s[S_WC + a] = w
+            s[S_TM + a] = tc + side * 0.5 * b
+            s[S_MODE + a] = side
+            mode = side
+    if mode != 0.0:
+        # torque the motor side must pass to the load to keep them together
+        sphi, cphi, f1, f2 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
+                                          math.sin(tc), math.cos(tc))
+        wc = s[S_WC + a]
+        jl = p[P_JP] * f1 * f1
+        cent = p[P_JP] * f1 * f2 * wc * wc
+        tau = p[P_KT] * v - p[P_KB] * s[S_WM + a]
+        acc = (tau - cent) / (p[P_JM] + jl)
+        contact = jl * acc + cent
+        if mode * contact < 0.0:
+            s[S_MODE + a] = 0.0
+            return False
+        return True
+    return False
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _axis_step(p, a, s, v_cmd, dt, st):  # pragma: no cover
+    """One RK4 step of motor axis ``a``; writes stage (sin, cos, rate, accel) to st[:, 4a:4a+4]."""
+    v = motor_voltage_core(p, v_cmd)
+    engaged = _axis_contact(p, a, s, v)
+    tm0 = s[S_TM + a]
+    wm0 = s[S_WM + a]
+    tc0 = s[S_TC + a]
+    wc0 = s[S_WC + a]
+    c = 4 * a
+    # stage 1
+    m1, n1, st[0, c], st[0, c + 1], st[0, c + 2], st[0, c + 3] = _axis_deriv(
+        p, a, wm0, tc0, wc0, v, engaged)
+    tm_1 = wm0
+    tc_1 = wc0
+    # stage 2
+    wm = wm0 + 0.5 * dt * m1
+    wc = wc0 + 0.5 * dt * n1
+    tc = tc0 + 0.5 * dt * tc_1
+    m2, n2, st[1, c], st[1, c + 1], st[1, c + 2], st[1, c + 3] = _axis_deriv(
+        p, a, wm, tc, wc, v, engaged)
+    tm_2 = wm
+    tc_2 = wc
+    # stage 3
+    wm = wm0 + 0.5 * dt * m2
+    wc = wc0 + 0.5 * dt * n2
+    tc = tc0 + 0.5 * dt * tc_2
+    m3, n3, st[2, c], st[2, c + 1], st[2, c + 2], st[2, c + 3] = _axis_deriv(
+        p, a, wm, tc, wc, v, engaged)
+    tm_3 = wm
+    tc_3 = wc
+    # stage 4
+    wm = wm0 + dt * m3
+    wc = wc0 + dt * n3
+    tc = tc0 + dt * tc_3
+    m4, n4, st[3, c], st[3, c + 1], st[3, c + 2], st[3, c + 3] = _axis_deriv(
+        p, a, wm, tc, wc, v, engaged)
+    tm_4 = wm
+    tc_4 = wc
+    h6 = dt / 6.0
+    tm = tm0 + h6 * (tm_1 + 2.0 * tm_2 + 2.0 * tm_3 + tm_4)
+    wm = wm0 + h6 * (m1 + 2.0 * m2 + 2.0 * m3 + m4)
+    tc = tc0 + h6 * (tc_1 + 2.0 * tc_2 + 2.0 * tc_3 + tc_4)
+    wc = wc0 + h6 * (n1 + 2.0 * n2 + 2.0 * n3 + n4)
+    b = p[P_BACKLASH]
+    if engaged:
+        wm = wc
+        tm = tc + s[S_MODE + a] * 0.5 * b if b > 0.0 else tc
+    # mechanical tilt stops (inelastic), in crank angle
+    lo = p[P_CLO0 + 2 * a]
+    hi = p[P_CHI0 + 2 * a]
+    if tc > hi or tc < lo:
+        tc = hi if tc > hi else lo
+        wc = 0.0
+        if engaged:
+            tm = tc + s[S_MODE + a] * 0.5 * b if b > 0.0 else tc
+            wm = 0.0
+    s[S_TM + a] = tm
+    s[S_WM + a] = wm
+    s[S_TC + a] = tc
+    s[S_WC + a] = wc
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _plate_to_ball_stages(p, st, bs):  # pragma: no cover
+    """Axis stage values -> ball stage inputs (sa, ca, sb, cb, ad, bd, add, bdd), level offset in."""
+    for j in range(4):
+        s0, c0 = st[j, 0], st[j, 1]
+        s1, c1 = st[j, 4], st[j, 5]
+        bs[j, 0] = s0 * p[P_COFF0] + c0 * p[P_SOFF0]
+        bs[j, 1] = c0 * p[P_COFF0] - s0 * p[P_SOFF0]
+        bs[j, 2] = s1 * p[P_COFF1] + c1 * p[P_SOFF1]
+        bs[j, 3] = c1 * p[P_COFF1] - s1 * p[P_SOFF1]
+        bs[j, 4] = st[j, 2]
+        bs[j, 5] = st[j, 6]
+        bs[j, 6] = st[j, 3]
+        bs[j, 7] = st[j, 7]
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _ball_eval_stage(p, x, y, vx, vy, w, bs, j):  # pragma: no cover
+    return ball_core(p, x, y, vx, vy, w, bs[j, 0], bs[j, 1], bs[j, 2], bs[j, 3],
+                     bs[j, 4], bs[j, 5], bs[j, 6], bs[j, 7])
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
+def _ball_step(p, s, bs, dt):  # pragma: no cover
+    """One RK4 step of the ball on prescribed plate stage values ``bs`` (4, 8)."""
+    if s[S_STATUS] != 0.0:
+        return
+    x0, y0, vx0, vy0, w0 = s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN]
+    ax1, ay1, dw1, nm = _ball_eval_stage(p, x0, y0, vx0, vy0, w0, bs, 0)
+    if nm <= 0.0:
+        s[S_STATUS] = STATUS_LIFTOFF
+        return
+    if p[P_STATIC] > 0.0 or p[P_MU] > 0.0:
+        k1 = 1.0 / (1.0 + p[P_K])
+        a_break = max(p[P_G] * math.sin(p[P_STATIC]), p[P_MU] * nm) * k1
+        speed = math.sqrt(vx0 * vx0 + vy0 * vy0)
+        if s[S_STUCK] != 0.0 or speed < ROLL_EPS:
+            # driving acceleration of a ball at rest (rolling resistance is zero at v = 0)
+            adx, ady, _, _ = _ball_eval_stage(p, x0, y0, 0.0, 0.0, 0.0, bs, 0)
+            if adx * adx + ady * ady <= a_break * a_break:
+                s[S_STUCK] = 1.0
+                s[S_VX] = 0.0
+                s[S_VY] = 0.0
+                s[S_SPIN] = 0.0
+                return
+            if s[S_STUCK] != 0.0:
+                s[S_STUCK] = 0.0
+                vx0 = vy0 = w0 = 0.0
+                ax1, ay1, dw1 = adx, ady, 0.0
+    h = 0.5 * dt
+    x2 = x0 + h * vx0
+    y2 = y0 + h * vy0
+    vx2 = vx0 + h * ax1
+    vy2 = vy0 + h * ay1
+    w2 = w0 + h * dw1
+    ax2, ay2, dw2, _ = _ball_eval_stage(p, x2, y2, vx2, vy2, w2, bs, 1)
+    x3 = x0 + h * vx2
+    y3 = y0 + h * vy2
+    vx3 = vx0 + h * ax2
+    vy3 = vy0 + h * ay2
+    w3 = w0 + h * dw2
+    ax3, ay3, dw3, _ = _ball_eval_stage(p, x3, y3, vx3, vy3, w3, bs, 2)
+    x4 = x0 + dt * vx3
+    y4 = y0 + dt * vy3
+    vx4 = vx0 + dt * ax3
+    vy4 = vy0 + dt * ay3
+    w4 = w0 + dt * dw3
+    ax4, ay4, dw4, _ = _ball_eval_stage(p, x4, y4, vx4, vy4, w4, bs, 3)
+    h6 = dt / 6.0
+    s[S_X] = x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4)
+    s[S_Y] = y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4)
+    s[S_VX] = vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+    s[S_VY] = vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+    s[S_SPIN] = w0 + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
+    half = p[P_HALF]
+    if abs(s[S_X]) > half or abs(s[S_Y]) > half:
+        s[S_STATUS] = STATUS_EDGE
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True)
+def _plant_steps(p, s, v0, v1, n, dt, st, bs):  # pragma: no cover
+    """``n`` physics steps of one rollout at constant voltages; returns steps done."""
+    for i in range(n):
+        if s[S_STATUS] != 0.0:
+            return i
+        _axis_step(p, 0, s, v0, dt, st)
+        _axis_step(p, 1, s, v1, dt, st)
+        _plate_to_ball_stages(p, st, bs)
+        _ball_step(p, s, bs, dt)
+    return n
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True)
+def _plant_step_once(p, s, v0, v1, n, dt):  # pragma: no cover
+    st = np.empty((4, 8))
+    bs = np.empty((4, 8))
+    return _plant_steps(p, s, v0, v1, n, dt, st, bs)
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True)
+def _plant_record(p, s, volts, dt, rec):  # pragma: no cover
+    """Step through ``volts`` (n, 2), one per physics step; rec[i] = state before step i."""
+    st = np.empty((4, 8))
+    bs = np.empty((4, 8))
+    n = volts.shape[0]
+    for i in range(n):
+        rec[i, :] = s
+        if _plant_steps(p, s, volts[i, 0], volts[i, 1], 1, dt, st, bs) == 0:
+            return i
+    rec[n, :] = s
+    return n
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True)
+def _batch_steps(p, states, volts, n, dt, done):  # pragma: no cover
+    st = np.empty((4, 8))
+    bs = np.empty((4, 8))
+    for r in range(states.shape[0]):
+        done[r] = _plant_steps(p, states[r], volts[r, 0], volts[r, 1], n, dt, st, bs)
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=True)
+def _ball_rollout(p, s, bs_all, dt, rec):  # pragma: no cover
+    """Ball-only rollout on prescribed stages ``bs_all`` (n, 4, 8); rec[i] = state before step i."""
+    n = bs_all.shape[0]
+    for i in range(n):
+        rec[i, :] = s
+        _ball_step(p, s, bs_all[i], dt)
+        if s[S_STATUS] != 0.0:
+            rec[i + 1, :] = s
+            return i + 1
+    rec[n, :] = s
+    return n
+
+
+# ---- helpers -------------------------------------------------------------------------
+def _vec2(value: Any, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be two finite numbers, got {value!r}")
+    return arr
+
+
+def _whole_steps(n_steps: Any) -> int:
+    if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 0:
+        raise ValueError(
+            f"n_steps must be a whole number of physics steps (int >= 0), got {n_steps!r}"
+        )
+    return int(n_steps)
+
+
+def steps_for(params: RigParams, duration: float) -> int:
+    """Number of physics steps in ``duration`` (s); raises unless it is a whole number.
+
+    Raises
+    ------
+    ValueError
+        When ``duration`` is negative or not a multiple of ``1 / rates.physics_hz``.
+    """
+    n = duration * params.rates.physics_hz
+    if not math.isfinite(n) or n < 0 or abs(n - round(n)) > 1e-6:
+        raise ValueError(
+            f"duration {duration!r} s is not a whole number of physics steps "
+            f"({params.physics_dt:g} s each, rates.physics_hz = {params.rates.physics_hz:g})"
+        )
+    return int(round(n))
+
+
+def _initial_state(params: RigParams, p: np.ndarray, rng: np.random.Generator, ball_pos,
+                   ball_vel, crank, spin: float) -> np.ndarray:
+    s = np.zeros(STATE_LEN)
+    s[S_X:S_Y + 1] = _vec2(ball_pos, "ball_pos")
+    s[S_VX:S_VY + 1] = _vec2(ball_vel, "ball_vel")
+    s[S_SPIN] = float(spin)
+    c = _vec2(crank, "crank")
+    lo, hi = dyn.crank_limits(params)
+    if np.any(c < lo) or np.any(c > hi):
+        raise ValueError(
+            f"crank angles {c.tolist()} rad are past the tilt stops (limits.tilt_max = "
+            f"{params.limits.tilt_max:g} rad -> crank {lo.tolist()}..{hi.tolist()} rad)"
+        )
+    s[S_TC:S_TC + 2] = c
+    b = p[dyn.P_BACKLASH]
+    if b > 0.0:
+        # where in the play the gearbox sits at the start: unknown on a rig, drawn here
+        s[S_TM:S_TM + 2] = c + rng.uniform(-0.5 * b, 0.5 * b, size=2)
+        s[S_MODE:S_MODE + 2] = 0.0
+    else:
+        s[S_TM:S_TM + 2] = c
+        s[S_MODE:S_MODE + 2] = 1.0
+    if abs(s[S_X]) > params.plate.half_width or abs(s[S_Y]) > params.plate.half_width:
+        s[S_STATUS] = STATUS_EDGE
+    return s
+
+
+def _tilt_of(params: RigParams, crank: np.ndarray) -> np.ndarray:
+    return dyn.tilt_from_crank(params, crank) + np.asarray(params.imperfections.level_offset)
+
+
+def _measured_of(params: RigParams, crank: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    res = params.encoder.resolution
+    counts = np.rint(np.asarray(crank) / res).astype(np.int64)
+    if params.imperfections.encoder_quantisation:
+        return dyn.tilt_from_crank(params, counts * res), counts
+    return dyn.tilt_from_crank(params, crank), counts
+
+
+# ---- Plant --------------------------------------------------------------------------
+class Plant:
+    """One simulated rig, driven by motor voltages (docs/develop.md, "Plant").
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig; ``params.ideal()`` for the ideal model.
+    seed : int
+        Seed of the plant's random generator: it draws where in the gear play
+        each gearbox starts (backlash on).  Same seed, same run.
+    ball_pos, ball_vel : (2,)
+        Initial ball position (m) and velocity (m/s), plate frame.
+    crank : (2,)
+        Initial crank angles, rad (0 = level linkage; the encoders count from here).
+    spin : float
+        Initial ball spin about the plate normal, rad/s.
+    """
+
+    def __init__(self, params: RigParams, seed: int = 0, ball_pos=(0.0, 0.0),
+                 ball_vel=(0.0, 0.0), crank=(0.0, 0.0), spin: float = 0.0) -> None:
+        self.params = params
+        self._p = dyn.packed_params(params)
+        self._dt = params.physics_dt
+        self.reset(ball_pos, ball_vel, crank, seed=seed, spin=spin)
+
+    def reset(self, ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), crank=(0.0, 0.0),
+              seed: int | None = None, spin: float = 0.0) -> None:
+        """Start again at ``t = 0`` (the seed given, else the constructor's seed)."""
+        if seed is not None:
+            self.seed = int(seed)
+        rng = np.random.default_rng(self.seed)
+        self._s = _initial_state(self.params, self._p, rng, ball_pos, ball_vel, crank, spin)
+        self._steps = 0
+
+    # -- stepping
+    def step(self, voltage, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps holding the motor voltages (zero-order hold).
+
+        Parameters
+        ----------
+        voltage : (2,)
+            Motor voltages (X motor, Y motor), V; saturated at ``motor.voltage_limit``.
+        n_steps : int
+            Whole physics steps (``1 / rates.physics_hz`` s each).  Does nothing
+            once :attr:`status` is not ``"ok"``.
+        """
+        v = _vec2(voltage, "voltage")
+        n = _whole_steps(n_steps)
+        if self._s[S_STATUS] != 0 or n == 0:
+            return
+        self._steps += _plant_step_once(self._p, self._s, v[0], v[1], n, self._dt)
+
+    def advance(self, voltage, duration: float) -> None:
+        """Advance ``duration`` s (a whole number of physics steps, checked)."""
+        self.step(voltage, steps_for(self.params, duration))
+
+    # -- readings
+    @property
+    def t(self) -> float:
+        """Simulated time, s."""
+        return self._steps * self._dt
+
+    @property
+    def status(self) -> str:
+        """``"ok"`` or ``"ball_left_plate"`` (then :meth:`step` does nothing)."""
+        return _STATUS_TEXT[int(self._s[S_STATUS])]
+
+    @property
+    def status_detail(self) -> str:
+        """Why the run ended, in words (empty while ``"ok"``)."""
+        return _STATUS_DETAIL[int(self._s[S_STATUS])]
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the state vector (layout ``S_*`` of this module)."""
+        return self._s.copy()
+
+    def ball_position(self) -> np.ndarray:
+        """Ball position (x, y), plate frame, m."""
+        return self._s[S_X:S_Y + 1].copy()
+
+    def ball_velocity(self) -> np.ndarray:
+        """Ball velocity relative to the plate, plate frame, m/s."""
+        return self._s[S_VX:S_VY + 1].copy()
+
+    def ball_spin(self) -> float:
+        """Ball spin about the plate normal relative to the plate, rad/s."""
+        return float(self._s[S_SPIN])
+
+    def crank_angle(self) -> np.ndarray:
+        """True crank (encoder shaft) angles, rad."""
+        return self._s[S_TC:S_TC + 2].copy()
+
+    def crank_rate(self) -> np.ndarray:
+        """Crank rates, rad/s."""
+        return self._s[S_WC:S_WC + 2].copy()
+
+    def motor_angle(self) -> np.ndarray:
+        """Gearbox output angle on the motor side of the backlash, rad."""
+        return self._s[S_TM:S_TM + 2].copy()
+
+    def tilt(self) -> np.ndarray:
+        """True plate tilt (alpha, beta), rad: exact linkage + level offset."""
+        return _tilt_of(self.params, self._s[S_TC:S_TC + 2])
+
+    def tilt_rate(self) -> np.ndarray:
+        """(alpha_dot, beta_dot), rad/s."""
+        return dyn.linkage_slope(self.params, self._s[S_TC:S_TC + 2]) * self._s[S_WC:S_WC + 2]
+
+    def encoder_counts(self) -> np.ndarray:
+        """Encoder counts (int64, (2,)) of the crank shafts, zero at the start crank angle 0."""
+        return _measured_of(self.params, self._s[S_TC:S_TC + 2])[1]
+
+    def measured_tilt(self) -> np.ndarray:
+        """Tilt (alpha, beta) the encoders see, rad: whole counts (if quantisation is on)
+        through the exact linkage, without the level offset (the encoders cannot see it)."""
+        return _measured_of(self.params, self._s[S_TC:S_TC + 2])[0]
+
+    def ball_center_world(self) -> np.ndarray:
+        """Ball centre in world coordinates (docs/develop.md), (3,), m."""
+        return dyn.ball_center_world(self.params, self.ball_position(), self.tilt())
+
+
+# ---- BatchPlant ----------------------------------------------------------------------
+class BatchPlant:
+    """``n`` independent rollouts of the same rig stepped together (one numba loop).
+
+    Parameters
+    ----------
+    params : RigParams
+    n : int
+        Number of rollouts.
+    seed : int
+        Seed of the batch's generator (initial gear-play positions).
+    ball_pos, ball_vel : (2,) or (n, 2)
+        Initial ball positions and velocities, m and m/s.
+    crank : (2,) or (n, 2)
+        Initial crank angles, rad.
+    """
+
+    def __init__(self, params: RigParams, n: int, seed: int = 0, ball_pos=(0.0, 0.0),
+                 ball_vel=(0.0, 0.0), crank=(0.0, 0.0)) -> None:
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"n must be a positive whole number of rollouts, got {n!r}")
+        self.params = params
+        self.n = int(n)
+        self._p = dyn.packed_params(params)
+        self._dt = params.physics_dt
+        rng = np.random.default_rng(seed)
+        bp = np.broadcast_to(np.asarray(ball_pos, float), (self.n, 2))
+        bv = np.broadcast_to(np.asarray(ball_vel, float), (self.n, 2))
+        cr = np.broadcast_to(np.asarray(crank, float), (self.n, 2))
+        self._s = np.stack([_initial_state(params, self._p, rng, bp[i], bv[i], cr[i], 0.0)
+                            for i in range(self.n)])
+        self._steps = np.zeros(self.n, dtype=np.int64)
+        self._done = np.zeros(self.n, dtype=np.int64)
+
+    def step(self, voltage, n_steps: int = 1) -> None:
+        """Advance every rollout ``n_steps`` physics steps at voltages (2,) or (n, 2), V."""
+        v = np.ascontiguousarray(np.broadcast_to(np.asarray(voltage, float), (self.n, 2)))
+        if not np.all(np.isfinite(v)):
+            raise ValueError("voltage must be finite")
+        n = _whole_steps(n_steps)
+        _batch_steps(self._p, self._s, v, n, self._dt, self._done)
+        self._steps += self._done
+
+    @property
+    def t(self) -> np.ndarray:
+        """Simulated time of each rollout, s (stops when its ball leaves the plate)."""
+        return self._steps * self._dt
+
+    @property
+    def status(self) -> list[str]:
+        """Status per rollout."""
+        return [_STATUS_TEXT[int(c)] for c in self._s[:, S_STATUS]]
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the states, (n, STATE_LEN)."""
+        return self._s.copy()
+
+    def ball_position(self) -> np.ndarray:
+        """(n, 2) ball positions, m."""
+        return self._s[:, S_X:S_Y + 1].copy()
+
+    def ball_velocity(self) -> np.ndarray:
+        """(n, 2) ball velocities, m/s."""
+        return self._s[:, S_VX:S_VY + 1].copy()
+
+    def crank_angle(self) -> np.ndarray:
+        """(n, 2) crank angles, rad."""
+        return self._s[:, S_TC:S_TC + 2].copy()
+
+    def tilt(self) -> np.ndarray:
+        """(n, 2) true tilts, rad."""
+        return _tilt_of(self.params, self._s[:, S_TC:S_TC + 2])
+
+    def measured_tilt(self) -> np.ndarray:
+        """(n, 2) encoder tilts, rad."""
+        return _measured_of(self.params, self._s[:, S_TC:S_TC + 2])[0]
+
+
+# ---- results ---------------------------------------------------------------------------
+UNITS: dict[str, str] = {
+    "x": "m", "y": "m", "vx": "m_s", "vy": "m_s", "spin": "rad_s",
+    "alpha": "rad", "beta": "rad", "alpha_rate": "rad_s", "beta_rate": "rad_s",
+    "alpha_accel": "rad_s2", "beta_accel": "rad_s2",
+    "crank0": "rad", "crank1": "rad", "motor0": "rad", "motor1": "rad",
+    "measured_alpha": "rad", "measured_beta": "rad", "voltage0": "V", "voltage1": "V",
+}
+"""Unit suffix of each signal name (CSV header ``name_unit``, e.g. ``x_m``)."""
+
+
+@dataclass
+class SimResult:
+    """A simulated run: time, named signals, the parameters and how it ended.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Sample times, s.
+    signals : dict of str to numpy.ndarray
+        Named signals sampled at ``t`` (units in :data:`UNITS`).
+    params : RigParams
+    status : str
+        ``"ok"`` or ``"ball_left_plate"`` (then the signals stop there).
+    detail : str
+        Why it ended, in words.
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    params: Any
+    status: str = "ok"
+    detail: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    def to_csv(self, path: str | Path) -> None:
+        """Write ``t_s`` and every signal as CSV columns, headers with units (``x_m``)."""
+        names = list(self.signals)
+        header = ["t_s"] + [f"{n}_{UNITS.get(n, '1')}" for n in names]
+        cols = [self.t] + [self.signals[n] for n in names]
+        with Path(path).open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            for row in zip(*cols, strict=True):
+                w.writerow([repr(float(v)) for v in row])
+
+    def plot(self, path: str | Path) -> None:
+        """Plot the run to an image file (matplotlib, imported only here)."""
+        from ballplate.plots import plot_sim_result
+
+        plot_sim_result(self, path)
+
+
+def _result_from_states(params: RigParams, rec: np.ndarray, dt: float, status: int,
+                        volts: np.ndarray | None) -> SimResult:
+    n = rec.shape[0]
+    t = np.arange(n) * dt
+    crank = rec[:, S_TC:S_TC + 2]
+    tilt = _tilt_of(params, crank)
+    slope = dyn.linkage_slope(params, crank)
+    rate = slope * rec[:, S_WC:S_WC + 2]
+    meas = _measured_of(params, crank)[0]
+    sig = {
+        "x": rec[:, S_X], "y": rec[:, S_Y], "vx": rec[:, S_VX], "vy": rec[:, S_VY],
+        "spin": rec[:, S_SPIN], "alpha": tilt[:, 0], "beta": tilt[:, 1],
+        "alpha_rate": rate[:, 0], "beta_rate": rate[:, 1],
+        "crank0": crank[:, 0], "crank1": crank[:, 1],
+        "motor0": rec[:, S_TM], "motor1": rec[:, S_TM + 1],
+        "measured_alpha": meas[:, 0], "measured_beta": meas[:, 1],
+    }
+    if volts is not None:
+        v = np.vstack([volts, volts[-1:]])[:n] if len(volts) else np.zeros((n, 2))
+        sig["voltage0"] = v[:, 0]
+        sig["voltage1"] = v[:, 1]
+    sig = {k: np.array(a) for k, a in sig.items()}
+    return SimResult(t, sig, params, _STATUS_TEXT[status], _STATUS_DETAIL[status])
+
+
+def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], duration: float,
+                     ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), crank=(0.0, 0.0),
+                     seed: int = 0) -> SimResult:
+    """Open-loop run driven by motor voltages ``voltage_fn(t) -> (2,)`` V.
+
+    ``voltage_fn`` is sampled at the start of every physics step and held
+    (zero-order hold).  ``duration`` must be a whole number of physics steps.
+
+    Returns
+    -------
+    SimResult
+        Signals at every physics step from ``t = 0``, including ``voltage0/1``
+        (the commanded, unsaturated voltages).
+    """
+    n = steps_for(params, duration)
+    dt = params.physics_dt
+    volts = np.empty((n, 2))
+    for i in range(n):
+        volts[i] = _vec2(voltage_fn(i * dt), "voltage_fn(t)")
+    plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel, crank=crank)
+    s = plant._s
+    rec = np.empty((n + 1, STATE_LEN))
+    done = _plant_record(plant._p, s, volts, dt, rec)
+    if s[S_STATUS] != 0:
+        rec = rec[: done + 1]
+        rec[done] = s
+    return _result_from_states(params, rec, dt, int(s[S_STATUS]), volts)
+
+
+def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: float,
+                  ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), spin: float = 0.0) -> SimResult:
+    """Ball on a plate that follows a prescribed trajectory (no motors).
+
+    Parameters
+    ----------
+    tilt_fn : callable
+        ``tilt_fn(t) -> (tilt, tilt_rate, tilt_accel)``, each (2,): the true plate
+        tilt (alpha, beta) in rad (level offset included by you), rad/s, rad/s^2.
+        Sampled at the RK4 stage times.
+    duration : float
+        s, a whole number of physics steps.
+
+    Returns
+    -------
+    SimResult
+        Ball signals and the prescribed tilt; the crank and motor signals are absent.
+    """
+    n = steps_for(params, duration)
+    dt = params.physics_dt
+    p = dyn.packed_params(params)
+    times = np.arange(2 * n + 1) * (0.5 * dt)
+    vals = np.empty((2 * n + 1, 3, 2))
+    for i, t in enumerate(times):
+        out = tilt_fn(float(t))
+        if len(out) != 3:
+            raise ValueError("tilt_fn(t) must return (tilt, tilt_rate, tilt_accel)")
+        for j in range(3):
+            vals[i, j] = _vec2(out[j], ("tilt", "tilt_rate", "tilt_accel")[j] + " from tilt_fn")
+    stage_idx = np.stack([2 * np.arange(n), 2 * np.arange(n) + 1, 2 * np.arange(n) + 1,
+                          2 * np.arange(n) + 2], axis=1)
+    v = vals[stage_idx]  # (n, 4, 3, 2)
+    bs = np.empty((n, 4, 8))
+    bs[..., 0] = np.sin(v[..., 0, 0])
+    bs[..., 1] = np.cos(v[..., 0, 0])
+    bs[..., 2] = np.sin(v[..., 0, 1])
+    bs[..., 3] = np.cos(v[..., 0, 1])
+    bs[..., 4:6] = v[..., 1, :]
+    bs[..., 6:8] = v[..., 2, :]
+    s = np.zeros(STATE_LEN)
+    s[S_X:S_Y + 1] = _vec2(ball_pos, "ball_pos")
+    s[S_VX:S_VY + 1] = _vec2(ball_vel, "ball_vel")
+    s[S_SPIN] = float(spin)
+    rec = np.empty((n + 1, STATE_LEN))
+    done = _ball_rollout(p, s, np.ascontiguousarray(bs), dt, rec)
+    rec = rec[: done + 1]
+    m = rec.shape[0]
+    tv = vals[0:2 * m:2]
+    sig = {
+        "x": rec[:, S_X], "y": rec[:, S_Y], "vx": rec[:, S_VX], "vy": rec[:, S_VY],
+        "spin": rec[:, S_SPIN], "alpha": tv[:, 0, 0], "beta": tv[:, 0, 1],
+        "alpha_rate": tv[:, 1, 0], "beta_rate": tv[:, 1, 1],
+        "alpha_accel": tv[:, 2, 0], "beta_accel": tv[:, 2, 1],
+    }
+    sig = {k: np.array(a) for k, a in sig.items()}
+    st = int(s[S_STATUS])
+    return SimResult(np.arange(m) * dt, sig, params, _STATUS_TEXT[st], _STATUS_DETAIL[st])
+
+
+__all__ = [
+    "STATE_LEN",
+    "UNITS",
+    "BatchPlant",
+    "Plant",
+    "SimResult",
+    "simulate_tilt",
+    "simulate_voltage",
+    "steps_for",
+]
