@@ -25,6 +25,7 @@ from ballplate.control import (
     servo_model,
     tilt_to_axis,
 )
+from ballplate.dynamics import tilt_accel_gain
 from ballplate.estimate import Estimate
 from ballplate.params import RigParams
 from ballplate.reference import RefPoint
@@ -35,9 +36,17 @@ P = RigParams()
 def test_proportional_and_integral_terms():
     pid = PID(PIDGains(kp=2.0, ki=0.5, b=0.5), dt=0.1)
     u = [pid.update(r=1.0, y=0.2) for _ in range(10)]
-    # u_n = kp (b r - y) + ki * (n-1) dt e  (integral updated after the output)
+    # u_n = kp (b r - y) + I_0 + ki n dt e (integral updated after the output), with the
+    # bumpless start I_0 = kp (1 - b) y: the output would be 0 had r been at y
     for n, un in enumerate(u):
-        assert un == pytest.approx(2.0 * (0.5 - 0.2) + 0.5 * n * 0.1 * 0.8)
+        assert un == pytest.approx(2.0 * (0.5 - 0.2) + 2.0 * 0.5 * 0.2 + 0.5 * n * 0.1 * 0.8)
+
+
+def test_bumpless_start_away_from_the_origin():
+    """Setpoint weight b < 1 gives no output at rest away from zero (r = y)."""
+    pid = PID(PIDGains(kp=3.0, ki=1.0, kd=0.5, tf=0.05, b=0.3), dt=0.02)
+    for _ in range(20):
+        assert pid.update(0.05, 0.05) == pytest.approx(0.0, abs=1e-15)
 
 
 def test_derivative_on_measurement_is_filtered_and_has_no_setpoint_kick():
@@ -140,7 +149,7 @@ def test_outer_design_phase_margin_with_delay_independently():
     loop = (g.kp + g.ki / s + g.kd * s / (g.tf * s + 1)) * k / s**2 * ct.tf(num, den)
     gm, pm, wg, wp = ct.margin(loop)
     assert pm == pytest.approx(d.phase_margin_deg, abs=1.0)
-    assert pm >= 44.0 and gm > 2.0
+    assert pm >= d.phase_margin_deg - 1.0 and gm > 2.0
     # and the loop is closed-loop stable
     assert np.all(np.real(ct.poles(ct.feedback(loop, 1))) < 0)
 
@@ -168,8 +177,12 @@ def test_simulated_lqr_cost_equals_riccati_prediction():
 
 
 def _estimate(pos, vel=(0.0, 0.0), tilt=(0.0, 0.0)):
+    """An estimate at rest-consistent states: model position p + c u (eq. 4 shift)."""
+    u = np.array(tilt_to_axis(np.array(tilt)))
     return Estimate(t=0.0, position=np.array(pos), velocity=np.array(vel), std=np.zeros(2),
-                    tilt=np.array(tilt), measured=np.array(pos), fresh=True, status="tracking")
+                    tilt=np.array(tilt), measured=np.array(pos), fresh=True, status="tracking",
+                    model_position=np.array(pos) + tilt_accel_gain(P) * u,
+                    model_velocity=np.array(vel))
 
 
 @pytest.mark.parametrize("name", ["pid", "lqr", "default"])

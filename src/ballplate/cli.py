@@ -76,3 +76,662 @@ def main() -> None:
 
 
 # ---- commands are added below, one block each --------------------------------
+
+
+# ---- calibrate (helper H2) --------------------------------------------------------------
+@main.command("calibrate")
+@click.argument("points", required=False)
+@click.option("--robust", is_flag=True, help="Find outlier rows and refit on the inliers.")
+@click.option("--simulate", is_flag=True,
+              help="Run the paper's three-tilt procedure on rendered frames instead.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@click.option("--threshold", type=float, default=None,
+              help="Fixed inlier threshold, px (default: 3.5 sigma of the data's own noise).")
+@click.option("--params", "params_file", default=None,
+              help="Rig parameter TOML for --simulate (default: the paper's rig).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed for --simulate.")
+def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed) -> None:
+    """DLT camera calibration (paper eq. 7-10) from a CSV of correspondences.
+
+    POINTS.csv has a header with columns u,v,X,Y,Z (px, mm); other columns
+    (e.g. label, position) are allowed and shown in the report.  Prints M
+    (acting on mm, m34 = 1), each row's reprojection residual and the rows
+    rejected (--robust) or suspect.
+
+    \b
+    Examples:
+      ballplate calibrate data/table1.csv --robust
+      ballplate calibrate points.csv --json
+      ballplate calibrate --simulate
+    """
+    import json
+
+    from ballplate.calibrate import CalibrationError, calibrate, read_points, simulate_calibration
+
+    if simulate == (points is not None):
+        raise UserError("give either POINTS.csv or --simulate (one of them)")
+    if threshold is not None and not threshold > 0:
+        raise UserError(f"--threshold {threshold}: must be a positive number of pixels")
+    try:
+        if simulate:
+            from ballplate.params import RigParams
+
+            params = RigParams.load_toml(params_file) if params_file else RigParams()
+            sim = simulate_calibration(params, seed=seed, robust=True)
+            res, extra, rows = sim.result, sim.to_dict()["error_vs_true"], None
+            source = "the simulated three-tilt procedure"
+        else:
+            if params_file:
+                raise UserError("--params is used with --simulate only")
+            pts = read_points(points)
+            res = calibrate(pts.uv, pts.XYZ, robust=robust, threshold_px=threshold,
+                            labels=pts.labels, source=pts.source)
+            extra, rows, source = None, pts, points
+    except (CalibrationError, ParamsError) as exc:
+        raise UserError(str(exc)) from None
+    if as_json:
+        out = res.to_dict()
+        out["labels"] = list(res.labels)
+        out["threshold_px"] = res.threshold_px
+        if extra is not None:
+            out["error_vs_true"] = extra
+        click.echo(json.dumps(out))
+        return
+    _print_calibration(res, rows, source, robust or simulate, extra)
+
+
+def _print_calibration(res, rows, source, robust, extra) -> None:
+    from ballplate import units
+
+    M = units.projection_m_to_mm(res.M)
+    n = len(res.inliers)
+    click.echo(f"M (acting on mm, m34 = 1) from {n} rows of {source}:")
+    for r in M:
+        click.echo("  [" + " ".join(f"{x:14.6f}" for x in r) + " ]")
+    click.echo("")
+    click.echo(f"{'row':>4}  {'label':<10} {'u':>8} {'v':>8} {'X':>9} {'Y':>9} {'Z':>9}"
+               f" {'resid_px':>9}  status")
+    for i in range(n):
+        if rows is not None:
+            u, v = rows.uv[i]
+            X, Y, Z = units.m_to_mm(rows.XYZ[i])
+            coords = f"{u:8.2f} {v:8.2f} {X:9.3f} {Y:9.3f} {Z:9.3f}"
+        else:
+            coords = " " * 48
+        if not res.inliers[i]:
+            status = "REJECTED"
+        elif res.residuals_px[i] > res.threshold_px:
+            status = "suspect"
+        else:
+            status = "ok"
+        click.echo(f"{i + 1:>4}  {res.labels[i]:<10} {coords} {res.residuals_px[i]:9.2f}  {status}")
+    click.echo("")
+    click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px "
+               f"(threshold {res.threshold_px:.2f} px)")
+    bad = [i for i in range(n) if not res.inliers[i]]
+    sus = [i for i in range(n) if res.inliers[i] and res.residuals_px[i] > res.threshold_px]
+    if robust:
+        click.echo("rejected rows: " + (", ".join(f"{i + 1} ({res.labels[i]})" for i in bad)
+                                        or "none"))
+    if sus:
+        click.echo("suspect rows (residual above the threshold): "
+                   + ", ".join(f"{i + 1} ({res.labels[i]})" for i in sus)
+                   + ("" if robust else "; try --robust"))
+    if extra is not None:
+        click.echo(f"error vs the true camera: reprojection {extra['reprojection_rms_px']:.3f} px "
+                   f"rms, {extra['reprojection_max_px']:.3f} px max; localisation "
+                   f"{extra['localisation_rms_mm']:.3f} mm rms, "
+                   f"{extra['localisation_max_mm']:.3f} mm max (ball over +-120 mm, "
+                   f"tilts up to +-10 deg)")
+
+
+# ---- rig, run, emulate-board, replay, plot (helper H4) -------------------------------------
+def _mm_pair(text: str, option: str) -> tuple[float, float]:
+    """``"X,Y"`` in mm -> (x, y) in m, or a one-line UserError naming the option."""
+    from ballplate import units
+
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{option} '{text}': expected two numbers X,Y in mm, e.g. 50,-20") from None
+    return units.mm_to_m(x), units.mm_to_m(y)
+
+
+@main.group("rig")
+def rig_group() -> None:
+    """Rig files: the camera, board, axes, limits and controller of a real rig.
+
+    \b
+    Examples:
+      ballplate rig init lab.toml          # write a commented template
+      ballplate run --rig lab.toml         # run the loop on that rig
+    """
+
+
+@rig_group.command("init")
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--force", is_flag=True, help="Overwrite an existing file.")
+def rig_init(path: str, force: bool) -> None:
+    """Write a commented rig-file template to PATH.
+
+    The template runs as it is on the built-in board emulator with a simulated
+    camera; edit [camera] source and [board] port for a real rig (docs/rig.md).
+
+    \b
+    Examples:
+      ballplate rig init lab.toml
+      ballplate rig init lab.toml --force
+    """
+    from pathlib import Path
+
+    from ballplate.hardware import load_rig, rig_template
+
+    p = Path(path)
+    if p.exists() and not force:
+        raise UserError(f"{p}: already exists; use --force to overwrite it")
+    p.write_text(rig_template())
+    load_rig(p)  # the template must load (guards against a broken template)
+    click.echo(f"wrote {p}")
+
+
+def _loop_factory(params, controller_name: str, ball_lost: float, locator=None):
+    from ballplate.camera import Camera
+    from ballplate.control import make_controller
+    from ballplate.estimate import BallEstimator, EstimatorConfig
+    from ballplate.loop import Loop, VisionLocator
+
+    controller = make_controller(controller_name, params)
+    if locator is None:
+        locator = VisionLocator(Camera.from_params(params), params)
+
+    def factory(source, actuator, recorder):
+        est = BallEstimator(params, EstimatorConfig(coast_time=ball_lost))
+        return Loop(source, actuator, controller, locator, params, estimator=est,
+                    recorder=recorder)
+
+    return controller, factory
+
+
+def _reference(controller, start, target, trajectory: str):
+    from ballplate.reference import Step, parse_trajectory
+
+    if trajectory:
+        try:
+            return parse_trajectory(trajectory, target)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    return Step(tuple(start), tuple(target), smooth_time=controller.step_smooth_time)
+
+
+class _Progress:
+    """A click progress bar over rig time (stderr), or nothing for open-ended runs."""
+
+    def __init__(self, duration: float, show: bool) -> None:
+        import math
+        import sys
+
+        self.bar = None
+        self.done = 0
+        if show and math.isfinite(duration) and duration > 0:
+            self.scale = 100.0
+            self.bar = click.progressbar(length=int(duration * self.scale), label="running",
+                                         file=sys.stderr, show_eta=True)
+            self.bar.__enter__()
+
+    def __call__(self, t: float) -> None:
+        if self.bar is not None and t == t:
+            k = int(t * self.scale)
+            if k > self.done:
+                self.bar.update(k - self.done)
+                self.done = k
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def _video_hook(recorder, params):
+    """Annotated video: full frames, detection (green) and target (red) drawn."""
+    import math
+
+    import numpy as np
+
+    from ballplate.camera import Camera
+    from ballplate.localize import ball_centre_world
+
+    cam = Camera.from_params(params)
+
+    def hook(frame, row):
+        ref = np.array([row.get("x_ref_m", math.nan), row.get("y_ref_m", math.nan)])
+        tilt = np.array([row.get("alpha_rad", 0.0), row.get("beta_rad", 0.0)])
+        target_uv = None
+        if np.all(np.isfinite(ref)) and np.all(np.isfinite(tilt)):
+            target_uv = tuple(cam.project(ball_centre_world(params, tilt, ref)))
+        det = (row.get("u_px", math.nan), row.get("v_px", math.nan))
+        recorder.write_frame(frame.image, origin=frame.origin, detection_uv=det,
+                             target_uv=target_uv, size=(cam.width, cam.height),
+                             text=f"t = {row.get('t_s', 0.0):.2f} s")
+
+    return hook
+
+
+@main.command("run")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="Rig file (TOML); without it the loop runs on the simulator.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Run folder to write (default runs/<timestamp>-<name>/).")
+@click.option("--name", default=None, help="Run name in the folder name (default: rig name).")
+@click.option("--controller", default=None,
+              help="Controller: default | pid | lqr (overrides the rig file).")
+@click.option("--target", default=None, help="Target X,Y in mm (overrides the rig file).")
+@click.option("--start", default=None, help="Simulated ball start X,Y in mm.")
+@click.option("--trajectory", default=None, help="circle:R,T | figure8:R,T | square:R,T (mm, s).")
+@click.option("--duration", type=float, default=None,
+              help="Run length in s; 0 runs until Ctrl-C (default: rig file, else 10).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulation.")
+@click.option("--video", is_flag=True, help="Also write an annotated video.avi.")
+@click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
+def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, duration, seed,
+            video, quiet) -> None:
+    """Run the closed loop on a rig (or the simulator) and write a run folder.
+
+    The folder holds config.toml (resolved configuration), log.csv (one row per
+    frame, written as the run goes), summary.json (status, latency, jitter,
+    dropped frames, board link) and path/xy/tilt plots.  Ctrl-C or SIGTERM
+    levels the plate, flushes the log, closes the devices and exits 0; a
+    device failure levels the plate if it can and exits 1 with one line.
+
+    \b
+    Examples:
+      ballplate run                                  # simulator, (0,0) -> (50,50) mm
+      ballplate run --target 40,-20 --controller pid
+      ballplate rig init lab.toml && ballplate run --rig lab.toml --out runs/lab1
+      ballplate run --rig lab.toml --trajectory circle:50,8 --duration 20 --video
+    """
+    import math
+    import sys
+
+    from ballplate import units
+    from ballplate.hardware import RigConfig, load_rig, open_rig, open_simulator, run_session
+    from ballplate.record import RunRecorder
+
+    rig = load_rig(rig_path) if rig_path else RigConfig()
+    c = rig.controller
+    ctrl_name = controller or c.name
+    tgt = _mm_pair(target, "--target") if target else c.target
+    st = _mm_pair(start, "--start") if start else c.start
+    traj = trajectory if trajectory is not None else c.trajectory
+    dur = c.duration if duration is None else duration
+    if dur < 0:
+        raise UserError(f"--duration {dur:g}: must be zero (until Ctrl-C) or positive")
+    dur = math.inf if dur == 0 else dur
+    params = rig.params()
+    from ballplate.control import controller_names
+
+    if ctrl_name not in controller_names():
+        raise UserError(f"controller '{ctrl_name}': unknown (known: "
+                        f"{', '.join(controller_names())})")
+    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost)
+    reference = _reference(ctl, st, tgt, traj)
+    run_name = name or (rig.name if rig_path else "sim")
+    config = {
+        "rig": rig.to_dict() if rig_path else {"kind": "simulator"},
+        "run": {"controller": ctrl_name, "target_m": list(tgt), "start_m": list(st),
+                "trajectory": traj, "duration_s": dur if math.isfinite(dur) else 0.0,
+                "seed": seed},
+        "params": params.to_dict(),
+    }
+    recorder = RunRecorder(out_dir, name=run_name, config=config, video=video,
+                           fps=params.camera.fps)
+    try:
+        if rig_path:
+            if rig.board.port == "emulator":
+                rig = _with_start(rig, st)
+            opened = open_rig(rig, seed=seed, params=params)
+        else:
+            opened = open_simulator(params, seed=seed, ball_pos=st)
+    except Exception as exc:  # the run folder still says what happened
+        recorder.close({"status": "error", "message": str(exc), "exit_code": 1})
+        raise
+    warn = None if quiet else (lambda m: click.echo(f"ballplate: warning: {m}", err=True))
+    progress = _Progress(dur, show=not quiet)
+    try:
+        result = run_session(opened, factory, reference, dur, recorder,
+                             frame_hook=_video_hook(recorder, params) if video else None,
+                             timeout=rig.camera.timeout, budget=rig.limits.budget
+                             * params.camera.period, warn=warn, stop_signals=True,
+                             progress=progress,
+                             extra_summary={"controller": ctrl_name,
+                                            "target_mm": list(units.m_to_mm(tgt))})
+    finally:
+        progress.close()
+    t = result.summary.get("timing", {})
+    med = t.get("latency_median_s")
+    line = (f"{result.message}: {t.get('frames', 0)} frames, "
+            f"{t.get('dropped_frames', 0)} dropped"
+            + (f", latency median {med * 1e3:.1f} ms" if med is not None else "")
+            + f"; run folder {recorder.path}")
+    if result.exit_code:
+        click.echo(f"ballplate: failed: {line}", err=True)
+        sys.exit(result.exit_code)
+    click.echo(line)
+
+
+def _with_start(rig, start):
+    from dataclasses import replace
+
+    return replace(rig, controller=replace(rig.controller, start=tuple(start)))
+
+
+@main.command("emulate-board")
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="Clock factor: 1 is real time, 2 twice as fast.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the plant.")
+@click.option("--ball", default="0,0", show_default=True, help="Initial ball X,Y in mm.")
+@click.option("--params", "params_path", type=click.Path(dir_okay=False),
+              help="RigParams TOML of the simulated rig (default: the paper's rig).")
+@click.option("--duration", type=float, default=0.0, show_default=True,
+              help="Stop after this many board seconds (0: until Ctrl-C).")
+def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
+    """Serve the motor-board protocol on a pseudo-terminal, with the simulated plant behind it.
+
+    Prints the device to connect to; point [board] port of a rig file at it,
+    or open it with pyserial.  The board runs the inner plate-angle PID at
+    rates.inner_hz and its watchdog levels the plate when the host goes
+    silent.  Ctrl-C or SIGTERM stops it (exit 0).
+
+    \b
+    Examples:
+      ballplate emulate-board                 # prints e.g. /dev/pts/5
+      ballplate emulate-board --speed 2 --ball 30,-10
+    """
+    import signal
+    import time
+
+    from ballplate.emulator import BoardEmulator
+    from ballplate.params import RigParams
+
+    if speed <= 0:
+        raise UserError(f"--speed {speed:g}: must be positive")
+    params = RigParams.load_toml(params_path) if params_path else RigParams()
+    em = BoardEmulator(params, clock="realtime", speed=speed, seed=seed,
+                       ball_pos=_mm_pair(ball, "--ball")).start()
+    stop = {}
+
+    def on_signal(signum, _frame):
+        stop["by"] = signal.Signals(signum).name
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    click.echo(f"{em.port}", nl=True)
+    click.echo(f"board emulator on {em.port} (protocol v1, clock x{speed:g}); "
+               "Ctrl-C to stop", err=True)
+    try:
+        while "by" not in stop and em.exception is None:
+            if duration > 0 and em.t >= duration:
+                break
+            time.sleep(0.05)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        core = em.core
+        em.close()
+    if em.exception is not None:
+        raise RuntimeFailure(f"board emulator crashed: {em.exception}")
+    click.echo(f"board emulator stopped at t = {core.t:.2f} s: {core.rx_frames} frames received, "
+               f"{core.watchdog_trips} watchdog trips", err=True)
+
+
+@main.command("replay")
+@click.argument("video", type=click.Path(dir_okay=False))
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), required=True,
+              help="Rig file: camera calibration, latency, controller.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Run folder to write.")
+@click.option("--tilt-log", type=click.Path(dir_okay=False),
+              help="log.csv of the recorded run: plate tilt per frame (default: level).")
+@click.option("--quiet", is_flag=True, help="No progress output.")
+def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
+    """Run detection and localisation on a recorded video and write the same log as a run.
+
+    The controller runs too (its commands are logged, not sent anywhere).
+    Tilts come from --tilt-log (alpha_rad, beta_rad columns, by row) or are
+    taken as level.
+
+    \b
+    Examples:
+      ballplate replay runs/lab1/video.avi --rig lab.toml
+      ballplate replay plate.mp4 --rig lab.toml --tilt-log runs/lab1/log.csv --out runs/replay1
+    """
+    import math
+    import sys
+    from dataclasses import replace
+    from pathlib import Path
+
+    from ballplate.hardware import OpenCVCamera, OpenRig, ReplayActuator, load_rig, run_session
+    from ballplate.record import RunRecorder, load_log
+
+    if not Path(video).exists():
+        raise UserError(f"{video}: no such video file")
+    rig = load_rig(rig_path)
+    params = rig.params()
+    tilts = None
+    if tilt_log:
+        log = load_log(tilt_log)
+        if "alpha_rad" not in log or "beta_rad" not in log:
+            raise UserError(f"{tilt_log}: needs columns alpha_rad and beta_rad")
+        tilts = list(zip(log["alpha_rad"], log["beta_rad"], strict=True))
+    cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
+    params = params.replace(camera=replace(params.camera, fps=cam.fps))
+    actuator = ReplayActuator(cam, tilts)
+    opened = OpenRig(cam, actuator, params, clock=lambda: cam.index / cam.fps, wait=None,
+                     kind="replay")
+    ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost)
+    reference = _reference(ctl, rig.controller.start, rig.controller.target,
+                           rig.controller.trajectory)
+    recorder = RunRecorder(out_dir, name=f"replay-{Path(video).stem}",
+                           config={"replay": {"video": str(video), "rig": rig.to_dict()}})
+    result = run_session(opened, factory, reference, math.inf, recorder,
+                         timeout=rig.camera.timeout, warn=None if quiet else
+                         (lambda m: click.echo(f"ballplate: warning: {m}", err=True)))
+    frames = result.summary.get("timing", {}).get("frames", 0)
+    if result.exit_code:
+        click.echo(f"ballplate: failed: {result.message}; run folder {recorder.path}", err=True)
+        sys.exit(result.exit_code)
+    click.echo(f"replayed {frames} frames; run folder {recorder.path}")
+
+
+@main.command("plot")
+@click.argument("run_dir", type=click.Path(file_okay=False))
+def plot_cmd(run_dir) -> None:
+    """Redraw a run folder's plots (path.png, xy_t.png, tilt_t.png) from its log.csv.
+
+    \b
+    Examples:
+      ballplate plot runs/20260101-120000-sim
+    """
+    from ballplate.plots import plot_run
+    from ballplate.record import load_log
+
+    load_log(run_dir)  # a clear one-line error for a folder without a log
+    files = plot_run(run_dir)
+    if not files:
+        raise UserError(f"{run_dir}: the log has no rows to plot")
+    click.echo("wrote " + ", ".join(str(f) for f in files))
+
+
+# ---- experiment, simulate, demo (helper H3) -----------------------------------------------
+def _controller_option(name: str) -> str:
+    from ballplate.control import controller_names
+
+    if name not in controller_names():
+        raise UserError(f"--controller '{name}': unknown (known: {', '.join(controller_names())})")
+    return name
+
+
+def _out_folder(out_dir: str | None, name: str):
+    """The run folder to write: --out DIR, or runs/<timestamp>-<name>."""
+    from pathlib import Path
+
+    from ballplate.record import run_dir_name
+
+    p = Path(out_dir) if out_dir else Path("runs") / run_dir_name(name)
+    if (p / "summary.json").exists():
+        raise UserError(f"{p}: already holds a run (summary.json); choose another --out")
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+@main.group("experiment")
+def experiment_group() -> None:
+    """The paper's experiments, camera in the loop on the simulated rig.
+
+    \b
+    Examples:
+      ballplate experiment table2                   # default controller
+      ballplate experiment table2 --controller pid  # the paper's cascade PID
+    """
+
+
+@experiment_group.command("table2")
+@click.option("--controller", default="default", show_default=True,
+              help="default | pid (the paper's cascade PID) | lqr.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Folder for the runs, summary.json and fig6.png "
+                   "(default runs/<timestamp>-table2-<controller>).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the rig, camera noise and calibration.")
+def experiment_table2(controller, as_json, out_dir, seed) -> None:
+    """Table 2: (0,0) -> (50,50), (40,-20), (-20,30) mm, beside the paper's numbers.
+
+    Runs each positioning experiment on RigParams() (with its imperfections),
+    rendered frames, detection and localisation with the camera matrix from the
+    simulated three-tilt calibration; prints target, reached position, X and Y
+    error, settling time (2 mm band) and overshoot, and writes a figure like
+    the paper's Fig. 6.
+
+    \b
+    Examples:
+      ballplate experiment table2
+      ballplate experiment table2 --controller pid --json
+      ballplate experiment table2 --out runs/t2
+    """
+    import json
+
+    from ballplate.experiments import table2
+
+    name = _controller_option(controller)
+    folder = _out_folder(out_dir, f"table2-{name}")
+    res = table2(name, seed=seed, out_dir=folder)
+    (folder / "summary.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
+    if as_json:
+        click.echo(json.dumps(res.to_json()))
+    else:
+        click.echo(res.text())
+        click.echo(f"wrote {folder}/ (summary.json, fig6.png, run1..run3)")
+
+
+@main.command("simulate")
+@click.option("--start", default="0,0", show_default=True, help="Ball start X,Y in mm.")
+@click.option("--target", required=True, help="Target X,Y in mm (trajectory centre).")
+@click.option("--duration", type=float, default=None,
+              help="Run length, s (default 8 for a step, two periods + 1 for a trajectory).")
+@click.option("--controller", default="default", show_default=True,
+              help="default | pid | lqr.")
+@click.option("--trajectory", default=None,
+              help="circle:R,T | figure8:R,T | square:R,T (R in mm, T in s), centred on "
+                   "--target.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the run.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Write the run there: log.csv, summary.json, PNG plots.")
+def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir) -> None:
+    """One closed-loop run on the simulated rig, camera in the loop.
+
+    \b
+    Examples:
+      ballplate simulate --target 50,50
+      ballplate simulate --start 20,-10 --target -30,40 --controller pid --json
+      ballplate simulate --target 0,0 --trajectory circle:50,8 --out runs/circle
+    """
+    import json
+
+    from ballplate.experiments import close_recorder, make_recorder, simulate
+
+    name = _controller_option(controller)
+    st = _mm_pair(start, "--start")
+    tg = _mm_pair(target, "--target")
+    recorder = None
+    if out_dir:
+        folder = _out_folder(out_dir, "simulate")
+        recorder = make_recorder(folder, name="simulate")
+    try:
+        run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
+                       seed=seed, recorder=recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.close({"error": "run aborted"})
+        raise
+    out = {"controller": run.controller, "rows": [run.row]}
+    if recorder is not None:
+        close_recorder(recorder, {**out, "status": run.result.status,
+                                  "plant_status": run.plant_status})
+    if as_json:
+        click.echo(json.dumps(out))
+        return
+    r = run.row
+    click.echo(f"controller {run.controller}: start {r['start_mm']} mm, target {r['target_mm']} mm"
+               + (f", trajectory {trajectory}" if trajectory else ""))
+    click.echo(f"  final (true, last 1 s)   {r['final_mm']} mm")
+    click.echo(f"  measured (vision)        {r['measured_mm']} mm")
+    click.echo(f"  error |final - target|   {r['error_mm']} mm")
+    if trajectory:
+        click.echo(f"  tracking RMS after 1 period  {r['tracking_rms_mm']} mm")
+    else:
+        st_s = r["settling_time_s"]
+        click.echo(f"  settling (2 mm)          {'never' if st_s is None else f'{st_s:.2f} s'}")
+        click.echo(f"  overshoot                {r['overshoot_pct']:.2f} %")
+    if run.plant_status != "ok":
+        click.echo(f"  run ended early: {run.plant_status}")
+    if out_dir:
+        click.echo(f"wrote {out_dir}/")
+
+
+@main.command("demo")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Folder for the figures and summary (default runs/<timestamp>-demo).")
+def demo_cmd(out_dir) -> None:
+    """Table 2 for the paper's PID and the default controller, side by side (< 1 min).
+
+    \b
+    Examples:
+      ballplate demo
+      ballplate demo --out runs/demo
+    """
+    import json
+
+    from ballplate.control import resolve_name
+    from ballplate.experiments import table2
+    from ballplate.plots import plot_positioning
+
+    folder = _out_folder(out_dir, "demo")
+    results = [table2(name) for name in ("pid", resolve_name("default"))]
+    for res in results:
+        click.echo(res.text())
+        click.echo("")
+        plot_positioning(res.runs, folder / f"fig6_{res.controller}.png",
+                         title=f"Table 2 runs, controller '{res.controller}' (cf. paper Fig. 6)")
+    pid, best = results
+    click.echo(f"{'target mm':>14} | {'pid err X,Y mm':>16} {'settle s':>8} | "
+               f"{best.controller + ' err X,Y mm':>16} {'settle s':>8}")
+    for a, b in zip(pid.rows, best.rows, strict=True):
+        def fmt(r):
+            s = r["settling_time_s"]
+            return (f"{r['error_mm'][0]:7.2f},{r['error_mm'][1]:<7.2f}  "
+                    f"{'-' if s is None else f'{s:.2f}':>8}")
+        tgt = f"({a['target_mm'][0]:.0f},{a['target_mm'][1]:.0f})"
+        click.echo(f"{tgt:>14} | {fmt(a)} | {fmt(b)}")
+    (folder / "summary.json").write_text(
+        json.dumps({"runs": [r.to_json() for r in results]}, indent=2) + "\n")
+    click.echo(f"wrote {folder}/ (fig6_{pid.controller}.png, fig6_{best.controller}.png, "
+               "summary.json)")

@@ -33,6 +33,7 @@ Gains are derived from the model (pole placement), not hand-picked; see
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
@@ -164,7 +165,9 @@ class PID:
         I += ki dt (r - y) + dt/tt (u - v)            # back-calculation
 
     With ``antiwindup="conditional"`` the integrator instead freezes while the
-    output saturates in the direction the error pushes.
+    output saturates in the direction the error pushes.  The first sample after
+    :meth:`reset` starts bumplessly: the integrator is set as if the setpoint
+    had been at the measurement (so ``b < 1`` gives no jump away from the origin).
 
     Parameters
     ----------
@@ -244,7 +247,10 @@ class PID:
         g = self.gains
         dt = self.dt
         if self._y_prev is None:
+            # bumpless start: as if the setpoint had been at the measurement, the output
+            # continues from self.u (with b != 1, kp (b r - y) is not zero at r = y)
             self._y_prev = y
+            self.integral = self.u - g.kp * (g.b - 1.0) * y
         e = r - y
         p = g.kp * (g.b * r - y)
         if g.kd != 0.0:
@@ -282,6 +288,7 @@ class InnerDesign:
     gains: tuple[PIDGains, PIDGains]
 
 
+@functools.lru_cache(maxsize=16)
 def design_inner_pid(
     params: RigParams, bandwidth_hz: float = 8.0, zeta: float = 0.8, alpha: float = 0.3
 ) -> InnerDesign:
@@ -299,6 +306,9 @@ def design_inner_pid(
     ``w T = 0.1``, where the backward-Euler PID behaves like the continuous one;
     a third pole at 0.3 w gives the slow integral action that removes the motor
     dead zone and gravity-load offsets.  Derivative filter T_f = 1 / (10 w).
+    Setpoint weight ``b = 1 / (1 + 2 zeta alpha)`` puts the setpoint path's zero
+    on the slow pole, so a reference step sees ``w^2 / (s^2 + 2 zeta w s + w^2)``
+    (1.5 % overshoot) instead of the ~25 % that b = 1 gives.
     """
     w = 2.0 * math.pi * bandwidth_hz
     gains = []
@@ -309,17 +319,39 @@ def design_inner_pid(
         ki = s.tau * alpha * w**3 / s.gain
         if kd < 0:
             kd = 0.0
-        gains.append(PIDGains(kp=kp, ki=ki, kd=kd, tf=1.0 / (10.0 * w), b=1.0))
+        gains.append(PIDGains(kp=kp, ki=ki, kd=kd, tf=1.0 / (10.0 * w),
+                              b=1.0 / (1.0 + 2.0 * zeta * alpha)))
     return InnerDesign(w, zeta, alpha, (gains[0], gains[1]))
 
 
 def make_inner_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
-    """Two inner PIDs (alpha, beta) at ``params.inner_dt`` with the volt limit."""
+    """Two inner PIDs (alpha, beta) on the plate angle, at ``params.inner_dt``, volt-limited.
+
+    Input: tilt reference and encoder-measured tilt, rad; output: motor volts.
+    """
     design = design or design_inner_pid(params)
     vmax = params.motor.voltage_limit
     return [PID(g, params.inner_dt, -vmax, vmax) for g in design.gains]
 
 
+def make_crank_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
+    """The same inner loops acting on the crank (encoder shaft) angle, as a motor board does.
+
+    Eq. 1: tilt = (d/L) theta, so the gains on the crank angle are the plate-angle
+    gains times d/L; the reference is the crank angle of the tilt reference
+    (``ballplate.dynamics.crank_from_tilt``, the exact linkage).
+    """
+    design = design or design_inner_pid(params)
+    vmax = params.motor.voltage_limit
+    ratio = params.linkage.ratio
+    out = []
+    for g, r in zip(design.gains, ratio, strict=True):
+        gc = PIDGains(kp=g.kp * r, ki=g.ki * r, kd=g.kd * r, tf=g.tf, b=g.b)
+        out.append(PID(gc, params.inner_dt, -vmax, vmax))
+    return out
+
+
+@functools.lru_cache(maxsize=16)
 def inner_time_constant(params: RigParams, design: InnerDesign | None = None) -> float:
     """Equivalent first-order time constant of the closed inner loop, s.
 
@@ -362,10 +394,11 @@ def loop_delay(params: RigParams) -> float:
     return params.camera.latency + 0.5 * params.camera.period + inner_time_constant(params)
 
 
+@functools.lru_cache(maxsize=16)
 def design_outer_pid(
     params: RigParams,
-    phase_margin_deg: float = 45.0,
-    zeta: float = 0.8,
+    phase_margin_deg: float = 35.0,
+    zeta: float = 0.7,
     alpha: float = 0.3,
     filter_n: float = 10.0,
 ) -> OuterPIDDesign:
@@ -542,6 +575,7 @@ def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[n
     return Ad, Bd
 
 
+@functools.lru_cache(maxsize=16)
 def design_lqr(params: RigParams, weights: LQRWeights | None = None) -> LQRDesign:
     """Per-axis discrete LQR (python-control ``dlqr``) on :func:`axis_design_model`.
 
@@ -670,6 +704,7 @@ __all__ = [
     "inner_time_constant",
     "loop_delay",
     "make_controller",
+    "make_crank_pids",
     "make_inner_pids",
     "resolve_name",
     "servo_model",

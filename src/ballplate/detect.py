@@ -13,9 +13,14 @@
   refined in window mode at full resolution.
 
 When the outline is not a clean ellipse -- the ball is partly occluded or cut by
-the image border -- the centre comes from a robust (RANSAC, then least-squares)
-circle fit to the outline points that are not on the border or the occluder,
-and ``Detection.partial`` is set.  Blobs of the wrong size or shape are
+the image border -- the centre comes from a robust fit to the outline instead,
+and ``Detection.partial`` is set: a RANSAC circle on the outline pixels that are
+not on the sensor's edge picks the ball's arc (rejecting the occluder's edge),
+sub-pixel edge points are then found along its normals, and a least-squares
+circle is fitted to them in coordinates where the outline ellipse expected at
+that place in the image is a circle (when the detector knows the camera: near
+the image border the outline is ~5 % elongated, which would move a plain
+circle's centre by up to 1 px).  Blobs of the wrong size or shape are
 rejected.  Nothing raises on a bad frame: ``Detection.found`` is False and
 ``Detection.reason`` says why.
 
@@ -151,6 +156,27 @@ class BallDetector:
         self.min_inlier_fraction = float(min_inlier_fraction)
         self.soft_level = float(soft_level)
         self._kernel = np.ones((3, 3), np.uint8)
+        self._camera = camera if (camera is not None and params is not None) else None
+        self._rb = float(params.ball.radius) if params is not None else 0.0
+
+    def _expected_shape(self, uv) -> np.ndarray | None:
+        """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
+        for a ball seen at pixel ``uv`` on the level plate (the shape depends on the
+        viewing ray; tilts change it by a few per cent of its size only)."""
+        cam = self._camera
+        C, d = cam.ray(np.asarray(uv, float))
+        if abs(d[2]) < 1e-9:
+            return None
+        s = (self._rb - C[2]) / d[2]
+        if s <= 0:
+            return None
+        Cs = cam.sphere_dual_conic(C + s * d, self._rb)
+        Cs = Cs / Cs[2, 2]
+        c = Cs[:2, 2]
+        S = np.outer(c, c) - Cs[:2, :2]
+        if np.linalg.det(S) <= 0 or S[0, 0] <= 0:
+            return None
+        return S
 
     # ---- public ------------------------------------------------------------
     def detect(
@@ -176,7 +202,8 @@ class BallDetector:
         sensor_shape : (int, int), optional
             (height, width) of the full sensor, so that a blob cut by the edge
             of an ROI patch is told from one cut by the sensor's edge.  Default:
-            the patch is the whole sensor (its edges are the sensor's).
+            the camera's size when the detector was given one, else the image's
+            own edges are taken for the sensor's.
 
         Returns
         -------
@@ -188,7 +215,9 @@ class BallDetector:
             return _not_found(f"expected a 2-D uint8 image, got {img.dtype} {img.shape}")
         ou, ov = int(origin[0]), int(origin[1])
         H, W = img.shape
-        if sensor_shape is None:
+        if sensor_shape is None and self._camera is not None:
+            sensor = (0, 0, self._camera.width, self._camera.height)
+        elif sensor_shape is None:
             sensor = (ou, ov, ou + W, ov + H)
         else:
             sensor = (0, 0, int(sensor_shape[1]), int(sensor_shape[0]))
@@ -200,8 +229,8 @@ class BallDetector:
             det = self._window(img, pu, pv, win, ou, ov, sensor)
             if not det.found and det.reason.startswith("blob cut by the window"):
                 # the prediction was off: re-centre once on what was seen
-                return self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
-            return det
+                det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+            return det if det.found else _not_found(det.reason)
         return self._full(img, ou, ov, sensor)
 
     # ---- full frame ----------------------------------------------------------
@@ -238,7 +267,7 @@ class BallDetector:
                 det = self._window(img, det.u - ou, det.v - ov, self.window, ou, ov, sensor)
             if det.found:
                 return det
-            best = best or det
+            best = best or _not_found(det.reason)
         if best is None:
             big = float(np.sqrt(areas.max() / math.pi) * s)
             return _not_found(
@@ -330,7 +359,7 @@ class BallDetector:
         else:
             pts = cnt[:, 0, :].astype(float)
             usable = ~sensor_edge
-        return self._partial(pts, usable, gx0, gy0)
+        return self._partial(pts, usable, gx0, gy0, patch)
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
@@ -345,8 +374,9 @@ class BallDetector:
             return _not_found("no bright blob in the window")
         return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
 
-    def _partial(self, pts, usable, gx0, gy0) -> Detection:
-        """Robust circle fit to the outline points off the sensor edge."""
+    def _partial(self, pts, usable, gx0, gy0, patch) -> Detection:
+        """Robust circle fit to the outline points off the sensor edge, refined on
+        sub-pixel edge points (:func:`_subpixel_edges`)."""
         P = pts[usable]
         n = len(P)
         if n < 12:
@@ -376,6 +406,31 @@ class BallDetector:
             )
         cc, rr = _kasa(P[inl])
         rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
+        E = _subpixel_edges(patch, P[inl], cc, rr)
+        if len(E) >= 12:
+            keep = np.ones(len(E), bool)
+            for _ in range(3):
+                c2, r2 = _kasa(E[keep])
+                d = np.abs(np.linalg.norm(E - c2, axis=1) - r2)
+                new = d < max(0.5, 3.0 * float(np.median(d[keep])) * 1.4826)
+                if new.sum() < 12 or np.array_equal(new, keep):
+                    break
+                keep = new
+            cc, rr = _kasa(E[keep])
+            # Near the image border the outline is measurably elliptical (a/b up to
+            # ~1.05, the major axis pointing away from the principal point), which
+            # moves a circle's centre by up to ~1 px on a partial arc.  With the camera
+            # known, the expected shape there is known: fit a circle in coordinates
+            # where that ellipse is a circle.
+            if self._camera is not None:
+                for _ in range(2):
+                    S = self._expected_shape(cc + (gx0, gy0))
+                    if S is None:
+                        break
+                    w, V = np.linalg.eigh(S)
+                    Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                    cw, _ = _kasa((E[keep] - cc) @ Wh.T)
+                    cc = cc + np.linalg.solve(Wh, cw)
         if not self.rmin <= rr <= self.rmax:
             return _not_found(
                 f"blob radius {rr:.1f} px outside the expected {self.rmin:.1f}-{self.rmax:.1f} px"
@@ -419,6 +474,41 @@ def _soft_moments(patch, mask, bg, inv_d):  # pragma: no cover - compiled
                     su += x * j
                     sv += x * i
     return a, su, sv
+
+
+def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
+    """Sub-pixel outline points: along the normal of the circle (c, r) at each outline
+    pixel P, the crossing of the level half-way between the ball just inside
+    (``-half`` px) and the background just outside (``+half`` px), by bilinear
+    sampling.  Profiles that leave the patch are dropped."""
+    d = P - c
+    nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.arange(-half, half + step / 2, step)
+    q = c + r * nrm
+    X = (q[:, None, 0] + t[None, :] * nrm[:, None, 0]).astype(np.float32)
+    Y = (q[:, None, 1] + t[None, :] * nrm[:, None, 1]).astype(np.float32)
+    h, w = patch.shape
+    ok = (X.min(axis=1) >= 0) & (Y.min(axis=1) >= 0) & (X.max(axis=1) <= w - 1) & (
+        Y.max(axis=1) <= h - 1
+    )
+    if not np.any(ok):
+        return np.zeros((0, 2))
+    prof = cv2.remap(patch, X[ok], Y[ok], cv2.INTER_LINEAR).astype(float)
+    inner = prof[:, :3].mean(axis=1)
+    outer = prof[:, -3:].mean(axis=1)
+    level = 0.5 * (inner + outer)
+    good = inner - outer > 10.0
+    below = prof < level[:, None]
+    # first sample below the level, scanning outward; interpolate with the one before
+    k = np.argmax(below, axis=1)
+    good &= (k > 0) & below[np.arange(len(k)), k]
+    idx = np.arange(len(k))
+    k = np.where(good, k, 1)
+    a, b = prof[idx, k - 1], prof[idx, k]
+    frac = np.where(a != b, (a - level) / np.where(a != b, a - b, 1.0), 0.5)
+    te = t[k - 1] + frac * step
+    qq = q[ok] + te[:, None] * nrm[ok]
+    return qq[good]
 
 
 def _circle3(a, b, c):

@@ -60,6 +60,14 @@ import numpy as np
 if TYPE_CHECKING:
     from ballplate.params import RigParams
 
+# fastmath without the no-NaN/no-Inf and approximate-function flags: the NaN guards stay
+# and the transcendental functions stay exact.
+FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
+_jit = numba.njit(cache=True, error_model="numpy", fastmath=FASTMATH)
+# Helpers inlined into the kernels take scalars and tuples only: numba's inlining of
+# functions with array arguments adds atomic reference counting on every call.
+_jit_inline = numba.njit(cache=True, error_model="numpy", fastmath=FASTMATH, inline="always")
+
 # ---- packed parameters (a flat float64 array for the numba kernels) ----------
 P_G = 0
 P_R = 1
@@ -93,7 +101,22 @@ P_CLO1 = 28
 P_CHI1 = 29
 P_RES = 30
 P_QUANT = 31
-N_PACKED = 32
+P_INVR = 32
+P_INV1K = 33
+P_TMIN0 = 34
+P_TMIN1 = 35
+P_TINVH = 36
+P_TNCELL = 37
+N_PACKED = 38
+
+TABLE_STEP = 1.0 / 64.0
+"""Crank-angle cell width of the simulator's linkage table, rad (see :func:`linkage_table`)."""
+TABLE_DEGREE = 7
+"""Polynomial degree per cell of the linkage table (fixed: :func:`table_core` is unrolled)."""
+TABLE_MARGIN = 0.1
+"""Crank-angle margin of the table beyond the tilt stops, rad (RK4 stages may peek past them)."""
+T_SIN, T_COS, T_F1, T_F2, T_G, T_H = range(6)
+"""Rows of the linkage table: sin(phi), cos(phi), phi', phi'', 1/(J_eq + J_p phi'^2), phi''/phi'."""
 
 ROLL_EPS = 1.0e-4
 """Speed below which rolling resistance is taken proportional to speed, m/s.
@@ -117,7 +140,8 @@ def packed_params(params: RigParams) -> np.ndarray:
     numpy.ndarray
         ``(N_PACKED,)`` array, indices ``P_*`` of this module, SI units.
     """
-    b, pl, lk, mo, imp = params.ball, params.plate, params.linkage, params.motor, params.imperfections
+    b, pl, lk = params.ball, params.plate, params.linkage
+    mo, imp = params.motor, params.imperfections
     p = np.zeros(N_PACKED)
     p[P_G] = params.g
     p[P_R] = b.radius
@@ -145,22 +169,103 @@ def packed_params(params: RigParams) -> np.ndarray:
     p[P_CHI0], p[P_CHI1] = hi
     p[P_RES] = params.encoder.resolution
     p[P_QUANT] = 1.0 if imp.encoder_quantisation else 0.0
+    p[P_INVR] = 1.0 / b.radius
+    p[P_INV1K] = 1.0 / (1.0 + b.inertia_ratio)
+    p[P_TMIN0] = p[P_CLO0] - TABLE_MARGIN
+    p[P_TMIN1] = p[P_CLO1] - TABLE_MARGIN
+    p[P_TINVH] = 1.0 / TABLE_STEP
+    span = max(p[P_CHI0] - p[P_CLO0], p[P_CHI1] - p[P_CLO1]) + 2.0 * TABLE_MARGIN
+    p[P_TNCELL] = math.ceil(span / TABLE_STEP)
     return p
 
 
+def linkage_table(params: RigParams, p: np.ndarray | None = None) -> np.ndarray:
+    """Piecewise-polynomial table of the exact linkage, for the simulator's inner loop.
+
+    The exact crank-rod solution costs a chain of square roots and divisions
+    that dominates an RK4 step; the simulator instead evaluates, per cell of
+    ``TABLE_STEP`` rad of crank angle, a degree-``TABLE_DEGREE`` polynomial
+    fitted (least squares at 16 Chebyshev points) to the exact functions.  The
+    fit error is below 1e-13 over the whole range (tested against
+    :func:`linkage_core`), far below anything the model can claim.
+
+    Returns
+    -------
+    numpy.ndarray, (2, ncell, 6, TABLE_DEGREE + 1)
+        Per axis and cell, the power-series coefficients in ``u`` in [-1, 1]
+        (the cell mapped onto it) of the rows ``T_*``.
+    """
+    if p is None:
+        p = packed_params(params)
+    ncell = int(p[P_TNCELL])
+    h = TABLE_STEP
+    nodes = np.cos(np.pi * (np.arange(16) + 0.5) / 16)  # Chebyshev points in [-1, 1]
+    tab = np.empty((2, ncell, 6, TABLE_DEGREE + 1))
+    d, lev, rod = _geom(params)
+    for a in range(2):
+        centres = p[P_TMIN0 + a] + h * (np.arange(ncell) + 0.5)
+        theta = centres[:, None] + 0.5 * h * nodes[None, :]  # (ncell, 16)
+        flat = np.zeros((theta.size, 2))
+        flat[:, a] = theta.ravel()
+        out = np.empty((theta.size, 2, 3))
+        _linkage_many(d, lev, rod, flat, out)
+        phi, f1, f2 = (out[:, a, i].reshape(theta.shape) for i in range(3))
+        rows = np.stack([np.sin(phi), np.cos(phi), f1, f2,
+                         1.0 / (p[P_JM] + p[P_JP] * f1 * f1), f2 / f1], axis=1)  # (ncell, 6, 16)
+        y = rows.transpose(2, 0, 1).reshape(16, -1)
+        coef = np.polynomial.polynomial.polyfit(nodes, y, TABLE_DEGREE)  # (deg+1, ncell*6)
+        tab[a] = coef.reshape(TABLE_DEGREE + 1, ncell, 6).transpose(1, 2, 0)
+    return tab
+
+
+@_jit_inline
+def poly7(c0, c1, c2, c3, c4, c5, c6, c7, u, u2, u4):  # pragma: no cover
+    """Degree-7 polynomial by Estrin's scheme (a short dependency chain), numba."""
+    return ((c0 + c1 * u) + u2 * (c2 + c3 * u)) + u4 * ((c4 + c5 * u) + u2 * (c6 + c7 * u))
+
+
+@_jit_inline
+def table_cell(theta, tmin, invh, ncell):  # pragma: no cover
+    """Cell index and local coordinate ``u`` in [-1, 1] (with u^2, u^4) of the linkage table."""
+    x = (theta - tmin) * invh
+    i = int(math.floor(x))
+    if i < 0:
+        i = 0
+    elif i > ncell - 1:
+        i = ncell - 1
+    u = 2.0 * (x - i) - 1.0
+    u2 = u * u
+    return i, u, u2, u2 * u2
+
+
+@_jit
+def table_core(p, tab, a, theta):  # pragma: no cover
+    """Evaluate the linkage table of axis ``a`` at crank angle ``theta`` (numba).
+
+    Returns ``(sin phi, cos phi, phi', phi'', 1/(J_eq + J_p phi'^2), phi''/phi')``.
+    """
+    i, u, u2, u4 = table_cell(theta, p[P_TMIN0 + a], p[P_TINVH], int(p[P_TNCELL]))
+    out = np.empty(6)
+    for r in range(6):
+        out[r] = poly7(tab[a, i, r, 0], tab[a, i, r, 1], tab[a, i, r, 2], tab[a, i, r, 3],
+                       tab[a, i, r, 4], tab[a, i, r, 5], tab[a, i, r, 6], tab[a, i, r, 7],
+                       u, u2, u4)
+    return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
 # ---- ball ----------------------------------------------------------------------
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def ball_core(p, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd):  # pragma: no cover
+@_jit_inline
+def ball_core(g, r, k, h, mu, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd):
     """Scalar ball model (numba); see the module docstring for the equations.
 
-    Returns ``(x_dd, y_dd, spin_dot, n_over_m)``: plate-frame acceleration
-    (m/s^2), spin acceleration (rad/s^2) and normal force over ball mass (m/s^2).
-    Includes rolling resistance ``p[P_MU]`` (zero switches it off).
+    Parameters are ``g, r, k = I/(m r^2), h, mu`` (rolling resistance, 0 = off),
+    the ball state, ``sin/cos`` of the true tilt and the tilt rates and
+    accelerations.  Returns ``(x_dd, y_dd, spin_dot, n_over_m)``: plate-frame
+    acceleration (m/s^2), spin acceleration (rad/s^2) and normal force over ball
+    mass (m/s^2).
     """
-    r = p[P_R]
-    k = p[P_K]
-    g = p[P_G]
-    qz = r + p[P_H]
+    ir = 1.0 / r
+    qz = r + h
     # plate angular velocity and acceleration, plate components (R = Ry(beta) Rx(alpha))
     ox = ad
     oy = bd * ca
@@ -169,8 +274,8 @@ def ball_core(p, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd):  # pragma:
     doy = bdd * ca - bd * ad * sa
     doz = -bdd * sa - bd * ad * ca
     # ball angular velocity relative to the plate: rolling constraint + free spin
-    wx = -yd / r
-    wy = xd / r
+    wx = -yd * ir
+    wy = xd * ir
     # Coriolis 2 Omega x v (v = (xd, yd, 0))
     cox = -2.0 * oz * yd
     coy = 2.0 * oz * xd
@@ -202,7 +307,6 @@ def ball_core(p, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd):  # pragma:
     ydd = (gy - cy + k * r * (dox + gwx)) * inv
     wzd = -doz - gwz
     nm = cz - gz
-    mu = p[P_MU]
     if mu > 0.0:
         speed = math.sqrt(xd * xd + yd * yd)
         f = mu * max(nm, 0.0) * inv / max(speed, ROLL_EPS)
@@ -211,11 +315,12 @@ def ball_core(p, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd):  # pragma:
     return xdd, ydd, wzd, nm
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@_jit
 def _ball_many(p, x, y, xd, yd, wz, a, b, ad, bd, add, bdd, out):  # pragma: no cover
+    g, rb, k, h, mu = p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU]
     for i in range(x.shape[0]):
         r = ball_core(
-            p, x[i], y[i], xd[i], yd[i], wz[i], math.sin(a[i]), math.cos(a[i]),
+            g, rb, k, h, mu, x[i], y[i], xd[i], yd[i], wz[i], math.sin(a[i]), math.cos(a[i]),
             math.sin(b[i]), math.cos(b[i]), ad[i], bd[i], add[i], bdd[i],
         )
         out[i, 0] = r[0]
@@ -405,7 +510,7 @@ def axis_model(params: RigParams, axis: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---- linkage (eq. 1) --------------------------------------------------------------
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@_jit
 def linkage_core(d, lever, rod, st, ct):  # pragma: no cover
     """Exact crank-rod geometry of one axis (numba).
 
@@ -444,7 +549,7 @@ def linkage_core(d, lever, rod, st, ct):  # pragma: no cover
     return sphi, cphi, f1, f2
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@_jit
 def crank_core(d, lever, rod, phi):  # pragma: no cover
     """Inverse of :func:`linkage_core`: crank angle for tilt ``phi``, rad (numba)."""
     dx = lever * math.cos(phi) - (lever - d)
@@ -455,7 +560,7 @@ def crank_core(d, lever, rod, phi):  # pragma: no cover
     return math.atan2(dy, dx) - math.acos(k2)
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@_jit
 def _linkage_many(d, lever, rod, theta, out):  # pragma: no cover
     for i in range(theta.shape[0]):
         for a in range(2):
@@ -465,7 +570,7 @@ def _linkage_many(d, lever, rod, theta, out):  # pragma: no cover
             out[i, a, 2] = r[3]
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
+@_jit
 def _crank_many(d, lever, rod, phi, out):  # pragma: no cover
     for i in range(phi.shape[0]):
         for a in range(2):
@@ -553,12 +658,10 @@ def crank_limits(params: RigParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---- motor -----------------------------------------------------------------------
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def motor_voltage_core(p, v):  # pragma: no cover
-    """Effective motor voltage: amplifier saturation, then the motor dead zone (numba)."""
-    vl = p[P_VLIM]
+@_jit_inline
+def motor_voltage_core(vl, dz, v):  # pragma: no cover
+    """Effective motor voltage: saturation at ``vl``, then the dead zone ``dz`` (numba)."""
     v = min(vl, max(-vl, v))
-    dz = p[P_VDZ]
     if dz > 0.0:
         if v > dz:
             v -= dz

@@ -260,13 +260,13 @@ class BoardCore:
     def reply(self, msg: P.Message) -> bytes:
         """The reply to one decoded message."""
         self.rx_frames += 1
+        if msg.type not in (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE):
+            return self._error(msg.seq, P.ERR_UNKNOWN_TYPE, msg.type,
+                               f"{msg.name} is not a host message")
         try:
             value = P.parse(msg)
         except P.ProtocolError as exc:
-            code = P.ERR_UNKNOWN_TYPE if P.expected_length(msg.type) is None else P.ERR_BAD_LENGTH
-            return self._error(msg.seq, code, msg.type, str(exc))
-        if msg.type not in (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE):
-            return self._error(msg.seq, P.ERR_UNKNOWN_TYPE, msg.type, f"{msg.name} is board-bound")
+            return self._error(msg.seq, P.ERR_BAD_LENGTH, msg.type, str(exc))
         if msg.type == P.HELLO:
             h: P.Hello = value
             if not all(math.isfinite(v) and v > 0 for v in (h.tilt_max, h.tilt_rate_max,
@@ -333,6 +333,8 @@ class BoardEmulator:
         Passed to :class:`BoardCore`.
     garbage_rate : float
         Probability that a reply is preceded by random garbage bytes (a noisy line).
+    corrupt_rate : float
+        Probability that one byte of a reply is flipped (its CRC then fails).
     reply_delay : float
         Extra wall-clock delay before every reply, s (a slow board).
     plant : ballplate.sim.Plant, optional
@@ -351,6 +353,7 @@ class BoardEmulator:
         ball_pos: tuple[float, float] = (0.0, 0.0),
         limits: BoardLimits | None = None,
         garbage_rate: float = 0.0,
+        corrupt_rate: float = 0.0,
         reply_delay: float = 0.0,
         plant: Any | None = None,
     ) -> None:
@@ -362,6 +365,7 @@ class BoardEmulator:
         self.clock = clock
         self.speed = float(speed)
         self.garbage_rate = float(garbage_rate)
+        self.corrupt_rate = float(corrupt_rate)
         self.reply_delay = float(reply_delay)
         self.lock = threading.RLock()
         self._rng = np.random.default_rng(seed + 7919)
@@ -484,6 +488,9 @@ class BoardEmulator:
             n = self._pending_garbage or int(self._rng.integers(1, 24))
             self._pending_garbage = 0
             junk = self._rng.integers(0, 256, size=n, dtype=np.uint8).tobytes()
+        if self.corrupt_rate and self._rng.random() < self.corrupt_rate:
+            k = int(self._rng.integers(2, len(reply)))
+            reply = reply[:k] + bytes([reply[k] ^ 0x5A]) + reply[k + 1 :]
         fd = self._master
         if fd is None:
             return
@@ -579,7 +586,9 @@ class FaultyCamera:
         ``(t0, t1)``: frames captured in this time window show no ball (the
         image is replaced by a uniform grey of its median), s.
     spike_every : int
-        Every this many frames the delivery stalls by ``spike`` seconds (0: never).
+        Every this many frames one frame is delivered ``spike`` seconds late
+        (0: never); the frames captured meanwhile are stale and skipped by
+        the camera.
     spike : float
         Length of a latency spike, s.
     no_frames_after : float
@@ -626,15 +635,18 @@ class FaultyCamera:
             self.wait(self.timeout)
             return None
         self.reads += 1
-        if self.spike_every and self.reads % self.spike_every == 0:
-            self.spikes += 1
-            self.wait(self.spike)
         frame = self.source.read(roi)
         while frame is not None and self.rng.random() < self.drop_fraction:
             self.dropped += 1
             frame = self.source.read(roi)
         if frame is None:
             return None
+        if self.spike_every and self.reads % self.spike_every == 0:
+            # the frame is held up on its way (a USB or driver hiccup): delivered late
+            self.spikes += 1
+            self.wait(self.spike)
+            frame = Frame(frame.image, frame.t_capture, frame.index, frame.origin,
+                          frame.t_delivery + self.spike, frame.truth)
         if frame.t_capture >= self.no_frames_after:
             self._dead = True
             self.wait(self.timeout)

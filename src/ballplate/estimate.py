@@ -205,13 +205,21 @@ class BallEstimator:
         return np.array([[p[0], v[0]], [p[1], v[1]]])
 
     def _propagate_cov(self, P: np.ndarray, dt: float) -> np.ndarray:
-        """P <- F P F' + Q for the double integrator with white acceleration noise."""
+        """P <- F P F' + Q for the double integrator with white acceleration noise.
+
+        ``F = [[1, dt], [0, 1]]``, ``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``,
+        written out per axis (scalars are much faster than 2x2 numpy products).
+        """
         if dt <= 0:
             return P.copy()
         q = self.config.accel_psd
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        Q = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-        return F @ P @ F.T + Q
+        out = np.empty_like(P)
+        for i in (0, 1):
+            a, b, c = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
+            out[i, 0, 0] = a + dt * (2.0 * b + dt * c) + q * dt**3 / 3.0
+            out[i, 0, 1] = out[i, 1, 0] = b + dt * c + q * dt * dt / 2.0
+            out[i, 1, 1] = c + q * dt
+        return out
 
     # ---- measurement --------------------------------------------------------
     def update(self, t_capture: float, position: np.ndarray | None) -> bool:
@@ -248,11 +256,14 @@ class BallEstimator:
             return False
         Kg = P[:, :, 0] / S[:, None]  # (axis, 2) gains
         self.x = x + Kg * nu[:, None]
-        # Joseph form keeps P symmetric positive definite
+        # P+ = (I - K H) P with H = [1, 0], written out (symmetric by construction)
+        Pn = np.empty_like(P)
         for i in (0, 1):
-            kk = Kg[i][:, None]
-            ikh = np.eye(2) - kk @ np.array([[1.0, 0.0]])
-            self.P[i] = ikh @ P[i] @ ikh.T + r * (kk @ kk.T)
+            a, b, c, si = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1], S[i]
+            Pn[i, 0, 0] = a * r / si
+            Pn[i, 0, 1] = Pn[i, 1, 0] = b * r / si
+            Pn[i, 1, 1] = c - b * b / si
+        self.P = Pn
         self._accept(t_capture, z)
         return True
 

@@ -25,6 +25,7 @@ Row metrics (the CLI's JSON contract):
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ballplate import units
-from ballplate.control import make_controller, resolve_name
+from ballplate.control import CONTROLLERS, ControlError, make_controller, resolve_name
 from ballplate.loop import Loop, LoopResult, SimulatedRig, TruthLocator, VisionLocator
 from ballplate.params import RigParams
 from ballplate.reference import Step, parse_trajectory, trajectory_period
@@ -99,12 +100,18 @@ def calibrated_camera(params: RigParams, seed: int = 0):
     try:
         from ballplate.calibrate import simulate_calibration
 
-        res = simulate_calibration(params, seed=seed)
-        M = np.asarray(res.M, float)
+        M, rms_mm = _calibration_matrix(params, seed, simulate_calibration)
         return Camera(M, params.camera.width, params.camera.height), (
-            f"three-tilt calibration (seed {seed})")
+            f"three-tilt calibration (seed {seed}, localisation RMS {rms_mm:.3f} mm)")
     except (ImportError, AttributeError) as exc:
         return Camera.from_params(params), f"true camera matrix (calibration unavailable: {exc})"
+
+
+@functools.lru_cache(maxsize=8)
+def _calibration_matrix(params: RigParams, seed: int, fn) -> tuple[np.ndarray, float]:
+    res = fn(params, seed=seed)
+    cal = getattr(res, "result", res)
+    return np.asarray(cal.M, float), float(getattr(res, "locate_rms_mm", float("nan")))
 
 
 @dataclass
@@ -181,7 +188,7 @@ def step_metrics(result: LoopResult, start, target, settle_band: float = SETTLE_
         elif outside[-1] == len(t) - 1:
             settle = None
         else:
-            settle = float(t[outside[-1] + 1])
+            settle = round(float(t[outside[-1] + 1]), 4)
         d = target - start
         length = float(np.linalg.norm(d))
         if length > 0:
@@ -250,6 +257,11 @@ def simulate(
     """
     params = params or RigParams()
     name = resolve_name(controller)
+    if name not in CONTROLLERS:
+        try:
+            make_controller(name, params)
+        except ControlError as exc:
+            raise ExperimentError(str(exc)) from None
     start_a = np.asarray(start, float)
     target_a = np.asarray(target, float)
     hw = params.plate.half_width - params.ball.radius
@@ -268,7 +280,7 @@ def simulate(
         if duration is None:
             duration = 2 * period + 1.0
     else:
-        ctrl_cls_smooth = make_controller(name, params).step_smooth_time
+        ctrl_cls_smooth = CONTROLLERS[name].step_smooth_time
         ref = Step(tuple(start_a), tuple(target_a),
                    smooth_time=ctrl_cls_smooth if smooth_time is None else smooth_time)
         if duration is None:
@@ -349,7 +361,7 @@ def table2(
                 recorder.close({"error": "run aborted"})
             raise
         if recorder is not None:
-            recorder.close({"controller": name, **run.row})
+            close_recorder(recorder, {"controller": name, "rows": [run.row]})
         rows.append(run.row)
         runs.append(run)
     res = Table2Result(name, rows, paper, runs, source)
@@ -368,6 +380,24 @@ def make_recorder(out_dir: str | Path, name: str = "run"):
     return RunRecorder(out_dir, name=name)
 
 
+def close_recorder(recorder, summary: dict[str, Any]) -> None:
+    """Close a run folder and make sure its summary.json holds ``summary`` exactly.
+
+    RunRecorder drops None values when it writes; the JSON contract keeps them
+    as null, so the summary is merged back in after closing.
+    """
+    import json
+
+    recorder.close(summary)
+    path = getattr(recorder, "path", None)
+    if path is None:
+        return
+    f = Path(path) / "summary.json"
+    merged = json.loads(f.read_text()) if f.exists() else {}
+    merged.update(summary)
+    f.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
+
+
 __all__ = [
     "SETTLE_BAND",
     "ExperimentError",
@@ -376,6 +406,7 @@ __all__ = [
     "Table2Result",
     "calibrated_camera",
     "load_table2",
+    "close_recorder",
     "make_recorder",
     "run_closed_loop",
     "simulate",

@@ -86,8 +86,6 @@ class SerialBoard:
     clock : callable
         Rig clock for the rate limit, s (``time.monotonic``; the emulator's
         lock-step clock in tests).
-    max_garbage : int
-        Consecutive failed exchanges (no valid reply) before giving up.
     poll : bool
         :meth:`measured_tilt` asks the board for a fresh encoder reading (one
         HEARTBEAT exchange); False returns the reading of the last reply.
@@ -106,7 +104,6 @@ class SerialBoard:
         sign: tuple[float, float] = (1.0, 1.0),
         offset: tuple[float, float] = (0.0, 0.0),
         clock: Any = time.monotonic,
-        max_garbage: int = 3,
         poll: bool = True,
     ) -> None:
         import serial
@@ -121,13 +118,12 @@ class SerialBoard:
         self.sign = np.asarray(sign, float)
         self.offset = np.asarray(offset, float)
         self.clock = clock
-        self.max_garbage = int(max_garbage)
         self.poll = bool(poll)
         self.decoder = P.Decoder()
         self.seq = 0
         self.exchanges = 0
         self.retried = 0
-        self.failures_in_row = 0
+        self.watchdog_recoveries = 0
         self.last_state: P.State | None = None
         self.last_ref = np.zeros(2)
         self.last_cmd_time: float | None = None
@@ -156,6 +152,8 @@ class SerialBoard:
         if self.broken:
             raise BoardError(f"board on {self.port}: {self.broken}")
         serial = self._serial_mod
+        s = self.decoder.stats
+        garbage0, crc0 = s.garbage_bytes, s.bad_crc
         for attempt in range(self.retries + 1):
             seq = self._next_seq()
             try:
@@ -167,7 +165,6 @@ class SerialBoard:
                 if attempt < self.retries:
                     self.retried += 1
                 continue
-            self.failures_in_row = 0
             self.exchanges += 1
             value = P.parse(reply)
             if reply.type == P.ERROR:
@@ -177,12 +174,11 @@ class SerialBoard:
             if isinstance(value, P.State):
                 self.last_state = value
             return value
-        self.failures_in_row += 1
-        s = self.decoder.stats
-        if s.garbage_bytes or s.bad_crc:
+        garbage, crc = s.garbage_bytes - garbage0, s.bad_crc - crc0
+        if garbage or crc:
             raise self._fail(
                 f"no valid reply to {name} in {self.retries + 1} tries: garbage on the line "
-                f"({s.garbage_bytes} bytes skipped, {s.bad_crc} bad CRC); check the cable, "
+                f"({garbage} bytes skipped, {crc} bad CRC); check the cable, "
                 "baud rate and grounding"
             )
         raise self._fail(
@@ -236,7 +232,17 @@ class SerialBoard:
         return want
 
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
-        """Send the plate-angle reference (alpha, beta), rad, after the software limits."""
+        """Send the plate-angle reference (alpha, beta), rad, after the software limits.
+
+        If the board reports that its watchdog tripped (the host was silent
+        too long, e.g. a stall), the board has levelled the plate and ignores
+        commands until a new HELLO: the host handshakes again (counted in
+        :meth:`stats` as ``watchdog_recoveries``) and the reference restarts
+        from level under the rate limit.
+        """
+        if self.flags() & P.FLAG_WATCHDOG:
+            self.watchdog_recoveries += 1
+            self.hello = self.handshake()
         ref = self.limit(tilt_ref)
         if not np.all(np.isfinite(ref)):
             raise BoardError(f"board on {self.port}: refusing a non-finite tilt {ref}")
@@ -275,20 +281,25 @@ class SerialBoard:
         self.last_cmd_time = None
 
     def settle_level(self, timeout: float = 2.0, tol: float = 2e-3,
-                     wait: Any = time.sleep, step: float = 0.02) -> bool:
+                     wait: Any = time.sleep, step: float = 0.02, hold: int = 5) -> bool:
         """Level and keep the link alive until the encoders read level (``tol`` rad).
 
-        Returns True when level within ``timeout`` (s of the ``wait`` clock).
+        Returns True once the reference is zero and the reading has stayed
+        within ``tol`` for ``hold`` consecutive polls ``step`` s apart, within
+        ``timeout`` (s of the ``wait`` clock).
         """
         self.level()
         n = max(1, int(round(timeout / step)))
+        good = 0
         for _ in range(n):
             wait(step)
             self.heartbeat()
             st = self.last_state
-            if st is not None and max(abs(st.reference[0]), abs(st.reference[1])) < 1e-9 and (
+            ok = st is not None and max(abs(st.reference[0]), abs(st.reference[1])) < 1e-9 and (
                 np.max(np.abs(self._reading())) < tol
-            ):
+            )
+            good = good + 1 if ok else 0
+            if good >= hold:
                 return True
         return False
 
@@ -302,6 +313,7 @@ class SerialBoard:
             "garbage_bytes": s.garbage_bytes,
             "bad_crc": s.bad_crc,
             "limited_commands": self.limited,
+            "watchdog_recoveries": self.watchdog_recoveries,
             "error": self.broken,
         }
 
@@ -339,12 +351,15 @@ class OpenCVCamera:
         Frame size asked of a device.
     clock : callable
         Rig clock, s.
+    paced : bool
+        For a file: deliver each frame at its time (``index / fps`` after the
+        first read, on ``clock``), as a live camera would, with times on the
+        rig clock.  False (replay): as fast as it is read, times from the
+        frame number.
 
     Notes
     -----
-    For a file, times come from the frame number (``index / fps``); the file
-    plays as fast as it is read.  At the end :attr:`eof` is True and
-    :meth:`read` returns None.
+    At the end of a file :attr:`eof` is True and :meth:`read` returns None.
     """
 
     def __init__(
@@ -356,6 +371,7 @@ class OpenCVCamera:
         width: int | None = None,
         height: int | None = None,
         clock: Any = time.monotonic,
+        paced: bool = False,
     ) -> None:
         import cv2
 
@@ -384,7 +400,8 @@ class OpenCVCamera:
         self.clock = clock
         self.index = 0
         self.eof = False
-        self.t0 = clock()
+        self.paced = bool(paced)
+        self._t_start: float | None = None
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Next frame as grey uint8 (the ROI is cut out after capture), or None."""
@@ -399,11 +416,19 @@ class OpenCVCamera:
         self.index += 1
         if img.ndim == 3:
             img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
-        if self.is_file:
+        if self.is_file and self.paced:
+            if self._t_start is None:
+                self._t_start = t_now
+            due = self._t_start + (self.index - 1) / self.fps + self.latency
+            while self.clock() < due:
+                time.sleep(min(0.002, due - self.clock()))
+            t_delivery = self.clock()
+            t_capture = t_delivery - self.latency
+        elif self.is_file:
             t_capture = (self.index - 1) / self.fps
             t_delivery = t_capture + self.latency
         else:
-            t_delivery = t_now - self.t0
+            t_delivery = t_now  # the rig clock, as the board's (rate limits, run time)
             t_capture = t_delivery - self.latency
         origin = (0, 0)
         if roi is not None:
@@ -419,7 +444,35 @@ class OpenCVCamera:
         self.cap.release()
 
 
+def _notes(summary: dict[str, Any]) -> str:
+    """The recoverable faults a run met, for its one-line message."""
+    t = summary.get("timing", {})
+    notes = []
+    n, d = t.get("frames", 0), t.get("dropped_frames", 0)
+    if d:
+        notes.append(f"{d} frames dropped, {100.0 * d / max(1, n + d):.0f} %")
+    if t.get("over_budget_frames"):
+        notes.append(f"{t['over_budget_frames']} frames over the processing budget")
+    p99 = t.get("latency_p99_s")
+    if p99 is not None and p99 > 0.1:
+        notes.append(f"latency p99 {p99 * 1e3:.0f} ms")
+    if summary.get("lost_events"):
+        notes.append(f"ball lost {summary['lost_events']} time(s)")
+    b = summary.get("board", {})
+    if b.get("garbage_bytes"):
+        notes.append(f"{b['garbage_bytes']} garbage bytes skipped on the serial line")
+    if b.get("retries"):
+        notes.append(f"{b['retries']} board requests retried")
+    return "; ".join(notes)
+
+
 def _short(exc: BaseException) -> str:
+    """A short reason: the OS error text when there is one (pyserial nests them)."""
+    import os
+
+    args = getattr(exc, "args", ())
+    if args and isinstance(args[0], int) and args[0] > 0:
+        return os.strerror(args[0])
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
 
@@ -468,7 +521,8 @@ class Pacer:
     (frame in -> command out) and the command time (round trip to the board),
     the latency (capture -> command acting) and dropped frames (index gaps).
     A frame whose processing exceeds ``budget`` seconds is counted and reported
-    through ``warn``.  When no frame comes, it keeps the board's watchdog fed
+    through ``warn`` (except the first frame of a run, which pays for
+    first-call set-up in OpenCV and numba).  When no frame comes, it keeps the board's watchdog fed
     (heartbeats) and gives up after ``timeout`` s of the rig clock
     (:class:`CameraError`).  Setting :attr:`stop` (a signal handler does)
     ends the run at the next frame (:class:`StopRun`).
@@ -520,6 +574,7 @@ class Pacer:
         self.t_first: float | None = None
         self._last_index: int | None = None
         self._last_warn = -math.inf
+        self._last_wait_clock = math.nan
         self.proc: list[float] = []
         self.cmd: list[float] = []
         self.latency: list[float] = []
@@ -542,7 +597,7 @@ class Pacer:
         """The next frame (see the class docstring); None when the source has ended."""
         if self.stop:
             raise StopRun(self.stop)
-        waited_from = None
+        waited_from = wall_from = None
         while True:
             frame = self._source.read(roi)
             if frame is not None:
@@ -551,13 +606,18 @@ class Pacer:
                 return None  # the source has ended (end of the video; ball off the plate)
             if self.stop:
                 raise StopRun(self.stop)
-            now = self.clock()
-            waited_from = now if waited_from is None else waited_from
+            now, wall = self.clock(), time.monotonic()
+            if waited_from is None:
+                waited_from, wall_from = now, wall
+            elif now == self._last_wait_clock:
+                time.sleep(0.001)  # a source that fails at once: do not spin
+            self._last_wait_clock = now
             self.camera_waits += 1
             hb = getattr(self._actuator, "heartbeat", None)
             if hb is not None:
                 hb()  # keep the board's watchdog fed while we wait
-            if now - waited_from >= self.timeout:
+            # rig clock, or the wall clock for a source that fails without time passing
+            if max(now - waited_from, wall - wall_from) >= self.timeout:
                 raise CameraError(f"camera delivers no frames (none for {self.timeout:g} s)")
         read_end = time.perf_counter()
         dropped = 0
@@ -565,6 +625,8 @@ class Pacer:
             dropped = frame.index - self._last_index - 1
         self._last_index = frame.index
         self.dropped += dropped
+        if dropped:
+            self._warn(f"frame {frame.index}: {dropped} frame(s) dropped before it")
         if self._last_delivery is not None:
             self.intervals.append(frame.t_delivery - self._last_delivery)
         self._last_delivery = frame.t_delivery
@@ -589,7 +651,7 @@ class Pacer:
         cmd = (c.cmd_end - c.cmd_start) if sent else 0.0
         cam = c.t_delivery - c.t_capture if math.isfinite(c.t_delivery) else math.nan
         latency = cam + proc + cmd
-        over = proc > self.budget
+        over = proc > self.budget and self.frames > 1  # frame 1 warms up caches and JITs
         self.proc.append(proc)
         self.cmd.append(cmd)
         self.latency.append(latency)
@@ -1125,6 +1187,42 @@ params = ""
 
 
 
+class ReplayActuator:
+    """The actuator of a replay: logs nothing, moves nothing; tilts from a recorded log.
+
+    Parameters
+    ----------
+    camera : OpenCVCamera
+        The video being replayed (its frame counter picks the tilt row).
+    tilts : list of (alpha, beta), optional
+        Encoder tilt per frame, rad (from the recorded run's log); level if None.
+    """
+
+    def __init__(self, camera: Any, tilts: list[tuple[float, float]] | None = None) -> None:
+        self.camera = camera
+        self.tilts = tilts
+        self.last_command = np.zeros(2)
+
+    def command_tilt(self, tilt_ref: np.ndarray) -> None:
+        """Keep the command (it is logged by the loop, not sent)."""
+        self.last_command = np.asarray(tilt_ref, float)
+
+    def measured_tilt(self) -> np.ndarray:
+        """The recorded tilt of the current frame (level without a log), rad."""
+        if not self.tilts:
+            return np.zeros(2)
+        k = min(max(self.camera.index - 1, 0), len(self.tilts) - 1)
+        a, b = self.tilts[k]
+        return np.array([a if math.isfinite(a) else 0.0, b if math.isfinite(b) else 0.0])
+
+    def level(self) -> None:
+        """Nothing to level."""
+        self.last_command = np.zeros(2)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
 # ==== a whole run: open the rig, run the loop under the guards, close everything =============
 @dataclass
 class OpenRig:
@@ -1210,7 +1308,7 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
             dev: int | str = int(src) if src.isdigit() else str(rig.base_dir() / src)
             source = OpenCVCamera(dev, fps=rig.camera.fps, latency=rig.camera.latency,
                                   width=rig.camera.width, height=rig.camera.height,
-                                  clock=clock)
+                                  clock=clock, paced=True)
     except BaseException:
         if emulator is not None:
             emulator.close()
@@ -1257,14 +1355,14 @@ def settle_level(rig: OpenRig, timeout: float = 2.0, tol: float = 2e-3) -> bool 
             wait = rig.wait or time.sleep
             return bool(act.settle_level(timeout=timeout, tol=tol, wait=wait))
         act.level()
-        # the simulator moves only when frames are read
+        # the simulator moves only when frames are read: read them until level for 5 frames
         t_end = rig.clock() + timeout
-        while rig.clock() < t_end:
+        good = 0
+        while rig.clock() < t_end and good < 5:
             if rig.source.read() is None:
                 break
-            if np.max(np.abs(act.measured_tilt())) < tol:
-                return True
-        return bool(np.max(np.abs(act.measured_tilt())) < tol)
+            good = good + 1 if np.max(np.abs(act.measured_tilt())) < tol else 0
+        return good >= 5 or bool(np.max(np.abs(act.measured_tilt())) < tol)
     except HardwareError:
         return None
 
@@ -1281,6 +1379,7 @@ def run_session(
     warn: Any = None,
     stop_signals: bool = False,
     progress: Any = None,
+    frame_hook: Any = None,
     extra_summary: dict[str, Any] | None = None,
 ) -> SessionResult:
     """Run the loop on an opened rig with pacing, safety and a complete record.
@@ -1306,6 +1405,9 @@ def run_session(
         (level, flush, close, exit 0); restored afterwards.
     progress : callable, optional
         ``progress(t)`` after every frame with the run time, s.
+    frame_hook : callable, optional
+        ``frame_hook(frame, row)`` after every frame (e.g. the annotated
+        video); with a hook the camera delivers full frames (no ROI).
     extra_summary : dict, optional
         More entries for ``summary.json``.
 
@@ -1320,68 +1422,81 @@ def run_session(
     pacer = Pacer(rig.source, rig.actuator, clock=rig.clock, timeout=timeout, budget=budget,
                   warn=warn)
     pacer.progress = progress
+    if frame_hook is not None:
+        pacer.full_frames = True
+        pacer.frame_hook = frame_hook
     prec = pacer.recorder(recorder)
-    loop = loop_factory(pacer.source, pacer.actuator, prec)
     old: dict[int, Any] = {}
     if stop_signals:
         def _on_signal(signum: int, _frame: Any) -> None:
             pacer.stop = signal.Signals(signum).name
 
+        # installed until the end: a second Ctrl-C does not cut the levelling short
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, _on_signal)
     status, message, code = "ok", "run completed", 0
     loop_result = None
+    loop = None
     t0 = rig.clock()
     try:
-        loop_result = loop.run(reference, duration, t0)
-        status = loop_result.status
-        message = {
-            "ok": "run completed",
-            "source_ended": "the camera source ended",
-            "lost": "run completed with the ball lost",
-        }.get(status, status)
-        if status == "source_ended" and getattr(rig.source, "status", "ok") != "ok":
-            message = "the ball left the plate"
-    except StopRun as exc:
-        status, message = "stopped", f"stopped by {exc.reason}"
-    except KeyboardInterrupt:
-        status, message = "stopped", "stopped by SIGINT"
-    except HardwareError as exc:
-        status, message, code = "error", str(exc), 1
-    except Exception as exc:  # noqa: BLE001 - no traceback for the user; the log is kept
-        status, message, code = "error", f"internal error: {type(exc).__name__}: {exc}", 1
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-    level = settle_level(rig)
-    if level is None:
-        message += "; the board is unreachable: its watchdog levels the plate"
-    elif not level:
-        message += "; the plate did not read level within 2 s"
-    summary: dict[str, Any] = {
-        "status": status,
-        "message": message,
-        "exit_code": code,
-        "rig": rig.kind,
-        "duration_s": float(rig.clock() - t0),
-        "level_at_end": level,
-        "timing": pacer.stats(),
-        "lost_events": getattr(loop, "lost_events", None),
-    }
-    link = getattr(rig.actuator, "stats", None)
-    if callable(link):
-        summary["board"] = link()
-    if rig.emulator is not None:
-        summary["emulator"] = {"watchdog_trips": rig.emulator.core.watchdog_trips,
-                               "final_tilt_rad": rig.emulator.core.plant.tilt().tolist()}
-    if extra_summary:
-        summary.update(extra_summary)
-    if loop_result is not None:
-        summary["loop_status"] = loop_result.status
-    try:
+        try:
+            loop = loop_factory(pacer.source, pacer.actuator, prec)
+            loop_result = loop.run(reference, duration, t0)
+            status = loop_result.status
+            message = {
+                "ok": "run completed",
+                "source_ended": "the camera source ended",
+                "lost": "run completed with the ball lost",
+            }.get(status, status)
+            if status == "source_ended" and getattr(rig.source, "status", "ok") != "ok":
+                message = "the ball left the plate"
+        except StopRun as exc:
+            status, message = "stopped", f"stopped by {exc.reason}"
+        except KeyboardInterrupt:
+            status, message = "stopped", "stopped by SIGINT"
+        except HardwareError as exc:
+            status, message, code = "error", str(exc), 1
+        except Exception as exc:  # noqa: BLE001 - no traceback for the user; the log is kept
+            status, message, code = "error", f"internal error: {type(exc).__name__}: {exc}", 1
+        run_time = float(rig.clock() - t0)
+        level = settle_level(rig) if rig.kind != "replay" else True
+        if level is None:
+            message += "; the board is unreachable: its watchdog levels the plate"
+        elif not level:
+            message += "; the plate did not read level within 2 s"
+        summary: dict[str, Any] = {
+            "status": status,
+            "message": message,
+            "exit_code": code,
+            "rig": rig.kind,
+            "duration_s": run_time,
+            "level_at_end": level,
+            "timing": pacer.stats(),
+            "lost_events": getattr(loop, "lost_events", None),
+        }
+        link = getattr(rig.actuator, "stats", None)
+        if callable(link):
+            summary["board"] = link()
+        if rig.emulator is not None:
+            core = rig.emulator.core
+            summary["emulator"] = {
+                "watchdog_trips": core.watchdog_trips,
+                "final_tilt_rad": core.plant.tilt().tolist(),
+                "final_measured_tilt_rad": core.plant.measured_tilt().tolist(),
+                "final_reference_rad": core.ref.tolist(),
+            }
+        if extra_summary:
+            summary.update(extra_summary)
+        if loop_result is not None:
+            summary["loop_status"] = loop_result.status
+        notes = _notes(summary)
+        if notes:
+            message = summary["message"] = f"{message} ({notes})"
         prec.finish(summary)
     finally:
         rig.close()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return SessionResult(status, message, code, summary, level)
 
 
@@ -1397,6 +1512,7 @@ __all__ = [
     "OpenCVCamera",
     "OpenRig",
     "Pacer",
+    "ReplayActuator",
     "RigConfig",
     "RigFileError",
     "SafetyConfig",

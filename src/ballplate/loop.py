@@ -131,17 +131,19 @@ class VisionLocator:
     params : RigParams
     detector : optional
         A ``ballplate.detect.BallDetector``; default one built for ``camera``.
-    window : int
-        Side of the detector window (and the ROI asked from the camera), px.
+    window : int, optional
+        Side of the ROI asked from the camera, px; default the detector's
+        window plus 8 px for the prediction error.
     """
 
-    def __init__(self, camera, params, detector=None, window: int = 96) -> None:
+    def __init__(self, camera, params, detector=None, window: int | None = None) -> None:
         from ballplate.detect import BallDetector  # OpenCV stays out of the pure modules
 
         self.camera = camera
         self.params = params
         self.detector = detector if detector is not None else BallDetector(camera, params)
-        self.window = int(window)
+        self.window = int(window) if window is not None else int(self.detector.window) + 8
+        self._sensor = (camera.height, camera.width)
 
     def roi(self, predicted_pos: np.ndarray | None, tilt: np.ndarray):
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
@@ -161,10 +163,13 @@ class VisionLocator:
         """Detect the ball in ``frame`` and locate it with the plate tilt at capture."""
         from ballplate.localize import locate_ball
 
-        det = self.detector.detect(frame.image, predicted_uv=predicted_uv, origin=frame.origin)
+        det = self.detector.detect(frame.image, predicted_uv=predicted_uv, origin=frame.origin,
+                                   sensor_shape=self._sensor)
         if not det.found:
             return Sighting(False, reason=det.reason)
-        pos = locate_ball(self.camera, np.array([det.u, det.v]), tilt, self.params)
+        # two fixed-point iterations of the silhouette-bias correction leave < 1e-6 px
+        # (each shrinks the error ~1e3 times, see locate_ball)
+        pos = locate_ball(self.camera, np.array([det.u, det.v]), tilt, self.params, iterations=2)
         return Sighting(True, np.asarray(pos, float), (float(det.u), float(det.v)))
 
 
@@ -365,7 +370,10 @@ class SimulatedRig:
     ``read()`` advances the plant (``ballplate.sim.Plant``) by one camera
     period, running the inner plate-angle PID per axis on the encoders at
     ``rates.inner_hz`` (ZOH volts over ``steps_per_inner`` physics steps), and
-    returns the frame *captured* ``camera.latency`` earlier: the plant state is
+    returns the frame *captured* ``camera.latency`` earlier (the inner loop
+    acts on the crank angle read by the encoders, a motor board's view; see
+    :func:`ballplate.control.make_crank_pids`; its reference slews toward the
+    commanded one at ``limits.tilt_rate_max``): the plant state is
     snapshot at every capture time (frame k at ``k / fps``) and rendered at
     delivery (``k / fps + latency``), only the ROI when one is asked.  The
     latency is rounded to whole inner-loop periods.
@@ -394,12 +402,18 @@ class SimulatedRig:
         render: bool = True,
         inner=None,
     ) -> None:
-        from ballplate.control import make_inner_pids
+        from ballplate.control import make_crank_pids
         from ballplate.sim import Plant
 
         self.params = params
         self.plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel)
-        self.inner = inner if inner is not None else make_inner_pids(params)
+        self.inner = inner if inner is not None else make_crank_pids(params)
+        self._res = params.encoder.resolution
+        self._quantise = bool(params.imperfections.encoder_quantisation)
+        self._crank_ref = [0.0, 0.0]
+        self._ref_now = [0.0, 0.0]
+        self._slew = [params.limits.tilt_rate_max / r * params.inner_dt
+                      for r in params.linkage.ratio]
         self.renderer = None
         if render:
             from ballplate.camera import Camera
@@ -420,13 +434,18 @@ class SimulatedRig:
 
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
+        from ballplate.dynamics import crank_from_tilt
+
         self.tilt_ref = [float(tilt_ref[0]), float(tilt_ref[1])]
+        c = crank_from_tilt(self.params, np.asarray(self.tilt_ref))
+        self._crank_ref = [float(c[0]), float(c[1])]
 
     def measured_tilt(self) -> np.ndarray:
         return self.plant.measured_tilt()
 
     def level(self) -> None:
         self.tilt_ref = [0.0, 0.0]
+        self._crank_ref = [0.0, 0.0]
 
     def close(self) -> None:
         self._closed = True
@@ -446,12 +465,30 @@ class SimulatedRig:
             }))
             self._next_frame += 1
 
+    def encoder_crank(self) -> tuple[float, float]:
+        """Crank angles as the encoders read them (whole counts when quantisation is on), rad.
+
+        The same reading as ``Plant.encoder_counts() * resolution``, done on the
+        crank angle directly because it runs 500 times per simulated second.
+        """
+        c = self.plant.crank_angle()
+        if self._quantise:
+            r = self._res
+            return round(c[0] / r) * r, round(c[1] / r) * r
+        return float(c[0]), float(c[1])
+
     def _inner_tick(self) -> None:
         pl = self.plant
-        meas = pl.measured_tilt()
+        ca, cb = self.encoder_crank()
+        # the board slews its reference toward the commanded one at the crank rate
+        # equivalent of limits.tilt_rate_max (no steps into the servo at frame times)
+        r = self._ref_now
+        step = self._slew
+        for i in (0, 1):
+            d = self._crank_ref[i] - r[i]
+            r[i] += min(max(d, -step[i]), step[i])
         pa, pb = self.inner
-        v = np.array([pa.update(self.tilt_ref[0], float(meas[0])),
-                      pb.update(self.tilt_ref[1], float(meas[1]))])
+        v = np.array([pa.update(r[0], ca), pb.update(r[1], cb)])
         pl.step(v, self._n_inner)
         self._k_inner += 1
         self._snapshot_due()

@@ -110,3 +110,57 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# ---- positioning experiments, paper Fig. 6 (helper H3) -------------------------------------
+def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
+    """Fig. 6-style figure of closed-loop runs: x and y against time, and the path on the plate.
+
+    Parameters
+    ----------
+    runs : list of ballplate.experiments.RunOutcome
+        Each with ``result`` (a LoopResult) and ``target`` (m).
+    path : str or Path
+        PNG file to write.
+    title : str
+        Figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    mm = 1000.0
+    fig = plt.figure(figsize=(11, 5.2))
+    gs = fig.add_gridspec(2, 2, width_ratios=(1.6, 1.0))
+    ax_x = fig.add_subplot(gs[0, 0])
+    ax_y = fig.add_subplot(gs[1, 0], sharex=ax_x)
+    ax_p = fig.add_subplot(gs[:, 1])
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, run in enumerate(runs):
+        res = run.result
+        c = colors[i % len(colors)]
+        t = res.t
+        true, meas, ref = res.xy(), res.xy("meas"), res.xy("ref")
+        lab = f"({run.target[0] * mm:.0f}, {run.target[1] * mm:.0f}) mm"
+        for ax, k in ((ax_x, 0), (ax_y, 1)):
+            ax.plot(t, true[:, k] * mm, color=c, lw=1.2, label=f"true, target {lab}")
+            ax.plot(t, meas[:, k] * mm, color=c, ls="", marker=".", ms=1.5, alpha=0.5)
+            ax.plot(t, ref[:, k] * mm, color=c, ls="--", lw=0.8)
+        ax_p.plot(true[:, 0] * mm, true[:, 1] * mm, color=c, lw=1.0)
+        ax_p.plot(ref[:, 0] * mm, ref[:, 1] * mm, color=c, ls="--", lw=0.8)
+        ax_p.plot(run.target[0] * mm, run.target[1] * mm, "+", color=c, ms=14, mew=2)
+        ax_p.plot(run.start[0] * mm, run.start[1] * mm, "o", color=c, ms=4)
+    ax_x.set_ylabel("x (mm)")
+    ax_y.set_ylabel("y (mm)")
+    ax_y.set_xlabel("t (s)")
+    ax_x.legend(loc="best", fontsize=7)
+    ax_p.set_xlabel("x (mm)")
+    ax_p.set_ylabel("y (mm)")
+    ax_p.set_aspect("equal", adjustable="datalim")
+    ax_p.set_title("path on the plate (+ target, o start, -- reference)", fontsize=9)
+    for ax in (ax_x, ax_y, ax_p):
+        ax.grid(True, alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, Path(path))

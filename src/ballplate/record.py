@@ -275,12 +275,12 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
     """Read a run's ``log.csv`` (a run folder or the file) into float columns.
 
     Empty cells read as NaN; a truncated last line (a run killed while
-    writing) is dropped.
+    writing) is dropped; an empty file (no frame ever came) gives ``{}``.
 
     Raises
     ------
     RecordError
-        No such file, or no header.
+        No such file.
     """
     p = Path(path)
     if p.is_dir():
@@ -295,7 +295,7 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
     try:
         header = next(reader)
     except StopIteration:
-        raise RecordError(f"{p}: empty run log (no header)") from None
+        return {}  # a run that ended before its first frame
     cols: list[list[float]] = [[] for _ in header]
     for rec in reader:
         if len(rec) != len(header):

@@ -41,24 +41,35 @@ from ballplate.dynamics import (
     P_CLO0,
     P_COFF0,
     P_COFF1,
-    P_D0,
     P_G,
+    P_H,
     P_HALF,
     P_JM,
     P_JP,
     P_K,
     P_KB,
     P_KT,
-    P_L0,
     P_MU,
-    P_ROD0,
+    P_R,
     P_SOFF0,
     P_SOFF1,
     P_STATIC,
+    P_TINVH,
+    P_TMIN0,
+    P_TNCELL,
+    P_VDZ,
+    P_VLIM,
     ROLL_EPS,
+    T_COS,
+    T_F1,
+    T_F2,
+    T_G,
+    T_H,
+    T_SIN,
     ball_core,
-    linkage_core,
     motor_voltage_core,
+    poly7,
+    table_cell,
 )
 
 if TYPE_CHECKING:
@@ -91,253 +102,263 @@ _STATUS_DETAIL = {
 
 
 # ---- kernels ------------------------------------------------------------------------
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _axis_deriv(p, a, wm, tc, wc, v, engaged):  # pragma: no cover
-    sphi, cphi, f1, f2 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
-                                      math.sin(tc), math.cos(tc))
-    jl = p[P_JP] * f1 * f1
-    cent = p[P_JP] * f1 * f2 * wc * wc
-    tau = p[P_KT] * v - p[P_KB] * wm
-    if engaged:
-        acc = (tau - cent) / (p[P_JM] + jl)
-        dwm = acc
-        dwc = acc
-    else:
-        dwm = tau / p[P_JM]
-        dwc = -cent / max(jl, 1e-300)
-    return dwm, dwc, sphi, cphi, f1 * wc, f1 * dwc + f2 * wc * wc
+# Performance note: helpers inlined into the step loop take scalars and tuples only
+# (numba adds atomic reference counting to every inlined call with array arguments);
+# the arrays (parameters, linkage table, state) are indexed in the top-level kernels.
+_inline = numba.njit(cache=True, error_model="numpy", fastmath=dyn.FASTMATH, inline="always")
+_kernel = numba.njit(cache=True, error_model="numpy", fastmath=dyn.FASTMATH)
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _axis_contact(p, a, s, v):  # pragma: no cover
-    """Backlash bookkeeping at the start of a step: impacts and separations."""
-    b = p[P_BACKLASH]
-    if b <= 0.0:
-        return True
-    tm = s[S_TM + a]
-    tc = s[S_TC + a]
-    mode = s[S_MODE + a]
-    if mode == 0.0:
-        gap = tm - tc
-        if gap >= 0.5 * b or gap <= -0.5 * b:
-            side = 1.0 if gap > 0.0 else -1.0
-            f1 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
-                              math.sin(tc), math.cos(tc))[2]
-            jl = p[P_JP] * f1 * f1
-            w = (p[P_JM] * s[S_WM + a] + jl * s[S_WC + a]) / (p[P_JM] + jl)
-            s[S_WM + a] = w
-            s[S_WC + a] = w
-            s[S_TM + a] = tc + side * 0.5 * b
-            s[S_MODE + a] = side
-            mode = side
-    if mode != 0.0:
-        # torque the motor side must pass to the load to keep them together
-        sphi, cphi, f1, f2 = linkage_core(p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a],
-                                          math.sin(tc), math.cos(tc))
-        wc = s[S_WC + a]
-        jl = p[P_JP] * f1 * f1
-        cent = p[P_JP] * f1 * f2 * wc * wc
-        tau = p[P_KT] * v - p[P_KB] * s[S_WM + a]
-        acc = (tau - cent) / (p[P_JM] + jl)
-        contact = jl * acc + cent
-        if mode * contact < 0.0:
-            s[S_MODE + a] = 0.0
-            return False
-        return True
-    return False
+@_inline
+def _acc(g, r, k, h, mu, x, y, vx, vy, w, b):  # pragma: no cover
+    return ball_core(g, r, k, h, mu, x, y, vx, vy, w, b[0], b[1], b[2], b[3], b[4], b[5], b[6],
+                     b[7])
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _axis_step(p, a, s, v_cmd, dt, st):  # pragma: no cover
-    """One RK4 step of motor axis ``a``; writes stage (sin, cos, rate, accel) to st[:, 4a:4a+4]."""
-    v = motor_voltage_core(p, v_cmd)
-    engaged = _axis_contact(p, a, s, v)
-    tm0 = s[S_TM + a]
-    wm0 = s[S_WM + a]
-    tc0 = s[S_TC + a]
-    wc0 = s[S_WC + a]
-    c = 4 * a
-    # stage 1
-    m1, n1, st[0, c], st[0, c + 1], st[0, c + 2], st[0, c + 3] = _axis_deriv(
-        p, a, wm0, tc0, wc0, v, engaged)
-    tm_1 = wm0
-    tc_1 = wc0
-    # stage 2
-    wm = wm0 + 0.5 * dt * m1
-    wc = wc0 + 0.5 * dt * n1
-    tc = tc0 + 0.5 * dt * tc_1
-    m2, n2, st[1, c], st[1, c + 1], st[1, c + 2], st[1, c + 3] = _axis_deriv(
-        p, a, wm, tc, wc, v, engaged)
-    tm_2 = wm
-    tc_2 = wc
-    # stage 3
-    wm = wm0 + 0.5 * dt * m2
-    wc = wc0 + 0.5 * dt * n2
-    tc = tc0 + 0.5 * dt * tc_2
-    m3, n3, st[2, c], st[2, c + 1], st[2, c + 2], st[2, c + 3] = _axis_deriv(
-        p, a, wm, tc, wc, v, engaged)
-    tm_3 = wm
-    tc_3 = wc
-    # stage 4
-    wm = wm0 + dt * m3
-    wc = wc0 + dt * n3
-    tc = tc0 + dt * tc_3
-    m4, n4, st[3, c], st[3, c + 1], st[3, c + 2], st[3, c + 3] = _axis_deriv(
-        p, a, wm, tc, wc, v, engaged)
-    tm_4 = wm
-    tc_4 = wc
-    h6 = dt / 6.0
-    tm = tm0 + h6 * (tm_1 + 2.0 * tm_2 + 2.0 * tm_3 + tm_4)
-    wm = wm0 + h6 * (m1 + 2.0 * m2 + 2.0 * m3 + m4)
-    tc = tc0 + h6 * (tc_1 + 2.0 * tc_2 + 2.0 * tc_3 + tc_4)
-    wc = wc0 + h6 * (n1 + 2.0 * n2 + 2.0 * n3 + n4)
-    b = p[P_BACKLASH]
-    if engaged:
-        wm = wc
-        tm = tc + s[S_MODE + a] * 0.5 * b if b > 0.0 else tc
-    # mechanical tilt stops (inelastic), in crank angle
-    lo = p[P_CLO0 + 2 * a]
-    hi = p[P_CHI0 + 2 * a]
-    if tc > hi or tc < lo:
-        tc = hi if tc > hi else lo
-        wc = 0.0
-        if engaged:
-            tm = tc + s[S_MODE + a] * 0.5 * b if b > 0.0 else tc
-            wm = 0.0
-    s[S_TM + a] = tm
-    s[S_WM + a] = wm
-    s[S_TC + a] = tc
-    s[S_WC + a] = wc
+@_inline
+def _ball_rk4(bp, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3, dt):  # pragma: no cover
+    """One RK4 step of the ball on plate stage values ``b0..b3``.
 
-
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _plate_to_ball_stages(p, st, bs):  # pragma: no cover
-    """Axis stage values -> ball stage inputs (sa, ca, sb, cb, ad, bd, add, bdd), level offset in."""
-    for j in range(4):
-        s0, c0 = st[j, 0], st[j, 1]
-        s1, c1 = st[j, 4], st[j, 5]
-        bs[j, 0] = s0 * p[P_COFF0] + c0 * p[P_SOFF0]
-        bs[j, 1] = c0 * p[P_COFF0] - s0 * p[P_SOFF0]
-        bs[j, 2] = s1 * p[P_COFF1] + c1 * p[P_SOFF1]
-        bs[j, 3] = c1 * p[P_COFF1] - s1 * p[P_SOFF1]
-        bs[j, 4] = st[j, 2]
-        bs[j, 5] = st[j, 6]
-        bs[j, 6] = st[j, 3]
-        bs[j, 7] = st[j, 7]
-
-
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _ball_eval_stage(p, x, y, vx, vy, w, bs, j):  # pragma: no cover
-    return ball_core(p, x, y, vx, vy, w, bs[j, 0], bs[j, 1], bs[j, 2], bs[j, 3],
-                     bs[j, 4], bs[j, 5], bs[j, 6], bs[j, 7])
-
-
-@numba.njit(cache=True, error_model="numpy", fastmath=True, inline="always")
-def _ball_step(p, s, bs, dt):  # pragma: no cover
-    """One RK4 step of the ball on prescribed plate stage values ``bs`` (4, 8)."""
-    if s[S_STATUS] != 0.0:
-        return
-    x0, y0, vx0, vy0, w0 = s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN]
-    ax1, ay1, dw1, nm = _ball_eval_stage(p, x0, y0, vx0, vy0, w0, bs, 0)
-    if nm <= 0.0:
-        s[S_STATUS] = STATUS_LIFTOFF
-        return
-    if p[P_STATIC] > 0.0 or p[P_MU] > 0.0:
-        k1 = 1.0 / (1.0 + p[P_K])
-        a_break = max(p[P_G] * math.sin(p[P_STATIC]), p[P_MU] * nm) * k1
-        speed = math.sqrt(vx0 * vx0 + vy0 * vy0)
-        if s[S_STUCK] != 0.0 or speed < ROLL_EPS:
-            # driving acceleration of a ball at rest (rolling resistance is zero at v = 0)
-            adx, ady, _, _ = _ball_eval_stage(p, x0, y0, 0.0, 0.0, 0.0, bs, 0)
+    ``bp = (g, r, k, h, mu, static_tilt, half_width)``; each stage is
+    ``(sin a, cos a, sin b, cos b, a_dot, b_dot, a_ddot, b_ddot)`` of the true
+    tilt.  Returns ``(x, y, vx, vy, spin, stuck, status)``.
+    """
+    g, r, k, h, mu, static, half = bp
+    ax1, ay1, dw1, nm = _acc(g, r, k, h, mu, x0, y0, vx0, vy0, w0, b0)
+    if not nm > 0.0:
+        return x0, y0, vx0, vy0, w0, stuck, STATUS_LIFTOFF
+    if static > 0.0 or mu > 0.0:
+        # static friction: a ball at rest stays at rest while its driving acceleration is
+        # below that of a slope of imperfections.static_tilt, or below what rolling
+        # resistance can hold
+        a_break = max(g * math.sin(static), mu * nm) / (1.0 + k)
+        if stuck != 0.0 or vx0 * vx0 + vy0 * vy0 < ROLL_EPS * ROLL_EPS:
+            adx, ady, _, _ = _acc(g, r, k, h, mu, x0, y0, 0.0, 0.0, 0.0, b0)
             if adx * adx + ady * ady <= a_break * a_break:
-                s[S_STUCK] = 1.0
-                s[S_VX] = 0.0
-                s[S_VY] = 0.0
-                s[S_SPIN] = 0.0
-                return
-            if s[S_STUCK] != 0.0:
-                s[S_STUCK] = 0.0
-                vx0 = vy0 = w0 = 0.0
+                return x0, y0, 0.0, 0.0, 0.0, 1.0, STATUS_OK
+            if stuck != 0.0:
+                stuck = 0.0
+                vx0 = 0.0
+                vy0 = 0.0
+                w0 = 0.0
                 ax1, ay1, dw1 = adx, ady, 0.0
-    h = 0.5 * dt
-    x2 = x0 + h * vx0
-    y2 = y0 + h * vy0
-    vx2 = vx0 + h * ax1
-    vy2 = vy0 + h * ay1
-    w2 = w0 + h * dw1
-    ax2, ay2, dw2, _ = _ball_eval_stage(p, x2, y2, vx2, vy2, w2, bs, 1)
-    x3 = x0 + h * vx2
-    y3 = y0 + h * vy2
-    vx3 = vx0 + h * ax2
-    vy3 = vy0 + h * ay2
-    w3 = w0 + h * dw2
-    ax3, ay3, dw3, _ = _ball_eval_stage(p, x3, y3, vx3, vy3, w3, bs, 2)
+    hd = 0.5 * dt
+    x2 = x0 + hd * vx0
+    y2 = y0 + hd * vy0
+    vx2 = vx0 + hd * ax1
+    vy2 = vy0 + hd * ay1
+    w2 = w0 + hd * dw1
+    ax2, ay2, dw2, _ = _acc(g, r, k, h, mu, x2, y2, vx2, vy2, w2, b1)
+    x3 = x0 + hd * vx2
+    y3 = y0 + hd * vy2
+    vx3 = vx0 + hd * ax2
+    vy3 = vy0 + hd * ay2
+    w3 = w0 + hd * dw2
+    ax3, ay3, dw3, _ = _acc(g, r, k, h, mu, x3, y3, vx3, vy3, w3, b2)
     x4 = x0 + dt * vx3
     y4 = y0 + dt * vy3
     vx4 = vx0 + dt * ax3
     vy4 = vy0 + dt * ay3
     w4 = w0 + dt * dw3
-    ax4, ay4, dw4, _ = _ball_eval_stage(p, x4, y4, vx4, vy4, w4, bs, 3)
+    ax4, ay4, dw4, _ = _acc(g, r, k, h, mu, x4, y4, vx4, vy4, w4, b3)
     h6 = dt / 6.0
-    s[S_X] = x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4)
-    s[S_Y] = y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4)
-    s[S_VX] = vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
-    s[S_VY] = vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
-    s[S_SPIN] = w0 + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
-    half = p[P_HALF]
-    if abs(s[S_X]) > half or abs(s[S_Y]) > half:
-        s[S_STATUS] = STATUS_EDGE
+    x = x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4)
+    y = y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4)
+    vx = vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+    vy = vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+    w = w0 + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(vx) and math.isfinite(vy)
+            and math.isfinite(w)):
+        # cannot happen while the ball is on the plate; never hand out NaN
+        return x0, y0, vx0, vy0, w0, stuck, STATUS_LIFTOFF
+    status = STATUS_EDGE if (abs(x) > half or abs(y) > half) else STATUS_OK
+    return x, y, vx, vy, w, stuck, status
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def _plant_steps(p, s, v0, v1, n, dt, st, bs):  # pragma: no cover
-    """``n`` physics steps of one rollout at constant voltages; returns steps done."""
-    for i in range(n):
+@_inline
+def _stage(s0, c0, r0, a0, s1, c1, r1, a1, so0, co0, so1, co1):  # pragma: no cover
+    """Axis stage values -> ball stage tuple, with the level offset added to the tilt."""
+    return (s0 * co0 + c0 * so0, c0 * co0 - s0 * so0, s1 * co1 + c1 * so1, c1 * co1 - s1 * so1,
+            r0, r1, a0, a1)
+
+
+def _ball_params(p: np.ndarray) -> tuple:
+    return (p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU], p[P_STATIC], p[P_HALF])
+
+
+@_kernel
+def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
+    """``n`` physics steps of one rollout at constant voltages ``v0, v1``; returns steps done.
+
+    Per step: RK4 of each motor axis (rigid gearbox, or the two sides of the
+    backlash apart), the plate's tilt quantities at the four RK4 stages, then
+    RK4 of the ball on them (:func:`_ball_rk4`).
+    """
+    bp = (p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU], p[P_STATIC], p[P_HALF])
+    jm = p[P_JM]
+    jp = p[P_JP]
+    kt = p[P_KT]
+    kb = p[P_KB]
+    bl = p[P_BACKLASH]
+    vlim = p[P_VLIM]
+    vdz = p[P_VDZ]
+    invh = p[P_TINVH]
+    ncell = int(p[P_TNCELL])
+    so0 = p[P_SOFF0]
+    co0 = p[P_COFF0]
+    so1 = p[P_SOFF1]
+    co1 = p[P_COFF1]
+    hdt = 0.5 * dt
+    h6 = dt / 6.0
+    st = np.empty((4, 8))  # per stage: axis 0 (sin, cos, rate, accel), axis 1 (...)
+    row = np.empty(6)
+    for step in range(n):
         if s[S_STATUS] != 0.0:
-            return i
-        _axis_step(p, 0, s, v0, dt, st)
-        _axis_step(p, 1, s, v1, dt, st)
-        _plate_to_ball_stages(p, st, bs)
-        _ball_step(p, s, bs, dt)
+            return step
+        for a in range(2):
+            v = motor_voltage_core(vlim, vdz, v0 if a == 0 else v1)
+            tmin = p[P_TMIN0 + a]
+            tm0 = s[S_TM + a]
+            wm0 = s[S_WM + a]
+            tc0 = s[S_TC + a]
+            wc0 = s[S_WC + a]
+            engaged = True
+            if bl > 0.0:
+                # gear backlash: impact when the play closes, separation when the
+                # contact torque would have to pull
+                mode = s[S_MODE + a]
+                i, u, u2, u4 = table_cell(tc0, tmin, invh, ncell)
+                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
+                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
+                           tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
+                           tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
+                jl = jp * f1 * f1
+                if mode == 0.0:
+                    gap = tm0 - tc0
+                    if gap >= 0.5 * bl or gap <= -0.5 * bl:
+                        mode = 1.0 if gap > 0.0 else -1.0
+                        w = (jm * wm0 + jl * wc0) / (jm + jl)  # angular momentum conserved
+                        wm0 = w
+                        wc0 = w
+                        tm0 = tc0 + mode * 0.5 * bl
+                if mode != 0.0:
+                    cent = jp * f1 * f2 * wc0 * wc0
+                    contact = jl * (kt * v - kb * wm0 - cent) / (jm + jl) + cent
+                    if mode * contact < 0.0:
+                        mode = 0.0
+                s[S_MODE + a] = mode
+                engaged = mode != 0.0
+            # RK4 on (theta_m, omega_m, theta_c, omega_c)
+            wm = wm0
+            tc = tc0
+            wc = wc0
+            sum_tm = 0.0
+            sum_wm = 0.0
+            sum_tc = 0.0
+            sum_wc = 0.0
+            for j in range(4):
+                i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
+                for r in range(6):
+                    row[r] = poly7(tab[a, i, r, 0], tab[a, i, r, 1], tab[a, i, r, 2],
+                                   tab[a, i, r, 3], tab[a, i, r, 4], tab[a, i, r, 5],
+                                   tab[a, i, r, 6], tab[a, i, r, 7], u, u2, u4)
+                f1 = row[T_F1]
+                f2 = row[T_F2]
+                tau = kt * v - kb * wm
+                if engaged:
+                    dwc = (tau - jp * f1 * f2 * wc * wc) * row[T_G]
+                    dwm = dwc
+                else:
+                    dwm = tau / jm
+                    dwc = -row[T_H] * wc * wc
+                c = 4 * a
+                st[j, c] = row[T_SIN]
+                st[j, c + 1] = row[T_COS]
+                st[j, c + 2] = f1 * wc
+                st[j, c + 3] = f1 * dwc + f2 * wc * wc
+                wgt = 1.0 if (j == 0 or j == 3) else 2.0
+                sum_tm += wgt * wm
+                sum_wm += wgt * dwm
+                sum_tc += wgt * wc
+                sum_wc += wgt * dwc
+                if j < 3:
+                    f = hdt if j < 2 else dt
+                    tc = tc0 + f * wc
+                    wm = wm0 + f * dwm
+                    wc = wc0 + f * dwc
+            tm = tm0 + h6 * sum_tm
+            wm = wm0 + h6 * sum_wm
+            tc = tc0 + h6 * sum_tc
+            wc = wc0 + h6 * sum_wc
+            if engaged:
+                wm = wc
+                tm = tc + s[S_MODE + a] * 0.5 * bl if bl > 0.0 else tc
+            # mechanical tilt stops (inelastic), in crank angle
+            lo = p[P_CLO0 + 2 * a]
+            hi = p[P_CHI0 + 2 * a]
+            if tc > hi or tc < lo:
+                tc = hi if tc > hi else lo
+                wc = 0.0
+                if engaged:
+                    tm = tc + s[S_MODE + a] * 0.5 * bl if bl > 0.0 else tc
+                    wm = 0.0
+            s[S_TM + a] = tm
+            s[S_WM + a] = wm
+            s[S_TC + a] = tc
+            s[S_WC + a] = wc
+        # the ball on the plate's RK4 stages (true tilt = linkage tilt + level offset)
+        res = _ball_rk4(bp, s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK],
+                        _stage(st[0, 0], st[0, 1], st[0, 2], st[0, 3], st[0, 4], st[0, 5],
+                               st[0, 6], st[0, 7], so0, co0, so1, co1),
+                        _stage(st[1, 0], st[1, 1], st[1, 2], st[1, 3], st[1, 4], st[1, 5],
+                               st[1, 6], st[1, 7], so0, co0, so1, co1),
+                        _stage(st[2, 0], st[2, 1], st[2, 2], st[2, 3], st[2, 4], st[2, 5],
+                               st[2, 6], st[2, 7], so0, co0, so1, co1),
+                        _stage(st[3, 0], st[3, 1], st[3, 2], st[3, 3], st[3, 4], st[3, 5],
+                               st[3, 6], st[3, 7], so0, co0, so1, co1),
+                        dt)
+        s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK], s[S_STATUS] = res
     return n
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def _plant_step_once(p, s, v0, v1, n, dt):  # pragma: no cover
-    st = np.empty((4, 8))
-    bs = np.empty((4, 8))
-    return _plant_steps(p, s, v0, v1, n, dt, st, bs)
-
-
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def _plant_record(p, s, volts, dt, rec):  # pragma: no cover
+@_kernel
+def _plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
     """Step through ``volts`` (n, 2), one per physics step; rec[i] = state before step i."""
-    st = np.empty((4, 8))
-    bs = np.empty((4, 8))
     n = volts.shape[0]
     for i in range(n):
         rec[i, :] = s
-        if _plant_steps(p, s, volts[i, 0], volts[i, 1], 1, dt, st, bs) == 0:
+        if _plant_steps(p, tab, s, volts[i, 0], volts[i, 1], 1, dt) == 0:
             return i
     rec[n, :] = s
     return n
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def _batch_steps(p, states, volts, n, dt, done):  # pragma: no cover
-    st = np.empty((4, 8))
-    bs = np.empty((4, 8))
+@_kernel
+def _batch_steps(p, tab, states, volts, n, dt, done):  # pragma: no cover
     for r in range(states.shape[0]):
-        done[r] = _plant_steps(p, states[r], volts[r, 0], volts[r, 1], n, dt, st, bs)
+        done[r] = _plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
 
 
-@numba.njit(cache=True, error_model="numpy", fastmath=True)
-def _ball_rollout(p, s, bs_all, dt, rec):  # pragma: no cover
+@_kernel
+def _ball_rollout(bp, s, bs_all, dt, rec):  # pragma: no cover
     """Ball-only rollout on prescribed stages ``bs_all`` (n, 4, 8); rec[i] = state before step i."""
     n = bs_all.shape[0]
     for i in range(n):
         rec[i, :] = s
-        _ball_step(p, s, bs_all[i], dt)
+        q = bs_all
+        res = _ball_rk4(bp, s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK],
+                        (q[i, 0, 0], q[i, 0, 1], q[i, 0, 2], q[i, 0, 3], q[i, 0, 4], q[i, 0, 5],
+                         q[i, 0, 6], q[i, 0, 7]),
+                        (q[i, 1, 0], q[i, 1, 1], q[i, 1, 2], q[i, 1, 3], q[i, 1, 4], q[i, 1, 5],
+                         q[i, 1, 6], q[i, 1, 7]),
+                        (q[i, 2, 0], q[i, 2, 1], q[i, 2, 2], q[i, 2, 3], q[i, 2, 4], q[i, 2, 5],
+                         q[i, 2, 6], q[i, 2, 7]),
+                        (q[i, 3, 0], q[i, 3, 1], q[i, 3, 2], q[i, 3, 3], q[i, 3, 4], q[i, 3, 5],
+                         q[i, 3, 6], q[i, 3, 7]),
+                        dt)
+        s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK], s[S_STATUS] = res
         if s[S_STATUS] != 0.0:
             rec[i + 1, :] = s
             return i + 1
@@ -440,6 +461,7 @@ class Plant:
                  ball_vel=(0.0, 0.0), crank=(0.0, 0.0), spin: float = 0.0) -> None:
         self.params = params
         self._p = dyn.packed_params(params)
+        self._tab = dyn.linkage_table(params, self._p)
         self._dt = params.physics_dt
         self.reset(ball_pos, ball_vel, crank, seed=seed, spin=spin)
 
@@ -468,7 +490,7 @@ class Plant:
         n = _whole_steps(n_steps)
         if self._s[S_STATUS] != 0 or n == 0:
             return
-        self._steps += _plant_step_once(self._p, self._s, v[0], v[1], n, self._dt)
+        self._steps += _plant_steps(self._p, self._tab, self._s, v[0], v[1], n, self._dt)
 
     def advance(self, voltage, duration: float) -> None:
         """Advance ``duration`` s (a whole number of physics steps, checked)."""
@@ -565,6 +587,7 @@ class BatchPlant:
         self.params = params
         self.n = int(n)
         self._p = dyn.packed_params(params)
+        self._tab = dyn.linkage_table(params, self._p)
         self._dt = params.physics_dt
         rng = np.random.default_rng(seed)
         bp = np.broadcast_to(np.asarray(ball_pos, float), (self.n, 2))
@@ -581,7 +604,7 @@ class BatchPlant:
         if not np.all(np.isfinite(v)):
             raise ValueError("voltage must be finite")
         n = _whole_steps(n_steps)
-        _batch_steps(self._p, self._s, v, n, self._dt, self._done)
+        _batch_steps(self._p, self._tab, self._s, v, n, self._dt, self._done)
         self._steps += self._done
 
     @property
@@ -723,7 +746,7 @@ def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], dura
     plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel, crank=crank)
     s = plant._s
     rec = np.empty((n + 1, STATE_LEN))
-    done = _plant_record(plant._p, s, volts, dt, rec)
+    done = _plant_record(plant._p, plant._tab, s, volts, dt, rec)
     if s[S_STATUS] != 0:
         rec = rec[: done + 1]
         rec[done] = s
@@ -774,7 +797,7 @@ def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: 
     s[S_VX:S_VY + 1] = _vec2(ball_vel, "ball_vel")
     s[S_SPIN] = float(spin)
     rec = np.empty((n + 1, STATE_LEN))
-    done = _ball_rollout(p, s, np.ascontiguousarray(bs), dt, rec)
+    done = _ball_rollout(_ball_params(p), s, np.ascontiguousarray(bs), dt, rec)
     rec = rec[: done + 1]
     m = rec.shape[0]
     tv = vals[0:2 * m:2]

@@ -1,0 +1,91 @@
+"""Closed-loop benchmark (issue 4): Table 2 with the paper's PID and the default controller,
+circle tracking, and the speed of the camera-in-the-loop simulation.
+
+Prints a table: what was measured | figure (median) | target.  Runs on one core
+(the numba and BLAS thread counts are pinned to 1 and the process to one CPU
+where the OS allows it).  Run as ``python bench/bench_loop.py``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+
+def _speed(params, camera, repeats: int = 3, duration: float = 8.0) -> float:
+    """Simulated seconds per CPU second of Loop.run (rendering + detection in the loop)."""
+    from ballplate.control import make_controller
+    from ballplate.estimate import BallEstimator
+    from ballplate.loop import Loop, SimulatedRig, VisionLocator
+    from ballplate.reference import Step
+
+    ratios = []
+    for rep in range(repeats + 1):
+        rig = SimulatedRig(params, seed=rep)
+        loop = Loop(rig, rig, make_controller("default", params), VisionLocator(camera, params),
+                    params, estimator=BallEstimator(params))
+        c0 = time.process_time()
+        loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), duration)
+        dt = time.process_time() - c0
+        if rep:  # the first run warms the JIT and caches
+            ratios.append(duration / dt)
+    return statistics.median(ratios)
+
+
+def main() -> None:
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        except OSError:
+            pass
+    from ballplate.experiments import calibrated_camera, simulate, table2
+    from ballplate.params import RigParams
+
+    params = RigParams()
+    camera, source = calibrated_camera(params, 0)
+    rows: list[tuple[str, str, str, bool]] = []
+
+    pid = table2("pid", seed=0, params=params)
+    for r in pid.rows:
+        e = max(r["error_mm"])
+        rows.append((f"pid, Table 2 target {tuple(r['target_mm'])}: max per-axis error",
+                     f"{e:.3f} mm", "< 1 mm", e < 1.0))
+    best = table2("default", seed=0, params=params)
+    for r in best.rows:
+        e = max(r["error_mm"])
+        st = r["settling_time_s"]
+        ov = r["overshoot_pct"]
+        tgt = tuple(r["target_mm"])
+        rows.append((f"{best.controller}, target {tgt}: max per-axis error", f"{e:.3f} mm",
+                     "<= 0.2 mm", e <= 0.2))
+        rows.append((f"{best.controller}, target {tgt}: settling (2 mm)",
+                     "never" if st is None else f"{st:.2f} s", "<= 2.0 s",
+                     st is not None and st <= 2.0))
+        rows.append((f"{best.controller}, target {tgt}: overshoot", f"{ov:.2f} %", "<= 5 %",
+                     ov <= 5.0))
+    circ = simulate((0.0, 0.0), (0.0, 0.0), controller="default", trajectory="circle:50,8",
+                    seed=0, params=params, camera=camera)
+    rms = circ.row["tracking_rms_mm"]
+    rows.append((f"{circ.controller}, circle r = 50 mm, T = 8 s: tracking RMS after 1 period",
+                 f"{rms:.3f} mm", "<= 2 mm", rms <= 2.0))
+    speed = _speed(params, camera)
+    rows.append(("closed loop, 50 fps rendered + detected, 500 Hz inner, 1 kHz physics: "
+                 "simulated s per CPU s (median of 3)", f"{speed:.1f}x", ">= 20x",
+                 speed >= 20.0))
+
+    print(f"camera for localisation: {source}; rig: RigParams() (imperfections on), seed 0")
+    w = max(len(r[0]) for r in rows)
+    print(f"{'what was measured':<{w}} | {'figure (median)':>15} | {'target':>9} | met")
+    print("-" * (w + 40))
+    for what, fig, target, ok in rows:
+        print(f"{what:<{w}} | {fig:>15} | {target:>9} | {'yes' if ok else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,251 @@
+"""The board emulator: firmware logic (limits, watchdog, errors) and the pty + pyserial path."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+from ballplate import protocol as P
+from ballplate.emulator import BoardCore, BoardEmulator, BoardLimits
+from ballplate.hardware import BoardError, SerialBoard
+from ballplate.params import RigParams
+
+
+@pytest.fixture(scope="module")
+def params():
+    return RigParams()
+
+
+def _send(core: BoardCore, frame: bytes):
+    replies = P.Decoder().feed(core.handle(frame))
+    assert len(replies) == 1
+    return replies[0], P.parse(replies[0])
+
+
+def _hello(core, tilt_max=0.1, rate=2.0, watchdog=0.3):
+    return _send(core, P.encode_hello(1, P.Hello(tilt_max, rate, watchdog)))
+
+
+def test_handshake_negotiates_the_stricter_limits(params):
+    core = BoardCore(params, limits=BoardLimits(tilt_max=0.15, tilt_rate_max=2.5))
+    msg, r = _hello(core, tilt_max=0.3, rate=2.0, watchdog=5.0)
+    assert msg.type == P.HELLO_REPLY and msg.seq == 1
+    assert r.protocol_version == P.PROTOCOL_VERSION and r.firmware == (1, 0)
+    assert r.tilt_max == pytest.approx(0.15)  # the board's mechanical limit wins
+    assert r.tilt_rate_max == pytest.approx(2.0)  # the host's rate limit wins
+    assert r.watchdog == pytest.approx(1.0)  # capped at the board's longest
+    assert r.inner_hz == params.rates.inner_hz
+    assert r.counts_per_rev == params.encoder.counts_per_rev
+
+
+def test_error_replies(params):
+    core = BoardCore(params)
+    msg, e = _send(core, P.encode_tilt(3, 0.01, 0.0))
+    assert msg.type == P.ERROR and e.code == P.ERR_NOT_READY and msg.seq == 3
+    _hello(core)
+    _, e = _send(core, P.encode(0x33, 4))
+    assert e.code == P.ERR_UNKNOWN_TYPE and e.about == 0x33
+    _, e = _send(core, P.encode(P.TILT, 5, b"\x00" * 3))
+    assert e.code == P.ERR_BAD_LENGTH
+    _, e = _send(core, P.encode_tilt(6, math.nan, 0.0))
+    assert e.code == P.ERR_BAD_VALUE
+    _, e = _send(core, P.encode(P.HEARTBEAT, 7, version=9))
+    assert e.code == P.ERR_VERSION and "v9" in e.text
+    _, e = _send(core, P.encode(P.STATE, 8, b"\x00" * 25))
+    assert e.code == P.ERR_UNKNOWN_TYPE  # board-bound messages only
+
+
+def test_tilt_clamp_and_slew_rate(params):
+    core = BoardCore(params)
+    _hello(core, tilt_max=0.1, rate=2.0)
+    msg, st = _send(core, P.encode_tilt(2, 0.5, -0.02))
+    assert st.flags & P.FLAG_LIMITED
+    assert np.allclose(core.target, [0.1, -0.02])
+    refs = []
+    for _ in range(20):  # 20 inner periods of 2 ms
+        core.advance(core.inner_dt)
+        refs.append(core.ref.copy())
+    refs = np.array(refs)
+    steps = np.abs(np.diff(np.vstack([[0, 0], refs]), axis=0))
+    assert np.all(steps <= 2.0 * core.inner_dt + 1e-12)
+    assert refs[-1][0] == pytest.approx(20 * 2.0 * core.inner_dt)  # alpha still slewing
+    assert refs[-1][1] == pytest.approx(-0.02)  # beta arrived (0.02 < 0.08)
+
+
+def test_inner_loop_follows_a_tilt_reference(params):
+    core = BoardCore(params)
+    _hello(core, tilt_max=0.15, rate=3.0)
+    _send(core, P.encode_tilt(2, 0.02, -0.012))  # small: the ball stays on the plate for 1 s
+    for _ in range(5):
+        core.advance(0.2)  # heartbeats feed the 0.3 s watchdog
+        _, st = _send(core, P.encode(P.HEARTBEAT, 3))
+    assert not st.flags & P.FLAG_WATCHDOG
+    assert core.plant.status == "ok"
+    assert np.allclose(st.tilt, (0.02, -0.012), atol=1.5e-3)  # encoder counts + backlash
+    assert st.board_time == pytest.approx(1.0, abs=1e-6)
+    # the encoder counts in STATE are the plant's
+    assert st.counts == tuple(int(c) for c in core.plant.encoder_counts())
+
+
+def test_watchdog_levels_the_plate_and_latches(params):
+    core = BoardCore(params)
+    _hello(core, tilt_max=0.15, rate=3.0, watchdog=0.3)
+    _send(core, P.encode_tilt(2, 0.015, 0.015))  # small: the ball stays on the plate
+    core.advance(0.25)  # fed just in time
+    _send(core, P.encode(P.HEARTBEAT, 3))
+    core.advance(0.25)
+    assert core.watchdog_trips == 0 and np.allclose(core.ref, 0.015)
+    core.advance(0.1)  # 0.35 s of silence > 0.3 s
+    assert core.watchdog_trips == 1
+    refs = []
+    for _ in range(50):
+        core.advance(0.02)
+        refs.append(core.ref.copy())
+    refs = np.array(refs)
+    assert np.all(np.diff(refs[:, 0]) <= 1e-15)  # monotone, smooth (rate-limited) levelling
+    assert np.allclose(refs[-1], 0.0)
+    assert core.plant.status == "ok"
+    assert np.max(np.abs(core.plant.measured_tilt())) < 2e-3
+    _, st = _send(core, P.encode_tilt(4, 0.05, 0.05))  # ignored while latched
+    assert st.flags & P.FLAG_WATCHDOG and np.allclose(core.target, 0.0)
+    _hello(core)  # a new HELLO re-arms the board
+    _, st = _send(core, P.encode_tilt(5, 0.05, 0.05))
+    assert not st.flags & P.FLAG_WATCHDOG and np.allclose(core.target, 0.05)
+
+
+def test_bye_disarms_the_watchdog(params):
+    core = BoardCore(params)
+    _hello(core, watchdog=0.2)
+    _send(core, P.encode_tilt(2, 0.03, 0.0))
+    _send(core, P.encode(P.BYE, 3))
+    core.advance(1.0)
+    assert core.watchdog_trips == 0 and np.allclose(core.ref, 0.0)
+
+
+def test_motor_mode_and_back(params):
+    core = BoardCore(params)
+    _hello(core)
+    _, st = _send(core, P.encode_motor(2, 3.0, 0.0))
+    assert st.flags & P.FLAG_MOTOR_MODE
+    c0 = core.plant.crank_angle()[0]
+    core.advance(0.1)
+    assert core.plant.crank_angle()[0] > c0  # +V turns the X motor forward
+    _, st = _send(core, P.encode(P.LEVEL, 3))
+    assert not st.flags & P.FLAG_MOTOR_MODE
+    core.advance(1.5)
+    assert np.max(np.abs(core.plant.measured_tilt())) < 2e-3
+
+
+# ---- through the pty with pyserial -----------------------------------------------------------
+def test_serial_board_against_the_emulator(params):
+    with BoardEmulator(params) as em:
+        board = SerialBoard(em.port, tilt_max=0.12, tilt_rate_max=2.0, watchdog=0.3,
+                            sign=(-1.0, 1.0), offset=(0.01, -0.005), clock=lambda: em.t)
+        assert board.hello.protocol_version == P.PROTOCOL_VERSION
+        assert board.hello.tilt_max == pytest.approx(0.12)
+        for _ in range(25):  # small tilts: the ball stays on the plate
+            em.advance(0.02)
+            board.command_tilt(np.array([0.012, -0.008]))
+        em.advance(0.2)
+        got = board.measured_tilt()
+        assert em.core.plant.status == "ok"
+        # sign and offset: the board was asked for sign * tilt + offset
+        assert np.allclose(em.core.ref, [-0.012 + 0.01, -0.008 - 0.005], atol=1e-6)
+        assert np.allclose(got, [0.012, -0.008], atol=1.5e-3)
+        raw = em.core.plant.measured_tilt()
+        assert np.allclose(got, (raw - [0.01, -0.005]) * [-1, 1], atol=1e-6)
+        # host-side software rate limit: a jump is cut to rate * dt (20 ms here)
+        board.command_tilt(np.array([0.012, -0.008]))
+        em.advance(0.02)
+        board.command_tilt(np.array([0.12, 0.12]))
+        assert board.last_ref == pytest.approx([0.012 + 0.04, -0.008 + 0.04])
+        assert board.stats()["limited_commands"] == 1
+        board.close()
+        em.advance(1.5)
+        assert em.core.watchdog_trips == 0  # BYE: left on purpose
+
+
+def test_garbage_both_ways_is_survived(params):
+    with BoardEmulator(params) as em:
+        board = SerialBoard(em.port, clock=lambda: em.t)
+        rng = np.random.default_rng(11)
+        for i in range(30):
+            em.inject_garbage(int(rng.integers(1, 60)))  # to the host
+            board.ser.write(rng.integers(0, 256, 40, dtype=np.uint8).tobytes())  # to the board
+            em.advance(0.02)
+            board.command_tilt(np.array([0.01 * (i % 3), 0.0]))
+        assert board.stats()["garbage_bytes"] > 300
+        assert em.core.decoder.stats.garbage_bytes > 1000
+        assert np.isclose(em.core.target[0], 0.01 * (29 % 3))
+        board.close()
+
+
+def test_host_errors_are_one_line(params, tmp_path):
+    with pytest.raises(BoardError, match=r"board port /nonexistent/tty: cannot open"):
+        SerialBoard("/nonexistent/tty")
+    master, slave = os.openpty()  # a port where nobody answers
+    try:
+        with pytest.raises(BoardError, match=r"no reply to HELLO within 20 ms \(3 tries\)") as ei:
+            SerialBoard(os.ttyname(slave), timeout=0.02)
+        assert "\n" not in str(ei.value)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_realtime_clock_runs(params):
+    with BoardEmulator(params, clock="realtime", speed=4.0) as em:
+        board = SerialBoard(em.port)
+        t0, w0 = em.t, time.monotonic()
+        time.sleep(0.25)
+        board.heartbeat()
+        dt_board, dt_wall = em.t - t0, time.monotonic() - w0
+        board.close()
+    assert 0.0 < dt_board <= 4.0 * dt_wall + 0.01
+    assert board.last_state.board_time > 0.0
+
+
+def test_emulate_board_command_serves_a_pty(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = str(Path(sys.executable).with_name("ballplate"))
+    proc = subprocess.Popen([exe, "emulate-board", "--speed", "2", "--ball", "10,-5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = proc.stdout.readline().strip()
+        assert port.startswith("/dev/")
+        board = SerialBoard(port, timeout=0.2)
+        assert board.hello.inner_hz == RigParams().rates.inner_hz
+        board.command_tilt(np.array([0.0, 0.0]))
+        t1 = board.heartbeat().board_time
+        time.sleep(0.1)
+        assert board.heartbeat().board_time > t1  # the board's clock runs by itself
+        board.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "board emulator stopped" in err and "Traceback" not in err
+
+
+def test_host_recovers_after_a_watchdog_trip(params):
+    with BoardEmulator(params) as em:
+        board = SerialBoard(em.port, watchdog=0.3, clock=lambda: em.t)
+        board.command_tilt(np.array([0.01, 0.0]))
+        em.advance(0.5)  # the host stalls longer than the watchdog
+        assert em.core.watchdog_trips == 1 and np.allclose(em.core.target, 0.0)
+        board.heartbeat()
+        assert board.flags() & P.FLAG_WATCHDOG
+        em.advance(0.02)
+        board.command_tilt(np.array([0.01, 0.0]))  # re-handshakes, then commands
+        assert board.stats()["watchdog_recoveries"] == 1
+        assert not board.flags() & P.FLAG_WATCHDOG
+        assert np.allclose(em.core.target, [0.01, 0.0], atol=1e-7)
+        board.close()

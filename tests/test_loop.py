@@ -1,0 +1,184 @@
+"""The simulated rig's timing and inner loop, the Loop's data flow, loss handling, seeds."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ballplate.control import make_controller
+from ballplate.estimate import BallEstimator
+from ballplate.loop import (
+    LOOP_COLUMNS,
+    Actuator,
+    FrameSource,
+    Loop,
+    SimulatedRig,
+    TruthLocator,
+)
+from ballplate.params import RigParams
+from ballplate.reference import Step
+
+P = RigParams()
+
+
+def test_rig_implements_both_interfaces():
+    rig = SimulatedRig(P, render=False)
+    assert isinstance(rig, FrameSource) and isinstance(rig, Actuator)
+
+
+def test_frames_are_captured_a_latency_before_delivery_at_the_captured_state():
+    """Ideal rig, level plate, ball rolling at constant speed: truth = v t_capture."""
+    p = P.ideal()
+    v = np.array([0.02, -0.01])
+    rig = SimulatedRig(p, ball_vel=tuple(v), render=False)
+    for k in range(6):
+        f = rig.read()
+        assert f.index == k
+        assert f.t_capture == pytest.approx(k * p.camera.period)
+        assert f.t_delivery - f.t_capture == pytest.approx(p.camera.latency)
+        np.testing.assert_allclose(f.truth["ball_pos"], v * f.t_capture, atol=1e-12)
+        assert rig.plant.t == pytest.approx(f.t_delivery)
+
+
+def test_roi_frames_carry_their_origin_and_size():
+    rig = SimulatedRig(P, seed=1)
+    f = rig.read(roi=(300, 200, 72, 60))
+    assert f.image.shape == (60, 72) and f.image.dtype == np.uint8
+    assert f.origin == (300, 200)
+    full = rig.read()
+    assert full.image.shape == (P.camera.height, P.camera.width)
+
+
+def test_encoder_reading_matches_the_plant_counts():
+    rig = SimulatedRig(P, render=False)
+    rig.command_tilt(np.array([0.03, -0.02]))
+    for _ in range(5):
+        rig.read()
+        np.testing.assert_allclose(rig.encoder_crank(),
+                                   rig.plant.encoder_counts() * P.encoder.resolution, atol=1e-15)
+
+
+def test_inner_loop_holds_the_commanded_tilt():
+    """Default rig (backlash, dead zone, quantisation): within 2 encoder counts after 0.5 s."""
+    rig = SimulatedRig(P, render=False)
+    cmd = np.array([0.02, -0.015])
+    rig.command_tilt(cmd)
+    for _ in range(25):
+        rig.read()
+    count_tilt = P.encoder.resolution * P.linkage.ratio
+    assert np.all(np.abs(rig.measured_tilt() - cmd) <= 2 * count_tilt + 1e-12)
+
+
+class ListRecorder:
+    """Keeps the rows in memory (a Recorder for the test)."""
+
+    def __init__(self):
+        self.rows, self.summary = [], None
+
+    def write(self, row):
+        self.rows.append(row)
+
+    def close(self, summary=None):
+        self.summary = summary
+
+
+def _loop(params=P, seed=0, start=(0.0, 0.0), recorder=None, source=None, name="default"):
+    rig = SimulatedRig(params, seed=seed, ball_pos=start, render=False)
+    loop = Loop(source or rig, rig, make_controller(name, params), TruthLocator(seed=seed + 1),
+                params, estimator=BallEstimator(params), recorder=recorder)
+    return loop, rig
+
+
+def test_recorder_gets_one_row_per_frame_with_the_columns():
+    rec = ListRecorder()
+    loop, _ = _loop(recorder=rec)
+    res = loop.run(Step((0, 0), (0.02, 0.01), 1.0), 1.0)
+    assert len(rec.rows) == len(res.t) and set(rec.rows[0]) == set(LOOP_COLUMNS)
+    np.testing.assert_allclose(np.diff(res.t), P.camera.period)
+    np.testing.assert_allclose(res["latency_s"], P.camera.latency)
+
+
+def test_same_seed_same_run_and_other_seed_differs():
+    ref = Step((0, 0), (0.03, -0.02), 1.0)
+    a = _loop(seed=4)[0].run(ref, 2.0)
+    b = _loop(seed=4)[0].run(ref, 2.0)
+    c = _loop(seed=5)[0].run(ref, 2.0)
+    for col in ("x_m", "y_m", "alpha_cmd_rad", "x_meas_m"):
+        np.testing.assert_array_equal(a[col], b[col])
+    assert not np.array_equal(a["x_m"], c["x_m"])
+
+
+class Hide:
+    """A FrameSource wrapper that hides the ball between two capture times."""
+
+    def __init__(self, rig, t0, t1):
+        self.rig, self.t0, self.t1 = rig, t0, t1
+
+    def read(self, roi=None):
+        f = self.rig.read(roi)
+        if f is not None and self.t0 <= f.t_capture < self.t1:
+            f.truth = {**f.truth, "visible": False}
+        return f
+
+    def close(self):
+        self.rig.close()
+
+
+def test_ball_lost_levels_the_plate_resets_and_resumes():
+    rig = SimulatedRig(P, seed=2, render=False)
+    hide = Hide(rig, 2.0, 3.5)
+    loop = Loop(hide, rig, make_controller("default", P), TruthLocator(seed=3), P,
+                estimator=BallEstimator(P))
+    res = loop.run(Step((0, 0), (0.04, 0.03), 1.0), 7.0)
+    t = res.t
+    status = res["status"]
+    assert loop.lost_events == 1
+    lost = (t > 2.0 + 0.5 + 0.05) & (t < 3.5)  # after coast_time the status is "lost"
+    assert np.all(status[lost] == 3)
+    cmd = np.stack([res["alpha_cmd_rad"], res["beta_cmd_rad"]], axis=1)
+    assert np.all(np.abs(cmd[(t > 3.3) & (t < 3.5)]) < 2e-3)  # levelled
+    assert np.all(np.abs(np.diff(cmd[lost], axis=0)) <= P.limits.tilt_rate_max * 0.02 + 1e-12)
+    final = res.xy()[t > 6.0].mean(axis=0)
+    np.testing.assert_allclose(final, [0.04, 0.03], atol=1e-3)  # resumed and got there
+    assert res.status == "ok"
+
+
+def test_ball_leaving_the_plate_ends_the_run_cleanly():
+    class Shove:
+        name, step_smooth_time = "shove", 0.0
+
+        def update(self, t, est, ref):
+            return np.array([0.0, 0.15])
+
+        def reset(self):
+            pass
+
+    rig = SimulatedRig(P, render=False)
+    loop = Loop(rig, rig, Shove(), TruthLocator(), P)
+    res = loop.run(Step((0, 0), (0, 0)), 10.0)
+    assert res.status == "source_ended" and rig.status == "ball_left_plate"
+    assert np.all(np.isfinite(res["x_m"])) and res.t[-1] < 10.0
+
+
+@pytest.mark.parametrize("name", ["pid", "default"])
+def test_random_targets_from_random_starts(name):
+    """Fast path: three random start/target pairs within +-80 mm, error < 1 mm per axis
+    (the paper's positioning claim, sec. 5)."""
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        start, target = rng.uniform(-0.08, 0.08, size=(2, 2))
+        loop, rig = _loop(start=tuple(start), name=name, seed=int(rng.integers(100)))
+        ctrl = loop.controller
+        res = loop.run(Step(tuple(start), tuple(target), ctrl.step_smooth_time), 8.0)
+        assert rig.status == "ok"
+        final = res.xy()[res.t > res.t[-1] - 1.0].mean(axis=0)
+        assert np.all(np.abs(final - target) < 1e-3), (start, target, final)
+
+
+def test_latency_not_a_multiple_of_the_inner_period_is_rounded():
+    p = replace(P, camera=replace(P.camera, latency=0.0311))
+    rig = SimulatedRig(p, render=False)
+    f = rig.read()
+    assert f.t_delivery - f.t_capture == pytest.approx(0.032)
