@@ -249,3 +249,14 @@ def test_host_recovers_after_a_watchdog_trip(params):
         assert not board.flags() & P.FLAG_WATCHDOG
         assert np.allclose(em.core.target, [0.01, 0.0], atol=1e-7)
         board.close()
+
+
+def test_keepalive_feeds_the_watchdog_only_while_asked(params):
+    with BoardEmulator(params, clock="realtime") as em:
+        board = SerialBoard(em.port, watchdog=0.2, timeout=0.2)
+        with board.keepalive():
+            time.sleep(0.5)  # a warm-up stall longer than the watchdog
+        assert em.core.watchdog_trips == 0
+        time.sleep(0.5)  # a stall without keep-alive: the board levels the plate
+        assert em.core.watchdog_trips == 1
+        board.close()

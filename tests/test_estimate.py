@@ -115,3 +115,28 @@ def test_init_status_before_any_measurement():
     e = est.estimate(0.0)
     assert e.status == "init" and not e.fresh
     assert not est.update(0.0, None)
+
+
+def test_position_nees_on_the_simulated_rig_is_consistent():
+    """Closed loop on the full nonlinear plant with its imperfections (fast path, measurement
+    noise as assumed): the position error normalised by the filter's variance has mean ~1
+    (chi-square(1)), i.e. the covariance neither flatters nor wastes."""
+    from ballplate.control import make_controller
+    from ballplate.loop import Loop, SimulatedRig, TruthLocator
+    from ballplate.reference import Circle
+
+    est = BallEstimator(P)
+    rig = SimulatedRig(P, seed=3, render=False)
+    loop = Loop(rig, rig, make_controller("default", P), TruthLocator(est.config.meas_sigma, 4),
+                P, estimator=est)
+    nees = []
+    ref = Circle((0.0, 0.0), 0.05, 8.0)
+    for k in range(500):
+        row = loop.step(ref)
+        if k >= 25:
+            u = np.array(est.tilt_at(est.t_meas))
+            pos = est.x[:, 0] - est.c * np.array([u[1], -u[0]])  # back from the shifted state
+            e = np.array([row["x_m"], row["y_m"]]) - pos
+            nees.append(e**2 / est.P[:, 0, 0])
+    mean = np.mean(nees, axis=0)
+    assert np.all((mean > 0.7) & (mean < 1.3)), mean

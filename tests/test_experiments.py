@@ -33,7 +33,7 @@ def test_table2_csv_is_the_printed_table():
         np.testing.assert_allclose(np.abs(np.subtract(r.actual, r.target)), r.error, atol=1e-9)
 
 
-@pytest.mark.parametrize("controller", ["pid", "default"])
+@pytest.mark.parametrize("controller", ["pid", "lqr"])
 def test_table2_targets_reached_camera_in_the_loop(controller):
     """Each Table 2 experiment ends within the paper's 1 mm per axis (Table 2, sec. 5), on the
     default rig with rendered frames and the calibrated camera; the vision estimate agrees."""
@@ -88,6 +88,20 @@ def test_never_settling_gives_none():
     t = np.arange(0, 5, 0.02)
     res = _synthetic(t, 0.01 * np.sin(t), 0 * t)
     assert step_metrics(res, (0, 0), (0.05, 0))["settling_time_s"] is None
+
+
+def test_cli_experiment_table2_json_and_run_folder(tmp_path):
+    out = tmp_path / "t2"
+    r = CliRunner().invoke(main, ["experiment", "table2", "--json", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    obj = json.loads(r.stdout)
+    assert obj["controller"] == "lqr" and len(obj["rows"]) == 3
+    assert [row["target_mm"] for row in obj["rows"]] == [[50, 50], [40, -20], [-20, 30]]
+    assert all(set(row) == ROW_KEYS for row in obj["rows"])
+    assert json.loads((out / "summary.json").read_text()) == obj
+    assert (out / "fig6.png").stat().st_size > 10_000
+    for i in (1, 2, 3):
+        assert (out / f"run{i}" / "log.csv").exists()
 
 
 def test_simulate_rejects_bad_input():

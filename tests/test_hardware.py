@@ -288,3 +288,15 @@ def test_every_command_has_help_with_examples():
     for cmd in (["rig", "init"], ["run"], ["emulate-board"], ["replay"], ["plot"]):
         r = CliRunner().invoke(main, [*cmd, "--help"])
         assert r.exit_code == 0 and "Examples:" in r.output, cmd
+
+
+def test_cli_run_without_a_rig_uses_the_simulator(tmp_path):
+    out = tmp_path / "sim"
+    r = CliRunner().invoke(main, ["run", "--out", str(out), "--duration", "2", "--quiet",
+                                  "--controller", "pid", "--target", "-20,30"])
+    assert r.exit_code == 0, r.output
+    s = load_summary(out)
+    assert s["rig"] == "simulator" and s["controller"] == "pid" and s["level_at_end"] is True
+    assert s["target_mm"] == pytest.approx([-20.0, 30.0])
+    log = load_log(out)
+    assert len(log["t_s"]) == s["timing"]["frames"] and np.all(np.isfinite(log["x_m"]))

@@ -182,3 +182,44 @@ def test_latency_not_a_multiple_of_the_inner_period_is_rounded():
     rig = SimulatedRig(p, render=False)
     f = rig.read()
     assert f.t_delivery - f.t_capture == pytest.approx(0.032)
+
+
+class Blank:
+    """A FrameSource wrapper that blanks the image (no ball in view) between capture times."""
+
+    def __init__(self, rig, t0, t1):
+        self.rig, self.t0, self.t1 = rig, t0, t1
+        self.rois = []
+
+    def read(self, roi=None):
+        self.rois.append(roi)
+        f = self.rig.read(roi)
+        if f is not None and self.t0 <= f.t_capture < self.t1:
+            f.image = np.full_like(f.image, 40)
+        return f
+
+    def close(self):
+        self.rig.close()
+
+
+def test_vision_loss_and_reacquisition_with_the_detector():
+    """Rendered frames: a blank stretch is a miss; the loop asks for the full frame after a
+    miss, windows while tracking, and finds the ball again after the loss."""
+    from ballplate.camera import Camera
+    from ballplate.loop import VisionLocator
+
+    rig = SimulatedRig(P, seed=6)
+    src = Blank(rig, 1.5, 2.3)
+    loop = Loop(src, rig, make_controller("default", P),
+                VisionLocator(Camera.from_params(P), P), P)
+    res = loop.run(Step((0, 0), (-0.03, 0.02), 1.0), 5.0)
+    t, found = res.t, res["found"].astype(bool)
+    tc = res["t_capture_s"]
+    assert not np.any(found[(tc >= 1.5) & (tc < 2.3)])
+    assert np.all(found[(tc < 1.5) | (tc > 2.4)])
+    assert loop.lost_events == 1
+    rois = src.rois[1:len(t)]  # roi asked for frame k+1 after frame k
+    assert all(r is not None for r, f in zip(rois, found[:-1], strict=True) if f)
+    assert all(r is None for r, f in zip(rois, found[:-1], strict=True) if not f)
+    final = res.xy()[t > 4.0].mean(axis=0)
+    np.testing.assert_allclose(final, [-0.03, 0.02], atol=1e-3)

@@ -10,8 +10,9 @@
   values of hundreds times world values of tenths).  Both are exact on exact
   data.
 * :func:`calibrate` -- DLT plus a per-point residual report and, with
-  ``robust=True``, outlier rejection (RANSAC on 6-point samples, then
-  iterative refits on the inliers).
+  ``robust=True``, outlier rejection (least median of squares over random
+  6-point samples, then iterative refits on the inliers, with a threshold set by
+  the data's own noise).
 * :func:`read_points` -- a CSV of correspondences with header columns
   ``u,v,X,Y,Z`` (px, mm; other columns such as ``label`` and ``position`` are
   kept for the report), with one-line errors naming the file and row.
@@ -37,12 +38,14 @@ import numpy as np
 from ballplate import units
 
 __all__ = [
+    "CALIBRATION_TILT",
     "CalibrationError",
     "CalibrationResult",
     "PointSet",
     "SimulationResult",
     "calibrate",
     "dlt",
+    "evaluation_grid",
     "read_points",
     "reprojection_residuals",
     "simulate_calibration",
@@ -290,7 +293,8 @@ class CalibrationResult:
     rms_px : float
         RMS of the residuals over the inliers, px.
     threshold_px : float
-        Residual above which a row is rejected (robust) or flagged.
+        Residual above which a row is rejected (robust) or flagged as suspect
+        (plain fit), px.
     labels : list of str
         Row labels for the report.
     """

@@ -197,7 +197,7 @@ def _mm_pair(text: str, option: str) -> tuple[float, float]:
     return units.mm_to_m(x), units.mm_to_m(y)
 
 
-@main.group("rig")
+@main.group("rig", short_help="Rig files: write a commented template.")
 def rig_group() -> None:
     """Rig files: the camera, board, axes, limits and controller of a real rig.
 
@@ -208,7 +208,7 @@ def rig_group() -> None:
     """
 
 
-@rig_group.command("init")
+@rig_group.command("init", short_help="Write a commented rig-file template.")
 @click.argument("path", type=click.Path(dir_okay=False))
 @click.option("--force", is_flag=True, help="Overwrite an existing file.")
 def rig_init(path: str, force: bool) -> None:
@@ -316,7 +316,7 @@ def _video_hook(recorder, params):
     return hook
 
 
-@main.command("run")
+@main.command("run", short_help="Run the loop on a rig or the simulator; write a run folder.")
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
               help="Rig file (TOML); without it the loop runs on the simulator.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
@@ -424,7 +424,7 @@ def _with_start(rig, start):
     return replace(rig, controller=replace(rig.controller, start=tuple(start)))
 
 
-@main.command("emulate-board")
+@main.command("emulate-board", short_help="Motor-board emulator on a pty (protocol v1).")
 @click.option("--speed", type=float, default=1.0, show_default=True,
               help="Clock factor: 1 is real time, 2 twice as fast.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the plant.")
@@ -482,7 +482,7 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
                f"{core.watchdog_trips} watchdog trips", err=True)
 
 
-@main.command("replay")
+@main.command("replay", short_help="Detect and locate the ball in a recorded video; same log.")
 @click.argument("video", type=click.Path(dir_okay=False))
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False), required=True,
               help="Rig file: camera calibration, latency, controller.")
@@ -540,7 +540,7 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     click.echo(f"replayed {frames} frames; run folder {recorder.path}")
 
 
-@main.command("plot")
+@main.command("plot", short_help="Redraw a run folder's plots.")
 @click.argument("run_dir", type=click.Path(file_okay=False))
 def plot_cmd(run_dir) -> None:
     """Redraw a run folder's plots (path.png, xy_t.png, tilt_t.png) from its log.csv.
@@ -675,7 +675,8 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     out = {"controller": run.controller, "rows": [run.row]}
     if recorder is not None:
         close_recorder(recorder, {**out, "status": run.result.status,
-                                  "plant_status": run.plant_status})
+                                  "plant_status": run.plant_status,
+                                  "camera": run.camera_source})
     if as_json:
         click.echo(json.dumps(out))
         return
@@ -684,7 +685,8 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
                + (f", trajectory {trajectory}" if trajectory else ""))
     click.echo(f"  final (true, last 1 s)   {r['final_mm']} mm")
     click.echo(f"  measured (vision)        {r['measured_mm']} mm")
-    click.echo(f"  error |final - target|   {r['error_mm']} mm")
+    if not trajectory:
+        click.echo(f"  error |final - target|   {r['error_mm']} mm")
     if trajectory:
         click.echo(f"  tracking RMS after 1 period  {r['tracking_rms_mm']} mm")
     else:

@@ -223,12 +223,16 @@ class PID:
             self.tt = math.inf
 
     def reset(self, u: float = 0.0, y: float | None = None) -> None:
-        """Clear the integrator and filter; the next output starts from ``u``'s history."""
+        """Clear the integrator and filter; the next output continues bumplessly from ``u``.
+
+        ``y`` is the previous measurement, if known (for the derivative's first difference).
+        """
         self.integral = 0.0
         self.dterm = 0.0
         self.u = float(u)
         self._y_prev = y
         self._r_prev = None
+        self._fresh = True
 
     def set_gains(self, gains: PIDGains) -> None:
         """Change gains without a bump: the integrator absorbs the jump (Astrom & Hagglund 3.5)."""
@@ -246,11 +250,13 @@ class PID:
         """One sample: setpoint ``r``, measurement ``y``, feedforward ``u_ff``; returns u."""
         g = self.gains
         dt = self.dt
-        if self._y_prev is None:
+        if self._fresh:
             # bumpless start: as if the setpoint had been at the measurement, the output
             # continues from self.u (with b != 1, kp (b r - y) is not zero at r = y)
-            self._y_prev = y
+            if self._y_prev is None:
+                self._y_prev = y
             self.integral = self.u - g.kp * (g.b - 1.0) * y
+            self._fresh = False
         e = r - y
         p = g.kp * (g.b * r - y)
         if g.kd != 0.0:

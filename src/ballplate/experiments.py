@@ -125,6 +125,7 @@ class RunOutcome:
     controller: str
     plant_status: str
     period: float | None = None
+    camera_source: str = ""
 
 
 def run_closed_loop(
@@ -287,12 +288,13 @@ def simulate(
             duration = 8.0
     if not (duration > 1.0 and math.isfinite(duration)):
         raise ExperimentError(f"duration {duration} s: must be more than 1 s")
+    source = "given camera" if camera is not None else "fast path (no rendering)"
     if vision and camera is None:
-        camera, _ = calibrated_camera(params, seed)
+        camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder)
     row = step_metrics(result, start_a, target_a, period=period)
-    return RunOutcome(result, row, start_a, target_a, name, rig.status, period)
+    return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
 
 @dataclass

@@ -16,10 +16,13 @@ OpenCV and pyserial are imported when a device is opened, never at import.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import threading
 import time
 import tomllib
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -124,12 +127,14 @@ class SerialBoard:
         self.exchanges = 0
         self.retried = 0
         self.watchdog_recoveries = 0
+        self.level_sent = False
         self.last_state: P.State | None = None
         self.last_ref = np.zeros(2)
         self.last_cmd_time: float | None = None
         self.limited = 0
         self.closed = False
         self.broken: str | None = None
+        self._lock = threading.RLock()
         try:
             self.ser = serial.Serial(port, baudrate=baud, timeout=0.002, write_timeout=timeout)
         except (serial.SerialException, OSError, ValueError) as exc:
@@ -147,8 +152,18 @@ class SerialBoard:
         self.broken = what
         return BoardError(f"board on {self.port}: {what}")
 
-    def _exchange(self, make_frame: Any, name: str, want: tuple[int, ...] = (P.STATE,)) -> Any:
-        """Send a request (built by ``make_frame(seq)``) and return the parsed reply."""
+    def _exchange(self, make_frame: Any, name: str, want: tuple[int, ...] = (P.STATE,),
+                  fatal: bool = True) -> Any:
+        """Send a request (built by ``make_frame(seq)``) and return the parsed reply.
+
+        With ``fatal=False`` a request that gets no reply returns None instead
+        of marking the link broken (keep-alive beats).
+        """
+        with self._lock:  # one request/reply at a time (the keep-alive thread too)
+            return self._exchange_locked(make_frame, name, want, fatal)
+
+    def _exchange_locked(self, make_frame: Any, name: str, want: tuple[int, ...],
+                         fatal: bool = True) -> Any:
         if self.broken:
             raise BoardError(f"board on {self.port}: {self.broken}")
         serial = self._serial_mod
@@ -174,6 +189,8 @@ class SerialBoard:
             if isinstance(value, P.State):
                 self.last_state = value
             return value
+        if not fatal:
+            return None
         garbage, crc = s.garbage_bytes - garbage0, s.bad_crc - crc0
         if garbage or crc:
             raise self._fail(
@@ -259,6 +276,33 @@ class SerialBoard:
         """Tell the board we are alive (no new command); returns its state."""
         return self._exchange(lambda s: P.encode(P.HEARTBEAT, s), "HEARTBEAT")
 
+    @contextlib.contextmanager
+    def keepalive(self, period: float | None = None) -> Iterator[None]:
+        """Send heartbeats from a thread while the body runs (warm-up only).
+
+        The first frame of a run pays for loading compiled code and first
+        OpenCV calls (hundreds of ms on a cold start), longer than the
+        watchdog; the run keeps the board's watchdog fed during it.  Never
+        wrap the whole run in it: the watchdog must still catch a hung loop.
+        """
+        period = self.watchdog / 3.0 if period is None else float(period)
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(period):
+                try:  # a lost beat is skipped; the main thread judges the link
+                    self._exchange(lambda s: P.encode(P.HEARTBEAT, s), "HEARTBEAT", fatal=False)
+                except HardwareError:
+                    return
+
+        th = threading.Thread(target=beat, name="board-keepalive", daemon=True)
+        th.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            th.join(timeout=1.0 + period)
+
     def measured_tilt(self) -> np.ndarray:
         """Encoder-measured tilt (alpha, beta), rad: read now (``poll``) or from the last reply."""
         if self.poll:
@@ -286,9 +330,15 @@ class SerialBoard:
 
         Returns True once the reference is zero and the reading has stayed
         within ``tol`` for ``hold`` consecutive polls ``step`` s apart, within
-        ``timeout`` (s of the ``wait`` clock).
+        ``timeout`` (s of the ``wait`` clock).  On a link that already failed
+        it still sends one LEVEL, best effort, and raises :class:`BoardError`
+        (the board's watchdog levels the plate anyway).
         """
+        if self.broken:
+            self.level_sent = self._try_level()
+            raise BoardError(f"board on {self.port}: {self.broken}")
         self.level()
+        self.level_sent = True
         n = max(1, int(round(timeout / step)))
         good = 0
         for _ in range(n):
@@ -303,6 +353,18 @@ class SerialBoard:
                 return True
         return False
 
+    def _try_level(self) -> bool:
+        """One LEVEL on a failed link, ignoring the failure; True if the board answered."""
+        with self._lock:
+            saved, self.broken = self.broken, None
+            try:
+                return self._exchange_locked(lambda s: P.encode(P.LEVEL, s), "LEVEL",
+                                             (P.STATE,), fatal=False) is not None
+            except HardwareError:
+                return False
+            finally:
+                self.broken = saved
+
     def stats(self) -> dict[str, Any]:
         """Link statistics for the run summary."""
         s = self.decoder.stats
@@ -314,6 +376,7 @@ class SerialBoard:
             "bad_crc": s.bad_crc,
             "limited_commands": self.limited,
             "watchdog_recoveries": self.watchdog_recoveries,
+            "level_sent": self.level_sent,
             "error": self.broken,
         }
 
@@ -545,6 +608,10 @@ class Pacer:
         ``warn(message)`` for budget overruns and recoverable faults (rate limited).
     duration : float
         Stop after this much rig time from the first frame, s (inf: never).
+    keepalive : bool
+        Keep the board's watchdog fed from a thread until the first command
+        (``actuator.keepalive()``, if it has one): the first frame's warm-up
+        may outlast the watchdog.  Only meaningful on a wall clock.
     """
 
     def __init__(
@@ -557,6 +624,7 @@ class Pacer:
         budget: float = 0.01,
         warn: Any = None,
         duration: float = math.inf,
+        keepalive: bool = True,
     ) -> None:
         self._source = source
         self._actuator = actuator
@@ -575,6 +643,8 @@ class Pacer:
         self._last_index: int | None = None
         self._last_warn = -math.inf
         self._last_wait_clock = math.nan
+        self._keepalive: Any = None
+        self._use_keepalive = bool(keepalive) and hasattr(actuator, "keepalive")
         self.proc: list[float] = []
         self.cmd: list[float] = []
         self.latency: list[float] = []
@@ -597,6 +667,12 @@ class Pacer:
         """The next frame (see the class docstring); None when the source has ended."""
         if self.stop:
             raise StopRun(self.stop)
+        if self.frames == 0 and self._keepalive is None and self._use_keepalive:
+            # the camera's first frame and its processing (loading compiled code, first
+            # OpenCV calls) may outlast the board's watchdog: keep it fed until the
+            # first command goes out
+            self._keepalive = self._actuator.keepalive()
+            self._keepalive.__enter__()
         waited_from = wall_from = None
         while True:
             frame = self._source.read(roi)
@@ -639,6 +715,12 @@ class Pacer:
         self.frames += 1
         self.last_frame = frame
         return frame
+
+    def end_warmup(self) -> None:
+        """Stop the first frame's keep-alive heartbeats (after its command, or at the end)."""
+        if self._keepalive is not None:
+            ka, self._keepalive = self._keepalive, None
+            ka.__exit__(None, None, None)
 
     def timing_columns(self) -> dict[str, float]:
         """Timing columns for the current frame's row (and the running statistics)."""
@@ -720,7 +802,10 @@ class _PacedActuator:
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
         c = self._p.current
         t0 = time.perf_counter()
-        self._p._actuator.command_tilt(tilt_ref)
+        try:
+            self._p._actuator.command_tilt(tilt_ref)
+        finally:
+            self._p.end_warmup()
         if c is not None:
             if not math.isfinite(c.cmd_start):
                 c.cmd_start = t0
@@ -1253,7 +1338,10 @@ class OpenRig:
     kind: str = "serial"
 
     def close(self) -> None:
-        """Close the devices (errors while closing are ignored: we are leaving)."""
+        """Close the devices, once (errors while closing are ignored: we are leaving)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         for dev in (self.source, self.actuator):
             try:
                 dev.close()
@@ -1292,24 +1380,28 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
         port, clock, wait = emulator.port, (lambda: emulator.t), emulator.advance
     else:
         port, clock, wait = rig.board.port, time.monotonic, time.sleep
+    source: Any = None
     try:
+        # the camera first: opening a device can take longer than the board's watchdog
+        src = rig.camera.source
+        if src == "sim":
+            from ballplate.emulator import EmulatedCamera
+
+            source = EmulatedCamera(emulator, seed=seed)
+        else:
+            dev: int | str = int(src) if src.isdigit() else str(rig.base_dir() / src)
+            source = OpenCVCamera(dev, fps=rig.camera.fps, latency=rig.camera.latency,
+                                  width=rig.camera.width, height=rig.camera.height,
+                                  clock=clock, paced=True)
         board = SerialBoard(
             port, baud=rig.board.baud, timeout=rig.board.timeout,
             tilt_max=min(rig.limits.tilt_max, params.limits.tilt_command_max),
             tilt_rate_max=rig.limits.tilt_rate_max, watchdog=rig.board.watchdog,
             sign=rig.axes.sign, offset=rig.axes.offset, clock=clock,
         )
-        src = rig.camera.source
-        if src == "sim":
-            from ballplate.emulator import EmulatedCamera
-
-            source: Any = EmulatedCamera(emulator, seed=seed)
-        else:
-            dev: int | str = int(src) if src.isdigit() else str(rig.base_dir() / src)
-            source = OpenCVCamera(dev, fps=rig.camera.fps, latency=rig.camera.latency,
-                                  width=rig.camera.width, height=rig.camera.height,
-                                  clock=clock, paced=True)
     except BaseException:
+        if source is not None:
+            source.close()
         if emulator is not None:
             emulator.close()
         raise
@@ -1419,8 +1511,9 @@ def run_session(
     import signal
 
     budget = rig.params.camera.period * 0.5 if budget is None else budget
+    # keep-alive during warm-up on real boards; the lock-step emulator's clock stands still
     pacer = Pacer(rig.source, rig.actuator, clock=rig.clock, timeout=timeout, budget=budget,
-                  warn=warn)
+                  warn=warn, keepalive=rig.kind == "serial")
     pacer.progress = progress
     if frame_hook is not None:
         pacer.full_frames = True
@@ -1458,9 +1551,12 @@ def run_session(
             status, message, code = "error", str(exc), 1
         except Exception as exc:  # noqa: BLE001 - no traceback for the user; the log is kept
             status, message, code = "error", f"internal error: {type(exc).__name__}: {exc}", 1
+        pacer.end_warmup()
         run_time = float(rig.clock() - t0)
         level = settle_level(rig) if rig.kind != "replay" else True
-        if level is None:
+        if level is None and getattr(rig.actuator, "level_sent", False):
+            message += "; LEVEL sent, the board answered once: its watchdog levels the plate"
+        elif level is None:
             message += "; the board is unreachable: its watchdog levels the plate"
         elif not level:
             message += "; the plate did not read level within 2 s"
@@ -1492,6 +1588,7 @@ def run_session(
         notes = _notes(summary)
         if notes:
             message = summary["message"] = f"{message} ({notes})"
+        rig.close()  # BYE first: the board need not wait through the plots
         prec.finish(summary)
     finally:
         rig.close()

@@ -230,7 +230,8 @@ class LoopResult:
 class Loop:
     """The closed loop of Fig. 5, the same few lines for the simulator and a real rig.
 
-    Per frame: read (only the detector's window when tracking) -> detect and
+    Per frame: read (only the detector's window when tracking; the whole frame
+    after a miss) -> detect and
     locate with the encoder tilt at capture -> estimator update -> outer
     controller at the time the command acts -> safety limits (tilt and tilt
     rate) -> ``actuator.command_tilt`` -> ``recorder.write(row)``.
@@ -290,15 +291,24 @@ class Loop:
         if frame is None:
             return None
         est = self.estimator
-        t_now = frame.t_delivery
-        if not math.isfinite(t_now):
-            t_now = frame.t_capture + self.params.camera.latency
+        t_now = frame.t_delivery if math.isfinite(frame.t_delivery) else (
+            frame.t_capture + self.params.camera.latency)
         est.record_tilt(t_now, self.actuator.measured_tilt())
         tilt_c = est.tilt_at(frame.t_capture)
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
-        est.update(frame.t_capture, seen.position if seen.found else None)
-        e = est.estimate(t_now)
+        accepted = est.update(frame.t_capture, seen.position if seen.found else None)
+        e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
+        self.tilt_cmd = self._command(e, ref, t_now)
+        self.actuator.command_tilt(self.tilt_cmd)
+        self._next_window(accepted and e.status == "tracking", frame, tilt_c)
+        row = self._row(frame, seen, e, ref, t_now, t0)
+        if self.recorder is not None:
+            self.recorder.write(row)
+        return row
+
+    def _command(self, e, ref, t_now: float) -> np.ndarray:
+        """Controller output (or smooth levelling when the ball is lost), limited."""
         dt = self.params.camera.period if self._t_last is None else t_now - self._t_last
         self._t_last = t_now
         if e.status in ("tracking", "coasting"):
@@ -312,24 +322,25 @@ class Loop:
                 self.controller.reset()
                 self._was_lost = True
             cmd = self.tilt_cmd * math.exp(-dt / self.level_tau)
-        self.tilt_cmd = self._limit(np.asarray(cmd, float), dt)
-        self.actuator.command_tilt(self.tilt_cmd)
-        # where to look in the next frame
-        if e.status in ("tracking", "coasting"):
-            nxt = frame.t_capture + self.params.camera.period
-            pos_next = est.predict(nxt)[0]
-            self._roi = self.locator.roi(pos_next, tilt_c)
+        return self._limit(np.asarray(cmd, float), dt)
+
+    def _next_window(self, tracking: bool, frame: Frame, tilt: np.ndarray) -> None:
+        """Where to look next: a window around the prediction while tracking, else everywhere."""
+        if tracking:
+            pos_next = self.estimator.predict(frame.t_capture + self.params.camera.period)[0]
+            self._roi = self.locator.roi(pos_next, tilt)
             self._predicted_uv = None if self._roi is None else (
                 self._roi[0] + self._roi[2] / 2, self._roi[1] + self._roi[3] / 2)
         else:
             self._roi = None
             self._predicted_uv = None
+
+    def _row(self, frame: Frame, seen: Sighting, e, ref, t_now: float, t0: float) -> dict:
         truth = frame.truth or {}
         bp = truth.get("ball_pos", (math.nan, math.nan))
         tt = truth.get("tilt", (math.nan, math.nan))
         mp = seen.position if seen.found else (math.nan, math.nan)
-        tm = est._axis_tilt_at(t_now)
-        row = {
+        return {
             "t_s": t_now - t0, "t_capture_s": frame.t_capture - t0,
             "latency_s": t_now - frame.t_capture, "found": int(seen.found),
             "status": STATUS_CODES[e.status],
@@ -337,14 +348,11 @@ class Loop:
             "x_meas_m": float(mp[0]), "y_meas_m": float(mp[1]),
             "x_est_m": float(e.position[0]), "y_est_m": float(e.position[1]),
             "x_ref_m": float(ref.position[0]), "y_ref_m": float(ref.position[1]),
-            "alpha_rad": -tm[1], "beta_rad": tm[0],
+            "alpha_rad": float(e.tilt[0]), "beta_rad": float(e.tilt[1]),
             "alpha_true_rad": float(tt[0]), "beta_true_rad": float(tt[1]),
             "alpha_cmd_rad": float(self.tilt_cmd[0]), "beta_cmd_rad": float(self.tilt_cmd[1]),
             "u_px": seen.uv[0], "v_px": seen.uv[1],
         }
-        if self.recorder is not None:
-            self.recorder.write(row)
-        return row
 
     def run(self, reference, duration: float, t0: float = 0.0) -> LoopResult:
         """Run frames until ``duration`` (s of rig time after ``t0``) or the source ends."""

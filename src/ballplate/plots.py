@@ -164,3 +164,48 @@ def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     if title:
         fig.suptitle(title)
     return _save(fig, Path(path))
+
+
+# ---- simulator runs (helper H1) ----------------------------------------------------------
+def plot_sim_result(result, path: str | Path) -> Path:
+    """Plot a :class:`ballplate.sim.SimResult`: ball position, plate tilt and the ball's path.
+
+    Parameters
+    ----------
+    result : ballplate.sim.SimResult
+        A simulated run (``simulate_voltage`` or ``simulate_tilt``).
+    path : str or Path
+        Image file to write (PNG).  Millimetres and degrees on the axes.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    t = result.t
+    s = result.signals
+    fig, (ax_x, ax_t, ax_p) = plt.subplots(1, 3, figsize=(13, 4))
+    ax_x.plot(t, s["x"] * 1e3, label="x")
+    ax_x.plot(t, s["y"] * 1e3, label="y")
+    ax_x.set_xlabel("t (s)")
+    ax_x.set_ylabel("ball position (mm)")
+    ax_t.plot(t, np.degrees(s["alpha"]), label="alpha (true)")
+    ax_t.plot(t, np.degrees(s["beta"]), label="beta (true)")
+    if "measured_alpha" in s:
+        ax_t.plot(t, np.degrees(s["measured_alpha"]), ls="--", lw=0.8, label="alpha (encoder)")
+        ax_t.plot(t, np.degrees(s["measured_beta"]), ls="--", lw=0.8, label="beta (encoder)")
+    ax_t.set_xlabel("t (s)")
+    ax_t.set_ylabel("plate tilt (deg)")
+    half = result.params.plate.half_width * 1e3
+    ax_p.plot(s["x"] * 1e3, s["y"] * 1e3)
+    ax_p.plot(s["x"][0] * 1e3, s["y"][0] * 1e3, "o", ms=4)
+    ax_p.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-", lw=0.8)
+    ax_p.set_aspect("equal", adjustable="datalim")
+    ax_p.set_xlabel("x (mm)")
+    ax_p.set_ylabel("y (mm)")
+    ax_p.set_title(f"path on the plate (status: {result.status})", fontsize=9)
+    for ax in (ax_x, ax_t):
+        ax.legend(loc="best", fontsize=7)
+    for ax in (ax_x, ax_t, ax_p):
+        ax.grid(True, alpha=0.3)
+    return _save(fig, Path(path))

@@ -172,6 +172,102 @@ def _kernel(
             out[i, j] = np.uint8(r)
 
 
+@numba.njit(cache=True)
+def _inv3(A):  # pragma: no cover - compiled
+    """Inverse of a 3x3 matrix by its adjugate."""
+    out = np.empty((3, 3))
+    out[0, 0] = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    out[0, 1] = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    out[0, 2] = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    out[1, 0] = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    out[1, 1] = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    out[1, 2] = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    out[2, 0] = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    out[2, 1] = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    out[2, 2] = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * out[0, 0] + A[0, 1] * out[1, 0] + A[0, 2] * out[2, 0]
+    return out / det
+
+
+@numba.njit(cache=True)
+def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - compiled
+    """Per-frame geometry for the kernel.
+
+    Returns the image-to-plate homography, the plate's px per m at its centre
+    (``sqrt |det J|`` of H at the origin; the anti-aliasing ramp width), marker
+    bounding boxes, and for each ball position the outline conic
+    ``C = (M Q* M^T)^-1`` (sign: negative inside) with the union of the outlines'
+    exact bounding boxes (from the dual conic's tangent lines u = const, v = const).
+    """
+    Hinv = _inv3(H)
+    h22 = H[2, 2]
+    j00 = (H[0, 0] * h22 - H[0, 2] * H[2, 0]) / h22**2
+    j01 = (H[0, 1] * h22 - H[0, 2] * H[2, 1]) / h22**2
+    j10 = (H[1, 0] * h22 - H[1, 2] * H[2, 0]) / h22**2
+    j11 = (H[1, 1] * h22 - H[1, 2] * H[2, 1]) / h22**2
+    edge_scale = math.sqrt(abs(j00 * j11 - j01 * j10))
+    nm = markers_h.shape[0]
+    mk_box = np.empty((nm, 4))
+    rpx = marker_radius * edge_scale * 1.3 + 2.0
+    for k in range(nm):
+        x0 = H[0, 0] * markers_h[k, 0] + H[0, 1] * markers_h[k, 1] + H[0, 2]
+        x1 = H[1, 0] * markers_h[k, 0] + H[1, 1] * markers_h[k, 1] + H[1, 2]
+        x2 = H[2, 0] * markers_h[k, 0] + H[2, 1] * markers_h[k, 1] + H[2, 2]
+        u = x0 / x2
+        v = x1 / x2
+        mk_box[k, 0] = u - rpx
+        mk_box[k, 1] = v - rpx
+        mk_box[k, 2] = u + rpx
+        mk_box[k, 3] = v + rpx
+    nk = centres.shape[0]
+    conics = np.empty((nk, 3, 3))
+    box = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    Q = np.empty((4, 4))
+    MQ = np.empty((3, 4))
+    D = np.empty((3, 3))
+    for k in range(nk):
+        for i in range(3):
+            for j in range(3):
+                Q[i, j] = centres[k, i] * centres[k, j] - (rb * rb if i == j else 0.0)
+            Q[i, 3] = centres[k, i]
+            Q[3, i] = centres[k, i]
+        Q[3, 3] = 1.0
+        # D = M Q M^T (explicit loops: no BLAS, quick to compile)
+        for i in range(3):
+            for j in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += M[i, m] * Q[m, j]
+                MQ[i, j] = acc
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for m in range(4):
+                    acc += MQ[i, m] * M[j, m]
+                D[i, j] = acc
+        d22 = D[2, 2]
+        for i in range(3):
+            for j in range(3):
+                D[i, j] /= d22
+        C = _inv3(D)
+        # sign: negative at the outline's centre (D[0, 2], D[1, 2])
+        f = 0.0
+        xc = (D[0, 2], D[1, 2], 1.0)
+        for i in range(3):
+            for j in range(3):
+                f += xc[i] * C[i, j] * xc[j]
+        if f > 0:
+            C = -C
+        conics[k] = C
+        hu = math.sqrt(max(D[0, 2] ** 2 - D[0, 0], 0.0))
+        hv = math.sqrt(max(D[1, 2] ** 2 - D[1, 1], 0.0))
+        box[0] = min(box[0], D[0, 2] - hu - 1.5)
+        box[1] = min(box[1], D[1, 2] - hv - 1.5)
+        box[2] = max(box[2], D[0, 2] + hu + 1.5)
+        box[3] = max(box[3], D[1, 2] + hv + 1.5)
+    return Hinv, edge_scale, mk_box, conics, box
+
+
 class Renderer:
     """Renders 8-bit grey frames of the plate, markers and ball as ``camera`` sees them.
 
@@ -215,7 +311,6 @@ class Renderer:
         self._light = L / np.linalg.norm(L)
         self._ainv = np.ascontiguousarray(np.linalg.inv(camera.M[:, :3]) * camera._front)
         self._cc = camera.centre
-        self._no_ball = np.zeros((0, 3, 3))
         self._no_centres = np.zeros((0, 3))
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
 
@@ -323,43 +418,18 @@ class Renderer:
         st = self.style
         R = self._rot(tilt)
         H = self.plate_homography(tilt)
-        Hinv = np.ascontiguousarray(np.linalg.inv(H))
-        # px per m on the plate near its centre (AA ramp width), sqrt|det J| of H at 0.
-        J = (H[:2, :2] * H[2, 2] - np.outer(H[:2, 2], H[2, :2])) / H[2, 2] ** 2
-        edge_scale = math.sqrt(abs(np.linalg.det(J)))
-        # plate shading: Lambert on its normal, relative to level
-        n_plate = R[:, 2]
-        ls = (st.ambient + st.diffuse * max(float(n_plate @ self._light), 0.0)) / (
-            st.ambient + st.diffuse * self._light[2]
-        )
-        xm = self._markers_h @ H.T
-        mk_px = xm[:, :2] / xm[:, 2:3]
-        rpx = st.marker_radius * edge_scale * 1.3 + 2.0
-        mk_box = np.column_stack([mk_px - rpx, mk_px + rpx])
         if ball_pos is not None:
             centres = self._ball_positions(R, ball_pos, ball_vel)
             rb = float(self.params.ball.radius)
-            duals = cam.sphere_dual_conic(centres, rb)
-            conics = np.linalg.inv(duals)
-            ctr = duals[:, :2, 2] / duals[:, 2:3, 2]
-            xc = np.concatenate([ctr, np.ones((len(ctr), 1))], axis=1)
-            fc = np.einsum("ki,kij,kj->k", xc, conics, xc)
-            conics = np.ascontiguousarray(conics * np.where(fc > 0, -1.0, 1.0)[:, None, None])
-            # exact bounding box of each outline from the dual conic's tangent lines
-            D = duals / duals[:, 2:3, 2:3]
-            hu = np.sqrt(np.maximum(D[:, 0, 2] ** 2 - D[:, 0, 0], 0.0))
-            hv = np.sqrt(np.maximum(D[:, 1, 2] ** 2 - D[:, 1, 1], 0.0))
-            ball_box = np.array(
-                [
-                    (D[:, 0, 2] - hu).min() - 1.5,
-                    (D[:, 1, 2] - hv).min() - 1.5,
-                    (D[:, 0, 2] + hu).max() + 1.5,
-                    (D[:, 1, 2] + hv).max() + 1.5,
-                ]
-            )
         else:
-            centres, conics, rb = self._no_centres, self._no_ball, 0.0
-            ball_box = np.array([1.0, 1.0, -1.0, -1.0])
+            centres, rb = self._no_centres, 0.0
+        Hinv, edge_scale, mk_box, conics, ball_box = _setup(
+            cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
+        )
+        # plate shading: Lambert on its normal, relative to level
+        ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
+            st.ambient + st.diffuse * self._light[2]
+        )
         occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
         out = np.empty((h, w), dtype=np.uint8)
         _kernel(

@@ -41,6 +41,7 @@ from ballplate.dynamics import (
     P_CLO0,
     P_COFF0,
     P_COFF1,
+    P_D0,
     P_G,
     P_H,
     P_HALF,
@@ -49,8 +50,13 @@ from ballplate.dynamics import (
     P_K,
     P_KB,
     P_KT,
+    P_L0,
     P_MU,
+    P_OFF0,
+    P_QUANT,
     P_R,
+    P_RES,
+    P_ROD0,
     P_SOFF0,
     P_SOFF1,
     P_STATIC,
@@ -67,6 +73,7 @@ from ballplate.dynamics import (
     T_H,
     T_SIN,
     ball_core,
+    linkage_core,
     motor_voltage_core,
     poly7,
     table_cell,
@@ -295,6 +302,21 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             if engaged:
                 wm = wc
                 tm = tc + s[S_MODE + a] * 0.5 * bl if bl > 0.0 else tc
+            elif tm - tc >= 0.5 * bl or tm - tc <= -0.5 * bl:
+                # the play closed during the step: impact now, so that no state
+                # handed out has the two sides past each other
+                mode = 1.0 if tm > tc else -1.0
+                i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
+                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
+                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                jl = jp * f1 * f1
+                w = (jm * wm + jl * wc) / (jm + jl)
+                wm = w
+                wc = w
+                tm = tc + mode * 0.5 * bl
+                s[S_MODE + a] = mode
+                engaged = True
             # mechanical tilt stops (inelastic), in crank angle
             lo = p[P_CLO0 + 2 * a]
             hi = p[P_CHI0 + 2 * a]
@@ -364,6 +386,24 @@ def _ball_rollout(bp, s, bs_all, dt, rec):  # pragma: no cover
             return i + 1
     rec[n, :] = s
     return n
+
+
+@_kernel
+def _readings(p, s, out):  # pragma: no cover
+    """Plant readings from the state through the exact linkage, into ``out`` (8,):
+    true tilt (2), tilt rate (2), encoder tilt (2), encoder counts (2)."""
+    res = p[P_RES]
+    for a in range(2):
+        d, lev, rod = p[P_D0 + a], p[P_L0 + a], p[P_ROD0 + a]
+        tc = s[S_TC + a]
+        sphi, cphi, f1, _ = linkage_core(d, lev, rod, math.sin(tc), math.cos(tc))
+        out[a] = math.atan2(sphi, cphi) + p[P_OFF0 + a]
+        out[2 + a] = f1 * s[S_WC + a]
+        counts = np.rint(tc / res)
+        out[6 + a] = counts
+        th = counts * res if p[P_QUANT] != 0.0 else tc
+        sm, cm, _, _ = linkage_core(d, lev, rod, math.sin(th), math.cos(th))
+        out[4 + a] = math.atan2(sm, cm)
 
 
 # ---- helpers -------------------------------------------------------------------------
@@ -473,6 +513,14 @@ class Plant:
         rng = np.random.default_rng(self.seed)
         self._s = _initial_state(self.params, self._p, rng, ball_pos, ball_vel, crank, spin)
         self._steps = 0
+        self._read = np.empty(8)
+        self._read_at = -1
+
+    def _readout(self) -> np.ndarray:
+        if self._read_at != self._steps:
+            _readings(self._p, self._s, self._read)
+            self._read_at = self._steps
+        return self._read
 
     # -- stepping
     def step(self, voltage, n_steps: int = 1) -> None:
@@ -486,11 +534,19 @@ class Plant:
             Whole physics steps (``1 / rates.physics_hz`` s each).  Does nothing
             once :attr:`status` is not ``"ok"``.
         """
-        v = _vec2(voltage, "voltage")
-        n = _whole_steps(n_steps)
-        if self._s[S_STATUS] != 0 or n == 0:
+        try:
+            if len(voltage) != 2:
+                raise TypeError
+            v0 = float(voltage[0])
+            v1 = float(voltage[1])
+        except (TypeError, ValueError):
+            raise ValueError(f"voltage must be two finite numbers, got {voltage!r}") from None
+        if not (math.isfinite(v0) and math.isfinite(v1)):
+            raise ValueError(f"voltage must be two finite numbers, got {voltage!r}")
+        n = n_steps if type(n_steps) is int and n_steps >= 0 else _whole_steps(n_steps)
+        if n == 0 or self._s[S_STATUS] != 0:
             return
-        self._steps += _plant_steps(self._p, self._tab, self._s, v[0], v[1], n, self._dt)
+        self._steps += _plant_steps(self._p, self._tab, self._s, v0, v1, n, self._dt)
 
     def advance(self, voltage, duration: float) -> None:
         """Advance ``duration`` s (a whole number of physics steps, checked)."""
@@ -543,20 +599,20 @@ class Plant:
 
     def tilt(self) -> np.ndarray:
         """True plate tilt (alpha, beta), rad: exact linkage + level offset."""
-        return _tilt_of(self.params, self._s[S_TC:S_TC + 2])
+        return self._readout()[0:2].copy()
 
     def tilt_rate(self) -> np.ndarray:
         """(alpha_dot, beta_dot), rad/s."""
-        return dyn.linkage_slope(self.params, self._s[S_TC:S_TC + 2]) * self._s[S_WC:S_WC + 2]
+        return self._readout()[2:4].copy()
 
     def encoder_counts(self) -> np.ndarray:
         """Encoder counts (int64, (2,)) of the crank shafts, zero at the start crank angle 0."""
-        return _measured_of(self.params, self._s[S_TC:S_TC + 2])[1]
+        return self._readout()[6:8].astype(np.int64)
 
     def measured_tilt(self) -> np.ndarray:
         """Tilt (alpha, beta) the encoders see, rad: whole counts (if quantisation is on)
         through the exact linkage, without the level offset (the encoders cannot see it)."""
-        return _measured_of(self.params, self._s[S_TC:S_TC + 2])[0]
+        return self._readout()[4:6].copy()
 
     def ball_center_world(self) -> np.ndarray:
         """Ball centre in world coordinates (docs/develop.md), (3,), m."""
@@ -637,6 +693,10 @@ class BatchPlant:
     def tilt(self) -> np.ndarray:
         """(n, 2) true tilts, rad."""
         return _tilt_of(self.params, self._s[:, S_TC:S_TC + 2])
+
+    def tilt_rate(self) -> np.ndarray:
+        """(n, 2) tilt rates, rad/s."""
+        return dyn.linkage_slope(self.params, self._s[:, S_TC:S_TC + 2]) * self._s[:, S_WC:S_WC + 2]
 
     def measured_tilt(self) -> np.ndarray:
         """(n, 2) encoder tilts, rad."""
