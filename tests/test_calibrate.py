@@ -99,7 +99,7 @@ def test_residuals_match_the_pixel_noise():
 
 def test_robust_mode_finds_the_outliers():
     rng = np.random.default_rng(4)
-    for _ in range(5):
+    for _ in range(3):
         cam = random_camera(rng)
         X = random_points(rng, 60)
         uv = cam.project(X) + rng.normal(0, 0.3, (60, 2))

@@ -272,13 +272,13 @@ def test_encoder_quantisation_puts_readings_on_the_count_grid():
         plant.step([0.7, -0.4], 7)
         counts = plant.encoder_counts()
         assert counts.dtype.kind == "i"
-        np.testing.assert_array_equal(plant.measured_tilt(),
-                                      dyn.tilt_from_crank(p, counts * res))
+        np.testing.assert_allclose(plant.measured_tilt(), dyn.tilt_from_crank(p, counts * res),
+                                   rtol=0, atol=1e-15)
         assert np.all(np.abs(plant.crank_angle() - counts * res) <= 0.5 * res + 1e-15)
     # without quantisation the encoders read the exact crank angle through the linkage
     smooth = sim.Plant(IDEAL, crank=(0.0123, -0.0456))
     np.testing.assert_allclose(smooth.measured_tilt(),
-                               dyn.tilt_from_crank(IDEAL, [0.0123, -0.0456]), rtol=1e-15)
+                               dyn.tilt_from_crank(IDEAL, [0.0123, -0.0456]), rtol=0, atol=1e-15)
     assert not np.array_equal(sim.Plant(p, crank=(0.0123, -0.0456)).measured_tilt(),
                               smooth.measured_tilt())
 

@@ -333,7 +333,7 @@ def calibrate(
     labels: list[str] | None = None,
     source: str = "points",
     seed: int = 0,
-    trials: int = 2000,
+    trials: int = 5000,
 ) -> CalibrationResult:
     """DLT calibration with a per-row residual report, optionally robust.
 
@@ -427,8 +427,12 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
     best_med, best_r = np.inf, None
     for _ in range(int(trials)):
         idx = rng.choice(n, size=6, replace=False)
-        if not _nondegenerate(XYZ[idx]):
-            continue
+        if len(set(group[idx].tolist())) < 6:
+            continue  # a repeated world point: the 6-point system is singular
+        S = XYZ[idx]
+        sv = np.linalg.svd(S - S.mean(axis=0), compute_uv=False)
+        if sv[2] <= 1e-6 * sv[0]:
+            continue  # coplanar sample
         try:
             M = _dlt(uv[idx], XYZ[idx], normalise)
         except (CalibrationError, np.linalg.LinAlgError):

@@ -199,6 +199,11 @@ class Camera:
         return -self._Ainv @ self._M[:, 3]
 
     @property
+    def front(self) -> float:
+        """+1 or -1: the sign of ``w`` (third row of ``M (X, 1)``) for points in front."""
+        return self._front
+
+    @property
     def shape(self) -> tuple[int, int]:
         """(height, width) of the image, px."""
         return (self.height, self.width)

@@ -89,7 +89,8 @@ def main() -> None:
               help="Fixed inlier threshold, px (default: 3.5 sigma of the data's own noise).")
 @click.option("--params", "params_file", default=None,
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed for --simulate.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the robust fit's random samples and of --simulate's noise.")
 def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed) -> None:
     """DLT camera calibration (paper eq. 7-10) from a CSV of correspondences.
 
@@ -125,7 +126,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
                 raise UserError("--params is used with --simulate only")
             pts = read_points(points)
             res = calibrate(pts.uv, pts.XYZ, robust=robust, threshold_px=threshold,
-                            labels=pts.labels, source=pts.source)
+                            labels=pts.labels, source=pts.source, seed=seed)
             extra, rows, source = None, pts, points
     except (CalibrationError, ParamsError) as exc:
         raise UserError(str(exc)) from None

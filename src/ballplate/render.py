@@ -309,7 +309,7 @@ class Renderer:
         )
         L = np.asarray(self.style.light, dtype=float)
         self._light = L / np.linalg.norm(L)
-        self._ainv = np.ascontiguousarray(np.linalg.inv(camera.M[:, :3]) * camera._front)
+        self._ainv = np.ascontiguousarray(np.linalg.inv(camera.M[:, :3]) * camera.front)
         self._cc = camera.centre
         self._no_centres = np.zeros((0, 3))
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
