@@ -399,7 +399,7 @@ class BallDetector:
                 break
             cc, rr = _kasa(P[inl])
             inl = np.abs(np.linalg.norm(P - cc, axis=1) - rr) < 1.0
-        frac = inl.sum() / len(pts)
+        frac = inl.sum() / n  # of the outline off the sensor edge
         if inl.sum() < 6 or frac < self.min_inlier_fraction:
             return _not_found(
                 f"blob is not round (only {100 * frac:.0f} % of its outline on a circle)"

@@ -267,29 +267,32 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             for j in range(4):
                 i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
                 f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                          tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                          tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
                 f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
-                          tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
-                          tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
+                           tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
+                           tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
                 tau = kt * v - kb * wm
                 if engaged:
-                    dwc = (tau - jp * f1 * f2 * wc * wc) * poly7(tab[a, i, T_G, 0], tab[a, i, T_G, 1], tab[a, i, T_G, 2],
-                          tab[a, i, T_G, 3], tab[a, i, T_G, 4], tab[a, i, T_G, 5],
-                          tab[a, i, T_G, 6], tab[a, i, T_G, 7], u, u2, u4)
+                    ginv = poly7(tab[a, i, T_G, 0], tab[a, i, T_G, 1], tab[a, i, T_G, 2],
+                                 tab[a, i, T_G, 3], tab[a, i, T_G, 4], tab[a, i, T_G, 5],
+                                 tab[a, i, T_G, 6], tab[a, i, T_G, 7], u, u2, u4)
+                    dwc = (tau - jp * f1 * f2 * wc * wc) * ginv
                     dwm = dwc
                 else:
+                    ratio = poly7(tab[a, i, T_H, 0], tab[a, i, T_H, 1], tab[a, i, T_H, 2],
+                                  tab[a, i, T_H, 3], tab[a, i, T_H, 4], tab[a, i, T_H, 5],
+                                  tab[a, i, T_H, 6], tab[a, i, T_H, 7], u, u2, u4)
                     dwm = tau / jm
-                    dwc = -poly7(tab[a, i, T_H, 0], tab[a, i, T_H, 1], tab[a, i, T_H, 2],
-                          tab[a, i, T_H, 3], tab[a, i, T_H, 4], tab[a, i, T_H, 5],
-                          tab[a, i, T_H, 6], tab[a, i, T_H, 7], u, u2, u4) * wc * wc
+                    dwc = -ratio * wc * wc
                 c = 4 * a
                 st[j, c] = poly7(tab[a, i, T_SIN, 0], tab[a, i, T_SIN, 1], tab[a, i, T_SIN, 2],
-                          tab[a, i, T_SIN, 3], tab[a, i, T_SIN, 4], tab[a, i, T_SIN, 5],
-                          tab[a, i, T_SIN, 6], tab[a, i, T_SIN, 7], u, u2, u4)
-                st[j, c + 1] = poly7(tab[a, i, T_COS, 0], tab[a, i, T_COS, 1], tab[a, i, T_COS, 2],
-                          tab[a, i, T_COS, 3], tab[a, i, T_COS, 4], tab[a, i, T_COS, 5],
-                          tab[a, i, T_COS, 6], tab[a, i, T_COS, 7], u, u2, u4)
+                                 tab[a, i, T_SIN, 3], tab[a, i, T_SIN, 4], tab[a, i, T_SIN, 5],
+                                 tab[a, i, T_SIN, 6], tab[a, i, T_SIN, 7], u, u2, u4)
+                st[j, c + 1] = poly7(tab[a, i, T_COS, 0], tab[a, i, T_COS, 1],
+                                     tab[a, i, T_COS, 2], tab[a, i, T_COS, 3],
+                                     tab[a, i, T_COS, 4], tab[a, i, T_COS, 5],
+                                     tab[a, i, T_COS, 6], tab[a, i, T_COS, 7], u, u2, u4)
                 st[j, c + 2] = f1 * wc
                 st[j, c + 3] = f1 * dwc + f2 * wc * wc
                 wgt = 1.0 if (j == 0 or j == 3) else 2.0
