@@ -109,6 +109,43 @@ def test_ball_on_moving_plate_matches_scipy_reference():
     np.testing.assert_allclose(res["spin"][::100], ref.y[4], atol=1e-7)
 
 
+def test_work_of_the_plate_equals_the_balls_energy_change():
+    # work-energy theorem on the moving plate: dE/dt = F . v_plate(contact), with F the
+    # plate's force on the ball (the contact transmits no torque), all in world coordinates
+    p = IDEAL
+    res = sim.simulate_tilt(p, _tilt_traj, 1.0, ball_pos=(-0.02, -0.03), ball_vel=(0.05, 0.08),
+                            spin=4.0)
+    assert res.status == "ok"
+    m, r, h, g = p.ball.mass, p.ball.radius, p.plate.surface_offset, p.g
+    inertia = p.ball.inertia
+    tilt = np.stack([res["alpha"], res["beta"]], -1)
+    R = dyn.plate_rotation(tilt)
+    b = res["beta"]
+    # world angular velocity of R = Ry(beta) Rx(alpha): beta_dot e_Y + alpha_dot Ry(beta) e_X
+    omega = (res["alpha_rate"][:, None] * np.stack([np.cos(b), 0 * b, -np.sin(b)], -1)
+             + res["beta_rate"][:, None] * np.array([0.0, 1.0, 0.0]))
+    n = len(res.t)
+    q = np.stack([res["x"], res["y"], np.full(n, r + h)], -1)
+    contact = np.stack([res["x"], res["y"], np.full(n, h)], -1)
+    v_rel = np.stack([res["vx"], res["vy"], np.zeros(n)], -1)
+    w_rel = np.stack([-res["vy"] / r, res["vx"] / r, res["spin"]], -1)
+
+    def world(vec):
+        return np.einsum("nij,nj->ni", R, vec)
+
+    v_in = np.cross(omega, world(q)) + world(v_rel)
+    w_ball = omega + world(w_rel)
+    z = world(q)[:, 2] - h
+    energy = 0.5 * m * np.sum(v_in**2, -1) + 0.5 * inertia * np.sum(w_ball**2, -1) + m * g * z
+    a_in = np.gradient(v_in, res.t, axis=0, edge_order=2)
+    force = m * (a_in + np.array([0.0, 0.0, g]))
+    power = np.sum(force * np.cross(omega, world(contact)), -1)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(res.t))])
+    exchanged = np.max(np.abs(energy - energy[0]))
+    assert exchanged > 1e-5  # the plate does real work on the ball
+    assert np.max(np.abs(work - (energy - energy[0]))) <= 1e-4 * exchanged
+
+
 def test_plant_matches_scipy_reference_of_motors_linkage_and_ball():
     p = IDEAL.replace(imperfections=replace(IDEAL.imperfections, level_offset=(2e-3, -1e-3)))
     volts = np.array([1.0, -1.2])
@@ -307,6 +344,25 @@ def test_tilt_stops_hold_at_full_voltage():
         plant.step([10.0, -10.0], 10)
         assert np.all(np.abs(plant.tilt()) <= IDEAL.limits.tilt_max + 1e-12)
     np.testing.assert_allclose(plant.crank_angle(), [hi[0], lo[1]], atol=1e-15)
+
+
+def test_random_drives_keep_the_invariants():
+    # rough voltages, the default rig with every imperfection: never NaN, the two sides of
+    # the gear play never pass each other, the plate stays within its stops
+    p = RigParams()
+    rng = np.random.default_rng(2026)
+    half_play = 0.5 * p.imperfections.backlash
+    lo, hi = dyn.crank_limits(p)
+    for trial in range(20):
+        plant = sim.Plant(p, seed=trial, ball_pos=rng.uniform(-0.14, 0.14, 2),
+                          ball_vel=rng.uniform(-0.5, 0.5, 2), crank=rng.uniform(-1.0, 1.1, 2))
+        for _ in range(100):
+            plant.step(rng.uniform(-15, 15, 2), int(rng.integers(1, 20)))
+            assert np.all(np.isfinite(plant.state))
+            assert np.all(np.isfinite(plant.measured_tilt()))
+            assert np.all(np.abs(plant.motor_angle() - plant.crank_angle()) <= half_play + 1e-12)
+            c = plant.crank_angle()
+            assert np.all(c >= lo) and np.all(c <= hi)
 
 
 def test_ball_leaving_the_plate_ends_the_run_without_nan():

@@ -9,7 +9,7 @@ Ball (paper eq. 2-4, re-derived)
 Frames and signs follow ``docs/develop.md``: the plate rotation is
 ``R = Ry(beta) @ Rx(alpha)`` (paper eq. 11), the rotation centre is a distance
 ``h`` below the surface, and the ball centre has plate coordinates
-``q = (x, y, r)`` i.e. ``(x, y, r + h)`` from the rotation centre.  In plate
+``(x, y, r)``, i.e. ``q = (x, y, r + h)`` from the rotation centre.  In plate
 components the plate's angular velocity is
 ``Omega = (alpha_dot, beta_dot cos(alpha), -beta_dot sin(alpha))``.
 
@@ -35,6 +35,14 @@ angular acceleration (the ``I_b (x_dd / r_b + beta_dd)`` term of eq. 2).  At
 small angles this is eq. 4: ``(1 + k) x_dd + ((1 + k) r + h) beta_dd = g beta``
 and ``(1 + k) y_dd - ((1 + k) r + h) alpha_dd = -g alpha`` (``k = 2/5`` gives the
 7/5 factors).
+
+Departures from the printed eq. 2-3 (details in docs/model.md, section 4): the
+gravity terms follow eq. 11's ``R = Ry(beta) Rx(alpha)``, giving ``g sin(beta)``
+and ``-g cos(beta) sin(alpha)``; the print's ``g sin(beta) cos(alpha)`` and
+``g sin(alpha)`` belong to the other order ``Rx(alpha) Ry(beta)``.  The print's
+garbled terms (e.g. ``+ x_dot_b`` where ``x_ddot_b`` is needed, eq. 3 missing
+``m r_b y_ddot_b``) are not repaired term by term: the whole model is derived
+afresh and checked against an independent Lagrangian (tests/test_dynamics.py).
 
 Linkage (paper eq. 1) and motors
 --------------------------------
@@ -298,7 +306,8 @@ def ball_core(g, r, k, h, mu, x, y, xd, yd, wz, sa, ca, sb, cb, ad, bd, add, bdd
     gwx = oy * wz - oz * wy
     gwy = oz * wx - ox * wz
     gwz = ox * wy - oy * wx
-    # gravity in plate components: R^T (0, 0, -g)
+    # gravity in plate components: R^T (0, 0, -g) with eq. 11's R (the printed eq. 2-3
+    # have g sin(beta) cos(alpha) and g sin(alpha): the other rotation order)
     gx = g * sb
     gy = -g * cb * sa
     gz = -g * cb * ca
@@ -785,6 +794,7 @@ __all__ = [
     "linkage_curvature",
     "linkage_ratio",
     "linkage_slope",
+    "linkage_table",
     "motor_torque",
     "normal_force",
     "packed_params",

@@ -2,7 +2,10 @@
 
 Fixed-step classical RK4 at ``params.rates.physics_hz`` (1 kHz by default), in
 numba-compiled kernels (``@njit(cache=True)``): one rollout runs a few thousand
-times faster than real time, a batch of rollouts is a plain loop over them.
+times faster than real time, a batch of rollouts is a plain loop over them.  The
+inner loop reads the exact linkage from a polynomial table
+(:func:`ballplate.dynamics.linkage_table`, 1e-12 accurate); the readings use the
+exact linkage itself.
 
 The plate does not feel the ball (the reaction is a few per cent, see
 :func:`ballplate.dynamics.ball_reaction_ratio`), so each step first integrates
@@ -228,18 +231,19 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             wm0 = s[S_WM + a]
             tc0 = s[S_TC + a]
             wc0 = s[S_WC + a]
+            # linkage at the start of the step (RK4 stage 1, and the backlash logic)
+            i, u, u2, u4 = table_cell(tc0, tmin, invh, ncell)
+            f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
+                       tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                       tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+            f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
+                       tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
+                       tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
             engaged = True
             if bl > 0.0:
                 # gear backlash: impact when the play closes, separation when the
                 # contact torque would have to pull
                 mode = s[S_MODE + a]
-                i, u, u2, u4 = table_cell(tc0, tmin, invh, ncell)
-                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
-                f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
-                           tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
-                           tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
                 jl = jp * f1 * f1
                 if mode == 0.0:
                     gap = tm0 - tc0
@@ -265,13 +269,14 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             sum_tc = 0.0
             sum_wc = 0.0
             for j in range(4):
-                i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
-                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
-                f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
-                           tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
-                           tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
+                if j > 0:
+                    i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
+                    f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
+                               tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                               tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                    f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
+                               tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
+                               tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
                 tau = kt * v - kb * wm
                 if engaged:
                     ginv = poly7(tab[a, i, T_G, 0], tab[a, i, T_G, 1], tab[a, i, T_G, 2],
@@ -312,21 +317,6 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             if engaged:
                 wm = wc
                 tm = tc + s[S_MODE + a] * 0.5 * bl if bl > 0.0 else tc
-            elif tm - tc >= 0.5 * bl or tm - tc <= -0.5 * bl:
-                # the play closed during the step: impact now, so that no state
-                # handed out has the two sides past each other
-                mode = 1.0 if tm > tc else -1.0
-                i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
-                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
-                jl = jp * f1 * f1
-                w = (jm * wm + jl * wc) / (jm + jl)
-                wm = w
-                wc = w
-                tm = tc + mode * 0.5 * bl
-                s[S_MODE + a] = mode
-                engaged = True
             # mechanical tilt stops (inelastic), in crank angle
             lo = p[P_CLO0 + 2 * a]
             hi = p[P_CHI0 + 2 * a]
@@ -336,6 +326,21 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
                 if engaged:
                     tm = tc + s[S_MODE + a] * 0.5 * bl if bl > 0.0 else tc
                     wm = 0.0
+            if not engaged and (tm - tc >= 0.5 * bl or tm - tc <= -0.5 * bl):
+                # the play closed during the step: impact now, so that no state
+                # handed out has the two sides past each other
+                mode = 1.0 if tm > tc else -1.0
+                i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
+                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
+                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
+                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                jl = jp * f1 * f1
+                w = (jm * wm + jl * wc) / (jm + jl)
+                at_stop = (tc >= hi and w > 0.0) or (tc <= lo and w < 0.0)
+                wm = 0.0 if at_stop else w
+                wc = wm
+                tm = tc + mode * 0.5 * bl
+                s[S_MODE + a] = mode
             s[S_TM + a] = tm
             s[S_WM + a] = wm
             s[S_TC + a] = tc
@@ -456,7 +461,8 @@ def _initial_state(params: RigParams, p: np.ndarray, rng: np.random.Generator, b
     s[S_VX:S_VY + 1] = _vec2(ball_vel, "ball_vel")
     s[S_SPIN] = float(spin)
     c = _vec2(crank, "crank")
-    lo, hi = dyn.crank_limits(params)
+    lo = np.array([p[P_CLO0], p[P_CLO0 + 2]])
+    hi = np.array([p[P_CHI0], p[P_CHI0 + 2]])
     if np.any(c < lo) or np.any(c > hi):
         raise ValueError(
             f"crank angles {c.tolist()} rad are past the tilt stops (limits.tilt_max = "
