@@ -294,8 +294,11 @@ class ImperfectionParams:
         (published coefficients 1e-3 to 3e-3).
     static_tilt : float
         Static friction as a tilt dead zone, rad: a ball at rest does not start
-        rolling until the plate's slope exceeds it.  Assumption: 0.6 mrad
-        (0.034 degrees), small dents and dust on a lab plate.
+        rolling until the plate's slope exceeds it.  Assumption: 2.0 mrad
+        (0.11 degrees), small dents and dust on a lab plate; it must exceed
+        the rolling resistance (a ball rolling on a slope of 1.5 mrad keeps
+        rolling, one at rest there stays), since breakaway friction is above
+        rolling friction.
     level_offset : tuple of float
         True plate tilt (alpha, beta) when the encoders read zero, rad.
         Assumption: (1.5, -1.0) mrad, a mounting tolerance of ~0.1 degree.
@@ -310,7 +313,7 @@ class ImperfectionParams:
     """
 
     rolling_resistance: float = 1.5e-3
-    static_tilt: float = 6.0e-4
+    static_tilt: float = 2.0e-3
     level_offset: tuple[float, float] = (1.5e-3, -1.0e-3)
     motor_dead_zone: float = 0.2
     backlash: float = 2.0e-3
