@@ -1,5 +1,6 @@
 """Closed-loop benchmark (issue 4): Table 2 with the paper's PID and the default controller,
-circle tracking, and the speed of the camera-in-the-loop simulation.
+circle tracking, the speed of the camera-in-the-loop simulation and the wall time of
+``ballplate demo``.
 
 Prints a table: what was measured | figure (median) | target.  Runs on one core
 (the numba and BLAS thread counts are pinned to 1 and the process to one CPU
@@ -36,6 +37,21 @@ def _speed(params, camera, repeats: int = 3, duration: float = 8.0) -> float:
         if rep:  # the first run warms the JIT and caches
             ratios.append(duration / dt)
     return statistics.median(ratios)
+
+
+def _demo_wall_time() -> float:
+    """Wall time of ``ballplate demo`` as a user runs it (a fresh process), s."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("ballplate")
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([str(exe), "demo", "--quiet", "--out", str(Path(tmp) / "demo")],
+                       check=True, capture_output=True)
+        return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -78,6 +94,10 @@ def main() -> None:
     rows.append(("closed loop, 50 fps rendered + detected, 500 Hz inner, 1 kHz physics: "
                  "simulated s per CPU s (median of 3)", f"{speed:.1f}x", ">= 20x",
                  speed >= 20.0))
+
+    wall = _demo_wall_time()
+    rows.append(("ballplate demo (Table 2 for pid and the default, camera in the loop): "
+                 "wall time", f"{wall:.1f} s", "< 60 s", wall < 60.0))
 
     print(f"camera for localisation: {source}; rig: RigParams() (imperfections on), seed 0")
     w = max(len(r[0]) for r in rows)

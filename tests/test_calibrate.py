@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_camera import random_camera as random_krt_camera  # tests/ is on sys.path (pytest)
 
 from ballplate import units
 from ballplate.calibrate import (
@@ -16,6 +17,7 @@ from ballplate.calibrate import (
     CalibrationError,
     calibrate,
     dlt,
+    evaluation_grid,
     read_points,
     reprojection_residuals,
     simulate_calibration,
@@ -33,20 +35,7 @@ BAD = Path(__file__).resolve().parent / "data" / "bad_calibration"
 
 def random_camera(rng) -> Camera:
     """A camera 0.5-1.5 m above the plate looking roughly down (random K, R, t)."""
-    K = np.array(
-        [
-            [rng.uniform(600, 1600), rng.uniform(-5, 5), rng.uniform(200, 440)],
-            [0.0, rng.uniform(600, 1600), rng.uniform(150, 330)],
-            [0.0, 0.0, 1.0],
-        ]
-    )
-    ax = rng.normal(size=3) * 0.2
-    th = np.linalg.norm(ax)
-    k = ax / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    R = (np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx) @ np.diag([1.0, -1, -1])
-    C = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.5)])
-    return Camera.from_krt(K, R, -R @ C)
+    return random_krt_camera(rng)[0]
 
 
 def random_points(rng, n: int) -> np.ndarray:
@@ -267,6 +256,35 @@ def test_simulated_three_tilt_calibration_recovers_the_camera():
     np.testing.assert_allclose(a.tilts[1], [CALIBRATION_TILT] * 2)
     b = simulate_calibration(p, seed=0)
     np.testing.assert_array_equal(a.result.M, b.result.M)  # same seed, same run
+
+
+def test_end_to_end_on_rendered_frames_meets_the_issue_figures():
+    """Calibrate from rendered marker frames (three tilts), then render, detect and locate
+    the ball over +-120 mm at tilts up to +-10 deg (issue 3: <= 0.2 mm RMS, <= 0.5 mm
+    max against the true centre); the paper's method (plate-surface plane, no bias
+    correction) is millimetres off on the same frames."""
+    from ballplate.detect import BallDetector
+    from ballplate.localize import ball_centre_world, locate_ball, locate_paper, world_to_plate
+    from ballplate.render import Renderer
+
+    p = RigParams()
+    cam = Camera.from_params(p)
+    est = Camera(simulate_calibration(p, seed=3).result.M, cam.width, cam.height)
+    pos, tilt = evaluation_grid(n_pos=4, n_tilt=3, tilt_max=math.radians(10.0), extent=0.12)
+    ren, det = Renderer(cam, p, seed=4), BallDetector(cam, p)
+    uv = np.array([det.detect(ren.render(tilt[i], pos[i])).uv for i in range(len(pos))])
+    ok = np.all(np.isfinite(uv), axis=1)
+    # every ball wholly in the image is found (the misses are off the image, at the
+    # grid's corner (-120, -120) mm)
+    B = ball_centre_world(p, tilt, pos)
+    inside = [np.all((e - ax >= 0) & (e + ax <= (cam.width - 1, cam.height - 1)))
+              for e, ax in (cam.sphere_ellipse(b, p.ball.radius)[:2] for b in B)]
+    assert np.all(ok[np.array(inside)]) and ok.mean() > 0.8
+    err = units.m_to_mm(np.linalg.norm(locate_ball(est, uv[ok], tilt[ok], p) - pos[ok], axis=1))
+    assert np.sqrt(np.mean(err**2)) <= 0.2 and err.max() <= 0.5
+    W = locate_paper(est.M, uv[ok], tilt[ok])
+    paper = units.m_to_mm(np.linalg.norm(world_to_plate(p, tilt[ok], W)[:, :2] - pos[ok], axis=1))
+    assert np.sqrt(np.mean(paper**2)) > 1.0
 
 
 def test_cli_simulate_json():

@@ -99,6 +99,21 @@ def test_project_then_ray_passes_through_the_point_in_front():
         assert np.all(cam.depth_sign(X) > 0)
 
 
+def tangency_circle(C, c, r, n, ref) -> np.ndarray:
+    """n points (n, 3) of the circle where rays from the camera centre C graze the sphere
+    (centre c, radius r), m; ``ref`` picks the in-plane axes (any vector off C - c)."""
+    w = C - c
+    L = np.linalg.norm(w)
+    e = w / L
+    ctr = c + (r * r / L) * e  # centre of the tangency circle
+    rho = r * np.sqrt(1 - (r / L) ** 2)
+    a = np.cross(e, ref)
+    a /= np.linalg.norm(a)
+    b = np.cross(e, a)
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return ctr + rho * (np.cos(th)[:, None] * a + np.sin(th)[:, None] * b)
+
+
 def test_sphere_outline_centre_matches_a_conic_fitted_to_the_tangent_circle():
     """Independent reference: project points of the sphere's tangency circle (where
     rays from the camera centre graze it), fit a conic to them by SVD, take its centre."""
@@ -108,17 +123,7 @@ def test_sphere_outline_centre_matches_a_conic_fitted_to_the_tangent_circle():
     for _ in range(10):
         c = np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.12, 0.12), rng.uniform(0, 0.03)])
         r = 0.0127
-        w = C - c
-        L = np.linalg.norm(w)
-        e = w / L
-        ctr = c + (r * r / L) * e  # centre of the tangency circle
-        rho = r * np.sqrt(1 - (r / L) ** 2)
-        a = np.cross(e, [1.0, 0, 0])
-        a /= np.linalg.norm(a)
-        b = np.cross(e, a)
-        th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-        P = ctr + rho * (np.cos(th)[:, None] * a + np.sin(th)[:, None] * b)
-        uv = cam.project(P)
+        uv = cam.project(tangency_circle(C, c, r, 40, [1.0, 0.0, 0.0]))
         s = 100.0  # conditioning
         x, y = uv[:, 0] / s, uv[:, 1] / s
         D = np.column_stack([x * x, x * y, y * y, x, y, np.ones_like(x)])
@@ -147,19 +152,7 @@ def test_sphere_ellipse_axes_match_the_tangent_cone():
     ctr, a, b, _ = cam.sphere_ellipse(c, 0.0127)
     assert a >= b > 0
     # every projected tangency point lies on the ellipse: x^T C x = 0 for C = inv(C*)
-    C0 = cam.centre
-    w = C0 - c
-    L = np.linalg.norm(w)
-    e = w / L
-    r = 0.0127
-    ctr3 = c + (r * r / L) * e
-    rho = r * np.sqrt(1 - (r / L) ** 2)
-    a3 = np.cross(e, [0.0, 1.0, 0.0])
-    a3 /= np.linalg.norm(a3)
-    b3 = np.cross(e, a3)
-    th = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    P = ctr3 + rho * (np.cos(th)[:, None] * a3 + np.sin(th)[:, None] * b3)
-    uv = cam.project(P)
+    uv = cam.project(tangency_circle(cam.centre, c, 0.0127, 12, [0.0, 1.0, 0.0]))
     d = np.linalg.norm(uv - ctr, axis=1)
     assert np.all(d <= a + 1e-6) and np.all(d >= b - 1e-6)
     np.testing.assert_allclose(d.max(), a, rtol=2e-2)

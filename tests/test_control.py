@@ -218,3 +218,51 @@ def test_controller_output_respects_tilt_limit():
 def test_unknown_controller_name():
     with pytest.raises(ControlError, match="unknown controller 'mpc'.*pid"):
         make_controller("mpc", P)
+
+
+# ---- gain overrides (rig file [controller.pid] / [controller.inner] / [controller.lqr]) -------
+def test_gain_overrides_replace_only_the_given_gains():
+    from ballplate.control import GainOverrides, LQRWeights
+
+    g = GainOverrides.from_dict({"pid": {"kp": [2.0, 3.0], "b": 1.0},
+                                 "inner": {"ki": 100.0}, "lqr": {"pos": 0.002}})
+    design = design_outer_pid(P).gains
+    pid = make_controller("pid", P, g)
+    assert [p.gains.kp for p in pid.pids] == [2.0, 3.0]
+    assert [p.gains.b for p in pid.pids] == [1.0, 1.0]
+    for p in pid.pids:  # the rest keeps the model-derived values
+        assert (p.gains.ki, p.gains.kd, p.gains.tf) == (design.ki, design.kd, design.tf)
+    # the overridden P term acts: one sample at r = 0, y = 0.01 from a bumpless start
+    out = pid.update(0.0, _estimate((0.01, 0.01)), RefPoint(np.zeros(2), np.zeros(2),
+                                                           np.zeros(2)))
+    ux, uy = tilt_to_axis(out)
+    assert uy / ux == pytest.approx(3.0 / 2.0, rel=1e-9)
+    lqr = make_controller("default", P, g)
+    want = design_lqr(P, LQRWeights(pos=0.002)).K.ravel()
+    np.testing.assert_allclose(lqr.K, want, rtol=1e-12)
+    assert not np.allclose(want, design_lqr(P).K.ravel(), rtol=1e-3)
+    inner = g.inner_design(P)
+    base = design_inner_pid(P)
+    assert [x.ki for x in inner.gains] == [100.0, 100.0]
+    assert [x.kp for x in inner.gains] == [x.kp for x in base.gains]
+    assert GainOverrides().to_dict() == {}
+    assert g.to_dict()["pid"] == {"kp": [2.0, 3.0], "b": [1.0, 1.0]}
+
+
+@pytest.mark.parametrize(("data", "key"), [
+    ({"pidd": {"kp": 1.0}}, "'controller.pidd'"),
+    ({"pid": {"kq": 1.0}}, "'controller.pid.kq'"),
+    ({"pid": {"kp": -1.0}}, "'controller.pid.kp'"),
+    ({"inner": {"kd": [1.0, 2.0, 3.0]}}, "'controller.inner.kd'"),
+    ({"inner": {"tf": "fast"}}, "'controller.inner.tf'"),
+    ({"lqr": {"pos": 0.0}}, "'controller.lqr.pos'"),
+    ({"lqr": {"vel": [0.1, 0.1]}}, "'controller.lqr.vel'"),
+    ({"lqr": 3}, "'controller.lqr'"),
+])
+def test_bad_gain_overrides_name_the_key(data, key):
+    from ballplate.control import GainOverrides
+
+    with pytest.raises(ControlError) as ei:
+        GainOverrides.from_dict(data, source="lab.toml")
+    msg = str(ei.value)
+    assert msg.startswith("lab.toml: ") and key in msg and "\n" not in msg

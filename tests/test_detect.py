@@ -49,6 +49,14 @@ def cases(seed: int, n: int, extent: float = 0.1, margin: float = 30.0):
     return np.array(tilts), np.array(poss)
 
 
+def assert_partial_found(detector, frame, e, tol_px: float) -> None:
+    """Full-frame and window detection both find the ball in partial (outline-fit)
+    mode, within ``tol_px`` of the true outline centre ``e``."""
+    for d in (detector.detect(frame), detector.detect(frame, predicted_uv=e)):
+        assert d.found and d.partial
+        assert np.linalg.norm(d.uv - e) < tol_px
+
+
 def test_centre_accuracy_at_noise_sigma_4(cam, detector):
     p = rig(4.0)
     ren = Renderer(cam, p, seed=1)
@@ -114,10 +122,7 @@ def test_partial_occlusion(cam, detector):
             occ = (e[0] + 7, e[1] - 40, e[0] + 60, e[1] + 40)
         else:
             occ = (e[0] - 60, e[1] - 40, e[0] - 7, e[1] + 40)
-        fr = ren.render(tilt, pos, occluder=occ)
-        for d in (detector.detect(fr), detector.detect(fr, predicted_uv=e)):
-            assert d.found and d.partial
-            assert np.linalg.norm(d.uv - e) < 0.6
+        assert_partial_found(detector, ren.render(tilt, pos, occluder=occ), e, 0.6)
 
 
 def test_ball_cut_by_the_image_border(cam, detector):
@@ -130,10 +135,7 @@ def test_ball_cut_by_the_image_border(cam, detector):
         pos = locate_ball(cam, np.array(uv), tilt, p)
         e = truth(cam, p, tilt, pos)
         np.testing.assert_allclose(e, uv, atol=1e-6)
-        fr = ren.render(tilt, pos)
-        for d in (detector.detect(fr), detector.detect(fr, predicted_uv=e)):
-            assert d.found and d.partial
-            assert np.linalg.norm(d.uv - e) < 1.0
+        assert_partial_found(detector, ren.render(tilt, pos), e, 1.0)
 
 
 def test_not_found_cases_say_why(cam, detector):

@@ -218,10 +218,11 @@ def test_small_angle_limit_is_eq4():
         acc = dyn.ball_acceleration(IDEAL, pos, vel, tilt, rate, accel)
         eq4_x = (g * tilt[1] - (1.4 * r + h) * accel[1]) / 1.4
         eq4_y = (-g * tilt[0] + (1.4 * r + h) * accel[0]) / 1.4
-        # the remainder is second order: Euler terms x * alpha_dd etc. are first order in
-        # the accelerations times the position, so compare at the plate centre too
+        # eq. 4 is the first-order part: the remainder is second order in the small
+        # quantities (e.g. the Euler term y * Omega_dot_z ~ y (beta_dd alpha + beta_d
+        # alpha_d), the centripetal terms ~ Omega^2 q), each below |q| scale^2 / (1 + k)
         err = np.abs(acc - [eq4_x, eq4_y])
-        assert np.all(err <= 60.0 * scale * scale + 0.2 * scale * np.abs(pos).max())
+        assert np.all(err <= 1.0 * scale * scale)
     acc = dyn.ball_acceleration(IDEAL, [0, 0], [0, 0], [1e-6, 2e-6], [0, 0], [3e-6, -1e-6])
     np.testing.assert_allclose(acc, [(g * 2e-6 + (1.4 * r + h) * 1e-6) / 1.4,
                                      (-g * 1e-6 + (1.4 * r + h) * 3e-6) / 1.4], rtol=1e-9)

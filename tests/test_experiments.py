@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from ballplate.cli import main
+from ballplate.control import CONTROLLERS, resolve_name
 from ballplate.experiments import (
     ExperimentError,
     load_table2,
@@ -33,19 +34,50 @@ def test_table2_csv_is_the_printed_table():
         np.testing.assert_allclose(np.abs(np.subtract(r.actual, r.target)), r.error, atol=1e-9)
 
 
-@pytest.mark.parametrize("controller", ["pid", "lqr"])
-def test_table2_targets_reached_camera_in_the_loop(controller):
+@pytest.fixture(scope="module")
+def table2_runs():
+    """Table 2 camera in the loop for every registered controller, same rig and seed."""
+    return {name: table2(name, seed=0) for name in CONTROLLERS}
+
+
+@pytest.mark.parametrize("controller", sorted(CONTROLLERS))
+def test_table2_targets_reached_camera_in_the_loop(controller, table2_runs):
     """Each Table 2 experiment ends within the paper's 1 mm per axis (Table 2, sec. 5), on the
-    default rig with rendered frames and the calibrated camera; the vision estimate agrees."""
-    res = table2(controller, seed=0)
+    default rig with rendered frames and the calibrated camera; the vision estimate agrees.
+    The default controller also meets issue 4's targets: <= 0.2 mm per axis, settling
+    (2 mm band) <= 2.0 s, overshoot <= 5 %."""
+    res = table2_runs[controller]
     assert "three-tilt calibration" in res.camera_source
     assert len(res.rows) == 3
+    best = controller == resolve_name("default")
     for row, paper in zip(res.rows, res.paper, strict=True):
         assert set(row) == ROW_KEYS
         assert row["target_mm"] == list(paper.target)
-        assert max(row["error_mm"]) < 1.0
+        assert max(row["error_mm"]) < (0.2 if best else 1.0)
         assert np.max(np.abs(np.subtract(row["measured_mm"], row["final_mm"]))) < 0.3
-        assert row["settling_time_s"] is not None and row["settling_time_s"] < 5.0
+        assert row["settling_time_s"] is not None
+        assert row["settling_time_s"] <= (2.0 if best else 5.0)
+        if best:
+            assert row["overshoot_pct"] <= 5.0
+
+
+def test_the_default_controller_is_the_best_on_the_same_rig_and_seeds(table2_runs):
+    """The default beats every other controller on Table 2: worst per-axis error and worst
+    settling time over the three rows, all runs on RigParams() with seed 0."""
+    def worst(res):
+        return (max(max(r["error_mm"]) for r in res.rows),
+                max(r["settling_time_s"] for r in res.rows))
+
+    default = resolve_name("default")
+    # the same rig and seed: every controller's run starts from the same first frame
+    first = {n: res.runs[0].result.xy()[0] for n, res in table2_runs.items()}
+    for n in first:
+        np.testing.assert_array_equal(first[n], first[default])
+    e_best, s_best = worst(table2_runs[default])
+    for name, res in table2_runs.items():
+        if name != default:
+            e, st = worst(res)
+            assert e_best < e and s_best < st, (name, worst(res), (e_best, s_best))
 
 
 def _synthetic(t, x, y, ref=None):
@@ -132,11 +164,56 @@ def test_cli_simulate_json_contract(tmp_path):
 
 
 def test_cli_trajectory_reports_tracking(tmp_path):
-    r = CliRunner().invoke(main, ["simulate", "--target", "0,0", "--trajectory", "circle:40,4",
-                                  "--duration", "6", "--json"])
+    """--trajectory: the ball starts at --start, the reference is centred on --target."""
+    out = tmp_path / "circle"
+    r = CliRunner().invoke(main, ["simulate", "--start", "-10,5", "--target", "20,-10",
+                                  "--trajectory", "circle:40,4", "--duration", "6", "--json",
+                                  "--out", str(out)])
     assert r.exit_code == 0, r.output
     row = json.loads(r.stdout)["rows"][0]
     assert row["tracking_rms_mm"] is not None and row["tracking_rms_mm"] < 3.0
+    assert row["start_mm"] == [-10.0, 5.0] and row["target_mm"] == [20.0, -10.0]
+    from ballplate.record import load_log
+
+    log = load_log(out)
+    t = log["t_s"]
+    np.testing.assert_allclose([log["x_m"][0], log["y_m"][0]], [-0.010, 0.005], atol=2e-4)
+    one = (t >= 1.0) & (t < 5.0)  # one whole period of the reference
+    ref = np.stack([log["x_ref_m"][one], log["y_ref_m"][one]], axis=1)
+    np.testing.assert_allclose(ref.mean(axis=0), [0.020, -0.010], atol=2e-4)
+    np.testing.assert_allclose(np.linalg.norm(ref - [0.020, -0.010], axis=1), 0.040, rtol=1e-6)
+
+
+def test_progress_bar_on_stderr_keeps_json_stdout_clean(tmp_path, monkeypatch):
+    """And without --out a run still gets its folder, runs/<timestamp>-simulate."""
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["simulate", "--target", "10,0", "--duration", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    json.loads(r.stdout)  # stdout is the JSON object alone
+    assert "simulate lqr" in r.stderr  # the bar's label (a terminal would also show the bar)
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert folder.name.endswith("-simulate") and (folder / "log.csv").exists()
+    quiet = CliRunner().invoke(main, ["simulate", "--target", "10,0", "--duration", "2",
+                                      "--json", "--quiet", "--out", str(tmp_path / "q")])
+    assert quiet.exit_code == 0 and quiet.stderr == ""
+
+
+def test_every_command_has_help_with_examples():
+    """--help works on every command and group and shows examples (issue 5: a CLI people
+    enjoy)."""
+    import click
+
+    def walk(cmd, path):
+        yield path
+        if isinstance(cmd, click.Group):
+            for name, sub in cmd.commands.items():
+                yield from walk(sub, [*path, name])
+
+    paths = list(walk(main, []))
+    assert ["experiment", "table2"] in paths and ["simulate"] in paths and ["demo"] in paths
+    for path in paths:
+        r = CliRunner().invoke(main, [*path, "--help"])
+        assert r.exit_code == 0 and "Examples:" in r.output, path
 
 
 @pytest.mark.parametrize("args, words", [
@@ -146,8 +223,25 @@ def test_cli_trajectory_reports_tracking(tmp_path):
     (["simulate", "--target", "0,0", "--trajectory", "circle:5"], "trajectory"),
     (["experiment", "table2", "--controller", "nope"], "unknown"),
 ])
-def test_cli_bad_input_is_one_line_exit_2(args, words):
+def test_cli_bad_input_is_one_line_exit_2(args, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.output
+    assert not (tmp_path / "runs").exists()  # bad input leaves no run folder behind
+
+
+def test_cli_demo_runs_pid_and_the_default_side_by_side(tmp_path, table2_runs):
+    """`ballplate demo`: Table 2 for the paper's PID and the default controller on the same
+    rig and seeds (its rows are those of table2() for each), both figures, one summary."""
+    out = tmp_path / "demo"
+    r = CliRunner().invoke(main, ["demo", "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    best = resolve_name("default")
+    assert [run["controller"] for run in summary["runs"]] == ["pid", best]
+    for run in summary["runs"]:
+        assert run["rows"] == table2_runs[run["controller"]].rows
+        assert (out / f"fig6_{run['controller']}.png").stat().st_size > 10_000
+    assert f"{best} err X,Y mm" in r.stdout and "pid err X,Y mm" in r.stdout

@@ -272,3 +272,32 @@ def test_bad_rig_file_one_line_naming_the_key(tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "'board.watchdog_ms'" in lines[0] and str(rig) in lines[0]
+
+
+def test_ball_leaving_the_plate_ends_the_run_with_the_plate_level(tmp_path):
+    """A controller that throws the ball off: the run ends with a clear line, exit 0, and
+    the board brings the empty plate to rest level; the log holds every frame."""
+
+    class Shove:
+        name, step_smooth_time = "shove", 0.0
+
+        def update(self, t, est, ref):
+            return np.array([0.0, 0.15])
+
+        def reset(self):
+            pass
+
+    rig = RigConfig(controller=ControllerConfig(target=TARGET), board=BoardConfig(timeout=0.5))
+    params = rig.params()
+    opened = open_rig(rig, seed=0, params=params)
+    em = opened.emulator
+    locator = VisionLocator(Camera.from_params(params), params)
+    rec = RunRecorder(tmp_path / "run", config=rig.to_dict(), plots=False)
+    res = run_session(opened, lambda s, a, r: Loop(s, a, Shove(), locator, params, recorder=r),
+                      Step((0.0, 0.0), TARGET), 10.0, rec)
+    log, summary = load_log(rec.path), load_summary(rec.path)
+    assert em.core.plant.status == "ball_left_plate"
+    assert res.exit_code == 0 and res.status == "source_ended"
+    assert res.message.startswith("the ball left the plate")
+    assert summary["level_at_end"] is True and log["t_s"][-1] < 5.0
+    assert_safe_end(res, log, summary, em)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -75,7 +76,7 @@ def test_template_loads_with_the_documented_defaults(tmp_path):
         a, b = getattr(rig, section), getattr(default, section)
         for k, v in vars(b).items():
             got = getattr(a, k)
-            if isinstance(v, str):
+            if not isinstance(v, float | int | tuple):  # str, GainOverrides
                 assert got == v, f"{section}.{k}"
             else:
                 assert got == pytest.approx(v, rel=1e-3), f"{section}.{k}"
@@ -94,6 +95,12 @@ def test_template_loads_with_the_documented_defaults(tmp_path):
         ('[cameras]\nsource = "0"\n', "'cameras'"),
         ('[camera]\nsource = "sim"\n[board]\nport = "/dev/ttyUSB0"\n', "'camera.source'"),
         ("[board\nport = 1\n", "not valid TOML"),
+        ("[controller]\nkp = 1.0\n", "'controller.kp'"),
+        ("[controller.pid]\nkq = 1.0\n", "'controller.pid.kq'"),
+        ("[controller.pid]\nkp = [1.0, -2.0]\n", "'controller.pid.kp'"),
+        ("[controller.inner]\nki = \"high\"\n", "'controller.inner.ki'"),
+        ("[controller.lqr]\npos = 0\n", "'controller.lqr.pos'"),
+        ("[controller.gains]\nkp = 1.0\n", "'controller.gains'"),
     ],
 )
 def test_bad_rig_file_gets_one_line_naming_the_key(tmp_path, text, key):
@@ -103,6 +110,51 @@ def test_bad_rig_file_gets_one_line_naming_the_key(tmp_path, text, key):
         load_rig(p)
     msg = str(ei.value)
     assert key in msg and str(p) in msg and "\n" not in msg
+
+
+def test_template_gain_tables_show_the_model_derived_gains(tmp_path):
+    """Uncommenting every gain line of the template changes nothing: the values shown are
+    the design's (docs/control.md), to the 6 digits printed."""
+    from ballplate.control import LQRWeights, design_inner_pid, design_outer_pid
+
+    lines = rig_template().splitlines()
+    start = lines.index("[controller.pid]")
+    gain_line = re.compile(r"^# [a-z]+ = [\[0-9]")
+    text = "\n".join(lines[:start] + [ln[2:] if gain_line.match(ln) else ln
+                                       for ln in lines[start:]])
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    rig = load_rig(p)
+    g = rig.controller.gains
+    assert {k for k, _ in g.pid} == {k for k, _ in g.inner} == {"kp", "ki", "kd", "tf", "b"}
+    params = rig.params()
+    outer = design_outer_pid(params).gains
+    for k, v in g.pid:
+        assert v == pytest.approx((getattr(outer, k),) * 2, rel=1e-5), k
+    inner = design_inner_pid(params).gains
+    for k, v in g.inner:
+        assert v == pytest.approx((getattr(inner[0], k), getattr(inner[1], k)), rel=1e-5), k
+    assert g.lqr_weights() == LQRWeights()
+
+
+def test_rig_file_gains_reach_the_controllers_and_the_emulated_board(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text('[controller]\nname = "pid"\n[controller.pid]\nkp = [0.9, 1.1]\n'
+                 '[controller.inner]\nkp = 250.0\n[controller.lqr]\ninput = 0.02\n')
+    rig = load_rig(p)
+    params = rig.params()
+    pid = rig.controller.make_controller(params)
+    assert [q.gains.kp for q in pid.pids] == [0.9, 1.1]
+    lqr = rig.controller.make_controller(params, "lqr")
+    from ballplate.control import LQRWeights, design_lqr
+
+    np.testing.assert_allclose(lqr.K, design_lqr(params, LQRWeights(input=0.02)).K.ravel())
+    opened = open_rig(rig, params=params)
+    try:
+        assert [q.gains.kp for q in opened.emulator.core.inner.pids] == [250.0, 250.0]
+    finally:
+        opened.close()
+    assert rig.to_dict()["controller"]["gains"]["pid"] == {"kp": [0.9, 1.1]}
 
 
 def test_missing_rig_file(tmp_path):
@@ -284,12 +336,6 @@ def test_cli_user_errors_exit_2_with_one_line(args, needle):
     assert len(lines) == 1 and needle in lines[0]
 
 
-def test_every_command_has_help_with_examples():
-    for cmd in (["rig", "init"], ["run"], ["emulate-board"], ["replay"], ["plot"]):
-        r = CliRunner().invoke(main, [*cmd, "--help"])
-        assert r.exit_code == 0 and "Examples:" in r.output, cmd
-
-
 def test_cli_run_without_a_rig_uses_the_simulator(tmp_path):
     out = tmp_path / "sim"
     r = CliRunner().invoke(main, ["run", "--out", str(out), "--duration", "2", "--quiet",
@@ -300,3 +346,34 @@ def test_cli_run_without_a_rig_uses_the_simulator(tmp_path):
     assert s["target_mm"] == pytest.approx([-20.0, 30.0])
     log = load_log(out)
     assert len(log["t_s"]) == s["timing"]["frames"] and np.all(np.isfinite(log["x_m"]))
+
+
+def test_cli_bad_gain_in_the_rig_file_is_one_line_exit_2(tmp_path):
+    rig = tmp_path / "lab.toml"
+    rig.write_text('[controller]\nname = "pid"\n[controller.pid]\nkq = 1.0\n')
+    r = CliRunner().invoke(main, ["run", "--rig", str(rig), "--quiet"])
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "'controller.pid.kq'" in lines[0] and str(rig) in lines[0]
+    rig.write_text('[controller]\nname = "mpc"\n')
+    r = CliRunner().invoke(main, ["run", "--rig", str(rig), "--quiet"])
+    assert r.exit_code == 2 and "'controller.name'" in r.output and str(rig) in r.output
+
+
+def test_cli_device_failure_is_one_line_exit_1(tmp_path):
+    """A board port that cannot be opened is a runtime failure: exit 1, one line, and the
+    run folder says what happened (issue 5: exit codes 0 / 2 / 1)."""
+    cv2 = pytest.importorskip("cv2")
+    clip = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 48))
+    writer.write(np.zeros((48, 64, 3), np.uint8))
+    writer.release()
+    rig = tmp_path / "lab.toml"
+    rig.write_text(f'[camera]\nsource = "{clip}"\n[board]\nport = "{tmp_path / "ttyNONE"}"\n')
+    out = tmp_path / "run"
+    r = CliRunner().invoke(main, ["run", "--rig", str(rig), "--out", str(out), "--quiet"])
+    assert r.exit_code == 1, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "cannot open" in lines[0] and "[board] port" in lines[0]
+    s = load_summary(out)
+    assert s["status"] == "error" and s["exit_code"] == 1

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ballplate.control import make_controller
+from ballplate.control import CONTROLLERS, make_controller
 from ballplate.estimate import BallEstimator
 from ballplate.loop import (
     LOOP_COLUMNS,
@@ -160,9 +160,15 @@ def test_ball_leaving_the_plate_ends_the_run_cleanly():
     res = loop.run(Step((0, 0), (0, 0)), 10.0)
     assert res.status == "source_ended" and rig.status == "ball_left_plate"
     assert np.all(np.isfinite(res["x_m"])) and res.t[-1] < 10.0
+    # the empty plate still comes to rest level (the plant integrates plate and motors on)
+    assert np.max(np.abs(rig.measured_tilt())) > 0.1
+    t_left = rig.plant.t
+    assert rig.settle_level(timeout=2.0)
+    assert np.max(np.abs(rig.plant.tilt() - P.imperfections.level_offset)) < 2e-3
+    assert t_left < rig.plant.t < t_left + 2.0
 
 
-@pytest.mark.parametrize("name", ["pid", "default"])
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
 def test_random_targets_from_random_starts(name):
     """Fast path: three random start/target pairs within +-80 mm, error < 1 mm per axis
     (the paper's positioning claim, sec. 5)."""

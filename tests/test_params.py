@@ -130,3 +130,43 @@ def test_rate_error_from_a_file_names_the_file(tmp_path):
     with pytest.raises(ParamsError) as info:
         RigParams.load_toml(path)
     assert str(path) in str(info.value) and "rates.inner_hz" in str(info.value)
+
+
+SOURCE_WORDS = ("paper", "eq.", "table", "datasheet", "assumption", "derived", "vendor",
+                "issue", "m (a^2 + t^2) / 12")
+
+
+def _attribute_entries(cls) -> dict[str, str]:
+    """``name -> text`` of the numpydoc Attributes section of a dataclass docstring."""
+    lines = (cls.__doc__ or "").splitlines()
+    out: dict[str, str] = {}
+    names: list[str] = []
+    in_attrs = False
+    for ln in lines:
+        s = ln.strip()
+        if s == "Attributes":
+            in_attrs = True
+            continue
+        if not in_attrs or set(s) == {"-"}:
+            continue
+        if " : " in s and not ln.startswith("        "):
+            names = [n.strip() for n in s.split(" : ")[0].split(",")]
+            for n in names:
+                out[n] = ""
+        else:
+            for n in names:
+                out[n] += " " + s
+    return out
+
+
+@pytest.mark.parametrize("section", [f for f in fields(RigParams) if f.name != "g"],
+                         ids=lambda f: f.name)
+def test_every_parameter_is_documented_with_its_source(section):
+    """Each field of each section has an Attributes entry that says where its value
+    comes from (the paper, a datasheet, a vendor, or an assumption with its reason)."""
+    cls = type(getattr(RigParams(), section.name))
+    entries = _attribute_entries(cls)
+    for f in fields(cls):
+        assert f.name in entries, f"{cls.__name__}.{f.name} is not documented"
+        text = entries[f.name].lower()
+        assert any(w in text for w in SOURCE_WORDS), f"{cls.__name__}.{f.name}: no source"

@@ -210,6 +210,11 @@ def test_batch_equals_single_rollouts():
         one = sim.Plant(p, ball_pos=starts[i])
         one.step(volts[i], 300)
         np.testing.assert_array_equal(batch.state[i], one.state)
+        # the batch's numpy readings agree with the plant's compiled ones
+        np.testing.assert_allclose(batch.tilt()[i], one.tilt(), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(batch.tilt_rate()[i], one.tilt_rate(), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(batch.measured_tilt()[i], one.measured_tilt(), rtol=0,
+                                   atol=1e-14)
     np.testing.assert_allclose(batch.t, 0.3)
 
 
@@ -365,25 +370,50 @@ def test_random_drives_keep_the_invariants():
             assert np.all(c >= lo) and np.all(c <= hi)
 
 
-def test_ball_leaving_the_plate_ends_the_run_without_nan():
-    plant = sim.Plant(RigParams(), ball_pos=(0.1, 0.0))
-    plant.step([0.0, 5.0], 3000)
-    assert plant.status == "ball_left_plate"
-    assert "edge" in plant.status_detail
-    t_end = plant.t
-    assert t_end < 3.0
-    before = plant.state
-    plant.step([3.0, 3.0], 100)  # a no-op now
-    assert plant.t == t_end
-    np.testing.assert_array_equal(plant.state, before)
-    for v in (plant.ball_position(), plant.ball_velocity(), plant.tilt(), plant.tilt_rate(),
-              plant.measured_tilt(), plant.ball_center_world()):
-        assert np.all(np.isfinite(v))
-    assert abs(plant.ball_position()[0]) > RigParams().plate.half_width
-    res = sim.simulate_voltage(RigParams(), lambda t: (0.0, 5.0), 3.0, ball_pos=(0.1, 0.0))
-    assert res.status == "ball_left_plate"
-    assert res.t[-1] == pytest.approx(t_end)
+def test_ball_leaving_the_plate_removes_the_ball_and_the_plate_goes_on():
+    p = RigParams()
+    half = p.plate.half_width
+    # the run as a recorded result ends at the exit
+    res = sim.simulate_voltage(p, lambda t: (0.0, 5.0), 3.0, ball_pos=(0.1, 0.0))
+    assert res.status == "ball_left_plate" and "edge" in res.detail
+    t_exit = res.t[-1]
+    assert 0.0 < t_exit < 3.0
+    assert abs(res["x"][-1]) > half and np.all(np.abs(res["x"][:-1]) <= half)
     assert all(np.all(np.isfinite(v)) for v in res.signals.values())
+    # the same run step by step: the ball is gone from t_exit on, the plate is not
+    plant = sim.Plant(p, ball_pos=(0.1, 0.0))
+    plant.step([0.0, 5.0], int(round(t_exit * p.rates.physics_hz)))
+    assert plant.status == "ball_left_plate" and "edge" in plant.status_detail
+    exit_pos, exit_vel = plant.ball_position(), plant.ball_velocity()
+    np.testing.assert_array_equal(exit_pos, [res["x"][-1], res["y"][-1]])
+    tilt_exit = plant.tilt()
+    # a crude P law on the encoders levels the empty plate
+    for _ in range(1500):
+        plant.step(np.clip(-60.0 * plant.measured_tilt(), -10, 10), 2)
+    assert plant.t == pytest.approx(t_exit + 3.0)
+    assert plant.status == "ball_left_plate"  # for good
+    assert abs(tilt_exit[1]) > 0.1 and np.all(np.abs(plant.measured_tilt()) < 2e-3)
+    np.testing.assert_array_equal(plant.ball_position(), exit_pos)
+    np.testing.assert_array_equal(plant.ball_velocity(), exit_vel)
+    for v in (plant.ball_position(), plant.ball_velocity(), plant.tilt(), plant.tilt_rate(),
+              plant.measured_tilt(), plant.ball_center_world(), plant.state):
+        assert np.all(np.isfinite(v))
+    # the motors alone after the exit follow the same law as with no ball at all (the
+    # plate does not feel the ball): compare with a plant whose ball starts off the plate
+    empty = sim.Plant(p, ball_pos=(0.2, 0.0))
+    assert empty.status == "ball_left_plate"
+    ref = sim.Plant(p, ball_pos=(0.0, 0.0))
+    for pl in (empty, ref):
+        pl.step([2.0, -3.0], 200)
+    np.testing.assert_array_equal(empty.crank_angle(), ref.crank_angle())
+    np.testing.assert_array_equal(empty.ball_position(), [0.2, 0.0])
+    # BatchPlant: a rollout whose ball left goes on like the single plant (rollout 0 draws
+    # its gear play first from the same seed, so it is the same rig)
+    batch = sim.BatchPlant(p, 2, seed=0, ball_pos=[(0.2, 0.0), (0.0, 0.0)])
+    batch.step([2.0, -3.0], 200)
+    assert batch.status == ["ball_left_plate", "ok"]
+    np.testing.assert_array_equal(batch.state[0], empty.state)
+    np.testing.assert_allclose(batch.t, [0.2, 0.2])
 
 
 def test_ball_lifts_off_a_violently_dropping_plate():

@@ -109,9 +109,12 @@ def read_points(path: str | Path) -> PointSet:
     header = [h.strip() for h in next(reader)]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
+        hint = ""
+        if len(header) == 1 and any(sep in header[0] for sep in ";\t"):
+            hint = " (one field only: separate the columns with commas)"
         raise CalibrationError(
             f"{p}: header lacks column(s) {', '.join(missing)}; need u,v,X,Y,Z "
-            f"(px and mm), got {','.join(header)}"
+            f"(px and mm), got {','.join(header)}{hint}"
         )
     dupes = sorted({h for h in header if header.count(h) > 1})
     if dupes:
@@ -235,10 +238,10 @@ def dlt(
     uv = np.asarray(uv, dtype=float)
     XYZ = np.asarray(XYZ, dtype=float)
     _check(uv, XYZ, source)
-    return _dlt(uv, XYZ, normalise)
+    return _dlt(uv, XYZ, normalise, source)
 
 
-def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool) -> np.ndarray:
+def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points") -> np.ndarray:
     n = len(uv)
     if not normalise:
         # eq. 8: rows [X Y Z 1 0 0 0 0 -uX -uY -uZ] m = u m34, and the v row; m34 = 1
@@ -267,7 +270,10 @@ def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool) -> np.ndarray:
     Mn = Vt[-1].reshape(3, 4)
     M = np.linalg.solve(Ti, Mn @ Tw)
     if abs(M[2, 3]) < 1e-12 * np.abs(M).max():
-        raise CalibrationError("the fitted camera has m34 = 0 (world origin in its focal plane)")
+        raise CalibrationError(
+            f"{source}: the fitted camera has m34 = 0 (the world origin lies in its focal "
+            "plane); put the world origin where the camera sees it"
+        )
     return M / M[2, 3]
 
 
@@ -372,7 +378,7 @@ def calibrate(
     n = len(uv)
     labels = list(labels) if labels is not None else [f"row {i + 1}" for i in range(n)]
     if not robust:
-        M = _dlt(uv, XYZ, normalise)
+        M = _dlt(uv, XYZ, normalise, source)
         res = reprojection_residuals(M, uv, XYZ)
         inl = np.ones(n, dtype=bool)
         # rows flagged (not rejected) above 4 sigma, sigma from the median residual
@@ -456,7 +462,7 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
             raise CalibrationError(
                 f"{source}: robust fit found fewer than 6 consistent, non-coplanar points"
             )
-        M = _dlt(uv[inl], XYZ[inl], normalise)
+        M = _dlt(uv[inl], XYZ[inl], normalise, source)
         r = reprojection_residuals(M, uv, XYZ)
         dof = max(2 * int(inl.sum()) - 11, 1)
         sigma = math.sqrt(float(np.sum(r[inl] ** 2)) / dof)

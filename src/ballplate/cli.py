@@ -86,7 +86,8 @@ def main() -> None:
               help="Run the paper's three-tilt procedure on rendered frames instead.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--threshold", type=float, default=None,
-              help="Fixed inlier threshold, px (default: 3.5 sigma of the data's own noise).")
+              help="Fixed inlier threshold, px (default: 4 sigma of the data's own noise, "
+                   "at least 1 px).")
 @click.option("--params", "params_file", default=None,
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
 @click.option("--seed", type=int, default=0, show_default=True,
@@ -235,13 +236,13 @@ def rig_init(path: str, force: bool) -> None:
     click.echo(f"wrote {p}")
 
 
-def _loop_factory(params, controller_name: str, ball_lost: float, locator=None):
+def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None):
     from ballplate.camera import Camera
     from ballplate.control import make_controller
     from ballplate.estimate import BallEstimator, EstimatorConfig
     from ballplate.loop import Loop, VisionLocator
 
-    controller = make_controller(controller_name, params)
+    controller = make_controller(controller_name, params, gains)
     if locator is None:
         locator = VisionLocator(Camera.from_params(params), params)
 
@@ -267,7 +268,7 @@ def _reference(controller, start, target, trajectory: str):
 class _Progress:
     """A click progress bar over rig time (stderr), or nothing for open-ended runs."""
 
-    def __init__(self, duration: float, show: bool) -> None:
+    def __init__(self, duration: float, show: bool, label: str = "running") -> None:
         import math
         import sys
 
@@ -275,7 +276,7 @@ class _Progress:
         self.done = 0
         if show and math.isfinite(duration) and duration > 0:
             self.scale = 100.0
-            self.bar = click.progressbar(length=int(duration * self.scale), label="running",
+            self.bar = click.progressbar(length=int(duration * self.scale), label=label,
                                          file=sys.stderr, show_eta=True)
             self.bar.__enter__()
 
@@ -290,6 +291,23 @@ class _Progress:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+class _LazyProgress:
+    """``progress(t, total)``: a :class:`_Progress` made at the first call, when the total
+    simulated time is known (``ballplate.experiments`` calls it after every frame)."""
+
+    def __init__(self, show: bool, label: str) -> None:
+        self.show, self.label, self.bar = show, label, None
+
+    def __call__(self, t: float, total: float) -> None:
+        if self.bar is None:
+            self.bar = _Progress(total, self.show, self.label)
+        self.bar(t)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _video_hook(recorder, params):
@@ -368,12 +386,8 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         raise UserError(f"--duration {dur:g}: must be zero (until Ctrl-C) or positive")
     dur = math.inf if dur == 0 else dur
     params = rig.params()
-    from ballplate.control import controller_names
-
-    if ctrl_name not in controller_names():
-        raise UserError(f"controller '{ctrl_name}': unknown (known: "
-                        f"{', '.join(controller_names())})")
-    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost)
+    _controller_option(ctrl_name)  # a rig file's controller.name is checked on load
+    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
     reference = _reference(ctl, st, tgt, traj)
     run_name = name or (rig.name if rig_path else "sim")
     config = {
@@ -490,7 +504,7 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Run folder to write.")
 @click.option("--tilt-log", type=click.Path(dir_okay=False),
               help="log.csv of the recorded run: plate tilt per frame (default: level).")
-@click.option("--quiet", is_flag=True, help="No progress output.")
+@click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     """Run detection and localisation on a recorded video and write the same log as a run.
 
@@ -526,14 +540,22 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     actuator = ReplayActuator(cam, tilts)
     opened = OpenRig(cam, actuator, params, clock=lambda: cam.index / cam.fps, wait=None,
                      kind="replay")
-    ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost)
+    ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost,
+                                 gains=rig.controller.gains)
     reference = _reference(ctl, rig.controller.start, rig.controller.target,
                            rig.controller.trajectory)
     recorder = RunRecorder(out_dir, name=f"replay-{Path(video).stem}",
                            config={"replay": {"video": str(video), "rig": rig.to_dict()}})
-    result = run_session(opened, factory, reference, math.inf, recorder,
-                         timeout=rig.camera.timeout, warn=None if quiet else
-                         (lambda m: click.echo(f"ballplate: warning: {m}", err=True)))
+    n_frames = cam.frame_count
+    progress = _Progress(n_frames / cam.fps if n_frames else math.inf, show=not quiet,
+                         label="replay")
+    try:
+        result = run_session(opened, factory, reference, math.inf, recorder,
+                             timeout=rig.camera.timeout, progress=progress,
+                             warn=None if quiet else
+                             (lambda m: click.echo(f"ballplate: warning: {m}", err=True)))
+    finally:
+        progress.close()
     frames = result.summary.get("timing", {}).get("frames", 0)
     if result.exit_code:
         click.echo(f"ballplate: failed: {result.message}; run folder {recorder.path}", err=True)
@@ -561,11 +583,12 @@ def plot_cmd(run_dir) -> None:
 
 
 # ---- experiment, simulate, demo (helper H3) -----------------------------------------------
-def _controller_option(name: str) -> str:
+def _controller_option(name: str, where: str = "--controller") -> str:
+    """``name`` if it is a known controller, else a UserError naming ``where`` it came from."""
     from ballplate.control import controller_names
 
     if name not in controller_names():
-        raise UserError(f"--controller '{name}': unknown (known: {', '.join(controller_names())})")
+        raise UserError(f"{where} '{name}': unknown (known: {', '.join(controller_names())})")
     return name
 
 
@@ -602,7 +625,8 @@ def experiment_group() -> None:
                    "(default runs/<timestamp>-table2-<controller>).")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Seed of the rig, camera noise and calibration.")
-def experiment_table2(controller, as_json, out_dir, seed) -> None:
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     """Table 2: (0,0) -> (50,50), (40,-20), (-20,30) mm, beside the paper's numbers.
 
     Runs each positioning experiment on RigParams() (with its imperfections),
@@ -619,11 +643,16 @@ def experiment_table2(controller, as_json, out_dir, seed) -> None:
     """
     import json
 
+    from ballplate.control import resolve_name
     from ballplate.experiments import table2
 
     name = _controller_option(controller)
     folder = _out_folder(out_dir, f"table2-{name}")
-    res = table2(name, seed=seed, out_dir=folder)
+    progress = _LazyProgress(not quiet, f"table2 {resolve_name(name)}")
+    try:
+        res = table2(name, seed=seed, out_dir=folder, progress=progress)
+    finally:
+        progress.close()
     (folder / "summary.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
     if as_json:
         click.echo(json.dumps(res.to_json()))
@@ -645,9 +674,18 @@ def experiment_table2(controller, as_json, out_dir, seed) -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
-              help="Write the run there: log.csv, summary.json, PNG plots.")
-def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir) -> None:
+              help="Run folder: log.csv, summary.json, PNG plots "
+                   "(default runs/<timestamp>-simulate).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir,
+                 quiet) -> None:
     """One closed-loop run on the simulated rig, camera in the loop.
+
+    Prints (or with --json, one JSON object on stdout) the final position (true,
+    averaged over the last second), the vision's, the error per axis, settling
+    time (2 mm band) and overshoot, or the tracking RMS after the first period
+    for a --trajectory (centred on --target; the ball starts at --start).  The
+    run folder holds log.csv, summary.json and the plots.
 
     \b
     Examples:
@@ -657,27 +695,31 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     """
     import json
 
-    from ballplate.experiments import close_recorder, make_recorder, simulate
+    from ballplate.control import resolve_name
+    from ballplate.experiments import (
+        close_recorder,
+        closed_on_error,
+        make_recorder,
+        plan_run,
+        simulate,
+    )
 
     name = _controller_option(controller)
     st = _mm_pair(start, "--start")
     tg = _mm_pair(target, "--target")
-    recorder = None
-    if out_dir:
-        folder = _out_folder(out_dir, "simulate")
-        recorder = make_recorder(folder, name="simulate")
+    plan_run(st, tg, duration, name, trajectory)  # bad input: one line, no folder left behind
+    folder = _out_folder(out_dir, "simulate")
+    recorder = make_recorder(folder, name="simulate")
+    progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
-        run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
-                       seed=seed, recorder=recorder)
-    except BaseException:
-        if recorder is not None:
-            recorder.close({"error": "run aborted"})
-        raise
+        with closed_on_error(recorder):
+            run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
+                           seed=seed, recorder=recorder, progress=progress)
+    finally:
+        progress.close()
     out = {"controller": run.controller, "rows": [run.row]}
-    if recorder is not None:
-        close_recorder(recorder, {**out, "status": run.result.status,
-                                  "plant_status": run.plant_status,
-                                  "camera": run.camera_source})
+    close_recorder(recorder, {**out, "status": run.result.status,
+                              "plant_status": run.plant_status, "camera": run.camera_source})
     if as_json:
         click.echo(json.dumps(out))
         return
@@ -696,14 +738,14 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         click.echo(f"  overshoot                {r['overshoot_pct']:.2f} %")
     if run.plant_status != "ok":
         click.echo(f"  run ended early: {run.plant_status}")
-    if out_dir:
-        click.echo(f"wrote {out_dir}/")
+    click.echo(f"wrote {folder}/ (log.csv, summary.json, plots)")
 
 
 @main.command("demo")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the figures and summary (default runs/<timestamp>-demo).")
-def demo_cmd(out_dir) -> None:
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def demo_cmd(out_dir, quiet) -> None:
     """Table 2 for the paper's PID and the default controller, side by side (< 1 min).
 
     \b
@@ -718,7 +760,14 @@ def demo_cmd(out_dir) -> None:
     from ballplate.plots import plot_positioning
 
     folder = _out_folder(out_dir, "demo")
-    results = [table2(name) for name in ("pid", resolve_name("default"))]
+    names = ("pid", resolve_name("default"))
+    progress = _LazyProgress(not quiet, "demo")
+    try:  # one bar over both controllers' Table 2 runs (simulated seconds)
+        results = [table2(name, progress=lambda t, total, k=k: progress(k * total + t,
+                                                                          len(names) * total))
+                   for k, name in enumerate(names)]
+    finally:
+        progress.close()
     for res in results:
         click.echo(res.text())
         click.echo("")

@@ -764,22 +764,36 @@ def plate_rotation(tilt: np.ndarray) -> np.ndarray:
     )
 
 
+def plate_to_world(params: RigParams, tilt: np.ndarray, p_plate: np.ndarray) -> np.ndarray:
+    """World coordinates (..., 3), m, of plate points (..., 3), m, at a tilt (..., 2), rad.
+
+    ``W = R (p + (0, 0, h)) - (0, 0, h)`` with eq. 11's R (docs/develop.md): the
+    rotation centre is ``h = plate.surface_offset`` below the level plate's surface.
+    """
+    hz = np.array([0.0, 0.0, float(params.plate.surface_offset)])
+    p = np.asarray(p_plate, dtype=float)
+    return np.einsum("...ij,...j->...i", plate_rotation(tilt), p + hz) - hz
+
+
+def world_to_plate(params: RigParams, tilt: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Plate coordinates (..., 3), m, of world points (..., 3), m: inverse of
+    :func:`plate_to_world`."""
+    hz = np.array([0.0, 0.0, float(params.plate.surface_offset)])
+    return np.einsum("...ji,...j->...i", plate_rotation(tilt), np.asarray(W, float) + hz) - hz
+
+
 def ball_center_world(params: RigParams, pos: np.ndarray, tilt: np.ndarray) -> np.ndarray:
     """World coordinates of the ball centre, (..., 3), m.
 
-    ``W = R (x, y, r + h) - (0, 0, h)`` (docs/develop.md): the rotation centre is
-    ``h`` below the level plate's surface.
+    The ball centre has plate coordinates ``(x, y, r)``, so it is at
+    ``W = R (x, y, r + h) - (0, 0, h)`` (:func:`plate_to_world`).
     """
     pos = np.asarray(pos, float)
-    h = params.plate.surface_offset
     shape = np.broadcast_shapes(pos.shape[:-1], np.shape(tilt)[:-1])
     q = np.empty(shape + (3,))
-    q[..., 0] = pos[..., 0]
-    q[..., 1] = pos[..., 1]
-    q[..., 2] = params.ball.radius + h
-    w = np.einsum("...ij,...j->...i", plate_rotation(tilt), q)
-    w[..., 2] -= h
-    return w
+    q[..., :2] = pos
+    q[..., 2] = params.ball.radius
+    return plate_to_world(params, tilt, q)
 
 
 __all__ = [
@@ -799,8 +813,10 @@ __all__ = [
     "normal_force",
     "packed_params",
     "plate_rotation",
+    "plate_to_world",
     "spin_acceleration",
     "tilt_accel_gain",
     "tilt_from_crank",
     "tilt_gain",
+    "world_to_plate",
 ]

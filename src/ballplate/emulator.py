@@ -82,13 +82,14 @@ class InnerLoop:
 
     ``update(t, measured_tilt, tilt_ref) -> volts (2,)`` at ``params.inner_dt``
     (the PIDs of :func:`ballplate.control.make_inner_pids`, designed from the
-    servo model); ``reset()`` clears both.
+    servo model, or ``design``: the rig file's ``[controller.inner]`` overrides);
+    ``reset()`` clears both.
     """
 
-    def __init__(self, params: RigParams) -> None:
+    def __init__(self, params: RigParams, design: Any = None) -> None:
         from ballplate.control import make_inner_pids
 
-        self.pids = make_inner_pids(params)
+        self.pids = make_inner_pids(params, design)
 
     def update(self, t: float, measured: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Motor voltages (X motor, Y motor), V."""
@@ -102,9 +103,12 @@ class InnerLoop:
             pid.reset()
 
 
-def make_inner_controller(params: RigParams) -> InnerLoop:
-    """The inner loop the emulated board runs (:class:`InnerLoop`)."""
-    return InnerLoop(params)
+def make_inner_controller(params: RigParams, design: Any = None) -> InnerLoop:
+    """The inner loop the emulated board runs (:class:`InnerLoop`).
+
+    ``design``: a ``ballplate.control.InnerDesign`` (default: designed from ``params``).
+    """
+    return InnerLoop(params, design)
 
 
 class BoardCore:
@@ -125,6 +129,8 @@ class BoardCore:
     history : float
         Seconds of plant history kept for the emulated camera (render at the
         capture time, ``camera.latency`` before delivery), s.
+    inner_design : ballplate.control.InnerDesign, optional
+        Gains of the board's inner loop (default: designed from ``params``).
     """
 
     def __init__(
@@ -135,6 +141,7 @@ class BoardCore:
         limits: BoardLimits | None = None,
         plant: Any | None = None,
         history: float = 0.5,
+        inner_design: Any = None,
     ) -> None:
         if plant is None:
             from ballplate.sim import Plant
@@ -143,7 +150,7 @@ class BoardCore:
         self.params = params
         self.plant = plant
         self.board_limits = limits or BoardLimits.from_params(params)
-        self.inner = make_inner_controller(params)
+        self.inner = make_inner_controller(params, inner_design)
         self.inner_dt = params.inner_dt
         self.steps_per_inner = params.steps_per_inner
         self.tilt_max = self.board_limits.tilt_max
@@ -339,6 +346,8 @@ class BoardEmulator:
         Extra wall-clock delay before every reply, s (a slow board).
     plant : ballplate.sim.Plant, optional
         The plant behind the board (default: a new ``Plant(params, seed, ball_pos)``).
+    inner_design : ballplate.control.InnerDesign, optional
+        Gains of the board's inner loop (default: designed from ``params``).
 
     Use as a context manager, or call :meth:`start` and :meth:`close`.
     """
@@ -356,12 +365,13 @@ class BoardEmulator:
         corrupt_rate: float = 0.0,
         reply_delay: float = 0.0,
         plant: Any | None = None,
+        inner_design: Any = None,
     ) -> None:
         if clock not in ("lockstep", "realtime"):
             raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
         self.params = params or RigParams()
         self.core = BoardCore(self.params, seed=seed, ball_pos=ball_pos, limits=limits,
-                              plant=plant)
+                              plant=plant, inner_design=inner_design)
         self.clock = clock
         self.speed = float(speed)
         self.garbage_rate = float(garbage_rate)
@@ -546,13 +556,20 @@ class EmulatedCamera:
         self.index = 0
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Next frame (the ROI only, if asked)."""
+        """Next frame (the ROI only, if asked); None once the ball has left the plate.
+
+        As with ``ballplate.loop.SimulatedRig``, the run then ends ("the ball left
+        the plate") and the board, whose plant keeps integrating the plate and the
+        motors, levels the empty plate.
+        """
         em = self.emulator
         k = self.index + 1
         newest = int(math.floor((em.t - self.t0 - self.latency) / self.period + 1e-9))
         k = max(k, newest)
         t_capture = self.t0 + k * self.period
         em.wait_until(t_capture + self.latency)
+        if em.core.plant.status != "ok":
+            return None  # the ball has left the plate: no more frames (see :attr:`status`)
         self.index = k
         with em.lock:
             t_delivery = em.t

@@ -24,6 +24,7 @@ Row metrics (the CLI's JSON contract):
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import math
@@ -138,12 +139,14 @@ def run_closed_loop(
     vision: bool = True,
     camera=None,
     recorder=None,
+    progress=None,
 ) -> tuple[LoopResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
     With ``vision=False`` (the fast path) frames are not rendered and the
     position comes from :class:`TruthLocator` (true capture-time position plus
-    the estimator's assumed measurement noise).
+    the estimator's assumed measurement noise).  ``progress(t, duration)`` is
+    called after every frame with the run time and the run length, s.
     """
     from ballplate.estimate import BallEstimator
 
@@ -156,7 +159,8 @@ def run_closed_loop(
     loop = Loop(rig, rig, make_controller(controller, params), locator, params,
                 estimator=est, recorder=recorder)
     try:
-        result = loop.run(reference, duration)
+        result = loop.run(reference, duration, progress=None if progress is None else (
+            lambda t: progress(t, duration)))
     finally:
         rig.level()
         rig.close()
@@ -212,49 +216,36 @@ def _mm(v) -> list[float]:
     return [round(float(units.m_to_mm(float(x))), 4) for x in v]
 
 
-def simulate(
+@dataclass(frozen=True)
+class RunPlan:
+    """A checked single run: what :func:`simulate` will run (SI)."""
+
+    controller: str
+    start: np.ndarray
+    target: np.ndarray
+    reference: Any
+    period: float | None
+    duration: float
+
+
+def plan_run(
     start: tuple[float, float],
     target: tuple[float, float],
     duration: float | None = None,
     controller: str = "default",
     trajectory: str | None = None,
-    seed: int = 0,
     params: RigParams | None = None,
-    vision: bool = True,
-    camera=None,
-    recorder=None,
     smooth_time: float | None = None,
-) -> RunOutcome:
-    """One closed-loop run on the simulated rig.
+) -> RunPlan:
+    """Check a run's inputs and build its reference (see :func:`simulate` for the arguments).
 
-    Parameters
-    ----------
-    start, target : tuple of float
-        Initial ball position and target (or trajectory centre), m.
-    duration : float, optional
-        Run length, s.  Default: 8 s for a step; two periods plus 1 s for a
-        trajectory.
-    controller : str
-        "pid", "lqr" or "default".
-    trajectory : str, optional
-        ``"circle:R,T"``, ``"figure8:R,T"`` or ``"square:R,T"`` (R in mm, T in s),
-        centred on ``target``; the ball starts at ``start``.
-    seed : int
-        Seeds the plant, the camera noise and the fast-path noise.
-    params : RigParams, optional
-        Default ``RigParams()``.
-    vision : bool
-        Render and detect (default) or the fast path.
-    camera : ballplate.camera.Camera, optional
-        Camera model for localisation; default the simulated calibration's.
-    smooth_time : float, optional
-        Step smoothing, s; default the controller's own choice
-        (``step_smooth_time``: 0 for the paper's PID, a minimum-jerk move for LQR).
+    The CLI calls it before it creates a run folder, so bad input leaves nothing behind.
 
     Raises
     ------
     ExperimentError
-        For positions off the plate, a bad trajectory or a bad duration.
+        For an unknown controller, positions off the plate, a bad trajectory or a
+        bad duration; one line naming the field.
     """
     params = params or RigParams()
     name = resolve_name(controller)
@@ -288,11 +279,67 @@ def simulate(
             duration = 8.0
     if not (duration > 1.0 and math.isfinite(duration)):
         raise ExperimentError(f"duration {duration} s: must be more than 1 s")
+    return RunPlan(name, start_a, target_a, ref, period, float(duration))
+
+
+def simulate(
+    start: tuple[float, float],
+    target: tuple[float, float],
+    duration: float | None = None,
+    controller: str = "default",
+    trajectory: str | None = None,
+    seed: int = 0,
+    params: RigParams | None = None,
+    vision: bool = True,
+    camera=None,
+    recorder=None,
+    smooth_time: float | None = None,
+    progress=None,
+) -> RunOutcome:
+    """One closed-loop run on the simulated rig.
+
+    Parameters
+    ----------
+    start, target : tuple of float
+        Initial ball position and target (or trajectory centre), m.
+    duration : float, optional
+        Run length, s.  Default: 8 s for a step; two periods plus 1 s for a
+        trajectory.
+    controller : str
+        "pid", "lqr" or "default".
+    trajectory : str, optional
+        ``"circle:R,T"``, ``"figure8:R,T"`` or ``"square:R,T"`` (R in mm, T in s),
+        centred on ``target``; the ball starts at ``start``.
+    seed : int
+        Seeds the plant, the camera noise and the fast-path noise.
+    params : RigParams, optional
+        Default ``RigParams()``.
+    vision : bool
+        Render and detect (default) or the fast path.
+    camera : ballplate.camera.Camera, optional
+        Camera model for localisation; default the simulated calibration's.
+    smooth_time : float, optional
+        Step smoothing, s; default the controller's own choice
+        (``step_smooth_time``: 0 for the paper's PID, a minimum-jerk move for LQR).
+    progress : callable, optional
+        ``progress(t, duration)`` after every frame with the run time and the run
+        length, s (a progress bar).
+
+    Raises
+    ------
+    ExperimentError
+        For positions off the plate, a bad trajectory or a bad duration.
+    """
+    params = params or RigParams()
+    plan = plan_run(start, target, duration, controller, trajectory, params, smooth_time)
+    name, start_a, target_a, ref = plan.controller, plan.start, plan.target, plan.reference
+    period, duration = plan.period, plan.duration
     source = "given camera" if camera is not None else "fast path (no rendering)"
     if vision and camera is None:
         camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
-                                  vision=vision, camera=camera, recorder=recorder)
+                                  vision=vision, camera=camera, recorder=recorder,
+                                  progress=progress)
     row = step_metrics(result, start_a, target_a, period=period)
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
@@ -339,11 +386,14 @@ def table2(
     duration: float = 8.0,
     vision: bool = True,
     out_dir: str | Path | None = None,
+    progress=None,
 ) -> Table2Result:
     """Run the paper's three positioning experiments (Table 2) camera in the loop.
 
     Every controller runs on the same rig and seeds.  With ``out_dir`` each run
     is recorded (``run1``..``run3``) and the Fig. 6-style figure is written.
+    ``progress(t, total)`` is called after every frame with the simulated time
+    of the runs so far and that of all three (``3 duration``), s.
     """
     params = params or RigParams()
     paper = load_table2()
@@ -354,14 +404,13 @@ def table2(
         recorder = None
         if out_dir is not None:
             recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}")
-        try:
+        with closed_on_error(recorder):
             run = simulate(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
                            duration=duration, controller=name, seed=seed, params=params,
-                           vision=vision, camera=camera, recorder=recorder)
-        except BaseException:
-            if recorder is not None:
-                recorder.close({"error": "run aborted"})
-            raise
+                           vision=vision, camera=camera, recorder=recorder,
+                           progress=None if progress is None else (
+                               lambda t, _d, off=(i - 1) * duration: progress(
+                                   off + t, len(paper) * duration)))
         if recorder is not None:
             close_recorder(recorder, {"controller": name, "rows": [run.row]})
         rows.append(run.row)
@@ -380,6 +429,20 @@ def make_recorder(out_dir: str | Path, name: str = "run"):
     from ballplate.record import RunRecorder
 
     return RunRecorder(out_dir, name=name)
+
+
+@contextlib.contextmanager
+def closed_on_error(recorder):
+    """Context: if the body raises, close ``recorder`` (if any) with ``{"error": "run aborted"}``.
+
+    The run folder then holds the log so far and a summary that says it ended early.
+    """
+    try:
+        yield recorder
+    except BaseException:
+        if recorder is not None:
+            recorder.close({"error": "run aborted"})
+        raise
 
 
 def close_recorder(recorder, summary: dict[str, Any]) -> None:
@@ -405,11 +468,14 @@ __all__ = [
     "ExperimentError",
     "PaperRow",
     "RunOutcome",
+    "RunPlan",
     "Table2Result",
     "calibrated_camera",
     "load_table2",
     "close_recorder",
+    "closed_on_error",
     "make_recorder",
+    "plan_run",
     "run_closed_loop",
     "simulate",
     "step_metrics",

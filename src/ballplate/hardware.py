@@ -31,6 +31,7 @@ import numpy as np
 
 from ballplate import protocol as P
 from ballplate import units
+from ballplate.control import ControlError, GainOverrides
 from ballplate.loop import Frame
 from ballplate.params import ParamsError, RigParams
 
@@ -502,6 +503,14 @@ class OpenCVCamera:
             origin = (u0, v0)
         return Frame(img, t_capture, self.index, origin, t_delivery, None)
 
+    @property
+    def frame_count(self) -> int | None:
+        """Frames in a video file (as its container reports them); None for a device."""
+        if not self.is_file:
+            return None
+        n = self.cap.get(self._cv2.CAP_PROP_FRAME_COUNT)
+        return int(n) if n and n > 0 else None
+
     def close(self) -> None:
         """Release the device or file."""
         self.cap.release()
@@ -967,6 +976,9 @@ class ControllerConfig:
     params : str
         Optional RigParams TOML (the model the controller is designed on and,
         with the emulator, the simulated rig); empty: the defaults.
+    gains : ballplate.control.GainOverrides
+        Overrides of the model-derived gains, from the subtables
+        ``[controller.pid]``, ``[controller.inner]`` and ``[controller.lqr]`` (SI).
     """
 
     name: str = "default"
@@ -975,6 +987,17 @@ class ControllerConfig:
     trajectory: str = ""
     duration: float = 10.0
     params: str = ""
+    gains: GainOverrides = field(default_factory=GainOverrides)
+
+    def make_controller(self, params: RigParams, name: str | None = None) -> Any:
+        """The outer controller (``name`` or this section's), with the gain overrides."""
+        from ballplate.control import make_controller
+
+        return make_controller(name or self.name, params, self.gains)
+
+    def inner_design(self, params: RigParams) -> Any:
+        """The inner-loop design with the ``[controller.inner]`` overrides (None: none)."""
+        return self.gains.inner_design(params) if self.gains.inner else None
 
 
 @dataclass(frozen=True)
@@ -1001,7 +1024,9 @@ class RigConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (SI units), for the run's ``config.toml``."""
-        return asdict(self)
+        d = asdict(self)
+        d["controller"]["gains"] = self.controller.gains.to_dict()
+        return d
 
     def base_dir(self) -> Path:
         """Folder the rig file's relative paths are taken from."""
@@ -1130,11 +1155,20 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
             raise RigFileError(f"{source}: '{sec}' must be a table [{sec}]")
         schema = _SCHEMA[sec]
         fields_: dict[str, Any] = {}
+        if sec == "controller":  # the gain tables [controller.pid] ... (ballplate.control)
+            tables = {k: body[k] for k in body if isinstance(body[k], dict)}
+            body = {k: v for k, v in body.items() if k not in tables}
+            try:
+                fields_["gains"] = GainOverrides.from_dict(tables, source)
+            except ControlError as exc:
+                raise RigFileError(str(exc)) from None
         for key, value in body.items():
             full = f"{sec}.{key}"
             if key not in schema:
+                extra = ", [controller.pid], [controller.inner], [controller.lqr]" if (
+                    sec == "controller") else ""
                 raise RigFileError(
-                    f"{source}: unknown key '{full}' (known: {', '.join(schema)})"
+                    f"{source}: unknown key '{full}' (known: {', '.join(schema)}{extra})"
                 )
             name, conv, kind = schema[key]
             v = _check_value(source, full, kind, value)
@@ -1149,6 +1183,11 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
             fields_[name] = v
         kwargs[sec] = _SECTIONS[sec](**fields_)
     rig = RigConfig(**kwargs)
+    from ballplate.control import controller_names
+
+    if rig.controller.name not in controller_names():
+        raise RigFileError(f"{source}: 'controller.name' = {rig.controller.name!r} is unknown "
+                           f"(known: {', '.join(controller_names())})")
     if rig.camera.source == "sim" and rig.board.port != "emulator":
         raise RigFileError(f"{source}: 'camera.source' = \"sim\" needs 'board.port' = "
                            f"\"emulator\" (the simulated camera sees the emulated plant)")
@@ -1206,9 +1245,62 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in arr)
 
 
-def rig_template() -> str:
-    """The commented rig-file template that ``ballplate rig init`` writes."""
-    return _TEMPLATE
+def rig_template(params: RigParams | None = None) -> str:
+    """The commented rig-file template that ``ballplate rig init`` writes.
+
+    Its gain tables show, commented out, the gains derived from ``params``
+    (default ``RigParams()``), so a user sees what an override replaces.
+    """
+    return _TEMPLATE + _gains_template(params or RigParams())
+
+
+def _gains_template(params: RigParams) -> str:
+    """The ``[controller.pid]``, ``[controller.inner]``, ``[controller.lqr]`` tables, commented."""
+    from dataclasses import asdict
+
+    from ballplate.control import LQRWeights, design_inner_pid, design_outer_pid
+
+    def pair(a: float, b: float) -> str:
+        return f"[{a:.6g}, {b:.6g}]"
+
+    outer = design_outer_pid(params).gains
+    inner = design_inner_pid(params).gains
+    units_pid = {"kp": "rad/m", "ki": "rad/(m s)", "kd": "rad s/m", "tf": "s, derivative filter",
+                 "b": "setpoint weight on the P term"}
+    units_inner = {"kp": "V/rad", "ki": "V/(rad s)", "kd": "V s/rad", "tf": "s, derivative filter",
+                   "b": "setpoint weight on the P term"}
+    units_lqr = {"pos": "m, position error", "vel": "m/s, velocity error",
+                 "tilt": "rad, tilt off the feedforward", "integral": "m s, integrated error",
+                 "input": "rad, tilt reference"}
+    lines = [
+        "",
+        "# Gain overrides (optional).  Every gain is derived from the model (docs/control.md);",
+        "# a key given here replaces that one value, the others keep theirs.  Gains are in SI",
+        "# (m, rad, s, V), unlike the rest of this file.  The values shown are the ones derived",
+        "# from the default parameters.  Tables of a controller that does not run are ignored.",
+        "[controller.pid]",
+        "# outer PID of the paper's cascade (name = \"pid\"; eq. 16, parallel form), per axis",
+        "# [x, y]; a single number sets both axes",
+    ]
+    lines += [f"# {k} = {pair(getattr(outer, k), getattr(outer, k))}   # {u}"
+              for k, u in units_pid.items()]
+    lines += [
+        "",
+        "[controller.inner]",
+        "# inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz:",
+        "# runs on the emulated board and the simulator; a real board runs its own firmware's",
+        "# inner loop (protocol v1 carries no gains)",
+    ]
+    lines += [f"# {k} = {pair(getattr(inner[0], k), getattr(inner[1], k))}   # {u}"
+              for k, u in units_inner.items()]
+    lines += [
+        "",
+        "[controller.lqr]",
+        "# LQR with integral action (name = \"lqr\" or \"default\"): Bryson's-rule scales,",
+        "# the largest acceptable value of each signal; smaller = weighed more",
+    ]
+    lines += [f"# {k} = {v:.6g}   # {units_lqr[k]}" for k, v in asdict(LQRWeights()).items()]
+    return "\n".join(lines) + "\n"
 
 
 _TEMPLATE = '''\
@@ -1352,11 +1444,18 @@ class OpenRig:
 
 
 def open_simulator(params: RigParams, seed: int = 0,
-                   ball_pos: tuple[float, float] = (0.0, 0.0)) -> OpenRig:
-    """The simulator (``ballplate.loop.SimulatedRig``) as an :class:`OpenRig`."""
+                   ball_pos: tuple[float, float] = (0.0, 0.0),
+                   inner_design: Any = None) -> OpenRig:
+    """The simulator (``ballplate.loop.SimulatedRig``) as an :class:`OpenRig`.
+
+    ``inner_design``: gains of its inner loop (``ballplate.control.InnerDesign``;
+    default designed from ``params``).
+    """
+    from ballplate.control import make_crank_pids
     from ballplate.loop import SimulatedRig
 
-    rig = SimulatedRig(params, seed=seed, ball_pos=ball_pos)
+    inner = make_crank_pids(params, inner_design) if inner_design is not None else None
+    rig = SimulatedRig(params, seed=seed, ball_pos=ball_pos, inner=inner)
     return OpenRig(rig, rig, params, clock=lambda: rig.plant.t, wait=None, kind="simulator")
 
 
@@ -1376,7 +1475,8 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
         from ballplate.emulator import BoardEmulator
 
         emulator = BoardEmulator(params, clock="lockstep", seed=seed,
-                                 ball_pos=rig.controller.start).start()
+                                 ball_pos=rig.controller.start,
+                                 inner_design=rig.controller.inner_design(params)).start()
         port, clock, wait = emulator.port, (lambda: emulator.t), emulator.advance
     else:
         port, clock, wait = rig.board.port, time.monotonic, time.sleep

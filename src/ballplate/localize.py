@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ballplate.camera import Camera
+from ballplate.dynamics import ball_center_world, plate_rotation, plate_to_world, world_to_plate
 
 __all__ = [
     "ball_centre_world",
@@ -39,54 +40,20 @@ __all__ = [
 ]
 
 
-def rotation(tilt: np.ndarray) -> np.ndarray:
-    """Plate rotation ``R = Ry(beta) Rx(alpha)`` (paper eq. 11), (..., 3, 3).
-
-    Parameters
-    ----------
-    tilt : array_like
-        (..., 2) plate angles (alpha, beta), rad.
-    """
-    tilt = np.asarray(tilt, dtype=float)
-    a, b = tilt[..., 0], tilt[..., 1]
-    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
-    z = np.zeros_like(a)
-    # Row by row exactly as printed in eq. 11.
-    return np.stack(
-        [
-            np.stack([cb, sb * sa, sb * ca], axis=-1),
-            np.stack([z, ca, -sa], axis=-1),
-            np.stack([-sb, cb * sa, cb * ca], axis=-1),
-        ],
-        axis=-2,
-    )
+# The plate pose (eq. 11) lives in ballplate.dynamics, shared with the plant; these are
+# the same functions under the names this module has always exported.
+rotation = plate_rotation
+"""Plate rotation ``R = Ry(beta) Rx(alpha)`` (paper eq. 11), (..., 3, 3), from (..., 2) rad."""
 
 
 def _h(params) -> float:
     return float(params.plate.surface_offset)
 
 
-def plate_to_world(params, tilt: np.ndarray, p_plate: np.ndarray) -> np.ndarray:
-    """World coordinates (..., 3), m, of plate points (..., 3), m, at a tilt (..., 2)."""
-    R = rotation(tilt)
-    p = np.asarray(p_plate, dtype=float)
-    hz = np.array([0.0, 0.0, _h(params)])
-    return np.einsum("...ij,...j->...i", R, p + hz) - hz
-
-
-def world_to_plate(params, tilt: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Plate coordinates (..., 3), m, of world points (..., 3), m: inverse of
-    :func:`plate_to_world`."""
-    R = rotation(tilt)
-    hz = np.array([0.0, 0.0, _h(params)])
-    return np.einsum("...ji,...j->...i", R, np.asarray(W, dtype=float) + hz) - hz
-
-
 def ball_centre_world(params, tilt: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """World position (..., 3), m, of the centre of a ball at plate position (..., 2), m."""
-    pos = np.asarray(pos, dtype=float)
-    rb = np.full(pos.shape[:-1] + (1,), float(params.ball.radius))
-    return plate_to_world(params, tilt, np.concatenate([pos, rb], axis=-1))
+    """World position (..., 3), m, of the centre of a ball at plate position (..., 2), m,
+    at a tilt (..., 2), rad (:func:`ballplate.dynamics.ball_center_world`, tilt first)."""
+    return ball_center_world(params, pos, tilt)
 
 
 def plane_of_ball_centres(params, tilt: np.ndarray, height: float | None = None):

@@ -354,8 +354,11 @@ class Loop:
             "u_px": seen.uv[0], "v_px": seen.uv[1],
         }
 
-    def run(self, reference, duration: float, t0: float = 0.0) -> LoopResult:
-        """Run frames until ``duration`` (s of rig time after ``t0``) or the source ends."""
+    def run(self, reference, duration: float, t0: float = 0.0, progress=None) -> LoopResult:
+        """Run frames until ``duration`` (s of rig time after ``t0``) or the source ends.
+
+        ``progress(t)``, if given, is called after every frame with its time ``t_s`` (s).
+        """
         rows: list[dict[str, float]] = []
         status = "ok"
         while True:
@@ -364,6 +367,8 @@ class Loop:
                 status = "source_ended"
                 break
             rows.append(row)
+            if progress is not None:
+                progress(row["t_s"])
             if row["t_s"] >= duration:
                 break
         if status == "ok" and rows and rows[-1]["status"] == STATUS_CODES["lost"]:
@@ -463,6 +468,27 @@ class SimulatedRig:
         """The plant's status: ``"ok"`` or ``"ball_left_plate"``."""
         return self.plant.status
 
+    def settle_level(self, timeout: float = 2.0, tol: float = 2e-3, wait=None,
+                     hold: float = 0.1) -> bool:
+        """Level the plate and run the inner loop (no frames) until the encoders read level.
+
+        Also after the ball has left the plate, when :meth:`read` gives no more
+        frames: the plant keeps integrating the plate and the motors.  Returns
+        True once every encoder tilt has stayed within ``tol`` (rad) for
+        ``hold`` s, within ``timeout`` s of plant time.  ``wait`` is ignored
+        (the plant's clock is the simulation's own); it keeps the signature of
+        ``ballplate.hardware.SerialBoard.settle_level``.
+        """
+        self.level()
+        need = max(1, int(round(hold / self._inner_dt)))
+        good = 0
+        for _ in range(int(round(timeout / self._inner_dt))):
+            self._inner_tick()
+            good = good + 1 if float(np.max(np.abs(self.measured_tilt()))) < tol else 0
+            if good >= need:
+                return True
+        return False
+
     # -- internals --
     def _snapshot_due(self) -> None:
         while self._next_frame * self._frame_inner == self._k_inner:
@@ -496,8 +522,7 @@ class SimulatedRig:
             d = self._crank_ref[i] - r[i]
             r[i] += min(max(d, -step[i]), step[i])
         pa, pb = self.inner
-        v = np.array([pa.update(r[0], ca), pb.update(r[1], cb)])
-        pl.step(v, self._n_inner)
+        pl.step((pa.update(r[0], ca), pb.update(r[1], cb)), self._n_inner)
         self._k_inner += 1
         self._snapshot_due()
 

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 G = 9.81
-"""Gravitational acceleration, m/s^2 (standard value; the paper writes g)."""
+"""Gravitational acceleration, m/s^2: standard gravity 9.80665 rounded to 9.81 (the
+paper writes g and gives no value; local gravity differs by under 0.3 %)."""
 
 # Paper eq. 10: projection matrix estimated from Table 1, world in millimetres.
 PAPER_M_MM: tuple[tuple[float, float, float, float], ...] = (
@@ -182,7 +183,8 @@ class EncoderParams:
         Lines per revolution.  The rig family's vendor (Googol) lists
         1000-line encoders.
     quadrature : int
-        Counts per line (x4 decoding), the usual quadrature decoder.
+        Counts per line.  Assumption: 4 (x4 quadrature decoding, what encoder
+        counter chips and microcontroller timers do).
     """
 
     lines: int = 1000
@@ -274,8 +276,9 @@ class RatesParams:
     physics_hz : float
         Fixed integration rate of the simulator, Hz.  1 kHz (issue target).
     inner_hz : float
-        Plate-angle (encoder) loop rate, Hz.  500 Hz (paper: inner loop on the
-        encoders; 500 Hz is the usual servo-board rate).
+        Plate-angle (encoder) loop rate, Hz.  The paper closes the inner loop on
+        the encoders (sec. 4) without a rate; assumption: 500 Hz, the usual
+        servo-board rate.
     """
 
     physics_hz: float = 1000.0
@@ -309,7 +312,9 @@ class ImperfectionParams:
         Total play in the gearbox at the crank shaft, rad.  The encoder is on
         the crank shaft, so it sees the play.  Assumption: 2 mrad (0.11 deg).
     encoder_quantisation : bool
-        Quantise the encoder readings to whole counts.
+        Quantise the encoder readings to whole counts.  Default on: a real
+        incremental encoder reports whole counts only (an assumption only in
+        that the counts are read without missed or extra edges).
     """
 
     rolling_resistance: float = 1.5e-3

@@ -45,13 +45,9 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     ref = (series("x_ref_m"), series("y_ref_m"))
 
     fig, ax = plt.subplots(figsize=(5.2, 5.0))
-    for (xs, ys), style, label in (
-        (meas, dict(ls="", marker=".", ms=2, color="tab:blue"), "measured"),
-        (true, dict(lw=1.0, color="k"), "true"),
-        (ref, dict(lw=1.0, ls="--", color="tab:red"), "reference"),
-    ):
+    for (xs, ys), label in ((meas, "measured"), (true, "true"), (ref, "reference")):
         if xs is not None and ys is not None:
-            ax.plot(xs * mm, ys * mm, label=label, **style)
+            ax.plot(xs * mm, ys * mm, label=label, **_STYLE[label])
     if ref[0] is not None:
         ax.plot(ref[0][-1] * mm, ref[1][-1] * mm, "r+", ms=14, mew=2)
     ax.set_xlabel("x (mm)")
@@ -62,38 +58,52 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     ax.set_title("Ball path on the plate")
     out.append(_save(fig, run_dir / "path.png"))
 
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for i, (ax, name) in enumerate(zip(axes, ("x", "y"), strict=True)):
-        for pair, style, label in (
-            (meas, dict(ls="", marker=".", ms=2, color="tab:blue"), "measured"),
-            (est, dict(lw=0.8, color="tab:green"), "estimate"),
-            (true, dict(lw=1.0, color="k"), "true"),
-            (ref, dict(lw=1.0, ls="--", color="tab:red"), "reference"),
-        ):
-            if pair[i] is not None:
-                ax.plot(t, pair[i] * mm, label=label, **style)
-        ax.set_ylabel(f"{name} (mm)")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    axes[1].set_xlabel("t (s)")
-    out.append(_save(fig, run_dir / "xy_t.png"))
+    def scaled(v, k):
+        return None if v is None else v * k
 
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for ax, name in zip(axes, ("alpha", "beta"), strict=True):
-        for col, style, label in (
-            (f"{name}_rad", dict(lw=1.0, color="tab:blue"), "encoder"),
-            (f"{name}_true_rad", dict(lw=0.8, color="k"), "true"),
-            (f"{name}_cmd_rad", dict(lw=1.0, ls="--", color="tab:red"), "command"),
-        ):
-            v = series(col)
+    out.append(_time_figure(t, [
+        (f"{name} (mm)", [(label, scaled(pair[i], mm), _STYLE[label])
+                          for pair, label in ((meas, "measured"), (est, "estimate"),
+                                              (true, "true"), (ref, "reference"))])
+        for i, name in enumerate(("x", "y"))], run_dir / "xy_t.png"))
+    out.append(_time_figure(t, [
+        (f"{name} (deg)", [("encoder", scaled(series(f"{name}_rad"), deg), _STYLE["encoder"]),
+                           ("true", scaled(series(f"{name}_true_rad"), deg),
+                            {**_STYLE["true"], "lw": 0.8}),
+                           ("command", scaled(series(f"{name}_cmd_rad"), deg),
+                            _STYLE["command"])])
+        for name in ("alpha", "beta")], run_dir / "tilt_t.png"))
+    return out
+
+
+_STYLE = {
+    "measured": dict(ls="", marker=".", ms=2, color="tab:blue"),
+    "estimate": dict(lw=0.8, color="tab:green"),
+    "true": dict(lw=1.0, color="k"),
+    "reference": dict(lw=1.0, ls="--", color="tab:red"),
+    "encoder": dict(lw=1.0, color="tab:blue"),
+    "command": dict(lw=1.0, ls="--", color="tab:red"),
+}
+"""Line style of each signal in the run-folder plots."""
+
+
+def _time_figure(t: np.ndarray, panels, path: Path) -> Path:
+    """Stacked panels against time: ``panels = [(ylabel, [(label, values, style), ...])]``.
+
+    A signal whose values are None (not in the log) is left out.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 5), sharex=True)
+    for ax, (ylabel, lines) in zip(axes, panels, strict=True):
+        for label, v, style in lines:
             if v is not None:
-                ax.plot(t, v * deg, label=label, **style)
-        ax.set_ylabel(f"{name} (deg)")
+                ax.plot(t, v, label=label, **style)
+        ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[1].set_xlabel("t (s)")
-    out.append(_save(fig, run_dir / "tilt_t.png"))
-    return out
+    axes[-1].set_xlabel("t (s)")
+    return _save(fig, path)
 
 
 def _first(log: dict[str, np.ndarray], *names: str) -> np.ndarray | None:

@@ -80,8 +80,32 @@ class Step:
         return RefPoint(p0 + s * d, ds * d, dds * d)
 
 
+class _ClosedCurve:
+    """A periodic shape around ``center``: a size times a unit shape, one lap per ``period``.
+
+    Subclasses are frozen dataclasses with ``center``, their size field (named
+    by ``_size_field``), ``period`` and ``ramp_time``, and give the unit shape
+    and its two time derivatives in :meth:`_unit`.  With ``ramp_time`` > 0 the
+    size grows from 0 along the minimum-jerk profile (:func:`_ramped`).
+    """
+
+    _size_field = "size"
+
+    def __post_init__(self) -> None:
+        if getattr(self, self._size_field) <= 0 or self.period <= 0:
+            raise ValueError(f"{type(self).__name__}: {self._size_field} and period "
+                             "must be positive")
+
+    def _unit(self, w: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError  # pragma: no cover
+
+    def __call__(self, t: float) -> RefPoint:
+        p, v, a = self._unit(2.0 * math.pi / self.period, t)
+        return _ramped(self.center, getattr(self, self._size_field), p, v, a, t, self.ramp_time)
+
+
 @dataclass(frozen=True)
-class Circle:
+class Circle(_ClosedCurve):
     """Circle of ``radius`` (m) around ``center`` (m), one turn per ``period`` (s), anticlockwise.
 
     Starts at ``center + (radius, 0)``.  When ``ramp_time`` > 0 the radius
@@ -93,22 +117,16 @@ class Circle:
     radius: float
     period: float
     ramp_time: float = 0.0
+    _size_field = "radius"
 
-    def __post_init__(self) -> None:
-        if self.radius <= 0 or self.period <= 0:
-            raise ValueError("Circle: radius and period must be positive")
-
-    def __call__(self, t: float) -> RefPoint:
-        w = 2.0 * math.pi / self.period
+    def _unit(self, w: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c, s = math.cos(w * t), math.sin(w * t)
         p = np.array([c, s])
-        v = np.array([-s, c]) * w
-        a = -p * w * w
-        return _ramped(self.center, self.radius, p, v, a, t, self.ramp_time)
+        return p, np.array([-s, c]) * w, -p * w * w
 
 
 @dataclass(frozen=True)
-class Figure8:
+class Figure8(_ClosedCurve):
     """Figure-8 (Gerono lemniscate as a Lissajous 1:2 curve) of half-width ``size`` (m).
 
     ``x = size sin(w t)``, ``y = (size / 2) sin(2 w t)`` around ``center``,
@@ -120,16 +138,10 @@ class Figure8:
     period: float
     ramp_time: float = 0.0
 
-    def __post_init__(self) -> None:
-        if self.size <= 0 or self.period <= 0:
-            raise ValueError("Figure8: size and period must be positive")
-
-    def __call__(self, t: float) -> RefPoint:
-        w = 2.0 * math.pi / self.period
-        p = np.array([math.sin(w * t), 0.5 * math.sin(2 * w * t)])
-        v = np.array([w * math.cos(w * t), w * math.cos(2 * w * t)])
-        a = np.array([-w * w * math.sin(w * t), -2.0 * w * w * math.sin(2 * w * t)])
-        return _ramped(self.center, self.size, p, v, a, t, self.ramp_time)
+    def _unit(self, w: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (np.array([math.sin(w * t), 0.5 * math.sin(2 * w * t)]),
+                np.array([w * math.cos(w * t), w * math.cos(2 * w * t)]),
+                np.array([-w * w * math.sin(w * t), -2.0 * w * w * math.sin(2 * w * t)]))
 
 
 @dataclass(frozen=True)

@@ -190,6 +190,17 @@ def _inv3(A):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _mul_abt(A, B, out):  # pragma: no cover - compiled
+    """``out = A @ B.T`` by explicit loops (no BLAS: small, quick to compile)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            acc = 0.0
+            for m in range(A.shape[1]):
+                acc += A[i, m] * B[j, m]
+            out[i, j] = acc
+
+
+@numba.njit(cache=True)
 def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - compiled
     """Per-frame geometry for the kernel.
 
@@ -232,19 +243,10 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
             Q[i, 3] = centres[k, i]
             Q[3, i] = centres[k, i]
         Q[3, 3] = 1.0
-        # D = M Q M^T (explicit loops: no BLAS, quick to compile)
-        for i in range(3):
-            for j in range(4):
-                acc = 0.0
-                for m in range(4):
-                    acc += M[i, m] * Q[m, j]
-                MQ[i, j] = acc
-        for i in range(3):
-            for j in range(3):
-                acc = 0.0
-                for m in range(4):
-                    acc += MQ[i, m] * M[j, m]
-                D[i, j] = acc
+        # D = M Q M^T = (M Q^T) M^T, Q symmetric (the dual conic of
+        # Camera.sphere_dual_conic, here without numpy's per-call overhead)
+        _mul_abt(M, Q, MQ)
+        _mul_abt(MQ, M, D)
         d22 = D[2, 2]
         for i in range(3):
             for j in range(3):

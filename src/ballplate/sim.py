@@ -112,17 +112,36 @@ _STATUS_DETAIL = {
 
 
 # ---- kernels ------------------------------------------------------------------------
-# Performance note: helpers inlined into the step loop take scalars and tuples only
-# (numba adds atomic reference counting to every inlined call with array arguments);
-# the arrays (parameters, linkage table, state) are indexed in the top-level kernels.
+# Performance note: helpers inlined into the step loop take scalars and tuples (numba may
+# add reference counting to inlined calls with array arguments); the one exception,
+# _row (a read of the linkage table), was measured with bench/bench_plant.py to cost
+# nothing.  The state and parameter arrays are indexed in the top-level kernels.
 _inline = numba.njit(cache=True, error_model="numpy", fastmath=dyn.FASTMATH, inline="always")
 _kernel = numba.njit(cache=True, error_model="numpy", fastmath=dyn.FASTMATH)
+
+
+@_inline
+def _row(tab, a, i, r, u, u2, u4):  # pragma: no cover
+    """Row ``r`` (``T_*``) of the linkage table of axis ``a``, cell ``i``, at ``u``."""
+    return poly7(tab[a, i, r, 0], tab[a, i, r, 1], tab[a, i, r, 2], tab[a, i, r, 3],
+                 tab[a, i, r, 4], tab[a, i, r, 5], tab[a, i, r, 6], tab[a, i, r, 7], u, u2, u4)
 
 
 @_inline
 def _acc(g, r, k, h, mu, x, y, vx, vy, w, b):  # pragma: no cover
     return ball_core(g, r, k, h, mu, x, y, vx, vy, w, b[0], b[1], b[2], b[3], b[4], b[5], b[6],
                      b[7])
+
+
+@_inline
+def _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, f, vx, vy, ax, ay, dw,
+                b):  # pragma: no cover
+    """One inner RK4 stage of the ball: the state ``s0 + f * (vx, vy, ax, ay, dw)``
+    and its derivatives on plate stage ``b``; returns ``(vx, vy, ax, ay, spin_dot)``."""
+    vxs = vx0 + f * ax
+    vys = vy0 + f * ay
+    axs, ays, dws, _ = _acc(g, r, k, h, mu, x0 + f * vx, y0 + f * vy, vxs, vys, w0 + f * dw, b)
+    return vxs, vys, axs, ays, dws
 
 
 @_inline
@@ -153,24 +172,12 @@ def _ball_rk4(bp, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3, dt):  # pragma: n
                 w0 = 0.0
                 ax1, ay1, dw1 = adx, ady, 0.0
     hd = 0.5 * dt
-    x2 = x0 + hd * vx0
-    y2 = y0 + hd * vy0
-    vx2 = vx0 + hd * ax1
-    vy2 = vy0 + hd * ay1
-    w2 = w0 + hd * dw1
-    ax2, ay2, dw2, _ = _acc(g, r, k, h, mu, x2, y2, vx2, vy2, w2, b1)
-    x3 = x0 + hd * vx2
-    y3 = y0 + hd * vy2
-    vx3 = vx0 + hd * ax2
-    vy3 = vy0 + hd * ay2
-    w3 = w0 + hd * dw2
-    ax3, ay3, dw3, _ = _acc(g, r, k, h, mu, x3, y3, vx3, vy3, w3, b2)
-    x4 = x0 + dt * vx3
-    y4 = y0 + dt * vy3
-    vx4 = vx0 + dt * ax3
-    vy4 = vy0 + dt * ay3
-    w4 = w0 + dt * dw3
-    ax4, ay4, dw4, _ = _acc(g, r, k, h, mu, x4, y4, vx4, vy4, w4, b3)
+    vx2, vy2, ax2, ay2, dw2 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
+                                          vx0, vy0, ax1, ay1, dw1, b1)
+    vx3, vy3, ax3, ay3, dw3 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
+                                          vx2, vy2, ax2, ay2, dw2, b2)
+    vx4, vy4, ax4, ay4, dw4 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, dt,
+                                          vx3, vy3, ax3, ay3, dw3, b3)
     h6 = dt / 6.0
     x = x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4)
     y = y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4)
@@ -198,11 +205,13 @@ def _ball_params(p: np.ndarray) -> tuple:
 
 @_kernel
 def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
-    """``n`` physics steps of one rollout at constant voltages ``v0, v1``; returns steps done.
+    """``n`` physics steps of one rollout at constant voltages ``v0, v1``; returns ``n``.
 
     Per step: RK4 of each motor axis (rigid gearbox, or the two sides of the
     backlash apart), the plate's tilt quantities at the four RK4 stages, then
-    RK4 of the ball on them (:func:`_ball_rk4`).
+    RK4 of the ball on them (:func:`_ball_rk4`).  Once the ball has left the
+    plate (``s[S_STATUS] != 0``) the motors and the plate keep integrating and
+    the ball's state stays where it left (the ball is gone; nothing is NaN).
     """
     bp = (p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU], p[P_STATIC], p[P_HALF])
     jm = p[P_JM]
@@ -221,9 +230,7 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
     hdt = 0.5 * dt
     h6 = dt / 6.0
     st = np.empty((4, 8))  # per stage: axis 0 (sin, cos, rate, accel), axis 1 (...)
-    for step in range(n):
-        if s[S_STATUS] != 0.0:
-            return step
+    for _ in range(n):
         for a in range(2):
             v = motor_voltage_core(vlim, vdz, v0 if a == 0 else v1)
             tmin = p[P_TMIN0 + a]
@@ -233,12 +240,8 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             wc0 = s[S_WC + a]
             # linkage at the start of the step (RK4 stage 1, and the backlash logic)
             i, u, u2, u4 = table_cell(tc0, tmin, invh, ncell)
-            f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                       tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                       tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
-            f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
-                       tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
-                       tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
+            f1 = _row(tab, a, i, T_F1, u, u2, u4)
+            f2 = _row(tab, a, i, T_F2, u, u2, u4)
             engaged = True
             if bl > 0.0:
                 # gear backlash: impact when the play closes, separation when the
@@ -271,33 +274,20 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             for j in range(4):
                 if j > 0:
                     i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
-                    f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                               tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                               tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
-                    f2 = poly7(tab[a, i, T_F2, 0], tab[a, i, T_F2, 1], tab[a, i, T_F2, 2],
-                               tab[a, i, T_F2, 3], tab[a, i, T_F2, 4], tab[a, i, T_F2, 5],
-                               tab[a, i, T_F2, 6], tab[a, i, T_F2, 7], u, u2, u4)
+                    f1 = _row(tab, a, i, T_F1, u, u2, u4)
+                    f2 = _row(tab, a, i, T_F2, u, u2, u4)
                 tau = kt * v - kb * wm
                 if engaged:
-                    ginv = poly7(tab[a, i, T_G, 0], tab[a, i, T_G, 1], tab[a, i, T_G, 2],
-                                 tab[a, i, T_G, 3], tab[a, i, T_G, 4], tab[a, i, T_G, 5],
-                                 tab[a, i, T_G, 6], tab[a, i, T_G, 7], u, u2, u4)
+                    ginv = _row(tab, a, i, T_G, u, u2, u4)
                     dwc = (tau - jp * f1 * f2 * wc * wc) * ginv
                     dwm = dwc
                 else:
-                    ratio = poly7(tab[a, i, T_H, 0], tab[a, i, T_H, 1], tab[a, i, T_H, 2],
-                                  tab[a, i, T_H, 3], tab[a, i, T_H, 4], tab[a, i, T_H, 5],
-                                  tab[a, i, T_H, 6], tab[a, i, T_H, 7], u, u2, u4)
+                    ratio = _row(tab, a, i, T_H, u, u2, u4)
                     dwm = tau / jm
                     dwc = -ratio * wc * wc
                 c = 4 * a
-                st[j, c] = poly7(tab[a, i, T_SIN, 0], tab[a, i, T_SIN, 1], tab[a, i, T_SIN, 2],
-                                 tab[a, i, T_SIN, 3], tab[a, i, T_SIN, 4], tab[a, i, T_SIN, 5],
-                                 tab[a, i, T_SIN, 6], tab[a, i, T_SIN, 7], u, u2, u4)
-                st[j, c + 1] = poly7(tab[a, i, T_COS, 0], tab[a, i, T_COS, 1],
-                                     tab[a, i, T_COS, 2], tab[a, i, T_COS, 3],
-                                     tab[a, i, T_COS, 4], tab[a, i, T_COS, 5],
-                                     tab[a, i, T_COS, 6], tab[a, i, T_COS, 7], u, u2, u4)
+                st[j, c] = _row(tab, a, i, T_SIN, u, u2, u4)
+                st[j, c + 1] = _row(tab, a, i, T_COS, u, u2, u4)
                 st[j, c + 2] = f1 * wc
                 st[j, c + 3] = f1 * dwc + f2 * wc * wc
                 wgt = 1.0 if (j == 0 or j == 3) else 2.0
@@ -331,9 +321,7 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
                 # handed out has the two sides past each other
                 mode = 1.0 if tm > tc else -1.0
                 i, u, u2, u4 = table_cell(tc, tmin, invh, ncell)
-                f1 = poly7(tab[a, i, T_F1, 0], tab[a, i, T_F1, 1], tab[a, i, T_F1, 2],
-                           tab[a, i, T_F1, 3], tab[a, i, T_F1, 4], tab[a, i, T_F1, 5],
-                           tab[a, i, T_F1, 6], tab[a, i, T_F1, 7], u, u2, u4)
+                f1 = _row(tab, a, i, T_F1, u, u2, u4)
                 jl = jp * f1 * f1
                 w = (jm * wm + jl * wc) / (jm + jl)
                 at_stop = (tc >= hi and w > 0.0) or (tc <= lo and w < 0.0)
@@ -345,6 +333,8 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
             s[S_WM + a] = wm
             s[S_TC + a] = tc
             s[S_WC + a] = wc
+        if s[S_STATUS] != 0.0:
+            continue  # the ball has left the plate: plate and motors only
         # the ball on the plate's RK4 stages (true tilt = linkage tilt + level offset)
         res = _ball_rk4(bp, s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK],
                         _stage(st[0, 0], st[0, 1], st[0, 2], st[0, 3], st[0, 4], st[0, 5],
@@ -362,20 +352,24 @@ def _plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
 
 @_kernel
 def _plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
-    """Step through ``volts`` (n, 2), one per physics step; rec[i] = state before step i."""
+    """Step through ``volts`` (n, 2), one per physics step; rec[i] = state before step i.
+
+    Returns the steps recorded: ``n``, or fewer when the ball leaves the plate
+    (the run ends there, ``rec[i]`` being the state at the exit)."""
     n = volts.shape[0]
     for i in range(n):
         rec[i, :] = s
-        if _plant_steps(p, tab, s, volts[i, 0], volts[i, 1], 1, dt) == 0:
+        if s[S_STATUS] != 0.0:
             return i
+        _plant_steps(p, tab, s, volts[i, 0], volts[i, 1], 1, dt)
     rec[n, :] = s
     return n
 
 
 @_kernel
-def _batch_steps(p, tab, states, volts, n, dt, done):  # pragma: no cover
+def _batch_steps(p, tab, states, volts, n, dt):  # pragma: no cover
     for r in range(states.shape[0]):
-        done[r] = _plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
+        _plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
 
 
 @_kernel
@@ -547,8 +541,10 @@ class Plant:
         voltage : (2,)
             Motor voltages (X motor, Y motor), V; saturated at ``motor.voltage_limit``.
         n_steps : int
-            Whole physics steps (``1 / rates.physics_hz`` s each).  Does nothing
-            once :attr:`status` is not ``"ok"``.
+            Whole physics steps (``1 / rates.physics_hz`` s each).  After the ball
+            has left the plate (:attr:`status` ``"ball_left_plate"``) the plate and
+            the motors keep integrating (so a controller can still level the
+            plate); the ball's readings stay where it left, finite.
         """
         try:
             if len(voltage) != 2:
@@ -560,7 +556,7 @@ class Plant:
         if not (math.isfinite(v0) and math.isfinite(v1)):
             raise ValueError(f"voltage must be two finite numbers, got {voltage!r}")
         n = n_steps if type(n_steps) is int and n_steps >= 0 else _whole_steps(n_steps)
-        if n == 0 or self._s[S_STATUS] != 0:
+        if n == 0:
             return
         self._steps += _plant_steps(self._p, self._tab, self._s, v0, v1, n, self._dt)
 
@@ -576,12 +572,13 @@ class Plant:
 
     @property
     def status(self) -> str:
-        """``"ok"`` or ``"ball_left_plate"`` (then :meth:`step` does nothing)."""
+        """``"ok"`` or ``"ball_left_plate"`` (for good: the ball is gone, its readings
+        stay at the exit point; the plate and motors go on, see :meth:`step`)."""
         return _STATUS_TEXT[int(self._s[S_STATUS])]
 
     @property
     def status_detail(self) -> str:
-        """Why the run ended, in words (empty while ``"ok"``)."""
+        """Why the ball left the plate, in words (empty while ``"ok"``)."""
         return _STATUS_DETAIL[int(self._s[S_STATUS])]
 
     @property
@@ -631,7 +628,8 @@ class Plant:
         return self._readout()[4:6].copy()
 
     def ball_center_world(self) -> np.ndarray:
-        """Ball centre in world coordinates (docs/develop.md), (3,), m."""
+        """Ball centre in world coordinates (docs/develop.md), (3,), m (once the ball has
+        left the plate: where its exit point is on the plate now)."""
         return dyn.ball_center_world(self.params, self.ball_position(), self.tilt())
 
 
@@ -667,8 +665,7 @@ class BatchPlant:
         cr = np.broadcast_to(np.asarray(crank, float), (self.n, 2))
         self._s = np.stack([_initial_state(params, self._p, rng, bp[i], bv[i], cr[i], 0.0)
                             for i in range(self.n)])
-        self._steps = np.zeros(self.n, dtype=np.int64)
-        self._done = np.zeros(self.n, dtype=np.int64)
+        self._steps = 0
 
     def step(self, voltage, n_steps: int = 1) -> None:
         """Advance every rollout ``n_steps`` physics steps at voltages (2,) or (n, 2), V."""
@@ -676,13 +673,14 @@ class BatchPlant:
         if not np.all(np.isfinite(v)):
             raise ValueError("voltage must be finite")
         n = _whole_steps(n_steps)
-        _batch_steps(self._p, self._tab, self._s, v, n, self._dt, self._done)
-        self._steps += self._done
+        _batch_steps(self._p, self._tab, self._s, v, n, self._dt)
+        self._steps += n
 
     @property
     def t(self) -> np.ndarray:
-        """Simulated time of each rollout, s (stops when its ball leaves the plate)."""
-        return self._steps * self._dt
+        """Simulated time of each rollout, s, (n,) (all equal: a rollout whose ball has
+        left the plate keeps stepping its plate and motors, as :class:`Plant` does)."""
+        return np.full(self.n, self._steps * self._dt)
 
     @property
     def status(self) -> list[str]:
