@@ -245,3 +245,18 @@ def test_cli_demo_runs_pid_and_the_default_side_by_side(tmp_path, table2_runs):
         assert run["rows"] == table2_runs[run["controller"]].rows
         assert (out / f"fig6_{run['controller']}.png").stat().st_size > 10_000
     assert f"{best} err X,Y mm" in r.stdout and "pid err X,Y mm" in r.stdout
+
+
+@pytest.mark.parametrize("spec", ["circle:50,8", "figure8:50,8", "square:40,8"])
+def test_default_controller_tracks_the_trajectories_camera_in_the_loop(spec):
+    """Issue 4's tracking target, circle of 50 mm radius with an 8 s period: RMS distance
+    to the moving reference after the first period <= 2 mm; the figure-8 and the square of
+    the same scale are held to the same bound.  The metric is checked on the log."""
+    run = simulate((0.0, 0.0), (0.0, 0.0), controller="default", trajectory=spec, seed=0)
+    assert run.plant_status == "ok" and run.period == 8.0
+    rms = run.row["tracking_rms_mm"]
+    assert rms is not None and rms <= 2.0
+    res = run.result
+    after = res.t >= 8.0
+    err = np.linalg.norm(res.xy()[after] - res.xy("ref")[after], axis=1)
+    assert rms == pytest.approx(1000.0 * np.sqrt(np.mean(err**2)), abs=1e-3)

@@ -231,14 +231,16 @@ def _wait_rows(log_path: Path, n: int, proc: subprocess.Popen, limit: float = 60
     pytest.fail("the run did not log frames in time")
 
 
-def test_sigterm_mid_run_levels_flushes_and_exits_0(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_mid_run_levels_flushes_and_exits_0(tmp_path, sig):
+    """SIGTERM, and Ctrl-C (SIGINT): level the plate, flush the log, close, exit 0."""
     out = tmp_path / "run"
     proc = _start_run(tmp_path, out)
     _wait_rows(out / "log.csv", 100, proc)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr
-    assert "stopped by SIGTERM" in stdout and "Traceback" not in stderr
+    assert f"stopped by {sig.name}" in stdout and "Traceback" not in stderr
     summary = load_summary(out)
     assert summary["status"] == "stopped" and summary["level_at_end"] is True
     log = load_log(out)
@@ -275,26 +277,18 @@ def test_bad_rig_file_one_line_naming_the_key(tmp_path):
 
 
 def test_ball_leaving_the_plate_ends_the_run_with_the_plate_level(tmp_path):
-    """A controller that throws the ball off: the run ends with a clear line, exit 0, and
-    the board brings the empty plate to rest level; the log holds every frame."""
-
-    class Shove:
-        name, step_smooth_time = "shove", 0.0
-
-        def update(self, t, est, ref):
-            return np.array([0.0, 0.15])
-
-        def reset(self):
-            pass
-
+    """A reference beyond the plate's edge drives the ball off: the run ends with a clear
+    line, exit 0, and the board brings the empty plate to rest level; the log holds every
+    frame."""
     rig = RigConfig(controller=ControllerConfig(target=TARGET), board=BoardConfig(timeout=0.5))
     params = rig.params()
     opened = open_rig(rig, seed=0, params=params)
     em = opened.emulator
     locator = VisionLocator(Camera.from_params(params), params)
     rec = RunRecorder(tmp_path / "run", config=rig.to_dict(), plots=False)
-    res = run_session(opened, lambda s, a, r: Loop(s, a, Shove(), locator, params, recorder=r),
-                      Step((0.0, 0.0), TARGET), 10.0, rec)
+    ctl = make_controller("pid", params)
+    res = run_session(opened, lambda s, a, r: Loop(s, a, ctl, locator, params, recorder=r),
+                      Step((0.0, 0.0), (0.0, 0.4)), 10.0, rec)  # 400 mm: past the edge
     log, summary = load_log(rec.path), load_summary(rec.path)
     assert em.core.plant.status == "ball_left_plate"
     assert res.exit_code == 0 and res.status == "source_ended"

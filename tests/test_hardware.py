@@ -264,6 +264,33 @@ def test_pacer_counts_drops_and_times_each_frame():
     assert st["frame_jitter_s"] == pytest.approx(np.std([0.02, 0.02, 0.06]))
 
 
+def test_pacer_counts_and_warns_frames_over_the_processing_budget():
+    """Processing (frame in -> command out) over the budget is counted per frame and warned
+    about at most once a second; frame 1 (warm-up of caches and JITs) is exempt."""
+    import time
+
+    src = _ListSource([_frame(k, 0.02 * k) for k in range(1, 6)])
+    warnings = []
+    pacer = Pacer(src, _Board(), clock=lambda: 0.0, budget=1e-3, warn=warnings.append)
+    rows = []
+
+    class Rec:
+        def write(self, row):
+            rows.append(row)
+
+    rec = pacer.recorder(Rec())
+    for _ in range(5):
+        pacer.source.read()
+        time.sleep(3e-3)  # processing of 3 ms against a 1 ms budget
+        pacer.actuator.command_tilt(np.zeros(2))
+        rec.write({"t_s": 0.0})
+    assert [r["over_budget"] for r in rows] == [0.0, 1.0, 1.0, 1.0, 1.0]
+    assert all(r["proc_s"] >= 3e-3 for r in rows)
+    assert pacer.stats()["over_budget_frames"] == 4
+    over = [w for w in warnings if "exceeds the budget of 1.0 ms" in w]
+    assert len(over) == 1 and over[0].startswith("frame 2: processing")
+
+
 def test_pacer_waits_with_heartbeats_then_gives_up():
     clock = {"t": 0.0}
 

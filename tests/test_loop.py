@@ -129,12 +129,21 @@ class Hide:
 def test_ball_lost_levels_the_plate_resets_and_resumes():
     rig = SimulatedRig(P, seed=2, render=False)
     hide = Hide(rig, 2.0, 3.5)
-    loop = Loop(hide, rig, make_controller("default", P), TruthLocator(seed=3), P,
-                estimator=BallEstimator(P))
+    ctl = make_controller("default", P)
+    resets, reset = [], ctl.reset
+
+    def counted_reset():  # the integrators are cleared when lost and again on resuming
+        resets.append(list(ctl.z))
+        reset()
+
+    ctl.reset = counted_reset
+    loop = Loop(hide, rig, ctl, TruthLocator(seed=3), P, estimator=BallEstimator(P))
     res = loop.run(Step((0, 0), (0.04, 0.03), 1.0), 7.0)
     t = res.t
     status = res["status"]
     assert loop.lost_events == 1
+    assert len(resets) == 2 and resets[0] != [0.0, 0.0]  # it had integrated something
+    assert ctl.z != [0.0, 0.0]  # and integrates again after resuming
     lost = (t > 2.0 + 0.5 + 0.05) & (t < 3.5)  # after coast_time the status is "lost"
     assert np.all(status[lost] == 3)
     cmd = np.stack([res["alpha_cmd_rad"], res["beta_cmd_rad"]], axis=1)

@@ -347,14 +347,12 @@ def make_crank_pids(params: RigParams, design: InnerDesign | None = None) -> lis
     gains times d/L; the reference is the crank angle of the tilt reference
     (``ballplate.dynamics.crank_from_tilt``, the exact linkage).
     """
+    from dataclasses import replace
+
     design = design or design_inner_pid(params)
-    vmax = params.motor.voltage_limit
-    ratio = params.linkage.ratio
-    out = []
-    for g, r in zip(design.gains, ratio, strict=True):
-        gc = PIDGains(kp=g.kp * r, ki=g.ki * r, kd=g.kd * r, tf=g.tf, b=g.b)
-        out.append(PID(gc, params.inner_dt, -vmax, vmax))
-    return out
+    crank = tuple(replace(g, kp=g.kp * r, ki=g.ki * r, kd=g.kd * r)
+                  for g, r in zip(design.gains, params.linkage.ratio, strict=True))
+    return make_inner_pids(params, replace(design, gains=crank))
 
 
 @functools.lru_cache(maxsize=16)
