@@ -38,3 +38,9 @@ def test_projection_rescaling_keeps_the_image_of_every_point():
 def test_default_camera_is_the_paper_eq10():
     np.testing.assert_allclose(units.projection_m_to_mm(RigParams().camera.matrix),
                                np.array(PAPER_M_MM), rtol=1e-15)
+
+
+def test_time_conversions():
+    assert units.s_to_ms(0.03) == pytest.approx(30.0)
+    assert units.ms_to_s(250) == pytest.approx(0.25)
+    np.testing.assert_allclose(units.ms_to_s(units.s_to_ms(np.array([0.001, 2.5]))), [0.001, 2.5])

@@ -425,7 +425,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     med = t.get("latency_median_s")
     line = (f"{result.message}: {t.get('frames', 0)} frames, "
             f"{t.get('dropped_frames', 0)} dropped"
-            + (f", latency median {med * 1e3:.1f} ms" if med is not None else "")
+            + (f", latency median {units.s_to_ms(med):.1f} ms" if med is not None else "")
             + f"; run folder {recorder.path}")
     if result.exit_code:
         click.echo(f"ballplate: failed: {line}", err=True)

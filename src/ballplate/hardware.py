@@ -200,7 +200,8 @@ class SerialBoard:
                 "baud rate and grounding"
             )
         raise self._fail(
-            f"no reply to {name} within {self.timeout * 1e3:.0f} ms ({self.retries + 1} tries); "
+            f"no reply to {name} within {units.s_to_ms(self.timeout):.0f} ms "
+            f"({self.retries + 1} tries); "
             "is the board powered and the port right?"
         )
 
@@ -527,7 +528,7 @@ def _notes(summary: dict[str, Any]) -> str:
         notes.append(f"{t['over_budget_frames']} frames over the processing budget")
     p99 = t.get("latency_p99_s")
     if p99 is not None and p99 > 0.1:
-        notes.append(f"latency p99 {p99 * 1e3:.0f} ms")
+        notes.append(f"latency p99 {units.s_to_ms(p99):.0f} ms")
     if summary.get("lost_events"):
         notes.append(f"ball lost {summary['lost_events']} time(s)")
     b = summary.get("board", {})
@@ -748,8 +749,9 @@ class Pacer:
         self.latency.append(latency)
         if over:
             self.over_budget += 1
-            self._warn(f"frame {c.index}: processing {proc * 1e3:.1f} ms exceeds the budget "
-                       f"of {self.budget * 1e3:.1f} ms")
+            self._warn(f"frame {c.index}: processing {units.s_to_ms(proc):.1f} ms "
+                       "exceeds the budget "
+                       f"of {units.s_to_ms(self.budget):.1f} ms")
         return {
             "frame": float(c.index),
             "proc_s": proc,
@@ -1052,7 +1054,7 @@ class RigConfig:
 
 def _ms_to_s(v: float) -> float:
     """Milliseconds (rig file) to seconds."""
-    return float(v) / 1000.0
+    return units.ms_to_s(float(v))
 
 
 # key in file -> (field, converter to SI, kind)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ballplate import units
+
 
 # ---- run folders (helper H4) ---------------------------------------------------------------
 def plot_run(run_dir: str | Path) -> list[Path]:
@@ -31,8 +33,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     t = _first(log, "t_s", "t")
     if t is None or t.size == 0:
         return []
-    mm = 1000.0
-    deg = 180.0 / np.pi
+    mm = units.MM_PER_M
+    deg = units.DEG_PER_RAD
     out: list[Path] = []
 
     def series(*names: str) -> np.ndarray | None:
@@ -140,7 +142,7 @@ def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    mm = 1000.0
+    mm = units.MM_PER_M
     fig = plt.figure(figsize=(11, 5.2))
     gs = fig.add_gridspec(2, 2, width_ratios=(1.6, 1.0))
     ax_x = fig.add_subplot(gs[0, 0])
@@ -195,20 +197,21 @@ def plot_sim_result(result, path: str | Path) -> Path:
     t = result.t
     s = result.signals
     fig, (ax_x, ax_t, ax_p) = plt.subplots(1, 3, figsize=(13, 4))
-    ax_x.plot(t, s["x"] * 1e3, label="x")
-    ax_x.plot(t, s["y"] * 1e3, label="y")
+    ax_x.plot(t, units.m_to_mm(s["x"]), label="x")
+    ax_x.plot(t, units.m_to_mm(s["y"]), label="y")
     ax_x.set_xlabel("t (s)")
     ax_x.set_ylabel("ball position (mm)")
-    ax_t.plot(t, np.degrees(s["alpha"]), label="alpha (true)")
-    ax_t.plot(t, np.degrees(s["beta"]), label="beta (true)")
+    ax_t.plot(t, units.rad_to_deg(s["alpha"]), label="alpha (true)")
+    ax_t.plot(t, units.rad_to_deg(s["beta"]), label="beta (true)")
     if "measured_alpha" in s:
-        ax_t.plot(t, np.degrees(s["measured_alpha"]), ls="--", lw=0.8, label="alpha (encoder)")
-        ax_t.plot(t, np.degrees(s["measured_beta"]), ls="--", lw=0.8, label="beta (encoder)")
+        for name in ("alpha", "beta"):
+            ax_t.plot(t, units.rad_to_deg(s[f"measured_{name}"]), ls="--", lw=0.8,
+                      label=f"{name} (encoder)")
     ax_t.set_xlabel("t (s)")
     ax_t.set_ylabel("plate tilt (deg)")
-    half = result.params.plate.half_width * 1e3
-    ax_p.plot(s["x"] * 1e3, s["y"] * 1e3)
-    ax_p.plot(s["x"][0] * 1e3, s["y"][0] * 1e3, "o", ms=4)
+    half = units.m_to_mm(result.params.plate.half_width)
+    ax_p.plot(units.m_to_mm(s["x"]), units.m_to_mm(s["y"]))
+    ax_p.plot(units.m_to_mm(s["x"][0]), units.m_to_mm(s["y"][0]), "o", ms=4)
     ax_p.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-", lw=0.8)
     ax_p.set_aspect("equal", adjustable="datalim")
     ax_p.set_xlabel("x (mm)")

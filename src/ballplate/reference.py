@@ -15,6 +15,8 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from ballplate import units
+
 
 class RefPoint(NamedTuple):
     """Reference at one instant: position (m), velocity (m/s), acceleration (m/s^2), each (2,)."""
@@ -218,7 +220,7 @@ def parse_trajectory(spec: str, center: tuple[float, float]) -> Reference:
         ) from None
     if not (r_mm > 0 and t_s > 0 and math.isfinite(r_mm) and math.isfinite(t_s)):
         raise ValueError(f"trajectory '{spec}': R and T must be positive")
-    return kinds[kind](tuple(center), r_mm / 1000.0, t_s)
+    return kinds[kind](tuple(center), units.mm_to_m(r_mm), t_s)
 
 
 def trajectory_period(ref: Reference) -> float | None:

@@ -12,6 +12,11 @@ import math
 import numpy as np
 
 MM_PER_M = 1000.0
+"""Millimetres per metre: multiply SI lengths by it for people."""
+MS_PER_S = 1000.0
+"""Milliseconds per second."""
+DEG_PER_RAD = 180.0 / math.pi
+"""Degrees per radian."""
 
 
 def mm_to_m(value_mm):
@@ -36,6 +41,20 @@ def deg_to_rad(value_deg):
 def rad_to_deg(value_rad):
     """Radians to degrees (scalars or arrays)."""
     return np.rad2deg(value_rad) if not _is_scalar(value_rad) else math.degrees(value_rad)
+
+
+def s_to_ms(value_s):
+    """Seconds to milliseconds (scalars or arrays)."""
+    return np.asarray(value_s, dtype=float) * MS_PER_S if not _is_scalar(value_s) else float(
+        value_s
+    ) * MS_PER_S
+
+
+def ms_to_s(value_ms):
+    """Milliseconds to seconds (scalars or arrays)."""
+    return np.asarray(value_ms, dtype=float) / MS_PER_S if not _is_scalar(value_ms) else float(
+        value_ms
+    ) / MS_PER_S
 
 
 def projection_mm_to_m(M_mm):
