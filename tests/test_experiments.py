@@ -12,6 +12,7 @@ from ballplate.cli import main
 from ballplate.control import CONTROLLERS, resolve_name
 from ballplate.experiments import (
     ExperimentError,
+    check_on_plate,
     load_table2,
     simulate,
     step_metrics,
@@ -114,6 +115,11 @@ def test_tracking_rms_after_the_first_period():
     row = step_metrics(res, (0, 0), (0, 0), period=8.0)
     assert row["tracking_rms_mm"] == pytest.approx(1.0, rel=1e-9)
     assert row["settling_time_s"] is None
+    # regression (U1): a run shorter than one period gave NaN, which --json printed as NaN
+    # (not JSON); nothing to measure is None, like the other metrics
+    short = step_metrics(res, (0, 0), (0, 0), period=20.0)
+    assert short["tracking_rms_mm"] is None
+    json.loads(json.dumps(short, allow_nan=False))
 
 
 def test_never_settling_gives_none():
@@ -145,6 +151,24 @@ def test_simulate_rejects_bad_input():
         simulate((0, 0), (0.01, 0), controller="mpc", vision=False)
     with pytest.raises(ExperimentError, match="duration"):
         simulate((0, 0), (0.01, 0), duration=0.5, vision=False)
+
+
+def test_trajectories_leaving_the_plate_are_rejected():
+    """Regression (U1): a trajectory whose path left the plate ran until the ball fell off.
+    A circle of radius R about c reaches c + R; at the limit it passes, past it it fails."""
+    from ballplate.params import RigParams
+    from ballplate.reference import Circle, Figure8, Square
+
+    params = RigParams()
+    hw = params.plate.half_width - params.ball.radius
+    check_on_plate(Circle((0.0, 0.0), hw - 1e-6, 8.0), params, "circle")
+    check_on_plate(Square((0.0, 0.0), hw - 1e-6, 8.0), params, "square")
+    for ref in (Circle((0.002, 0.0), hw, 8.0), Circle((0.0, -0.002), hw, 8.0),
+                Figure8((0.0, 0.0), hw + 1e-3, 8.0), Square((0.0, 0.01), hw, 8.0)):
+        with pytest.raises(ExperimentError, match="off the plate"):
+            check_on_plate(ref, params, "spec")
+    with pytest.raises(ExperimentError, match=r"trajectory 'circle:50,8' reaches \[150.0, 100.0\]"):
+        simulate((0, 0), (0.1, 0.1), trajectory="circle:50,8", vision=False)
 
 
 def test_cli_simulate_json_contract(tmp_path):

@@ -42,15 +42,39 @@ def _is_user_error(exc: BaseException) -> bool:
     )
 
 
+# click >= 8.2 raises this for a group run without a command; its help text stays as it is
+_NO_ARGS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
+def _one_line_usage(exc: click.UsageError) -> UserError:
+    """click's usage error (missing option, bad value, unknown command) as one line."""
+    path = exc.ctx.command_path if exc.ctx is not None else "ballplate"
+    sub = path.partition(" ")[2]
+    return UserError(f"{sub + ': ' if sub else ''}{exc.format_message()} (see '{path} --help')")
+
+
 class _Group(click.Group):
     """Turns ballplate's input errors into exit 2 and other failures into exit 1,
-    one line each, never a traceback (set BALLPLATE_DEBUG=1 to see it)."""
+    one line each, never a traceback (set BALLPLATE_DEBUG=1 to see it).  click's
+    own usage errors become one line too (exit 2), instead of usage + hint + error."""
+
+    def make_context(self, info_name, args, parent=None, **extra) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except _NO_ARGS_HELP:
+            raise
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
         except click.exceptions.Exit:
             raise
+        except _NO_ARGS_HELP:
+            raise
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
         except (click.ClickException, click.Abort, KeyboardInterrupt):
             raise
         except Exception as exc:
@@ -79,7 +103,8 @@ def main() -> None:
 
 
 # ---- calibrate (helper H2) --------------------------------------------------------------
-@main.command("calibrate")
+@main.command("calibrate",
+              short_help="DLT camera calibration (eq. 7-10) from a CSV, or --simulate.")
 @click.argument("points", required=False)
 @click.option("--robust", is_flag=True, help="Find outlier rows and refit on the inliers.")
 @click.option("--simulate", is_flag=True,
@@ -87,10 +112,10 @@ def main() -> None:
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--threshold", type=float, default=None,
               help="Fixed inlier threshold, px (default: 4 sigma of the data's own noise, "
-                   "at least 1 px).")
+                   "at least 1 px); POINTS.csv only.")
 @click.option("--params", "params_file", default=None,
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the robust fit's random samples and of --simulate's noise.")
 def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed) -> None:
     """DLT camera calibration (paper eq. 7-10) from a CSV of correspondences.
@@ -114,6 +139,8 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         raise UserError("give either POINTS.csv or --simulate (one of them)")
     if threshold is not None and not threshold > 0:
         raise UserError(f"--threshold {threshold}: must be a positive number of pixels")
+    if threshold is not None and simulate:  # simulate_calibration has no threshold to set
+        raise UserError("--threshold is used with POINTS.csv only")
     try:
         if simulate:
             from ballplate.params import RigParams
@@ -231,7 +258,10 @@ def rig_init(path: str, force: bool) -> None:
     p = Path(path)
     if p.exists() and not force:
         raise UserError(f"{p}: already exists; use --force to overwrite it")
-    p.write_text(rig_template())
+    try:
+        p.write_text(rig_template())
+    except OSError as exc:
+        raise UserError(f"{p}: cannot write ({exc.strerror})") from None
     load_rig(p)  # the template must load (guards against a broken template)
     click.echo(f"wrote {p}")
 
@@ -254,15 +284,51 @@ def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, 
     return controller, factory
 
 
-def _reference(controller, start, target, trajectory: str):
+def _reference(controller, start, target, trajectory: str, params=None, where: str = ""):
+    """The run's reference; a bad trajectory, or one leaving the plate of ``params``, is a
+    UserError prefixed with ``where`` (e.g. the rig file and key it came from)."""
+    from ballplate.experiments import check_on_plate
     from ballplate.reference import Step, parse_trajectory
 
     if trajectory:
         try:
-            return parse_trajectory(trajectory, target)
+            ref = parse_trajectory(trajectory, target)
+            if params is not None:
+                check_on_plate(ref, params, trajectory)
         except ValueError as exc:
-            raise UserError(str(exc)) from None
+            raise UserError(f"{where}{exc}") from None
+        return ref
     return Step(tuple(start), tuple(target), smooth_time=controller.step_smooth_time)
+
+
+def _on_plate(p, params, what: str) -> None:
+    """A UserError naming ``what`` unless each coordinate of ``p`` (m) is on the plate."""
+    import math
+
+    from ballplate import units
+
+    hw = params.plate.half_width - params.ball.radius
+    if not all(math.isfinite(v) and abs(v) <= hw for v in p):
+        mm = [round(float(v), 1) for v in units.m_to_mm(list(p))]
+        raise UserError(f"{what} {mm} mm is off the plate (each coordinate within "
+                        f"+-{units.m_to_mm(hw):.0f} mm)")
+
+
+def _check_rig_camera(rig, rig_path: str) -> None:
+    """Camera sources a run cannot use, as one line naming the rig file's key."""
+    src = rig.camera.source
+    if src == "sim":
+        return
+    if not src.isdigit() and "://" not in src and not (rig.base_dir() / src).exists():
+        raise UserError(f"{rig_path}: 'camera.source' = {src!r}: no such video file "
+                        f"({rig.base_dir() / src}); give a device index (\"0\"), a video file "
+                        "or \"sim\"")
+    if rig.board.port == "emulator":
+        # the in-process emulator runs on the simulated camera's lock-step clock: with a
+        # real camera or a video file that clock would never advance
+        raise UserError(f"{rig_path}: 'camera.source' = {src!r} needs a serial 'board.port'; "
+                        "for a board emulator run `ballplate emulate-board` and set "
+                        "board.port to the device it prints")
 
 
 class _Progress:
@@ -348,7 +414,8 @@ def _video_hook(recorder, params):
 @click.option("--trajectory", default=None, help="circle:R,T | figure8:R,T | square:R,T (mm, s).")
 @click.option("--duration", type=float, default=None,
               help="Run length in s; 0 runs until Ctrl-C (default: rig file, else 10).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the simulation.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the simulation.")
 @click.option("--video", is_flag=True, help="Also write an annotated video.avi.")
 @click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, duration, seed,
@@ -387,8 +454,14 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     dur = math.inf if dur == 0 else dur
     params = rig.params()
     _controller_option(ctrl_name)  # a rig file's controller.name is checked on load
+    key = f"{rig_path}: 'controller." if rig_path else "'controller."
+    _on_plate(tgt, params, "--target" if target else f"{key}target_mm' =")
+    _on_plate(st, params, "--start" if start else f"{key}start_mm' =")
+    if rig_path:
+        _check_rig_camera(rig, rig_path)
     ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
-    reference = _reference(ctl, st, tgt, traj)
+    reference = _reference(ctl, st, tgt, traj, params,
+                           "" if trajectory is not None else f"{key}trajectory': ")
     run_name = name or (rig.name if rig_path else "sim")
     config = {
         "rig": rig.to_dict() if rig_path else {"kind": "simulator"},
@@ -442,7 +515,8 @@ def _with_start(rig, start):
 @main.command("emulate-board", short_help="Motor-board emulator on a pty (protocol v1).")
 @click.option("--speed", type=float, default=1.0, show_default=True,
               help="Clock factor: 1 is real time, 2 twice as fast.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the plant.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the plant.")
 @click.option("--ball", default="0,0", show_default=True, help="Initial ball X,Y in mm.")
 @click.option("--params", "params_path", type=click.Path(dir_okay=False),
               help="RigParams TOML of the simulated rig (default: the paper's rig).")
@@ -467,11 +541,15 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
     from ballplate.emulator import BoardEmulator
     from ballplate.params import RigParams
 
-    if speed <= 0:
+    if not 0 < speed < float("inf"):
         raise UserError(f"--speed {speed:g}: must be positive")
+    if not duration >= 0:
+        raise UserError(f"--duration {duration:g}: must be zero (until Ctrl-C) or positive")
     params = RigParams.load_toml(params_path) if params_path else RigParams()
+    ball_pos = _mm_pair(ball, "--ball")
+    _on_plate(ball_pos, params, "--ball")
     em = BoardEmulator(params, clock="realtime", speed=speed, seed=seed,
-                       ball_pos=_mm_pair(ball, "--ball")).start()
+                       ball_pos=ball_pos).start()
     stop = {}
 
     def on_signal(signum, _frame):
@@ -522,7 +600,14 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     from dataclasses import replace
     from pathlib import Path
 
-    from ballplate.hardware import OpenCVCamera, OpenRig, ReplayActuator, load_rig, run_session
+    from ballplate.hardware import (
+        CameraError,
+        OpenCVCamera,
+        OpenRig,
+        ReplayActuator,
+        load_rig,
+        run_session,
+    )
     from ballplate.record import RunRecorder, load_log
 
     if not Path(video).exists():
@@ -535,7 +620,10 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
         if "alpha_rad" not in log or "beta_rad" not in log:
             raise UserError(f"{tilt_log}: needs columns alpha_rad and beta_rad")
         tilts = list(zip(log["alpha_rad"], log["beta_rad"], strict=True))
-    cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
+    try:
+        cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
+    except CameraError:  # the file is there (checked above) but OpenCV cannot decode it
+        raise UserError(f"{video}: cannot open as a video (OpenCV cannot decode it)") from None
     params = params.replace(camera=replace(params.camera, fps=cam.fps))
     actuator = ReplayActuator(cam, tilts)
     opened = OpenRig(cam, actuator, params, clock=lambda: cam.index / cam.fps, wait=None,
@@ -543,10 +631,15 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost,
                                  gains=rig.controller.gains)
     reference = _reference(ctl, rig.controller.start, rig.controller.target,
-                           rig.controller.trajectory)
+                           rig.controller.trajectory, params,
+                           f"{rig_path}: 'controller.trajectory': ")
     recorder = RunRecorder(out_dir, name=f"replay-{Path(video).stem}",
                            config={"replay": {"video": str(video), "rig": rig.to_dict()}})
     n_frames = cam.frame_count
+    if tilts is not None and n_frames and len(tilts) != n_frames and not quiet:
+        click.echo(f"ballplate: warning: {tilt_log} has {len(tilts)} rows, {video} "
+                   f"{n_frames} frames; tilts are taken by row"
+                   + (", the last one held" if len(tilts) < n_frames else ""), err=True)
     progress = _Progress(n_frames / cam.fps if n_frames else math.inf, show=not quiet,
                          label="replay")
     try:
@@ -599,13 +692,20 @@ def _out_folder(out_dir: str | None, name: str):
     from ballplate.record import run_dir_name
 
     p = Path(out_dir) if out_dir else Path("runs") / run_dir_name(name)
+    if out_dir is None:  # two runs started in the same second: -2, -3, ... as RunRecorder
+        base, k = p, 2
+        while p.exists():
+            p, k = base.with_name(f"{base.name}-{k}"), k + 1
     if (p / "summary.json").exists():
         raise UserError(f"{p}: already holds a run (summary.json); choose another --out")
-    p.mkdir(parents=True, exist_ok=True)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{p}: cannot create the folder ({exc.strerror})") from None
     return p
 
 
-@main.group("experiment")
+@main.group("experiment", short_help="The paper's experiments (Table 2), camera in the loop.")
 def experiment_group() -> None:
     """The paper's experiments, camera in the loop on the simulated rig.
 
@@ -623,7 +723,7 @@ def experiment_group() -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the runs, summary.json and fig6.png "
                    "(default runs/<timestamp>-table2-<controller>).")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the rig, camera noise and calibration.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
@@ -661,7 +761,8 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
         click.echo(f"wrote {folder}/ (summary.json, fig6.png, run1..run3)")
 
 
-@main.command("simulate")
+@main.command("simulate",
+              short_help="One closed-loop run on the simulated rig, camera in the loop.")
 @click.option("--start", default="0,0", show_default=True, help="Ball start X,Y in mm.")
 @click.option("--target", required=True, help="Target X,Y in mm (trajectory centre).")
 @click.option("--duration", type=float, default=None,
@@ -671,7 +772,8 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 @click.option("--trajectory", default=None,
               help="circle:R,T | figure8:R,T | square:R,T (R in mm, T in s), centred on "
                    "--target.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the run.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Run folder: log.csv, summary.json, PNG plots "
@@ -705,6 +807,9 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     )
 
     name = _controller_option(controller)
+    if duration is not None and not 1.0 < duration < float("inf"):
+        raise UserError(f"--duration {duration:g}: must be more than 1 s (the final position "
+                        "is averaged over the last second)")
     st = _mm_pair(start, "--start")
     tg = _mm_pair(target, "--target")
     plan_run(st, tg, duration, name, trajectory)  # bad input: one line, no folder left behind
@@ -724,14 +829,20 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         click.echo(json.dumps(out))
         return
     r = run.row
-    click.echo(f"controller {run.controller}: start {r['start_mm']} mm, target {r['target_mm']} mm"
-               + (f", trajectory {trajectory}" if trajectory else ""))
-    click.echo(f"  final (true, last 1 s)   {r['final_mm']} mm")
-    click.echo(f"  measured (vision)        {r['measured_mm']} mm")
+
+    def xy(v) -> str:
+        return f"({v[0]:.2f}, {v[1]:.2f})"
+
+    click.echo(f"controller {run.controller}: start {xy(r['start_mm'])} mm, target "
+               f"{xy(r['target_mm'])} mm" + (f", trajectory {trajectory}" if trajectory else ""))
+    click.echo(f"  final (true, last 1 s)   {xy(r['final_mm'])} mm")
+    click.echo(f"  measured (vision)        {xy(r['measured_mm'])} mm")
     if not trajectory:
-        click.echo(f"  error |final - target|   {r['error_mm']} mm")
+        click.echo(f"  error |final - target|   {xy(r['error_mm'])} mm")
     if trajectory:
-        click.echo(f"  tracking RMS after 1 period  {r['tracking_rms_mm']} mm")
+        rms = r["tracking_rms_mm"]
+        click.echo("  tracking RMS (after T)   " + (f"{rms:.2f} mm" if rms is not None else
+                   "n/a (nothing after the first period: run longer, --duration)"))
     else:
         st_s = r["settling_time_s"]
         click.echo(f"  settling (2 mm)          {'never' if st_s is None else f'{st_s:.2f} s'}")
@@ -741,7 +852,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     click.echo(f"wrote {folder}/ (log.csv, summary.json, plots)")
 
 
-@main.command("demo")
+@main.command("demo", short_help="Table 2 for the paper's PID and the default controller.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the figures and summary (default runs/<timestamp>-demo).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")

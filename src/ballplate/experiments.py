@@ -19,7 +19,8 @@ Row metrics (the CLI's JSON contract):
 * ``overshoot_pct``: the largest excursion past the target along the step
   direction, in percent of the step length;
 * ``tracking_rms_mm``: RMS distance to the moving reference after the first
-  period (trajectories only, else None).
+  period (trajectories only, else None; None too when the run has nothing after
+  the first period to measure).
 """
 
 from __future__ import annotations
@@ -207,8 +208,10 @@ def step_metrics(result: LoopResult, start, target, settle_band: float = SETTLE_
         after = t >= period
         err = np.linalg.norm(true[after] - ref[after], axis=1)
         rms = float(np.sqrt(np.nanmean(err**2))) if np.any(after) else math.nan
+        # None, not NaN, when nothing is left to measure (run shorter than one period, or the
+        # ball gone): NaN is not JSON, and the CLI's --json output must parse
         row.update(settling_time_s=None, overshoot_pct=0.0,
-                   tracking_rms_mm=round(units.m_to_mm(rms), 4))
+                   tracking_rms_mm=round(units.m_to_mm(rms), 4) if math.isfinite(rms) else None)
     return row
 
 
@@ -226,6 +229,41 @@ class RunPlan:
     reference: Any
     period: float | None
     duration: float
+
+
+def check_on_plate(ref: Any, params: RigParams, spec: str) -> None:
+    """Check that a trajectory reference stays on the plate.
+
+    Samples one period (after any ramp) of ``ref`` at 720 points and checks each
+    coordinate against ``plate.half_width - ball.radius``, the limit
+    :func:`plan_run` applies to the start and the target.
+
+    Parameters
+    ----------
+    ref : Reference
+        A periodic reference (``ref(t).position`` in m, ``ref.period`` in s).
+    params : RigParams
+        The rig (plate half width and ball radius, m).
+    spec : str
+        The trajectory as the user wrote it, for the message.
+
+    Raises
+    ------
+    ExperimentError
+        One line naming the trajectory, the farthest point it reaches (mm) and the limit.
+    """
+    period = trajectory_period(ref)
+    if period is None:
+        return
+    hw = params.plate.half_width - params.ball.radius
+    t0 = float(getattr(ref, "ramp_time", 0.0))
+    pts = np.array([ref(t).position for t in np.linspace(t0, t0 + period, 721)])
+    k = int(np.argmax(np.max(np.abs(pts), axis=1)))
+    if np.max(np.abs(pts[k])) > hw:
+        raise ExperimentError(
+            f"trajectory '{spec}' reaches {units.m_to_mm(pts[k]).round(1).tolist()} mm, "
+            f"off the plate (each coordinate within +-{units.m_to_mm(hw):.0f} mm); "
+            "use a smaller R or move the centre (--target)")
 
 
 def plan_run(
@@ -268,6 +306,7 @@ def plan_run(
             ref = parse_trajectory(trajectory, tuple(target_a))
         except ValueError as exc:
             raise ExperimentError(str(exc)) from None
+        check_on_plate(ref, params, trajectory)
         period = trajectory_period(ref)
         if duration is None:
             duration = 2 * period + 1.0
@@ -471,6 +510,7 @@ __all__ = [
     "RunPlan",
     "Table2Result",
     "calibrated_camera",
+    "check_on_plate",
     "load_table2",
     "close_recorder",
     "closed_on_error",
