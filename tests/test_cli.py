@@ -129,3 +129,14 @@ def test_calibrate_simulate_refuses_a_threshold_it_would_ignore():
     line = _one_error_line(CliRunner().invoke(main, ["calibrate", "--simulate",
                                                      "--threshold", "0.02"]))
     assert "--threshold is used with POINTS.csv only" in line
+
+
+def test_plot_redraws_each_run_of_a_table2_folder(tmp_path):
+    """``experiment table2 --out DIR`` writes run1/..run3/; ``plot DIR`` redraws each."""
+    r = CliRunner().invoke(main, ["experiment", "table2", "--quiet", "--out", str(tmp_path / "t2")])
+    assert r.exit_code == 0, r.output
+    for k in (1, 2, 3):
+        (tmp_path / "t2" / f"run{k}" / "path.png").unlink()
+    r = CliRunner().invoke(main, ["plot", str(tmp_path / "t2")])
+    assert r.exit_code == 0, r.output
+    assert all((tmp_path / "t2" / f"run{k}" / "path.png").stat().st_size > 0 for k in (1, 2, 3))

@@ -101,6 +101,7 @@ def test_template_loads_with_the_documented_defaults(tmp_path):
         ("[controller.inner]\nki = \"high\"\n", "'controller.inner.ki'"),
         ("[controller.lqr]\npos = 0\n", "'controller.lqr.pos'"),
         ("[controller.gains]\nkp = 1.0\n", "'controller.gains'"),
+        ('nmae = "lab rig"\n', "unknown top-level key 'nmae'"),
     ],
 )
 def test_bad_rig_file_gets_one_line_naming_the_key(tmp_path, text, key):
@@ -198,6 +199,22 @@ def test_opencv_camera_plays_a_file(tmp_path):
     cam.close()
     with pytest.raises(CameraError, match="no such file"):
         OpenCVCamera(tmp_path / "missing.avi")
+
+
+def test_paced_file_camera_on_a_stopped_clock_ends_with_a_message(tmp_path):
+    """A rig clock that never advances (lock-step emulator, no one stepping it)
+    must end the run with a one-line error within about a second, not hang."""
+    cv2 = pytest.importorskip("cv2")
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (160, 120))
+    for _ in range(3):
+        writer.write(np.zeros((120, 160, 3), np.uint8))
+    writer.release()
+    cam = OpenCVCamera(path, latency=0.02, clock=lambda: 5.0, paced=True)
+    with pytest.raises(CameraError, match="rig clock does not advance"):
+        for _ in range(3):
+            cam.read()
+    cam.close()
 
 
 # ---- pacing ----------------------------------------------------------------------------------

@@ -664,15 +664,22 @@ def plot_cmd(run_dir) -> None:
     \b
     Examples:
       ballplate plot runs/20260101-120000-sim
+      ballplate plot runs/20260101-120000-table2   # each of run1/, run2/, run3/
     """
+    from pathlib import Path
+
     from ballplate.plots import plot_run
     from ballplate.record import load_log
 
-    load_log(run_dir)  # a clear one-line error for a folder without a log
-    files = plot_run(run_dir)
-    if not files:
-        raise UserError(f"{run_dir}: the log has no rows to plot")
-    click.echo("wrote " + ", ".join(str(f) for f in files))
+    # a folder of several runs (experiment table2 --out DIR: run1/, run2/, ...) plots each
+    subruns = sorted(p.parent for p in Path(run_dir).glob("*/log.csv"))
+    folders = subruns if subruns and not (Path(run_dir) / "log.csv").exists() else [run_dir]
+    for folder in folders:
+        load_log(folder)  # a clear one-line error for a folder without a log
+        files = plot_run(folder)
+        if not files:
+            raise UserError(f"{folder}: the log has no rows to plot")
+        click.echo("wrote " + ", ".join(str(f) for f in files))
 
 
 # ---- experiment, simulate, demo (helper H3) -----------------------------------------------

@@ -41,7 +41,18 @@ from ballplate.loop import Loop, LoopResult, SimulatedRig, TruthLocator, VisionL
 from ballplate.params import RigParams
 from ballplate.reference import Step, parse_trajectory, trajectory_period
 
-TABLE2_CSV = Path(__file__).resolve().parents[2] / "data" / "table2.csv"
+
+def _data_file(name: str) -> Path:
+    """A file of the paper's tables: ``ballplate/data`` (installed; in the source tree a
+    link to the top-level ``data/``), else the top-level ``data/`` itself."""
+    here = Path(__file__).resolve().parent
+    for base in (here / "data", here.parents[1] / "data"):
+        if (base / name).is_file():
+            return base / name
+    return here / "data" / name
+
+
+TABLE2_CSV = _data_file("table2.csv")
 SETTLE_BAND = 0.002
 """Settling band around the target, m (the issue's 2 mm)."""
 

@@ -485,8 +485,16 @@ class OpenCVCamera:
             if self._t_start is None:
                 self._t_start = t_now
             due = self._t_start + (self.index - 1) / self.fps + self.latency
+            # bounded in wall time: a rig clock that stops (a lock-step emulator)
+            # must end the run with a message, not hang it
+            wall_deadline = time.monotonic() + max(0.0, due - self.clock()) + 1.0
             while self.clock() < due:
-                time.sleep(min(0.002, due - self.clock()))
+                if time.monotonic() > wall_deadline:
+                    raise CameraError(
+                        f"camera file {self.source}: the rig clock does not advance; "
+                        "pace a video camera with a real-time board (ballplate emulate-board)"
+                    )
+                time.sleep(min(0.002, max(0.0, due - self.clock())))
             t_delivery = self.clock()
             t_capture = t_delivery - self.latency
         elif self.is_file:
@@ -1152,7 +1160,8 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
             continue
         if sec not in _SCHEMA:
             known = ", ".join(["name", *_SCHEMA])
-            raise RigFileError(f"{source}: unknown section '{sec}' (known: {known})")
+            what = "section" if isinstance(body, dict) else "top-level key"
+            raise RigFileError(f"{source}: unknown {what} '{sec}' (known: {known})")
         if not isinstance(body, dict):
             raise RigFileError(f"{source}: '{sec}' must be a table [{sec}]")
         schema = _SCHEMA[sec]
