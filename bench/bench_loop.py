@@ -85,6 +85,29 @@ def main() -> None:
                      st is not None and st <= 2.0))
         rows.append((f"{best.controller}, target {tgt}: overshoot", f"{ov:.2f} %", "<= 5 %",
                      ov <= 5.0))
+    # the same on other seeds (camera noise, gear play, calibration): the figures above are
+    # seed 0; here the median and the worst over seeds 0-4 of each run's worst row
+    seeds = range(5)
+    checks = (("pid", "< 1 mm", lambda v: v < 1.0), ("default", "<= 0.2 mm", lambda v: v <= 0.2))
+    for name, target, meets in checks:
+        runs = [pid if (name == "pid" and s == 0) else best if s == 0 else
+                table2(name, seed=s, params=params) for s in seeds]
+        worst_err = [max(max(r["error_mm"]) for r in run.rows) for run in runs]
+        label = runs[0].controller
+        rows.append((f"{label}, Table 2, seeds 0-4: max per-axis error, median over seeds",
+                     f"{statistics.median(worst_err):.3f} mm", target,
+                     meets(statistics.median(worst_err))))
+        rows.append((f"{label}, Table 2, seeds 0-4: max per-axis error, worst seed",
+                     f"{max(worst_err):.3f} mm", target, meets(max(worst_err))))
+        if name == "default":
+            st = [r["settling_time_s"] for run in runs for r in run.rows]
+            ov = [r["overshoot_pct"] for run in runs for r in run.rows]
+            st_ok = all(v is not None for v in st)
+            rows.append((f"{label}, Table 2, seeds 0-4: settling (2 mm), worst row",
+                         f"{max(st):.2f} s" if st_ok else "never", "<= 2.0 s",
+                         st_ok and max(st) <= 2.0))
+            rows.append((f"{label}, Table 2, seeds 0-4: overshoot, worst row",
+                         f"{max(ov):.2f} %", "<= 5 %", max(ov) <= 5.0))
     circ = simulate((0.0, 0.0), (0.0, 0.0), controller="default", trajectory="circle:50,8",
                     seed=0, params=params, camera=camera)
     rms = circ.row["tracking_rms_mm"]
