@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ballplate import protocol as P
-from ballplate.emulator import BoardCore, BoardEmulator, BoardLimits
+from ballplate.emulator import FIRMWARE, BoardCore, BoardEmulator, BoardLimits
 from ballplate.hardware import BoardError, SerialBoard
 from ballplate.params import RigParams
 
@@ -34,7 +34,7 @@ def test_handshake_negotiates_the_stricter_limits(params):
     core = BoardCore(params, limits=BoardLimits(tilt_max=0.15, tilt_rate_max=2.5))
     msg, r = _hello(core, tilt_max=0.3, rate=2.0, watchdog=5.0)
     assert msg.type == P.HELLO_REPLY and msg.seq == 1
-    assert r.protocol_version == P.PROTOCOL_VERSION and r.firmware == (1, 0)
+    assert r.protocol_version == P.PROTOCOL_VERSION and r.firmware == FIRMWARE
     assert r.tilt_max == pytest.approx(0.15)  # the board's mechanical limit wins
     assert r.tilt_rate_max == pytest.approx(2.0)  # the host's rate limit wins
     assert r.watchdog == pytest.approx(1.0)  # capped at the board's longest
@@ -260,3 +260,163 @@ def test_keepalive_feeds_the_watchdog_only_while_asked(params):
         time.sleep(0.5)  # a stall without keep-alive: the board levels the plate
         assert em.core.watchdog_trips == 1
         board.close()
+
+
+# ---- GAINS (protocol revision 1.1) ---------------------------------------------------------------
+def _axis(g) -> P.AxisGains:
+    return P.AxisGains(*(getattr(g, k) for k in P.GAIN_FIELDS))
+
+
+def test_gains_are_applied_and_bad_gains_refused(params):
+    core = BoardCore(params)
+    new = P.Gains(P.AxisGains(120.0, 600.0, 2.5, 0.00390625, 0.75),
+                  P.AxisGains(90.0, 300.0, 1.25, 0.00390625, 1.0))
+    _, e = _send(core, P.encode_gains(2, new))
+    assert e.code == P.ERR_NOT_READY  # HELLO first, as for every command
+    _, r = _send(core, P.encode_hello(1, P.Hello(0.1, 2.0, 0.3, caps=P.CAP_GAINS)))
+    assert r.caps & P.CAP_GAINS
+    msg, st = _send(core, P.encode_gains(3, new))
+    assert msg.type == P.STATE and msg.seq == 3 and isinstance(st, P.State)
+    assert core.inner.gains == new  # exact: all values are float32-representable
+    assert [pid.gains.kp for pid in core.inner.pids] == [120.0, 90.0]
+    for bad in (P.AxisGains(-1.0), P.AxisGains(1.0, math.nan), P.AxisGains(1.0, tf=math.inf)):
+        _, e = _send(core, P.encode_gains(4, P.Gains(new.alpha, bad)))
+        assert e.code == P.ERR_BAD_VALUE and e.about == P.GAINS and "gains" in e.text
+        assert core.inner.gains == new  # a refused message changes nothing
+    _, e = _send(core, P.encode(P.GAINS, 5, b"\x00" * 39))
+    assert e.code == P.ERR_BAD_LENGTH
+
+
+def test_gains_change_is_bumpless(params):
+    """New gains while holding a tilt: the volts do not jump (the integrator absorbs it).
+
+    Reference: without the bumpless transfer, at steady state (y = r, D = 0) the output
+    would jump by kp1 (b1 r - y) - kp0 (b0 r - y) = r (kp1 (b1 - 1) - kp0 (b0 - 1)).
+    """
+    core = BoardCore(params)
+    _hello(core, tilt_max=0.1, rate=2.0, watchdog=1.0)
+    r = 0.02
+    _send(core, P.encode_tilt(2, r, 0.0))
+    for _ in range(4):
+        core.advance(0.2)
+        _send(core, P.encode(P.HEARTBEAT, 3))
+    pid = core.inner.pids[0]
+    g0 = pid.gains
+    g1 = P.AxisGains(3.0 * g0.kp, g0.ki, g0.kd, g0.tf, 0.2)
+    naive = r * (g1.kp * (g1.b - 1.0) - g0.kp * (g0.b - 1.0))
+    assert abs(naive) > 1.0  # volts: a bump worth avoiding
+    core.advance(core.inner_dt)
+    u_before = pid.u
+    _send(core, P.encode_gains(4, P.Gains(g1, _axis(core.inner.pids[1].gains))))
+    core.advance(core.inner_dt)
+    assert abs(pid.u - u_before) < 0.05 * abs(naive)
+    assert pid.gains.kp == pytest.approx(g1.kp, rel=1e-6) and pid.gains.b == pytest.approx(0.2)
+
+
+def test_a_revision_1_0_board(params):
+    core = BoardCore(params, caps=0)
+    _, e = _send(core, P.encode_hello(1, P.Hello(0.1, 2.0, 0.3, caps=P.CAP_GAINS)))
+    assert e.code == P.ERR_BAD_LENGTH  # it knows only the 12-byte HELLO
+    msg, r = _hello(core)
+    assert len(msg.payload) == P.expected_length(P.HELLO_REPLY) and r.caps == 0
+    _, e = _send(core, P.encode_gains(2, P.Gains(P.AxisGains(1.0), P.AxisGains(1.0))))
+    assert e.code == P.ERR_UNKNOWN_TYPE
+    # a 1.1 board answers a 1.0 host's short HELLO in the 1.0 layout
+    msg, r = _hello(BoardCore(params))
+    assert len(msg.payload) == P.expected_length(P.HELLO_REPLY) and r.caps == 0
+
+
+def test_serial_board_falls_back_on_a_revision_1_0_board(params):
+    with BoardEmulator(params, caps=0) as em:
+        board = SerialBoard(em.port, clock=lambda: em.t)
+        assert board.caps == 0 and board.hello.firmware == (1, 0)
+        before = em.core.inner.gains
+        assert board.set_inner_gains(em.core.inner.pids[0].gains for _ in range(2)) is False
+        assert em.core.inner.gains == before and em.core.errors_sent == 1  # the long HELLO
+        (w,) = board.warnings
+        assert "does not support GAINS" in w and "[controller.inner]" in w and "\n" not in w
+        assert board.stats()["inner_gains"] == "unsupported"
+        board.command_tilt(np.array([0.01, 0.0]))  # the link works as in revision 1.0
+        assert np.allclose(em.core.target, [0.01, 0.0], atol=1e-7)
+        em.advance(0.5)  # a stall: watchdog trip, then a re-handshake with the short HELLO
+        board.heartbeat()
+        board.command_tilt(np.array([0.01, 0.0]))
+        assert board.stats()["watchdog_recoveries"] == 1 and em.core.errors_sent == 1
+        board.close()
+
+
+def test_run_session_passes_the_gains_warning_on(params):
+    from ballplate.emulator import EmulatedCamera
+    from ballplate.hardware import OpenRig, StopRun, run_session
+
+    em = BoardEmulator(params, caps=0).start()
+    board = SerialBoard(em.port, clock=lambda: em.t)
+    board.set_inner_gains(em.core.inner.pids[0].gains for _ in range(2))
+    rig = OpenRig(EmulatedCamera(em), board, params, lambda: em.t, em.advance, em, "emulator")
+
+    def factory(source, actuator, recorder):
+        raise StopRun("test")
+
+    lines: list[str] = []
+    res = run_session(rig, factory, None, 1.0, warn=lines.append)
+    assert res.status == "stopped"
+    assert len([w for w in lines if "does not support GAINS" in w]) == 1
+
+
+def test_bad_gains_through_pyserial_are_a_one_line_error(params):
+    with BoardEmulator(params) as em:
+        board = SerialBoard(em.port, clock=lambda: em.t)
+        assert board.caps & P.CAP_GAINS
+        good = tuple(_axis(pid.gains) for pid in em.core.inner.pids)
+        with pytest.raises(BoardError) as ei:
+            board.set_inner_gains((good[0], P.AxisGains(-5.0, 1.0, 0.0, 0.0, 1.0)))
+        text = str(ei.value)
+        assert "\n" not in text and text.startswith(f"board on {em.port}: board error")
+        assert "value not finite or out of range" in text and "GAINS" in text
+        assert "check [controller.inner]" in text
+        assert em.core.inner.gains == P.Gains(*good)
+        with pytest.raises(BoardError, match=r"cannot send the inner gains .*controller.inner"):
+            board.set_inner_gains((P.AxisGains(1e40), good[1]))
+        board.command_tilt(np.array([0.0, 0.0]))  # a refused GAINS does not break the link
+        board.close()
+
+
+def _step_response(tmp_path, name: str, inner: str) -> tuple[np.ndarray, object]:
+    """Open an emulated rig from a rig file, command a 0.02 rad alpha step, return tilts."""
+    from ballplate.hardware import load_rig, open_rig
+
+    path = tmp_path / f"{name}.toml"
+    path.write_text(inner)
+    rig = load_rig(path)
+    opened = open_rig(rig, params=rig.params())
+    try:
+        em, board = opened.emulator, opened.actuator
+        gains = em.core.inner.gains
+        board.command_tilt(np.array([0.02, 0.0]))  # within the rate limit after HELLO
+        tilts = []
+        for _ in range(15):
+            em.advance(0.01)
+            tilts.append(board.measured_tilt()[0])
+        stats = board.stats()
+    finally:
+        opened.close()
+    return np.array(tilts), (gains, stats)
+
+
+def test_rig_file_inner_gains_reach_the_emulated_board_over_the_wire(tmp_path, params):
+    from ballplate.control import design_inner_pid
+
+    base, (g_base, s_base) = _step_response(tmp_path, "plain", "")
+    assert s_base["inner_gains"] is None  # no [controller.inner]: nothing sent
+    design = design_inner_pid(params).gains
+    assert g_base.alpha.kp == pytest.approx(design[0].kp)
+    kp = 0.25 * design[0].kp
+    soft, (g_soft, s_soft) = _step_response(
+        tmp_path, "soft", f"[controller.inner]\nkp = {kp!r}\nki = [0.0, 1.5]\n")
+    assert s_soft["inner_gains"] == "sent"
+    # the board built itself with the designed gains; these came through pyserial + pty
+    assert g_soft.alpha.kp == pytest.approx(kp, rel=1e-6) and g_soft.beta.ki == 1.5
+    assert g_soft.alpha.ki == 0.0 and g_soft.alpha.kd == pytest.approx(design[0].kd, rel=1e-6)
+    # and they change the inner loop: a quarter of kp, no integral -> a slower rise
+    assert soft[3] < 0.8 * base[3]
+    assert np.all(np.isfinite(soft)) and abs(base[-1] - 0.02) < 3e-3

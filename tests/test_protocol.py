@@ -123,3 +123,66 @@ def test_resync_finds_every_frame_between_random_garbage(seed, n):
         v = P.parse(real[seqs.index(i)])
         assert math.isclose(v[0], a, rel_tol=1e-6, abs_tol=1e-30)
         assert math.isclose(v[1], b, rel_tol=1e-6, abs_tol=1e-30)
+
+
+# ---- revision 1.1: GAINS and the capability byte -------------------------------------------
+def test_gains_round_trip_and_layout_by_hand():
+    # values exactly representable in float32: the round trip must be exact
+    g = P.Gains(P.AxisGains(250.0, 1250.5, 3.25, 0.0078125, 0.625),
+                P.AxisGains(125.0, 0.0, 1.5, 0.001953125, 1.0))
+    frame = P.encode_gains(42, g)
+    # by hand: header, 10 float32 (alpha's kp ki kd tf b, then beta's), CRC over ver..payload
+    payload = struct.pack("<10f", 250.0, 1250.5, 3.25, 0.0078125, 0.625,
+                          125.0, 0.0, 1.5, 0.001953125, 1.0)
+    assert frame[:6] == b"\xa5\x5a" + bytes((P.PROTOCOL_VERSION, P.GAINS, 42, 40))
+    assert frame[6:-2] == payload
+    assert struct.unpack("<H", frame[-2:])[0] == P.crc16(frame[2:-2])
+    assert P.expected_length(P.GAINS) == 40 <= P.MAX_PAYLOAD
+    msg, got = _roundtrip(frame)
+    assert msg.type == P.GAINS and msg.seq == 42 and msg.name == "GAINS"
+    assert got == g
+    assert P.GAIN_FIELDS == ("kp", "ki", "kd", "tf", "b")
+    from ballplate.control import PIDGains  # same fields, same order
+
+    assert tuple(PIDGains.__dataclass_fields__) == P.GAIN_FIELDS
+
+
+def test_gains_frame_crc_catches_every_bit_flip():
+    frame = bytearray(P.encode_gains(3, P.Gains(P.AxisGains(1.0, 2.0, 3.0, 4.0, 0.5),
+                                                 P.AxisGains(5.0, 6.0, 7.0, 8.0, 1.0))))
+    for i in range(2, len(frame)):
+        for bit in range(8):
+            bad = bytearray(frame)
+            bad[i] ^= 1 << bit
+            assert P.Decoder().feed(bytes(bad)) == [], (i, bit)
+
+
+def test_gains_validity_and_float32_overflow():
+    assert P.AxisGains(1.0, 0.0, 0.0, 0.0, 0.0).valid()
+    assert not P.AxisGains(-1.0).valid()
+    assert not P.AxisGains(1.0, math.nan).valid()
+    assert not P.AxisGains(1.0, tf=math.inf).valid()
+    with pytest.raises(P.ProtocolError, match="GAINS"):
+        P.encode_gains(0, P.Gains(P.AxisGains(1e39), P.AxisGains(1.0)))
+    # NaN and inf do fit a float32: they go to the board, which refuses them
+    _, got = _roundtrip(P.encode_gains(0, P.Gains(P.AxisGains(math.nan), P.AxisGains(1.0))))
+    assert math.isnan(got.alpha.kp)
+
+
+def test_hello_and_reply_with_and_without_the_capability_byte():
+    # revision 1.0 layouts are unchanged (12 and 27 bytes), 1.1 appends u8 caps
+    old = P.Decoder().feed(P.encode_hello(1, P.Hello(0.17, 3.0, 0.5)))[0]
+    new = P.Decoder().feed(P.encode_hello(1, P.Hello(0.17, 3.0, 0.5, caps=P.CAP_GAINS)))[0]
+    assert len(old.payload) == 12 and len(new.payload) == 13
+    assert new.payload[:12] == old.payload and new.payload[12] == P.CAP_GAINS
+    assert P.parse(old).caps is None and P.parse(new).caps == P.CAP_GAINS
+    reply = P.HelloReply(1, (1, 1), 0.17, 3.0, 500.0, 0.2, 4000, 0.5, caps=P.CAP_GAINS)
+    r_old = P.Decoder().feed(P.encode_hello_reply(2, reply, with_caps=False))[0]
+    r_new = P.Decoder().feed(P.encode_hello_reply(2, reply))[0]
+    assert len(r_old.payload) == 27 and len(r_new.payload) == 28
+    assert P.parse(r_old).caps == 0  # a 1.0 board: no capabilities
+    got = P.parse(r_new)
+    assert got.caps == P.CAP_GAINS and got.counts_per_rev == 4000 and got.watchdog == 0.5
+    for n in (11, 14):
+        with pytest.raises(P.ProtocolError, match="HELLO payload has .* expected 12 or 13"):
+            P.parse(P.Message(P.HELLO, 0, b"\x00" * n))

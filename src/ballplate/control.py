@@ -687,8 +687,9 @@ class GainOverrides:
     inner : tuple of (str, (float, float))
         Inner plate-angle PID per axis (alpha, beta), on the plate angle:
         ``kp`` V/rad, ``ki`` V/(rad s), ``kd`` V s/rad, ``tf`` s, ``b`` (-).
-        Used by the simulator and the emulated board; a real board runs its own
-        firmware's inner loop (protocol v1 carries no gains).
+        Used by the simulator and sent to the board (emulated or real) with the
+        GAINS message of protocol revision 1.1; a board without that capability
+        keeps its firmware's gains and the host warns (docs/protocol.md).
     lqr : tuple of (str, float)
         Bryson scales of :class:`LQRWeights` (controller "lqr", the default):
         ``pos`` m, ``vel`` m/s, ``tilt`` rad, ``integral`` m s, ``input`` rad.

@@ -45,8 +45,8 @@ from ballplate import protocol as P
 from ballplate.loop import Frame
 from ballplate.params import RigParams
 
-FIRMWARE = (1, 0)
-"""Emulated firmware version (major, minor), reported in HELLO_REPLY."""
+FIRMWARE = (1, 1)
+"""Emulated firmware version (major, minor), reported in HELLO_REPLY (1.1: GAINS)."""
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,8 @@ class InnerLoop:
     ``update(t, measured_tilt, tilt_ref) -> volts (2,)`` at ``params.inner_dt``
     (the PIDs of :func:`ballplate.control.make_inner_pids`, designed from the
     servo model, or ``design``: the rig file's ``[controller.inner]`` overrides);
-    ``reset()`` clears both.
+    ``reset()`` clears both; ``set_gains(alpha, beta)`` changes the gains bumplessly
+    (the GAINS message).
     """
 
     def __init__(self, params: RigParams, design: Any = None) -> None:
@@ -101,6 +102,20 @@ class InnerLoop:
         """Clear integrators and filters."""
         for pid in self.pids:
             pid.reset()
+
+    def set_gains(self, gains: P.Gains) -> None:
+        """New PID gains per axis, bumpless (``ballplate.control.PID.set_gains``)."""
+        from ballplate.control import PIDGains
+
+        for pid, g in zip(self.pids, (gains.alpha, gains.beta), strict=True):
+            pid.set_gains(PIDGains(*g.values()))
+
+    @property
+    def gains(self) -> P.Gains:
+        """The gains in use, as a GAINS payload."""
+        a, b = (P.AxisGains(*(getattr(pid.gains, k) for k in P.GAIN_FIELDS))
+                for pid in self.pids)
+        return P.Gains(a, b)
 
 
 def make_inner_controller(params: RigParams, design: Any = None) -> InnerLoop:
@@ -131,6 +146,10 @@ class BoardCore:
         capture time, ``camera.latency`` before delivery), s.
     inner_design : ballplate.control.InnerDesign, optional
         Gains of the board's inner loop (default: designed from ``params``).
+    caps : int
+        ``protocol.CAP_*`` bits the board offers (revision 1.1); 0 emulates a
+        revision 1.0 board: a 13-byte HELLO gets ERR_BAD_LENGTH and GAINS
+        ERR_UNKNOWN_TYPE, as from firmware that predates them.
     """
 
     def __init__(
@@ -142,6 +161,7 @@ class BoardCore:
         plant: Any | None = None,
         history: float = 0.5,
         inner_design: Any = None,
+        caps: int = P.CAP_GAINS,
     ) -> None:
         if plant is None:
             from ballplate.sim import Plant
@@ -151,6 +171,8 @@ class BoardCore:
         self.plant = plant
         self.board_limits = limits or BoardLimits.from_params(params)
         self.inner = make_inner_controller(params, inner_design)
+        self.caps = int(caps)
+        self.gains_received = 0
         self.inner_dt = params.inner_dt
         self.steps_per_inner = params.steps_per_inner
         self.tilt_max = self.board_limits.tilt_max
@@ -267,9 +289,17 @@ class BoardCore:
     def reply(self, msg: P.Message) -> bytes:
         """The reply to one decoded message."""
         self.rx_frames += 1
-        if msg.type not in (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE):
+        known = (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE)
+        if self.caps & P.CAP_GAINS:
+            known += (P.GAINS,)
+        if msg.type not in known:
             return self._error(msg.seq, P.ERR_UNKNOWN_TYPE, msg.type,
                                f"{msg.name} is not a host message")
+        if not self.caps and msg.type == P.HELLO and len(msg.payload) != P.expected_length(
+                P.HELLO):
+            # a revision 1.0 board knows only the 12-byte HELLO
+            return self._error(msg.seq, P.ERR_BAD_LENGTH, msg.type,
+                               f"HELLO payload has {len(msg.payload)} bytes, expected 12")
         try:
             value = P.parse(msg)
         except P.ProtocolError as exc:
@@ -287,15 +317,25 @@ class BoardCore:
             self.motor_mode = False
             self.target = np.zeros(2)
             self.last_rx = self.t
+            firmware = FIRMWARE if self.caps else (1, 0)
             return P.encode_hello_reply(msg.seq, P.HelloReply(
-                P.PROTOCOL_VERSION, FIRMWARE, self.tilt_max, self.tilt_rate_max,
+                P.PROTOCOL_VERSION, firmware, self.tilt_max, self.tilt_rate_max,
                 float(self.params.rates.inner_hz), self.board_limits.tilt_max,
-                int(self.params.encoder.counts_per_rev), self.watchdog,
-            ))
+                int(self.params.encoder.counts_per_rev), self.watchdog, self.caps,
+            ), with_caps=h.caps is not None)  # the long reply only to a 1.1 host
         if not self.ready:
             return self._error(msg.seq, P.ERR_NOT_READY, msg.type, "send HELLO first")
         self.last_rx = self.t
-        if msg.type in (P.TILT, P.MOTOR):
+        if msg.type == P.GAINS:
+            g: P.Gains = value
+            if not (g.alpha.valid() and g.beta.valid()):
+                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type,
+                                   "gains must be finite and >= 0 (kp ki kd tf b)")
+            # bumpless: the integrators absorb the change (also in motor mode or
+            # after a watchdog trip: gains never move the plate by themselves)
+            self.inner.set_gains(g)
+            self.gains_received += 1
+        elif msg.type in (P.TILT, P.MOTOR):
             a, b = value
             if not (math.isfinite(a) and math.isfinite(b)):
                 return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, "NaN or inf")
@@ -348,6 +388,8 @@ class BoardEmulator:
         The plant behind the board (default: a new ``Plant(params, seed, ball_pos)``).
     inner_design : ballplate.control.InnerDesign, optional
         Gains of the board's inner loop (default: designed from ``params``).
+    caps : int
+        Capabilities of the emulated firmware (0: a protocol revision 1.0 board).
 
     Use as a context manager, or call :meth:`start` and :meth:`close`.
     """
@@ -366,12 +408,13 @@ class BoardEmulator:
         reply_delay: float = 0.0,
         plant: Any | None = None,
         inner_design: Any = None,
+        caps: int = P.CAP_GAINS,
     ) -> None:
         if clock not in ("lockstep", "realtime"):
             raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
         self.params = params or RigParams()
         self.core = BoardCore(self.params, seed=seed, ball_pos=ball_pos, limits=limits,
-                              plant=plant, inner_design=inner_design)
+                              plant=plant, inner_design=inner_design, caps=caps)
         self.clock = clock
         self.speed = float(speed)
         self.garbage_rate = float(garbage_rate)

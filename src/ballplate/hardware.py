@@ -66,6 +66,12 @@ class SerialBoard:
     board in the HELLO; the board applies the smaller of its own and ours and
     reports them back (:attr:`hello`).
 
+    Inner gains (protocol revision 1.1): the HELLO declares that the host
+    understands capabilities; :meth:`set_inner_gains` sends a GAINS message
+    when the board offers :data:`~ballplate.protocol.CAP_GAINS`, and otherwise
+    keeps a one-line warning in :attr:`warnings` (the board then runs its
+    firmware's own inner gains).
+
     Parameters
     ----------
     port : str
@@ -135,6 +141,10 @@ class SerialBoard:
         self.limited = 0
         self.closed = False
         self.broken: str | None = None
+        self.caps = 0
+        self._long_hello = True  # False once the board turned out to be revision 1.0
+        self.inner_gains: str | None = None
+        self.warnings: list[str] = []
         self._lock = threading.RLock()
         try:
             self.ser = serial.Serial(port, baudrate=baud, timeout=0.002, write_timeout=timeout)
@@ -183,7 +193,7 @@ class SerialBoard:
                 continue
             self.exchanges += 1
             value = P.parse(reply)
-            if reply.type == P.ERROR:
+            if reply.type == P.ERROR and P.ERROR not in want:
                 raise BoardError(f"board on {self.port}: {value.describe()}")
             if reply.type not in want:
                 raise BoardError(f"board on {self.port}: answered {name} with {reply.name}")
@@ -224,9 +234,24 @@ class SerialBoard:
 
     # ---- protocol operations ---------------------------------------------------------------
     def handshake(self) -> P.HelloReply:
-        """Send HELLO with our limits; return the board's reply (version, limits)."""
-        hello = P.Hello(self.tilt_max, self.tilt_rate_max, self.watchdog)
-        reply = self._exchange(lambda s: P.encode_hello(s, hello), "HELLO", (P.HELLO_REPLY,))
+        """Send HELLO with our limits; return the board's reply (version, limits, caps).
+
+        The HELLO carries our capability byte (revision 1.1); a revision 1.0
+        board answers it with ERR_BAD_LENGTH, and we repeat the 12-byte HELLO
+        of revision 1.0 (the board then has no capabilities, :attr:`caps` 0).
+        """
+        caps = P.CAPS_HOST if self._long_hello else None
+        hello = P.Hello(self.tilt_max, self.tilt_rate_max, self.watchdog, caps=caps)
+        reply = self._exchange(lambda s: P.encode_hello(s, hello), "HELLO",
+                               (P.HELLO_REPLY, P.ERROR))
+        if isinstance(reply, P.ErrorReply):
+            if reply.code != P.ERR_BAD_LENGTH or caps is None:
+                raise BoardError(f"board on {self.port}: {reply.describe()}")
+            self._long_hello = False
+            hello = P.Hello(self.tilt_max, self.tilt_rate_max, self.watchdog)
+            reply = self._exchange(lambda s: P.encode_hello(s, hello), "HELLO",
+                                   (P.HELLO_REPLY,))
+        self.caps = reply.caps
         if reply.protocol_version != P.PROTOCOL_VERSION:
             raise self._fail(f"board speaks protocol v{reply.protocol_version}, "
                              f"host v{P.PROTOCOL_VERSION}")
@@ -268,6 +293,52 @@ class SerialBoard:
         self.last_ref = ref
         raw = self.sign * ref + self.offset
         self._exchange(lambda s: P.encode_tilt(s, float(raw[0]), float(raw[1])), "TILT")
+
+    def set_inner_gains(self, gains: Any) -> bool:
+        """Send the board's inner plate-angle PID gains (GAINS), applied bumplessly.
+
+        Parameters
+        ----------
+        gains : protocol.Gains or pair of ballplate.control.PIDGains
+            Per axis (alpha, beta): ``kp`` V/rad, ``ki`` V/(rad s), ``kd`` V s/rad,
+            ``tf`` s, ``b`` (-), on the plate angle.  Axis signs do not apply:
+            the board's reference and reading flip together.
+
+        Returns
+        -------
+        bool
+            True if the board applied them; False if it does not support GAINS
+            (protocol revision 1.0): nothing is sent and a one-line warning is
+            kept in :attr:`warnings`.
+
+        Raises
+        ------
+        BoardError
+            The board refused them (ERROR reply, e.g. a negative or non-finite
+            gain) or a value does not fit a float32; one line.
+        """
+        if not isinstance(gains, P.Gains):
+            a, b = (P.AxisGains(*(float(getattr(g, k)) for k in P.GAIN_FIELDS)) for g in gains)
+            gains = P.Gains(a, b)
+        if not self.caps & P.CAP_GAINS:
+            fw = ".".join(str(v) for v in self.hello.firmware)
+            self.inner_gains = "unsupported"
+            self.warnings.append(
+                f"board on {self.port} (firmware {fw}) does not support GAINS (protocol "
+                "revision 1.0): [controller.inner] not applied, the board runs its own "
+                "inner gains")
+            return False
+        try:
+            P.encode_gains(0, gains)  # fits float32?
+        except P.ProtocolError as exc:
+            raise BoardError(f"board on {self.port}: cannot send the inner gains ({exc}); "
+                             "check [controller.inner] in the rig file") from None
+        try:
+            self._exchange(lambda s: P.encode_gains(s, gains), "GAINS")
+        except BoardError as exc:
+            raise BoardError(f"{exc}; check [controller.inner] in the rig file") from None
+        self.inner_gains = "sent"
+        return True
 
     def command_motor(self, volts: np.ndarray) -> None:
         """Open-loop motor voltages (X motor, Y motor), V (identification only)."""
@@ -379,6 +450,7 @@ class SerialBoard:
             "limited_commands": self.limited,
             "watchdog_recoveries": self.watchdog_recoveries,
             "level_sent": self.level_sent,
+            "inner_gains": self.inner_gains,
             "error": self.broken,
         }
 
@@ -1299,8 +1371,8 @@ def _gains_template(params: RigParams) -> str:
         "",
         "[controller.inner]",
         "# inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz:",
-        "# runs on the emulated board and the simulator; a real board runs its own firmware's",
-        "# inner loop (protocol v1 carries no gains)",
+        "# sent to the board (GAINS, protocol revision 1.1; a board without it keeps its",
+        "# firmware's gains, with a warning), used by the emulated board and the simulator",
     ]
     lines += [f"# {k} = {pair(getattr(inner[0], k), getattr(inner[1], k))}   # {u}"
               for k, u in units_inner.items()]
@@ -1485,13 +1557,15 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
     if rig.board.port == "emulator":
         from ballplate.emulator import BoardEmulator
 
+        # the emulated board starts with its designed gains; [controller.inner] reaches
+        # it over the wire (GAINS), as it reaches a real board
         emulator = BoardEmulator(params, clock="lockstep", seed=seed,
-                                 ball_pos=rig.controller.start,
-                                 inner_design=rig.controller.inner_design(params)).start()
+                                 ball_pos=rig.controller.start).start()
         port, clock, wait = emulator.port, (lambda: emulator.t), emulator.advance
     else:
         port, clock, wait = rig.board.port, time.monotonic, time.sleep
     source: Any = None
+    board: SerialBoard | None = None
     try:
         # the camera first: opening a device can take longer than the board's watchdog
         src = rig.camera.source
@@ -1510,7 +1584,12 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
             tilt_rate_max=rig.limits.tilt_rate_max, watchdog=rig.board.watchdog,
             sign=rig.axes.sign, offset=rig.axes.offset, clock=clock,
         )
+        design = rig.controller.inner_design(params)
+        if design is not None:  # only when the rig file gives [controller.inner]
+            board.set_inner_gains(design.gains)
     except BaseException:
+        if board is not None:
+            board.close()
         if source is not None:
             source.close()
         if emulator is not None:
@@ -1622,6 +1701,9 @@ def run_session(
     import signal
 
     budget = rig.params.camera.period * 0.5 if budget is None else budget
+    if warn is not None:  # e.g. a board that cannot take [controller.inner]
+        for line in getattr(rig.actuator, "warnings", ()):
+            warn(line)
     # keep-alive during warm-up on real boards; the lock-step emulator's clock stands still
     pacer = Pacer(rig.source, rig.actuator, clock=rig.clock, timeout=timeout, budget=budget,
                   warn=warn, keepalive=rig.kind == "serial")

@@ -1,4 +1,4 @@
-"""The serial protocol between the host and the motor board, version 1.
+"""The serial protocol between the host and the motor board, version 1 (revision 1.1).
 
 Binary frames, little-endian, documented in ``docs/protocol.md``::
 
@@ -10,6 +10,14 @@ Binary frames, little-endian, documented in ``docs/protocol.md``::
 * ``crc16`` is CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection)
   over ``ver .. payload``, computed by :func:`binascii.crc_hqx`.
 * ``len`` is at most :data:`MAX_PAYLOAD`.
+
+Revision 1.1 (frame version still 1) adds the GAINS message (inner-loop PID
+gains, host -> board) and a capability byte: a host that understands it sends a
+13-byte HELLO ending in ``u8 caps`` (:data:`CAP_GAINS`); a 1.1 board then
+answers a 28-byte HELLO_REPLY ending in its own ``caps``.  A 1.0 board answers
+the long HELLO with :data:`ERR_BAD_LENGTH` and the host falls back to the
+12-byte HELLO (no capabilities); a 1.0 host sends the short HELLO and gets the
+27-byte reply it expects, so both sides stay compatible.
 
 Every host message gets exactly one reply (``STATE``, ``HELLO_REPLY`` or
 ``ERROR``), so the host always learns the latest encoder reading and knows the
@@ -24,6 +32,7 @@ costs one byte and the search goes on from the next byte.
 from __future__ import annotations
 
 import binascii
+import math
 import struct
 from dataclasses import dataclass, field
 
@@ -42,6 +51,7 @@ MOTOR = 0x03
 LEVEL = 0x04
 HEARTBEAT = 0x05
 BYE = 0x06
+GAINS = 0x07
 # ---- message types: board -> host ---------------------------------------------
 HELLO_REPLY = 0x81
 STATE = 0x82
@@ -54,6 +64,7 @@ TYPE_NAMES = {
     LEVEL: "LEVEL",
     HEARTBEAT: "HEARTBEAT",
     BYE: "BYE",
+    GAINS: "GAINS",
     HELLO_REPLY: "HELLO_REPLY",
     STATE: "STATE",
     ERROR: "ERROR",
@@ -73,8 +84,14 @@ ERROR_NAMES = {
     ERR_BAD_LENGTH: "bad payload length",
     ERR_NOT_READY: "no HELLO yet",
     ERR_VERSION: "protocol version mismatch",
-    ERR_BAD_VALUE: "value not finite",
+    ERR_BAD_VALUE: "value not finite or out of range",
 }
+
+# ---- capability bits (HELLO and HELLO_REPLY, revision 1.1) ----------------------------
+CAP_GAINS = 0x01
+"""The sender understands GAINS (host: wants to send it; board: applies it)."""
+CAPS_HOST = CAP_GAINS
+"""Capabilities this implementation has (declared in the HELLO, offered in the reply)."""
 
 # ---- STATE flags ------------------------------------------------------------------
 FLAG_WATCHDOG = 0x01
@@ -88,7 +105,11 @@ FLAG_FAULT = 0x08
 
 # payload layouts (struct formats, little-endian)
 _HELLO = struct.Struct("<fff")  # tilt_max rad, tilt_rate_max rad/s, watchdog s
+_CAPS = struct.Struct("<B")  # revision 1.1: capability bits appended to HELLO / HELLO_REPLY
 _HELLO_REPLY = struct.Struct("<BBBffffIf")
+_GAINS = struct.Struct("<10f")  # (kp, ki, kd, tf, b) of alpha, then of beta
+GAIN_FIELDS = ("kp", "ki", "kd", "tf", "b")
+"""Per-axis order of the GAINS payload (the fields of ``ballplate.control.PIDGains``)."""
 _PAIR = struct.Struct("<ff")
 _STATE = struct.Struct("<IiiffffB")
 _ERROR_HEAD = struct.Struct("<BB")
@@ -137,11 +158,15 @@ class Hello:
         Largest reference rate, rad/s.
     watchdog : float
         Longest silence from the host before the board levels the plate, s.
+    caps : int or None
+        ``CAP_*`` bits the host understands (revision 1.1, 13-byte HELLO);
+        None: a revision 1.0 HELLO (12 bytes, no capability byte).
     """
 
     tilt_max: float
     tilt_rate_max: float
     watchdog: float
+    caps: int | None = None
 
 
 @dataclass(frozen=True)
@@ -167,6 +192,8 @@ class HelloReply:
         Encoder counts per crank revolution.
     watchdog : float
         Watchdog timeout the board applies, s.
+    caps : int
+        ``CAP_*`` bits of the board (revision 1.1); 0 from a 1.0 board's 27-byte reply.
     """
 
     protocol_version: int
@@ -177,6 +204,47 @@ class HelloReply:
     mech_tilt_max: float
     counts_per_rev: int
     watchdog: float
+    caps: int = 0
+
+
+@dataclass(frozen=True)
+class AxisGains:
+    """The inner plate-angle PID of one axis, as the GAINS message carries it (SI).
+
+    Same meaning as ``ballplate.control.PIDGains`` (eq. 16 with a derivative
+    filter and a setpoint weight): ``kp`` V/rad, ``ki`` V/(rad s), ``kd`` V s/rad,
+    ``tf`` s (derivative filter), ``b`` (-) (setpoint weight).
+    """
+
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    tf: float = 0.0
+    b: float = 1.0
+
+    def values(self) -> tuple[float, float, float, float, float]:
+        """``(kp, ki, kd, tf, b)``."""
+        return (self.kp, self.ki, self.kd, self.tf, self.b)
+
+    def valid(self) -> bool:
+        """All finite and >= 0 (what the board accepts; the rig file's rule too)."""
+        return all(math.isfinite(v) and v >= 0.0 for v in self.values())
+
+
+@dataclass(frozen=True)
+class Gains:
+    """GAINS payload: the board's inner PID per axis, applied bumplessly.
+
+    Attributes
+    ----------
+    alpha, beta : AxisGains
+        Inner loop of the X-axis motor (alpha) and of the Y-axis motor (beta),
+        on the plate angle in the board's own axis frame (the host's axis signs
+        do not change gains: reference and reading flip together).
+    """
+
+    alpha: AxisGains
+    beta: AxisGains
 
 
 @dataclass(frozen=True)
@@ -253,8 +321,26 @@ def encode(msg_type: int, seq: int, payload: bytes = b"", version: int = PROTOCO
 
 
 def encode_hello(seq: int, hello: Hello) -> bytes:
-    """HELLO frame."""
-    return encode(HELLO, seq, _HELLO.pack(hello.tilt_max, hello.tilt_rate_max, hello.watchdog))
+    """HELLO frame: 12 bytes (revision 1.0) or 13 with ``caps`` (revision 1.1)."""
+    payload = _HELLO.pack(hello.tilt_max, hello.tilt_rate_max, hello.watchdog)
+    if hello.caps is not None:
+        payload += _CAPS.pack(hello.caps)
+    return encode(HELLO, seq, payload)
+
+
+def encode_gains(seq: int, gains: Gains) -> bytes:
+    """GAINS frame: (kp, ki, kd, tf, b) of alpha then beta, float32 (SI).
+
+    Raises
+    ------
+    ProtocolError
+        A value too large for a float32 (NaN and inf pass: the board refuses them).
+    """
+    try:
+        payload = _GAINS.pack(*gains.alpha.values(), *gains.beta.values())
+    except (struct.error, OverflowError, TypeError) as exc:
+        raise ProtocolError(f"GAINS: {exc}") from None
+    return encode(GAINS, seq, payload)
 
 
 def encode_tilt(seq: int, alpha: float, beta: float) -> bytes:
@@ -267,8 +353,11 @@ def encode_motor(seq: int, vx: float, vy: float) -> bytes:
     return encode(MOTOR, seq, _PAIR.pack(vx, vy))
 
 
-def encode_hello_reply(seq: int, r: HelloReply) -> bytes:
-    """HELLO_REPLY frame."""
+def encode_hello_reply(seq: int, r: HelloReply, with_caps: bool = True) -> bytes:
+    """HELLO_REPLY frame; ``with_caps=False`` gives the 27-byte revision 1.0 layout.
+
+    A board sends the capability byte only to a host whose HELLO carried one.
+    """
     payload = _HELLO_REPLY.pack(
         r.protocol_version,
         r.firmware[0],
@@ -280,6 +369,8 @@ def encode_hello_reply(seq: int, r: HelloReply) -> bytes:
         r.counts_per_rev,
         r.watchdog,
     )
+    if with_caps:
+        payload += _CAPS.pack(r.caps)
     return encode(HELLO_REPLY, seq, payload)
 
 
@@ -307,13 +398,20 @@ _LAYOUT = {
     LEVEL: 0,
     HEARTBEAT: 0,
     BYE: 0,
+    GAINS: _GAINS.size,
     HELLO_REPLY: _HELLO_REPLY.size,
     STATE: _STATE.size,
 }
+_OPTIONAL_CAPS = (HELLO, HELLO_REPLY)
+"""Types whose payload may end in the revision 1.1 capability byte."""
 
 
 def expected_length(msg_type: int) -> int | None:
-    """Payload length of a fixed-layout type, None for ERROR (variable) or unknown types."""
+    """Payload length of a fixed-layout type, None for ERROR (variable) or unknown types.
+
+    For HELLO and HELLO_REPLY this is the revision 1.0 length; one more byte
+    (the capabilities) is also valid.
+    """
     return _LAYOUT.get(msg_type)
 
 
@@ -322,7 +420,7 @@ def parse(msg: Message):
 
     Returns
     -------
-    Hello, HelloReply, State, ErrorReply, tuple of float or None
+    Hello, HelloReply, Gains, State, ErrorReply, tuple of float or None
         ``(a, b)`` for TILT and MOTOR; None for LEVEL, HEARTBEAT and BYE.
 
     Raises
@@ -339,15 +437,24 @@ def parse(msg: Message):
     n = _LAYOUT.get(t)
     if n is None:
         raise ProtocolError(f"unknown message type 0x{t:02X}")
+    caps = None
+    if t in _OPTIONAL_CAPS and len(p) == n + _CAPS.size:
+        (caps,) = _CAPS.unpack_from(p, n)
+        p = p[:n]
     if len(p) != n:
-        raise ProtocolError(f"{msg.name} payload has {len(p)} bytes, expected {n}")
+        more = f" or {n + _CAPS.size}" if t in _OPTIONAL_CAPS else ""
+        raise ProtocolError(f"{msg.name} payload has {len(p)} bytes, expected {n}{more}")
     if t == HELLO:
-        return Hello(*_HELLO.unpack(p))
+        return Hello(*_HELLO.unpack(p), caps=caps)
+    if t == GAINS:
+        v = _GAINS.unpack(p)
+        return Gains(AxisGains(*v[:5]), AxisGains(*v[5:]))
     if t in (TILT, MOTOR):
         return _PAIR.unpack(p)
     if t == HELLO_REPLY:
         v = _HELLO_REPLY.unpack(p)
-        return HelloReply(v[0], (v[1], v[2]), v[3], v[4], v[5], v[6], v[7], v[8])
+        return HelloReply(v[0], (v[1], v[2]), v[3], v[4], v[5], v[6], v[7], v[8],
+                          caps=caps or 0)
     if t == STATE:
         v = _STATE.unpack(p)
         return State(v[0] * 1e-6, (v[1], v[2]), (v[3], v[4]), (v[5], v[6]), v[7])
@@ -445,11 +552,15 @@ class Decoder:
 
 __all__ = [
     "BYE",
+    "CAPS_HOST",
+    "CAP_GAINS",
     "ERROR",
     "FLAG_FAULT",
     "FLAG_LIMITED",
     "FLAG_MOTOR_MODE",
     "FLAG_WATCHDOG",
+    "GAINS",
+    "GAIN_FIELDS",
     "HEARTBEAT",
     "HELLO",
     "HELLO_REPLY",
@@ -460,9 +571,11 @@ __all__ = [
     "STATE",
     "SYNC",
     "TILT",
+    "AxisGains",
     "Decoder",
     "DecoderStats",
     "ErrorReply",
+    "Gains",
     "Hello",
     "HelloReply",
     "Message",
@@ -471,6 +584,7 @@ __all__ = [
     "crc16",
     "encode",
     "encode_error",
+    "encode_gains",
     "encode_hello",
     "encode_hello_reply",
     "encode_motor",
