@@ -226,10 +226,7 @@ class BallDetector:
             if not (math.isfinite(pu) and math.isfinite(pv)):
                 return _not_found("predicted position is not finite")
             win = int(window) if window is not None else self.window
-            det = self._window(img, pu, pv, win, ou, ov, sensor)
-            if not det.found and det.reason.startswith("blob cut by the window"):
-                # the prediction was off: re-centre once on what was seen
-                det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor)
             return det if det.found else _not_found(det.reason)
         return self._full(img, ou, ov, sensor)
 
@@ -262,9 +259,7 @@ class BallDetector:
                 break
             cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
             cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
-            det = self._window(img, cu, cv, self.window, ou, ov, sensor)
-            if not det.found and det.reason.startswith("blob cut by the window"):
-                det = self._window(img, det.u - ou, det.v - ov, self.window, ou, ov, sensor)
+            det = self._window_recentred(img, cu, cv, self.window, ou, ov, sensor)
             if det.found:
                 return det
             best = best or _not_found(det.reason)
@@ -277,6 +272,14 @@ class BallDetector:
         return _not_found(f"no ball in the frame ({best.reason})")
 
     # ---- window ------------------------------------------------------------------
+    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
+        """:meth:`_window` at (pu, pv); if the blob is cut by the window's edge (the
+        guess was off), once more centred on what was seen."""
+        det = self._window(img, pu, pv, win, ou, ov, sensor)
+        if not det.found and det.reason.startswith("blob cut by the window"):
+            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+        return det
+
     def _window(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
         H, W = img.shape
         half = win // 2

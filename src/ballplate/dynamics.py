@@ -649,9 +649,7 @@ def crank_from_tilt(params: RigParams, tilt: np.ndarray) -> np.ndarray:
 
 def _crank_limits_packed(p: np.ndarray, tilt_max: float) -> tuple[tuple, tuple]:
     lo, hi = [], []
-    for a, (d, lev, rod) in enumerate(((p[P_D0], p[P_L0], p[P_ROD0]),
-                                       (p[P_D1], p[P_L1], p[P_ROD1]))):
-        del a
+    for d, lev, rod in ((p[P_D0], p[P_L0], p[P_ROD0]), (p[P_D1], p[P_L1], p[P_ROD1])):
         lo.append(crank_core(d, lev, rod, -tilt_max))
         hi.append(crank_core(d, lev, rod, tilt_max))
     return tuple(lo), tuple(hi)
@@ -751,6 +749,11 @@ def ball_reaction_ratio(params: RigParams) -> dict[str, float]:
 def plate_rotation(tilt: np.ndarray) -> np.ndarray:
     """Plate rotation matrix of eq. 11, ``R = Ry(beta) @ Rx(alpha)``, (..., 3, 3)."""
     tilt = np.asarray(tilt, float)
+    if tilt.shape == (2,):
+        # one tilt (the per-frame case: renderer, localisation): scalar maths, no stacking
+        a, b = float(tilt[0]), float(tilt[1])
+        sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+        return np.array([[cb, sb * sa, sb * ca], [0.0, ca, -sa], [-sb, cb * sa, cb * ca]])
     a, b = tilt[..., 0], tilt[..., 1]
     sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
     z = np.zeros_like(a)

@@ -232,21 +232,18 @@ class BoardCore:
         self._snapshot()
 
     def _snapshot(self) -> None:
-        p = self.plant
+        p = self.plant  # its readings are fresh arrays (Plant returns copies): no .copy()
         self.history.append(
-            (self.t, p.tilt().copy(), p.ball_position().copy(), p.ball_velocity().copy(),
-             p.measured_tilt().copy())
+            (self.t, p.tilt(), p.ball_position(), p.ball_velocity(), p.measured_tilt())
         )
 
     def state_at(self, t: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Plant snapshot at or just before board time ``t`` (for a camera), from the history."""
-        best = self.history[0]
-        for snap in self.history:
+        # times increase along the history and the camera asks for a recent one: scan back
+        for snap in reversed(self.history):
             if snap[0] <= t + 1e-9:
-                best = snap
-            else:
-                break
-        return best
+                return snap
+        return self.history[0]
 
     # ---- protocol ----------------------------------------------------------------------
     def flags(self) -> int:
@@ -591,7 +588,7 @@ class EmulatedCamera:
         self.emulator = emulator
         p = emulator.params
         self.params = p
-        self.camera = Camera(p.camera.matrix, width=p.camera.width, height=p.camera.height)
+        self.camera = Camera.from_params(p)
         self.renderer = Renderer(self.camera, p, seed=seed)
         self.period = p.camera.period
         self.latency = p.camera.latency

@@ -189,7 +189,8 @@ class BallEstimator:
         """Exact integration of p_dd = k u(t) for the piecewise-linear u between samples."""
         if t1 <= t0:
             return x.copy()
-        knots = [t0] + [t for t in self._tt if t0 < t < t1] + [t1]
+        tt = self._tt  # sorted: the samples strictly between t0 and t1 are one slice
+        knots = [t0] + tt[bisect.bisect_right(tt, t0):bisect.bisect_left(tt, t1)] + [t1]
         p = [float(x[0, 0]), float(x[1, 0])]
         v = [float(x[0, 1]), float(x[1, 1])]
         k = self.k

@@ -106,25 +106,22 @@ def calibrated_camera(params: RigParams, seed: int = 0):
     -------
     camera : ballplate.camera.Camera
     source : str
-        ``"three-tilt calibration (seed N)"`` or a note that the true matrix is used.
+        ``"three-tilt calibration (seed N, localisation RMS ... mm)"``.
     """
     from ballplate.camera import Camera
 
-    try:
-        from ballplate.calibrate import simulate_calibration
-
-        M, rms_mm = _calibration_matrix(params, seed, simulate_calibration)
-        return Camera(M, params.camera.width, params.camera.height), (
-            f"three-tilt calibration (seed {seed}, localisation RMS {rms_mm:.3f} mm)")
-    except (ImportError, AttributeError) as exc:
-        return Camera.from_params(params), f"true camera matrix (calibration unavailable: {exc})"
+    M, rms_mm = _calibration_matrix(params, seed)
+    return Camera(M, params.camera.width, params.camera.height), (
+        f"three-tilt calibration (seed {seed}, localisation RMS {rms_mm:.3f} mm)")
 
 
 @functools.lru_cache(maxsize=8)
-def _calibration_matrix(params: RigParams, seed: int, fn) -> tuple[np.ndarray, float]:
-    res = fn(params, seed=seed)
-    cal = getattr(res, "result", res)
-    return np.asarray(cal.M, float), float(getattr(res, "locate_rms_mm", float("nan")))
+def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float]:
+    """M (m) and localisation RMS (mm) of :func:`ballplate.calibrate.simulate_calibration`."""
+    from ballplate.calibrate import simulate_calibration  # OpenCV: imported on use
+
+    res = simulate_calibration(params, seed=seed)
+    return np.asarray(res.result.M, float), float(res.locate_rms_mm)
 
 
 @dataclass

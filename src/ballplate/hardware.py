@@ -1637,7 +1637,8 @@ def settle_level(rig: OpenRig, timeout: float = 2.0, tol: float = 2e-3) -> bool 
             wait = rig.wait or time.sleep
             return bool(act.settle_level(timeout=timeout, tol=tol, wait=wait))
         act.level()
-        # the simulator moves only when frames are read: read them until level for 5 frames
+        # an actuator without settle_level (optional, docs/develop.md) may move only while
+        # frames are read (a simulated rig): read them until level for 5 frames
         t_end = rig.clock() + timeout
         good = 0
         while rig.clock() < t_end and good < 5:

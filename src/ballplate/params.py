@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ballplate.units import projection_mm_to_m
+
 G = 9.81
 """Gravitational acceleration, m/s^2: standard gravity 9.80665 rounded to 9.81 (the
 paper writes g and gives no value; local gravity differs by under 0.3 %)."""
@@ -38,10 +40,8 @@ PAPER_M_MM: tuple[tuple[float, float, float, float], ...] = (
 
 
 def _paper_projection_si() -> tuple[tuple[float, ...], ...]:
-    rows = []
-    for r in PAPER_M_MM:
-        rows.append((r[0] * 1000.0, r[1] * 1000.0, r[2] * 1000.0, r[3]))
-    return tuple(rows)
+    """Eq. 10 acting on metres (:func:`ballplate.units.projection_mm_to_m`), as nested tuples."""
+    return tuple(tuple(r) for r in projection_mm_to_m(PAPER_M_MM).tolist())
 
 
 class ParamsError(ValueError):

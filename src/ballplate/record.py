@@ -131,6 +131,7 @@ class RunRecorder:
             raise RecordError(f"{out}: cannot create the run folder ({exc.strerror})") from None
         self.path = out
         self.columns: list[str] | None = None
+        self._column_set: frozenset[str] = frozenset()  # set(columns), fixed by the first row
         self.rows = 0
         self.dropped_keys: set[str] = set()
         self.video = video
@@ -163,8 +164,9 @@ class RunRecorder:
             raise RecordError(f"{self.path}: recorder already closed")
         if self.columns is None:
             self.columns = list(row)
+            self._column_set = frozenset(self.columns)
             self._file.write(",".join(self.columns) + "\n")
-        extra = row.keys() - set(self.columns)
+        extra = row.keys() - self._column_set
         if extra:
             self.dropped_keys |= extra
         line = ",".join(_fmt(row.get(c)) for c in self.columns) + "\n"

@@ -35,7 +35,7 @@ import numba
 import numpy as np
 
 from ballplate.camera import Camera, CameraError
-from ballplate.localize import plate_to_world
+from ballplate.dynamics import plate_rotation, plate_to_world
 
 __all__ = ["MARKERS_PLATE", "MARKER_LABELS", "RenderStyle", "Renderer"]
 
@@ -317,15 +317,12 @@ class Renderer:
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
 
     # ---- geometry helpers ----------------------------------------------------
-    def _rot(self, tilt) -> np.ndarray:
-        """eq. 11 for one tilt, without the broadcasting overhead of ``rotation``."""
-        a, b = float(tilt[0]), float(tilt[1])
-        ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
-        return np.array([[cb, sb * sa, sb * ca], [0.0, ca, -sa], [-sb, cb * sa, cb * ca]])
-
     def plate_homography(self, tilt) -> np.ndarray:
         """3x3 homography from plate-surface coordinates (x, y, 1), m, to pixels."""
-        R = self._rot(np.asarray(tilt, dtype=float).reshape(2))
+        return self._homography(plate_rotation(np.asarray(tilt, dtype=float).reshape(2)))
+
+    def _homography(self, R: np.ndarray) -> np.ndarray:
+        """:meth:`plate_homography` for the plate rotation ``R`` (eq. 11) already at hand."""
         h = float(self.params.plate.surface_offset)
         origin = R[:, 2] * h
         origin[2] -= h
@@ -418,8 +415,8 @@ class Renderer:
                 )
         tilt = np.asarray(tilt, dtype=float).reshape(2)
         st = self.style
-        R = self._rot(tilt)
-        H = self.plate_homography(tilt)
+        R = plate_rotation(tilt)  # eq. 11
+        H = self._homography(R)
         if ball_pos is not None:
             centres = self._ball_positions(R, ball_pos, ball_vel)
             rb = float(self.params.ball.radius)
