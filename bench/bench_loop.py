@@ -21,10 +21,11 @@ import time  # noqa: E402
 
 def _speed(params, camera, repeats: int = 3, duration: float = 8.0) -> float:
     """Simulated seconds per CPU second of Loop.run (rendering + detection in the loop)."""
-    from ballplate.control import make_controller
-    from ballplate.estimate import BallEstimator
-    from ballplate.loop import Loop, SimulatedRig, VisionLocator
-    from ballplate.reference import Step
+    from ballplate.control.estimate import BallEstimator
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, VisionLocator
+    from ballplate.rig.simulated import SimulatedRig
 
     ratios = []
     for rep in range(repeats + 1):
@@ -61,7 +62,7 @@ def main() -> None:
         except OSError:
             pass
     from ballplate.experiments import calibrated_camera, simulate, table2
-    from ballplate.params import RigParams
+    from ballplate.model.params import RigParams
 
     params = RigParams()
     camera, source = calibrated_camera(params, 0)

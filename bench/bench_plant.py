@@ -20,7 +20,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballplate import RigParams  # noqa: E402
-from ballplate.sim import BatchPlant, Plant  # noqa: E402
+from ballplate.model.sim import BatchPlant, Plant  # noqa: E402
 
 REPEATS = 5
 

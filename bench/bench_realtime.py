@@ -32,10 +32,10 @@ FRAMES = 1500
 
 
 def _loop_on(rig_source, rig_actuator, params, clock):
-    from ballplate.camera import Camera
-    from ballplate.control import make_controller
-    from ballplate.hardware import Pacer
+    from ballplate.control.registry import make_controller
     from ballplate.loop import Loop, VisionLocator
+    from ballplate.rig.pacing import Pacer
+    from ballplate.vision.camera import Camera
 
     pacer = Pacer(rig_source, rig_actuator, clock=clock, budget=params.camera.period)
     ctl = make_controller("default", params)
@@ -53,9 +53,10 @@ def _targets(k: int) -> tuple[float, float]:
 
 def measure(kind: str, frames: int = FRAMES, seed: int = 0) -> dict[str, np.ndarray]:
     """Per-frame processing and command times (s) on ``kind`` = "simulator" | "emulator"."""
-    from ballplate.hardware import RigConfig, open_rig, open_simulator
-    from ballplate.params import RigParams
-    from ballplate.reference import Step
+    from ballplate.control.reference import Step
+    from ballplate.model.params import RigParams
+    from ballplate.rig.rigfile import RigConfig
+    from ballplate.rig.session import open_rig, open_simulator
 
     if kind == "simulator":
         rig = open_simulator(RigParams(), seed=seed)

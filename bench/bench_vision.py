@@ -20,17 +20,17 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballplate import units  # noqa: E402
-from ballplate.calibrate import evaluation_grid, simulate_calibration  # noqa: E402
-from ballplate.camera import Camera  # noqa: E402
-from ballplate.detect import BallDetector  # noqa: E402
-from ballplate.localize import (  # noqa: E402
+from ballplate.model.params import RigParams  # noqa: E402
+from ballplate.vision.calibrate import evaluation_grid, simulate_calibration  # noqa: E402
+from ballplate.vision.camera import Camera  # noqa: E402
+from ballplate.vision.detect import BallDetector  # noqa: E402
+from ballplate.vision.localize import (  # noqa: E402
     ball_centre_world,
     locate_ball,
     locate_paper,
     world_to_plate,
 )
-from ballplate.params import RigParams  # noqa: E402
-from ballplate.render import Renderer  # noqa: E402
+from ballplate.vision.render import Renderer  # noqa: E402
 
 
 def _per_call(fn, n: int, repeats: int = 7) -> float:

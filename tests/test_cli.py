@@ -100,10 +100,11 @@ def test_rig_init_into_a_missing_folder(tmp_path):
 
 def test_runs_started_in_the_same_second_get_their_own_folders(tmp_path, monkeypatch):
     """The default folder name has whole seconds; a second run must not be refused."""
-    import ballplate.record
+    import ballplate.rig.record
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(ballplate.record, "run_dir_name", lambda name: f"20260101-000000-{name}")
+    monkeypatch.setattr(ballplate.rig.record, "run_dir_name",
+                        lambda name: f"20260101-000000-{name}")
     args = ["simulate", "--target", "5,0", "--duration", "1.2", "--quiet", "--json"]
     for _ in range(2):
         r = CliRunner().invoke(main, args)

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from ballplate.cli import main
-from ballplate.control import CONTROLLERS, resolve_name
+from ballplate.control.registry import CONTROLLERS, resolve_name
 from ballplate.experiments import (
     ExperimentError,
     check_on_plate,
@@ -156,8 +156,8 @@ def test_simulate_rejects_bad_input():
 def test_trajectories_leaving_the_plate_are_rejected():
     """Regression (U1): a trajectory whose path left the plate ran until the ball fell off.
     A circle of radius R about c reaches c + R; at the limit it passes, past it it fails."""
-    from ballplate.params import RigParams
-    from ballplate.reference import Circle, Figure8, Square
+    from ballplate.control.reference import Circle, Figure8, Square
+    from ballplate.model.params import RigParams
 
     params = RigParams()
     hw = params.plate.half_width - params.ball.radius
@@ -197,7 +197,7 @@ def test_cli_trajectory_reports_tracking(tmp_path):
     row = json.loads(r.stdout)["rows"][0]
     assert row["tracking_rms_mm"] is not None and row["tracking_rms_mm"] < 3.0
     assert row["start_mm"] == [-10.0, 5.0] and row["target_mm"] == [20.0, -10.0]
-    from ballplate.record import load_log
+    from ballplate.rig.record import load_log
 
     log = load_log(out)
     t = log["t_s"]

@@ -7,18 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ballplate.control import CONTROLLERS, make_controller
-from ballplate.estimate import BallEstimator
-from ballplate.loop import (
-    LOOP_COLUMNS,
-    Actuator,
-    FrameSource,
-    Loop,
-    SimulatedRig,
-    TruthLocator,
-)
-from ballplate.params import RigParams
-from ballplate.reference import Step
+from ballplate.control.estimate import BallEstimator
+from ballplate.control.reference import Step
+from ballplate.control.registry import CONTROLLERS, make_controller
+from ballplate.interfaces import Actuator, FrameSource
+from ballplate.loop import LOOP_COLUMNS, Loop, TruthLocator
+from ballplate.model.params import RigParams
+from ballplate.rig.simulated import SimulatedRig
 
 P = RigParams()
 
@@ -220,8 +215,8 @@ class Blank:
 def test_vision_loss_and_reacquisition_with_the_detector():
     """Rendered frames: a blank stretch is a miss; the loop asks for the full frame after a
     miss, windows while tracking, and finds the ball again after the loss."""
-    from ballplate.camera import Camera
     from ballplate.loop import VisionLocator
+    from ballplate.vision.camera import Camera
 
     rig = SimulatedRig(P, seed=6)
     src = Blank(rig, 1.5, 2.3)

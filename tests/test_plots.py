@@ -8,9 +8,9 @@ import numpy as np  # noqa: E402
 from matplotlib.image import imread  # noqa: E402
 
 from ballplate import plots  # noqa: E402
-from ballplate.params import RigParams  # noqa: E402
-from ballplate.record import RunRecorder  # noqa: E402
-from ballplate.sim import simulate_tilt  # noqa: E402
+from ballplate.model.params import RigParams  # noqa: E402
+from ballplate.model.sim import simulate_tilt  # noqa: E402
+from ballplate.rig.record import RunRecorder  # noqa: E402
 
 
 def _is_png_picture(path) -> bool:

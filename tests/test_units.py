@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ballplate import units
-from ballplate.params import PAPER_M_MM, RigParams
+from ballplate.model.params import PAPER_M_MM, RigParams
 
 
 def test_length_conversions_scalar_and_array():

@@ -6,7 +6,7 @@ DLT camera calibration (eq. 5-10), ball localisation on the tilted plate
 (eq. 11-14) and dual-loop control (eq. 15-16).  SI units inside.
 """
 
-from ballplate.params import (
+from ballplate.model.params import (
     BallParams,
     CameraParams,
     EncoderParams,

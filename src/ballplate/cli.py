@@ -11,7 +11,7 @@ import os
 import click
 
 from ballplate import __version__
-from ballplate.params import ParamsError
+from ballplate.errors import UserError as BallplateUserError
 
 
 class UserError(click.ClickException):
@@ -30,16 +30,6 @@ class RuntimeFailure(click.ClickException):
 
     def show(self, file=None) -> None:
         click.echo(f"ballplate: failed: {self.message}", err=True)
-
-
-def _is_user_error(exc: BaseException) -> bool:
-    """Errors of ballplate's own input-checking classes (ValueError subclasses)."""
-    cls = type(exc)
-    return (
-        isinstance(exc, ValueError)
-        and cls is not ValueError
-        and cls.__module__.startswith("ballplate")
-    )
 
 
 # click >= 8.2 raises this for a group run without a command; its help text stays as it is
@@ -80,7 +70,7 @@ class _Group(click.Group):
         except Exception as exc:
             if os.environ.get("BALLPLATE_DEBUG"):
                 raise
-            if _is_user_error(exc) or isinstance(exc, ParamsError):
+            if isinstance(exc, BallplateUserError):
                 raise UserError(str(exc)) from None
             if isinstance(exc, FileNotFoundError):
                 raise UserError(f"{exc.filename}: no such file") from None
@@ -133,7 +123,12 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
     """
     import json
 
-    from ballplate.calibrate import CalibrationError, calibrate, read_points, simulate_calibration
+    from ballplate.vision.calibrate import (
+        CalibrationError,
+        calibrate,
+        read_points,
+        simulate_calibration,
+    )
 
     if simulate == (points is not None):
         raise UserError("give either POINTS.csv or --simulate (one of them)")
@@ -143,7 +138,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         raise UserError("--threshold is used with POINTS.csv only")
     try:
         if simulate:
-            from ballplate.params import RigParams
+            from ballplate.model.params import RigParams
 
             params = RigParams.load_toml(params_file) if params_file else RigParams()
             sim = simulate_calibration(params, seed=seed, robust=True)
@@ -156,7 +151,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
             res = calibrate(pts.uv, pts.XYZ, robust=robust, threshold_px=threshold,
                             labels=pts.labels, source=pts.source, seed=seed)
             extra, rows, source = None, pts, points
-    except (CalibrationError, ParamsError) as exc:
+    except (CalibrationError, BallplateUserError) as exc:
         raise UserError(str(exc)) from None
     if as_json:
         out = res.to_dict()
@@ -253,7 +248,7 @@ def rig_init(path: str, force: bool) -> None:
     """
     from pathlib import Path
 
-    from ballplate.hardware import load_rig, rig_template
+    from ballplate.rig.rigfile import load_rig, rig_template
 
     p = Path(path)
     if p.exists() and not force:
@@ -267,10 +262,10 @@ def rig_init(path: str, force: bool) -> None:
 
 
 def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None):
-    from ballplate.camera import Camera
-    from ballplate.control import make_controller
-    from ballplate.estimate import BallEstimator, EstimatorConfig
+    from ballplate.control.estimate import BallEstimator, EstimatorConfig
+    from ballplate.control.registry import make_controller
     from ballplate.loop import Loop, VisionLocator
+    from ballplate.vision.camera import Camera
 
     controller = make_controller(controller_name, params, gains)
     if locator is None:
@@ -287,8 +282,8 @@ def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, 
 def _reference(controller, start, target, trajectory: str, params=None, where: str = ""):
     """The run's reference; a bad trajectory, or one leaving the plate of ``params``, is a
     UserError prefixed with ``where`` (e.g. the rig file and key it came from)."""
+    from ballplate.control.reference import Step, parse_trajectory
     from ballplate.experiments import check_on_plate
-    from ballplate.reference import Step, parse_trajectory
 
     if trajectory:
         try:
@@ -382,8 +377,8 @@ def _video_hook(recorder, params):
 
     import numpy as np
 
-    from ballplate.camera import Camera
-    from ballplate.localize import ball_centre_world
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.localize import ball_centre_world
 
     cam = Camera.from_params(params)
 
@@ -439,8 +434,9 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     import sys
 
     from ballplate import units
-    from ballplate.hardware import RigConfig, load_rig, open_rig, open_simulator, run_session
-    from ballplate.record import RunRecorder
+    from ballplate.rig.record import RunRecorder
+    from ballplate.rig.rigfile import RigConfig, load_rig
+    from ballplate.rig.session import open_rig, open_simulator, run_session
 
     rig = load_rig(rig_path) if rig_path else RigConfig()
     c = rig.controller
@@ -538,8 +534,8 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
     import signal
     import time
 
-    from ballplate.emulator import BoardEmulator
-    from ballplate.params import RigParams
+    from ballplate.model.params import RigParams
+    from ballplate.rig.emulator import BoardEmulator
 
     if not 0 < speed < float("inf"):
         raise UserError(f"--speed {speed:g}: must be positive")
@@ -600,15 +596,12 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     from dataclasses import replace
     from pathlib import Path
 
-    from ballplate.hardware import (
-        CameraError,
-        OpenCVCamera,
-        OpenRig,
-        ReplayActuator,
-        load_rig,
-        run_session,
-    )
-    from ballplate.record import RunRecorder, load_log
+    from ballplate.errors import CameraError
+    from ballplate.rig.cameras import OpenCVCamera
+    from ballplate.rig.record import RunRecorder, load_log
+    from ballplate.rig.replay import ReplayActuator
+    from ballplate.rig.rigfile import load_rig
+    from ballplate.rig.session import OpenRig, run_session
 
     if not Path(video).exists():
         raise UserError(f"{video}: no such video file")
@@ -669,7 +662,7 @@ def plot_cmd(run_dir) -> None:
     from pathlib import Path
 
     from ballplate.plots import plot_run
-    from ballplate.record import load_log
+    from ballplate.rig.record import load_log
 
     # a folder of several runs (experiment table2 --out DIR: run1/, run2/, ...) plots each
     subruns = sorted(p.parent for p in Path(run_dir).glob("*/log.csv"))
@@ -685,7 +678,7 @@ def plot_cmd(run_dir) -> None:
 # ---- experiment, simulate, demo (helper H3) -----------------------------------------------
 def _controller_option(name: str, where: str = "--controller") -> str:
     """``name`` if it is a known controller, else a UserError naming ``where`` it came from."""
-    from ballplate.control import controller_names
+    from ballplate.control.registry import controller_names
 
     if name not in controller_names():
         raise UserError(f"{where} '{name}': unknown (known: {', '.join(controller_names())})")
@@ -696,7 +689,7 @@ def _out_folder(out_dir: str | None, name: str):
     """The run folder to write: --out DIR, or runs/<timestamp>-<name>."""
     from pathlib import Path
 
-    from ballplate.record import run_dir_name
+    from ballplate.rig.record import run_dir_name
 
     p = Path(out_dir) if out_dir else Path("runs") / run_dir_name(name)
     if out_dir is None:  # two runs started in the same second: -2, -3, ... as RunRecorder
@@ -750,7 +743,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     """
     import json
 
-    from ballplate.control import resolve_name
+    from ballplate.control.registry import resolve_name
     from ballplate.experiments import table2
 
     name = _controller_option(controller)
@@ -804,7 +797,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     """
     import json
 
-    from ballplate.control import resolve_name
+    from ballplate.control.registry import resolve_name
     from ballplate.experiments import (
         close_recorder,
         closed_on_error,
@@ -873,7 +866,7 @@ def demo_cmd(out_dir, quiet) -> None:
     """
     import json
 
-    from ballplate.control import resolve_name
+    from ballplate.control.registry import resolve_name
     from ballplate.experiments import table2
     from ballplate.plots import plot_positioning
 

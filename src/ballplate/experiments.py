@@ -5,7 +5,7 @@
 with its imperfections) with rendered camera frames, detection and
 localisation in the loop.  Localisation uses the camera matrix estimated by
 the simulated three-tilt calibration of paper sec. 2
-(``ballplate.calibrate.simulate_calibration``), as on the real rig; only if
+(``ballplate.vision.calibrate.simulate_calibration``), as on the real rig; only if
 that is unavailable does it fall back to the true matrix, and says so in
 ``camera_source``.
 
@@ -36,10 +36,12 @@ from typing import Any
 import numpy as np
 
 from ballplate import units
-from ballplate.control import CONTROLLERS, ControlError, make_controller, resolve_name
-from ballplate.loop import Loop, LoopResult, SimulatedRig, TruthLocator, VisionLocator
-from ballplate.params import RigParams
-from ballplate.reference import Step, parse_trajectory, trajectory_period
+from ballplate.control.reference import Step, parse_trajectory, trajectory_period
+from ballplate.control.registry import CONTROLLERS, make_controller, resolve_name
+from ballplate.errors import ControlError, ExperimentError
+from ballplate.loop import Loop, LoopResult, TruthLocator, VisionLocator
+from ballplate.model.params import RigParams
+from ballplate.rig.simulated import SimulatedRig
 
 
 def _data_file(name: str) -> Path:
@@ -56,9 +58,6 @@ TABLE2_CSV = _data_file("table2.csv")
 SETTLE_BAND = 0.002
 """Settling band around the target, m (the issue's 2 mm)."""
 
-
-class ExperimentError(ValueError):
-    """Bad experiment input; the message names the field and what to fix."""
 
 
 @dataclass(frozen=True)
@@ -104,11 +103,11 @@ def calibrated_camera(params: RigParams, seed: int = 0):
 
     Returns
     -------
-    camera : ballplate.camera.Camera
+    camera : ballplate.vision.camera.Camera
     source : str
         ``"three-tilt calibration (seed N, localisation RMS ... mm)"``.
     """
-    from ballplate.camera import Camera
+    from ballplate.vision.camera import Camera
 
     M, rms_mm = _calibration_matrix(params, seed)
     return Camera(M, params.camera.width, params.camera.height), (
@@ -117,8 +116,8 @@ def calibrated_camera(params: RigParams, seed: int = 0):
 
 @functools.lru_cache(maxsize=8)
 def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float]:
-    """M (m) and localisation RMS (mm) of :func:`ballplate.calibrate.simulate_calibration`."""
-    from ballplate.calibrate import simulate_calibration  # OpenCV: imported on use
+    """M (m) and localisation RMS (mm) of the simulated three-tilt calibration."""
+    from ballplate.vision.calibrate import simulate_calibration  # OpenCV: imported on use
 
     res = simulate_calibration(params, seed=seed)
     return np.asarray(res.result.M, float), float(res.locate_rms_mm)
@@ -157,7 +156,7 @@ def run_closed_loop(
     the estimator's assumed measurement noise).  ``progress(t, duration)`` is
     called after every frame with the run time and the run length, s.
     """
-    from ballplate.estimate import BallEstimator
+    from ballplate.control.estimate import BallEstimator
 
     rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
     est = BallEstimator(params)
@@ -363,7 +362,7 @@ def simulate(
         Default ``RigParams()``.
     vision : bool
         Render and detect (default) or the fast path.
-    camera : ballplate.camera.Camera, optional
+    camera : ballplate.vision.camera.Camera, optional
         Camera model for localisation; default the simulated calibration's.
     smooth_time : float, optional
         Step smoothing, s; default the controller's own choice
@@ -472,8 +471,8 @@ def table2(
 
 
 def make_recorder(out_dir: str | Path, name: str = "run"):
-    """A run-folder recorder (``ballplate.record.RunRecorder``)."""
-    from ballplate.record import RunRecorder
+    """A run-folder recorder (``ballplate.rig.record.RunRecorder``)."""
+    from ballplate.rig.record import RunRecorder
 
     return RunRecorder(out_dir, name=name)
 

@@ -1,103 +1,15 @@
 """The closed loop: camera frames -> detector -> localisation -> estimator ->
 outer controller -> plate-angle references -> inner loop -> plant (paper Fig. 5).
-
-The loop sees a rig only through two small interfaces, so the same loop object
-drives the simulator and a real rig:
-
-* a :class:`FrameSource` delivers camera frames (optionally only a region of
-  interest, as a camera's ROI readout does);
-* an :class:`Actuator` (a motor board, or the simulator's inner loop) takes
-  plate-angle references and reports the encoder-measured tilt.
-
-A :class:`Recorder` receives one row per frame as the run goes.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass
-class Frame:
-    """One camera frame.
-
-    Attributes
-    ----------
-    image : numpy.ndarray
-        uint8 grey image (H, W): the full sensor, or the region of interest
-        that was asked for.
-    t_capture : float
-        Capture time (middle of the exposure) on the rig's clock, s.
-    index : int
-        Frame counter from the source (gaps mean dropped frames).
-    origin : tuple of int
-        Pixel offset (u0, v0) of ``image`` in the full sensor.
-    t_delivery : float
-        Time the frame reached the program, rig clock, s.
-    truth : dict or None
-        Simulator only: true signals at capture (``ball_pos``, ``tilt``, ...).
-    """
-
-    image: np.ndarray
-    t_capture: float
-    index: int
-    origin: tuple[int, int] = (0, 0)
-    t_delivery: float = float("nan")
-    truth: dict[str, Any] | None = field(default=None)
-
-
-@runtime_checkable
-class FrameSource(Protocol):
-    """A camera: blocks until the next frame and returns it, or None if none came."""
-
-    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Next frame; ``roi = (u0, v0, w, h)`` asks for that patch only (a hint)."""
-        ...
-
-    def close(self) -> None:
-        """Release the device."""
-        ...
-
-
-@runtime_checkable
-class Actuator(Protocol):
-    """A motor board (or the simulator's inner loop) holding plate-angle references."""
-
-    def command_tilt(self, tilt_ref: np.ndarray) -> None:
-        """Set the plate-angle reference (alpha, beta), rad."""
-        ...
-
-    def measured_tilt(self) -> np.ndarray:
-        """Latest encoder-measured tilt (alpha, beta), rad."""
-        ...
-
-    def level(self) -> None:
-        """Bring the plate level (reference zero)."""
-        ...
-
-    def close(self) -> None:
-        """Release the device."""
-        ...
-
-
-@runtime_checkable
-class Recorder(Protocol):
-    """Receives one row per frame, written as the run goes (a crash loses at most one)."""
-
-    def write(self, row: dict[str, float]) -> None:
-        """Append one frame's row (SI values, keys are column names)."""
-        ...
-
-    def close(self, summary: dict[str, Any] | None = None) -> None:
-        """Flush and close; write the summary if given."""
-        ...
-
-
-# ---- below: the loop itself, locators and the simulated rig (helper H3) -------------------
+from ballplate.interfaces import Actuator, Frame, FrameSource, Recorder
 
 LOOP_COLUMNS = (
     "t_s", "t_capture_s", "latency_s", "found", "status",
@@ -126,18 +38,18 @@ class VisionLocator:
 
     Parameters
     ----------
-    camera : ballplate.camera.Camera
+    camera : ballplate.vision.camera.Camera
         The camera model used for localisation (e.g. the calibrated one).
     params : RigParams
     detector : optional
-        A ``ballplate.detect.BallDetector``; default one built for ``camera``.
+        A ``ballplate.vision.detect.BallDetector``; default one built for ``camera``.
     window : int, optional
         Side of the ROI asked from the camera, px; default the detector's
         window plus 8 px for the prediction error.
     """
 
     def __init__(self, camera, params, detector=None, window: int | None = None) -> None:
-        from ballplate.detect import BallDetector  # OpenCV stays out of the pure modules
+        from ballplate.vision.detect import BallDetector  # OpenCV stays out of the pure modules
 
         self.camera = camera
         self.params = params
@@ -149,7 +61,7 @@ class VisionLocator:
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
         if predicted_pos is None:
             return None
-        from ballplate.localize import ball_centre_world
+        from ballplate.vision.localize import ball_centre_world
 
         uv = self.camera.project(ball_centre_world(self.params, tilt, predicted_pos))
         w = self.window
@@ -161,7 +73,7 @@ class VisionLocator:
 
     def locate(self, frame: Frame, tilt: np.ndarray, predicted_uv=None) -> Sighting:
         """Detect the ball in ``frame`` and locate it with the plate tilt at capture."""
-        from ballplate.localize import locate_ball
+        from ballplate.vision.localize import locate_ball
 
         det = self.detector.detect(frame.image, predicted_uv=predicted_uv, origin=frame.origin,
                                    sensor_shape=self._sensor)
@@ -249,7 +161,7 @@ class Loop:
     locator : VisionLocator or TruthLocator (anything with ``roi`` and ``locate``)
     params : RigParams
         Camera period and latency (used when a frame has no delivery time) and limits.
-    estimator : ballplate.estimate.BallEstimator, optional
+    estimator : ballplate.control.estimate.BallEstimator, optional
     recorder : Recorder, optional
     level_tau : float
         Time constant of the levelling when the ball is lost, s.
@@ -266,7 +178,7 @@ class Loop:
         recorder: Recorder | None = None,
         level_tau: float = 0.3,
     ) -> None:
-        from ballplate.estimate import BallEstimator
+        from ballplate.control.estimate import BallEstimator
 
         self.source, self.actuator, self.controller = source, actuator, controller
         self.locator, self.params, self.recorder = locator, params, recorder
@@ -377,175 +289,3 @@ class Loop:
         return LoopResult(signals, status, self.lost_events)
 
 
-class SimulatedRig:
-    """The simulated rig: a :class:`FrameSource` and an :class:`Actuator` on one plant.
-
-    ``read()`` advances the plant (``ballplate.sim.Plant``) by one camera
-    period, running the inner plate-angle PID per axis on the encoders at
-    ``rates.inner_hz`` (ZOH volts over ``steps_per_inner`` physics steps), and
-    returns the frame *captured* ``camera.latency`` earlier (the inner loop
-    acts on the crank angle read by the encoders, a motor board's view; see
-    :func:`ballplate.control.make_crank_pids`; its reference slews toward the
-    commanded one at ``limits.tilt_rate_max``): the plant state is
-    snapshot at every capture time (frame k at ``k / fps``) and rendered at
-    delivery (``k / fps + latency``), only the ROI when one is asked.  The
-    latency is rounded to whole inner-loop periods.
-
-    Parameters
-    ----------
-    params : RigParams
-        The rig, with its imperfections and camera noise.
-    seed : int
-        Seeds the plant and the renderer's noise.
-    ball_pos, ball_vel : tuple of float
-        Initial ball state, plate frame, m and m/s.
-    render : bool
-        False for the fast path: frames carry no image, only ``truth``
-        (use with :class:`TruthLocator`).
-    inner : list of ballplate.control.PID, optional
-        Inner PIDs (alpha, beta); default :func:`ballplate.control.make_inner_pids`.
-    """
-
-    def __init__(
-        self,
-        params,
-        seed: int = 0,
-        ball_pos: tuple[float, float] = (0.0, 0.0),
-        ball_vel: tuple[float, float] = (0.0, 0.0),
-        render: bool = True,
-        inner=None,
-    ) -> None:
-        from ballplate.control import make_crank_pids
-        from ballplate.sim import Plant
-
-        self.params = params
-        self.plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel)
-        self.inner = inner if inner is not None else make_crank_pids(params)
-        self._res = params.encoder.resolution
-        self._quantise = bool(params.imperfections.encoder_quantisation)
-        self._crank_ref = [0.0, 0.0]
-        self._ref_now = [0.0, 0.0]
-        self._slew = [params.limits.tilt_rate_max / r * params.inner_dt
-                      for r in params.linkage.ratio]
-        self.renderer = None
-        if render:
-            from ballplate.camera import Camera
-            from ballplate.render import Renderer
-
-            self.camera = Camera.from_params(params)
-            self.renderer = Renderer(self.camera, params, seed=seed)
-        self.tilt_ref = [0.0, 0.0]
-        self._n_inner = params.steps_per_inner
-        self._inner_dt = params.inner_dt
-        self._frame_inner = params.inner_per_frame
-        self._lat_inner = int(round(params.camera.latency / params.inner_dt))
-        self._k_inner = 0  # inner-loop ticks done
-        self._next_frame = 0
-        self._captures: list[tuple[int, float, dict[str, Any]]] = []
-        self._closed = False
-        self._snapshot_due()
-
-    # -- Actuator --
-    def command_tilt(self, tilt_ref: np.ndarray) -> None:
-        from ballplate.dynamics import crank_from_tilt
-
-        self.tilt_ref = [float(tilt_ref[0]), float(tilt_ref[1])]
-        c = crank_from_tilt(self.params, np.asarray(self.tilt_ref))
-        self._crank_ref = [float(c[0]), float(c[1])]
-
-    def measured_tilt(self) -> np.ndarray:
-        return self.plant.measured_tilt()
-
-    def level(self) -> None:
-        self.tilt_ref = [0.0, 0.0]
-        self._crank_ref = [0.0, 0.0]
-
-    def close(self) -> None:
-        self._closed = True
-
-    @property
-    def status(self) -> str:
-        """The plant's status: ``"ok"`` or ``"ball_left_plate"``."""
-        return self.plant.status
-
-    def settle_level(self, timeout: float = 2.0, tol: float = 2e-3, wait=None,
-                     hold: float = 0.1) -> bool:
-        """Level the plate and run the inner loop (no frames) until the encoders read level.
-
-        Also after the ball has left the plate, when :meth:`read` gives no more
-        frames: the plant keeps integrating the plate and the motors.  Returns
-        True once every encoder tilt has stayed within ``tol`` (rad) for
-        ``hold`` s, within ``timeout`` s of plant time.  ``wait`` is ignored
-        (the plant's clock is the simulation's own); it keeps the signature of
-        ``ballplate.hardware.SerialBoard.settle_level``.
-        """
-        self.level()
-        need = max(1, int(round(hold / self._inner_dt)))
-        good = 0
-        for _ in range(int(round(timeout / self._inner_dt))):
-            self._inner_tick()
-            good = good + 1 if float(np.max(np.abs(self.measured_tilt()))) < tol else 0
-            if good >= need:
-                return True
-        return False
-
-    # -- internals --
-    def _snapshot_due(self) -> None:
-        while self._next_frame * self._frame_inner == self._k_inner:
-            pl = self.plant
-            self._captures.append((self._next_frame, self._k_inner * self._inner_dt, {
-                "ball_pos": pl.ball_position(), "ball_vel": pl.ball_velocity(),
-                "tilt": pl.tilt(),
-            }))
-            self._next_frame += 1
-
-    def encoder_crank(self) -> tuple[float, float]:
-        """Crank angles as the encoders read them (whole counts when quantisation is on), rad.
-
-        The same reading as ``Plant.encoder_counts() * resolution``, done on the
-        crank angle directly because it runs 500 times per simulated second.
-        """
-        c = self.plant.crank_angle()
-        if self._quantise:
-            r = self._res
-            return round(c[0] / r) * r, round(c[1] / r) * r
-        return float(c[0]), float(c[1])
-
-    def _inner_tick(self) -> None:
-        pl = self.plant
-        ca, cb = self.encoder_crank()
-        # the board slews its reference toward the commanded one at the crank rate
-        # equivalent of limits.tilt_rate_max (no steps into the servo at frame times)
-        r = self._ref_now
-        step = self._slew
-        for i in (0, 1):
-            d = self._crank_ref[i] - r[i]
-            r[i] += min(max(d, -step[i]), step[i])
-        pa, pb = self.inner
-        pl.step((pa.update(r[0], ca), pb.update(r[1], cb)), self._n_inner)
-        self._k_inner += 1
-        self._snapshot_due()
-
-    # -- FrameSource --
-    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Advance to the next frame's delivery and return it (None once the ball left)."""
-        if self._closed or self.plant.status != "ok":
-            return None
-        while not self._captures:
-            self._inner_tick()
-        k, t_cap, truth = self._captures[0]
-        due = k * self._frame_inner + self._lat_inner
-        while self._k_inner < due:
-            self._inner_tick()
-            if self.plant.status != "ok":
-                return None
-        self._captures.pop(0)
-        if self.renderer is None:
-            image = np.zeros((0, 0), np.uint8)
-            origin = (0, 0)
-        else:
-            image = self.renderer.render(truth["tilt"], truth["ball_pos"],
-                                         ball_vel=truth["ball_vel"], roi=roi)
-            origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
-        return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
-                     t_delivery=self._k_inner * self._inner_dt, truth=truth)

@@ -26,7 +26,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from ballplate.record import load_log
+    from ballplate.rig.record import load_log
 
     run_dir = Path(run_dir)
     log = load_log(run_dir)
@@ -180,11 +180,11 @@ def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
 
 # ---- simulator runs (helper H1) ----------------------------------------------------------
 def plot_sim_result(result, path: str | Path) -> Path:
-    """Plot a :class:`ballplate.sim.SimResult`: ball position, plate tilt and the ball's path.
+    """Plot a :class:`ballplate.model.sim.SimResult`: ball position, plate tilt and the ball's path.
 
     Parameters
     ----------
-    result : ballplate.sim.SimResult
+    result : ballplate.model.sim.SimResult
         A simulated run (``simulate_voltage`` or ``simulate_tilt``).
     path : str or Path
         Image file to write (PNG).  Millimetres and degrees on the axes.

@@ -1,0 +1,275 @@
+"""Gain design from the model: inner plate-angle PID (pole placement), outer PID
+(phase margin with the loop delays), and the models they are designed on.
+
+Structure (paper, section 4 and Fig. 5): the inner loop runs per axis on the
+encoders at ``rates.inner_hz``; the outer loop per axis at the camera rate.  Eq. 4
+decouples the axes: x is driven by beta (``+g beta``), y by alpha with the opposite
+sign (``-g alpha``).  Outer controllers work on "axis tilts" ``u = (u_x, u_y)``
+that accelerate the ball toward +x and +y; :func:`axis_to_tilt` maps them to
+``(alpha, beta) = (-u_y, u_x)``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ballplate.control.pid import PID, PIDGains
+from ballplate.errors import ControlError
+from ballplate.model.dynamics import tilt_gain
+from ballplate.model.params import RigParams
+
+if TYPE_CHECKING:  # pragma: no cover
+    pass
+
+
+
+
+# ---- models used for design ---------------------------------------------------
+
+
+def ball_gain(params: RigParams) -> float:
+    """Small-angle ball acceleration per rad of tilt, m/s^2/rad: ``g / (1 + I/(m r^2))``.
+
+    Eq. 4 with the (7/5 r_b + h) tilt-acceleration term neglected (it is
+    ~2 cm times the tilt acceleration, a small high-frequency correction).
+    For the solid ball (I = 2/5 m r^2) this is 5 g / 7
+    (``ballplate.model.dynamics.tilt_gain``).
+    """
+    return tilt_gain(params)
+
+
+def axis_to_tilt(u_x: float, u_y: float) -> np.ndarray:
+    """Map axis tilts (u_x: +x acceleration, u_y: +y acceleration) to (alpha, beta), rad.
+
+    Eq. 4: x_dd ~ +g beta, y_dd ~ -g alpha, so beta = u_x and alpha = -u_y.
+    """
+    return np.array([-u_y, u_x])
+
+
+def tilt_to_axis(tilt: np.ndarray) -> tuple[float, float]:
+    """Inverse of :func:`axis_to_tilt`: (alpha, beta) -> (u_x, u_y)."""
+    return float(tilt[1]), -float(tilt[0])
+
+
+@dataclass(frozen=True)
+class ServoModel:
+    """Plate-angle servo of one axis: tilt(s) / V(s) = gain / (s (tau s + 1)).
+
+    Attributes
+    ----------
+    gain : float
+        Steady tilt rate per volt, rad/s/V.
+    tau : float
+        Mechanical time constant, s.
+    """
+
+    gain: float
+    tau: float
+
+
+def servo_model(params: RigParams, axis: int = 0) -> ServoModel:
+    """Linear DC-motor + gearbox + linkage model from volts to plate tilt (one axis).
+
+    Quasi-static armature current (inductance neglected, L/R = 0.07 ms):
+    ``J theta_dd = eta_g eta_m K_g k_t (V - K_g k_m theta_d) / R - B theta_d``
+    on the crank angle theta, with J the output-shaft inertia plus the plate
+    inertia reflected through the linkage (``J_p (d/L)^2``, eq. 1), and
+    ``tilt = (d/L) theta`` (eq. 1).  Backlash, dead zone and gravity load are
+    left out of the design model (the integral action covers them).
+
+    Parameters
+    ----------
+    params : RigParams
+    axis : int
+        0 = X motor (alpha), 1 = Y motor (beta).
+    """
+    m = params.motor
+    ratio = float(params.linkage.ratio[axis])
+    eta = m.gear_efficiency * m.motor_efficiency
+    k_torque = eta * m.gear_ratio * m.torque_constant / m.resistance  # N m / V
+    b_total = m.viscous_friction + k_torque * m.gear_ratio * m.back_emf_constant  # N m s/rad
+    j_total = m.inertia + params.plate.inertia * ratio**2
+    return ServoModel(gain=ratio * k_torque / b_total, tau=j_total / b_total)
+
+
+# ---- design -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InnerDesign:
+    """Inner (plate-angle) loop design: closed-loop poles and the resulting gains."""
+
+    omega: float
+    zeta: float
+    alpha: float
+    gains: tuple[PIDGains, PIDGains]
+
+
+@functools.lru_cache(maxsize=16)
+def design_inner_pid(
+    params: RigParams, bandwidth_hz: float = 8.0, zeta: float = 0.8, alpha: float = 0.3
+) -> InnerDesign:
+    """Inner PID per axis by pole placement on :func:`servo_model`.
+
+    With the servo ``b / (s (tau s + 1))`` and the PID (filter neglected), the
+    closed-loop polynomial is ``tau s^3 + (1 + b kd) s^2 + b kp s + b ki``;
+    matching it to ``tau (s + alpha w)(s^2 + 2 zeta w s + w^2)`` gives::
+
+        kd = ((2 zeta + alpha) w tau - 1) / b
+        kp = tau (1 + 2 zeta alpha) w^2 / b
+        ki = tau alpha w^3 / b
+
+    Defaults: w = 2 pi 8 Hz, ~8x the outer loop's crossover, and at 500 Hz
+    ``w T = 0.1``, where the backward-Euler PID behaves like the continuous one;
+    a third pole at 0.3 w gives the slow integral action that removes the motor
+    dead zone and gravity-load offsets.  Derivative filter T_f = 1 / (10 w).
+    Setpoint weight ``b = 1 / (1 + 2 zeta alpha)`` puts the setpoint path's zero
+    on the slow pole, so a reference step sees ``w^2 / (s^2 + 2 zeta w s + w^2)``
+    (1.5 % overshoot) instead of the ~25 % that b = 1 gives.
+    """
+    w = 2.0 * math.pi * bandwidth_hz
+    gains = []
+    for axis in (0, 1):
+        s = servo_model(params, axis)
+        kd = ((2 * zeta + alpha) * w * s.tau - 1.0) / s.gain
+        kp = s.tau * (1 + 2 * zeta * alpha) * w * w / s.gain
+        ki = s.tau * alpha * w**3 / s.gain
+        if kd < 0:
+            kd = 0.0
+        gains.append(PIDGains(kp=kp, ki=ki, kd=kd, tf=1.0 / (10.0 * w),
+                              b=1.0 / (1.0 + 2.0 * zeta * alpha)))
+    return InnerDesign(w, zeta, alpha, (gains[0], gains[1]))
+
+
+def make_inner_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
+    """Two inner PIDs (alpha, beta) on the plate angle, at ``params.inner_dt``, volt-limited.
+
+    Input: tilt reference and encoder-measured tilt, rad; output: motor volts.
+    """
+    design = design or design_inner_pid(params)
+    vmax = params.motor.voltage_limit
+    return [PID(g, params.inner_dt, -vmax, vmax) for g in design.gains]
+
+
+def make_crank_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
+    """The same inner loops acting on the crank (encoder shaft) angle, as a motor board does.
+
+    Eq. 1: tilt = (d/L) theta, so the gains on the crank angle are the plate-angle
+    gains times d/L; the reference is the crank angle of the tilt reference
+    (``ballplate.model.dynamics.crank_from_tilt``, the exact linkage).
+    """
+    from dataclasses import replace
+
+    design = design or design_inner_pid(params)
+    crank = tuple(replace(g, kp=g.kp * r, ki=g.ki * r, kd=g.kd * r)
+                  for g, r in zip(design.gains, params.linkage.ratio, strict=True))
+    return make_inner_pids(params, replace(design, gains=crank))
+
+
+@functools.lru_cache(maxsize=16)
+def inner_time_constant(params: RigParams, design: InnerDesign | None = None) -> float:
+    """Equivalent first-order time constant of the closed inner loop, s.
+
+    The 63 % rise time of the continuous closed-loop step response (servo
+    model + inner PID), computed with python-control; outer designs use it to
+    model the inner loop as ``1 / (tau_i s + 1)``.
+    """
+    import control as ct
+
+    design = design or design_inner_pid(params)
+    sm = servo_model(params, 0)
+    g = design.gains[0]
+    s = ct.tf("s")
+    plant = sm.gain / (s * (sm.tau * s + 1))
+    # 2-DOF PID: u = kp (b r - y) + ki/s (r - y) - kd s/(tf s+1) y
+    c_y = g.kp + g.ki / s + g.kd * s / (g.tf * s + 1)
+    c_r = g.kp * g.b + g.ki / s
+    closed = ct.minreal(c_r * plant / (1 + c_y * plant), verbose=False)
+    t = np.linspace(0, 10.0 / design.omega * 10, 4000)
+    resp = ct.step_response(closed, t)
+    y = np.asarray(resp.outputs).ravel()
+    return float(t[np.argmax(y >= 1.0 - math.exp(-1.0))])
+
+
+@dataclass(frozen=True)
+class OuterPIDDesign:
+    """Outer (ball position) PID design per axis."""
+
+    omega: float
+    phase_margin_deg: float
+    gains: PIDGains
+
+
+def loop_delay(params: RigParams) -> float:
+    """Total delay the outer loop sees without prediction, s.
+
+    Camera latency + half a frame (zero-order hold of the frame rate) +
+    the closed inner loop's equivalent time constant.
+    """
+    return params.camera.latency + 0.5 * params.camera.period + inner_time_constant(params)
+
+
+@functools.lru_cache(maxsize=16)
+def design_outer_pid(
+    params: RigParams,
+    phase_margin_deg: float = 35.0,
+    zeta: float = 0.7,
+    alpha: float = 0.3,
+    filter_n: float = 10.0,
+) -> OuterPIDDesign:
+    """Outer PID by pole placement on the ball axis ``k / s^2`` (eq. 4, small angle).
+
+    The PID ``kp + ki / s + kd s`` on ``k / s^2`` gives the closed-loop
+    polynomial ``s^3 + k kd s^2 + k kp s + k ki``; matching it to
+    ``(s + alpha w)(s^2 + 2 zeta w s + w^2)`` gives::
+
+        kd = (2 zeta + alpha) w / k,  kp = (1 + 2 zeta alpha) w^2 / k,  ki = alpha w^3 / k
+
+    The derivative filter is ``tf = (kd / kp) / filter_n`` (the usual N = 10).
+    ``w`` is the largest value (searched on a grid) for which the loop
+    ``C(jw) k / (jw)^2 exp(-jw L)``, with the filter and the delay L of
+    :func:`loop_delay`, keeps the asked phase margin.  The setpoint weight
+    ``b = 1 / (1 + 2 zeta alpha)`` puts the setpoint path's zero on the slow
+    pole ``-alpha w``, so a setpoint step sees ``w^2 / (s^2 + 2 zeta w s + w^2)``
+    (1.5 % overshoot at zeta = 0.8) while load disturbances (friction, level
+    offset) still meet the integral action.  Eq. 16 as printed is b = 1, whose
+    zeros overshoot by tens of percent: a stated departure.
+    """
+    k = ball_gain(params)
+    delay = loop_delay(params)
+    best = None
+    for w in np.linspace(0.2, 15.0, 297):
+        kd = (2 * zeta + alpha) * w / k
+        kp = (1 + 2 * zeta * alpha) * w * w / k
+        ki = alpha * w**3 / k
+        tf = kd / kp / filter_n
+        pm = _phase_margin(lambda s, kp=kp, ki=ki, kd=kd, tf=tf: (
+            (kp + ki / s + kd * s / (tf * s + 1)) * k / s**2 * np.exp(-s * delay)))
+        if pm is not None and pm >= phase_margin_deg:
+            best = (w, pm, kp, ki, kd, tf)
+    if best is None:
+        raise ControlError("design_outer_pid: no bandwidth meets the phase margin; "
+                           "reduce camera latency or the asked margin")
+    w, pm, kp, ki, kd, tf = best
+    return OuterPIDDesign(float(w), float(pm),
+                          PIDGains(kp=float(kp), ki=float(ki), kd=float(kd), tf=float(tf),
+                                   b=1.0 / (1.0 + 2.0 * zeta * alpha)))
+
+
+def _phase_margin(loop) -> float | None:
+    """Phase margin (deg) of a loop transfer function given as a callable of s."""
+    w = np.logspace(-2, 3, 5000)
+    lj = loop(1j * w)
+    mag = np.abs(lj)
+    idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    if len(idx) != 1:
+        return None
+    pm = 180.0 + np.degrees(np.angle(lj[idx[0]]))
+    return float((pm + 180.0) % 360.0 - 180.0)
+
+

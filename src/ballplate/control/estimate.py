@@ -1,0 +1,325 @@
+"""Kalman estimation of the ball's position and velocity from late camera measurements.
+
+One linear Kalman filter per axis (the axes are decoupled, eq. 4), state
+``[p, v]`` (m, m/s), driven by the plate tilt as a known input:
+``p_dd = k u`` with ``k = g / (1 + I/(m r^2))`` and the axis tilt
+``u_x = beta``, ``u_y = -alpha`` (eq. 4's signs), plus white acceleration
+noise of spectral density ``accel_psd`` for everything the linear model
+leaves out (rolling resistance, static friction, level offset).
+
+The (7/5 r + h) term of eq. 4 is handled exactly by filtering the shifted
+position ``s = p + c u`` (``c = tilt_accel_gain``): eq. 4 reads
+``s_dd = k u``, a double integrator driven by the tilt alone.  Measurements
+are shifted by ``c u(t_c)`` on the way in and the outputs shifted back.
+
+Timing.  A camera frame is *captured* at ``t_c`` and reaches the program at
+``t_c + latency``.  The filter keeps its state at the capture time of the
+last accepted measurement, integrating the encoder-measured tilt
+(piecewise linear between the samples given to :meth:`BallEstimator.record_tilt`)
+exactly between measurement times.  :meth:`BallEstimator.estimate` then
+predicts, with the tilts measured since, to the time the command acts (now),
+which compensates the camera latency.
+
+Outliers are gated with the Mahalanobis distance of the innovation
+(chi-square, 2 degrees of freedom over both axes).  With no accepted
+measurement the estimate coasts on the prediction for ``coast_time``; after
+that the status is ``"lost"`` and the next measurement re-initialises it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ballplate.model.params import RigParams
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Kalman filter settings.
+
+    Attributes
+    ----------
+    meas_sigma : float
+        Standard deviation of a located ball position, per axis, m.
+        Assumption: 0.25 mm, about 0.4 px at the eq. 10 camera's 1.7 px/mm
+        (sub-pixel centroid of a ~40 px disc under noise sigma 2).
+    accel_psd : float
+        Spectral density of the white acceleration noise, (m/s^2)^2 / Hz.
+        Assumption: 4e-4, i.e. model errors of ~0.02 m/s^2 over 1 s
+        (level offset 1.5 mrad -> 0.01 m/s^2, rolling resistance ~0.015 m/s^2).
+    gate_chi2 : float
+        Mahalanobis gate on the 2-D innovation; 13.8 is the chi-square(2)
+        99.9 % point.
+    coast_time : float
+        How long the estimate runs on prediction alone before ``"lost"``, s.
+    init_vel_sigma : float
+        Velocity standard deviation at (re)initialisation, m/s.
+    """
+
+    meas_sigma: float = 2.5e-4
+    accel_psd: float = 4e-4
+    gate_chi2: float = 13.8
+    coast_time: float = 0.5
+    init_vel_sigma: float = 0.2
+
+
+@dataclass
+class Estimate:
+    """The estimator's answer at one time.
+
+    Attributes
+    ----------
+    t : float
+        Time the estimate refers to, s (rig clock).
+    position, velocity : numpy.ndarray
+        (2,) plate frame, m and m/s.
+    std : numpy.ndarray
+        (2,) position standard deviations, m.
+    tilt : numpy.ndarray
+        (2,) encoder tilt (alpha, beta) at ``t``, rad.
+    model_position, model_velocity : numpy.ndarray
+        (2,) the filter's own states, the shifted position ``p + c u`` of eq. 4
+        and its rate (m, m/s): a double integrator of ``k u`` with no
+        right-half-plane zero, which state-feedback designs use.
+    measured : numpy.ndarray
+        (2,) the latest accepted measurement (capture-time position), m; NaN before any.
+    fresh : bool
+        True when this frame's measurement was accepted.
+    status : str
+        ``"init"`` (no measurement yet), ``"tracking"``, ``"coasting"`` or ``"lost"``.
+    """
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    std: np.ndarray
+    tilt: np.ndarray
+    measured: np.ndarray
+    fresh: bool
+    status: str
+    model_position: np.ndarray | None = None
+    model_velocity: np.ndarray | None = None
+
+
+class BallEstimator:
+    """Two decoupled constant-input Kalman filters (x, y) with latency compensation.
+
+    Parameters
+    ----------
+    params : RigParams
+        For the tilt-to-acceleration gain (eq. 4).
+    config : EstimatorConfig, optional
+    history : float
+        How much tilt history to keep, s.
+    """
+
+    def __init__(
+        self, params: RigParams, config: EstimatorConfig | None = None, history: float = 1.0
+    ) -> None:
+        self.params = params
+        self.config = config or EstimatorConfig()
+        from ballplate.model.dynamics import tilt_accel_gain, tilt_gain
+
+        self.k = tilt_gain(params)
+        self.c = tilt_accel_gain(params)
+        self.history = float(history)
+        self.reset()
+
+    # ---- state --------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything: the next measurement initialises the filter."""
+        self._tt: list[float] = []
+        self._ua: list[tuple[float, float]] = []  # axis tilts (u_x, u_y)
+        self.t_meas = -math.inf
+        self.t_last_accept = -math.inf
+        self.x = np.zeros((2, 2))
+        self.P = np.zeros((2, 2, 2))
+        self.initialised = False
+        self.fresh = False
+        self.measured = np.full(2, np.nan)
+        self.n_rejected = 0
+        self.last_nis = math.nan
+
+    def record_tilt(self, t: float, tilt: np.ndarray) -> None:
+        """Add an encoder tilt sample (alpha, beta), rad, taken at time ``t`` (s)."""
+        if self._tt and t <= self._tt[-1]:
+            self._ua[-1] = (float(tilt[1]), -float(tilt[0]))
+            return
+        self._tt.append(float(t))
+        self._ua.append((float(tilt[1]), -float(tilt[0])))
+        if len(self._tt) > 8 and self._tt[0] < t - self.history:
+            del self._tt[:4]
+            del self._ua[:4]
+
+    def tilt_at(self, t: float) -> np.ndarray:
+        """Encoder tilt (alpha, beta) at ``t`` by linear interpolation (held beyond the ends)."""
+        ux, uy = self._axis_tilt_at(t)
+        return np.array([-uy, ux])
+
+    def _axis_tilt_at(self, t: float) -> tuple[float, float]:
+        tt = self._tt
+        if not tt:
+            return 0.0, 0.0
+        i = bisect.bisect_right(tt, t)
+        if i == 0:
+            return self._ua[0]
+        if i == len(tt):
+            return self._ua[-1]
+        t0, t1 = tt[i - 1], tt[i]
+        w = (t - t0) / (t1 - t0)
+        a, b = self._ua[i - 1], self._ua[i]
+        return a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])
+
+    def _axis_tilt_rate_at(self, t: float) -> tuple[float, float]:
+        """Slope of the piecewise-linear axis tilt at ``t`` (end segments extended)."""
+        tt = self._tt
+        if len(tt) < 2:
+            return 0.0, 0.0
+        i = min(max(bisect.bisect_left(tt, t), 1), len(tt) - 1)
+        t0, t1 = tt[i - 1], tt[i]
+        a, b = self._ua[i - 1], self._ua[i]
+        return (b[0] - a[0]) / (t1 - t0), (b[1] - a[1]) / (t1 - t0)
+
+    # ---- propagation --------------------------------------------------------
+    def _propagate_mean(self, x: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        """Exact integration of p_dd = k u(t) for the piecewise-linear u between samples."""
+        if t1 <= t0:
+            return x.copy()
+        tt = self._tt  # sorted: the samples strictly between t0 and t1 are one slice
+        knots = [t0] + tt[bisect.bisect_right(tt, t0):bisect.bisect_left(tt, t1)] + [t1]
+        p = [float(x[0, 0]), float(x[1, 0])]
+        v = [float(x[0, 1]), float(x[1, 1])]
+        k = self.k
+        u0 = self._axis_tilt_at(knots[0])
+        for j in range(1, len(knots)):
+            dt = knots[j] - knots[j - 1]
+            u1 = self._axis_tilt_at(knots[j])
+            for i in (0, 1):
+                a0, a1 = k * u0[i], k * u1[i]
+                p[i] += v[i] * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
+                v[i] += dt * 0.5 * (a0 + a1)
+            u0 = u1
+        return np.array([[p[0], v[0]], [p[1], v[1]]])
+
+    def _propagate_cov(self, P: np.ndarray, dt: float) -> np.ndarray:
+        """P <- F P F' + Q for the double integrator with white acceleration noise.
+
+        ``F = [[1, dt], [0, 1]]``, ``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``,
+        written out per axis (scalars are much faster than 2x2 numpy products).
+        """
+        if dt <= 0:
+            return P.copy()
+        q = self.config.accel_psd
+        out = np.empty_like(P)
+        for i in (0, 1):
+            a, b, c = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
+            out[i, 0, 0] = a + dt * (2.0 * b + dt * c) + q * dt**3 / 3.0
+            out[i, 0, 1] = out[i, 1, 0] = b + dt * c + q * dt * dt / 2.0
+            out[i, 1, 1] = c + q * dt
+        return out
+
+    # ---- measurement --------------------------------------------------------
+    def update(self, t_capture: float, position: np.ndarray | None) -> bool:
+        """Fuse the position located in the frame captured at ``t_capture`` (None: no ball).
+
+        Returns True when the measurement was accepted (not gated out).
+        """
+        cfg = self.config
+        self.fresh = False
+        if position is None or not np.all(np.isfinite(position)):
+            return False
+        z = np.asarray(position, float)
+        # filter state is the shifted position p + c u (see class docstring)
+        u = self._axis_tilt_at(t_capture)
+        zs = z + self.c * np.array(u)
+        r = cfg.meas_sigma**2
+        if not self.initialised or self.status_at(t_capture) == "lost":
+            self.x = np.array([[zs[0], 0.0], [zs[1], 0.0]])
+            p0 = np.diag([r, cfg.init_vel_sigma**2])
+            self.P = np.stack([p0, p0])
+            self.t_meas = float(t_capture)
+            self.initialised = True
+            self._accept(t_capture, z)
+            return True
+        x = self._propagate_mean(self.x, self.t_meas, t_capture)
+        P = self._propagate_cov(self.P, t_capture - self.t_meas)
+        nu = zs - x[:, 0]
+        S = P[:, 0, 0] + r
+        nis = float(np.sum(nu * nu / S))
+        self.last_nis = nis
+        self.x, self.P, self.t_meas = x, P, float(t_capture)
+        if nis > cfg.gate_chi2:
+            self.n_rejected += 1
+            return False
+        Kg = P[:, :, 0] / S[:, None]  # (axis, 2) gains
+        self.x = x + Kg * nu[:, None]
+        # P+ = (I - K H) P with H = [1, 0], written out (symmetric by construction)
+        Pn = np.empty_like(P)
+        for i in (0, 1):
+            a, b, c, si = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1], S[i]
+            Pn[i, 0, 0] = a * r / si
+            Pn[i, 0, 1] = Pn[i, 1, 0] = b * r / si
+            Pn[i, 1, 1] = c - b * b / si
+        self.P = Pn
+        self._accept(t_capture, z)
+        return True
+
+    def _accept(self, t: float, z: np.ndarray) -> None:
+        self.t_last_accept = float(t)
+        self.fresh = True
+        self.measured = z.copy()
+
+    def status_at(self, t: float) -> str:
+        """``"init"``, ``"tracking"``, ``"coasting"`` or ``"lost"`` at time ``t``."""
+        if not self.initialised:
+            return "init"
+        if self.fresh:
+            return "tracking"
+        if t - self.t_last_accept <= self.config.coast_time:
+            return "coasting"
+        return "lost"
+
+    # ---- outputs ------------------------------------------------------------
+    def _predict_states(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        x = self._propagate_mean(self.x, self.t_meas, t)
+        P = self._propagate_cov(self.P, t - self.t_meas)
+        return x, P
+
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted position (2,), velocity (2,) and position std (2,) at ``t``, no update."""
+        if not self.initialised:
+            return np.zeros(2), np.zeros(2), np.full(2, np.inf)
+        x, P = self._predict_states(t)
+        return self._unshift(x, t) + (np.sqrt(P[:, 0, 0]),)
+
+    def _unshift(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        u = self._axis_tilt_at(t)
+        du = self._axis_tilt_rate_at(t)
+        pos = np.array([x[0, 0] - self.c * u[0], x[1, 0] - self.c * u[1]])
+        vel = np.array([x[0, 1] - self.c * du[0], x[1, 1] - self.c * du[1]])
+        return pos, vel
+
+    def estimate(self, t: float) -> Estimate:
+        """The estimate predicted to ``t`` (the time the next command acts)."""
+        if not self.initialised:
+            x, std = np.zeros((2, 2)), np.full(2, np.inf)
+        else:
+            x, P = self._predict_states(t)
+            std = np.sqrt(P[:, 0, 0])
+        pos, vel = self._unshift(x, t)
+        return Estimate(
+            t=float(t), position=pos, velocity=vel, std=std, tilt=self.tilt_at(t),
+            measured=self.measured.copy(), fresh=self.fresh, status=self.status_at(t),
+            model_position=x[:, 0].copy(), model_velocity=x[:, 1].copy(),
+        )
+
+    def covariance(self) -> np.ndarray:
+        """(2, 2, 2) state covariance per axis at the last measurement time."""
+        return self.P.copy()
+
+
+__all__ = ["BallEstimator", "Estimate", "EstimatorConfig"]

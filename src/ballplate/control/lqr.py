@@ -1,0 +1,161 @@
+"""LQR with integral action and acceleration feedforward, per axis.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ballplate.control.design import axis_to_tilt, ball_gain, inner_time_constant, tilt_to_axis
+from ballplate.model.dynamics import tilt_accel_gain
+from ballplate.model.params import RigParams
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ballplate.control.estimate import Estimate
+    from ballplate.control.reference import RefPoint
+
+
+
+
+@dataclass(frozen=True)
+class LQRWeights:
+    """Bryson's-rule scales for the LQR (largest acceptable value of each signal).
+
+    Attributes
+    ----------
+    pos : float
+        Position error, m.
+    vel : float
+        Velocity error, m/s.
+    tilt : float
+        Axis tilt deviation from the feedforward, rad.
+    integral : float
+        Integrated position error, m s.
+    input : float
+        Tilt reference deviation, rad.
+    """
+
+    pos: float = 0.004
+    vel: float = 0.04
+    tilt: float = 0.1
+    integral: float = 0.004
+    input: float = 0.03
+
+
+@dataclass(frozen=True)
+class LQRDesign:
+    """Discrete per-axis LQR with integral action at the camera period."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    dt: float
+    tau_inner: float
+
+
+def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[np.ndarray,
+                                                                               np.ndarray]:
+    """Discrete (ZOH at ``dt``) per-axis model for the LQR, state [e_p, e_v, theta, z].
+
+    Continuous model: ``p_dd = k theta`` (eq. 4, small angle, the
+    (7/5 r + h) term neglected), the closed inner loop as a first-order lag
+    ``theta_d = (u - theta) / tau_inner`` from the tilt reference u, and
+    ``z_d = p`` the integral of the position error.  Discretised exactly with
+    ``scipy.signal.cont2discrete``.
+    """
+    from scipy.signal import cont2discrete
+
+    k = ball_gain(params)
+    Ac = np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, k, 0.0],
+        [0.0, 0.0, -1.0 / tau_inner, 0.0],
+        [1.0, 0.0, 0.0, 0.0],
+    ])
+    Bc = np.array([[0.0], [0.0], [1.0 / tau_inner], [0.0]])
+    Ad, Bd, *_ = cont2discrete((Ac, Bc, np.eye(4), np.zeros((4, 1))), dt, method="zoh")
+    return Ad, Bd
+
+
+@functools.lru_cache(maxsize=16)
+def design_lqr(params: RigParams, weights: LQRWeights | None = None) -> LQRDesign:
+    """Per-axis discrete LQR (python-control ``dlqr``) on :func:`axis_design_model`.
+
+    Weights by Bryson's rule, ``Q = diag(1/s_i^2)``, ``R = 1/s_u^2`` with the
+    scales in :class:`LQRWeights`.
+    """
+    import control as ct
+
+    w = weights or LQRWeights()
+    dt = params.camera.period
+    tau_i = inner_time_constant(params)
+    A, B = axis_design_model(params, dt, tau_i)
+    Q = np.diag([1 / w.pos**2, 1 / w.vel**2, 1 / w.tilt**2, 1 / w.integral**2])
+    R = np.array([[1 / w.input**2]])
+    K, P, _ = ct.dlqr(A, B, Q, R)
+    return LQRDesign(A, B, Q, R, np.asarray(K), np.asarray(P), dt, tau_i)
+
+
+class LQRController:
+    """LQR with integral action and acceleration feedforward, per axis.
+
+    ``u = u_ff - K [s - s_r, v - v_r, theta - u_ff, z]`` with
+    ``u_ff = a_r / k`` (the tilt that gives the reference's acceleration,
+    eq. 4) and ``z`` the integral of ``p - p_r`` (frozen while the output
+    saturates: conditional anti-windup).  ``s = p + c theta`` is the shifted
+    position of eq. 4 (``s_dd = k theta`` exactly, see ``ballplate.control.estimate``),
+    ``s_r = p_r + c u_ff``; feeding back s rather than p keeps eq. 4's
+    right-half-plane zero at ``sqrt(k / c)`` ~ 19 rad/s out of the loop.
+    The state comes from the Kalman
+    estimate predicted to the time the command acts (latency compensated);
+    theta is the encoder-measured tilt.  Steps are smoothed (minimum jerk over
+    ``step_smooth_time``) so feedforward can do most of the work.
+    """
+
+    name = "lqr"
+    step_smooth_time = 1.0
+
+    def __init__(self, params: RigParams, design: LQRDesign | None = None) -> None:
+        self.params = params
+        self.design = design or design_lqr(params)
+        self.K = self.design.K.ravel().copy()
+        self.k = ball_gain(params)
+        self.c = tilt_accel_gain(params)
+        self.lim = params.limits.tilt_command_max
+        self.rate = params.limits.tilt_rate_max * params.camera.period
+        self.reset()
+
+    def reset(self) -> None:
+        self.z = [0.0, 0.0]
+        self.u = [0.0, 0.0]
+
+    def update(self, t: float, estimate: Estimate, reference: RefPoint) -> np.ndarray:
+        K = self.K
+        dt = self.design.dt
+        th = tilt_to_axis(estimate.tilt)
+        out = [0.0, 0.0]
+        sp = estimate.model_position if estimate.model_position is not None else (
+            estimate.position)
+        sv = estimate.model_velocity if estimate.model_velocity is not None else (
+            estimate.velocity)
+        for i in (0, 1):
+            uff = float(reference.acceleration[i]) / self.k
+            # the design model's position is the shifted p + c u of eq. 4 (see estimate.py)
+            ep = float(sp[i] - reference.position[i] - self.c * uff)
+            ev = float(sv[i] - reference.velocity[i])
+            v = uff - (K[0] * ep + K[1] * ev + K[2] * (th[i] - uff) + K[3] * self.z[i])
+            u = min(max(v, self.u[i] - self.rate), self.u[i] + self.rate)
+            u = min(max(u, -self.lim), self.lim)
+            if u == v or (u < v) == (ep > 0):  # conditional integration
+                self.z[i] += dt * ep
+            self.u[i] = u
+            out[i] = u
+        return axis_to_tilt(out[0], out[1])
+
+

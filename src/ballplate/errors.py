@@ -1,0 +1,117 @@
+"""Every exception ballplate raises, in one place.
+
+Two families, and the command line maps them to exit codes without knowing
+any module:
+
+* :class:`UserError` (a ``ValueError``): bad input the user can fix (a file, a
+  row, a key, an option).  The message is one line that names what to fix;
+  the CLI prints it and exits with code 2.
+* :class:`RuntimeFailure` (a ``RuntimeError``): a device or a run failed at run
+  time (port gone, camera stalled); one line, exit code 1.
+
+Protocol decoding errors are neither: the serial link meets garbage as a matter
+of course, and :class:`ProtocolError` is handled inside the board backend.
+
+Examples
+--------
+>>> from ballplate.errors import ParamsError, UserError
+>>> issubclass(ParamsError, UserError) and issubclass(ParamsError, ValueError)
+True
+>>> BoardError("board on /dev/ttyUSB0: port gone").exit_code
+1
+"""
+
+from __future__ import annotations
+
+
+class BallplateError(Exception):
+    """Base of every ballplate exception."""
+
+    exit_code = 1
+
+
+class UserError(BallplateError, ValueError):
+    """Bad input the user can fix; the message names the file, row or key (CLI exit 2)."""
+
+    exit_code = 2
+
+
+class RuntimeFailure(BallplateError, RuntimeError):
+    """A device or a run failed at run time; one-line message (CLI exit 1)."""
+
+    exit_code = 1
+
+
+# ---- user errors -------------------------------------------------------------------------
+class ParamsError(UserError):
+    """An invalid parameter value or parameter file; the message names the key."""
+
+
+class RigFileError(ParamsError):
+    """The rig file is invalid; the message names the file and the key."""
+
+
+class CalibrationError(UserError):
+    """Calibration input that cannot be fitted (the message names the file and row)."""
+
+
+class CameraModelError(UserError):
+    """A camera matrix or camera model that cannot be used (singular, behind the camera...)."""
+
+
+class ControlError(UserError):
+    """An unknown controller, or a gain or weight that cannot be used."""
+
+
+class ExperimentError(UserError):
+    """An experiment that cannot be run as asked (target off the plate, bad trajectory...)."""
+
+
+class RecordError(UserError):
+    """A run folder or log file that cannot be read or written as asked."""
+
+
+class RegistryError(UserError):
+    """An unknown or duplicate name in a registry (controllers, cameras, boards)."""
+
+
+# ---- runtime failures --------------------------------------------------------------------
+class HardwareError(RuntimeFailure):
+    """A device failed at run time (port gone, timeouts, garbage); one-line message."""
+
+
+class BoardError(HardwareError):
+    """The motor board failed: the message names the port and what happened."""
+
+
+class CameraError(HardwareError):
+    """The camera failed: the message names the device or file."""
+
+
+class ConformanceError(BallplateError, AssertionError):
+    """A backend or controller does not meet its interface (``ballplate.testing``)."""
+
+
+# ---- neither: handled where it happens ---------------------------------------------------
+class ProtocolError(BallplateError, ValueError):
+    """A malformed serial frame or payload (bad CRC, length, value)."""
+
+
+__all__ = [
+    "BallplateError",
+    "BoardError",
+    "CalibrationError",
+    "CameraError",
+    "CameraModelError",
+    "ConformanceError",
+    "ControlError",
+    "ExperimentError",
+    "HardwareError",
+    "ParamsError",
+    "ProtocolError",
+    "RecordError",
+    "RegistryError",
+    "RigFileError",
+    "RuntimeFailure",
+    "UserError",
+]

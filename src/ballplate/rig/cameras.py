@@ -1,0 +1,145 @@
+"""Camera backends: ``cv2.VideoCapture`` on a device index or a video file, a
+:class:`~ballplate.interfaces.FrameSource`.  File playback is also the replay backend.
+
+OpenCV is imported when a device is opened, never at import.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ballplate.errors import CameraError
+from ballplate.interfaces import Frame
+
+
+# ==== the camera ==========================================================================
+class OpenCVCamera:
+    """``cv2.VideoCapture`` on a device index or a video file (a FrameSource).
+
+    Parameters
+    ----------
+    source : int or str
+        Device index (``0``) or path of a video file.
+    fps : float
+        Frame rate asked of a device; for files, the file's own rate is used
+        unless it reports none.
+    latency : float
+        Capture-to-delivery latency of the device, s (measured or assumed;
+        devices do not report it).  Capture time = delivery time - latency.
+    width, height : int, optional
+        Frame size asked of a device.
+    clock : callable
+        Rig clock, s.
+    paced : bool
+        For a file: deliver each frame at its time (``index / fps`` after the
+        first read, on ``clock``), as a live camera would, with times on the
+        rig clock.  False (replay): as fast as it is read, times from the
+        frame number.
+
+    Notes
+    -----
+    At the end of a file :attr:`eof` is True and :meth:`read` returns None.
+    """
+
+    def __init__(
+        self,
+        source: int | str,
+        *,
+        fps: float = 50.0,
+        latency: float = 0.03,
+        width: int | None = None,
+        height: int | None = None,
+        clock: Any = time.monotonic,
+        paced: bool = False,
+    ) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        try:  # OpenCV's own warnings would spoil our one-line errors
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+        except AttributeError:  # pragma: no cover - older OpenCV builds
+            pass
+        self.source = source
+        self.is_file = not isinstance(source, int)
+        if self.is_file and not Path(str(source)).exists():
+            raise CameraError(f"camera file {source}: no such file")
+        self.cap = cv2.VideoCapture(source if not self.is_file else str(source))
+        if not self.cap.isOpened():
+            kind = "file" if self.is_file else "device"
+            raise CameraError(f"camera {kind} {source}: cannot open; check [camera] source")
+        if not self.is_file:
+            if width:
+                self.cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+            if height:
+                self.cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+            self.cap.set(cv2.CAP_PROP_FPS, fps)
+        file_fps = self.cap.get(cv2.CAP_PROP_FPS) if self.is_file else 0.0
+        self.fps = float(file_fps) if file_fps and file_fps > 0 else float(fps)
+        self.latency = float(latency)
+        self.clock = clock
+        self.index = 0
+        self.eof = False
+        self.paced = bool(paced)
+        self._t_start: float | None = None
+
+    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
+        """Next frame as grey uint8 (the ROI is cut out after capture), or None."""
+        if self.eof:
+            return None
+        ok, img = self.cap.read()
+        if not ok or img is None:
+            if self.is_file:
+                self.eof = True
+            return None
+        t_now = self.clock()
+        self.index += 1
+        if img.ndim == 3:
+            img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
+        if self.is_file and self.paced:
+            if self._t_start is None:
+                self._t_start = t_now
+            due = self._t_start + (self.index - 1) / self.fps + self.latency
+            # bounded in wall time: a rig clock that stops (a lock-step emulator)
+            # must end the run with a message, not hang it
+            wall_deadline = time.monotonic() + max(0.0, due - self.clock()) + 1.0
+            while self.clock() < due:
+                if time.monotonic() > wall_deadline:
+                    raise CameraError(
+                        f"camera file {self.source}: the rig clock does not advance; "
+                        "pace a video camera with a real-time board (ballplate emulate-board)"
+                    )
+                time.sleep(min(0.002, max(0.0, due - self.clock())))
+            t_delivery = self.clock()
+            t_capture = t_delivery - self.latency
+        elif self.is_file:
+            t_capture = (self.index - 1) / self.fps
+            t_delivery = t_capture + self.latency
+        else:
+            t_delivery = t_now  # the rig clock, as the board's (rate limits, run time)
+            t_capture = t_delivery - self.latency
+        origin = (0, 0)
+        if roi is not None:
+            u0, v0, w, h = (int(v) for v in roi)
+            H, W = img.shape
+            u0, v0 = max(0, min(u0, W - 1)), max(0, min(v0, H - 1))
+            img = np.ascontiguousarray(img[v0 : v0 + h, u0 : u0 + w])
+            origin = (u0, v0)
+        return Frame(img, t_capture, self.index, origin, t_delivery, None)
+
+    @property
+    def frame_count(self) -> int | None:
+        """Frames in a video file (as its container reports them); None for a device."""
+        if not self.is_file:
+            return None
+        n = self.cap.get(self._cv2.CAP_PROP_FRAME_COUNT)
+        return int(n) if n and n > 0 else None
+
+    def close(self) -> None:
+        """Release the device or file."""
+        self.cap.release()
+
+

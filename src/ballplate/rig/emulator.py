@@ -1,0 +1,737 @@
+"""A motor-board emulator: the serial protocol on a pseudo-terminal, the simulated plant behind it.
+
+The emulator stands in for the rig's motor board so that the real host path
+(:class:`ballplate.hardware.SerialBoard`, pyserial, the protocol of
+``docs/protocol.md``) is exercised end to end without hardware, in CI too.
+
+Layers:
+
+* :class:`BoardCore`: the board's firmware, pure logic.  It holds the
+  :class:`ballplate.model.sim.Plant`, runs the inner plate-angle PID per axis on the
+  encoder reading at ``params.rates.inner_hz`` (ZOH volts, physics steps), the
+  reference's tilt clamp and slew-rate limit, and the watchdog; it answers
+  protocol messages (:meth:`BoardCore.handle`).
+* :class:`BoardEmulator`: serves a :class:`BoardCore` on a pty pair
+  (``os.openpty``): the host opens :attr:`BoardEmulator.port` with pyserial.
+  A service thread answers frames as they arrive.
+
+Clocks.  With ``clock="realtime"`` the service thread advances the plant with
+the wall clock (times ``speed``).  With ``clock="lockstep"`` the plant moves
+only when someone calls :meth:`BoardEmulator.advance`, which the emulated
+camera (:class:`EmulatedCamera`) does once per frame period: the run is
+deterministic and as fast as the host can go; the board's replies still cross
+the pty through pyserial.  Tests and ``ballplate run`` on an emulated rig use
+the lock-step clock; ``ballplate emulate-board`` runs in real time.
+
+Faults for tests: :meth:`BoardEmulator.unplug` (the port vanishes),
+:meth:`BoardEmulator.inject_garbage` (random bytes on the line),
+:class:`FaultyCamera` (dropped frames, hidden ball, latency spikes, no frames).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ballplate.interfaces import Frame
+from ballplate.model.params import RigParams
+from ballplate.rig import protocol as P
+
+FIRMWARE = (1, 1)
+"""Emulated firmware version (major, minor), reported in HELLO_REPLY (1.1: GAINS)."""
+
+
+@dataclass(frozen=True)
+class BoardLimits:
+    """What the emulated board itself allows (before the host declares its limits).
+
+    Attributes
+    ----------
+    tilt_max : float
+        Mechanical tilt limit, rad.  Default ``params.limits.tilt_max``.
+    tilt_rate_max : float
+        Fastest reference slew the board allows, rad/s.  Default
+        ``params.limits.tilt_rate_max``.
+    watchdog_max : float
+        Longest watchdog timeout the board accepts, s.  Assumption: 1 s.
+    watchdog_default : float
+        Watchdog timeout before a HELLO sets one, s.  Assumption: 0.5 s.
+    """
+
+    tilt_max: float
+    tilt_rate_max: float
+    watchdog_max: float = 1.0
+    watchdog_default: float = 0.5
+
+    @classmethod
+    def from_params(cls, params: RigParams) -> BoardLimits:
+        """The board limits for a rig."""
+        return cls(params.limits.tilt_max, params.limits.tilt_rate_max)
+
+
+class InnerLoop:
+    """The board's inner plate-angle loop: one ``ballplate.control`` PID per axis.
+
+    ``update(t, measured_tilt, tilt_ref) -> volts (2,)`` at ``params.inner_dt``
+    (the PIDs of :func:`ballplate.control.make_inner_pids`, designed from the
+    servo model, or ``design``: the rig file's ``[controller.inner]`` overrides);
+    ``reset()`` clears both; ``set_gains(alpha, beta)`` changes the gains bumplessly
+    (the GAINS message).
+    """
+
+    def __init__(self, params: RigParams, design: Any = None) -> None:
+        from ballplate.control.design import make_inner_pids
+
+        self.pids = make_inner_pids(params, design)
+
+    def update(self, t: float, measured: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Motor voltages (X motor, Y motor), V."""
+        a, b = self.pids
+        return np.array([a.update(float(ref[0]), float(measured[0])),
+                         b.update(float(ref[1]), float(measured[1]))])
+
+    def reset(self) -> None:
+        """Clear integrators and filters."""
+        for pid in self.pids:
+            pid.reset()
+
+    def set_gains(self, gains: P.Gains) -> None:
+        """New PID gains per axis, bumpless (``ballplate.control.PID.set_gains``)."""
+        from ballplate.control.pid import PIDGains
+
+        for pid, g in zip(self.pids, (gains.alpha, gains.beta), strict=True):
+            pid.set_gains(PIDGains(*g.values()))
+
+    @property
+    def gains(self) -> P.Gains:
+        """The gains in use, as a GAINS payload."""
+        a, b = (P.AxisGains(*(getattr(pid.gains, k) for k in P.GAIN_FIELDS))
+                for pid in self.pids)
+        return P.Gains(a, b)
+
+
+def make_inner_controller(params: RigParams, design: Any = None) -> InnerLoop:
+    """The inner loop the emulated board runs (:class:`InnerLoop`).
+
+    ``design``: a ``ballplate.control.InnerDesign`` (default: designed from ``params``).
+    """
+    return InnerLoop(params, design)
+
+
+class BoardCore:
+    """The board's firmware: protocol handling, inner loop, limits and watchdog.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig the plant simulates.
+    seed : int
+        Seed of the plant's random generator.
+    ball_pos : tuple of float
+        Initial ball position (plate frame), m.
+    limits : BoardLimits, optional
+        The board's own limits; default from ``params``.
+    plant : ballplate.model.sim.Plant, optional
+        A plant to use instead of a new one.
+    history : float
+        Seconds of plant history kept for the emulated camera (render at the
+        capture time, ``camera.latency`` before delivery), s.
+    inner_design : ballplate.control.InnerDesign, optional
+        Gains of the board's inner loop (default: designed from ``params``).
+    caps : int
+        ``protocol.CAP_*`` bits the board offers (revision 1.1); 0 emulates a
+        revision 1.0 board: a 13-byte HELLO gets ERR_BAD_LENGTH and GAINS
+        ERR_UNKNOWN_TYPE, as from firmware that predates them.
+    """
+
+    def __init__(
+        self,
+        params: RigParams,
+        seed: int = 0,
+        ball_pos: tuple[float, float] = (0.0, 0.0),
+        limits: BoardLimits | None = None,
+        plant: Any | None = None,
+        history: float = 0.5,
+        inner_design: Any = None,
+        caps: int = P.CAP_GAINS,
+    ) -> None:
+        if plant is None:
+            from ballplate.model.sim import Plant
+
+            plant = Plant(params, seed=seed, ball_pos=ball_pos)
+        self.params = params
+        self.plant = plant
+        self.board_limits = limits or BoardLimits.from_params(params)
+        self.inner = make_inner_controller(params, inner_design)
+        self.caps = int(caps)
+        self.gains_received = 0
+        self.inner_dt = params.inner_dt
+        self.steps_per_inner = params.steps_per_inner
+        self.tilt_max = self.board_limits.tilt_max
+        self.tilt_rate_max = self.board_limits.tilt_rate_max
+        self.watchdog = self.board_limits.watchdog_default
+        self.ready = False
+        self.target = np.zeros(2)
+        self.ref = np.zeros(2)
+        self.voltage = np.zeros(2)
+        self.motor_mode = False
+        self.limited = False
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.last_rx = 0.0
+        self.rx_frames = 0
+        self.errors_sent = 0
+        self.decoder = P.Decoder()
+        n_hist = max(2, int(math.ceil(history / self.inner_dt)) + 2)
+        self.history: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = (
+            deque(maxlen=n_hist)
+        )
+        self._snapshot()
+
+    # ---- time ------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Board clock = plant time, s."""
+        return float(self.plant.t)
+
+    def advance(self, dt: float) -> None:
+        """Run the board for ``dt`` seconds of its clock (whole inner periods)."""
+        n = int(round(dt / self.inner_dt))
+        for _ in range(n):
+            self._inner_step()
+
+    def advance_to(self, t: float) -> None:
+        """Run the board until its clock reaches ``t`` (s), in whole inner periods."""
+        while self.t + 0.5 * self.inner_dt < t:
+            self._inner_step()
+
+    def _inner_step(self) -> None:
+        t = self.t
+        if self.ready and not self.watchdog_tripped and t - self.last_rx > self.watchdog:
+            # Host silent: level the plate on the board's own authority, latched
+            # until the host sends HELLO again.
+            self.watchdog_tripped = True
+            self.watchdog_trips += 1
+            self.motor_mode = False
+            self.target = np.zeros(2)
+        if self.motor_mode:
+            volts = self.voltage
+        else:
+            step = self.tilt_rate_max * self.inner_dt
+            self.ref = self.ref + np.clip(self.target - self.ref, -step, step)
+            volts = np.asarray(self.inner.update(t, self.plant.measured_tilt(), self.ref), float)
+        self.plant.step(volts, self.steps_per_inner)
+        self._snapshot()
+
+    def _snapshot(self) -> None:
+        p = self.plant  # its readings are fresh arrays (Plant returns copies): no .copy()
+        self.history.append(
+            (self.t, p.tilt(), p.ball_position(), p.ball_velocity(), p.measured_tilt())
+        )
+
+    def state_at(self, t: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Plant snapshot at or just before board time ``t`` (for a camera), from the history."""
+        # times increase along the history and the camera asks for a recent one: scan back
+        for snap in reversed(self.history):
+            if snap[0] <= t + 1e-9:
+                return snap
+        return self.history[0]
+
+    # ---- protocol ----------------------------------------------------------------------
+    def flags(self) -> int:
+        """Current ``FLAG_*`` bits."""
+        f = 0
+        if self.watchdog_tripped:
+            f |= P.FLAG_WATCHDOG
+        if self.limited:
+            f |= P.FLAG_LIMITED
+        if self.motor_mode:
+            f |= P.FLAG_MOTOR_MODE
+        if self.plant.status != "ok":
+            f |= P.FLAG_FAULT
+        return f
+
+    def state(self) -> P.State:
+        """The STATE the board would send now."""
+        c = self.plant.encoder_counts()
+        m = self.plant.measured_tilt()
+        return P.State(
+            self.t, (int(c[0]), int(c[1])), (float(m[0]), float(m[1])),
+            (float(self.ref[0]), float(self.ref[1])), self.flags(),
+        )
+
+    def handle(self, data: bytes) -> bytes:
+        """Feed received bytes; return the reply bytes for every complete frame."""
+        out = bytearray()
+        for msg in self.decoder.feed(data):
+            out += self.reply(msg)
+        while self.decoder.foreign:
+            msg = self.decoder.foreign.pop(0)
+            out += self._error(msg.seq, P.ERR_VERSION, msg.type,
+                               f"board speaks v{P.PROTOCOL_VERSION}, got v{msg.version}")
+        return bytes(out)
+
+    def _error(self, seq: int, code: int, about: int, text: str) -> bytes:
+        self.errors_sent += 1
+        return P.encode_error(seq, P.ErrorReply(code, about, text))
+
+    def reply(self, msg: P.Message) -> bytes:
+        """The reply to one decoded message."""
+        self.rx_frames += 1
+        known = (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE)
+        if self.caps & P.CAP_GAINS:
+            known += (P.GAINS,)
+        if msg.type not in known:
+            return self._error(msg.seq, P.ERR_UNKNOWN_TYPE, msg.type,
+                               f"{msg.name} is not a host message")
+        if not self.caps and msg.type == P.HELLO and len(msg.payload) != P.expected_length(
+                P.HELLO):
+            # a revision 1.0 board knows only the 12-byte HELLO
+            return self._error(msg.seq, P.ERR_BAD_LENGTH, msg.type,
+                               f"HELLO payload has {len(msg.payload)} bytes, expected 12")
+        try:
+            value = P.parse(msg)
+        except P.ProtocolError as exc:
+            return self._error(msg.seq, P.ERR_BAD_LENGTH, msg.type, str(exc))
+        if msg.type == P.HELLO:
+            h: P.Hello = value
+            if not all(math.isfinite(v) and v > 0 for v in (h.tilt_max, h.tilt_rate_max,
+                                                            h.watchdog)):
+                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, "limits must be > 0")
+            self.tilt_max = min(h.tilt_max, self.board_limits.tilt_max)
+            self.tilt_rate_max = min(h.tilt_rate_max, self.board_limits.tilt_rate_max)
+            self.watchdog = min(h.watchdog, self.board_limits.watchdog_max)
+            self.ready = True
+            self.watchdog_tripped = False
+            self.motor_mode = False
+            self.target = np.zeros(2)
+            self.last_rx = self.t
+            firmware = FIRMWARE if self.caps else (1, 0)
+            return P.encode_hello_reply(msg.seq, P.HelloReply(
+                P.PROTOCOL_VERSION, firmware, self.tilt_max, self.tilt_rate_max,
+                float(self.params.rates.inner_hz), self.board_limits.tilt_max,
+                int(self.params.encoder.counts_per_rev), self.watchdog, self.caps,
+            ), with_caps=h.caps is not None)  # the long reply only to a 1.1 host
+        if not self.ready:
+            return self._error(msg.seq, P.ERR_NOT_READY, msg.type, "send HELLO first")
+        self.last_rx = self.t
+        if msg.type == P.GAINS:
+            g: P.Gains = value
+            if not (g.alpha.valid() and g.beta.valid()):
+                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type,
+                                   "gains must be finite and >= 0 (kp ki kd tf b)")
+            # bumpless: the integrators absorb the change (also in motor mode or
+            # after a watchdog trip: gains never move the plate by themselves)
+            self.inner.set_gains(g)
+            self.gains_received += 1
+        elif msg.type in (P.TILT, P.MOTOR):
+            a, b = value
+            if not (math.isfinite(a) and math.isfinite(b)):
+                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, "NaN or inf")
+            if self.watchdog_tripped:
+                pass  # latched: keep levelling until a new HELLO
+            elif msg.type == P.TILT:
+                want = np.array([a, b])
+                self.target = np.clip(want, -self.tilt_max, self.tilt_max)
+                self.limited = bool(np.any(self.target != want))
+                if self.motor_mode:
+                    self.motor_mode = False
+                    self.ref = self.plant.measured_tilt().copy()
+                    self.inner.reset()
+            else:
+                vmax = self.params.motor.voltage_limit
+                self.voltage = np.clip([a, b], -vmax, vmax)
+                self.motor_mode = True
+        elif msg.type in (P.LEVEL, P.BYE):
+            if self.motor_mode:
+                self.motor_mode = False
+                self.ref = self.plant.measured_tilt().copy()
+                self.inner.reset()
+            self.target = np.zeros(2)
+            if msg.type == P.BYE:
+                self.ready = False  # host left on purpose: no watchdog trip
+        return P.encode_state(msg.seq, self.state())
+
+
+class BoardEmulator:
+    """A :class:`BoardCore` served on a pseudo-terminal pair.
+
+    Parameters
+    ----------
+    params : RigParams
+        The simulated rig.
+    clock : {"lockstep", "realtime"}
+        Who advances the plant: :meth:`advance` calls (lock-step), or the
+        service thread with the wall clock times ``speed`` (real time).
+    speed : float
+        Real-time clock factor (2.0 runs twice as fast as the wall clock).
+    seed, ball_pos, limits
+        Passed to :class:`BoardCore`.
+    garbage_rate : float
+        Probability that a reply is preceded by random garbage bytes (a noisy line).
+    corrupt_rate : float
+        Probability that one byte of a reply is flipped (its CRC then fails).
+    reply_delay : float
+        Extra wall-clock delay before every reply, s (a slow board).
+    plant : ballplate.model.sim.Plant, optional
+        The plant behind the board (default: a new ``Plant(params, seed, ball_pos)``).
+    inner_design : ballplate.control.InnerDesign, optional
+        Gains of the board's inner loop (default: designed from ``params``).
+    caps : int
+        Capabilities of the emulated firmware (0: a protocol revision 1.0 board).
+
+    Use as a context manager, or call :meth:`start` and :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        params: RigParams | None = None,
+        *,
+        clock: str = "lockstep",
+        speed: float = 1.0,
+        seed: int = 0,
+        ball_pos: tuple[float, float] = (0.0, 0.0),
+        limits: BoardLimits | None = None,
+        garbage_rate: float = 0.0,
+        corrupt_rate: float = 0.0,
+        reply_delay: float = 0.0,
+        plant: Any | None = None,
+        inner_design: Any = None,
+        caps: int = P.CAP_GAINS,
+    ) -> None:
+        if clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
+        self.params = params or RigParams()
+        self.core = BoardCore(self.params, seed=seed, ball_pos=ball_pos, limits=limits,
+                              plant=plant, inner_design=inner_design, caps=caps)
+        self.clock = clock
+        self.speed = float(speed)
+        self.garbage_rate = float(garbage_rate)
+        self.corrupt_rate = float(corrupt_rate)
+        self.reply_delay = float(reply_delay)
+        self.lock = threading.RLock()
+        self._rng = np.random.default_rng(seed + 7919)
+        self._master, self._slave = os.openpty()
+        _raw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._unplugged = False
+        self._pending_garbage = 0
+        self.tx_bytes = 0
+        self.rx_bytes = 0
+        self.exception: BaseException | None = None
+
+    # ---- life cycle ----------------------------------------------------------------------
+    def start(self) -> BoardEmulator:
+        """Start the service thread; returns self."""
+        self._thread = threading.Thread(target=self._serve, name="board-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the service thread and close the pty pair."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def __enter__(self) -> BoardEmulator:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ---- clock ------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Board clock, s."""
+        return self.core.t
+
+    def advance(self, dt: float) -> None:
+        """Advance the board's clock by ``dt`` seconds (lock-step clock)."""
+        with self.lock:
+            self.core.advance(dt)
+
+    def wait_until(self, t: float) -> None:
+        """Block until the board clock reaches ``t``: advance it (lock-step) or sleep."""
+        if self.clock == "lockstep":
+            with self.lock:
+                self.core.advance_to(t)
+            return
+        while self.core.t + 0.5 * self.core.inner_dt < t:
+            if self._stop.is_set() or self.exception is not None:
+                return
+            time.sleep(min(0.002, max(0.0, (t - self.core.t) / self.speed)))
+
+    # ---- faults -------------------------------------------------------------------------------
+    def unplug(self) -> None:
+        """The cable is pulled: close the master side; the board keeps running on its own."""
+        with self.lock:
+            self._unplugged = True
+            if self._master is not None:
+                os.close(self._master)
+                self._master = None
+
+    def inject_garbage(self, n: int) -> None:
+        """Send ``n`` random bytes to the host before the next reply."""
+        self._pending_garbage += int(n)
+
+    # ---- service thread ------------------------------------------------------------
+    def _serve(self) -> None:
+        t_wall0 = time.monotonic()
+        t_board0 = self.core.t
+        try:
+            while not self._stop.is_set():
+                fd = self._master
+                if fd is None:  # unplugged: the board runs on, alone
+                    if self.clock == "realtime":
+                        self._tick(t_wall0, t_board0)
+                    time.sleep(0.001)
+                    continue
+                try:
+                    r, _, _ = select.select([fd], [], [], 0.001)
+                except (OSError, ValueError):
+                    continue
+                if self.clock == "realtime":
+                    self._tick(t_wall0, t_board0)
+                if not r:
+                    continue
+                try:
+                    data = os.read(fd, 4096)
+                except OSError:
+                    continue
+                if not data:
+                    continue
+                self.rx_bytes += len(data)
+                with self.lock:
+                    reply = self.core.handle(data)
+                if reply:
+                    self._send(reply)
+        except BaseException as exc:  # noqa: BLE001 - reported to the owner, not lost
+            self.exception = exc
+
+    def _tick(self, t_wall0: float, t_board0: float) -> None:
+        target = t_board0 + (time.monotonic() - t_wall0) * self.speed
+        with self.lock:
+            self.core.advance_to(target)
+
+    def _send(self, reply: bytes) -> None:
+        if self.reply_delay > 0:
+            time.sleep(self.reply_delay)
+        junk = b""
+        if self._pending_garbage or (self.garbage_rate and self._rng.random() < self.garbage_rate):
+            n = self._pending_garbage or int(self._rng.integers(1, 24))
+            self._pending_garbage = 0
+            junk = self._rng.integers(0, 256, size=n, dtype=np.uint8).tobytes()
+        if self.corrupt_rate and self._rng.random() < self.corrupt_rate:
+            k = int(self._rng.integers(2, len(reply)))
+            reply = reply[:k] + bytes([reply[k] ^ 0x5A]) + reply[k + 1 :]
+        fd = self._master
+        if fd is None:
+            return
+        data = junk + reply
+        try:
+            while data:
+                k = os.write(fd, data)
+                data = data[k:]
+                self.tx_bytes += k
+        except OSError:
+            pass
+
+
+def _raw(fd: int) -> None:
+    """Put a pty side in raw mode (no echo, no line editing, 8 bit clean)."""
+    import termios
+    import tty
+
+    tty.setraw(fd, termios.TCSANOW)
+
+
+class EmulatedCamera:
+    """A simulated overhead camera looking at the emulated board's plant (a FrameSource).
+
+    Frames are exposed on a fixed schedule, one per ``camera.period``; frame
+    ``k`` is delivered ``camera.latency`` after its capture (mid-exposure).
+    :meth:`read` moves the board's clock to the delivery time (lock-step) or
+    waits for it (real time) and renders the plant as it was at the capture
+    time.  If the reader falls behind by more than a period (a stall), the
+    stale frames are skipped and the newest one is delivered, as a camera
+    that keeps only its latest frame does: the index jumps (dropped frames).
+
+    Parameters
+    ----------
+    emulator : BoardEmulator
+        The board whose plant the camera sees.
+    seed : int
+        Seed of the renderer's noise.
+    """
+
+    def __init__(self, emulator: BoardEmulator, seed: int = 0) -> None:
+        from ballplate.vision.camera import Camera
+        from ballplate.vision.render import Renderer
+
+        self.emulator = emulator
+        p = emulator.params
+        self.params = p
+        self.camera = Camera.from_params(p)
+        self.renderer = Renderer(self.camera, p, seed=seed)
+        self.period = p.camera.period
+        self.latency = p.camera.latency
+        self.t0 = emulator.t
+        self.index = 0
+
+    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
+        """Next frame (the ROI only, if asked); None once the ball has left the plate.
+
+        As with ``ballplate.loop.SimulatedRig``, the run then ends ("the ball left
+        the plate") and the board, whose plant keeps integrating the plate and the
+        motors, levels the empty plate.
+        """
+        em = self.emulator
+        k = self.index + 1
+        newest = int(math.floor((em.t - self.t0 - self.latency) / self.period + 1e-9))
+        k = max(k, newest)
+        t_capture = self.t0 + k * self.period
+        em.wait_until(t_capture + self.latency)
+        if em.core.plant.status != "ok":
+            return None  # the ball has left the plate: no more frames (see :attr:`status`)
+        self.index = k
+        with em.lock:
+            t_delivery = em.t
+            _, tilt, pos, vel, meas = em.core.state_at(t_capture)
+        image = self.renderer.render(tilt, pos, ball_vel=vel, roi=roi)
+        origin = (roi[0], roi[1]) if roi is not None else (0, 0)
+        truth = {"ball_pos": pos, "ball_vel": vel, "tilt": tilt, "measured_tilt": meas}
+        return Frame(image, t_capture, k, origin, t_delivery, truth)
+
+    @property
+    def status(self) -> str:
+        """The plant's status (``"ok"`` or ``"ball_left_plate"``)."""
+        return self.emulator.core.plant.status
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class FaultyCamera:
+    """Wraps a frame source and injects camera faults (for tests and drills).
+
+    Parameters
+    ----------
+    source : FrameSource
+        The camera to wrap.
+    seed : int
+        Seed of the drop decisions.
+    drop_fraction : float
+        Probability that a frame is lost (the next one is delivered instead).
+    hide : tuple of float, optional
+        ``(t0, t1)``: frames captured in this time window show no ball (the
+        image is replaced by a uniform grey of its median), s.
+    spike_every : int
+        Every this many frames one frame is delivered ``spike`` seconds late
+        (0: never); the frames captured meanwhile are stale and skipped by
+        the camera.
+    spike : float
+        Length of a latency spike, s.
+    no_frames_after : float
+        From this capture time on the camera delivers nothing: ``read`` waits
+        ``timeout`` and returns None, s.
+    timeout : float
+        How long a read waits for a frame that never comes, s.
+    wait : callable, optional
+        ``wait(dt)`` lets ``dt`` seconds pass on the rig clock (the emulator's
+        lock-step clock, or ``time.sleep`` in real time).
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        *,
+        seed: int = 0,
+        drop_fraction: float = 0.0,
+        hide: tuple[float, float] | None = None,
+        spike_every: int = 0,
+        spike: float = 0.1,
+        no_frames_after: float = math.inf,
+        timeout: float = 0.1,
+        wait: Any = None,
+    ) -> None:
+        self.source = source
+        self.rng = np.random.default_rng(seed)
+        self.drop_fraction = float(drop_fraction)
+        self.hide = hide
+        self.spike_every = int(spike_every)
+        self.spike = float(spike)
+        self.no_frames_after = float(no_frames_after)
+        self.timeout = float(timeout)
+        self.wait = wait or time.sleep
+        self.reads = 0
+        self.dropped = 0
+        self.spikes = 0
+        self.hidden = 0
+        self._dead = False
+
+    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
+        """Next frame with the configured faults, or None (no frame came)."""
+        if self._dead:
+            self.wait(self.timeout)
+            return None
+        self.reads += 1
+        frame = self.source.read(roi)
+        while frame is not None and self.rng.random() < self.drop_fraction:
+            self.dropped += 1
+            frame = self.source.read(roi)
+        if frame is None:
+            return None
+        if self.spike_every and self.reads % self.spike_every == 0:
+            # the frame is held up on its way (a USB or driver hiccup): delivered late
+            self.spikes += 1
+            self.wait(self.spike)
+            frame = Frame(frame.image, frame.t_capture, frame.index, frame.origin,
+                          frame.t_delivery + self.spike, frame.truth)
+        if frame.t_capture >= self.no_frames_after:
+            self._dead = True
+            self.wait(self.timeout)
+            return None
+        if self.hide is not None and self.hide[0] <= frame.t_capture < self.hide[1]:
+            self.hidden += 1
+            grey = np.uint8(np.median(frame.image))
+            frame = Frame(np.full_like(frame.image, grey), frame.t_capture, frame.index,
+                          frame.origin, frame.t_delivery, frame.truth)
+        return frame
+
+    @property
+    def status(self) -> str:
+        """The wrapped source's status."""
+        return getattr(self.source, "status", "ok")
+
+    def close(self) -> None:
+        """Close the wrapped source."""
+        self.source.close()
+
+
+__all__ = [
+    "FIRMWARE",
+    "BoardCore",
+    "BoardEmulator",
+    "BoardLimits",
+    "EmulatedCamera",
+    "FaultyCamera",
+    "InnerLoop",
+    "make_inner_controller",
+]

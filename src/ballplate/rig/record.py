@@ -1,0 +1,330 @@
+"""Run folders: every run, simulated or real, leaves a complete record.
+
+``RunRecorder`` implements the loop's :class:`~ballplate.loop.Recorder`
+interface and writes, in ``runs/<timestamp>-<name>/`` (or a folder given)::
+
+    config.toml     the resolved configuration, written when the run starts
+    log.csv         one row per frame, written and flushed as the run goes
+    summary.json    run summary (given by the caller, plus counts from the log)
+    path.png, xy_t.png, tilt_t.png   plots drawn at close (ballplate.plots)
+    video.avi       optional annotated camera view (detection and target drawn)
+
+The CSV is flushed after every row, one ``write`` per line, so a crash or a
+SIGKILL loses at most the frame being written (:func:`load_log` drops a
+truncated last line).  Values are SI; column names carry their unit
+(``x_m``, ``alpha_rad``, ``latency_s``).
+
+Only the video writer needs OpenCV and only the plots need matplotlib; both
+are imported when used.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ballplate.errors import RecordError
+
+LOG_NAME = "log.csv"
+CONFIG_NAME = "config.toml"
+SUMMARY_NAME = "summary.json"
+VIDEO_NAME = "video.avi"
+
+
+
+def run_dir_name(name: str, now: _dt.datetime | None = None) -> str:
+    """``<YYYYmmdd-HHMMSS>-<name>`` with the name reduced to ``[A-Za-z0-9_.-]``."""
+    now = now or _dt.datetime.now()
+    clean = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "run"
+    return f"{now:%Y%m%d-%H%M%S}-{clean}"
+
+
+def _plain(value: Any) -> Any:
+    """TOML-ready copy: tuples to lists, numpy to Python, None dropped, paths to str."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool | np.bool_):
+        return "1" if v else "0"
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return "nan" if math.isnan(f) else repr(f)
+    return str(v)
+
+
+class RunRecorder:
+    """Writes a run folder as the run goes (implements ``loop.Recorder``).
+
+    Parameters
+    ----------
+    out_dir : str or Path, optional
+        The folder to write; created if missing (it may exist but must not
+        hold a ``log.csv``).  Default: a new ``<root>/<timestamp>-<name>``.
+    name : str
+        Run name used in the default folder name.
+    root : str or Path
+        Parent of the default folder, ``runs``.
+    config : dict, optional
+        The resolved configuration, written to ``config.toml`` at once.
+    video : bool
+        Write an annotated ``video.avi`` from :meth:`write_frame` calls.
+    fps : float
+        Frame rate written into the video file, frames/s.
+    plots : bool
+        Draw the plots at :meth:`close`.
+
+    Raises
+    ------
+    RecordError
+        The folder cannot be created or already holds a run.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | Path | None = None,
+        *,
+        name: str = "run",
+        root: str | Path = "runs",
+        config: dict[str, Any] | None = None,
+        video: bool = False,
+        fps: float = 50.0,
+        plots: bool = True,
+    ) -> None:
+        if out_dir is None:
+            base = Path(root) / run_dir_name(name)
+            out = base
+            k = 2
+            while out.exists():
+                out = base.with_name(f"{base.name}-{k}")
+                k += 1
+        else:
+            out = Path(out_dir)
+        if (out / LOG_NAME).exists():
+            raise RecordError(f"{out}: already holds a run ({LOG_NAME}); choose another --out")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RecordError(f"{out}: cannot create the run folder ({exc.strerror})") from None
+        self.path = out
+        self.columns: list[str] | None = None
+        self._column_set: frozenset[str] = frozenset()  # set(columns), fixed by the first row
+        self.rows = 0
+        self.dropped_keys: set[str] = set()
+        self.video = video
+        self.fps = float(fps)
+        self.plots = plots
+        self._writer = None
+        self._closed = False
+        self._file = open(out / LOG_NAME, "w", newline="", buffering=1 << 16)  # noqa: SIM115
+        if config is not None:
+            self.write_config(config)
+
+    # ---- configuration ---------------------------------------------------------
+    def write_config(self, config: dict[str, Any]) -> None:
+        """Write the resolved configuration to ``config.toml`` (SI units)."""
+        import tomli_w
+
+        text = "# ballplate run configuration, resolved (SI units: m, rad, s, V).\n"
+        text += tomli_w.dumps(_plain(config))
+        (self.path / CONFIG_NAME).write_text(text)
+
+    # ---- rows --------------------------------------------------------------------
+    def write(self, row: dict[str, float]) -> None:
+        """Append one frame's row and flush it to the operating system.
+
+        The first row fixes the columns; a key a later row brings is dropped
+        (and listed in the summary under ``dropped_columns``), a missing key is
+        written empty.
+        """
+        if self._closed:
+            raise RecordError(f"{self.path}: recorder already closed")
+        if self.columns is None:
+            self.columns = list(row)
+            self._column_set = frozenset(self.columns)
+            self._file.write(",".join(self.columns) + "\n")
+        extra = row.keys() - self._column_set
+        if extra:
+            self.dropped_keys |= extra
+        line = ",".join(_fmt(row.get(c)) for c in self.columns) + "\n"
+        self._file.write(line)
+        self._file.flush()
+        self.rows += 1
+
+    def write_frame(
+        self,
+        image: np.ndarray,
+        origin: tuple[int, int] = (0, 0),
+        detection_uv: tuple[float, float] | None = None,
+        target_uv: tuple[float, float] | None = None,
+        size: tuple[int, int] | None = None,
+        text: str = "",
+    ) -> None:
+        """Add one annotated frame to ``video.avi`` (no-op unless ``video=True``).
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            uint8 grey image, the full sensor or a patch at ``origin``.
+        origin : tuple of int
+            Pixel offset (u0, v0) of a patch in the full sensor.
+        detection_uv, target_uv : tuple of float, optional
+            Detected ball centre and target, full-sensor px (green circle, red cross).
+        size : tuple of int, optional
+            Full sensor (width, height); a patch is pasted on a black frame of it.
+        text : str
+            Caption written in the top-left corner.
+        """
+        if not self.video:
+            return
+        import cv2
+
+        h, w = image.shape[:2]
+        W, H = size if size is not None else (w + origin[0], h + origin[1])
+        canvas = np.zeros((H, W), np.uint8)
+        u0, v0 = origin
+        canvas[v0 : v0 + h, u0 : u0 + w] = image[: H - v0, : W - u0]
+        bgr = cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
+        if detection_uv is not None and all(math.isfinite(c) for c in detection_uv):
+            c = (int(round(detection_uv[0])), int(round(detection_uv[1])))
+            cv2.circle(bgr, c, 12, (0, 255, 0), 1, cv2.LINE_AA)
+        if target_uv is not None and all(math.isfinite(c) for c in target_uv):
+            c = (int(round(target_uv[0])), int(round(target_uv[1])))
+            cv2.drawMarker(bgr, c, (0, 0, 255), cv2.MARKER_CROSS, 14, 1, cv2.LINE_AA)
+        if text:
+            cv2.putText(bgr, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1)
+        if self._writer is None:
+            fourcc = cv2.VideoWriter_fourcc(*"MJPG")
+            self._writer = cv2.VideoWriter(str(self.path / VIDEO_NAME), fourcc, self.fps, (W, H))
+        self._writer.write(bgr)
+
+    # ---- the end -------------------------------------------------------------------
+    def close(self, summary: dict[str, Any] | None = None) -> None:
+        """Flush and close the log; write ``summary.json`` and the plots.
+
+        Safe to call twice (the second call does nothing).  A plot that
+        fails is reported in ``summary.json`` under ``plot_error``; it never
+        loses the log or the summary.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._file.flush()
+        self._file.close()
+        if self._writer is not None:
+            self._writer.release()
+        out = dict(summary or {})
+        out.setdefault("frames_logged", self.rows)
+        if self.dropped_keys:
+            out["dropped_columns"] = sorted(self.dropped_keys)
+        self._write_summary(out)
+        if self.plots and self.rows:
+            try:
+                from ballplate.plots import plot_run
+
+                plot_run(self.path)
+            except Exception as exc:  # noqa: BLE001 - plots must never lose a run
+                out["plot_error"] = f"{type(exc).__name__}: {exc}"
+                self._write_summary(out)
+
+    def _write_summary(self, summary: dict[str, Any]) -> None:
+        (self.path / SUMMARY_NAME).write_text(
+            json.dumps(_json_safe(summary), indent=2, sort_keys=True) + "\n"
+        )
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _json_safe(value: Any) -> Any:
+    value = _plain(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def load_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a run's ``log.csv`` (a run folder or the file) into float columns.
+
+    Empty cells read as NaN; a truncated last line (a run killed while
+    writing) is dropped; an empty file (no frame ever came) gives ``{}``.
+
+    Raises
+    ------
+    RecordError
+        No such file.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / LOG_NAME
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise RecordError(f"{p}: cannot read the run log ({exc.strerror})") from None
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # the line being written when the run died
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        return {}  # a run that ended before its first frame
+    cols: list[list[float]] = [[] for _ in header]
+    for rec in reader:
+        if len(rec) != len(header):
+            continue
+        for j, cell in enumerate(rec):
+            try:
+                cols[j].append(float(cell) if cell else math.nan)
+            except ValueError:
+                cols[j].append(math.nan)
+    return {name: np.asarray(c, float) for name, c in zip(header, cols, strict=True)}
+
+
+def load_summary(path: str | Path) -> dict[str, Any]:
+    """Read a run folder's ``summary.json`` (empty dict if the run never closed)."""
+    p = Path(path) / SUMMARY_NAME
+    if not p.exists():
+        return {}
+    return json.loads(p.read_text())
+
+
+__all__ = [
+    "CONFIG_NAME",
+    "LOG_NAME",
+    "SUMMARY_NAME",
+    "VIDEO_NAME",
+    "RecordError",
+    "RunRecorder",
+    "load_log",
+    "load_summary",
+    "run_dir_name",
+]

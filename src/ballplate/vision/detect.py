@@ -1,0 +1,609 @@
+"""Ball and marker detection in grey camera frames (OpenCV).
+
+:class:`BallDetector` finds the bright ball:
+
+* **window mode** (``predicted_uv`` given): only a small window around the
+  prediction is examined -- an Otsu threshold, the largest outline
+  (``cv2.findContours``), size and shape checks, then a sub-pixel centre from
+  soft-thresholded intensity moments (edge pixels weigh by their coverage, so
+  the centre is that of the anti-aliased silhouette, i.e. of the ellipse);
+* **full-frame mode**: a 4x sub-sampled copy of the frame is thresholded
+  half-way between its mean and its maximum, blobs are found with
+  ``cv2.connectedComponentsWithStats`` and the best-sized candidates are
+  refined in window mode at full resolution.
+
+When the outline is not a clean ellipse -- the ball is partly occluded or cut by
+the image border -- the centre comes from a robust fit to the outline instead,
+and ``Detection.partial`` is set: a RANSAC circle on the outline pixels that are
+not on the sensor's edge picks the ball's arc (rejecting the occluder's edge),
+sub-pixel edge points are then found along its normals, and a least-squares
+circle is fitted to them in coordinates where the outline ellipse expected at
+that place in the image is a circle (when the detector knows the camera: near
+the image border the outline is ~5 % elongated, which would move a plain
+circle's centre by up to 1 px).  Blobs of the wrong size or shape are
+rejected.  Nothing raises on a bad frame: ``Detection.found`` is False and
+``Detection.reason`` says why.
+
+The measured centre is the centre of the silhouette, not the image of the ball
+centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+
+__all__ = ["BallDetector", "Detection", "detect_markers", "expected_radius_range"]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Result of one ball detection.
+
+    Attributes
+    ----------
+    found : bool
+        A ball-like blob was found.
+    u, v : float
+        Sub-pixel centre of the silhouette in full-sensor pixels (pixel centres
+        at integers); NaN when not found.
+    radius_px : float
+        Area-equivalent radius of the silhouette, px (NaN when not found).
+    reason : str
+        Why nothing was found ("" when found).
+    partial : bool
+        The centre comes from a robust outline fit (ball occluded or cut by the
+        image border); expect a few tenths of a pixel of error.
+    """
+
+    found: bool
+    u: float = math.nan
+    v: float = math.nan
+    radius_px: float = math.nan
+    reason: str = ""
+    partial: bool = False
+
+    @property
+    def uv(self) -> np.ndarray:
+        """(u, v) as an array, px."""
+        return np.array([self.u, self.v])
+
+
+def _not_found(reason: str) -> Detection:
+    return Detection(False, reason=reason)
+
+
+def expected_radius_range(camera, params, margin: float = 0.2, n: int = 5) -> tuple[float, float]:
+    """Range of the ball's image radius, px, over the plate and the tilt range.
+
+    The outline ellipse's semi-axes are computed exactly
+    (:meth:`Camera.sphere_ellipse`) on an ``n x n`` grid of positions over the
+    plate and at the corners of the tilt range ``limits.tilt_max``; the range is
+    widened by ``margin`` (relative) on both sides.
+    """
+    from ballplate.vision.localize import ball_centre_world
+
+    hw = float(params.plate.half_width)
+    tm = float(params.limits.tilt_max)
+    g = np.linspace(-hw, hw, n)
+    pos = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    tilts = np.array([[0, 0], [tm, tm], [tm, -tm], [-tm, tm], [-tm, -tm]], float)
+    rb = float(params.ball.radius)
+    radii = []
+    for t in tilts:
+        for c in ball_centre_world(params, t, pos):
+            _, a, b, _ = camera.sphere_ellipse(c, rb)
+            radii += [a, b]
+    return (min(radii) * (1 - margin), max(radii) * (1 + margin))
+
+
+class BallDetector:
+    """Finds the ball in a grey frame (full frame, or a window around a prediction).
+
+    Parameters
+    ----------
+    camera : Camera, optional
+        With ``params``, sets the expected radius range
+        (:func:`expected_radius_range`).
+    params : RigParams, optional
+        Rig parameters (ball radius, plate size, tilt range).
+    radius_range_px : (float, float), optional
+        Explicit range of accepted silhouette radii, px (overrides camera/params).
+    window : int, optional
+        Side of the search window around a prediction, px.  Default:
+        ``2 r_max + 12`` (rounded up to even).
+    min_contrast : float
+        Least ball-minus-background contrast, grey levels.
+    max_roundness : float
+        Largest spread (std) of the outline's normalised elliptical radius
+        accepted for a clean ellipse (0 for a perfect one, ~0.1 for a square).
+    min_inlier_fraction : float
+        For partial (occluded or cut) outlines: least fraction of outline
+        points on the fitted circle.
+    soft_level : float
+        Sub-pixel weights saturate at ``soft_level`` of the ball-to-background
+        contrast (see :meth:`_soft_centre`).
+    """
+
+    def __init__(
+        self,
+        camera=None,
+        params=None,
+        *,
+        radius_range_px: tuple[float, float] | None = None,
+        window: int | None = None,
+        min_contrast: float = 25.0,
+        max_roundness: float = 0.05,
+        min_inlier_fraction: float = 0.5,
+        soft_level: float = 0.3,
+    ) -> None:
+        if radius_range_px is None:
+            if camera is None or params is None:
+                raise ValueError("give camera and params, or radius_range_px")
+            radius_range_px = expected_radius_range(camera, params)
+        rmin, rmax = (float(r) for r in radius_range_px)
+        if not 0 < rmin < rmax:
+            raise ValueError(f"radius_range_px must be 0 < min < max, got {radius_range_px}")
+        self.rmin, self.rmax = rmin, rmax
+        # default window: the largest nominal ball (range without its margin) plus ~5 px
+        self.window = int(window) if window is not None else int(2 * math.ceil(rmax / 1.2 + 5))
+        self.min_contrast = float(min_contrast)
+        self.max_roundness = float(max_roundness)
+        self.min_inlier_fraction = float(min_inlier_fraction)
+        self.soft_level = float(soft_level)
+        self._kernel = np.ones((3, 3), np.uint8)
+        self._camera = camera if (camera is not None and params is not None) else None
+        self._rb = float(params.ball.radius) if params is not None else 0.0
+
+    def _expected_shape(self, uv) -> np.ndarray | None:
+        """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
+        for a ball seen at pixel ``uv`` on the level plate (the shape depends on the
+        viewing ray; tilts change it by a few per cent of its size only)."""
+        cam = self._camera
+        C, d = cam.ray(np.asarray(uv, float))
+        if abs(d[2]) < 1e-9:
+            return None
+        s = (self._rb - C[2]) / d[2]
+        if s <= 0:
+            return None
+        Cs = cam.sphere_dual_conic(C + s * d, self._rb)
+        Cs = Cs / Cs[2, 2]
+        c = Cs[:2, 2]
+        S = np.outer(c, c) - Cs[:2, :2]
+        if np.linalg.det(S) <= 0 or S[0, 0] <= 0:
+            return None
+        return S
+
+    # ---- public ------------------------------------------------------------
+    def detect(
+        self,
+        image: np.ndarray,
+        predicted_uv=None,
+        window: int | None = None,
+        origin=(0, 0),
+        sensor_shape: tuple[int, int] | None = None,
+    ) -> Detection:
+        """Detect the ball.
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            uint8 grey image (H, W): the full frame or an ROI patch of it.
+        predicted_uv : array_like, optional
+            Predicted centre, full-sensor px: search only a window around it.
+        window : int, optional
+            Window side, px (default ``self.window``).
+        origin : (int, int)
+            Full-sensor pixel offset (u0, v0) of ``image``.
+        sensor_shape : (int, int), optional
+            (height, width) of the full sensor, so that a blob cut by the edge
+            of an ROI patch is told from one cut by the sensor's edge.  Default:
+            the camera's size when the detector was given one, else the image's
+            own edges are taken for the sensor's.
+
+        Returns
+        -------
+        Detection
+            Never raises for a bad frame; ``found`` False and a ``reason``.
+        """
+        img = np.asarray(image)
+        if img.ndim != 2 or img.dtype != np.uint8:
+            return _not_found(f"expected a 2-D uint8 image, got {img.dtype} {img.shape}")
+        ou, ov = int(origin[0]), int(origin[1])
+        H, W = img.shape
+        if sensor_shape is None and self._camera is not None:
+            sensor = (0, 0, self._camera.width, self._camera.height)
+        elif sensor_shape is None:
+            sensor = (ou, ov, ou + W, ov + H)
+        else:
+            sensor = (0, 0, int(sensor_shape[1]), int(sensor_shape[0]))
+        if predicted_uv is not None:
+            pu, pv = float(predicted_uv[0]) - ou, float(predicted_uv[1]) - ov
+            if not (math.isfinite(pu) and math.isfinite(pv)):
+                return _not_found("predicted position is not finite")
+            win = int(window) if window is not None else self.window
+            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor)
+            return det if det.found else _not_found(det.reason)
+        return self._full(img, ou, ov, sensor)
+
+    # ---- full frame ----------------------------------------------------------
+    def _full(self, img, ou, ov, sensor) -> Detection:
+        s = 4
+        H, W = img.shape
+        if H < 2 * s or W < 2 * s:
+            return _not_found("image too small")
+        # 4x smaller, bilinear (averages 2x2 at this ratio: noise / 2)
+        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
+        mean = cv2.mean(small)[0]
+        _, mx, _, _ = cv2.minMaxLoc(small)
+        if mx - mean < 2 * self.min_contrast:
+            return _not_found(
+                f"no bright blob (contrast {mx - mean:.0f} < {2 * self.min_contrast:.0f})"
+            )
+        _, binary = cv2.threshold(small, 0.5 * (mx + mean), 255, cv2.THRESH_BINARY)
+        n, _, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        if n <= 1:
+            return _not_found("no bright blob")
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
+        # expected area in the sub-sampled image, at the geometric mean radius
+        r0 = math.sqrt(self.rmin * self.rmax) / s
+        score = np.abs(np.log(np.maximum(areas, 0.5) / (math.pi * r0 * r0)))
+        order = np.argsort(score)[:3]
+        best = None
+        for k in order:
+            if score[k] > 2.5:  # more than ~12x off in area: not the ball
+                break
+            cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
+            cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
+            det = self._window_recentred(img, cu, cv, self.window, ou, ov, sensor)
+            if det.found:
+                return det
+            best = best or _not_found(det.reason)
+        if best is None:
+            big = float(np.sqrt(areas.max() / math.pi) * s)
+            return _not_found(
+                f"no blob of the ball's size (largest radius ~{big:.1f} px, "
+                f"expected {self.rmin:.1f}-{self.rmax:.1f} px)"
+            )
+        return _not_found(f"no ball in the frame ({best.reason})")
+
+    # ---- window ------------------------------------------------------------------
+    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
+        """:meth:`_window` at (pu, pv); if the blob is cut by the window's edge (the
+        guess was off), once more centred on what was seen."""
+        det = self._window(img, pu, pv, win, ou, ov, sensor)
+        if not det.found and det.reason.startswith("blob cut by the window"):
+            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+        return det
+
+    def _window(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
+        H, W = img.shape
+        half = win // 2
+        x0 = int(round(pu)) - half
+        y0 = int(round(pv)) - half
+        x1, y1 = x0 + win, y0 + win
+        x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if x1c - x0c < 4 or y1c - y0c < 4:
+            return _not_found("predicted position is outside the image")
+        patch = img[y0c:y1c, x0c:x1c]
+        if not patch.flags.c_contiguous:
+            patch = np.ascontiguousarray(patch)
+        return self._blob(patch, x0c, y0c, ou, ov, sensor)
+
+    def _blob(self, patch, x0, y0, ou, ov, sensor) -> Detection:
+        T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return _not_found("no bright blob in the window")
+        cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
+        nfg = cv2.countNonZero(binary)
+        h, w = patch.shape
+        fg = cv2.mean(patch, binary)[0]
+        total = cv2.mean(patch)[0]
+        bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
+        if fg - bg < self.min_contrast:
+            return _not_found(f"no bright blob (contrast {fg - bg:.0f} < {self.min_contrast:.0f})")
+        gx0, gy0 = ou + x0, ov + y0
+        m = cv2.moments(cnt)
+        area = m["m00"]
+        bl, bt, bw, bh = cv2.boundingRect(cnt)
+        sensor_edge = None
+        if bl <= 0 or bt <= 0 or bl + bw >= w or bt + bh >= h:
+            # the outline touches the window: where that is the sensor's edge, the ball
+            # is cut by the image border; elsewhere the window was misplaced.
+            pts = cnt[:, 0, :]
+            at_l, at_t = pts[:, 0] <= 0, pts[:, 1] <= 0
+            at_r, at_b = pts[:, 0] >= w - 1, pts[:, 1] >= h - 1
+            sensor_edge = (
+                (at_l & (gx0 <= sensor[0]))
+                | (at_t & (gy0 <= sensor[1]))
+                | (at_r & (gx0 + w >= sensor[2]))
+                | (at_b & (gy0 + h >= sensor[3]))
+            )
+            if np.any((at_l | at_t | at_r | at_b) & ~sensor_edge):
+                if area > 0:
+                    cu, cv = m["m10"] / area + gx0, m["m01"] / area + gy0
+                else:
+                    cu, cv = pts[:, 0].mean() + gx0, pts[:, 1].mean() + gy0
+                if bw >= w - 1 and bh >= h - 1:
+                    return _not_found("bright region larger than the window (not a ball)")
+                return Detection(False, u=cu, v=cv, reason="blob cut by the window edge")
+            if not np.any(sensor_edge):
+                sensor_edge = None
+        if sensor_edge is None:
+            if area < 3:
+                return _not_found("no blob of the ball's size (tiny blob)")
+            cx, cy = m["m10"] / area, m["m01"] / area
+            # equivalent ellipse of the outline polygon: S = 4 * covariance
+            cxx, cyy, cxy = m["mu20"] / area, m["mu02"] / area, m["mu11"] / area
+            det = cxx * cyy - cxy * cxy
+            if det <= 0:
+                return _not_found("blob is degenerate (a line)")
+            r_eq = 2.0 * det**0.25 + 0.5  # the outline runs ~0.5 px inside the edge
+            spread = _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy)
+            if spread <= self.max_roundness:
+                if not self.rmin <= r_eq <= self.rmax:
+                    return _not_found(
+                        f"blob radius {r_eq:.1f} px outside the expected "
+                        f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                    )
+                return self._soft_centre(patch, binary, bg, fg, gx0, gy0)
+            if r_eq > self.rmax:
+                return _not_found(
+                    f"blob radius {r_eq:.1f} px outside the expected "
+                    f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                )
+            pts = cnt[:, 0, :].astype(float)
+            usable = np.ones(len(pts), bool)
+        else:
+            pts = cnt[:, 0, :].astype(float)
+            usable = ~sensor_edge
+        return self._partial(pts, usable, gx0, gy0, patch)
+
+    def _soft_centre(self, patch, binary, bg, fg, gx0, gy0) -> Detection:
+        # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
+        # inside a 2-px ring around the Otsu blob (so far-away background noise does
+        # not weigh in).  d well below the limb's contrast makes w saturate inside
+        # the ball whatever its shading; the shading still tilts the weights of the
+        # edge pixels a little (bench: ~0.03 px bias).
+        mask = cv2.dilate(binary, self._kernel, iterations=2)
+        d = self.soft_level * (fg - bg)
+        a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
+        if a <= 0:
+            return _not_found("no bright blob in the window")
+        return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
+
+    def _partial(self, pts, usable, gx0, gy0, patch) -> Detection:
+        """Robust circle fit to the outline points off the sensor edge, refined on
+        sub-pixel edge points (:func:`_subpixel_edges`)."""
+        P = pts[usable]
+        n = len(P)
+        if n < 12:
+            return _not_found("blob outline too short for a fit")
+        rng = np.random.default_rng(0)  # fixed: the same frame gives the same answer
+        trials = 64
+        idx = rng.integers(0, n, size=(trials, 3))
+        c, r = _circle3(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
+        ok = np.isfinite(r) & (r >= self.rmin - 0.5) & (r <= self.rmax)
+        if not np.any(ok):
+            return _not_found("blob is not round (no circle of the ball's size fits its outline)")
+        c, r = c[ok], r[ok]
+        resid = np.abs(np.linalg.norm(P[None, :, :] - c[:, None, :], axis=2) - r[:, None])
+        counts = (resid < 1.0).sum(axis=1)
+        k = int(np.argmax(counts))
+        inl = resid[k] < 1.0
+        # refine: algebraic (Kasa) least squares on the inliers, twice
+        for _ in range(2):
+            if inl.sum() < 6:
+                break
+            cc, rr = _kasa(P[inl])
+            inl = np.abs(np.linalg.norm(P - cc, axis=1) - rr) < 1.0
+        frac = inl.sum() / n  # of the outline off the sensor edge
+        if inl.sum() < 6 or frac < self.min_inlier_fraction:
+            return _not_found(
+                f"blob is not round (only {100 * frac:.0f} % of its outline on a circle)"
+            )
+        cc, rr = _kasa(P[inl])
+        rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
+        E = _subpixel_edges(patch, P[inl], cc, rr)
+        if len(E) >= 12:
+            keep = np.ones(len(E), bool)
+            for _ in range(3):
+                c2, r2 = _kasa(E[keep])
+                d = np.abs(np.linalg.norm(E - c2, axis=1) - r2)
+                new = d < max(0.5, 3.0 * float(np.median(d[keep])) * 1.4826)
+                if new.sum() < 12 or np.array_equal(new, keep):
+                    break
+                keep = new
+            cc, rr = _kasa(E[keep])
+            # Near the image border the outline is measurably elliptical (a/b up to
+            # ~1.05, the major axis pointing away from the principal point), which
+            # moves a circle's centre by up to ~1 px on a partial arc.  With the camera
+            # known, the expected shape there is known: fit a circle in coordinates
+            # where that ellipse is a circle.
+            if self._camera is not None:
+                for _ in range(2):
+                    S = self._expected_shape(cc + (gx0, gy0))
+                    if S is None:
+                        break
+                    w, V = np.linalg.eigh(S)
+                    Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                    cw, _ = _kasa((E[keep] - cc) @ Wh.T)
+                    cc = cc + np.linalg.solve(Wh, cw)
+        if not self.rmin <= rr <= self.rmax:
+            return _not_found(
+                f"blob radius {rr:.1f} px outside the expected {self.rmin:.1f}-{self.rmax:.1f} px"
+            )
+        return Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr), partial=True)
+
+
+@numba.njit(cache=True)
+def _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy):  # pragma: no cover - compiled
+    """Std of the normalised elliptical radius ``sqrt(d^T S^-1 d)`` of outline points
+    (S = 4 * covariance of the region): 0 on a perfect ellipse, ~0.1 on a square."""
+    n = cnt.shape[0]
+    k = 0.25 / (cxx * cyy - cxy * cxy)
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n):
+        dx = cnt[i, 0, 0] - cx
+        dy = cnt[i, 0, 1] - cy
+        r = math.sqrt((cyy * dx * dx - 2.0 * cxy * dx * dy + cxx * dy * dy) * k)
+        s1 += r
+        s2 += r * r
+    m = s1 / n
+    return math.sqrt(max(s2 / n - m * m, 0.0))
+
+
+@numba.njit(cache=True)
+def _soft_moments(patch, mask, bg, inv_d):  # pragma: no cover - compiled
+    """Zeroth and first moments of ``w = clip((I - bg) inv_d, 0, 1)`` where mask != 0."""
+    h, w = patch.shape
+    a = 0.0
+    su = 0.0
+    sv = 0.0
+    for i in range(h):
+        for j in range(w):
+            if mask[i, j] != 0:
+                x = (patch[i, j] - bg) * inv_d
+                if x > 0.0:
+                    if x > 1.0:
+                        x = 1.0
+                    a += x
+                    su += x * j
+                    sv += x * i
+    return a, su, sv
+
+
+def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
+    """Sub-pixel outline points: along the normal of the circle (c, r) at each outline
+    pixel P, the crossing of the level half-way between the ball just inside
+    (``-half`` px) and the background just outside (``+half`` px), by bilinear
+    sampling.  Profiles that leave the patch are dropped."""
+    d = P - c
+    nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.arange(-half, half + step / 2, step)
+    q = c + r * nrm
+    X = (q[:, None, 0] + t[None, :] * nrm[:, None, 0]).astype(np.float32)
+    Y = (q[:, None, 1] + t[None, :] * nrm[:, None, 1]).astype(np.float32)
+    h, w = patch.shape
+    ok = (X.min(axis=1) >= 0) & (Y.min(axis=1) >= 0) & (X.max(axis=1) <= w - 1) & (
+        Y.max(axis=1) <= h - 1
+    )
+    if not np.any(ok):
+        return np.zeros((0, 2))
+    prof = cv2.remap(patch, X[ok], Y[ok], cv2.INTER_LINEAR).astype(float)
+    inner = prof[:, :3].mean(axis=1)
+    outer = prof[:, -3:].mean(axis=1)
+    level = 0.5 * (inner + outer)
+    good = inner - outer > 10.0
+    below = prof < level[:, None]
+    # first sample below the level, scanning outward; interpolate with the one before
+    k = np.argmax(below, axis=1)
+    good &= (k > 0) & below[np.arange(len(k)), k]
+    idx = np.arange(len(k))
+    k = np.where(good, k, 1)
+    a, b = prof[idx, k - 1], prof[idx, k]
+    frac = np.where(a != b, (a - level) / np.where(a != b, a - b, 1.0), 0.5)
+    te = t[k - 1] + frac * step
+    qq = q[ok] + te[:, None] * nrm[ok]
+    return qq[good]
+
+
+def _circle3(a, b, c):
+    """Circles through point triples (n, 2) each: centres (n, 2), radii (n,)."""
+    ax, ay = a[:, 0], a[:, 1]
+    bx, by = b[:, 0], b[:, 1]
+    cx, cy = c[:, 0], c[:, 1]
+    d = 2 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a2, b2, c2 = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
+        ux = (a2 * (by - cy) + b2 * (cy - ay) + c2 * (ay - by)) / d
+        uy = (a2 * (cx - bx) + b2 * (ax - cx) + c2 * (bx - ax)) / d
+        r = np.hypot(ax - ux, ay - uy)
+    r[~np.isfinite(d) | (np.abs(d) < 1e-9)] = np.nan
+    return np.stack([ux, uy], axis=1), r
+
+
+def _kasa(P):
+    """Least-squares circle (Kasa): centre (2,), radius."""
+    A = np.column_stack([2 * P, np.ones(len(P))])
+    b = (P * P).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:2]
+    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
+
+
+def detect_markers(
+    image: np.ndarray,
+    expected_uv: np.ndarray,
+    search_radius: float = 20.0,
+    radius_range_px: tuple[float, float] = (3.0, 20.0),
+    min_contrast: float = 20.0,
+) -> np.ndarray:
+    """Sub-pixel centres of dark marker dots near their expected positions.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        uint8 grey calibration frame (full sensor).
+    expected_uv : array_like
+        (n, 2) expected centres, px (e.g. from a nominal camera): each marker is
+        searched in a square of half-side ``search_radius`` around it.
+    search_radius : float
+        Half-side of the search square, px.
+    radius_range_px : (float, float)
+        Accepted radius of a dot, px.
+    min_contrast : float
+        Least plate-minus-dot contrast, grey levels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 2) centres, px; rows of NaN for markers not found.
+    """
+    img = np.asarray(image)
+    exp = np.asarray(expected_uv, dtype=float).reshape(-1, 2)
+    out = np.full_like(exp, np.nan)
+    H, W = img.shape
+    s = int(math.ceil(search_radius))
+    kernel = np.ones((3, 3), np.uint8)
+    for i, (eu, ev) in enumerate(exp):
+        if not (np.isfinite(eu) and np.isfinite(ev)):
+            continue
+        x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
+        x1, y1 = min(int(round(eu)) + s + 1, W), min(int(round(ev)) + s + 1, H)
+        if x1 - x0 < 5 or y1 - y0 < 5:
+            continue
+        patch = np.ascontiguousarray(255 - img[y0:y1, x0:x1])  # dark dot -> bright blob
+        _, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        if n <= 1:
+            continue
+        # the component nearest to the expected position, of a dot's size
+        rr = np.sqrt(stats[1:, cv2.CC_STAT_AREA] / math.pi)
+        dist = np.hypot(cents[1:, 0] + x0 - eu, cents[1:, 1] + y0 - ev)
+        good = (rr >= radius_range_px[0]) & (rr <= radius_range_px[1])
+        if not np.any(good):
+            continue
+        k = int(np.argmin(np.where(good, dist, np.inf))) + 1
+        l, t, w, h = stats[k, :4]
+        if l == 0 or t == 0 or l + w >= patch.shape[1] or t + h >= patch.shape[0]:
+            continue  # cut by the search square: not a whole dot
+        blob = (labels == k).astype(np.uint8) * 255
+        fg = cv2.mean(patch, blob)[0]
+        bg = cv2.mean(patch, cv2.bitwise_not(cv2.dilate(blob, kernel, iterations=2)))[0]
+        if fg - bg < min_contrast:
+            continue
+        mask = cv2.dilate(blob, kernel, iterations=2)
+        wts = (patch.astype(np.float32) - np.float32(bg)) / np.float32(0.6 * (fg - bg))
+        np.clip(wts, 0.0, 1.0, out=wts)
+        wts[mask == 0] = 0.0
+        m = cv2.moments(wts)
+        if m["m00"] > 0:
+            out[i] = (m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0)
+    return out

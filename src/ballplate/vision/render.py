@@ -1,0 +1,446 @@
+"""Synthetic camera frames of the plate, its calibration markers and the ball.
+
+Every pixel is computed analytically from its own coordinates (numba kernel),
+so rendering only a region of interest (``roi``, as a camera's ROI readout
+does) costs in proportion to its area and gives exactly the pixels of the full
+frame rendered with the same noise.
+
+What is drawn (grey levels of the :class:`RenderStyle`):
+
+* the floor, and the square plate (``plate.half_width``) lying at its tilt
+  ``R = Ry(beta) Rx(alpha)`` about the centre ``h`` below the surface (eq. 11);
+* the 9 calibration markers of Table 1 (dark discs on the plate surface at
+  (0, 0), (+-120, 0), (0, +-120), (+-60, +-60) mm), in perspective;
+* the ball: the true perspective image of the sphere.  Its coverage is
+  anti-aliased with the signed distance to its outline conic (the image of the
+  sphere's tangent cone, :meth:`Camera.sphere_dual_conic`), and each pixel is
+  shaded by the sphere normal where the pixel's ray meets it (ambient plus
+  Lambert, light from above).  Optional motion blur averages the ball over the
+  exposure (``params.camera.exposure``) along ``ball_vel``;
+* an optional occluder (a dark rectangle above everything, e.g. a finger);
+* a global lighting gain, then Gaussian sensor noise (``camera.noise_sigma``):
+  a bank of unit normal noise drawn once per renderer, read at a random offset
+  drawn per frame from the renderer's one ``numpy.random.Generator``.
+
+Not modelled: the ball's shadow, specular highlights, lens distortion
+(a camera with distortion is refused), rolling shutter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from ballplate.model.dynamics import plate_rotation, plate_to_world
+from ballplate.vision.camera import Camera, CameraModelError
+
+__all__ = ["MARKERS_PLATE", "MARKER_LABELS", "RenderStyle", "Renderer"]
+
+MARKER_LABELS: tuple[str, ...] = ("O", "x+", "y+", "x-", "y-", "x+y+", "x+y-", "x-y+", "x-y-")
+"""Marker names, in the row order of the paper's Table 1."""
+
+MARKERS_PLATE: np.ndarray = np.array(
+    [
+        [0.0, 0.0],
+        [0.120, 0.0],
+        [0.0, 0.120],
+        [-0.120, 0.0],
+        [0.0, -0.120],
+        [0.060, 0.060],
+        [0.060, -0.060],
+        [-0.060, 0.060],
+        [-0.060, -0.060],
+    ]
+)
+"""Plate coordinates (x, y) of the 9 markers, m (paper Table 1, position 1)."""
+MARKERS_PLATE.setflags(write=False)
+
+_NOISE_PAD = 64
+
+
+@dataclass(frozen=True)
+class RenderStyle:
+    """Appearance of the synthetic scene (assumptions, chosen for a usual lab rig).
+
+    Attributes
+    ----------
+    plate_grey, floor_grey, marker_grey, ball_grey, occluder_grey : float
+        Grey levels (0-255) at lighting 1.  Assumptions: a mid-grey matt plate
+        (80), a darker floor (40), black marker dots (30), a white ball whose
+        brightest point is 240, a dark occluder (25).
+    marker_radius : float
+        Radius of the marker dots, m.  Assumption: 5 mm.
+    ambient, diffuse : float
+        Ball shading ``ball_grey (ambient + diffuse max(0, n . L))``.  Assumption:
+        0.7 and 0.3 (diffuse ring lights), which keeps the limb at ~170-190,
+        well above the plate.
+    light : tuple of float
+        Direction toward the light, world frame (normalised on use).
+        Assumption: from above, slightly off-axis.
+    """
+
+    plate_grey: float = 80.0
+    floor_grey: float = 40.0
+    marker_grey: float = 30.0
+    ball_grey: float = 240.0
+    occluder_grey: float = 25.0
+    marker_radius: float = 0.005
+    ambient: float = 0.7
+    diffuse: float = 0.3
+    light: tuple[float, float, float] = (0.3, -0.2, 1.0)
+
+
+@numba.njit(cache=True, fastmath=False)
+def _kernel(
+    out, x0, y0, Hinv, half_width, plate_val, floor_val, edge_scale,
+    mk_xy, mk_r, mk_val, mk_box,
+    conics, centres, rb, cc, ainv, light, ball_peak, ambient, diffuse, ball_box,
+    occ, occ_val, noise, oy, ox, sigma, gain,
+):  # pragma: no cover - compiled
+    h, w = out.shape
+    nk = conics.shape[0]
+    nmk = mk_xy.shape[0]
+    for i in range(h):
+        v = y0 + i
+        for j in range(w):
+            u = x0 + j
+            # plate plane coordinates of this pixel (image -> plate homography)
+            px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
+            py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
+            pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
+            x = px / pw
+            y = py / pw
+            sd = max(abs(x), abs(y)) - half_width
+            c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
+            val = floor_val + (plate_val - floor_val) * c
+            for k in range(nmk):
+                if mk_box[k, 0] <= u <= mk_box[k, 2] and mk_box[k, 1] <= v <= mk_box[k, 3]:
+                    dx = x - mk_xy[k, 0]
+                    dy = y - mk_xy[k, 1]
+                    dist = math.sqrt(dx * dx + dy * dy) - mk_r
+                    c = min(max(0.5 - dist * edge_scale, 0.0), 1.0)
+                    val = val + (mk_val - val) * c
+            if nk > 0 and ball_box[0] <= u <= ball_box[2] and ball_box[1] <= v <= ball_box[3]:
+                acc = 0.0
+                dxr = ainv[0, 0] * u + ainv[0, 1] * v + ainv[0, 2]
+                dyr = ainv[1, 0] * u + ainv[1, 1] * v + ainv[1, 2]
+                dzr = ainv[2, 0] * u + ainv[2, 1] * v + ainv[2, 2]
+                for k in range(nk):
+                    C = conics[k]
+                    q0 = C[0, 0] * u + C[0, 1] * v + C[0, 2]
+                    q1 = C[1, 0] * u + C[1, 1] * v + C[1, 2]
+                    q2 = C[2, 0] * u + C[2, 1] * v + C[2, 2]
+                    f = u * q0 + v * q1 + q2
+                    g = 2.0 * math.sqrt(q0 * q0 + q1 * q1)
+                    if g > 0.0:
+                        c = min(max(0.5 - f / g, 0.0), 1.0)
+                    else:
+                        c = 1.0 if f < 0.0 else 0.0
+                    if c > 0.0:
+                        ocx = cc[0] - centres[k, 0]
+                        ocy = cc[1] - centres[k, 1]
+                        ocz = cc[2] - centres[k, 2]
+                        a = dxr * dxr + dyr * dyr + dzr * dzr
+                        b = dxr * ocx + dyr * ocy + dzr * ocz
+                        cq = ocx * ocx + ocy * ocy + ocz * ocz - rb * rb
+                        disc = b * b - a * cq
+                        if disc < 0.0:
+                            disc = 0.0
+                        s = (-b - math.sqrt(disc)) / a
+                        nx = cc[0] + s * dxr - centres[k, 0]
+                        ny = cc[1] + s * dyr - centres[k, 1]
+                        nz = cc[2] + s * dzr - centres[k, 2]
+                        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+                        ndl = (nx * light[0] + ny * light[1] + nz * light[2]) / nn
+                        shade = ball_peak * (ambient + diffuse * max(ndl, 0.0))
+                        acc += c * (shade - val)
+                val = val + acc / nk
+            if occ[2] > occ[0]:
+                cx = min(u + 0.5, occ[2]) - max(u - 0.5, occ[0])
+                cy = min(v + 0.5, occ[3]) - max(v - 0.5, occ[1])
+                if cx > 0.0 and cy > 0.0:
+                    val = val + (occ_val - val) * min(cx, 1.0) * min(cy, 1.0)
+            val = val * gain + sigma * noise[oy + v, ox + u]
+            r = math.floor(val + 0.5)
+            if r < 0.0:
+                r = 0.0
+            elif r > 255.0:
+                r = 255.0
+            out[i, j] = np.uint8(r)
+
+
+@numba.njit(cache=True)
+def _inv3(A):  # pragma: no cover - compiled
+    """Inverse of a 3x3 matrix by its adjugate."""
+    out = np.empty((3, 3))
+    out[0, 0] = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    out[0, 1] = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    out[0, 2] = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    out[1, 0] = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    out[1, 1] = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    out[1, 2] = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    out[2, 0] = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    out[2, 1] = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    out[2, 2] = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * out[0, 0] + A[0, 1] * out[1, 0] + A[0, 2] * out[2, 0]
+    return out / det
+
+
+@numba.njit(cache=True)
+def _mul_abt(A, B, out):  # pragma: no cover - compiled
+    """``out = A @ B.T`` by explicit loops (no BLAS: small, quick to compile)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            acc = 0.0
+            for m in range(A.shape[1]):
+                acc += A[i, m] * B[j, m]
+            out[i, j] = acc
+
+
+@numba.njit(cache=True)
+def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - compiled
+    """Per-frame geometry for the kernel.
+
+    Returns the image-to-plate homography, the plate's px per m at its centre
+    (``sqrt |det J|`` of H at the origin; the anti-aliasing ramp width), marker
+    bounding boxes, and for each ball position the outline conic
+    ``C = (M Q* M^T)^-1`` (sign: negative inside) with the union of the outlines'
+    exact bounding boxes (from the dual conic's tangent lines u = const, v = const).
+    """
+    Hinv = _inv3(H)
+    h22 = H[2, 2]
+    j00 = (H[0, 0] * h22 - H[0, 2] * H[2, 0]) / h22**2
+    j01 = (H[0, 1] * h22 - H[0, 2] * H[2, 1]) / h22**2
+    j10 = (H[1, 0] * h22 - H[1, 2] * H[2, 0]) / h22**2
+    j11 = (H[1, 1] * h22 - H[1, 2] * H[2, 1]) / h22**2
+    edge_scale = math.sqrt(abs(j00 * j11 - j01 * j10))
+    nm = markers_h.shape[0]
+    mk_box = np.empty((nm, 4))
+    rpx = marker_radius * edge_scale * 1.3 + 2.0
+    for k in range(nm):
+        x0 = H[0, 0] * markers_h[k, 0] + H[0, 1] * markers_h[k, 1] + H[0, 2]
+        x1 = H[1, 0] * markers_h[k, 0] + H[1, 1] * markers_h[k, 1] + H[1, 2]
+        x2 = H[2, 0] * markers_h[k, 0] + H[2, 1] * markers_h[k, 1] + H[2, 2]
+        u = x0 / x2
+        v = x1 / x2
+        mk_box[k, 0] = u - rpx
+        mk_box[k, 1] = v - rpx
+        mk_box[k, 2] = u + rpx
+        mk_box[k, 3] = v + rpx
+    nk = centres.shape[0]
+    conics = np.empty((nk, 3, 3))
+    box = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    Q = np.empty((4, 4))
+    MQ = np.empty((3, 4))
+    D = np.empty((3, 3))
+    for k in range(nk):
+        for i in range(3):
+            for j in range(3):
+                Q[i, j] = centres[k, i] * centres[k, j] - (rb * rb if i == j else 0.0)
+            Q[i, 3] = centres[k, i]
+            Q[3, i] = centres[k, i]
+        Q[3, 3] = 1.0
+        # D = M Q M^T = (M Q^T) M^T, Q symmetric (the dual conic of
+        # Camera.sphere_dual_conic, here without numpy's per-call overhead)
+        _mul_abt(M, Q, MQ)
+        _mul_abt(MQ, M, D)
+        d22 = D[2, 2]
+        for i in range(3):
+            for j in range(3):
+                D[i, j] /= d22
+        C = _inv3(D)
+        # sign: negative at the outline's centre (D[0, 2], D[1, 2])
+        f = 0.0
+        xc = (D[0, 2], D[1, 2], 1.0)
+        for i in range(3):
+            for j in range(3):
+                f += xc[i] * C[i, j] * xc[j]
+        if f > 0:
+            C = -C
+        conics[k] = C
+        hu = math.sqrt(max(D[0, 2] ** 2 - D[0, 0], 0.0))
+        hv = math.sqrt(max(D[1, 2] ** 2 - D[1, 1], 0.0))
+        box[0] = min(box[0], D[0, 2] - hu - 1.5)
+        box[1] = min(box[1], D[1, 2] - hv - 1.5)
+        box[2] = max(box[2], D[0, 2] + hu + 1.5)
+        box[3] = max(box[3], D[1, 2] + hv + 1.5)
+    return Hinv, edge_scale, mk_box, conics, box
+
+
+class Renderer:
+    """Renders 8-bit grey frames of the plate, markers and ball as ``camera`` sees them.
+
+    Parameters
+    ----------
+    camera : Camera
+        Pinhole camera (no lens distortion).
+    params : RigParams
+        Uses ``ball.radius``, ``plate.half_width``, ``plate.surface_offset``,
+        ``camera.noise_sigma`` (grey levels) and ``camera.exposure`` (s, motion blur).
+    seed : int
+        Seed of the renderer's one random generator (noise bank and per-frame
+        noise offsets): the same seed and calls give the same frames.
+    style : RenderStyle
+        Appearance of the scene.
+    max_blur_samples : int
+        Most sub-exposure ball positions averaged for motion blur.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        params,
+        seed: int = 0,
+        style: RenderStyle | None = None,
+        max_blur_samples: int = 16,
+    ) -> None:
+        if camera.dist is not None:
+            raise CameraModelError("the renderer draws pinhole cameras only (dist must be None)")
+        self.camera = camera
+        self.params = params
+        self.style = style or RenderStyle()
+        self.rng = np.random.default_rng(seed)
+        self.sigma = float(params.camera.noise_sigma)
+        self.max_blur_samples = int(max_blur_samples)
+        H, W = camera.height, camera.width
+        self._noise = self.rng.standard_normal((H + _NOISE_PAD, W + _NOISE_PAD)).astype(
+            np.float32
+        )
+        L = np.asarray(self.style.light, dtype=float)
+        self._light = L / np.linalg.norm(L)
+        self._ainv = np.ascontiguousarray(np.linalg.inv(camera.M[:, :3]) * camera.front)
+        self._cc = camera.centre
+        self._no_centres = np.zeros((0, 3))
+        self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
+
+    # ---- geometry helpers ----------------------------------------------------
+    def plate_homography(self, tilt) -> np.ndarray:
+        """3x3 homography from plate-surface coordinates (x, y, 1), m, to pixels."""
+        return self._homography(plate_rotation(np.asarray(tilt, dtype=float).reshape(2)))
+
+    def _homography(self, R: np.ndarray) -> np.ndarray:
+        """:meth:`plate_homography` for the plate rotation ``R`` (eq. 11) already at hand."""
+        h = float(self.params.plate.surface_offset)
+        origin = R[:, 2] * h
+        origin[2] -= h
+        A = self.camera.M[:, :3]
+        H = np.empty((3, 3))
+        H[:, :2] = A @ R[:, :2]
+        H[:, 2] = A @ origin + self.camera.M[:, 3]
+        return H
+
+    def marker_pixels(self, tilt) -> np.ndarray:
+        """Image positions (9, 2), px, of the markers' centres (Table 1 order)."""
+        x = self._markers_h @ self.plate_homography(tilt).T
+        return x[:, :2] / x[:, 2:3]
+
+    def marker_world(self, tilt) -> np.ndarray:
+        """World positions (9, 3), m, of the markers' centres at a tilt (eq. 11)."""
+        p = np.column_stack([MARKERS_PLATE, np.zeros(len(MARKERS_PLATE))])
+        return plate_to_world(self.params, np.asarray(tilt, float), p)
+
+    def _ball_positions(self, R, ball_pos, ball_vel) -> np.ndarray:
+        """World centres (n, 3) of the ball over the exposure (n = 1 without blur)."""
+        pos = np.asarray(ball_pos, dtype=float).reshape(2)
+        vel = np.asarray(ball_vel, dtype=float).reshape(2)
+        exposure = float(self.params.camera.exposure)
+        h = float(self.params.plate.surface_offset)
+        off = R[:, 2] * (float(self.params.ball.radius) + h)
+        off[2] -= h
+
+        def centre(p):  # plate (x, y) of the ball -> world centre, eq. 11
+            return p @ R[:, :2].T + off
+
+        travel = float(vel @ vel) ** 0.5 * exposure
+        if travel <= 0.0:
+            return centre(pos[None, :])
+        ends = self.camera.project(centre(np.stack([pos - vel * exposure / 2,
+                                                    pos + vel * exposure / 2])))
+        px = float(np.linalg.norm(ends[1] - ends[0]))
+        n = int(min(max(math.ceil(px / 0.5) + 1, 1), self.max_blur_samples))
+        if n <= 1:
+            return centre(pos[None, :])
+        f = (np.arange(n) + 0.5) / n - 0.5
+        return centre(pos + f[:, None] * vel * exposure)
+
+    # ---- rendering -------------------------------------------------------------
+    def render(
+        self,
+        tilt,
+        ball_pos=None,
+        *,
+        ball_vel=(0.0, 0.0),
+        lighting: float = 1.0,
+        occluder=None,
+        roi=None,
+    ) -> np.ndarray:
+        """Render one frame (or its region of interest).
+
+        Parameters
+        ----------
+        tilt : array_like
+            (alpha, beta) plate angles, rad.
+        ball_pos : array_like or None
+            (x, y) ball position in the plate frame, m; None draws no ball
+            (a calibration frame of the markers).
+        ball_vel : array_like
+            (vx, vy) ball velocity, m/s, for motion blur over the exposure
+            (centred on ``ball_pos`` at mid-exposure).
+        lighting : float
+            Global lighting gain (1 nominal; 0.7-1.3 for +-30 %).
+        occluder : tuple or None
+            ``(u0, v0, u1, v1)`` px, a dark rectangle drawn over everything.
+        roi : tuple or None
+            ``(x0, y0, w, h)`` px: render only that patch of the sensor; it is
+            pixel-identical to the same crop of the full frame (same noise draw).
+
+        Returns
+        -------
+        numpy.ndarray
+            uint8 image, (height, width) or (h, w) of the ROI.
+        """
+        cam = self.camera
+        offs = self.rng.integers(0, _NOISE_PAD, size=2)
+        oy, ox = int(offs[0]), int(offs[1])
+        if roi is None:
+            x0, y0, w, h = 0, 0, cam.width, cam.height
+        else:
+            x0, y0, w, h = (int(r) for r in roi)
+            if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > cam.width or y0 + h > cam.height:
+                raise ValueError(
+                    f"roi {tuple(roi)} must lie inside the {cam.width}x{cam.height} sensor"
+                )
+        tilt = np.asarray(tilt, dtype=float).reshape(2)
+        st = self.style
+        R = plate_rotation(tilt)  # eq. 11
+        H = self._homography(R)
+        if ball_pos is not None:
+            centres = self._ball_positions(R, ball_pos, ball_vel)
+            rb = float(self.params.ball.radius)
+        else:
+            centres, rb = self._no_centres, 0.0
+        Hinv, edge_scale, mk_box, conics, ball_box = _setup(
+            cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
+        )
+        # plate shading: Lambert on its normal, relative to level
+        ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
+            st.ambient + st.diffuse * self._light[2]
+        )
+        occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
+        out = np.empty((h, w), dtype=np.uint8)
+        _kernel(
+            out, x0, y0, Hinv, float(self.params.plate.half_width),
+            st.plate_grey * ls, st.floor_grey, edge_scale,
+            np.ascontiguousarray(MARKERS_PLATE), st.marker_radius, st.marker_grey * ls, mk_box,
+            conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv, self._light,
+            st.ball_grey, st.ambient, st.diffuse, ball_box,
+            occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
+        )
+        return out
+
+    def render_markers(self, tilt, **kwargs) -> np.ndarray:
+        """A calibration frame: the plate and its 9 markers at a tilt, no ball."""
+        return self.render(tilt, None, **kwargs)

@@ -1,0 +1,143 @@
+"""Kalman estimator: NEES consistent with its covariance, latency compensation, gating, loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from ballplate.control.estimate import BallEstimator, EstimatorConfig
+from ballplate.model.params import RigParams
+
+P = RigParams()
+K = P.g / (1 + P.ball.inertia_ratio)
+C = P.ball.radius + P.plate.surface_offset / (1 + P.ball.inertia_ratio)  # eq. 4 (7/5 r + h)/(7/5)
+
+
+def _truth_run(rng, cfg, n=150, dt=0.02):
+    """Exact discrete truth of the filter's model: the shifted position s = p + c u is a
+    double integrator driven by k u (eq. 4) plus white accel noise, with a piecewise-linear
+    tilt input; returns times, tilts, axis tilts, true states (n, 2 axes, 2) of s."""
+    q = cfg.accel_psd
+    Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    Lq = np.linalg.cholesky(Q)
+    t = np.arange(n) * dt
+    tilt = np.stack([0.02 * np.sin(1.3 * t + 0.4), 0.03 * np.cos(0.9 * t)], axis=1)  # alpha,beta
+    u = np.stack([tilt[:, 1], -tilt[:, 0]], axis=1)  # axis tilts
+    x = np.zeros((n, 2, 2))
+    x[0] = [[0.01, 0.0], [-0.02, 0.0]]
+    for k in range(1, n):
+        for i in range(2):
+            a0, a1 = K * u[k - 1, i], K * u[k, i]
+            p, v = x[k - 1, i]
+            x[k, i] = [p + v * dt + dt * dt * (a0 / 3 + a1 / 6), v + dt * (a0 + a1) / 2]
+            x[k, i] += Lq @ rng.normal(size=2)
+    return t, tilt, u, x
+
+
+def test_nees_is_consistent_with_the_covariance():
+    """Monte Carlo NEES over 40 runs lies in the chi-square 99 % band (2 states per axis)."""
+    cfg = EstimatorConfig()
+    rng = np.random.default_rng(7)
+    runs, n = 40, 150
+    nees = np.zeros((runs, n - 20, 2))
+    for r in range(runs):
+        t, tilt, u, x = _truth_run(rng, cfg, n)
+        est = BallEstimator(P, cfg)
+        for k in range(n):
+            est.record_tilt(t[k], tilt[k])
+            z = x[k, :, 0] - C * u[k] + rng.normal(size=2) * cfg.meas_sigma  # ball position
+            est.update(t[k], z)
+            if k >= 20:  # after the initial transient
+                for i in range(2):
+                    e = x[k, i] - est.x[i]
+                    nees[r, k - 20, i] = e @ np.linalg.solve(est.P[i], e)
+    mean = nees.mean(axis=0)  # average over runs, per time and axis
+    lo, hi = stats.chi2.ppf([0.005, 0.995], 2 * runs) / runs
+    frac_inside = np.mean((mean > lo) & (mean < hi))
+    assert frac_inside > 0.95
+    assert nees.mean() == pytest.approx(2.0, rel=0.1)
+
+
+def test_prediction_compensates_the_latency():
+    """Ball accelerating on a fixed tilt: the estimate predicted to 'now' beats the late
+    measurement by far."""
+    cfg = EstimatorConfig(meas_sigma=1e-4)
+    est = BallEstimator(P, cfg)
+    beta = 0.02
+    a = K * beta
+    latency, dt = 0.03, 0.02
+    rng = np.random.default_rng(1)
+    for k in range(100):
+        t_cap = k * dt
+        t_now = t_cap + latency
+        est.record_tilt(t_now - dt, (0.0, beta))
+        est.record_tilt(t_now, (0.0, beta))
+        est.update(t_cap, np.array([0.5 * a * t_cap**2, 0.0]) + rng.normal(size=2) * 1e-4)
+        e = est.estimate(t_now)
+    true_now = 0.5 * a * t_now**2
+    assert abs(e.position[0] - true_now) < 3e-4
+    assert abs(e.measured[0] - true_now) > 20 * abs(e.position[0] - true_now)
+    assert e.velocity[0] == pytest.approx(a * t_now, rel=0.01)
+    assert e.status == "tracking"
+
+
+def test_outlier_is_gated_and_loss_is_reported_then_reacquired():
+    est = BallEstimator(P, EstimatorConfig(coast_time=0.3))
+    for k in range(30):
+        est.record_tilt(k * 0.02, (0.0, 0.0))
+        assert est.update(k * 0.02, np.array([0.01, 0.02]))
+    x_before = est.x.copy()
+    assert not est.update(0.60, np.array([0.05, 0.02]))  # 40 mm jump: rejected
+    assert est.n_rejected == 1 and est.last_nis > 13.8
+    np.testing.assert_allclose(est.x[:, 0], x_before[:, 0], atol=1e-4)
+    assert est.estimate(0.62).status == "coasting"
+    for k in range(31, 50):
+        est.update(k * 0.02, None)
+    e = est.estimate(50 * 0.02)
+    assert e.status == "lost"
+    np.testing.assert_allclose(e.position, [0.01, 0.02], atol=1e-3)  # coasted in place
+    assert est.update(1.02, np.array([-0.03, 0.04]))  # re-initialised on the new sighting
+    np.testing.assert_allclose(est.estimate(1.02).position, [-0.03, 0.04])
+
+
+def test_tilt_interpolation_and_hold():
+    est = BallEstimator(P)
+    est.record_tilt(0.0, (0.0, 0.0))
+    est.record_tilt(0.1, (0.01, -0.02))
+    np.testing.assert_allclose(est.tilt_at(0.05), [0.005, -0.01])
+    np.testing.assert_allclose(est.tilt_at(0.5), [0.01, -0.02])
+    np.testing.assert_allclose(est.tilt_at(-1.0), [0.0, 0.0])
+
+
+def test_init_status_before_any_measurement():
+    est = BallEstimator(P)
+    e = est.estimate(0.0)
+    assert e.status == "init" and not e.fresh
+    assert not est.update(0.0, None)
+
+
+def test_position_nees_on_the_simulated_rig_is_consistent():
+    """Closed loop on the full nonlinear plant with its imperfections (fast path, measurement
+    noise as assumed): the position error normalised by the filter's variance has mean ~1
+    (chi-square(1)), i.e. the covariance neither flatters nor wastes."""
+    from ballplate.control.reference import Circle
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.rig.simulated import SimulatedRig
+
+    est = BallEstimator(P)
+    rig = SimulatedRig(P, seed=3, render=False)
+    loop = Loop(rig, rig, make_controller("default", P), TruthLocator(est.config.meas_sigma, 4),
+                P, estimator=est)
+    nees = []
+    ref = Circle((0.0, 0.0), 0.05, 8.0)
+    for k in range(500):
+        row = loop.step(ref)
+        if k >= 25:
+            u = np.array(est.tilt_at(est.t_meas))
+            pos = est.x[:, 0] - est.c * np.array([u[1], -u[0]])  # back from the shifted state
+            e = np.array([row["x_m"], row["y_m"]]) - pos
+            nees.append(e**2 / est.P[:, 0, 0])
+    mean = np.mean(nees, axis=0)
+    assert np.all((mean > 0.7) & (mean < 1.3)), mean

@@ -1,0 +1,172 @@
+"""Tests of ballplate.params: paper values, derived values, TOML round trip, errors, rate checks."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields, replace
+
+import numpy as np
+import pytest
+
+from ballplate import (
+    BallParams,
+    CameraParams,
+    ImperfectionParams,
+    ParamsError,
+    RatesParams,
+    RigParams,
+)
+from ballplate.model.params import PAPER_M_MM
+from ballplate.units import projection_mm_to_m
+
+
+def test_defaults_are_the_papers_rig():
+    p = RigParams()
+    assert p.linkage.crank_radius == (0.023, 0.023)  # paper: d1 = d2 = 23 mm
+    assert p.linkage.lever_arm == (0.098, 0.098)  # paper: L1 = L2 = 98 mm
+    assert p.ball.inertia_ratio == 0.4  # the 7/5 of eq. 4
+    np.testing.assert_allclose(p.camera.matrix, projection_mm_to_m(PAPER_M_MM))  # eq. 10
+    assert p.camera.matrix[2, 3] == 1.0
+    assert (p.camera.width, p.camera.height) == (640, 480)
+
+
+def test_documented_derived_values():
+    p = RigParams()
+    # steel ball of the stated radius (7850 kg/m^3)
+    assert p.ball.mass == pytest.approx(7850 * 4 / 3 * math.pi * p.ball.radius**3, rel=1e-3)
+    # 300 x 300 x 5 mm slab about a tilt axis: m (a^2 + t^2) / 12
+    assert p.plate.inertia == pytest.approx(p.plate.mass * (0.3**2 + 0.005**2) / 12, rel=1e-3)
+    assert p.ball.inertia == pytest.approx(0.4 * p.ball.mass * p.ball.radius**2)
+    assert p.encoder.counts_per_rev == 4000
+    assert p.encoder.resolution == pytest.approx(2 * math.pi / 4000)
+    assert p.physics_dt == 1e-3 and p.steps_per_inner == 2 and p.inner_per_frame == 10
+    np.testing.assert_allclose(p.linkage.ratio, [23 / 98, 23 / 98])
+
+
+def test_ideal_switches_every_imperfection_off():
+    p = RigParams().ideal()
+    for f in fields(ImperfectionParams):
+        value = getattr(p.imperfections, f.name)
+        assert not np.any(np.asarray(value)), f.name
+    assert p.camera.noise_sigma == 0.0
+    assert RigParams().imperfections != p.imperfections  # the default rig has them on
+
+
+def test_toml_round_trip(tmp_path):
+    for p in (RigParams(), RigParams().ideal(),
+              RigParams().replace(ball=BallParams(radius=0.02, mass=0.01, inertia_ratio=2 / 3),
+                                  imperfections=replace(ImperfectionParams(),
+                                                        level_offset=(-2e-3, 4e-3)))):
+        path = tmp_path / "rig.toml"
+        p.save_toml(path)
+        q = RigParams.load_toml(path)
+        assert q == p
+        assert "SI units" in path.read_text()
+
+
+def test_partial_file_keeps_defaults(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text("[ball]\nradius = 0.02\n\n[rates]\nphysics_hz = 2000\n")
+    p = RigParams.load_toml(path)
+    assert p.ball.radius == 0.02 and p.ball.mass == BallParams().mass
+    assert p.rates.physics_hz == 2000.0 and p.steps_per_inner == 4
+
+
+@pytest.mark.parametrize(
+    "text,key",
+    [
+        ("[ball]\nradiuss = 0.02\n", "ball.radiuss"),
+        ("[bal]\nradius = 0.02\n", "bal"),
+        ("[ball]\nradius = 'big'\n", "ball.radius"),
+        ("[ball]\nmass = -1.0\n", "ball.mass"),
+        ("[imperfections]\nlevel_offset = [0.001]\n", "imperfections.level_offset"),
+        ("[imperfections]\nencoder_quantisation = 1\n", "imperfections.encoder_quantisation"),
+        ("[encoder]\nlines = 10.5\n", "encoder.lines"),
+        ("ball = 3\n", "ball"),
+    ],
+)
+def test_bad_file_error_names_the_file_and_key(tmp_path, text, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ParamsError) as info:
+        RigParams.load_toml(path)
+    msg = str(info.value)
+    assert str(path) in msg and key in msg
+    assert "\n" not in msg
+
+
+def test_unreadable_or_malformed_file(tmp_path):
+    with pytest.raises(ParamsError, match="cannot read"):
+        RigParams.load_toml(tmp_path / "missing.toml")
+    bad = tmp_path / "syntax.toml"
+    bad.write_text("[ball\nradius = 1\n")
+    with pytest.raises(ParamsError, match="not valid TOML"):
+        RigParams.load_toml(bad)
+
+
+def test_negative_values_allowed_only_where_meaningful(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text("[imperfections]\nlevel_offset = [-0.002, 0.001]\n")
+    assert RigParams.load_toml(path).imperfections.level_offset == (-0.002, 0.001)
+
+
+def test_rates_must_be_integer_multiples():
+    with pytest.raises(ParamsError, match="rates.physics_hz.*integer multiple.*rates.inner_hz"):
+        RigParams(rates=RatesParams(physics_hz=1000.0, inner_hz=300.0))
+    with pytest.raises(ParamsError, match="rates.inner_hz.*integer multiple.*camera.fps"):
+        RigParams(camera=CameraParams(fps=60.0))
+    with pytest.raises(ParamsError, match="positive"):
+        RigParams(rates=RatesParams(physics_hz=0.0))
+    with pytest.raises(ParamsError, match="integer multiple"):
+        RigParams(rates=RatesParams(physics_hz=400.0, inner_hz=500.0))  # below the inner rate
+    ok = RigParams(rates=RatesParams(physics_hz=2000.0, inner_hz=500.0),
+                   camera=CameraParams(fps=25))
+    assert ok.steps_per_inner == 4 and ok.inner_per_frame == 20
+
+
+def test_rate_error_from_a_file_names_the_file(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text("[rates]\ninner_hz = 300\n")
+    with pytest.raises(ParamsError) as info:
+        RigParams.load_toml(path)
+    assert str(path) in str(info.value) and "rates.inner_hz" in str(info.value)
+
+
+SOURCE_WORDS = ("paper", "eq.", "table", "datasheet", "assumption", "derived", "vendor",
+                "issue", "m (a^2 + t^2) / 12")
+
+
+def _attribute_entries(cls) -> dict[str, str]:
+    """``name -> text`` of the numpydoc Attributes section of a dataclass docstring."""
+    lines = (cls.__doc__ or "").splitlines()
+    out: dict[str, str] = {}
+    names: list[str] = []
+    in_attrs = False
+    for ln in lines:
+        s = ln.strip()
+        if s == "Attributes":
+            in_attrs = True
+            continue
+        if not in_attrs or set(s) == {"-"}:
+            continue
+        if " : " in s and not ln.startswith("        "):
+            names = [n.strip() for n in s.split(" : ")[0].split(",")]
+            for n in names:
+                out[n] = ""
+        else:
+            for n in names:
+                out[n] += " " + s
+    return out
+
+
+@pytest.mark.parametrize("section", [f for f in fields(RigParams) if f.name != "g"],
+                         ids=lambda f: f.name)
+def test_every_parameter_is_documented_with_its_source(section):
+    """Each field of each section has an Attributes entry that says where its value
+    comes from (the paper, a datasheet, a vendor, or an assumption with its reason)."""
+    cls = type(getattr(RigParams(), section.name))
+    entries = _attribute_entries(cls)
+    for f in fields(cls):
+        assert f.name in entries, f"{cls.__name__}.{f.name} is not documented"
+        text = entries[f.name].lower()
+        assert any(w in text for w in SOURCE_WORDS), f"{cls.__name__}.{f.name}: no source"

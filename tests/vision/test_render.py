@@ -1,0 +1,150 @@
+"""Synthetic frames: geometry of the ball and markers, ROI identity, noise, blur."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ballplate.errors import CameraModelError as CameraError
+from ballplate.model.params import RigParams
+from ballplate.vision.camera import Camera
+from ballplate.vision.localize import ball_centre_world
+from ballplate.vision.render import MARKERS_PLATE, Renderer, RenderStyle
+
+FLAT = RenderStyle(ambient=1.0, diffuse=0.0)  # uniformly bright ball: intensity = coverage
+
+
+@pytest.fixture(scope="module")
+def ideal():
+    return RigParams().ideal()
+
+
+@pytest.fixture(scope="module")
+def cam(ideal):
+    return Camera.from_params(ideal)
+
+
+def test_roi_is_pixel_identical_to_the_crop_of_the_full_frame():
+    p = RigParams()  # noise on (sigma 2)
+    cam = Camera.from_params(p)
+    full = Renderer(cam, p, seed=7)
+    part = Renderer(cam, p, seed=7)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        tilt = rng.uniform(-0.15, 0.15, 2)
+        pos = rng.uniform(-0.1, 0.1, 2)
+        vel = rng.uniform(-0.5, 0.5, 2)
+        occ = (300.0, 200.0, 330.5, 260.25)
+        kw = dict(ball_vel=vel, lighting=rng.uniform(0.7, 1.3), occluder=occ)
+        x0, y0 = int(rng.integers(0, 560)), int(rng.integers(0, 400))
+        a = full.render(tilt, pos, **kw)
+        b = part.render(tilt, pos, roi=(x0, y0, 64, 80), **kw)
+        assert b.shape == (80, 64) and b.dtype == np.uint8
+        np.testing.assert_array_equal(b, a[y0 : y0 + 80, x0 : x0 + 64])
+
+
+def test_same_seed_same_frames_other_seed_other_noise():
+    p = RigParams()
+    cam = Camera.from_params(p)
+    f1 = [Renderer(cam, p, seed=3).render((0.0, 0.05), (0.01, 0.0)) for _ in range(2)]
+    np.testing.assert_array_equal(f1[0], f1[1])
+    f2 = Renderer(cam, p, seed=4).render((0.0, 0.05), (0.01, 0.0))
+    assert np.any(f2 != f1[0])
+
+
+def test_noise_has_the_configured_sigma(ideal, cam):
+    sigma = 4.0
+    p = replace(ideal, camera=replace(ideal.camera, noise_sigma=sigma))
+    clean = Renderer(cam, ideal, seed=0).render((0.0, 0.0), None).astype(float)
+    noisy = Renderer(cam, p, seed=1).render((0.0, 0.0), None).astype(float)
+    d = (noisy - clean)[100:380, 200:440]  # plate area, far from 0 and 255
+    assert abs(d.mean()) < 0.1
+    # rounding both frames to grey levels adds ~2/12 to the variance
+    assert d.std() == pytest.approx(np.sqrt(sigma**2 + 2 / 12), rel=0.05)
+
+
+def test_ball_silhouette_is_the_projected_sphere(ideal, cam):
+    """Noise-free, uniformly bright ball: the coverage (frame minus the ball-free
+    frame, scaled) has the area and centre of the outline ellipse of the sphere."""
+    ren = Renderer(cam, ideal, seed=0, style=FLAT)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        tilt = rng.uniform(-0.2, 0.2, 2)
+        pos = rng.uniform(-0.1, 0.1, 2)
+        B = ball_centre_world(ideal, tilt, pos)
+        ctr, a, b, _ = cam.sphere_ellipse(B, ideal.ball.radius)
+        bg = ren.render(tilt, None).astype(float)
+        fr = ren.render(tilt, pos).astype(float)
+        cov = (fr - bg) / (FLAT.ball_grey - bg)
+        cov[np.abs(fr - bg) < 0.5] = 0.0
+        area = cov.sum()
+        assert area == pytest.approx(np.pi * a * b, rel=5e-3)
+        yy, xx = np.mgrid[: cov.shape[0], : cov.shape[1]]
+        c = np.array([(cov * xx).sum(), (cov * yy).sum()]) / area
+        np.testing.assert_allclose(c, ctr, atol=0.03)  # rounding to grey levels
+
+
+def test_markers_are_drawn_where_eq11_puts_them(ideal, cam):
+    ren = Renderer(cam, ideal, seed=0)
+    st = ren.style
+    for tilt in [(0.0, 0.0), (0.19, 0.19), (-0.19, -0.19)]:
+        fr = ren.render_markers(tilt).astype(float)
+        exp = ren.marker_pixels(tilt)
+        np.testing.assert_allclose(exp, cam.project(ren.marker_world(tilt)), atol=1e-9)
+        for (u, v) in exp:
+            x0, y0 = int(round(u)) - 15, int(round(v)) - 15
+            patch = fr[y0 : y0 + 31, x0 : x0 + 31]
+            level = np.median(patch)
+            w = np.clip((level - patch) / (level - st.marker_grey * level / st.plate_grey), 0, 1)
+            yy, xx = np.mgrid[:31, :31]
+            c = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum() + (x0, y0)
+            np.testing.assert_allclose(c, (u, v), atol=0.05)
+    assert len(MARKERS_PLATE) == 9
+
+
+def test_lighting_scales_every_grey_level(ideal, cam):
+    ren = Renderer(cam, ideal, seed=0)
+    a = ren.render((0.05, 0.0), (0.0, 0.02)).astype(float)
+    b = ren.render((0.05, 0.0), (0.0, 0.02), lighting=0.7).astype(float)
+    np.testing.assert_allclose(b, np.round(a * 0.7), atol=1.0)
+
+
+def test_motion_blur_keeps_the_mass_and_smears_along_the_motion(ideal, cam):
+    ren = Renderer(cam, ideal, seed=0, style=FLAT)
+    tilt, pos = np.zeros(2), np.array([0.02, -0.01])
+    bg = ren.render(tilt, None).astype(float)
+    sharp = ren.render(tilt, pos).astype(float) - bg
+    vel = np.array([1.0, 0.0])  # 1 m/s along plate x: 4 mm over the 4 ms exposure
+    blur = ren.render(tilt, pos, ball_vel=vel).astype(float) - bg
+    assert blur.sum() == pytest.approx(sharp.sum(), rel=1e-2)
+    # direction of motion in the image
+    ends = cam.project(ball_centre_world(ideal, tilt, np.stack([pos - vel * 0.002,
+                                                               pos + vel * 0.002])))
+    d = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    yy, xx = np.mgrid[: bg.shape[0], : bg.shape[1]]
+
+    def spread(img):
+        m = img.sum()
+        c = np.array([(img * xx).sum(), (img * yy).sum()]) / m
+        proj = (xx - c[0]) * d[0] + (yy - c[1]) * d[1]
+        return c, (img * proj**2).sum() / m
+
+    c0, s0 = spread(sharp)
+    c1, s1 = spread(blur)
+    np.testing.assert_allclose(c1, c0, atol=0.05)  # centred on mid-exposure
+    L = np.linalg.norm(ends[1] - ends[0])
+    assert s1 - s0 == pytest.approx(L**2 / 12, rel=0.15)  # a box of length L adds L^2/12
+
+
+def test_roi_outside_the_sensor_is_refused(ideal, cam):
+    with pytest.raises(ValueError, match="inside"):
+        Renderer(cam, ideal).render((0, 0), None, roi=(600, 0, 64, 64))
+
+
+def test_distorted_camera_is_refused(ideal):
+    M = ideal.camera.matrix
+    K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
+    with pytest.raises(CameraError, match="pinhole"):
+        Renderer(Camera(M, K=K, dist=[0.1, 0, 0, 0]), ideal)
