@@ -117,10 +117,26 @@ def calibrated_camera(params: RigParams, seed: int = 0):
 @functools.lru_cache(maxsize=8)
 def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float]:
     """M (m) and localisation RMS (mm) of the simulated three-tilt calibration."""
-    from ballplate.vision.calibrate import simulate_calibration  # OpenCV: imported on use
+    from ballplate.cache import cached
 
-    res = simulate_calibration(params, seed=seed)
-    return np.asarray(res.result.M, float), float(res.locate_rms_mm)
+    def compute() -> dict:
+        from ballplate.vision.calibrate import simulate_calibration  # OpenCV: imported on use
+
+        res = simulate_calibration(params, seed=seed)
+        return {"M": np.asarray(res.result.M, float).tolist(), "rms_mm": float(res.locate_rms_mm)}
+
+    # on disk, keyed by the parameters, the seed and the code of every module it runs
+    entry = cached("calibration", {"params": params, "seed": int(seed)}, compute,
+                   modules=CALIBRATION_MODULES)
+    return np.asarray(entry["M"], float), float(entry["rms_mm"])
+
+
+CALIBRATION_MODULES = (
+    "ballplate.vision.calibrate", "ballplate.vision.camera", "ballplate.vision.detect",
+    "ballplate.vision.localize", "ballplate.vision.render", "ballplate.model.dynamics",
+    "ballplate.model.params",
+)
+"""Modules whose code the simulated calibration runs (their source is part of its cache key)."""
 
 
 @dataclass
