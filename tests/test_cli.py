@@ -1,6 +1,6 @@
 """Command-line behaviour across commands: bad input is exit 2 and one line on stderr.
 
-Regression tests of the fresh-clone user test (helper U1): click's own usage errors
+Regression tests from a fresh-clone user test: click's own usage errors
 were four lines (usage, hint, blank, error); negative seeds were runtime failures
 (exit 1); ``run`` and ``emulate-board`` accepted positions and trajectories off the
 plate; a device or video camera with the in-process emulator hung for ever (its

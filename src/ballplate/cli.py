@@ -92,7 +92,7 @@ def main() -> None:
 # ---- commands are added below, one block each --------------------------------
 
 
-# ---- calibrate (helper H2) --------------------------------------------------------------
+# ---- calibrate --------------------------------------------------------------
 @main.command("calibrate",
               short_help="DLT camera calibration (eq. 7-10) from a CSV, or --simulate.")
 @click.argument("points", required=False)
@@ -209,7 +209,7 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
                    f"tilts up to +-10 deg)")
 
 
-# ---- rig, run, emulate-board, replay, plot (helper H4) -------------------------------------
+# ---- rig, run, emulate-board, replay, plot -------------------------------------
 def _mm_pair(text: str, option: str) -> tuple[float, float]:
     """``"X,Y"`` in mm -> (x, y) in m, or a one-line UserError naming the option."""
     from ballplate import units
@@ -675,7 +675,7 @@ def plot_cmd(run_dir) -> None:
         click.echo("wrote " + ", ".join(str(f) for f in files))
 
 
-# ---- experiment, simulate, demo (helper H3) -----------------------------------------------
+# ---- experiment, simulate, demo -----------------------------------------------
 def _controller_option(name: str, where: str = "--controller") -> str:
     """``name`` if it is a known controller, else a UserError naming ``where`` it came from."""
     from ballplate.control.registry import controller_names

@@ -90,7 +90,6 @@ class Recorder(Protocol):
         ...
 
 
-# ---- below: the loop itself, locators and the simulated rig (helper H3) -------------------
 
 
 @runtime_checkable

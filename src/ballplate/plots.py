@@ -12,7 +12,7 @@ import numpy as np
 from ballplate import units
 
 
-# ---- run folders (helper H4) ---------------------------------------------------------------
+# ---- run folders ---------------------------------------------------------------
 def plot_run(run_dir: str | Path) -> list[Path]:
     """Draw a run folder's plots from its ``log.csv``; returns the files written.
 
@@ -124,7 +124,7 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-# ---- positioning experiments, paper Fig. 6 (helper H3) -------------------------------------
+# ---- positioning experiments, paper Fig. 6 -------------------------------------
 def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     """Fig. 6-style figure of closed-loop runs: x and y against time, and the path on the plate.
 
@@ -178,7 +178,7 @@ def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     return _save(fig, Path(path))
 
 
-# ---- simulator runs (helper H1) ----------------------------------------------------------
+# ---- simulator runs ----------------------------------------------------------
 def plot_sim_result(result, path: str | Path) -> Path:
     """Plot a :class:`ballplate.model.sim.SimResult`: ball position, plate tilt and the ball's path.
 
