@@ -25,7 +25,7 @@ from ballplate.control.pid import PID, PIDGains
 from ballplate.control.reference import RefPoint
 from ballplate.control.registry import make_controller
 from ballplate.errors import ControlError
-from ballplate.model.dynamics import tilt_accel_gain
+from ballplate.model.linear import estimator_model
 from ballplate.model.params import RigParams
 
 P = RigParams()
@@ -179,7 +179,7 @@ def _estimate(pos, vel=(0.0, 0.0), tilt=(0.0, 0.0)):
     u = np.array(tilt_to_axis(np.array(tilt)))
     return Estimate(t=0.0, position=np.array(pos), velocity=np.array(vel), std=np.zeros(2),
                     tilt=np.array(tilt), measured=np.array(pos), fresh=True, status="tracking",
-                    model_position=np.array(pos) + tilt_accel_gain(P) * u,
+                    model_position=np.array(pos) + estimator_model(P).shift * u,
                     model_velocity=np.array(vel))
 
 

@@ -1,9 +1,10 @@
-"""Tests of ballplate.dynamics against independent references.
+"""Tests of ballplate.model.dynamics (and its kernels) against independent references.
 
 * an independent symbolic derivation: the Lagrangian of a sphere rolling on the
   moving plate, with the two rolling constraints through Lagrange multipliers
   (sympy), solved numerically on random states;
-* the incline formula g sin(beta) / (1 + I / (m r^2)) and the paper's eq. 4;
+* the incline formula g sin(beta) / (1 + I / (m r^2)) and the paper's eq. 4 as the
+  small-angle limit (the linear models: test_linear.py);
 * finite-difference Jacobians, the printed eq. 11 matrix, the rod-length
   constraint of the linkage and the small-angle eq. 1.
 """
@@ -18,6 +19,7 @@ import pytest
 
 from ballplate import BallParams, RigParams
 from ballplate.model import dynamics as dyn
+from ballplate.model import kernels as kn
 
 IDEAL = RigParams().ideal()
 
@@ -166,45 +168,7 @@ def test_bad_shapes_are_rejected_with_the_argument_name():
         dyn.ball_acceleration(IDEAL, [0, 0], [0, 0], [0, 0], [0, 0, 0], [0, 0])
 
 
-# ---- eq. 4: small-angle limit and the linear model ---------------------------------------
-def test_gains_are_eq4_for_a_solid_ball():
-    r, h = IDEAL.ball.radius, IDEAL.plate.surface_offset
-    assert dyn.tilt_gain(IDEAL) == pytest.approx(IDEAL.g / 1.4, rel=1e-15)
-    assert dyn.tilt_accel_gain(IDEAL) == pytest.approx((1.4 * r + h) / 1.4, rel=1e-15)
-
-
-def _nonlinear_rhs(p, state, u):
-    """State [x, xd, y, yd, alpha, alpha_d, beta, beta_d], input [alpha_dd, beta_dd]."""
-    acc = dyn.ball_acceleration(p, state[[0, 2]], state[[1, 3]], state[[4, 6]], state[[5, 7]], u)
-    return np.array([state[1], acc[0], state[3], acc[1], state[5], u[0], state[7], u[1]])
-
-
-def test_linear_model_is_the_jacobian_at_rest():
-    for p in (IDEAL, _rig(radius=0.02, ratio=2.0 / 3.0, h=0.03)):
-        A, B = dyn.linear_model(p)
-        x0 = np.zeros(8)
-        u0 = np.zeros(2)
-        eps = 1e-6
-        Afd = np.column_stack([(_nonlinear_rhs(p, x0 + eps * e, u0)
-                                - _nonlinear_rhs(p, x0 - eps * e, u0)) / (2 * eps)
-                               for e in np.eye(8)])
-        Bfd = np.column_stack([(_nonlinear_rhs(p, x0, u0 + eps * e)
-                                - _nonlinear_rhs(p, x0, u0 - eps * e)) / (2 * eps)
-                               for e in np.eye(2)])
-        np.testing.assert_allclose(A, Afd, atol=1e-8)
-        np.testing.assert_allclose(B, Bfd, atol=1e-8)
-
-
-def test_linear_model_has_eq4_coefficients_and_signs():
-    A, B = dyn.linear_model(IDEAL)
-    r, h, g = IDEAL.ball.radius, IDEAL.plate.surface_offset, IDEAL.g
-    # eq. 4: 7/5 x_dd + (7/5 r + h) beta_dd = g beta ; 7/5 y_dd - (7/5 r + h) alpha_dd = -g alpha
-    assert 1.4 * A[1, 6] == pytest.approx(g)
-    assert 1.4 * B[1, 1] == pytest.approx(-(1.4 * r + h))
-    assert 1.4 * A[3, 4] == pytest.approx(-g)
-    assert 1.4 * B[3, 0] == pytest.approx(1.4 * r + h)
-
-
+# ---- eq. 4: the small-angle limit (the linear models: test_linear.py) ---------------
 def test_small_angle_limit_is_eq4():
     # at small tilts, rates and speeds the nonlinear model approaches eq. 4 to first order
     rng = np.random.default_rng(11)
@@ -226,23 +190,6 @@ def test_small_angle_limit_is_eq4():
     acc = dyn.ball_acceleration(IDEAL, [0, 0], [0, 0], [1e-6, 2e-6], [0, 0], [3e-6, -1e-6])
     np.testing.assert_allclose(acc, [(g * 2e-6 + (1.4 * r + h) * 1e-6) / 1.4,
                                      (-g * 1e-6 + (1.4 * r + h) * 3e-6) / 1.4], rtol=1e-9)
-
-
-def test_axis_models_are_symmetric_with_eq4_signs():
-    Ax, Bx = dyn.axis_model(IDEAL, "x")
-    Ay, By = dyn.axis_model(IDEAL, "y")
-    A, B = dyn.linear_model(IDEAL)
-    ix, iy = [0, 1, 6, 7], [2, 3, 4, 5]
-    np.testing.assert_array_equal(Ax, A[np.ix_(ix, ix)])
-    np.testing.assert_array_equal(Bx, B[np.ix_(ix, [1])])
-    np.testing.assert_array_equal(Ay, A[np.ix_(iy, iy)])
-    np.testing.assert_array_equal(By, B[np.ix_(iy, [0])])
-    # mirror symmetry: the y axis is the x axis with the tilt (state and input) negated
-    flip = np.diag([1.0, 1.0, -1.0, -1.0])
-    np.testing.assert_allclose(Ay, flip @ Ax @ flip)
-    np.testing.assert_allclose(By, -(flip @ Bx))
-    with pytest.raises(ValueError, match="axis"):
-        dyn.axis_model(IDEAL, "z")
 
 
 def test_nonlinear_axis_symmetry():
@@ -358,16 +305,16 @@ def test_crank_limits_reach_the_tilt_stops():
 
 def test_linkage_table_matches_the_exact_linkage():
     p = RigParams()
-    pk = dyn.packed_params(p)
-    tab = dyn.linkage_table(p, pk)
+    pk = kn.packed_params(p)
+    tab = kn.linkage_table(p, pk)
     lo, hi = dyn.crank_limits(p)
     rng = np.random.default_rng(8)
     for a in range(2):
         d, L, rod = (p.linkage.crank_radius[a], p.linkage.lever_arm[a], p.linkage.rod_length[a])
         for th in rng.uniform(lo[a] - 0.05, hi[a] + 0.05, 300):
-            got = np.array(dyn.table_core(pk, tab, a, th))
-            s, c, f1, f2 = dyn.linkage_core(d, L, rod, math.sin(th), math.cos(th))
-            ref = np.array([s, c, f1, f2, 1.0 / (pk[dyn.P_JM] + pk[dyn.P_JP] * f1 * f1),
+            got = np.array(kn.table_core(pk, tab, a, th))
+            s, c, f1, f2 = kn.linkage_core(d, L, rod, math.sin(th), math.cos(th))
+            ref = np.array([s, c, f1, f2, 1.0 / (pk[kn.P_JM] + pk[kn.P_JP] * f1 * f1),
                             f2 / f1])
             np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-13)
 
@@ -384,14 +331,3 @@ def test_motor_torque_saturation_and_dead_zone():
     ideal = p.ideal()
     damping = k_v * mo.gear_ratio * mo.back_emf_constant + mo.viscous_friction
     assert dyn.motor_torque(ideal, 3.0, 2.0) == pytest.approx(k_v * 3.0 - damping * 2.0)
-
-
-def test_actuator_model_steady_state_rate():
-    A, B = dyn.actuator_model(IDEAL)
-    mo = IDEAL.motor
-    k_v = mo.gear_efficiency * mo.motor_efficiency * mo.gear_ratio * mo.torque_constant
-    k_v /= mo.resistance
-    damping = k_v * mo.gear_ratio * mo.back_emf_constant + mo.viscous_friction
-    # steady tilt rate per volt: ratio * k_v / damping
-    rate = -B[1, 0] / A[1, 1]
-    assert rate == pytest.approx(IDEAL.linkage.ratio[0] * k_v / damping, rel=1e-12)

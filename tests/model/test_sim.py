@@ -1,10 +1,12 @@
-"""Tests of the simulator (ballplate.sim) against analytic results and independent integrators.
+"""Tests of the simulator (ballplate.model.sim) against analytic results and independent
+integrators.
 
 References: the incline solution a t^2 / 2; conservation of energy on a fixed
-plate; scipy's DOP853 at tight tolerances on the right-hand side assembled from
-the public pure functions of ballplate.dynamics (exact linkage, motor torque,
-ball acceleration), independent of the simulator's kernel, linkage table and RK4;
-and, for each imperfection alone, the direction (or the analytic size) of its effect.
+plate; scipy's DOP853 at tight tolerances on the right-hand sides of
+ballplate.model.plant (ball_rhs, plant_rhs: the public pure functions of
+ballplate.model.dynamics, exact linkage, motor torque, ball acceleration),
+independent of the simulator's kernels, linkage table and RK4; and, for each
+imperfection alone, the direction (or the analytic size) of its effect.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from scipy.integrate import solve_ivp
 from ballplate import RigParams
 from ballplate.model import dynamics as dyn
 from ballplate.model import sim
+from ballplate.model.plant import ball_rhs, plant_rhs
 
 IDEAL = RigParams().ideal()
 
@@ -97,10 +100,7 @@ def test_ball_on_moving_plate_matches_scipy_reference():
     assert res.status == "ok"
 
     def rhs(t, z):
-        tilt, rate, acc = (np.array(v) for v in _tilt_traj(t))
-        a = dyn.ball_acceleration(p, z[0:2], z[2:4], tilt, rate, acc, z[4])
-        s = dyn.spin_acceleration(p, z[0:2], z[2:4], tilt, rate, acc, z[4])
-        return [z[2], z[3], a[0], a[1], float(s)]
+        return ball_rhs(t, z, np.concatenate(_tilt_traj(t)), p)
 
     ref = solve_ivp(rhs, (0, 1.5), [-0.02, -0.03, 0.05, 0.08, 4.0], method="DOP853",
                     rtol=1e-12, atol=1e-14, t_eval=res.t[::100])
@@ -150,33 +150,22 @@ def test_work_of_the_plate_equals_the_balls_energy_change():
 def test_plant_matches_scipy_reference_of_motors_linkage_and_ball():
     p = IDEAL.replace(imperfections=replace(IDEAL.imperfections, level_offset=(2e-3, -1e-3)))
     volts = np.array([1.0, -1.2])
-    jm, jp = p.motor.inertia, p.plate.inertia
     off = np.array(p.imperfections.level_offset)
-
-    def rhs(t, z):
-        th, om = z[[0, 2]], z[[1, 3]]
-        f1 = dyn.linkage_slope(p, th)
-        f2 = dyn.linkage_curvature(p, th)
-        tau = dyn.motor_torque(p, volts, om)
-        thdd = (tau - jp * f1 * f2 * om**2) / (jm + jp * f1**2)
-        tilt = dyn.tilt_from_crank(p, th) + off
-        rate = f1 * om
-        acc = f1 * thdd + f2 * om**2
-        a = dyn.ball_acceleration(p, z[4:6], z[6:8], tilt, rate, acc, z[8])
-        s = dyn.spin_acceleration(p, z[4:6], z[6:8], tilt, rate, acc, z[8])
-        return [om[0], thdd[0], om[1], thdd[1], z[6], z[7], a[0], a[1], float(s)]
-
-    z0 = [0.1, 0.0, -0.05, 0.0, 0.01, 0.02, 0.0, 0.0, 0.0]
-    ref = solve_ivp(rhs, (0, 0.3), z0, method="DOP853", rtol=1e-12, atol=1e-14)
+    z0 = np.zeros(13)
+    z0[[0, 1]] = [0.01, 0.02]  # ball position
+    z0[[5, 6]] = z0[[9, 10]] = [0.1, -0.05]  # motor side and crank (rigid gearbox)
+    ref = solve_ivp(lambda t, z: plant_rhs(t, z, volts, p), (0, 0.3), z0, method="DOP853",
+                    rtol=1e-12, atol=1e-14)
     plant = sim.Plant(p, ball_pos=(0.01, 0.02), crank=(0.1, -0.05))
     plant.step(volts, 300)
     assert plant.status == "ok"
     zf = ref.y[:, -1]
-    np.testing.assert_allclose(plant.crank_angle(), zf[[0, 2]], atol=1e-9)
-    np.testing.assert_allclose(plant.crank_rate(), zf[[1, 3]], atol=1e-8)
-    np.testing.assert_allclose(plant.ball_position(), zf[4:6], atol=1e-9)
-    np.testing.assert_allclose(plant.ball_velocity(), zf[6:8], atol=1e-8)
-    np.testing.assert_allclose(plant.tilt(), dyn.tilt_from_crank(p, zf[[0, 2]]) + off, atol=1e-9)
+    np.testing.assert_allclose(plant.crank_angle(), zf[9:11], atol=1e-9)
+    np.testing.assert_allclose(plant.crank_rate(), zf[11:13], atol=1e-8)
+    np.testing.assert_allclose(plant.motor_angle(), zf[5:7], atol=1e-9)
+    np.testing.assert_allclose(plant.ball_position(), zf[0:2], atol=1e-9)
+    np.testing.assert_allclose(plant.ball_velocity(), zf[2:4], atol=1e-8)
+    np.testing.assert_allclose(plant.tilt(), dyn.tilt_from_crank(p, zf[9:11]) + off, atol=1e-9)
     assert abs(plant.tilt()[0]) > 0.02  # the plate really moved
 
 

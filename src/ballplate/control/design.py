@@ -1,5 +1,7 @@
-"""Gain design from the model: inner plate-angle PID (pole placement), outer PID
-(phase margin with the loop delays), and the models they are designed on.
+"""Gain design from the model: inner plate-angle PID (pole placement) and outer PID
+(phase margin with the loop delays), on the linear models of
+:mod:`ballplate.model.linear` (:func:`~ballplate.model.linear.servo_model`,
+:func:`~ballplate.model.linear.ball_gain`).
 
 Structure (paper, section 4 and Fig. 5): the inner loop runs per axis on the
 encoders at ``rates.inner_hz``; the outer loop per axis at the camera rate.  Eq. 4
@@ -20,7 +22,7 @@ import numpy as np
 
 from ballplate.control.pid import PID, PIDGains
 from ballplate.errors import ControlError
-from ballplate.model.dynamics import tilt_gain
+from ballplate.model.linear import ball_gain, servo_model
 from ballplate.model.params import RigParams
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -29,18 +31,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 
-# ---- models used for design ---------------------------------------------------
-
-
-def ball_gain(params: RigParams) -> float:
-    """Small-angle ball acceleration per rad of tilt, m/s^2/rad: ``g / (1 + I/(m r^2))``.
-
-    Eq. 4 with the (7/5 r_b + h) tilt-acceleration term neglected (it is
-    ~2 cm times the tilt acceleration, a small high-frequency correction).
-    For the solid ball (I = 2/5 m r^2) this is 5 g / 7
-    (``ballplate.model.dynamics.tilt_gain``).
-    """
-    return tilt_gain(params)
+# ---- axis tilts ---------------------------------------------------------------
 
 
 def axis_to_tilt(u_x: float, u_y: float) -> np.ndarray:
@@ -56,48 +47,7 @@ def tilt_to_axis(tilt: np.ndarray) -> tuple[float, float]:
     return float(tilt[1]), -float(tilt[0])
 
 
-@dataclass(frozen=True)
-class ServoModel:
-    """Plate-angle servo of one axis: tilt(s) / V(s) = gain / (s (tau s + 1)).
-
-    Attributes
-    ----------
-    gain : float
-        Steady tilt rate per volt, rad/s/V.
-    tau : float
-        Mechanical time constant, s.
-    """
-
-    gain: float
-    tau: float
-
-
-def servo_model(params: RigParams, axis: int = 0) -> ServoModel:
-    """Linear DC-motor + gearbox + linkage model from volts to plate tilt (one axis).
-
-    Quasi-static armature current (inductance neglected, L/R = 0.07 ms):
-    ``J theta_dd = eta_g eta_m K_g k_t (V - K_g k_m theta_d) / R - B theta_d``
-    on the crank angle theta, with J the output-shaft inertia plus the plate
-    inertia reflected through the linkage (``J_p (d/L)^2``, eq. 1), and
-    ``tilt = (d/L) theta`` (eq. 1).  Backlash, dead zone and gravity load are
-    left out of the design model (the integral action covers them).
-
-    Parameters
-    ----------
-    params : RigParams
-    axis : int
-        0 = X motor (alpha), 1 = Y motor (beta).
-    """
-    m = params.motor
-    ratio = float(params.linkage.ratio[axis])
-    eta = m.gear_efficiency * m.motor_efficiency
-    k_torque = eta * m.gear_ratio * m.torque_constant / m.resistance  # N m / V
-    b_total = m.viscous_friction + k_torque * m.gear_ratio * m.back_emf_constant  # N m s/rad
-    j_total = m.inertia + params.plate.inertia * ratio**2
-    return ServoModel(gain=ratio * k_torque / b_total, tau=j_total / b_total)
-
-
-# ---- design -------------------------------------------------------------------
+# ---- design (the models: ballplate.model.linear) ------------------------------
 
 
 @dataclass(frozen=True)

@@ -1,16 +1,18 @@
 """Kalman estimation of the ball's position and velocity from late camera measurements.
 
-One linear Kalman filter per axis (the axes are decoupled, eq. 4), state
-``[p, v]`` (m, m/s), driven by the plate tilt as a known input:
-``p_dd = k u`` with ``k = g / (1 + I/(m r^2))`` and the axis tilt
-``u_x = beta``, ``u_y = -alpha`` (eq. 4's signs), plus white acceleration
+One linear Kalman filter per axis (the axes are decoupled, eq. 4) on
+:func:`ballplate.model.linear.estimator_model`: state ``[s, v]`` (m, m/s),
+the shifted position ``s = p + c u`` and its rate, driven by the axis tilt
+``u_x = beta``, ``u_y = -alpha`` (eq. 4's signs) as a known input,
+``s_dd = k u`` with ``k = g / (1 + I/(m r^2))``, plus white acceleration
 noise of spectral density ``accel_psd`` for everything the linear model
 leaves out (rolling resistance, static friction, level offset).
 
-The (7/5 r + h) term of eq. 4 is handled exactly by filtering the shifted
-position ``s = p + c u`` (``c = tilt_accel_gain``): eq. 4 reads
-``s_dd = k u``, a double integrator driven by the tilt alone.  Measurements
-are shifted by ``c u(t_c)`` on the way in and the outputs shifted back.
+The shift (``c = ((1 + k) r + h) / (1 + k)``) handles the (7/5 r + h) term of
+eq. 4 exactly: eq. 4 reads ``s_dd = k u``, a double integrator driven by the
+tilt alone.  Measurements are shifted by ``c u(t_c)`` on the way in and the
+outputs shifted back.  The propagation below is that model's exact
+discretisation written out per axis (tested against it).
 
 Timing.  A camera frame is *captured* at ``t_c`` and reaches the program at
 ``t_c + latency``.  The filter keeps its state at the capture time of the
@@ -34,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ballplate.model.linear import estimator_model
 from ballplate.model.params import RigParams
 
 
@@ -122,10 +125,9 @@ class BallEstimator:
     ) -> None:
         self.params = params
         self.config = config or EstimatorConfig()
-        from ballplate.model.dynamics import tilt_accel_gain, tilt_gain
-
-        self.k = tilt_gain(params)
-        self.c = tilt_accel_gain(params)
+        model = estimator_model(params)
+        self.k = model.gain
+        self.c = model.shift
         self.history = float(history)
         self.reset()
 

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballplate.control.design import axis_to_tilt, ball_gain, inner_time_constant, tilt_to_axis
-from ballplate.model.dynamics import tilt_accel_gain
+from ballplate.control.design import axis_to_tilt, inner_time_constant, tilt_to_axis
+from ballplate.model.linear import axis_design_model, estimator_model
 from ballplate.model.params import RigParams
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -59,33 +59,10 @@ class LQRDesign:
     tau_inner: float
 
 
-def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[np.ndarray,
-                                                                               np.ndarray]:
-    """Discrete (ZOH at ``dt``) per-axis model for the LQR, state [e_p, e_v, theta, z].
-
-    Continuous model: ``p_dd = k theta`` (eq. 4, small angle, the
-    (7/5 r + h) term neglected), the closed inner loop as a first-order lag
-    ``theta_d = (u - theta) / tau_inner`` from the tilt reference u, and
-    ``z_d = p`` the integral of the position error.  Discretised exactly with
-    ``scipy.signal.cont2discrete``.
-    """
-    from scipy.signal import cont2discrete
-
-    k = ball_gain(params)
-    Ac = np.array([
-        [0.0, 1.0, 0.0, 0.0],
-        [0.0, 0.0, k, 0.0],
-        [0.0, 0.0, -1.0 / tau_inner, 0.0],
-        [1.0, 0.0, 0.0, 0.0],
-    ])
-    Bc = np.array([[0.0], [0.0], [1.0 / tau_inner], [0.0]])
-    Ad, Bd, *_ = cont2discrete((Ac, Bc, np.eye(4), np.zeros((4, 1))), dt, method="zoh")
-    return Ad, Bd
-
-
 @functools.lru_cache(maxsize=16)
 def design_lqr(params: RigParams, weights: LQRWeights | None = None) -> LQRDesign:
-    """Per-axis discrete LQR (python-control ``dlqr``) on :func:`axis_design_model`.
+    """Per-axis discrete LQR (python-control ``dlqr``) on
+    :func:`ballplate.model.linear.axis_design_model`.
 
     Weights by Bryson's rule, ``Q = diag(1/s_i^2)``, ``R = 1/s_u^2`` with the
     scales in :class:`LQRWeights`.
@@ -125,8 +102,9 @@ class LQRController:
         self.params = params
         self.design = design or design_lqr(params)
         self.K = self.design.K.ravel().copy()
-        self.k = ball_gain(params)
-        self.c = tilt_accel_gain(params)
+        model = estimator_model(params)  # the design model's double integrator
+        self.k = model.gain
+        self.c = model.shift
         self.lim = params.limits.tilt_command_max
         self.rate = params.limits.tilt_rate_max * params.camera.period
         self.reset()
