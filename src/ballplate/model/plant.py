@@ -322,7 +322,7 @@ def plant_output(t: float, x: np.ndarray, u: np.ndarray, params: RigParams) -> n
 
 
 def as_iosys(params: RigParams, modes: Modes | None = None,
-             name: str = "ballplate") -> control.NonlinearIOSystem:
+             name: str | None = None) -> control.NonlinearIOSystem:
     """The plant as a python-control ``NonlinearIOSystem`` (continuous time).
 
     States :data:`STATE_NAMES`, inputs :data:`INPUT_NAMES`, outputs
@@ -337,8 +337,8 @@ def as_iosys(params: RigParams, modes: Modes | None = None,
         The rig.
     modes : Modes, optional
         Default discrete modes (gearbox in contact, ball rolling on the plate).
-    name : str
-        The system's name in python-control.
+    name : str, optional
+        The system's name in python-control (default: python-control's generic name).
 
     Returns
     -------
