@@ -78,9 +78,19 @@ def test_run_positions_off_the_plate_are_bad_input(args, words, tmp_path, monkey
     ('[controller]\ntarget_mm = [0, 140]\n', "'controller.target_mm' = [0.0, 140.0] mm is off"),
     ('[controller]\ntrajectory = "square:130,8"\n', "'controller.trajectory': trajectory"),
     ('[controller]\ntrajectory = "circle:5"\n', "'controller.trajectory': trajectory"),
-    ('[camera]\nsource = "nope.mp4"\n', "'camera.source' = 'nope.mp4': no such video file"),
-    ('[camera]\nsource = "lab.toml"\n', "needs a serial 'board.port'"),
-    ('[camera]\nsource = "0"\n', "needs a serial 'board.port'"),
+    ('[camera]\nsource = "nope.mp4"\n[board]\nport = "/dev/ttyUSB9"\n',
+     "'camera.source' = 'nope.mp4': no such video file"),
+    ('[camera]\nsource = "lab.toml"\n', "cannot run with board backend 'emulator'"),
+    ('[camera]\nsource = "0"\n', "run `ballplate emulate-board` and set board.port"),
+    ('[camera]\nsource = "sim"\n[board]\nport = "/dev/ttyUSB9"\n',
+     "(camera backend 'emulated') needs board backend 'emulator'"),
+    ('[camera]\nbackend = "gige"\n', "'camera.backend': unknown camera backend 'gige' (known: "
+                                      "opencv, video, emulated, simulated)"),
+    ('[camera]\nbackend = "opencv"\nsource = "front"\n[board]\nport = "/dev/ttyUSB9"\n',
+     "'camera.source' = 'front': camera backend 'opencv' needs a device index"),
+    ('[camera]\nsource = "0"\n[board]\nbackend = "replay"\n',
+     "board backend 'replay' ('board.backend' = 'replay'), which takes camera backend 'video'"),
+    ('[controller]\nname = "mpc"\n', "'controller.name': unknown controller 'mpc' (known: pid"),
 ])
 def test_rig_file_mistakes_name_the_file_and_key(body, words, tmp_path, monkeypatch):
     """The camera cases used to hang: the in-process emulator's clock is lock-step."""

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from ballplate.cli import main
-from ballplate.control.registry import CONTROLLERS, resolve_name
+from ballplate.control.registry import controller_names, resolve_name
 from ballplate.experiments import (
     ExperimentError,
     check_on_plate,
@@ -38,10 +38,10 @@ def test_table2_csv_is_the_printed_table():
 @pytest.fixture(scope="module")
 def table2_runs():
     """Table 2 camera in the loop for every registered controller, same rig and seed."""
-    return {name: table2(name, seed=0) for name in CONTROLLERS}
+    return {name: table2(name, seed=0) for name in controller_names(aliases=False)}
 
 
-@pytest.mark.parametrize("controller", sorted(CONTROLLERS))
+@pytest.mark.parametrize("controller", controller_names(aliases=False))
 def test_table2_targets_reached_camera_in_the_loop(controller, table2_runs):
     """Each Table 2 experiment ends within the paper's 1 mm per axis (Table 2, sec. 5), on the
     default rig with rendered frames and the calibrated camera; the vision estimate agrees.

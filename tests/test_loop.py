@@ -9,7 +9,7 @@ import pytest
 
 from ballplate.control.estimate import BallEstimator
 from ballplate.control.reference import Step
-from ballplate.control.registry import CONTROLLERS, make_controller
+from ballplate.control.registry import controller_names, make_controller
 from ballplate.interfaces import Actuator, FrameSource
 from ballplate.loop import LOOP_COLUMNS, Loop, TruthLocator
 from ballplate.model.params import RigParams
@@ -172,7 +172,7 @@ def test_ball_leaving_the_plate_ends_the_run_cleanly():
     assert t_left < rig.plant.t < t_left + 2.0
 
 
-@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+@pytest.mark.parametrize("name", controller_names(aliases=False))
 def test_random_targets_from_random_starts(name):
     """Fast path: three random start/target pairs within +-80 mm, error < 1 mm per axis
     (the paper's positioning claim, sec. 5)."""

@@ -32,6 +32,42 @@ class RuntimeFailure(click.ClickException):
         click.echo(f"ballplate: failed: {self.message}", err=True)
 
 
+class RegisteredName(click.ParamType):
+    """A name in one of ``ballplate.registry``'s registries, checked when the command line is
+    parsed; the registry is imported only then (``ballplate --help`` stays fast).
+
+    Parameters
+    ----------
+    registry : str
+        ``"controllers"``, ``"cameras"`` or ``"boards"``.
+    """
+
+    def __init__(self, registry: str) -> None:
+        self.registry = registry
+        self.name = registry.rstrip("s")
+
+    def _registry(self):
+        import ballplate.registry
+
+        return getattr(ballplate.registry, self.registry)
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return "[" + "|".join(self._registry().names()) + "]"
+
+    def convert(self, value, param, ctx):
+        from ballplate.errors import RegistryError
+
+        reg = self._registry()
+        try:
+            reg.spec(value)
+        except RegistryError as exc:
+            self.fail(str(exc), param, ctx)
+        return value
+
+
+CONTROLLER = RegisteredName("controllers")
+"""``--controller``: a registered controller (``ballplate.registry.controllers``)."""
+
 # click >= 8.2 raises this for a group run without a command; its help text stays as it is
 _NO_ARGS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
 
@@ -310,20 +346,16 @@ def _on_plate(p, params, what: str) -> None:
 
 
 def _check_rig_camera(rig, rig_path: str) -> None:
-    """Camera sources a run cannot use, as one line naming the rig file's key."""
+    """A camera file that is not there, as one line naming the rig file's key (the backends
+    and their pairing are checked when the rig file is read)."""
+    from ballplate.registry import cameras
+
+    camera, _ = rig.backends()
     src = rig.camera.source
-    if src == "sim":
-        return
-    if not src.isdigit() and "://" not in src and not (rig.base_dir() / src).exists():
+    if cameras.metadata(camera).get("source") == "file" and not (rig.base_dir() / src).exists():
         raise UserError(f"{rig_path}: 'camera.source' = {src!r}: no such video file "
                         f"({rig.base_dir() / src}); give a device index (\"0\"), a video file "
                         "or \"sim\"")
-    if rig.board.port == "emulator":
-        # the in-process emulator runs on the simulated camera's lock-step clock: with a
-        # real camera or a video file that clock would never advance
-        raise UserError(f"{rig_path}: 'camera.source' = {src!r} needs a serial 'board.port'; "
-                        "for a board emulator run `ballplate emulate-board` and set "
-                        "board.port to the device it prints")
 
 
 class _Progress:
@@ -402,8 +434,8 @@ def _video_hook(recorder, params):
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Run folder to write (default runs/<timestamp>-<name>/).")
 @click.option("--name", default=None, help="Run name in the folder name (default: rig name).")
-@click.option("--controller", default=None,
-              help="Controller: default | pid | lqr (overrides the rig file).")
+@click.option("--controller", type=CONTROLLER, default=None,
+              help="A registered controller (overrides the rig file's controller.name).")
 @click.option("--target", default=None, help="Target X,Y in mm (overrides the rig file).")
 @click.option("--start", default=None, help="Simulated ball start X,Y in mm.")
 @click.option("--trajectory", default=None, help="circle:R,T | figure8:R,T | square:R,T (mm, s).")
@@ -449,7 +481,6 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         raise UserError(f"--duration {dur:g}: must be zero (until Ctrl-C) or positive")
     dur = math.inf if dur == 0 else dur
     params = rig.params()
-    _controller_option(ctrl_name)  # a rig file's controller.name is checked on load
     key = f"{rig_path}: 'controller." if rig_path else "'controller."
     _on_plate(tgt, params, "--target" if target else f"{key}target_mm' =")
     _on_plate(st, params, "--start" if start else f"{key}start_mm' =")
@@ -593,15 +624,12 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     """
     import math
     import sys
-    from dataclasses import replace
     from pathlib import Path
 
     from ballplate.errors import CameraError
-    from ballplate.rig.cameras import OpenCVCamera
     from ballplate.rig.record import RunRecorder, load_log
-    from ballplate.rig.replay import ReplayActuator
     from ballplate.rig.rigfile import load_rig
-    from ballplate.rig.session import OpenRig, run_session
+    from ballplate.rig.session import open_replay, run_session
 
     if not Path(video).exists():
         raise UserError(f"{video}: no such video file")
@@ -613,14 +641,11 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
         if "alpha_rad" not in log or "beta_rad" not in log:
             raise UserError(f"{tilt_log}: needs columns alpha_rad and beta_rad")
         tilts = list(zip(log["alpha_rad"], log["beta_rad"], strict=True))
-    try:
-        cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
+    try:  # camera backend "video" (unpaced), board backend "replay"
+        opened = open_replay(rig, video, params, tilts)
     except CameraError:  # the file is there (checked above) but OpenCV cannot decode it
         raise UserError(f"{video}: cannot open as a video (OpenCV cannot decode it)") from None
-    params = params.replace(camera=replace(params.camera, fps=cam.fps))
-    actuator = ReplayActuator(cam, tilts)
-    opened = OpenRig(cam, actuator, params, clock=lambda: cam.index / cam.fps, wait=None,
-                     kind="replay")
+    params, cam = opened.params, opened.source
     ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost,
                                  gains=rig.controller.gains)
     reference = _reference(ctl, rig.controller.start, rig.controller.target,
@@ -676,15 +701,6 @@ def plot_cmd(run_dir) -> None:
 
 
 # ---- experiment, simulate, demo (helper H3) -----------------------------------------------
-def _controller_option(name: str, where: str = "--controller") -> str:
-    """``name`` if it is a known controller, else a UserError naming ``where`` it came from."""
-    from ballplate.control.registry import controller_names
-
-    if name not in controller_names():
-        raise UserError(f"{where} '{name}': unknown (known: {', '.join(controller_names())})")
-    return name
-
-
 def _out_folder(out_dir: str | None, name: str):
     """The run folder to write: --out DIR, or runs/<timestamp>-<name>."""
     from pathlib import Path
@@ -717,8 +733,8 @@ def experiment_group() -> None:
 
 
 @experiment_group.command("table2")
-@click.option("--controller", default="default", show_default=True,
-              help="default | pid (the paper's cascade PID) | lqr.")
+@click.option("--controller", type=CONTROLLER, default="default", show_default=True,
+              help="A registered controller; default: the best one.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the runs, summary.json and fig6.png "
@@ -746,7 +762,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     from ballplate.control.registry import resolve_name
     from ballplate.experiments import table2
 
-    name = _controller_option(controller)
+    name = controller
     folder = _out_folder(out_dir, f"table2-{name}")
     progress = _LazyProgress(not quiet, f"table2 {resolve_name(name)}")
     try:
@@ -767,8 +783,8 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 @click.option("--target", required=True, help="Target X,Y in mm (trajectory centre).")
 @click.option("--duration", type=float, default=None,
               help="Run length, s (default 8 for a step, two periods + 1 for a trajectory).")
-@click.option("--controller", default="default", show_default=True,
-              help="default | pid | lqr.")
+@click.option("--controller", type=CONTROLLER, default="default", show_default=True,
+              help="A registered controller; default: the best one.")
 @click.option("--trajectory", default=None,
               help="circle:R,T | figure8:R,T | square:R,T (R in mm, T in s), centred on "
                    "--target.")
@@ -806,7 +822,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         simulate,
     )
 
-    name = _controller_option(controller)
+    name = controller
     if duration is not None and not 1.0 < duration < float("inf"):
         raise UserError(f"--duration {duration:g}: must be more than 1 s (the final position "
                         "is averaged over the last second)")

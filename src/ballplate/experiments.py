@@ -37,8 +37,8 @@ import numpy as np
 
 from ballplate import units
 from ballplate.control.reference import Step, parse_trajectory, trajectory_period
-from ballplate.control.registry import CONTROLLERS, make_controller, resolve_name
-from ballplate.errors import ControlError, ExperimentError
+from ballplate.control.registry import make_controller, resolve_name
+from ballplate.errors import ExperimentError, RegistryError
 from ballplate.loop import Loop, LoopResult, TruthLocator, VisionLocator
 from ballplate.model.params import RigParams
 from ballplate.rig.simulated import SimulatedRig
@@ -293,12 +293,10 @@ def plan_run(
         bad duration; one line naming the field.
     """
     params = params or RigParams()
-    name = resolve_name(controller)
-    if name not in CONTROLLERS:
-        try:
-            make_controller(name, params)
-        except ControlError as exc:
-            raise ExperimentError(str(exc)) from None
+    try:
+        name = resolve_name(controller)
+    except RegistryError as exc:
+        raise ExperimentError(str(exc)) from None
     start_a = np.asarray(start, float)
     target_a = np.asarray(target, float)
     hw = params.plate.half_width - params.ball.radius
@@ -318,9 +316,9 @@ def plan_run(
         if duration is None:
             duration = 2 * period + 1.0
     else:
-        ctrl_cls_smooth = CONTROLLERS[name].step_smooth_time
-        ref = Step(tuple(start_a), tuple(target_a),
-                   smooth_time=ctrl_cls_smooth if smooth_time is None else smooth_time)
+        if smooth_time is None:  # the controller's own choice
+            smooth_time = make_controller(name, params).step_smooth_time
+        ref = Step(tuple(start_a), tuple(target_a), smooth_time=smooth_time)
         if duration is None:
             duration = 8.0
     if not (duration > 1.0 and math.isfinite(duration)):
@@ -352,7 +350,8 @@ def simulate(
         Run length, s.  Default: 8 s for a step; two periods plus 1 s for a
         trajectory.
     controller : str
-        "pid", "lqr" or "default".
+        A registered controller (``ballplate.registry.controllers``): "pid",
+        "lqr", "default", ...
     trajectory : str, optional
         ``"circle:R,T"``, ``"figure8:R,T"`` or ``"square:R,T"`` (R in mm, T in s),
         centred on ``target``; the ball starts at ``start``.

@@ -1,8 +1,43 @@
-"""Interfaces between the loop and a rig: frames, frame sources, actuators, recorders.
+"""Interfaces between the loop and a rig: frames, frame sources, actuators, recorders,
+controllers and estimators, as declared protocols.
+
+Optional features are *declared*, never probed: every frame source and
+actuator has ``capabilities``, a frozenset of the names below, and offers
+the attribute each name stands for (the ``Supports*`` protocols give their
+signatures).  The pacer and the session read the declarations;
+:mod:`ballplate.testing` checks that a backend does what it declares.
+
+======================  =========  =================================================
+name                    role       what it promises
+======================  =========  =================================================
+``CAP_ROI``             source     ``read(roi)`` returns just that patch, with its origin
+``CAP_TRUTH``           source     frames carry ``truth`` (simulators: ball_pos, tilt)
+``CAP_EOF``             source     ``eof`` turns True when the source has ended (a file)
+``CAP_STATUS``          both       ``status``: ``"ok"`` or why it ended
+``CAP_HEARTBEAT``       actuator   ``heartbeat()`` feeds the board's watchdog
+``CAP_KEEPALIVE``       actuator   ``keepalive()``: a context that feeds it from a thread
+``CAP_SETTLE_LEVEL``    actuator   ``settle_level(timeout, tol, wait) -> bool``
+``CAP_STATS``           actuator   ``stats() -> dict`` for the run summary (JSON)
+``CAP_WARNINGS``        actuator   ``warnings``: list of one-line start-up warnings
+======================  =========  =================================================
+
+Examples
+--------
+>>> from ballplate.interfaces import CAP_ROI, FrameSource, SOURCE_CAPABILITIES
+>>> CAP_ROI in SOURCE_CAPABILITIES
+True
+>>> class Still:
+...     capabilities = frozenset()
+...     def read(self, roi=None): return None
+...     def close(self): pass
+>>> isinstance(Still(), FrameSource)
+True
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -12,6 +47,24 @@ if TYPE_CHECKING:  # pragma: no cover
     from ballplate.control.estimate import Estimate
     from ballplate.control.reference import RefPoint
 
+# ---- capability names ----------------------------------------------------------------------
+CAP_ROI = "roi"
+CAP_TRUTH = "truth"
+CAP_EOF = "eof"
+CAP_STATUS = "status"
+CAP_HEARTBEAT = "heartbeat"
+CAP_KEEPALIVE = "keepalive"
+CAP_SETTLE_LEVEL = "settle_level"
+CAP_STATS = "stats"
+CAP_WARNINGS = "warnings"
+
+SOURCE_CAPABILITIES = frozenset({CAP_ROI, CAP_TRUTH, CAP_EOF, CAP_STATUS})
+"""Capabilities a frame source may declare."""
+ACTUATOR_CAPABILITIES = frozenset({CAP_HEARTBEAT, CAP_KEEPALIVE, CAP_SETTLE_LEVEL, CAP_STATS,
+                                   CAP_STATUS, CAP_WARNINGS})
+"""Capabilities an actuator may declare."""
+CAPABILITIES = SOURCE_CAPABILITIES | ACTUATOR_CAPABILITIES
+"""Every capability name."""
 
 
 @dataclass
@@ -47,18 +100,25 @@ class Frame:
 class FrameSource(Protocol):
     """A camera: blocks until the next frame and returns it, or None if none came."""
 
+    capabilities: frozenset[str]
+    """Declared optional features (:data:`SOURCE_CAPABILITIES`)."""
+
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Next frame; ``roi = (u0, v0, w, h)`` asks for that patch only (a hint)."""
+        """Next frame; ``roi = (u0, v0, w, h)`` asks for that patch only (a hint,
+        honoured when :data:`CAP_ROI` is declared)."""
         ...
 
     def close(self) -> None:
-        """Release the device."""
+        """Release the device (a second call does nothing)."""
         ...
 
 
 @runtime_checkable
 class Actuator(Protocol):
     """A motor board (or the simulator's inner loop) holding plate-angle references."""
+
+    capabilities: frozenset[str]
+    """Declared optional features (:data:`ACTUATOR_CAPABILITIES`)."""
 
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
         """Set the plate-angle reference (alpha, beta), rad."""
@@ -73,8 +133,108 @@ class Actuator(Protocol):
         ...
 
     def close(self) -> None:
-        """Release the device."""
+        """Release the device (a second call does nothing)."""
         ...
+
+
+# ---- what each capability offers -----------------------------------------------------------
+@runtime_checkable
+class SupportsEOF(Protocol):
+    """:data:`CAP_EOF`: the source can end (a video file)."""
+
+    @property
+    def eof(self) -> bool:
+        """True once the source has delivered its last frame."""
+        ...
+
+
+@runtime_checkable
+class SupportsStatus(Protocol):
+    """:data:`CAP_STATUS`: why a source stopped delivering (or an actuator's plant state)."""
+
+    @property
+    def status(self) -> str:
+        """``"ok"``, or the reason it ended (``"ball_left_plate"``)."""
+        ...
+
+
+@runtime_checkable
+class SupportsHeartbeat(Protocol):
+    """:data:`CAP_HEARTBEAT`: the board has a watchdog the host must feed."""
+
+    def heartbeat(self) -> Any:
+        """Tell the board the host is alive (no new command)."""
+        ...
+
+
+@runtime_checkable
+class SupportsKeepalive(Protocol):
+    """:data:`CAP_KEEPALIVE`: feed the watchdog from a thread during a warm-up."""
+
+    def keepalive(self) -> AbstractContextManager[Any]:
+        """A context during which heartbeats are sent from a thread."""
+        ...
+
+
+@runtime_checkable
+class SupportsSettleLevel(Protocol):
+    """:data:`CAP_SETTLE_LEVEL`: level the plate and wait until the encoders read level."""
+
+    def settle_level(self, timeout: float = 2.0, tol: float = 2e-3,
+                     wait: Callable[[float], Any] | None = None) -> bool:
+        """True once level within ``tol`` rad, False if not within ``timeout`` s."""
+        ...
+
+
+@runtime_checkable
+class SupportsStats(Protocol):
+    """:data:`CAP_STATS`: link statistics for the run summary."""
+
+    def stats(self) -> dict[str, Any]:
+        """JSON-serialisable statistics (``level_sent`` among them for a board)."""
+        ...
+
+
+@runtime_checkable
+class SupportsWarnings(Protocol):
+    """:data:`CAP_WARNINGS`: one-line warnings collected while starting up."""
+
+    warnings: list[str]
+
+
+CAPABILITY_PROTOCOLS: dict[str, type] = {
+    CAP_EOF: SupportsEOF,
+    CAP_STATUS: SupportsStatus,
+    CAP_HEARTBEAT: SupportsHeartbeat,
+    CAP_KEEPALIVE: SupportsKeepalive,
+    CAP_SETTLE_LEVEL: SupportsSettleLevel,
+    CAP_STATS: SupportsStats,
+    CAP_WARNINGS: SupportsWarnings,
+}
+"""The protocol of each capability that adds attributes (roi and truth change what
+``read`` returns instead)."""
+
+
+def capabilities(obj: Any) -> frozenset[str]:
+    """The capabilities ``obj`` declares.
+
+    Raises
+    ------
+    ballplate.errors.ConformanceError
+        It declares none (no ``capabilities`` attribute), or not as a set of names.
+    """
+    from ballplate.errors import ConformanceError
+
+    try:
+        caps = obj.capabilities
+    except AttributeError:
+        raise ConformanceError(f"{type(obj).__name__} declares no capabilities: give it "
+                               "'capabilities = frozenset()' (or the ones it has; "
+                               "ballplate.interfaces)") from None
+    if not isinstance(caps, frozenset | set) or not all(isinstance(c, str) for c in caps):
+        raise ConformanceError(f"{type(obj).__name__}.capabilities must be a frozenset of "
+                               f"names, got {caps!r}")
+    return frozenset(caps)
 
 
 @runtime_checkable
@@ -88,9 +248,6 @@ class Recorder(Protocol):
     def close(self, summary: dict[str, Any] | None = None) -> None:
         """Flush and close; write the summary if given."""
         ...
-
-
-# ---- below: the loop itself, locators and the simulated rig (helper H3) -------------------
 
 
 @runtime_checkable
@@ -109,3 +266,36 @@ class Controller(Protocol):
         ...
 
 
+@runtime_checkable
+class Estimator(Protocol):
+    """The ball estimator the loop feeds (``ballplate.control.estimate.BallEstimator``).
+
+    Per frame the loop calls ``record_tilt`` with the encoders, ``tilt_at`` for
+    the tilt at capture, ``update`` with the located position (None: not
+    seen), ``estimate`` at the time the command acts and ``predict`` for the
+    next window.
+    """
+
+    def reset(self) -> None:
+        """Forget everything: the next measurement initialises the filter."""
+        ...
+
+    def record_tilt(self, t: float, tilt: np.ndarray) -> None:
+        """Encoder tilt (alpha, beta), rad, at ``t`` s."""
+        ...
+
+    def tilt_at(self, t: float) -> np.ndarray:
+        """Encoder tilt (alpha, beta) at ``t``, rad."""
+        ...
+
+    def update(self, t_capture: float, position: np.ndarray | None) -> bool:
+        """A measurement (plate frame, m) captured at ``t_capture``; True if accepted."""
+        ...
+
+    def estimate(self, t: float) -> Estimate:
+        """The estimate predicted to ``t``."""
+        ...
+
+    def predict(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (2,), velocity (2,) and position std (2,) at ``t``, no update."""
+        ...

@@ -214,7 +214,9 @@ def test_controller_output_respects_tilt_limit():
 
 
 def test_unknown_controller_name():
-    with pytest.raises(ControlError, match="unknown controller 'mpc'.*pid"):
+    from ballplate.errors import RegistryError
+
+    with pytest.raises(RegistryError, match=r"unknown controller 'mpc' \(known: pid, lqr, default"):
         make_controller("mpc", P)
 
 
@@ -225,6 +227,7 @@ def test_gain_overrides_replace_only_the_given_gains():
 
     g = GainOverrides.from_dict({"pid": {"kp": [2.0, 3.0], "b": 1.0},
                                  "inner": {"ki": 100.0}, "lqr": {"pos": 0.002}})
+    assert g.table("pid") == {"kp": (2.0, 3.0), "b": (1.0, 1.0)} and "inner" in g
     design = design_outer_pid(P).gains
     pid = make_controller("pid", P, g)
     assert [p.gains.kp for p in pid.pids] == [2.0, 3.0]

@@ -42,6 +42,7 @@ class _Hook:
 
     def __init__(self, source, t, action):
         self.source, self.t, self.action, self.done = source, t, action, False
+        self.capabilities = source.capabilities  # it forwards everything the source declares
 
     def read(self, roi=None):
         frame = self.source.read(roi)

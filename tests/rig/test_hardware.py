@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from ballplate.cli import main
 from ballplate.control.reference import Step
-from ballplate.control.registry import make_controller
+from ballplate.control.registry import gain_tables, make_controller
 from ballplate.errors import CameraError, RigFileError
 from ballplate.interfaces import Frame
 from ballplate.loop import Loop, VisionLocator
@@ -126,15 +126,22 @@ def test_template_gain_tables_show_the_model_derived_gains(tmp_path):
     p.write_text(text)
     rig = load_rig(p)
     g = rig.controller.gains
-    assert {k for k, _ in g.pid} == {k for k, _ in g.inner} == {"kp", "ki", "kd", "tf", "b"}
     params = rig.params()
+    # every registered table is in the template, every key shown with its declared default
+    for table in gain_tables():
+        got = g.table(table.name)
+        assert set(got) == set(table.key_names), table.name
+        for k, v in table.default_values(params).items():
+            assert got[k] == pytest.approx(v, rel=1e-5), f"{table.name}.{k}"
+    # and the declared defaults are the designs' (independently of the declarations)
+    assert set(g.table("pid")) == set(g.table("inner")) == {"kp", "ki", "kd", "tf", "b"}
     outer = design_outer_pid(params).gains
-    for k, v in g.pid:
+    for k, v in g.table("pid").items():
         assert v == pytest.approx((getattr(outer, k),) * 2, rel=1e-5), k
     inner = design_inner_pid(params).gains
-    for k, v in g.inner:
+    for k, v in g.table("inner").items():
         assert v == pytest.approx((getattr(inner[0], k), getattr(inner[1], k)), rel=1e-5), k
-    assert g.lqr_weights() == LQRWeights()
+    assert LQRWeights(**g.table("lqr")) == LQRWeights()
 
 
 def test_rig_file_gains_reach_the_controllers_and_the_emulated_board(tmp_path):
@@ -220,6 +227,8 @@ def test_paced_file_camera_on_a_stopped_clock_ends_with_a_message(tmp_path):
 class _ListSource:
     """Frames from a list (None entries: no frame came); test input, not a fake of our code."""
 
+    capabilities = frozenset()
+
     def __init__(self, items):
         self.items = list(items)
 
@@ -231,6 +240,8 @@ class _ListSource:
 
 
 class _Board:
+    capabilities = frozenset({"heartbeat"})
+
     def __init__(self):
         self.heartbeats = 0
         self.commands = []
@@ -385,7 +396,7 @@ def test_cli_run_without_a_rig_uses_the_simulator(tmp_path):
                                   "--controller", "pid", "--target", "-20,30"])
     assert r.exit_code == 0, r.output
     s = load_summary(out)
-    assert s["rig"] == "simulator" and s["controller"] == "pid" and s["level_at_end"] is True
+    assert s["rig"] == "simulated" and s["controller"] == "pid" and s["level_at_end"] is True
     assert s["target_mm"] == pytest.approx([-20.0, 30.0])
     log = load_log(out)
     assert len(log["t_s"]) == s["timing"]["frames"] and np.all(np.isfinite(log["x_m"]))

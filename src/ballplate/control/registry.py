@@ -1,183 +1,463 @@
-"""Controller registry and the rig file's gain overrides.
+"""The built-in controllers, their gain tables, and the rig file's gain overrides.
+
+Controllers register by name in :data:`ballplate.registry.controllers`, each
+with the gain tables it reads (``[controller.<table>]`` in a rig file).  This
+module registers the built-ins (``pid``, ``lqr`` and the alias ``default``)
+and declares the inner loop's table (``[controller.inner]``, read by the
+simulated rig and sent to the board).  It imports nothing heavy: the entry
+points and the design defaults are ``"module:attr"`` strings, loaded when a
+controller is built, so listing the names or the tables costs nothing.
+
+Adding a controller: ``docs/develop.md``, "Adding a controller".
+
+Examples
+--------
+>>> from ballplate.control.registry import controller_names, gain_tables
+>>> controller_names()
+['pid', 'lqr', 'default']
+>>> [t.name for t in gain_tables()]
+['pid', 'lqr', 'inner']
+>>> gain_tables()[0].key_names
+('kp', 'ki', 'kd', 'tf', 'b')
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
-from ballplate.control.cascade import CascadePID
-from ballplate.control.design import InnerDesign, design_inner_pid, design_outer_pid
-from ballplate.control.lqr import LQRController, LQRWeights, design_lqr
-from ballplate.control.pid import PIDGains
-from ballplate.errors import ControlError
-from ballplate.interfaces import Controller
-from ballplate.model.params import RigParams
+from ballplate.errors import ControlError, RegistryError
+from ballplate.registry import controllers, load_entry_point, register_controller
 
 if TYPE_CHECKING:  # pragma: no cover
-    pass
+    from ballplate.control.design import InnerDesign
+    from ballplate.interfaces import Controller
+    from ballplate.model.params import RigParams
+
+GainValue = float | tuple[float, float]
+"""A gain: one number, or one per axis (a pair)."""
 
 
+# ==== declarations ===========================================================================
+@dataclass(frozen=True)
+class GainKey:
+    """One key of a gain table.
+
+    Attributes
+    ----------
+    name : str
+        The key in the rig file (``kp``).
+    unit : str
+        SI unit, for people (``"rad/m"``; ``"-"`` for a pure number).
+    description : str
+        What it is, a few words.
+    minimum : float
+        Smallest value allowed.
+    strict : bool
+        True: the value must be above ``minimum`` (a scale), not equal to it.
+    """
+
+    name: str
+    unit: str
+    description: str = ""
+    minimum: float = 0.0
+    strict: bool = False
+
+    def bound_text(self) -> str:
+        """The bound in words: ``"a positive number"``, ``"a number >= 0"``."""
+        if self.minimum == 0.0 and self.strict:
+            return "a positive number"
+        return f"a number {'>' if self.strict else '>='} {self.minimum:g}"
+
+    def accepts(self, v: float) -> bool:
+        """Whether the number ``v`` is within the bound."""
+        return v > self.minimum if self.strict else v >= self.minimum
 
 
-CONTROLLERS = {"pid": CascadePID, "lqr": LQRController}
+@dataclass(frozen=True)
+class GainTable:
+    """A rig-file gain table ``[controller.<name>]``: its keys, units and design defaults.
+
+    Attributes
+    ----------
+    name : str
+        Table name (``pid`` for ``[controller.pid]``).
+    title : str
+        One line saying what the gains are for (template, docs).
+    keys : tuple of GainKey
+        The keys it accepts, in template order.
+    axes : tuple of str or None
+        Per-axis table: the axis names (``("x", "y")``); a value is a number
+        (both axes) or a list of two.  None: one number per key.
+    defaults : callable or str
+        ``defaults(params) -> {key: value}``, the model-derived values (pairs
+        for a per-axis table), or its ``"module:attr"``: a key not given in the
+        rig file keeps this value.
+    notes : tuple of str
+        More remarks for the template, one sentence each.
+    owner : str
+        Who reads it: a controller name, or ``"inner loop"``.
+    """
+
+    name: str
+    title: str
+    keys: tuple[GainKey, ...]
+    axes: tuple[str, str] | None = None
+    defaults: Callable[[Any], Mapping[str, GainValue]] | str | None = None
+    notes: tuple[str, ...] = ()
+    owner: str = ""
+
+    @property
+    def key_names(self) -> tuple[str, ...]:
+        """The keys' names, in order."""
+        return tuple(k.name for k in self.keys)
+
+    @property
+    def per_axis(self) -> bool:
+        """True when every value is a pair (one per axis)."""
+        return self.axes is not None
+
+    def key(self, name: str) -> GainKey:
+        """The declaration of key ``name`` (KeyError if it has none)."""
+        for k in self.keys:
+            if k.name == name:
+                return k
+        raise KeyError(name)
+
+    def default_values(self, params: RigParams) -> dict[str, GainValue]:
+        """The model-derived value of every key (pairs for a per-axis table), SI.
+
+        Raises
+        ------
+        ControlError
+            The defaults function misses a key or gives a value of the wrong shape.
+        """
+        if self.defaults is None:
+            raise ControlError(f"gain table '{self.name}' declares no defaults")
+        raw = load_entry_point(self.defaults)(params)
+        out: dict[str, GainValue] = {}
+        for k in self.keys:
+            if k.name not in raw:
+                raise ControlError(f"gain table '{self.name}': its defaults give no '{k.name}'")
+            v = raw[k.name]
+            out[k.name] = (float(v[0]), float(v[1])) if self.per_axis else float(v)
+        return out
+
+    def check(self, body: Any, source: str = "<gains>",
+              prefix: str = "controller.") -> tuple[tuple[str, GainValue], ...]:
+        """Check a table read from a file; the values as ``((key, value), ...)``, SI.
+
+        Raises
+        ------
+        ControlError
+            One line naming ``source`` and the key (``controller.pid.kq``): not a
+            table, an unknown key, or a value that is not a finite number within
+            the key's bound (a list of two for a per-axis table).
+        """
+        where = f"{prefix}{self.name}"
+        if not isinstance(body, dict):
+            raise ControlError(f"{source}: '{where}' must be a table [{where}]")
+        items = []
+        for key, value in body.items():
+            full = f"{where}.{key}"
+            try:
+                decl = self.key(key)
+            except KeyError:
+                raise ControlError(f"{source}: unknown key '{full}' "
+                                   f"(known: {', '.join(self.key_names)})") from None
+            items.append((key, self._value(source, full, decl, value)))
+        return tuple(items)
+
+    def _value(self, source: str, full: str, decl: GainKey, value: Any) -> GainValue:
+        def number(v: Any) -> bool:
+            return (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    and decl.accepts(v))
+
+        if self.per_axis:
+            vals = [value, value] if number(value) else value
+            if not (isinstance(vals, list) and len(vals) == 2 and all(number(v) for v in vals)):
+                raise ControlError(f"{source}: '{full}' must be {decl.bound_text()} or a list "
+                                   f"of two (one per axis), got {value!r}")
+            return (float(vals[0]), float(vals[1]))
+        if not number(value):
+            raise ControlError(f"{source}: '{full}' must be {decl.bound_text()}, got {value!r}")
+        return float(value)
+
+
+def pid_keys(out_unit: str, in_unit: str) -> tuple[GainKey, ...]:
+    """The five keys of a PID table (eq. 16 parallel form, :class:`~ballplate.control.PIDGains`).
+
+    Parameters
+    ----------
+    out_unit, in_unit : str
+        Units of the PID's output and input (``"rad"``, ``"m"``).
+    """
+    return (
+        GainKey("kp", f"{out_unit}/{in_unit}", "proportional"),
+        GainKey("ki", f"{out_unit}/({in_unit} s)", "integral, K_p / T_i"),
+        GainKey("kd", f"{out_unit} s/{in_unit}", "derivative on the measurement, K_p T_d"),
+        GainKey("tf", "s", "derivative filter"),
+        GainKey("b", "-", "setpoint weight on the P term"),
+    )
+
+
+# ==== the built-ins ==========================================================================
+PID_TABLE = GainTable(
+    "pid", "outer PID of the paper's cascade (eq. 16, parallel form), per axis [x, y]",
+    pid_keys("rad", "m"), axes=("x", "y"),
+    defaults="ballplate.control.registry:_pid_defaults",
+    notes=("a single number sets both axes",), owner="pid",
+)
+LQR_TABLE = GainTable(
+    "lqr", "LQR with integral action: Bryson's-rule scales, the largest acceptable value "
+    "of each signal",
+    (GainKey("pos", "m", "position error", strict=True),
+     GainKey("vel", "m/s", "velocity error", strict=True),
+     GainKey("tilt", "rad", "tilt off the feedforward", strict=True),
+     GainKey("integral", "m s", "integrated error", strict=True),
+     GainKey("input", "rad", "tilt reference", strict=True)),
+    defaults="ballplate.control.registry:_lqr_defaults",
+    notes=("smaller = weighed more; the gain K is dlqr of these scales",), owner="lqr",
+)
+INNER_TABLE = GainTable(
+    "inner", "inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz",
+    pid_keys("V", "rad"), axes=("alpha", "beta"),
+    defaults="ballplate.control.registry:_inner_defaults",
+    notes=("sent to the board (GAINS, protocol revision 1.1; a board without it keeps its "
+           "firmware's gains, with a warning), used by the emulated board and the simulator",),
+    owner="inner loop",
+)
+"""The inner loop's table: read by the simulated rig and sent to the board, whatever
+controller runs (:meth:`GainOverrides.inner_design`)."""
+
 DEFAULT_CONTROLLER = "lqr"
 """The best controller we have (LQR + Kalman latency compensation + feedforward)."""
 
 
-# ---- gain overrides (rig file [controller.pid], [controller.inner], [controller.lqr]) --------
+def _pid_defaults(params: RigParams) -> dict[str, tuple[float, float]]:
+    from ballplate.control.design import design_outer_pid
 
-PID_GAIN_KEYS = ("kp", "ki", "kd", "tf", "b")
-"""Keys of a PID gain table: :class:`PIDGains` fields (SI)."""
-LQR_WEIGHT_KEYS = ("pos", "vel", "tilt", "integral", "input")
-"""Keys of the LQR weight table: :class:`LQRWeights` fields (SI)."""
-GAIN_TABLES = {"pid": PID_GAIN_KEYS, "inner": PID_GAIN_KEYS, "lqr": LQR_WEIGHT_KEYS}
-"""Override tables and their keys: outer PID per axis (x, y), inner PID per axis
-(alpha, beta), LQR Bryson scales."""
+    g = design_outer_pid(params).gains
+    return {k: (getattr(g, k), getattr(g, k)) for k in PID_TABLE.key_names}
 
 
+def _inner_defaults(params: RigParams) -> dict[str, tuple[float, float]]:
+    from ballplate.control.design import design_inner_pid
+
+    a, b = design_inner_pid(params).gains
+    return {k: (getattr(a, k), getattr(b, k)) for k in INNER_TABLE.key_names}
+
+
+def _lqr_defaults(params: RigParams) -> dict[str, float]:
+    from dataclasses import asdict
+
+    from ballplate.control.lqr import LQRWeights
+
+    return asdict(LQRWeights())
+
+
+def pid_pair(values: Mapping[str, GainValue]) -> tuple[Any, Any]:
+    """Two :class:`~ballplate.control.PIDGains` (one per axis) from a per-axis PID table."""
+    from ballplate.control.pid import PIDGains
+
+    return tuple(PIDGains(**{k: float(v[i]) for k, v in values.items()})  # type: ignore[index]
+                 for i in (0, 1))  # type: ignore[return-value]
+
+
+def _build_pid(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) -> Controller:
+    from ballplate.control.cascade import CascadePID
+
+    return CascadePID(params, gains=pid_pair(gains["pid"]))
+
+
+def _build_lqr(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) -> Controller:
+    from ballplate.control.lqr import LQRController, LQRWeights, design_lqr
+
+    return LQRController(params, design_lqr(params, LQRWeights(**gains["lqr"])))
+
+
+register_controller("pid", _build_pid, gain_tables=(PID_TABLE,),
+                    description="the paper's cascade PID (eq. 16) on the measured position")
+register_controller("lqr", _build_lqr, gain_tables=(LQR_TABLE,),
+                    description="LQR with integral action, Kalman latency compensation and "
+                                "acceleration feedforward")
+controllers.alias("default", DEFAULT_CONTROLLER,
+                  description=f"the best controller we have (today '{DEFAULT_CONTROLLER}')")
+
+
+# ==== queries ================================================================================
+def controller_names(aliases: bool = True) -> list[str]:
+    """Names accepted by :func:`make_controller` (registration order; aliases too by default)."""
+    return list(controllers.names(aliases=aliases))
+
+
+def resolve_name(name: str) -> str:
+    """The registered controller a name stands for (``"default"`` -> the default controller).
+
+    Raises
+    ------
+    RegistryError
+        For an unknown name, listing the known ones.
+    """
+    return controllers.resolve(name)
+
+
+def controller_tables(name: str) -> tuple[GainTable, ...]:
+    """The gain tables controller ``name`` reads (RegistryError if unknown)."""
+    return tuple(controllers.metadata(name).get("gain_tables", ()))
+
+
+def gain_tables() -> tuple[GainTable, ...]:
+    """Every gain table a rig file may hold: each registered controller's, then ``inner``.
+
+    Data for the rig-file reader and its template: name, title, keys (unit,
+    description, bound), axes and the design defaults of each table.
+
+    Raises
+    ------
+    RegistryError
+        Two owners declare a table of the same name.
+    """
+    out: dict[str, GainTable] = {}
+    for name in controllers.names(aliases=False):
+        for t in controller_tables(name):
+            if t.name in out and out[t.name] is not t:
+                raise RegistryError(f"gain table '{t.name}' is declared by both "
+                                    f"'{out[t.name].owner}' and controller '{name}'")
+            out[t.name] = t
+    if INNER_TABLE.name in out:
+        raise RegistryError(f"gain table '{INNER_TABLE.name}' is the inner loop's; "
+                            f"controller '{out[INNER_TABLE.name].owner}' cannot declare it")
+    out[INNER_TABLE.name] = INNER_TABLE
+    return tuple(out.values())
+
+
+# ==== the rig file's overrides ===============================================================
 @dataclass(frozen=True)
 class GainOverrides:
     """Gains that replace the model-derived ones (SI); what is not given keeps its design value.
 
+    The tables and their keys are the registered ones (:func:`gain_tables`):
+    a table per controller that has gains (``pid``, ``lqr``, ...) and the inner
+    loop's ``inner`` (sent to the board, used by the simulator).  Per-axis
+    values are pairs.
+
     Attributes
     ----------
-    pid : tuple of (str, (float, float))
-        Outer PID of the cascade (controller "pid", eq. 16), per axis (x, y):
-        ``kp`` rad/m, ``ki`` rad/(m s), ``kd`` rad s/m, ``tf`` s, ``b`` (-).
-    inner : tuple of (str, (float, float))
-        Inner plate-angle PID per axis (alpha, beta), on the plate angle:
-        ``kp`` V/rad, ``ki`` V/(rad s), ``kd`` V s/rad, ``tf`` s, ``b`` (-).
-        Used by the simulator and sent to the board (emulated or real) with the
-        GAINS message of protocol revision 1.1; a board without that capability
-        keeps its firmware's gains and the host warns (docs/protocol.md).
-    lqr : tuple of (str, float)
-        Bryson scales of :class:`LQRWeights` (controller "lqr", the default):
-        ``pos`` m, ``vel`` m/s, ``tilt`` rad, ``integral`` m s, ``input`` rad.
+    tables : tuple of (str, tuple of (str, value))
+        ``((table, ((key, value), ...)), ...)``: tuples, not dicts, keep it
+        frozen and hashable.
 
-    Tuples of pairs (not dicts) keep it frozen and hashable.
+    Examples
+    --------
+    >>> from ballplate.control.registry import GainOverrides
+    >>> g = GainOverrides.from_dict({"pid": {"kp": [2.0, 3.0]}, "lqr": {"pos": 0.002}})
+    >>> g.table("pid")
+    {'kp': (2.0, 3.0)}
+    >>> "inner" in g, g.to_dict()["lqr"]
+    (False, {'pos': 0.002})
     """
 
-    pid: tuple[tuple[str, tuple[float, float]], ...] = ()
-    inner: tuple[tuple[str, tuple[float, float]], ...] = ()
-    lqr: tuple[tuple[str, float], ...] = ()
+    tables: tuple[tuple[str, tuple[tuple[str, GainValue], ...]], ...] = field(default=())
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "<gains>",
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<gains>",
                   prefix: str = "controller.") -> GainOverrides:
         """Check and build from ``{"pid": {...}, "inner": {...}, "lqr": {...}}`` (SI).
-
-        A PID value is a number (both axes) or a list of two; an LQR value a number.
 
         Raises
         ------
         ControlError
             One line naming ``source`` and the key (``controller.pid.kq``) for an
-            unknown table or key, or a value that is not a finite number (kp, ki,
-            kd, tf, b >= 0; LQR scales > 0).
+            unknown table or key, or a value out of the key's bound.
         """
-        out: dict[str, tuple] = {}
+        known = {t.name: t for t in gain_tables()}
+        out = []
         for table, body in data.items():
-            if table not in GAIN_TABLES:
+            if table not in known:
                 raise ControlError(f"{source}: unknown gain table '{prefix}{table}' "
-                                   f"(known: {', '.join(GAIN_TABLES)})")
-            if not isinstance(body, dict):
-                raise ControlError(f"{source}: '{prefix}{table}' must be a table "
-                                   f"[{prefix}{table}]")
-            items = []
-            for key, value in body.items():
-                full = f"{prefix}{table}.{key}"
-                if key not in GAIN_TABLES[table]:
-                    raise ControlError(f"{source}: unknown key '{full}' "
-                                       f"(known: {', '.join(GAIN_TABLES[table])})")
-                items.append((key, _gain_value(source, full, value, per_axis=table != "lqr")))
-            out[table] = tuple(items)
-        return cls(**out)
+                                   f"(known: {', '.join(known)})")
+            items = known[table].check(body, source, prefix)
+            if items:  # an empty table overrides nothing
+                out.append((table, items))
+        return cls(tuple(out))
 
-    def to_dict(self) -> dict[str, dict]:
+    def __contains__(self, table: object) -> bool:
+        return any(name == table for name, _ in self.tables)
+
+    def table(self, name: str) -> dict[str, GainValue]:
+        """The overrides of table ``name`` (empty if none)."""
+        for t, items in self.tables:
+            if t == name:
+                return dict(items)
+        return {}
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict (lists for the per-axis pairs), for config.toml."""
-        return {name: {k: list(v) if isinstance(v, tuple) else v for k, v in getattr(self, name)}
-                for name in GAIN_TABLES if getattr(self, name)}
+        return {name: {k: list(v) if isinstance(v, tuple) else v for k, v in items}
+                for name, items in self.tables if items}
 
-    def outer_pid(self, params: RigParams) -> tuple[PIDGains, PIDGains]:
-        """Outer PID gains per axis (x, y): :func:`design_outer_pid`'s, overridden."""
-        return _override_pair((design_outer_pid(params).gains,) * 2, self.pid)
+    def values(self, table: GainTable, params: RigParams) -> dict[str, GainValue]:
+        """Every key of ``table``: its design default from ``params``, overridden (SI)."""
+        return {**table.default_values(params), **self.table(table.name)}
+
+    def for_controller(self, name: str,
+                       params: RigParams) -> Mapping[str, Mapping[str, GainValue]]:
+        """What controller ``name``'s entry point gets: ``{table: {key: value}}``, read-only."""
+        return MappingProxyType({t.name: MappingProxyType(self.values(t, params))
+                                 for t in controller_tables(name)})
 
     def inner_design(self, params: RigParams) -> InnerDesign:
-        """:func:`design_inner_pid`'s design with the inner gains overridden."""
+        """:func:`~ballplate.control.design_inner_pid`'s design with the ``inner`` overrides."""
+        from ballplate.control.design import InnerDesign, design_inner_pid
+
         d = design_inner_pid(params)
-        return InnerDesign(d.omega, d.zeta, d.alpha, _override_pair(d.gains, self.inner))
-
-    def lqr_weights(self) -> LQRWeights:
-        """:class:`LQRWeights` with the given scales replaced."""
-        return LQRWeights(**dict(self.lqr))
-
-
-def _gain_value(source: str, key: str, value, per_axis: bool):
-    def number(v) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-    if per_axis:
-        vals = [value, value] if number(value) else value
-        if not (isinstance(vals, list) and len(vals) == 2 and all(number(v) for v in vals)
-                and min(vals) >= 0):
-            raise ControlError(f"{source}: '{key}' must be a number >= 0 or a list of two "
-                               f"(one per axis), got {value!r}")
-        return (float(vals[0]), float(vals[1]))
-    if not (number(value) and value > 0):
-        raise ControlError(f"{source}: '{key}' must be a positive number, got {value!r}")
-    return float(value)
-
-
-def _override_pair(base: tuple[PIDGains, PIDGains],
-                   items: tuple[tuple[str, tuple[float, float]], ...]) -> tuple[PIDGains,
-                                                                             PIDGains]:
-    from dataclasses import replace
-
-    if not items:
-        return base[0], base[1]
-    return (replace(base[0], **{k: v[0] for k, v in items}),
-            replace(base[1], **{k: v[1] for k, v in items}))
-
-
-def controller_names() -> list[str]:
-    """Names accepted by :func:`make_controller`."""
-    return ["default", *CONTROLLERS]
+        over = self.table(INNER_TABLE.name)
+        if not over:
+            return d
+        return InnerDesign(d.omega, d.zeta, d.alpha, pid_pair(self.values(INNER_TABLE, params)))
 
 
 def make_controller(name: str, params: RigParams,
                     gains: GainOverrides | None = None) -> Controller:
-    """Build an outer controller by name: "pid" (paper), "lqr", or "default".
+    """Build a registered outer controller by name (``"pid"``, ``"lqr"``, ``"default"``, ...).
 
     Parameters
     ----------
     name : str
+        A name in :data:`ballplate.registry.controllers`.
     params : RigParams
         The model every gain is derived from.
     gains : GainOverrides, optional
-        Replace some of the derived gains (the rig file's ``[controller.pid]``,
-        ``[controller.lqr]``); the tables of other controllers are ignored.
+        Replace some of the derived gains (the rig file's ``[controller.<table>]``);
+        the tables of other controllers are ignored.
 
     Raises
     ------
-    ControlError
+    RegistryError
         For an unknown name, listing the known ones.
     """
-    key = DEFAULT_CONTROLLER if name == "default" else name
-    if key not in CONTROLLERS:
-        raise ControlError(f"unknown controller '{name}' (known: {', '.join(controller_names())})")
-    if gains is None:
-        return CONTROLLERS[key](params)
-    if key == "pid":
-        return CascadePID(params, gains=gains.outer_pid(params))
-    if key == "lqr":
-        return LQRController(params, design_lqr(params, gains.lqr_weights()))
-    return CONTROLLERS[key](params)  # pragma: no cover - a controller without overrides
+    spec = controllers.spec(name)
+    values = (gains or GainOverrides()).for_controller(spec.name, params)
+    return spec.load()(params, values)
 
 
-def resolve_name(name: str) -> str:
-    """The registry key a name stands for ("default" -> the default controller)."""
-    return DEFAULT_CONTROLLER if name == "default" else name
-
-
+__all__ = [
+    "DEFAULT_CONTROLLER",
+    "INNER_TABLE",
+    "LQR_TABLE",
+    "PID_TABLE",
+    "GainKey",
+    "GainOverrides",
+    "GainTable",
+    "controller_names",
+    "controller_tables",
+    "gain_tables",
+    "make_controller",
+    "pid_keys",
+    "pid_pair",
+    "resolve_name",
+]

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ballplate.errors import CameraError
-from ballplate.interfaces import Frame
+from ballplate.interfaces import CAP_EOF, CAP_ROI, Frame
 
 
 # ==== the camera ==========================================================================
@@ -43,6 +43,7 @@ class OpenCVCamera:
     Notes
     -----
     At the end of a file :attr:`eof` is True and :meth:`read` returns None.
+    Capabilities: ``roi`` (cut out after capture); a file also ``eof``.
     """
 
     def __init__(
@@ -83,6 +84,7 @@ class OpenCVCamera:
         self.clock = clock
         self.index = 0
         self.eof = False
+        self.capabilities = frozenset({CAP_ROI, CAP_EOF} if self.is_file else {CAP_ROI})
         self.paced = bool(paced)
         self._t_start: float | None = None
 
@@ -139,7 +141,7 @@ class OpenCVCamera:
         return int(n) if n and n > 0 else None
 
     def close(self) -> None:
-        """Release the device or file."""
+        """Release the device or file (a second call does nothing)."""
         self.cap.release()
 
 

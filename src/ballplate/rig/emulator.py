@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.interfaces import Frame
+from ballplate.interfaces import CAP_ROI, CAP_STATUS, CAP_TRUTH, Frame
 from ballplate.model.params import RigParams
 from ballplate.rig import protocol as P
 
@@ -579,7 +579,11 @@ class EmulatedCamera:
         The board whose plant the camera sees.
     seed : int
         Seed of the renderer's noise.
+
+    Capabilities: ``roi``, ``truth``, ``status``.
     """
+
+    capabilities = frozenset({CAP_ROI, CAP_TRUTH, CAP_STATUS})
 
     def __init__(self, emulator: BoardEmulator, seed: int = 0) -> None:
         from ballplate.vision.camera import Camera
@@ -716,9 +720,16 @@ class FaultyCamera:
         return frame
 
     @property
+    def capabilities(self) -> frozenset[str]:
+        """The wrapped source's ``roi``, ``truth`` and ``status``, as it declares them."""
+        return self.source.capabilities & {CAP_ROI, CAP_TRUTH, CAP_STATUS}
+
+    @property
     def status(self) -> str:
-        """The wrapped source's status."""
-        return getattr(self.source, "status", "ok")
+        """The wrapped source's status (when it declares ``status``)."""
+        if CAP_STATUS not in self.source.capabilities:
+            raise AttributeError(f"{type(self.source).__name__} declares no 'status'")
+        return self.source.status
 
     def close(self) -> None:
         """Close the wrapped source."""

@@ -12,7 +12,16 @@ import numpy as np
 
 from ballplate import units
 from ballplate.errors import CameraError
-from ballplate.interfaces import Frame
+from ballplate.interfaces import (
+    CAP_EOF,
+    CAP_HEARTBEAT,
+    CAP_KEEPALIVE,
+    CAP_ROI,
+    CAP_STATUS,
+    CAP_TRUTH,
+    Frame,
+    capabilities,
+)
 
 
 # ==== real-time pacing and safety around the loop =========================================
@@ -67,7 +76,15 @@ class Pacer:
 
     The wrapped objects keep the loop's interfaces: :attr:`source` is a
     FrameSource, :attr:`actuator` an Actuator, :meth:`recorder` wraps a
-    Recorder so each row gets the timing columns.
+    Recorder so each row gets the timing columns.  The wrappers offer only
+    what they declare (no attribute is forwarded silently); the wrapped
+    object is their ``unwrapped``, and ``get_wrapper_attr(name)`` reads one
+    of its attributes explicitly.
+
+    Optional features are read from the declared capabilities
+    (``ballplate.interfaces``), never probed: a source's ``eof`` and
+    ``status`` end the run, an actuator's ``heartbeat`` is called while
+    waiting for frames and its ``keepalive`` during the first frame.
 
     Parameters
     ----------
@@ -85,8 +102,13 @@ class Pacer:
         Stop after this much rig time from the first frame, s (inf: never).
     keepalive : bool
         Keep the board's watchdog fed from a thread until the first command
-        (``actuator.keepalive()``, if it has one): the first frame's warm-up
-        may outlast the watchdog.  Only meaningful on a wall clock.
+        (``actuator.keepalive()``, when it declares ``keepalive``): the first
+        frame's warm-up may outlast the watchdog.  Only meaningful on a wall clock.
+
+    Raises
+    ------
+    ballplate.errors.ConformanceError
+        The source or the actuator declares no ``capabilities``.
     """
 
     def __init__(
@@ -103,6 +125,8 @@ class Pacer:
     ) -> None:
         self._source = source
         self._actuator = actuator
+        self._source_caps = capabilities(source)
+        self._actuator_caps = capabilities(actuator)
         self.clock = clock
         self.timeout = float(timeout)
         self.budget = float(budget)
@@ -119,7 +143,7 @@ class Pacer:
         self._last_warn = -math.inf
         self._last_wait_clock = math.nan
         self._keepalive: Any = None
-        self._use_keepalive = bool(keepalive) and hasattr(actuator, "keepalive")
+        self._use_keepalive = bool(keepalive) and CAP_KEEPALIVE in self._actuator_caps
         self.proc: list[float] = []
         self.cmd: list[float] = []
         self.latency: list[float] = []
@@ -153,7 +177,7 @@ class Pacer:
             frame = self._source.read(roi)
             if frame is not None:
                 break
-            if getattr(self._source, "eof", False) or getattr(self._source, "status", "ok") != "ok":
+            if self._source_ended():
                 return None  # the source has ended (end of the video; ball off the plate)
             if self.stop:
                 raise StopRun(self.stop)
@@ -164,9 +188,8 @@ class Pacer:
                 time.sleep(0.001)  # a source that fails at once: do not spin
             self._last_wait_clock = now
             self.camera_waits += 1
-            hb = getattr(self._actuator, "heartbeat", None)
-            if hb is not None:
-                hb()  # keep the board's watchdog fed while we wait
+            if CAP_HEARTBEAT in self._actuator_caps:
+                self._actuator.heartbeat()  # keep the board's watchdog fed while we wait
             # rig clock, or the wall clock for a source that fails without time passing
             if max(now - waited_from, wall - wall_from) >= self.timeout:
                 raise CameraError(f"camera delivers no frames (none for {self.timeout:g} s)")
@@ -190,6 +213,10 @@ class Pacer:
         self.frames += 1
         self.last_frame = frame
         return frame
+
+    def _source_ended(self) -> bool:
+        caps, src = self._source_caps, self._source
+        return bool((CAP_EOF in caps and src.eof) or (CAP_STATUS in caps and src.status != "ok"))
 
     def end_warmup(self) -> None:
         """Stop the first frame's keep-alive heartbeats (after its command, or at the end)."""
@@ -256,8 +283,29 @@ class Pacer:
 
 
 class _PacedSource:
+    """The loop's frame source: the pacer's :meth:`Pacer.read`.
+
+    Declares the wrapped source's ``truth``, and its ``roi`` unless the pacer
+    asks for full frames; the end of the source (``eof``, ``status``) is the
+    pacer's business and shows as ``read() -> None``.
+    """
+
     def __init__(self, pacer: Pacer) -> None:
         self._p = pacer
+
+    @property
+    def capabilities(self) -> frozenset[str]:
+        keep = {CAP_TRUTH} if self._p.full_frames else {CAP_TRUTH, CAP_ROI}
+        return self._p._source_caps & keep
+
+    @property
+    def unwrapped(self) -> Any:
+        """The wrapped frame source."""
+        return self._p._source
+
+    def get_wrapper_attr(self, name: str) -> Any:
+        """Attribute ``name`` of this wrapper, else of the wrapped source (asked explicitly)."""
+        return _wrapper_attr(self, name)
 
     def read(self, roi: Any = None) -> Frame | None:
         if self._p.full_frames:
@@ -267,13 +315,30 @@ class _PacedSource:
     def close(self) -> None:
         self._p._source.close()
 
-    def __getattr__(self, name: str) -> Any:  # the source's extras (camera, eof, ...)
-        return getattr(self._p._source, name)
+
+def _wrapper_attr(wrapper: Any, name: str) -> Any:
+    try:
+        return object.__getattribute__(wrapper, name)
+    except AttributeError:
+        return getattr(wrapper.unwrapped, name)
 
 
 class _PacedActuator:
+    """The loop's actuator: times every command; declares no optional features."""
+
+    capabilities: frozenset[str] = frozenset()
+
     def __init__(self, pacer: Pacer) -> None:
         self._p = pacer
+
+    @property
+    def unwrapped(self) -> Any:
+        """The wrapped actuator."""
+        return self._p._actuator
+
+    def get_wrapper_attr(self, name: str) -> Any:
+        """Attribute ``name`` of this wrapper, else of the wrapped actuator (asked explicitly)."""
+        return _wrapper_attr(self, name)
 
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
         c = self._p.current
@@ -295,9 +360,6 @@ class _PacedActuator:
 
     def close(self) -> None:
         self._p._actuator.close()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._p._actuator, name)
 
 
 class _PacedRecorder:

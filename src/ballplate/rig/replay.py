@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ballplate.interfaces import CAP_SETTLE_LEVEL
+
 
 class ReplayActuator:
     """The actuator of a replay: logs nothing, moves nothing; tilts from a recorded log.
@@ -19,7 +21,11 @@ class ReplayActuator:
         The video being replayed (its frame counter picks the tilt row).
     tilts : list of (alpha, beta), optional
         Encoder tilt per frame, rad (from the recorded run's log); level if None.
+
+    Capabilities: ``settle_level`` (there is no plate to level: it returns True).
     """
+
+    capabilities = frozenset({CAP_SETTLE_LEVEL})
 
     def __init__(self, camera: Any, tilts: list[tuple[float, float]] | None = None) -> None:
         self.camera = camera
@@ -41,6 +47,11 @@ class ReplayActuator:
     def level(self) -> None:
         """Nothing to level."""
         self.last_command = np.zeros(2)
+
+    def settle_level(self, timeout: float = 2.0, tol: float = 2e-3, wait: Any = None) -> bool:
+        """Nothing to level (the recorded plate is not ours to move): True."""
+        self.level()
+        return True
 
     def close(self) -> None:
         """Nothing to release."""

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from ballplate import units
-from ballplate.control.registry import GainOverrides
-from ballplate.errors import ControlError, RigFileError
+from ballplate.control.registry import GainOverrides, gain_tables
+from ballplate.errors import ControlError, RegistryError, RigFileError
 from ballplate.model.params import ParamsError, RigParams
 
 
@@ -27,9 +27,13 @@ class CameraConfig:
 
     Attributes
     ----------
+    backend : str
+        A registered camera backend (``ballplate.registry.cameras``: ``opencv``,
+        ``video``, ``emulated``, ``simulated``, ...), or ``"auto"``: picked from
+        ``source`` (``ballplate.rig.backends.resolve_backends``).
     source : str
         ``"0"``, ``"1"`` ... a device index; a video file path; or ``"sim"``:
-        the simulated camera over the emulated board (``board.port = "emulator"``).
+        the simulated camera of the board backend (``board.port = "emulator"``).
     fps : float
         Frame rate, frames/s.
     latency : float
@@ -44,6 +48,7 @@ class CameraConfig:
     """
 
     source: str = "sim"
+    backend: str = "auto"
     fps: float = 50.0
     latency: float = 0.030
     width: int = 640
@@ -60,6 +65,10 @@ class BoardConfig:
     ----------
     port : str
         Serial device, or ``"emulator"`` for the built-in board emulator.
+    backend : str
+        A registered board backend (``ballplate.registry.boards``: ``serial``,
+        ``emulator``, ``simulated``, ``replay``, ...), or ``"auto"``: picked
+        from ``port``.
     baud : int
         Baud rate.
     timeout : float
@@ -69,6 +78,7 @@ class BoardConfig:
     """
 
     port: str = "emulator"
+    backend: str = "auto"
     baud: int = 115200
     timeout: float = 0.05
     watchdog: float = 0.3
@@ -121,7 +131,8 @@ class ControllerConfig:
     Attributes
     ----------
     name : str
-        ``"default"``, ``"pid"`` (the paper's cascade PID), ``"lqr"``, ...
+        A registered controller (``ballplate.registry.controllers``): ``"default"``,
+        ``"pid"`` (the paper's cascade PID), ``"lqr"``, ...
     target : tuple of float
         Ball target on the plate, m (``target_mm``).
     start : tuple of float
@@ -135,7 +146,8 @@ class ControllerConfig:
         with the emulator, the simulated rig); empty: the defaults.
     gains : ballplate.control.GainOverrides
         Overrides of the model-derived gains, from the subtables
-        ``[controller.pid]``, ``[controller.inner]`` and ``[controller.lqr]`` (SI).
+        ``[controller.<table>]`` the controllers declare (``pid``, ``lqr``, ...)
+        and the inner loop's ``[controller.inner]`` (SI; ``gain_tables()``).
     """
 
     name: str = "default"
@@ -154,7 +166,7 @@ class ControllerConfig:
 
     def inner_design(self, params: RigParams) -> Any:
         """The inner-loop design with the ``[controller.inner]`` overrides (None: none)."""
-        return self.gains.inner_design(params) if self.gains.inner else None
+        return self.gains.inner_design(params) if "inner" in self.gains else None
 
 
 @dataclass(frozen=True)
@@ -184,6 +196,12 @@ class RigConfig:
         d = asdict(self)
         d["controller"]["gains"] = self.controller.gains.to_dict()
         return d
+
+    def backends(self) -> tuple[str, str]:
+        """The camera and board backends it names, checked (RigFileError if not)."""
+        from ballplate.rig.backends import resolve_backends
+
+        return resolve_backends(self)
 
     def base_dir(self) -> Path:
         """Folder the rig file's relative paths are taken from."""
@@ -215,6 +233,7 @@ def _ms_to_s(v: float) -> float:
 # key in file -> (field, converter to SI, kind)
 _SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
     "camera": {
+        "backend": ("backend", None, "str"),
         "source": ("source", None, "str_or_int"),
         "fps": ("fps", float, "pos"),
         "latency_ms": ("latency", _ms_to_s, "nonneg"),
@@ -224,6 +243,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
         "timeout_ms": ("timeout", _ms_to_s, "pos"),
     },
     "board": {
+        "backend": ("backend", None, "str"),
         "port": ("port", None, "str"),
         "baud": ("baud", int, "posint"),
         "timeout_ms": ("timeout", _ms_to_s, "pos"),
@@ -313,7 +333,7 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
             raise RigFileError(f"{source}: '{sec}' must be a table [{sec}]")
         schema = _SCHEMA[sec]
         fields_: dict[str, Any] = {}
-        if sec == "controller":  # the gain tables [controller.pid] ... (ballplate.control)
+        if sec == "controller":  # the registered gain tables [controller.<table>]
             tables = {k: body[k] for k in body if isinstance(body[k], dict)}
             body = {k: v for k, v in body.items() if k not in tables}
             try:
@@ -323,7 +343,7 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
         for key, value in body.items():
             full = f"{sec}.{key}"
             if key not in schema:
-                extra = ", [controller.pid], [controller.inner], [controller.lqr]" if (
+                extra = "".join(f", [controller.{t.name}]" for t in gain_tables()) if (
                     sec == "controller") else ""
                 raise RigFileError(
                     f"{source}: unknown key '{full}' (known: {', '.join(schema)}{extra})"
@@ -341,14 +361,13 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
             fields_[name] = v
         kwargs[sec] = _SECTIONS[sec](**fields_)
     rig = RigConfig(**kwargs)
-    from ballplate.control.registry import controller_names
+    from ballplate.registry import controllers
 
-    if rig.controller.name not in controller_names():
-        raise RigFileError(f"{source}: 'controller.name' = {rig.controller.name!r} is unknown "
-                           f"(known: {', '.join(controller_names())})")
-    if rig.camera.source == "sim" and rig.board.port != "emulator":
-        raise RigFileError(f"{source}: 'camera.source' = \"sim\" needs 'board.port' = "
-                           f"\"emulator\" (the simulated camera sees the emulated plant)")
+    try:
+        controllers.spec(rig.controller.name)
+    except RegistryError as exc:
+        raise RigFileError(f"{source}: 'controller.name': {exc}") from None
+    rig.backends()  # registered, and the camera and the board work together
     if rig.limits.tilt_max > math.radians(30.0):
         raise RigFileError(f"{source}: 'limits.tilt_deg' = "
                            f"{units.rad_to_deg(rig.limits.tilt_max):g} is beyond 30 degrees")
@@ -406,59 +425,47 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
 def rig_template(params: RigParams | None = None) -> str:
     """The commented rig-file template that ``ballplate rig init`` writes.
 
-    Its gain tables show, commented out, the gains derived from ``params``
+    The backend choices and the gain tables come from the registries
+    (``ballplate.registry``, :func:`ballplate.control.registry.gain_tables`):
+    the gain tables show, commented out, the gains derived from ``params``
     (default ``RigParams()``), so a user sees what an override replaces.
     """
-    return _TEMPLATE + _gains_template(params or RigParams())
+    from ballplate.registry import boards, cameras, controllers
+
+    text = _TEMPLATE
+    for marker, reg in (("@CAMERA_BACKENDS@", cameras), ("@BOARD_BACKENDS@", boards),
+                        ("@CONTROLLERS@", controllers)):
+        text = text.replace(marker, "\n".join(f"#   {n}: {reg.spec(n).description}"
+                                               for n in reg.names()))
+    return text + _gains_template(params or RigParams())
 
 
 def _gains_template(params: RigParams) -> str:
-    """The ``[controller.pid]``, ``[controller.inner]``, ``[controller.lqr]`` tables, commented."""
-    from dataclasses import asdict
+    """Every registered gain table ``[controller.<table>]``, its keys commented out."""
+    import textwrap
 
-    from ballplate.control.design import design_inner_pid, design_outer_pid
-    from ballplate.control.lqr import LQRWeights
+    from ballplate.registry import controllers
 
-    def pair(a: float, b: float) -> str:
-        return f"[{a:.6g}, {b:.6g}]"
+    def fmt(v: Any) -> str:
+        return f"[{v[0]:.6g}, {v[1]:.6g}]" if isinstance(v, tuple) else f"{v:.6g}"
 
-    outer = design_outer_pid(params).gains
-    inner = design_inner_pid(params).gains
-    units_pid = {"kp": "rad/m", "ki": "rad/(m s)", "kd": "rad s/m", "tf": "s, derivative filter",
-                 "b": "setpoint weight on the P term"}
-    units_inner = {"kp": "V/rad", "ki": "V/(rad s)", "kd": "V s/rad", "tf": "s, derivative filter",
-                   "b": "setpoint weight on the P term"}
-    units_lqr = {"pos": "m, position error", "vel": "m/s, velocity error",
-                 "tilt": "rad, tilt off the feedforward", "integral": "m s, integrated error",
-                 "input": "rad, tilt reference"}
     lines = [
         "",
         "# Gain overrides (optional).  Every gain is derived from the model (docs/control.md);",
         "# a key given here replaces that one value, the others keep theirs.  Gains are in SI",
         "# (m, rad, s, V), unlike the rest of this file.  The values shown are the ones derived",
         "# from the default parameters.  Tables of a controller that does not run are ignored.",
-        "[controller.pid]",
-        "# outer PID of the paper's cascade (name = \"pid\"; eq. 16, parallel form), per axis",
-        "# [x, y]; a single number sets both axes",
     ]
-    lines += [f"# {k} = {pair(getattr(outer, k), getattr(outer, k))}   # {u}"
-              for k, u in units_pid.items()]
-    lines += [
-        "",
-        "[controller.inner]",
-        "# inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz:",
-        "# sent to the board (GAINS, protocol revision 1.1; a board without it keeps its",
-        "# firmware's gains, with a warning), used by the emulated board and the simulator",
-    ]
-    lines += [f"# {k} = {pair(getattr(inner[0], k), getattr(inner[1], k))}   # {u}"
-              for k, u in units_inner.items()]
-    lines += [
-        "",
-        "[controller.lqr]",
-        "# LQR with integral action (name = \"lqr\" or \"default\"): Bryson's-rule scales,",
-        "# the largest acceptable value of each signal; smaller = weighed more",
-    ]
-    lines += [f"# {k} = {v:.6g}   # {units_lqr[k]}" for k, v in asdict(LQRWeights()).items()]
+    for table in gain_tables():
+        users = [n for n in controllers.names() if controllers.resolve(n) == table.owner]
+        who = (" (name = " + " or ".join(f'"{n}"' for n in users) + ")") if users else ""
+        head = table.title + who + ("; " + "; ".join(table.notes) if table.notes else "")
+        defaults = table.default_values(params)
+        lines += ["", f"[controller.{table.name}]"]
+        lines += textwrap.wrap(head, 92, initial_indent="# ", subsequent_indent="# ")
+        for k in table.keys:
+            what = f"{k.unit}, {k.description}" if k.description else k.unit
+            lines.append(f"# {k.name} = {fmt(defaults[k.name])}   # {what}")
     return "\n".join(lines) + "\n"
 
 
@@ -472,6 +479,10 @@ name = "rig"
 # "0", "1", ... a camera device index; a video file path; or "sim": the simulated camera
 # looking at the emulated board's plant (needs board.port = "emulator").
 source = "sim"
+# "auto" picks the backend from source ("sim": emulated, "0": opencv, a path: video);
+# or one of:
+@CAMERA_BACKENDS@
+backend = "auto"
 fps = 50.0
 # capture (mid-exposure) to delivery latency: measure it (see docs/rig.md); typical USB: 30 ms
 latency_ms = 30.0
@@ -486,6 +497,9 @@ timeout_ms = 1000.0
 [board]
 # serial device (/dev/ttyUSB0, COM3) or "emulator" (built-in board emulator on a pty)
 port = "emulator"
+# "auto" picks the backend from port ("emulator": emulator, else serial); or one of:
+@BOARD_BACKENDS@
+backend = "auto"
 baud = 115200
 # reply timeout; the board levels the plate by itself when the host is silent for watchdog_ms
 timeout_ms = 50.0
@@ -508,7 +522,8 @@ ball_lost_ms = 500.0
 budget = 0.5
 
 [controller]
-# "default" (the best available), "pid" (the paper's cascade PID, eq. 16), "lqr"
+# a registered controller:
+@CONTROLLERS@
 name = "default"
 target_mm = [50.0, 50.0]
 # where the simulated ball starts (emulator only)

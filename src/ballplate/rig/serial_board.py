@@ -18,12 +18,19 @@ import numpy as np
 
 from ballplate import units
 from ballplate.errors import BoardError, HardwareError
+from ballplate.interfaces import (
+    CAP_HEARTBEAT,
+    CAP_KEEPALIVE,
+    CAP_SETTLE_LEVEL,
+    CAP_STATS,
+    CAP_WARNINGS,
+)
 from ballplate.rig import protocol as P
 
 
 # ==== the motor board =====================================================================
 class SerialBoard:
-    """The motor board on a serial port (an :class:`~ballplate.loop.Actuator`).
+    """The motor board on a serial port (an :class:`~ballplate.interfaces.Actuator`).
 
     Every command is one request and one reply (``STATE``), so after
     :meth:`command_tilt` returns, the board follows the new reference and
@@ -68,7 +75,13 @@ class SerialBoard:
     poll : bool
         :meth:`measured_tilt` asks the board for a fresh encoder reading (one
         HEARTBEAT exchange); False returns the reading of the last reply.
+
+    Capabilities: ``heartbeat``, ``keepalive``, ``settle_level``, ``stats``,
+    ``warnings`` (``ballplate.interfaces``).
     """
+
+    capabilities = frozenset({CAP_HEARTBEAT, CAP_KEEPALIVE, CAP_SETTLE_LEVEL, CAP_STATS,
+                              CAP_WARNINGS})
 
     def __init__(
         self,

@@ -4,18 +4,19 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from ballplate import units
 from ballplate.errors import HardwareError
+from ballplate.interfaces import CAP_SETTLE_LEVEL, CAP_STATS, CAP_STATUS, CAP_WARNINGS, capabilities
 from ballplate.model.params import RigParams
-from ballplate.rig.cameras import OpenCVCamera
+from ballplate.rig.backends import BackendContext
 from ballplate.rig.pacing import Pacer, StopRun
-from ballplate.rig.rigfile import RigConfig
-from ballplate.rig.serial_board import SerialBoard
+from ballplate.rig.rigfile import BoardConfig, CameraConfig, ControllerConfig, RigConfig
 
 
 def _notes(summary: dict[str, Any]) -> str:
@@ -58,7 +59,15 @@ class OpenRig:
     emulator : BoardEmulator or None
         The in-process board emulator, when ``board.port = "emulator"``.
     kind : str
-        ``"simulator"``, ``"emulator"`` or ``"serial"``.
+        The board backend (``ballplate.registry.boards``): ``"serial"``,
+        ``"emulator"``, ``"simulated"``, ``"replay"``, ...
+    camera_backend : str
+        The camera backend (``ballplate.registry.cameras``).
+    realtime : bool
+        The rig clock is the wall clock (the board backend's ``realtime``):
+        the first frame's warm-up keeps the board's watchdog fed.
+    cleanups : list of callable
+        Called by :meth:`close` after the devices.
     """
 
     source: Any
@@ -68,10 +77,14 @@ class OpenRig:
     wait: Any
     emulator: Any = None
     kind: str = "serial"
+    camera_backend: str = ""
+    realtime: bool = False
+    cleanups: list[Callable[[], None]] = field(default_factory=list)
+    _closed: bool = field(default=False, init=False, repr=False)
 
     def close(self) -> None:
         """Close the devices, once (errors while closing are ignored: we are leaving)."""
-        if getattr(self, "_closed", False):
+        if self._closed:
             return
         self._closed = True
         for dev in (self.source, self.actuator):
@@ -81,79 +94,103 @@ class OpenRig:
                 pass
         if self.emulator is not None:
             self.emulator.close()
+        for fn in self.cleanups:
+            fn()
 
 
 def open_simulator(params: RigParams, seed: int = 0,
                    ball_pos: tuple[float, float] = (0.0, 0.0),
                    inner_design: Any = None) -> OpenRig:
-    """The simulator (``ballplate.loop.SimulatedRig``) as an :class:`OpenRig`.
+    """The simulator (camera and board backends ``"simulated"``) as an :class:`OpenRig`.
 
     ``inner_design``: gains of its inner loop (``ballplate.control.InnerDesign``;
     default designed from ``params``).
     """
-    from ballplate.control.design import make_crank_pids
-    from ballplate.rig.simulated import SimulatedRig
-
-    inner = make_crank_pids(params, inner_design) if inner_design is not None else None
-    rig = SimulatedRig(params, seed=seed, ball_pos=ball_pos, inner=inner)
-    return OpenRig(rig, rig, params, clock=lambda: rig.plant.t, wait=None, kind="simulator")
+    rig = RigConfig(camera=CameraConfig(backend="simulated"),
+                    board=BoardConfig(backend="simulated"),
+                    controller=ControllerConfig(start=(float(ball_pos[0]), float(ball_pos[1]))))
+    return open_rig(rig, seed=seed, params=params, inner_design=inner_design)
 
 
-def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> OpenRig:
-    """Open the camera and the board a rig file describes.
+def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
+             paced: bool = True, tilts: Sequence[tuple[float, float]] | None = None,
+             inner_design: Any = None) -> OpenRig:
+    """Open the camera and the board backends a rig file names (``ballplate.registry``).
+
+    The board backend starts first (the emulator, the simulated plant: what the
+    camera may need, and the rig clock), then the camera opens (before the
+    board's link: opening a device can take longer than the board's watchdog),
+    then the board backend connects (``ballplate.rig.backends``).
+
+    Parameters
+    ----------
+    rig : RigConfig
+    seed : int
+        Seed of simulated plants and renderers.
+    params : RigParams, optional
+        Default ``rig.params()``.
+    paced : bool
+        A video-file camera delivers at its frame times (False for replay).
+    tilts : sequence of (float, float), optional
+        Replay: recorded encoder tilts per frame, rad.
+    inner_design : ballplate.control.InnerDesign, optional
+        Inner-loop gains; default the rig file's ``[controller.inner]``, if any.
 
     Raises
     ------
     RigFileError
-        Bad parameter or calibration files named by the rig file.
+        Unknown or incompatible backends; bad parameter or calibration files
+        named by the rig file.
     BoardError, CameraError
         A device cannot be opened.
     """
+    from ballplate.registry import boards, cameras
+
+    camera_name, board_name = rig.backends()
     params = params or rig.params()
-    emulator = None
-    if rig.board.port == "emulator":
-        from ballplate.rig.emulator import BoardEmulator
-
-        # the emulated board starts with its designed gains; [controller.inner] reaches
-        # it over the wire (GAINS), as it reaches a real board
-        emulator = BoardEmulator(params, clock="lockstep", seed=seed,
-                                 ball_pos=rig.controller.start).start()
-        port, clock, wait = emulator.port, (lambda: emulator.t), emulator.advance
-    else:
-        port, clock, wait = rig.board.port, time.monotonic, time.sleep
+    if inner_design is None:
+        inner_design = rig.controller.inner_design(params)
+    ctx = BackendContext(rig, params, seed=seed, paced=paced, tilts=tilts,
+                         inner_design=inner_design)
+    board = boards.make(board_name)
     source: Any = None
-    board: SerialBoard | None = None
+    actuator: Any = None
     try:
-        # the camera first: opening a device can take longer than the board's watchdog
-        src = rig.camera.source
-        if src == "sim":
-            from ballplate.rig.emulator import EmulatedCamera
-
-            source = EmulatedCamera(emulator, seed=seed)
-        else:
-            dev: int | str = int(src) if src.isdigit() else str(rig.base_dir() / src)
-            source = OpenCVCamera(dev, fps=rig.camera.fps, latency=rig.camera.latency,
-                                  width=rig.camera.width, height=rig.camera.height,
-                                  clock=clock, paced=True)
-        board = SerialBoard(
-            port, baud=rig.board.baud, timeout=rig.board.timeout,
-            tilt_max=min(rig.limits.tilt_max, params.limits.tilt_command_max),
-            tilt_rate_max=rig.limits.tilt_rate_max, watchdog=rig.board.watchdog,
-            sign=rig.axes.sign, offset=rig.axes.offset, clock=clock,
-        )
-        design = rig.controller.inner_design(params)
-        if design is not None:  # only when the rig file gives [controller.inner]
-            board.set_inner_gains(design.gains)
+        board.start(ctx)
+        source = cameras.make(camera_name, ctx)
+        actuator = board.connect(ctx, source)
     except BaseException:
-        if board is not None:
-            board.close()
-        if source is not None:
-            source.close()
-        if emulator is not None:
-            emulator.close()
+        for dev in (actuator, source):
+            if dev is not None:
+                dev.close()
+        if ctx.emulator is not None:
+            ctx.emulator.close()
+        for fn in ctx.cleanups:
+            fn()
         raise
-    return OpenRig(source, board, params, clock, wait, emulator,
-                   "emulator" if emulator is not None else "serial")
+    return OpenRig(source, actuator, params, ctx.clock, ctx.wait, ctx.emulator, board_name,
+                   camera_backend=camera_name,
+                   realtime=bool(boards.metadata(board_name).get("realtime", False)),
+                   cleanups=ctx.cleanups)
+
+
+def open_replay(rig: RigConfig, video: str, params: RigParams | None = None,
+                tilts: Sequence[tuple[float, float]] | None = None) -> OpenRig:
+    """A recorded video (camera backend ``video``, unpaced) with the ``replay`` board.
+
+    ``params`` get the video's own frame rate.  Raises CameraError if OpenCV
+    cannot decode the file.
+    """
+    from pathlib import Path
+
+    rig = replace(rig, camera=replace(rig.camera, backend="video",
+                                      source=str(Path(video).resolve())),
+                  board=replace(rig.board, backend="replay"))
+    params = params or rig.params()
+    opened = open_rig(rig, params=params, paced=False, tilts=tilts)
+    fps = opened.source.fps
+    opened.params = params.replace(camera=replace(params.camera, fps=fps))
+    return opened
 
 
 @dataclass
@@ -190,12 +227,12 @@ def settle_level(rig: OpenRig, timeout: float = 2.0, tol: float = 2e-3) -> bool 
     """
     act = rig.actuator
     try:
-        if hasattr(act, "settle_level"):
+        if CAP_SETTLE_LEVEL in capabilities(act):
             wait = rig.wait or time.sleep
             return bool(act.settle_level(timeout=timeout, tol=tol, wait=wait))
         act.level()
         # an actuator without settle_level (optional, docs/develop.md) may move only while
-        # frames are read (a simulated rig): read them until level for 5 frames
+        # frames are read: read them until level for 5 frames
         t_end = rig.clock() + timeout
         good = 0
         while rig.clock() < t_end and good < 5:
@@ -259,12 +296,13 @@ def run_session(
     import signal
 
     budget = rig.params.camera.period * 0.5 if budget is None else budget
-    if warn is not None:  # e.g. a board that cannot take [controller.inner]
-        for line in getattr(rig.actuator, "warnings", ()):
+    act_caps = capabilities(rig.actuator)
+    if warn is not None and CAP_WARNINGS in act_caps:  # a board that cannot take the gains
+        for line in rig.actuator.warnings:
             warn(line)
     # keep-alive during warm-up on real boards; the lock-step emulator's clock stands still
     pacer = Pacer(rig.source, rig.actuator, clock=rig.clock, timeout=timeout, budget=budget,
-                  warn=warn, keepalive=rig.kind == "serial")
+                  warn=warn, keepalive=rig.realtime)
     pacer.progress = progress
     if frame_hook is not None:
         pacer.full_frames = True
@@ -292,7 +330,8 @@ def run_session(
                 "source_ended": "the camera source ended",
                 "lost": "run completed with the ball lost",
             }.get(status, status)
-            if status == "source_ended" and getattr(rig.source, "status", "ok") != "ok":
+            if (status == "source_ended" and CAP_STATUS in capabilities(rig.source)
+                    and rig.source.status != "ok"):
                 message = "the ball left the plate"
         except StopRun as exc:
             status, message = "stopped", f"stopped by {exc.reason}"
@@ -304,8 +343,9 @@ def run_session(
             status, message, code = "error", f"internal error: {type(exc).__name__}: {exc}", 1
         pacer.end_warmup()
         run_time = float(rig.clock() - t0)
-        level = settle_level(rig) if rig.kind != "replay" else True
-        if level is None and getattr(rig.actuator, "level_sent", False):
+        level = settle_level(rig)
+        link = rig.actuator.stats() if CAP_STATS in act_caps else None
+        if level is None and link is not None and link.get("level_sent"):
             message += "; LEVEL sent, the board answered once: its watchdog levels the plate"
         elif level is None:
             message += "; the board is unreachable: its watchdog levels the plate"
@@ -319,11 +359,11 @@ def run_session(
             "duration_s": run_time,
             "level_at_end": level,
             "timing": pacer.stats(),
-            "lost_events": getattr(loop, "lost_events", None),
+            "lost_events": loop.lost_events if loop is not None else None,
+            "backends": {"camera": rig.camera_backend, "board": rig.kind},
         }
-        link = getattr(rig.actuator, "stats", None)
-        if callable(link):
-            summary["board"] = link()
+        if link is not None:
+            summary["board"] = link
         if rig.emulator is not None:
             core = rig.emulator.core
             summary["emulator"] = {

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.interfaces import Frame
+from ballplate.interfaces import CAP_ROI, CAP_SETTLE_LEVEL, CAP_STATUS, CAP_TRUTH, Frame
 
 
 class SimulatedRig:
@@ -37,6 +37,9 @@ class SimulatedRig:
         (use with :class:`TruthLocator`).
     inner : list of ballplate.control.PID, optional
         Inner PIDs (alpha, beta); default :func:`ballplate.control.make_inner_pids`.
+
+    Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
+    ``settle_level``, and ``roi`` when it renders.
     """
 
     def __init__(
@@ -60,6 +63,9 @@ class SimulatedRig:
         self._ref_now = [0.0, 0.0]
         self._slew = [params.limits.tilt_rate_max / r * params.inner_dt
                       for r in params.linkage.ratio]
+        # roi only when frames are rendered (the fast path's frames have no image)
+        self.capabilities = frozenset({CAP_TRUTH, CAP_STATUS, CAP_SETTLE_LEVEL}
+                                      | ({CAP_ROI} if render else set()))
         self.renderer = None
         if render:
             from ballplate.vision.camera import Camera
