@@ -500,10 +500,8 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     recorder = RunRecorder(out_dir, name=run_name, config=config, video=video,
                            fps=params.camera.fps)
     try:
-        if rig_path:
-            if rig.board.port == "emulator":
-                rig = _with_start(rig, st)
-            opened = open_rig(rig, seed=seed, params=params)
+        if rig_path:  # the start is where a simulated ball starts (ignored by a real rig)
+            opened = open_rig(_with_start(rig, st), seed=seed, params=params)
         else:
             opened = open_simulator(params, seed=seed, ball_pos=st)
     except Exception as exc:  # the run folder still says what happened
