@@ -301,15 +301,16 @@ def _same_frame(rules: _Rules, k: int, a: Frame, b: Frame) -> None:
 def _check_eof(rules: _Rules, source: Any, drain: int) -> None:
     for _ in range(drain):
         with rules.rule("eof"):
-            frame = source.read()
-            ended = bool(source.eof)
-        if frame is None and ended:
-            with rules.rule("eof"):
-                again = source.read()
-            rules.require(again is None and source.eof, "eof",
-                          "read() gave a frame after the end")
+            source.read()
+            ended = source.eof
+        rules.require(isinstance(ended, bool | np.bool_), "eof", f"eof is {ended!r}, not a bool")
+        if ended:  # set with the last frame or with the first read that found none
+            for _ in range(2):
+                with rules.rule("eof"):
+                    after = source.read()
+                rules.require(after is None, "eof", "read() gave a frame after the end")
+                rules.require(source.eof, "eof", "eof went back to False")
             return
-        rules.require(frame is not None or not ended, "eof", "eof set while a frame came")
     # a long source: the end was not reached within `drain` frames, nothing more to check
 
 
@@ -470,9 +471,24 @@ def check_controller(controller: Controller, params: Any, *,
     sst = controller.step_smooth_time
     rules.require(isinstance(sst, float | int) and math.isfinite(sst) and sst >= 0,
                   "step_smooth_time is >= 0 s", f"got {sst!r}")
-    zero = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
     with rules.rule("reset()"):
         controller.reset()
+    first = _run_controller(rules, controller, params)
+    with rules.rule("reset()"):
+        controller.reset()
+    second = _run_controller(rules, controller, params)
+    rules.require(all(np.array_equal(x, y) for x, y in zip(first, second, strict=True)),
+                  "reset() restores the initial state",
+                  "the same inputs after reset() give other outputs")
+    if again is not None:
+        with rules.rule("same construction, same outputs (building the second)"):
+            other = again()
+        third = _run_controller(rules, other, params)
+        rules.require(all(np.array_equal(x, y) for x, y in zip(first, third, strict=True)),
+                      "same construction, same outputs",
+                      "a second controller built the same way gives other outputs")
+    zero = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
+    controller.reset()
     with rules.rule("update(t, estimate, reference)"):
         u = controller.update(0.0, _estimate(params, (0.0, 0.0)), zero)
     rest = _pair(rules, "output is (alpha, beta), finite, in rad", u, MAX_TILT, "rad")
@@ -488,20 +504,6 @@ def check_controller(controller: Controller, params: Any, *,
                       f"ball 20 mm beyond the reference in +{'xy'[axis]} must give {want} and "
                       f"nothing on the other axis, got (alpha, beta) = ({a:g}, {b:g}) rad")
     controller.reset()
-    first = _run_controller(rules, controller, params)
-    with rules.rule("reset()"):
-        controller.reset()
-    second = _run_controller(rules, controller, params)
-    rules.require(all(np.array_equal(x, y) for x, y in zip(first, second, strict=True)),
-                  "reset() restores the initial state",
-                  "the same inputs after reset() give other outputs")
-    if again is not None:
-        with rules.rule("same construction, same outputs (building the second)"):
-            other = again()
-        third = _run_controller(rules, other, params)
-        rules.require(all(np.array_equal(x, y) for x, y in zip(first, third, strict=True)),
-                      "same construction, same outputs",
-                      "a second controller built the same way gives other outputs")
 
 
 # ==== estimators =============================================================================
