@@ -16,6 +16,7 @@ from ballplate import (
     RatesParams,
     RigParams,
 )
+from ballplate.config import field_specs
 from ballplate.model.params import PAPER_M_MM
 from ballplate.units import projection_mm_to_m
 
@@ -133,40 +134,38 @@ def test_rate_error_from_a_file_names_the_file(tmp_path):
 
 
 SOURCE_WORDS = ("paper", "eq.", "table", "datasheet", "assumption", "derived", "vendor",
-                "issue", "m (a^2 + t^2) / 12")
+                "issue")
 
 
-def _attribute_entries(cls) -> dict[str, str]:
-    """``name -> text`` of the numpydoc Attributes section of a dataclass docstring."""
-    lines = (cls.__doc__ or "").splitlines()
-    out: dict[str, str] = {}
-    names: list[str] = []
-    in_attrs = False
-    for ln in lines:
-        s = ln.strip()
-        if s == "Attributes":
-            in_attrs = True
-            continue
-        if not in_attrs or set(s) == {"-"}:
-            continue
-        if " : " in s and not ln.startswith("        "):
-            names = [n.strip() for n in s.split(" : ")[0].split(",")]
-            for n in names:
-                out[n] = ""
+def _leaf_specs():
+    """``(dotted name, FieldSpec)`` of every parameter of RigParams, sections unrolled."""
+    out = []
+    for sec in field_specs(RigParams):
+        if sec.is_section:
+            out += [(f"{sec.name}.{sp.name}", sp) for sp in field_specs(type(sec.default))]
         else:
-            for n in names:
-                out[n] += " " + s
+            out.append((sec.name, sec))
     return out
 
 
-@pytest.mark.parametrize("section", [f for f in fields(RigParams) if f.name != "g"],
-                         ids=lambda f: f.name)
-def test_every_parameter_is_documented_with_its_source(section):
-    """Each field of each section has an Attributes entry that says where its value
-    comes from (the paper, a datasheet, a vendor, or an assumption with its reason)."""
-    cls = type(getattr(RigParams(), section.name))
-    entries = _attribute_entries(cls)
-    for f in fields(cls):
-        assert f.name in entries, f"{cls.__name__}.{f.name} is not documented"
-        text = entries[f.name].lower()
-        assert any(w in text for w in SOURCE_WORDS), f"{cls.__name__}.{f.name}: no source"
+@pytest.mark.parametrize(("name", "spec"), _leaf_specs(), ids=[n for n, _ in _leaf_specs()])
+def test_every_parameter_says_where_it_comes_from(name, spec):
+    """Each parameter's metadata says where its value comes from (the paper, a datasheet,
+    a vendor, or an assumption with its reason), what it is and, if a number, its unit."""
+    assert spec.source and any(w in spec.source.lower() for w in SOURCE_WORDS), \
+        f"{name}: no source"
+    assert spec.doc, f"{name}: no description"
+    if not isinstance(spec.default, bool | str):
+        assert spec.unit, f"{name}: no unit"
+
+
+@pytest.mark.parametrize("section", [sp for sp in field_specs(RigParams) if sp.is_section],
+                         ids=lambda sp: sp.name)
+def test_docstrings_list_every_parameter_with_its_source(section):
+    """The numpydoc Attributes section is generated from the same metadata."""
+    cls = type(section.default)
+    doc = cls.__doc__
+    assert "Attributes\n----------" in doc
+    for sp in field_specs(cls):
+        assert f"\n{sp.name} : " in doc, f"{cls.__name__}.{sp.name} is not documented"
+        assert sp.source.rstrip(".")[:30] in " ".join(doc.split()), sp.name

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -64,20 +65,12 @@ def test_template_loads_with_the_documented_defaults(tmp_path):
     p = tmp_path / "rig.toml"
     p.write_text(rig_template())
     rig = load_rig(p)
-    assert rig.camera.latency == pytest.approx(0.030)
-    assert rig.board.watchdog == pytest.approx(0.3) and rig.board.port == "emulator"
-    assert rig.limits.tilt_max == pytest.approx(math.radians(10.0))
-    assert rig.limits.tilt_rate_max == pytest.approx(math.radians(171.9))
-    assert rig.controller.target == pytest.approx((0.05, 0.05))
-    default = RigConfig()
-    for section in ("camera", "board", "axes", "limits", "controller"):
-        a, b = getattr(rig, section), getattr(default, section)
-        for k, v in vars(b).items():
-            got = getattr(a, k)
-            if not isinstance(v, float | int | tuple):  # str, GainOverrides
-                assert got == v, f"{section}.{k}"
-            else:
-                assert got == pytest.approx(v, rel=1e-3), f"{section}.{k}"
+    assert rig.camera.latency == 0.030
+    assert rig.board.watchdog == 0.3 and rig.board.port == "emulator"
+    assert rig.limits.tilt_max == math.radians(10.0)
+    assert rig.limits.tilt_rate_max == 3.0
+    assert rig.controller.target == (0.05, 0.05)
+    assert rig == replace(RigConfig(), source=str(p))  # every default, exactly
 
 
 @pytest.mark.parametrize(

@@ -5,9 +5,12 @@ a Googol ball-and-plate system) with the realistic imperfections that a lab rig
 has.  ``RigParams().ideal()`` switches every imperfection off and gives the
 ideal model of the paper's equations.
 
-Every value says where it comes from: ``paper`` (with the equation or table),
-a ``datasheet``, or ``assumption`` with the reason.  Derived quantities are
-properties, never stored, so they cannot go stale when a field is replaced.
+Every value says where it comes from, in its field's ``source`` metadata
+(:mod:`ballplate.config`, shown in each class's ``Attributes``): ``paper``
+(with the equation or table), a ``datasheet``, or ``assumption`` with the
+reason.  Units and bounds are metadata too; one reader checks them on load.
+Derived quantities are properties, never stored, so they cannot go stale when
+a field is replaced.
 
 Axis convention (paper, eq. 1 and 11): index 0 is the X-axis motor, which
 turns the plate by ``alpha`` about X; index 1 is the Y-axis motor, which turns
@@ -17,13 +20,14 @@ it by ``beta`` about Y.  Tilt vectors are always ``(alpha, beta)``.
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ballplate import config
+from ballplate.config import NONNEGATIVE, POSITIVE, Bounds, documented, param, section
 from ballplate.errors import ParamsError
 from ballplate.units import projection_mm_to_m
 
@@ -46,25 +50,21 @@ def _paper_projection_si() -> tuple[tuple[float, ...], ...]:
 
 
 
+@documented
 @dataclass(frozen=True)
 class BallParams:
-    """The ball.
+    """The ball."""
 
-    Attributes
-    ----------
-    radius : float
-        Ball radius r_b, m.  Assumption: 25.4 mm (1 inch) steel ball, the common
-        ball of Googol and Quanser rigs; the paper gives no size.
-    mass : float
-        Ball mass m_b, kg.  Derived for steel (7850 kg/m^3) at that radius.
-    inertia_ratio : float
-        I_b / (m_b r_b^2), dimensionless; 2/5 for the solid ball of eq. 4
-        (the 7/5 factors).  2/3 would be a thin shell (ping-pong ball).
-    """
-
-    radius: float = 0.0127
-    mass: float = 0.0674
-    inertia_ratio: float = 0.4
+    radius: float = param(0.0127, unit="m", bounds=POSITIVE, doc="Ball radius r_b",
+                          source="assumption: 25.4 mm (1 inch) steel ball, the common ball of "
+                          "Googol and Quanser rigs; the paper gives no size")
+    mass: float = param(0.0674, unit="kg", bounds=POSITIVE, doc="Ball mass m_b",
+                        source="derived for steel (7850 kg/m^3) at that radius")
+    inertia_ratio: float = param(
+        0.4, unit="1", bounds=Bounds(0.0, 2.0 / 3.0, lo_open=True),
+        doc="I_b / (m_b r_b^2); 2/3 would be a thin shell (ping-pong ball), the largest a "
+        "ball can have",
+        source="paper: 2/5 for the solid ball of eq. 4 (the 7/5 factors)")
 
     @property
     def inertia(self) -> float:
@@ -72,50 +72,42 @@ class BallParams:
         return self.inertia_ratio * self.mass * self.radius**2
 
 
+@documented
 @dataclass(frozen=True)
 class PlateParams:
-    """The plate.
+    """The plate."""
 
-    Attributes
-    ----------
-    half_width : float
-        Half the side of the square plate, m: the ball leaves the plate past
-        it.  Assumption: 300 mm plate; Table 1's markers sit at +/-120 mm and
-        the eq. 10 camera sees about +/-140 mm around the centre.
-    surface_offset : float
-        h, the distance from the plate's rotation centre up to its surface, m
-        (paper eq. 2-4).  Assumption: 10 mm, a gimbal just under a 5 mm plate.
-    mass : float
-        Plate mass, kg.  Assumption: 300 x 300 x 5 mm aluminium, 1.2 kg.
-    inertia : float
-        Plate moment of inertia about each tilt axis, kg m^2:
-        m (a^2 + t^2) / 12 for that slab, 9.0e-3.
-    """
-
-    half_width: float = 0.15
-    surface_offset: float = 0.010
-    mass: float = 1.2
-    inertia: float = 9.0e-3
+    half_width: float = param(
+        0.15, unit="m", bounds=POSITIVE,
+        doc="Half the side of the square plate: the ball leaves the plate past it",
+        source="assumption: 300 mm plate; Table 1's markers sit at +/-120 mm and the eq. 10 "
+        "camera sees about +/-140 mm around the centre")
+    surface_offset: float = param(
+        0.010, unit="m", bounds=NONNEGATIVE,
+        doc="h, the distance from the plate's rotation centre up to its surface (paper eq. 2-4)",
+        source="assumption: 10 mm, a gimbal just under a 5 mm plate")
+    mass: float = param(1.2, unit="kg", bounds=POSITIVE, doc="Plate mass",
+                        source="assumption: 300 x 300 x 5 mm aluminium, 1.2 kg")
+    inertia: float = param(9.0e-3, unit="kg m^2", bounds=POSITIVE,
+                           doc="Plate moment of inertia about each tilt axis",
+                           source="derived: m (a^2 + t^2) / 12 for that slab, 9.0e-3")
 
 
+@documented
 @dataclass(frozen=True)
 class LinkageParams:
-    """Motor-to-plate crank and rod, per axis ``(X motor, Y motor)`` (paper eq. 1).
+    """Motor-to-plate crank and rod, per axis ``(X motor, Y motor)`` (paper eq. 1)."""
 
-    Attributes
-    ----------
-    crank_radius : tuple of float
-        d1, d2: motor shaft to the lower rod joint, m.  Paper: 23 mm.
-    lever_arm : tuple of float
-        L1, L2: plate pivot to the upper rod joint, m.  Paper: 98 mm.
-    rod_length : tuple of float
-        Length of the connecting rod, m, for the exact crank-rod geometry.
-        Assumption: 120 mm; the rod is vertical with crank and plate level.
-    """
-
-    crank_radius: tuple[float, float] = (0.023, 0.023)
-    lever_arm: tuple[float, float] = (0.098, 0.098)
-    rod_length: tuple[float, float] = (0.120, 0.120)
+    crank_radius: tuple[float, float] = param(
+        (0.023, 0.023), unit="m", bounds=POSITIVE, axes=("X motor", "Y motor"),
+        doc="d1, d2: motor shaft to the lower rod joint", source="paper: 23 mm")
+    lever_arm: tuple[float, float] = param(
+        (0.098, 0.098), unit="m", bounds=POSITIVE, axes=("X motor", "Y motor"),
+        doc="L1, L2: plate pivot to the upper rod joint", source="paper: 98 mm")
+    rod_length: tuple[float, float] = param(
+        (0.120, 0.120), unit="m", bounds=POSITIVE, axes=("X motor", "Y motor"),
+        doc="Length of the connecting rod, for the exact crank-rod geometry",
+        source="assumption: 120 mm; the rod is vertical with crank and plate level")
 
     @property
     def ratio(self) -> np.ndarray:
@@ -123,6 +115,10 @@ class LinkageParams:
         return np.asarray(self.crank_radius, float) / np.asarray(self.lever_arm, float)
 
 
+_SRV02 = "datasheet (Quanser SRV02 servo, high-gear configuration)"
+
+
+@documented
 @dataclass(frozen=True)
 class MotorParams:
     """DC motor with gearbox driving each crank (the same on both axes).
@@ -130,63 +126,46 @@ class MotorParams:
     The paper does not give its motors.  Values are the Quanser SRV02 servo's
     datasheet (high-gear configuration), the servo of Quanser's 2 DOF ball
     balancer, a rig of the same class.
-
-    Attributes
-    ----------
-    resistance : float
-        Armature resistance, ohm.  Datasheet (SRV02): 2.6.
-    torque_constant : float
-        k_t, N m / A.  Datasheet (SRV02): 7.68e-3.
-    back_emf_constant : float
-        k_m, V s / rad.  Datasheet (SRV02): 7.68e-3.
-    gear_ratio : float
-        K_g, motor turns per output turn.  Datasheet (SRV02, high gear): 70.
-    gear_efficiency : float
-        eta_g.  Datasheet (SRV02): 0.90.
-    motor_efficiency : float
-        eta_m.  Datasheet (SRV02): 0.69.
-    inertia : float
-        J_eq, inertia at the output shaft without the plate, kg m^2.
-        Datasheet (SRV02, high gear, no load): 2.087e-3.
-    viscous_friction : float
-        B_eq, viscous friction at the output shaft, N m s / rad.
-        Datasheet (SRV02): 0.015.
-    voltage_limit : float
-        Amplifier saturation, V.  Datasheet (Quanser VoltPAQ, +/-10 V).
-    armature_inductance : float
-        L_m, H.  Datasheet (SRV02): 0.18e-3.  Its time constant
-        L_m / R_m = 0.07 ms is far below the 1 ms physics step, so the
-        current is taken as quasi-static (see docs/model.md).
     """
 
-    resistance: float = 2.6
-    torque_constant: float = 7.68e-3
-    back_emf_constant: float = 7.68e-3
-    gear_ratio: float = 70.0
-    gear_efficiency: float = 0.90
-    motor_efficiency: float = 0.69
-    inertia: float = 2.087e-3
-    viscous_friction: float = 0.015
-    voltage_limit: float = 10.0
-    armature_inductance: float = 0.18e-3
+    resistance: float = param(2.6, unit="ohm", bounds=POSITIVE, doc="Armature resistance R_m",
+                              source=_SRV02)
+    torque_constant: float = param(7.68e-3, unit="N m/A", bounds=POSITIVE,
+                                   doc="Torque constant k_t", source=_SRV02)
+    back_emf_constant: float = param(7.68e-3, unit="V s/rad", bounds=POSITIVE,
+                                     doc="Back-EMF constant k_m", source=_SRV02)
+    gear_ratio: float = param(70.0, unit="1", bounds=POSITIVE,
+                              doc="K_g, motor turns per output turn", source=_SRV02)
+    gear_efficiency: float = param(0.90, unit="1", bounds=Bounds(0.0, 1.0, lo_open=True),
+                                   doc="Gearbox efficiency eta_g", source=_SRV02)
+    motor_efficiency: float = param(0.69, unit="1", bounds=Bounds(0.0, 1.0, lo_open=True),
+                                    doc="Motor efficiency eta_m", source=_SRV02)
+    inertia: float = param(2.087e-3, unit="kg m^2", bounds=POSITIVE,
+                           doc="J_eq, inertia at the output shaft without the plate",
+                           source=_SRV02 + ", no load")
+    viscous_friction: float = param(0.015, unit="N m s/rad", bounds=NONNEGATIVE,
+                                    doc="B_eq, viscous friction at the output shaft",
+                                    source=_SRV02)
+    voltage_limit: float = param(10.0, unit="V", bounds=POSITIVE, doc="Amplifier saturation",
+                                 source="datasheet (Quanser VoltPAQ amplifier, +/-10 V)")
+    armature_inductance: float = param(
+        0.18e-3, unit="H", bounds=NONNEGATIVE,
+        doc="Armature inductance L_m.  Its time constant L_m / R_m = 0.07 ms is far below "
+        "the 1 ms physics step, so the current is taken as quasi-static (see docs/model.md)",
+        source=_SRV02)
 
 
+@documented
 @dataclass(frozen=True)
 class EncoderParams:
-    """Incremental encoders on the crank (gearbox output) shafts.
+    """Incremental encoders on the crank (gearbox output) shafts."""
 
-    Attributes
-    ----------
-    lines : int
-        Lines per revolution.  The rig family's vendor (Googol) lists
-        1000-line encoders.
-    quadrature : int
-        Counts per line.  Assumption: 4 (x4 quadrature decoding, what encoder
-        counter chips and microcontroller timers do).
-    """
-
-    lines: int = 1000
-    quadrature: int = 4
+    lines: int = param(1000, unit="1/rev", bounds=Bounds(1), doc="Lines per revolution",
+                       source="vendor: the rig family's vendor (Googol) lists 1000-line "
+                       "encoders")
+    quadrature: int = param(4, unit="1", choices=(1, 2, 4), doc="Counts per line",
+                            source="assumption: 4 (x4 quadrature decoding, what encoder "
+                            "counter chips and microcontroller timers do)")
 
     @property
     def counts_per_rev(self) -> int:
@@ -199,38 +178,35 @@ class EncoderParams:
         return 2.0 * math.pi / self.counts_per_rev
 
 
+@documented
 @dataclass(frozen=True)
 class CameraParams:
-    """The overhead camera.
+    """The overhead camera."""
 
-    Attributes
-    ----------
-    projection : tuple of tuple of float
-        The 3x4 projection matrix M acting on world points in metres, with
-        m34 = 1 (paper eq. 5-6).  Default: the paper's eq. 10 (estimated from
-        Table 1, printed for millimetres), rescaled to metres.
-    width, height : int
-        Image size, pixels.  Paper's image coordinates span 640 x 480.
-    fps : float
-        Frame rate, frames/s.  Assumption: 50 fps, a common 640 x 480 rate of
-        USB and machine-vision cameras that divides the 1 kHz physics rate.
-    exposure : float
-        Exposure time, s (motion blur).  Assumption: 4 ms, indoor lab light.
-    latency : float
-        Capture (mid-exposure) to delivery of the frame to the program, s.
-        Assumption: 30 ms, typical of USB webcams (readout, transfer, driver
-        queue); measure your own with ``ballplate run`` on the rig.
-    noise_sigma : float
-        Sensor noise, grey levels (of 255), Gaussian.  Assumption: 2.0.
-    """
-
-    projection: tuple[tuple[float, ...], ...] = field(default_factory=_paper_projection_si)
-    width: int = 640
-    height: int = 480
-    fps: float = 50.0
-    exposure: float = 0.004
-    latency: float = 0.030
-    noise_sigma: float = 2.0
+    projection: tuple[tuple[float, ...], ...] = param(
+        factory=_paper_projection_si, unit="homogeneous, m to px",
+        doc="The 3x4 projection matrix M acting on world points in metres, with m34 = 1 "
+        "(paper eq. 5-6)",
+        source="paper: eq. 10 (estimated from Table 1, printed for millimetres), rescaled to "
+        "metres")
+    width: int = param(640, unit="px", bounds=Bounds(1), doc="Image width",
+                       source="paper: image coordinates span 640 x 480")
+    height: int = param(480, unit="px", bounds=Bounds(1), doc="Image height",
+                        source="paper: image coordinates span 640 x 480")
+    fps: float = param(50.0, unit="frames/s", bounds=POSITIVE, doc="Frame rate",
+                       source="assumption: 50 fps, a common 640 x 480 rate of USB and "
+                       "machine-vision cameras that divides the 1 kHz physics rate")
+    exposure: float = param(0.004, unit="s", bounds=NONNEGATIVE,
+                            doc="Exposure time (motion blur)",
+                            source="assumption: 4 ms, indoor lab light")
+    latency: float = param(0.030, unit="s", bounds=NONNEGATIVE,
+                           doc="Capture (mid-exposure) to delivery of the frame to the program",
+                           source="assumption: 30 ms, typical of USB webcams (readout, "
+                           "transfer, driver queue); measure your own with ``ballplate run`` "
+                           "on the rig")
+    noise_sigma: float = param(2.0, unit="grey levels", bounds=NONNEGATIVE,
+                               doc="Sensor noise, Gaussian, on the 0-255 grey scale",
+                               source="assumption: 2.0 grey levels (not measured)")
 
     @property
     def matrix(self) -> np.ndarray:
@@ -243,84 +219,73 @@ class CameraParams:
         return 1.0 / self.fps
 
 
+@documented
 @dataclass(frozen=True)
 class LimitsParams:
-    """Mechanical and software limits.
+    """Mechanical and software limits."""
 
-    Attributes
-    ----------
-    tilt_max : float
-        Mechanical tilt range of the plate, rad.  Assumption: 12 degrees,
-        enough for the paper's calibration tilts (arctan 0.19 = 10.8 degrees).
-    tilt_command_max : float
-        Largest plate-angle reference a controller may ask, rad.  The rig
-        family's vendor exercise uses +/-10 degrees.
-    tilt_rate_max : float
-        Largest plate-angle reference rate, rad/s.  Assumption: 3 rad/s, below
-        what the SRV02 through the 23/98 linkage can follow.
-    """
-
-    tilt_max: float = math.radians(12.0)
-    tilt_command_max: float = math.radians(10.0)
-    tilt_rate_max: float = 3.0
+    tilt_max: float = param(math.radians(12.0), unit="rad", bounds=POSITIVE,
+                            doc="Mechanical tilt range of the plate",
+                            source="assumption: 12 degrees, enough for the paper's calibration "
+                            "tilts (arctan 0.19 = 10.8 degrees)")
+    tilt_command_max: float = param(math.radians(10.0), unit="rad", bounds=POSITIVE,
+                                    doc="Largest plate-angle reference a controller may ask",
+                                    source="vendor: the rig family's vendor exercise uses "
+                                    "+/-10 degrees")
+    tilt_rate_max: float = param(3.0, unit="rad/s", bounds=POSITIVE,
+                                 doc="Largest plate-angle reference rate",
+                                 source="assumption: 3 rad/s, below what the SRV02 through the "
+                                 "23/98 linkage can follow")
 
 
+@documented
 @dataclass(frozen=True)
 class RatesParams:
-    """Loop rates.  Each is an integer multiple of the one below (checked).
+    """Loop rates.  Each is an integer multiple of the one below (checked)."""
 
-    Attributes
-    ----------
-    physics_hz : float
-        Fixed integration rate of the simulator, Hz.  1 kHz (issue target).
-    inner_hz : float
-        Plate-angle (encoder) loop rate, Hz.  The paper closes the inner loop on
-        the encoders (sec. 4) without a rate; assumption: 500 Hz, the usual
-        servo-board rate.
-    """
-
-    physics_hz: float = 1000.0
-    inner_hz: float = 500.0
+    physics_hz: float = param(1000.0, unit="Hz", bounds=POSITIVE,
+                              doc="Fixed integration rate of the simulator",
+                              source="issue target: 1 kHz")
+    inner_hz: float = param(500.0, unit="Hz", bounds=POSITIVE,
+                            doc="Plate-angle (encoder) loop rate",
+                            source="assumption: 500 Hz, the usual servo-board rate; the paper "
+                            "closes the inner loop on the encoders (sec. 4) without a rate")
 
 
+@documented
 @dataclass(frozen=True)
 class ImperfectionParams:
-    """Imperfections of a real rig.  Each one is off when zero (or False).
+    """Imperfections of a real rig.  Each one is off when zero (or False)."""
 
-    Attributes
-    ----------
-    rolling_resistance : float
-        Rolling-resistance coefficient (resisting force over normal force).
-        Assumption: 1.5e-3, steel ball on an aluminium or acrylic plate
-        (published coefficients 1e-3 to 3e-3).
-    static_tilt : float
-        Static friction as a tilt dead zone, rad: a ball at rest does not start
-        rolling until the plate's slope exceeds it.  Assumption: 2.0 mrad
-        (0.11 degrees), small dents and dust on a lab plate; it must exceed
-        the rolling resistance (a ball rolling on a slope of 1.5 mrad keeps
-        rolling, one at rest there stays), since breakaway friction is above
-        rolling friction.
-    level_offset : tuple of float
-        True plate tilt (alpha, beta) when the encoders read zero, rad.
-        Assumption: (1.5, -1.0) mrad, a mounting tolerance of ~0.1 degree.
-    motor_dead_zone : float
-        Voltage below which the motor does not turn (brush and gear static
-        friction), V.  Assumption: 0.2 V for a small gearmotor.
-    backlash : float
-        Total play in the gearbox at the crank shaft, rad.  The encoder is on
-        the crank shaft, so it sees the play.  Assumption: 2 mrad (0.11 deg).
-    encoder_quantisation : bool
-        Quantise the encoder readings to whole counts.  Default on: a real
-        incremental encoder reports whole counts only (an assumption only in
-        that the counts are read without missed or extra edges).
-    """
-
-    rolling_resistance: float = 1.5e-3
-    static_tilt: float = 2.0e-3
-    level_offset: tuple[float, float] = (1.5e-3, -1.0e-3)
-    motor_dead_zone: float = 0.2
-    backlash: float = 2.0e-3
-    encoder_quantisation: bool = True
+    rolling_resistance: float = param(
+        1.5e-3, unit="1", bounds=NONNEGATIVE,
+        doc="Rolling-resistance coefficient (resisting force over normal force)",
+        source="assumption: 1.5e-3, steel ball on an aluminium or acrylic plate (published "
+        "coefficients 1e-3 to 3e-3)")
+    static_tilt: float = param(
+        2.0e-3, unit="rad", bounds=NONNEGATIVE,
+        doc="Static friction as a tilt dead zone: a ball at rest does not start rolling until "
+        "the plate's slope exceeds it; it must exceed the rolling resistance (a ball rolling "
+        "on a slope of 1.5 mrad keeps rolling, one at rest there stays), since breakaway "
+        "friction is above rolling friction",
+        source="assumption: 2.0 mrad (0.11 degrees), small dents and dust on a lab plate")
+    level_offset: tuple[float, float] = param(
+        (1.5e-3, -1.0e-3), unit="rad", axes=("alpha", "beta"),
+        doc="True plate tilt when the encoders read zero",
+        source="assumption: (1.5, -1.0) mrad, a mounting tolerance of ~0.1 degree")
+    motor_dead_zone: float = param(
+        0.2, unit="V", bounds=NONNEGATIVE,
+        doc="Voltage below which the motor does not turn (brush and gear static friction)",
+        source="assumption: 0.2 V for a small gearmotor")
+    backlash: float = param(
+        2.0e-3, unit="rad", bounds=NONNEGATIVE,
+        doc="Total play in the gearbox at the crank shaft; the encoder is on the crank shaft, "
+        "so it sees the play",
+        source="assumption: 2 mrad (0.11 deg)")
+    encoder_quantisation: bool = param(
+        True, doc="Quantise the encoder readings to whole counts",
+        source="assumption, default on: a real incremental encoder reports whole counts only "
+        "(an assumption only in that the counts are read without missed or extra edges)")
 
     @classmethod
     def none(cls) -> ImperfectionParams:
@@ -335,6 +300,7 @@ class ImperfectionParams:
         )
 
 
+@documented
 @dataclass(frozen=True)
 class RigParams:
     """A whole rig: ball, plate, linkage, motors, encoders, camera, limits, rates.
@@ -343,16 +309,19 @@ class RigParams:
     :meth:`ideal` switches them off (camera noise included).
     """
 
-    ball: BallParams = field(default_factory=BallParams)
-    plate: PlateParams = field(default_factory=PlateParams)
-    linkage: LinkageParams = field(default_factory=LinkageParams)
-    motor: MotorParams = field(default_factory=MotorParams)
-    encoder: EncoderParams = field(default_factory=EncoderParams)
-    camera: CameraParams = field(default_factory=CameraParams)
-    limits: LimitsParams = field(default_factory=LimitsParams)
-    rates: RatesParams = field(default_factory=RatesParams)
-    imperfections: ImperfectionParams = field(default_factory=ImperfectionParams)
-    g: float = G
+    ball: BallParams = section(BallParams, doc="The ball")
+    plate: PlateParams = section(PlateParams, doc="The plate")
+    linkage: LinkageParams = section(LinkageParams, doc="Crank and rod per axis (paper eq. 1)")
+    motor: MotorParams = section(MotorParams, doc="DC motor and gearbox of each axis")
+    encoder: EncoderParams = section(EncoderParams, doc="Encoders on the crank shafts")
+    camera: CameraParams = section(CameraParams, doc="The overhead camera")
+    limits: LimitsParams = section(LimitsParams, doc="Mechanical and software limits")
+    rates: RatesParams = section(RatesParams, doc="Loop rates")
+    imperfections: ImperfectionParams = section(ImperfectionParams,
+                                                doc="Imperfections of a real rig, 0: off")
+    g: float = param(G, unit="m/s^2", bounds=POSITIVE, doc="Gravitational acceleration",
+                     source="assumption: standard gravity 9.80665 rounded to 9.81 (the paper "
+                     "writes g and gives no value; local gravity differs by under 0.3 %)")
 
     def __post_init__(self) -> None:
         check_rates(self)
@@ -392,7 +361,7 @@ class RigParams:
     # ---- files -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict (TOML-ready): sections and SI values."""
-        return _to_plain(self)
+        return config.to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> RigParams:
@@ -401,19 +370,16 @@ class RigParams:
         Raises
         ------
         ParamsError
-            Naming ``source`` and the offending key, for unknown keys and values
-            of the wrong type.
+            Naming ``source`` and the offending key (:mod:`ballplate.config`): an
+            unknown key (with a suggestion), a value of the wrong type, not
+            finite or out of its bounds, or rates that do not fit together.
         """
-        return _from_plain(cls, data, source, prefix="")
+        return config.from_dict(cls, data, source, error=ParamsError)
 
     def save_toml(self, path: str | Path) -> None:
-        """Write the parameters to a TOML file (SI units)."""
-        import tomli_w
-
-        Path(path).write_text(
-            "# ballplate rig parameters, SI units (m, rad, s, kg, V).\n"
-            + tomli_w.dumps(self.to_dict())
-        )
+        """Write the parameters to a TOML file (SI units), each key under a comment
+        with its description, unit and bounds."""
+        config.save(self, path, header=_FILE_HEADER)
 
     @classmethod
     def load_toml(cls, path: str | Path) -> RigParams:
@@ -425,16 +391,10 @@ class RigParams:
             For a missing or unreadable file, bad TOML, unknown keys or bad values;
             the message names the file and the key.
         """
-        p = Path(path)
-        try:
-            text = p.read_text()
-        except OSError as exc:
-            raise ParamsError(f"{p}: cannot read ({exc.strerror})") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ParamsError(f"{p}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, source=str(p))
+        return config.load(cls, path, error=ParamsError)
+
+
+_FILE_HEADER = "ballplate rig parameters, SI units (m, rad, s, kg, V)."
 
 
 def check_rates(params: RigParams) -> None:
@@ -458,70 +418,6 @@ def check_rates(params: RigParams) -> None:
             raise ParamsError(
                 f"{name_hi} = {hi:g} must be an integer multiple of {name_lo} = {lo:g}"
             )
-
-
-def _to_plain(obj: Any) -> Any:
-    if is_dataclass(obj):
-        return {f.name: _to_plain(getattr(obj, f.name)) for f in fields(obj)}
-    if isinstance(obj, tuple):
-        return [_to_plain(v) for v in obj]
-    return obj
-
-
-def _from_plain(cls: type, data: Any, source: str, prefix: str) -> Any:
-    if not isinstance(data, dict):
-        raise ParamsError(f"{source}: [{prefix.rstrip('.')}] must be a table")
-    known = {f.name: f for f in fields(cls)}
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if key not in known:
-            raise ParamsError(
-                f"{source}: unknown key '{name}' (known: {', '.join(sorted(known))})"
-            )
-        kwargs[key] = _convert(getattr(cls(), key), value, source, name)
-    try:
-        return cls(**kwargs)
-    except ParamsError as exc:
-        raise ParamsError(f"{source}: {exc}") from None
-
-
-def _convert(default: Any, value: Any, source: str, name: str) -> Any:
-    if is_dataclass(default):
-        return _from_plain(type(default), value, source, prefix=name + ".")
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParamsError(f"{source}: '{name}' must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParamsError(f"{source}: '{name}' must be a whole number, got {value!r}")
-        if value <= 0:
-            raise ParamsError(f"{source}: '{name}' must be positive, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ParamsError(f"{source}: '{name}' must be a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise ParamsError(f"{source}: '{name}' must be finite, got {value!r}")
-        if v < 0 and not _may_be_negative(name):
-            raise ParamsError(f"{source}: '{name}' must not be negative, got {value!r}")
-        return v
-    if isinstance(default, tuple):
-        if not isinstance(value, list) or len(value) != len(default):
-            raise ParamsError(
-                f"{source}: '{name}' must be a list of {len(default)} values, got {value!r}"
-            )
-        return tuple(
-            _convert(d, v, source, f"{name}[{i}]")
-            for i, (d, v) in enumerate(zip(default, value, strict=True))
-        )
-    raise ParamsError(f"{source}: '{name}' has an unsupported value {value!r}")
-
-
-def _may_be_negative(name: str) -> bool:
-    return name.startswith("camera.projection") or name.startswith("imperfections.level_offset")
 
 
 __all__ = [

@@ -1,150 +1,250 @@
 """The rig file (TOML, ``docs/rig.md``): :func:`load_rig` reads it into a
-:class:`RigConfig` with one-line errors naming the key; :func:`rig_template` is the
-commented template ``ballplate rig init`` writes.
+:class:`RigConfig` with one-line errors naming the key; :func:`dump_rig` writes one back;
+:func:`rig_template` is the commented template ``ballplate rig init`` writes.
+
+Every key is declared once, with its unit (mm, ms and degrees in the file, SI in
+:class:`RigConfig`), bounds and description, in the fields' metadata; the reader,
+the writer and the template all come from there (:mod:`ballplate.config`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import tomllib
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ballplate import units
-from ballplate.control.registry import GainOverrides
-from ballplate.errors import ControlError, RigFileError
+from ballplate import config, units
+from ballplate.config import (
+    NONNEGATIVE,
+    POSITIVE,
+    Bounds,
+    comment_lines,
+    documented,
+    param,
+    section,
+    tables,
+    toml_value,
+)
+from ballplate.control.registry import GAIN_TABLES, GainOverrides
+from ballplate.errors import RigFileError
 from ballplate.model.params import ParamsError, RigParams
 
 
 # ==== the rig file ============================================================================
+@documented
 @dataclass(frozen=True)
 class CameraConfig:
-    """``[camera]``: where frames come from.
+    """``[camera]``: where frames come from."""
 
-    Attributes
-    ----------
-    source : str
-        ``"0"``, ``"1"`` ... a device index; a video file path; or ``"sim"``:
-        the simulated camera over the emulated board (``board.port = "emulator"``).
-    fps : float
-        Frame rate, frames/s.
-    latency : float
-        Capture-to-delivery latency, s (file: ``latency_ms``).
-    width, height : int
-        Image size, px.
-    calibration : str
-        File with the projection matrix (JSON with ``"M"``, mm, m34 = 1, as
-        ``ballplate calibrate --json`` writes); empty: the parameters' matrix.
-    timeout : float
-        Longest wait for frames before the run stops, s (``timeout_ms``).
-    """
-
-    source: str = "sim"
-    fps: float = 50.0
-    latency: float = 0.030
-    width: int = 640
-    height: int = 480
-    calibration: str = ""
-    timeout: float = 1.0
+    source: str = param(
+        "sim", accept_int=True,
+        doc='"0", "1", ... a camera device index; a video file path; or "sim": the simulated '
+        'camera looking at the emulated board\'s plant (needs board.port = "emulator")')
+    fps: float = param(50.0, unit="frames/s", bounds=POSITIVE,
+                       doc="frame rate asked of the device")
+    latency: float = param(
+        0.030, unit="s", file_unit="ms", key="latency_ms", bounds=NONNEGATIVE,
+        doc="capture (mid-exposure) to delivery latency: measure it (see docs/rig.md); "
+        "typical USB: 30 ms")
+    width: int = param(640, unit="px", bounds=Bounds(1), doc="image width")
+    height: int = param(480, unit="px", bounds=Bounds(1), doc="image height")
+    calibration: str = param(
+        "", doc='calibration JSON with "M" (3x4, mm, m34 = 1), as `ballplate calibrate --json` '
+        'prints; "" uses the paper\'s eq. 10 camera.  Relative paths are taken from this '
+        "file's folder")
+    timeout: float = param(1.0, unit="s", file_unit="ms", key="timeout_ms", bounds=POSITIVE,
+                           doc="stop (plate levelled) when no frame arrives for this long")
 
 
+@documented
 @dataclass(frozen=True)
 class BoardConfig:
-    """``[board]``: the motor board.
+    """``[board]``: the motor board."""
 
-    Attributes
-    ----------
-    port : str
-        Serial device, or ``"emulator"`` for the built-in board emulator.
-    baud : int
-        Baud rate.
-    timeout : float
-        Reply timeout, s (``timeout_ms``).
-    watchdog : float
-        Board watchdog asked for, s (``watchdog_ms``).
-    """
-
-    port: str = "emulator"
-    baud: int = 115200
-    timeout: float = 0.05
-    watchdog: float = 0.3
+    port: str = param(
+        "emulator",
+        doc='serial device (/dev/ttyUSB0, COM3) or "emulator" (built-in board emulator on a pty)')
+    baud: int = param(115200, unit="baud", bounds=Bounds(1), doc="serial baud rate")
+    timeout: float = param(0.05, unit="s", file_unit="ms", key="timeout_ms", bounds=POSITIVE,
+                           doc="reply timeout (then 2 retries)")
+    watchdog: float = param(
+        0.3, unit="s", file_unit="ms", key="watchdog_ms", bounds=POSITIVE,
+        doc="watchdog asked of the board: it levels the plate by itself when the host is "
+        "silent this long")
 
 
+@documented
 @dataclass(frozen=True)
 class AxesConfig:
-    """``[axes]``: how the rig's motors map to the paper's tilt convention.
+    """``[axes]``: how the rig's motors map to the paper's tilt convention."""
 
-    Attributes
-    ----------
-    sign : tuple of float
-        +1 or -1 per axis (alpha, beta).
-    offset : tuple of float
-        Encoder reading when the plate is level, per axis, rad (``offset_deg``).
-    """
-
-    sign: tuple[float, float] = (1.0, 1.0)
-    offset: tuple[float, float] = (0.0, 0.0)
+    sign: tuple[float, float] = param(
+        (1.0, 1.0), unit="1", choices=(1.0, -1.0), axes=("alpha", "beta"),
+        doc="+1 or -1 per axis (alpha about X, beta about Y; paper eq. 4: beta > 0 rolls the "
+        "ball to +x, alpha > 0 rolls it to -y).  Flip a sign if the ball runs away from the "
+        "target on that axis")
+    offset: tuple[float, float] = param(
+        (0.0, 0.0), unit="rad", file_unit="deg", key="offset_deg", axes=("alpha", "beta"),
+        doc="encoder reading with the plate level (use a spirit level)")
 
 
+@documented
 @dataclass(frozen=True)
 class SafetyConfig:
-    """``[limits]``: software limits and ball-loss handling.
+    """``[limits]``: software limits and ball-loss handling."""
 
-    Attributes
-    ----------
-    tilt_max : float
-        Largest plate-angle reference, rad (``tilt_deg``).
-    tilt_rate_max : float
-        Largest reference rate, rad/s (``tilt_rate_deg_s``).
-    ball_lost : float
-        Ball unseen this long: level the plate, reset the integrators, s
-        (``ball_lost_ms``).
-    budget : float
-        Processing budget per frame as a fraction of the frame period: a frame
-        over it is counted and warned about.
-    """
+    tilt_max: float = param(
+        math.radians(10.0), unit="rad", file_unit="deg", key="tilt_deg",
+        bounds=Bounds(0.0, math.radians(30.0), lo_open=True),
+        doc="largest plate-angle reference (also capped by the parameters' "
+        "limits.tilt_command_max)")
+    tilt_rate_max: float = param(3.0, unit="rad/s", file_unit="deg/s", key="tilt_rate_deg_s",
+                                 bounds=POSITIVE,
+                                 doc="largest plate-angle reference rate (default: 3 rad/s)")
+    ball_lost: float = param(
+        0.5, unit="s", file_unit="ms", key="ball_lost_ms", bounds=POSITIVE,
+        doc="ball unseen this long: level the plate smoothly, reset the integrators, resume "
+        "when found")
+    budget: float = param(
+        0.5, unit="1", bounds=POSITIVE,
+        doc="warn when a frame's processing takes more than this fraction of the frame period")
 
-    tilt_max: float = math.radians(10.0)
-    tilt_rate_max: float = 3.0
-    ball_lost: float = 0.5
-    budget: float = 0.5
+
+def _controller_names() -> list[str]:
+    """The registered controller names (``controller.name`` choices)."""
+    from ballplate.control.registry import controller_names
+
+    return controller_names()
 
 
 @dataclass(frozen=True)
-class ControllerConfig:
-    """``[controller]``: which controller and where it goes.
+class GainTable:
+    """One gain table of the rig file, as the template shows it.
 
     Attributes
     ----------
     name : str
-        ``"default"``, ``"pid"`` (the paper's cascade PID), ``"lqr"``, ...
-    target : tuple of float
-        Ball target on the plate, m (``target_mm``).
-    start : tuple of float
-        Where the (simulated) ball starts, m (``start_mm``).
-    trajectory : str
-        Optional trajectory ``circle:R,T`` etc. (mm, s), centred on the target.
-    duration : float
-        Run length, s (0: until stopped).
-    params : str
-        Optional RigParams TOML (the model the controller is designed on and,
-        with the emulator, the simulated rig); empty: the defaults.
-    gains : ballplate.control.GainOverrides
-        Overrides of the model-derived gains, from the subtables
-        ``[controller.pid]``, ``[controller.inner]`` and ``[controller.lqr]`` (SI).
+        Table name: ``[controller.NAME]``.
+    doc : str
+        What it overrides.
+    entries : tuple of (str, str, value)
+        ``(key, unit, value derived from the parameters)``; the value is a pair
+        (per axis) or a number.
     """
 
-    name: str = "default"
-    target: tuple[float, float] = (0.05, 0.05)
-    start: tuple[float, float] = (0.0, 0.0)
-    trajectory: str = ""
-    duration: float = 10.0
-    params: str = ""
-    gains: GainOverrides = field(default_factory=GainOverrides)
+    name: str
+    doc: str
+    entries: tuple[tuple[str, str, Any], ...]
+
+
+def gain_tables(params: RigParams) -> tuple[GainTable, ...]:
+    """The rig file's gain tables with the gains derived from ``params`` (SI).
+
+    The one place the template's ``[controller.*]`` tables come from: the keys of
+    :data:`ballplate.control.registry.GAIN_TABLES`, the designs they override.
+    """
+    from ballplate.control.design import design_inner_pid, design_outer_pid
+    from ballplate.control.lqr import LQRWeights
+
+    outer = design_outer_pid(params).gains
+    inner = design_inner_pid(params).gains
+    weights = LQRWeights()
+    pid_units = {"kp": "rad/m", "ki": "rad/(m s)", "kd": "rad s/m", "tf": "s, derivative filter",
+                 "b": "setpoint weight on the P term"}
+    inner_units = {"kp": "V/rad", "ki": "V/(rad s)", "kd": "V s/rad",
+                   "tf": "s, derivative filter", "b": "setpoint weight on the P term"}
+    lqr_units = {"pos": "m, position error", "vel": "m/s, velocity error",
+                 "tilt": "rad, tilt off the feedforward", "integral": "m s, integrated error",
+                 "input": "rad, tilt reference"}
+    return (
+        GainTable("pid", 'outer PID of the paper\'s cascade (name = "pid"; eq. 16, parallel '
+                  "form), per axis [x, y]; a single number sets both axes",
+                  tuple((k, pid_units[k], (getattr(outer, k),) * 2)
+                        for k in GAIN_TABLES["pid"])),
+        GainTable("inner", "inner plate-angle PID per axis [alpha, beta], on the encoders at "
+                  "rates.inner_hz: sent to the board (GAINS, protocol revision 1.1; a board "
+                  "without it keeps its firmware's gains, with a warning), used by the "
+                  "emulated board and the simulator",
+                  tuple((k, inner_units[k], (getattr(inner[0], k), getattr(inner[1], k)))
+                        for k in GAIN_TABLES["inner"])),
+        GainTable("lqr", 'LQR with integral action (name = "lqr" or "default"): Bryson\'s-rule '
+                  "scales, the largest acceptable value of each signal; smaller = weighed more",
+                  tuple((k, lqr_units[k], getattr(weights, k)) for k in GAIN_TABLES["lqr"])),
+    )
+
+
+_GAINS_PREAMBLE = (
+    "Gain overrides (optional).  Every gain is derived from the model (docs/control.md); a key "
+    "given here replaces that one value, the others keep theirs.  Gains are in SI (m, rad, s, "
+    "V), unlike the rest of this file.  The values shown commented out are the ones derived "
+    "from the default parameters.  Tables of a controller that does not run are ignored."
+)
+
+
+class _GainTablesCodec:
+    """``[controller.pid]``, ``[controller.inner]``, ``[controller.lqr]`` <-> GainOverrides."""
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(GAIN_TABLES)
+
+    def read(self, tables: dict[str, Any], source: str, prefix: str) -> GainOverrides:
+        return GainOverrides.from_dict(tables, source, prefix=prefix)
+
+    def to_dict(self, value: GainOverrides) -> dict[str, dict[str, Any]]:
+        return value.to_dict()
+
+    def emit(self, value: GainOverrides, prefix: str, comments: bool,
+             context: Mapping[str, Any]) -> list[str]:
+        given = value.to_dict()
+        if not comments:
+            return [ln for name, body in given.items()
+                    for ln in ["", f"[{prefix}.{name}]",
+                               *(f"{k} = {toml_value(v)}" for k, v in body.items())]]
+
+        def shown(v: Any) -> str:
+            return f"[{v[0]:.6g}, {v[1]:.6g}]" if isinstance(v, tuple) else f"{v:.6g}"
+
+        lines = ["", *comment_lines(_GAINS_PREAMBLE)]
+        for table in gain_tables(context.get("params") or RigParams()):
+            body = given.get(table.name, {})
+            lines += [f"[{prefix}.{table.name}]", *comment_lines(table.doc)]
+            for key, unit, derived in table.entries:
+                if key in body:
+                    lines.append(f"{key} = {toml_value(body[key])}   # {unit}")
+                else:
+                    lines.append(f"# {key} = {shown(derived)}   # {unit}")
+            lines.append("")
+        return lines[:-1]
+
+
+@documented
+@dataclass(frozen=True)
+class ControllerConfig:
+    """``[controller]``: which controller and where it goes."""
+
+    name: str = param("default", choices=_controller_names,
+                      doc='"default" (the best available), "pid" (the paper\'s cascade PID, '
+                      'eq. 16), "lqr", ...: a registered controller')
+    target: tuple[float, float] = param((0.05, 0.05), unit="m", file_unit="mm", key="target_mm",
+                                        axes=("x", "y"), doc="ball target on the plate")
+    start: tuple[float, float] = param((0.0, 0.0), unit="m", file_unit="mm", key="start_mm",
+                                       axes=("x", "y"),
+                                       doc="where the simulated ball starts (emulator only)")
+    trajectory: str = param("", doc='optional: "circle:R,T", "figure8:R,T", "square:R,T" '
+                            "(mm, s) centred on target_mm")
+    duration: float = param(10.0, unit="s", key="duration_s", bounds=NONNEGATIVE,
+                            doc="run length; 0 runs until Ctrl-C")
+    params: str = param("", doc="optional RigParams TOML (model for the controller design; "
+                        'the simulated rig); "" = defaults.  Relative to this file\'s folder')
+    gains: GainOverrides = tables(
+        _GainTablesCodec(), factory=GainOverrides,
+        doc="overrides of the model-derived gains, from the subtables [controller.pid], "
+        "[controller.inner] and [controller.lqr] (SI)")
 
     def make_controller(self, params: RigParams, name: str | None = None) -> Any:
         """The outer controller (``name`` or this section's), with the gain overrides."""
@@ -157,27 +257,23 @@ class ControllerConfig:
         return self.gains.inner_design(params) if self.gains.inner else None
 
 
+@documented
 @dataclass(frozen=True)
 class RigConfig:
-    """A whole rig file, resolved, SI units.
+    """A whole rig file, resolved, SI units (:func:`load_rig`; the file is in mm, ms, deg)."""
 
-    Attributes
-    ----------
-    name : str
-        Rig name (used in run-folder names).
-    camera, board, axes, limits, controller
-        The sections.
-    source : str
-        Where it was read from.
-    """
-
-    name: str = "rig"
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    board: BoardConfig = field(default_factory=BoardConfig)
-    axes: AxesConfig = field(default_factory=AxesConfig)
-    limits: SafetyConfig = field(default_factory=SafetyConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    source: str = "<defaults>"
+    name: str = param("rig", doc="rig name, used in run-folder names")
+    camera: CameraConfig = section(CameraConfig, doc="where frames come from")
+    board: BoardConfig = section(BoardConfig, doc="the motor board")
+    axes: AxesConfig = section(AxesConfig,
+                               doc="how the rig's motors map to the paper's tilt convention")
+    limits: SafetyConfig = section(
+        SafetyConfig,
+        doc="software limits, also declared to the board (it applies the smaller of its own "
+        "and these)")
+    controller: ControllerConfig = section(
+        ControllerConfig, doc="which controller, where the ball goes, and gain overrides")
+    source: str = param("<defaults>", in_file=False, doc="where it was read from")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (SI units), for the run's ``config.toml``."""
@@ -207,156 +303,22 @@ class RigConfig:
             raise RigFileError(f"{self.source}: {exc}") from None
 
 
-def _ms_to_s(v: float) -> float:
-    """Milliseconds (rig file) to seconds."""
-    return units.ms_to_s(float(v))
-
-
-# key in file -> (field, converter to SI, kind)
-_SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
-    "camera": {
-        "source": ("source", None, "str_or_int"),
-        "fps": ("fps", float, "pos"),
-        "latency_ms": ("latency", _ms_to_s, "nonneg"),
-        "width": ("width", int, "posint"),
-        "height": ("height", int, "posint"),
-        "calibration": ("calibration", None, "str"),
-        "timeout_ms": ("timeout", _ms_to_s, "pos"),
-    },
-    "board": {
-        "port": ("port", None, "str"),
-        "baud": ("baud", int, "posint"),
-        "timeout_ms": ("timeout", _ms_to_s, "pos"),
-        "watchdog_ms": ("watchdog", _ms_to_s, "pos"),
-    },
-    "axes": {
-        "sign": ("sign", None, "signs"),
-        "offset_deg": ("offset", units.deg_to_rad, "pair"),
-    },
-    "limits": {
-        "tilt_deg": ("tilt_max", units.deg_to_rad, "pos"),
-        "tilt_rate_deg_s": ("tilt_rate_max", units.deg_to_rad, "pos"),
-        "ball_lost_ms": ("ball_lost", _ms_to_s, "pos"),
-        "budget": ("budget", float, "pos"),
-    },
-    "controller": {
-        "name": ("name", None, "str"),
-        "target_mm": ("target", units.mm_to_m, "pair"),
-        "start_mm": ("start", units.mm_to_m, "pair"),
-        "trajectory": ("trajectory", None, "str"),
-        "duration_s": ("duration", float, "nonneg"),
-        "params": ("params", None, "str"),
-    },
-}
-_SECTIONS = {"camera": CameraConfig, "board": BoardConfig, "axes": AxesConfig,
-             "limits": SafetyConfig, "controller": ControllerConfig}
-
-
-def _check_value(src: str, key: str, kind: str, value: Any) -> Any:
-    def bad(what: str) -> RigFileError:
-        return RigFileError(f"{src}: '{key}' must be {what}, got {value!r}")
-
-    if kind == "str":
-        if not isinstance(value, str):
-            raise bad("a string")
-        return value
-    if kind == "str_or_int":
-        if isinstance(value, bool) or not isinstance(value, str | int):
-            raise bad("a device index or a file path")
-        return str(value)
-    if kind in ("pos", "nonneg"):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise bad("a number")
-        if not math.isfinite(value) or value < 0 or (kind == "pos" and value == 0):
-            raise bad("a positive number" if kind == "pos" else "zero or more")
-        return float(value)
-    if kind == "posint":
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-            raise bad("a positive whole number")
-        return value
-    if kind == "pair":
-        if (not isinstance(value, list) or len(value) != 2
-                or not all(isinstance(v, int | float) and not isinstance(v, bool)
-                           and math.isfinite(v) for v in value)):
-            raise bad("a list of two numbers")
-        return [float(v) for v in value]
-    if kind == "signs":
-        if not isinstance(value, list) or len(value) != 2 or any(
-            v not in (1, -1) or isinstance(v, bool) for v in value
-        ):
-            raise bad("a list of two signs, e.g. [1, -1]")
-        return (float(value[0]), float(value[1]))
-    raise AssertionError(kind)  # pragma: no cover
-
-
 def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
-    """Build a :class:`RigConfig` from a parsed rig file.
+    """Build a :class:`RigConfig` from a parsed rig file (file keys and units: mm, ms, deg).
 
     Raises
     ------
     RigFileError
-        Unknown section or key, wrong type or value; the message names the
-        file and the key (``section.key``).
+        Unknown section or key (with a suggestion), wrong type, value out of
+        bounds or not finite; the message names the file and the key
+        (``section.key``).  Also a simulated camera without the emulated board.
     """
-    kwargs: dict[str, Any] = {"source": source}
-    for sec, body in data.items():
-        if sec == "name":
-            if not isinstance(body, str):
-                raise RigFileError(f"{source}: 'name' must be a string, got {body!r}")
-            kwargs["name"] = body
-            continue
-        if sec not in _SCHEMA:
-            known = ", ".join(["name", *_SCHEMA])
-            what = "section" if isinstance(body, dict) else "top-level key"
-            raise RigFileError(f"{source}: unknown {what} '{sec}' (known: {known})")
-        if not isinstance(body, dict):
-            raise RigFileError(f"{source}: '{sec}' must be a table [{sec}]")
-        schema = _SCHEMA[sec]
-        fields_: dict[str, Any] = {}
-        if sec == "controller":  # the gain tables [controller.pid] ... (ballplate.control)
-            tables = {k: body[k] for k in body if isinstance(body[k], dict)}
-            body = {k: v for k, v in body.items() if k not in tables}
-            try:
-                fields_["gains"] = GainOverrides.from_dict(tables, source)
-            except ControlError as exc:
-                raise RigFileError(str(exc)) from None
-        for key, value in body.items():
-            full = f"{sec}.{key}"
-            if key not in schema:
-                extra = ", [controller.pid], [controller.inner], [controller.lqr]" if (
-                    sec == "controller") else ""
-                raise RigFileError(
-                    f"{source}: unknown key '{full}' (known: {', '.join(schema)}{extra})"
-                )
-            name, conv, kind = schema[key]
-            v = _check_value(source, full, kind, value)
-            if conv is not None:
-                v = conv(v)
-                if isinstance(v, np.ndarray):
-                    v = tuple(float(x) for x in v)
-                elif isinstance(v, np.generic):
-                    v = v.item()
-            if kind == "pair" and not isinstance(v, tuple):
-                v = tuple(v)
-            fields_[name] = v
-        kwargs[sec] = _SECTIONS[sec](**fields_)
-    rig = RigConfig(**kwargs)
-    from ballplate.control.registry import controller_names
-
-    if rig.controller.name not in controller_names():
-        raise RigFileError(f"{source}: 'controller.name' = {rig.controller.name!r} is unknown "
-                           f"(known: {', '.join(controller_names())})")
-    if rig.camera.source == "sim" and rig.board.port != "emulator":
-        raise RigFileError(f"{source}: 'camera.source' = \"sim\" needs 'board.port' = "
-                           f"\"emulator\" (the simulated camera sees the emulated plant)")
-    if rig.limits.tilt_max > math.radians(30.0):
-        raise RigFileError(f"{source}: 'limits.tilt_deg' = "
-                           f"{units.rad_to_deg(rig.limits.tilt_max):g} is beyond 30 degrees")
-    return rig
+    rig = replace(config.from_dict(RigConfig, data, source, error=RigFileError), source=source)
+    return _check_rig(rig)
 
 
 def load_rig(path: str | Path) -> RigConfig:
-    """Read a rig file (TOML).
+    """Read a rig file (TOML, UTF-8; a byte-order mark is accepted, an empty file is the defaults).
 
     Raises
     ------
@@ -364,16 +326,50 @@ def load_rig(path: str | Path) -> RigConfig:
         Missing or unreadable file, bad TOML, unknown keys or bad values: one
         line naming the file and the key.
     """
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise RigFileError(f"{p}: cannot read the rig file ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise RigFileError(f"{p}: not valid TOML ({exc})") from None
-    return rig_from_dict(data, source=str(p))
+    rig = config.load(RigConfig, path, error=RigFileError, what="the rig file")
+    return _check_rig(replace(rig, source=str(Path(path))))
+
+
+def _check_rig(rig: RigConfig) -> RigConfig:
+    """Checks across sections."""
+    if rig.camera.source == "sim" and rig.board.port != "emulator":
+        raise RigFileError(f"{rig.source}: 'camera.source' = \"sim\" needs 'board.port' = "
+                           f"\"emulator\" (the simulated camera sees the emulated plant)")
+    return rig
+
+
+_HEADER = """\
+ballplate rig file (TOML).  Units for people: mm, degrees, ms; converted to SI on load.
+Run it with:  ballplate run --rig THIS_FILE"""
+
+
+def dump_rig(rig: RigConfig, params: RigParams | None = None, *, comments: bool = True) -> str:
+    """A rig file (TOML text) of ``rig``: ``rig_from_dict(tomllib.loads(dump_rig(r))) == r``.
+
+    With ``comments`` every key comes under its description, unit and bounds
+    (and its default, where it differs), and the gain tables show, commented
+    out, the gains derived from ``params`` (default ``RigParams()``).
+    """
+    return config.dumps(rig, header=_HEADER, comments=comments,
+                        context={"params": params or RigParams()})
+
+
+def save_rig(rig: RigConfig, path: str | Path, params: RigParams | None = None) -> None:
+    """Write :func:`dump_rig` of ``rig`` to ``path``."""
+    Path(path).write_text(dump_rig(rig, params), encoding="utf-8")
+
+
+def rig_template(params: RigParams | None = None) -> str:
+    """The commented rig-file template that ``ballplate rig init`` writes.
+
+    Generated from the fields' metadata (:mod:`ballplate.config`): every key
+    with its default, under a comment with its description, unit and bounds.
+    Its gain tables show, commented out, the gains derived from ``params``
+    (default ``RigParams()``), so a user sees what an override replaces.
+    """
+    return config.dumps(RigConfig(), comments=True, context={"params": params or RigParams()},
+                        header=_HEADER + "\nEvery key is optional; the value shown is the "
+                        "default.")
 
 
 def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
@@ -401,125 +397,3 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
         raise RigFileError(f"{p}: 'M' must be a 3x4 matrix of numbers (mm, m34 = 1)")
     arr = units.projection_mm_to_m(arr / arr[2, 3])
     return tuple(tuple(float(v) for v in row) for row in arr)
-
-
-def rig_template(params: RigParams | None = None) -> str:
-    """The commented rig-file template that ``ballplate rig init`` writes.
-
-    Its gain tables show, commented out, the gains derived from ``params``
-    (default ``RigParams()``), so a user sees what an override replaces.
-    """
-    return _TEMPLATE + _gains_template(params or RigParams())
-
-
-def _gains_template(params: RigParams) -> str:
-    """The ``[controller.pid]``, ``[controller.inner]``, ``[controller.lqr]`` tables, commented."""
-    from dataclasses import asdict
-
-    from ballplate.control.design import design_inner_pid, design_outer_pid
-    from ballplate.control.lqr import LQRWeights
-
-    def pair(a: float, b: float) -> str:
-        return f"[{a:.6g}, {b:.6g}]"
-
-    outer = design_outer_pid(params).gains
-    inner = design_inner_pid(params).gains
-    units_pid = {"kp": "rad/m", "ki": "rad/(m s)", "kd": "rad s/m", "tf": "s, derivative filter",
-                 "b": "setpoint weight on the P term"}
-    units_inner = {"kp": "V/rad", "ki": "V/(rad s)", "kd": "V s/rad", "tf": "s, derivative filter",
-                   "b": "setpoint weight on the P term"}
-    units_lqr = {"pos": "m, position error", "vel": "m/s, velocity error",
-                 "tilt": "rad, tilt off the feedforward", "integral": "m s, integrated error",
-                 "input": "rad, tilt reference"}
-    lines = [
-        "",
-        "# Gain overrides (optional).  Every gain is derived from the model (docs/control.md);",
-        "# a key given here replaces that one value, the others keep theirs.  Gains are in SI",
-        "# (m, rad, s, V), unlike the rest of this file.  The values shown are the ones derived",
-        "# from the default parameters.  Tables of a controller that does not run are ignored.",
-        "[controller.pid]",
-        "# outer PID of the paper's cascade (name = \"pid\"; eq. 16, parallel form), per axis",
-        "# [x, y]; a single number sets both axes",
-    ]
-    lines += [f"# {k} = {pair(getattr(outer, k), getattr(outer, k))}   # {u}"
-              for k, u in units_pid.items()]
-    lines += [
-        "",
-        "[controller.inner]",
-        "# inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz:",
-        "# sent to the board (GAINS, protocol revision 1.1; a board without it keeps its",
-        "# firmware's gains, with a warning), used by the emulated board and the simulator",
-    ]
-    lines += [f"# {k} = {pair(getattr(inner[0], k), getattr(inner[1], k))}   # {u}"
-              for k, u in units_inner.items()]
-    lines += [
-        "",
-        "[controller.lqr]",
-        "# LQR with integral action (name = \"lqr\" or \"default\"): Bryson's-rule scales,",
-        "# the largest acceptable value of each signal; smaller = weighed more",
-    ]
-    lines += [f"# {k} = {v:.6g}   # {units_lqr[k]}" for k, v in asdict(LQRWeights()).items()]
-    return "\n".join(lines) + "\n"
-
-
-_TEMPLATE = '''\
-# ballplate rig file (TOML).  Units for people: mm, degrees, ms; converted to SI on load.
-# Run it with:  ballplate run --rig THIS_FILE
-# Every key is optional; the value shown is the default.
-name = "rig"
-
-[camera]
-# "0", "1", ... a camera device index; a video file path; or "sim": the simulated camera
-# looking at the emulated board's plant (needs board.port = "emulator").
-source = "sim"
-fps = 50.0
-# capture (mid-exposure) to delivery latency: measure it (see docs/rig.md); typical USB: 30 ms
-latency_ms = 30.0
-width = 640
-height = 480
-# calibration JSON with "M" (3x4, mm, m34 = 1), as `ballplate calibrate --json` prints;
-# "" uses the paper's eq. 10 camera.  Relative paths are taken from this file's folder.
-calibration = ""
-# stop (plate levelled) when no frame arrives for this long
-timeout_ms = 1000.0
-
-[board]
-# serial device (/dev/ttyUSB0, COM3) or "emulator" (built-in board emulator on a pty)
-port = "emulator"
-baud = 115200
-# reply timeout; the board levels the plate by itself when the host is silent for watchdog_ms
-timeout_ms = 50.0
-watchdog_ms = 300.0
-
-[axes]
-# +1 or -1 per axis (alpha about X, beta about Y; paper eq. 4: beta > 0 rolls the ball to +x,
-# alpha > 0 rolls it to -y).  Flip a sign if the ball runs away from the target on that axis.
-sign = [1, 1]
-# encoder reading with the plate level (use a spirit level), degrees
-offset_deg = [0.0, 0.0]
-
-[limits]
-# software limits, also declared to the board (it applies the smaller of its own and these)
-tilt_deg = 10.0
-tilt_rate_deg_s = 171.9
-# ball unseen this long: level the plate smoothly, reset the integrators, resume when found
-ball_lost_ms = 500.0
-# warn when a frame's processing takes more than this fraction of the frame period
-budget = 0.5
-
-[controller]
-# "default" (the best available), "pid" (the paper's cascade PID, eq. 16), "lqr"
-name = "default"
-target_mm = [50.0, 50.0]
-# where the simulated ball starts (emulator only)
-start_mm = [0.0, 0.0]
-# optional: "circle:R,T", "figure8:R,T", "square:R,T" (mm, s) centred on target_mm
-trajectory = ""
-# run length in s; 0 runs until Ctrl-C
-duration_s = 10.0
-# optional RigParams TOML (model for the controller design; the simulated rig); "" = defaults
-params = ""
-'''
-
-
-
