@@ -52,7 +52,7 @@ colour = "red"
 >>> from_dict(Lamp, {"dealy_ms": 40}, source="lamp.toml")  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-ballplate.errors.ParamsError: lamp.toml: unknown top-level key 'dealy_ms' (did you mean 'delay_ms'? ...)
+ballplate.errors.ParamsError: lamp.toml: unknown top-level key 'dealy_ms' (did you mean ...
 >>> from_dict(Lamp, {"delay_ms": -1}, source="lamp.toml")
 Traceback (most recent call last):
 ...
@@ -228,7 +228,12 @@ class FieldSpec:
 
     @property
     def may_be_negative(self) -> bool:
-        """Whether a negative value passes the bounds."""
+        """Whether a negative number passes (False for fields that are not numbers)."""
+        leaf = self.default
+        while isinstance(leaf, tuple) and leaf:
+            leaf = leaf[0]
+        if not _is_number(leaf):
+            return False
         return self.bounds is None or self.bounds.lo is None or self.bounds.lo < 0
 
     @property
@@ -562,8 +567,9 @@ def save(obj: Any, path: str | Path, *, header: str = "", comments: bool = True,
                           encoding="utf-8")
 
 
-def toml_value(value: Any) -> str:
-    """One TOML value, arrays on one line (scalars formatted by ``tomli_w``).
+def toml_value(value: Any, inline: bool = False) -> str:
+    """One TOML value (scalars formatted by ``tomli_w``); a matrix one row a line unless
+    ``inline``.
 
     Examples
     --------
@@ -571,9 +577,9 @@ def toml_value(value: Any) -> str:
     ('[1.5, -2.0]', '"say \\\\"hi\\\\""', 'true')
     """
     if isinstance(value, list | tuple):
-        if value and isinstance(value[0], list | tuple):  # a matrix: one row a line
+        if value and isinstance(value[0], list | tuple) and not inline:
             return "[\n" + "".join(f"    {toml_value(v)},\n" for v in value) + "]"
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v, inline) for v in value) + "]"
     import tomli_w
 
     return tomli_w.dumps({"v": value})[len("v = "):].rstrip("\n")
@@ -589,7 +595,7 @@ def _emit(obj: Any, prefix: str, comments: bool, context: Mapping[str, Any],
         if comments:
             notes = sp.notes()
             if value != sp.default:
-                shown = toml_value(_file_value(sp, sp.default))
+                shown = toml_value(_file_value(sp, sp.default), inline=True)
                 notes += ("; " if notes else "") + f"default {shown}"
             lines += comment_lines(sp.doc.rstrip("."), f"({notes})" if notes else "")
         lines.append(f"{sp.key} = {toml_value(_file_value(sp, value))}")

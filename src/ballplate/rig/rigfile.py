@@ -212,12 +212,11 @@ class _GainTablesCodec:
         lines = ["", *comment_lines(_GAINS_PREAMBLE)]
         for table in gain_tables(context.get("params") or RigParams()):
             body = given.get(table.name, {})
+            units_ = {key: unit for key, unit, _ in table.entries}
             lines += [f"[{prefix}.{table.name}]", *comment_lines(table.doc)]
-            for key, unit, derived in table.entries:
-                if key in body:
-                    lines.append(f"{key} = {toml_value(body[key])}   # {unit}")
-                else:
-                    lines.append(f"# {key} = {shown(derived)}   # {unit}")
+            lines += [f"{key} = {toml_value(v)}   # {units_[key]}" for key, v in body.items()]
+            lines += [f"# {key} = {shown(derived)}   # {unit}"
+                      for key, unit, derived in table.entries if key not in body]
             lines.append("")
         return lines[:-1]
 
