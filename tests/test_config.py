@@ -82,6 +82,7 @@ RIG_CASES = [
     ("[controller]\ntarget_mm = [0, inf]\n", "'controller.target_mm'[1] must be finite",
      "got inf"),
     ("[limits]\nbudget = -inf\n", "'limits.budget' must be finite", "got -inf"),
+    ("[camera]\nfps = 1" + "0" * 400 + "\n", "'camera.fps' must be finite", "got 1000"),
     # a section that is not a table
     ("camera = 5\n", "'camera' must be a table [camera]", "got 5"),
     ("name = 3\n", "'name' must be a string", "got 3"),

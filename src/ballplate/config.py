@@ -492,9 +492,13 @@ class _Reader:
         elif isinstance(default, float):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise bad("a number")
-            if not math.isfinite(value):
+            try:
+                number = float(value)  # a TOML int may be too large for a float
+            except OverflowError:
+                number = math.inf
+            if not math.isfinite(number):
                 raise bad("finite")
-            v = sp.to_si(float(value))
+            v = sp.to_si(number)
         elif isinstance(default, str):
             if sp.accept_int and isinstance(value, int) and not isinstance(value, bool):
                 v = str(value)
@@ -663,8 +667,6 @@ def _kind(default: Any) -> str:
 def _type_name(default: Any) -> str:
     if isinstance(default, tuple):
         return "tuple of " + (_type_name(default[0]) if default else "float")
-    if is_dataclass(default):
-        return type(default).__name__
     return type(default).__name__
 
 
