@@ -286,8 +286,6 @@ class RigConfig:
 
     def params(self) -> RigParams:
         """RigParams of the rig: the ``controller.params`` file, then camera overrides."""
-        from dataclasses import replace
-
         base = RigParams()
         if self.controller.params:
             base = RigParams.load_toml(self.base_dir() / self.controller.params)
