@@ -84,13 +84,14 @@ def test_run_positions_off_the_plate_are_bad_input(args, words, tmp_path, monkey
     ('[camera]\nsource = "0"\n', "run `ballplate emulate-board` and set board.port"),
     ('[camera]\nsource = "sim"\n[board]\nport = "/dev/ttyUSB9"\n',
      "(camera backend 'emulated') needs board backend 'emulator'"),
-    ('[camera]\nbackend = "gige"\n', "'camera.backend': unknown camera backend 'gige' (known: "
-                                      "opencv, video, emulated, simulated)"),
+    ('[camera]\nbackend = "gige"\n', "'camera.backend' must be one of 'auto', 'opencv', 'video', "
+                                      "'emulated', 'simulated', got 'gige'"),
     ('[camera]\nbackend = "opencv"\nsource = "front"\n[board]\nport = "/dev/ttyUSB9"\n',
      "'camera.source' = 'front': camera backend 'opencv' needs a device index"),
     ('[camera]\nsource = "0"\n[board]\nbackend = "replay"\n',
      "board backend 'replay' ('board.backend' = 'replay'), which takes camera backend 'video'"),
-    ('[controller]\nname = "mpc"\n', "'controller.name': unknown controller 'mpc' (known: pid"),
+    ('[controller]\nname = "mpc"\n', "'controller.name' must be one of 'pid', 'lqr', 'default', "
+                                     "got 'mpc'"),
 ])
 def test_rig_file_mistakes_name_the_file_and_key(body, words, tmp_path, monkeypatch):
     """The camera cases used to hang: the in-process emulator's clock is lock-step."""

@@ -412,14 +412,15 @@ def _estimate(params: Any, pos: Any, vel: Any = (0.0, 0.0), tilt: Any = (0.0, 0.
               t: float = 0.0, fresh: bool = True) -> Any:
     from ballplate.control.design import tilt_to_axis
     from ballplate.control.estimate import Estimate
-    from ballplate.model.dynamics import tilt_accel_gain
+    from ballplate.model.linear import estimator_model
 
     pos, vel, tilt = (np.asarray(v, float) for v in (pos, vel, tilt))
     u = np.array(tilt_to_axis(tilt))
     return Estimate(t=t, position=pos, velocity=vel, std=np.full(2, 2.5e-4), tilt=tilt,
                     measured=pos.copy() if fresh else np.full(2, np.nan), fresh=fresh,
                     status="tracking" if fresh else "coasting",
-                    model_position=pos + tilt_accel_gain(params) * u, model_velocity=vel)
+                    model_position=pos + estimator_model(params).shift * u,
+                    model_velocity=vel)
 
 
 def _run_controller(rules: _Rules, ctrl: Any, params: Any) -> list[np.ndarray]:

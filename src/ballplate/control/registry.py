@@ -375,15 +375,17 @@ class GainOverrides:
             unknown table or key, or a value out of the key's bound.
         """
         known = {t.name: t for t in gain_tables()}
-        out = []
+        out = {}
         for table, body in data.items():
             if table not in known:
                 raise ControlError(f"{source}: unknown gain table '{prefix}{table}' "
                                    f"(known: {', '.join(known)})")
             items = known[table].check(body, source, prefix)
             if items:  # an empty table overrides nothing
-                out.append((table, items))
-        return cls(tuple(out))
+                order = known[table].key_names
+                out[table] = tuple(sorted(items, key=lambda kv: order.index(kv[0])))
+        # canonical order (registered tables, declared keys): equal overrides compare equal
+        return cls(tuple((name, out[name]) for name in known if name in out))
 
     def __contains__(self, table: object) -> bool:
         return any(name == table for name, _ in self.tables)
