@@ -51,8 +51,11 @@ def test_encoder_reading_matches_the_plant_counts():
     rig.command_tilt(np.array([0.03, -0.02]))
     for _ in range(5):
         rig.read()
-        np.testing.assert_allclose(rig.encoder_crank(),
+        np.testing.assert_allclose(rig.board.encoder_reading(),
                                    rig.plant.encoder_counts() * P.encoder.resolution, atol=1e-15)
+        # the firmware holds that reading between ticks and reports it in counts
+        assert rig.firmware.reading == rig.board.encoder_reading()
+        assert rig.firmware.counts == tuple(int(c) for c in rig.plant.encoder_counts())
 
 
 def test_inner_loop_holds_the_commanded_tilt():

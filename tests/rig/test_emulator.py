@@ -72,7 +72,7 @@ def test_tilt_clamp_and_slew_rate(params):
         refs.append(core.ref.copy())
     refs = np.array(refs)
     steps = np.abs(np.diff(np.vstack([[0, 0], refs]), axis=0))
-    assert np.all(steps <= 2.0 * core.inner_dt + 1e-12)
+    assert np.all(steps <= 2.0 * core.inner_dt + 1e-8)  # the reported reference is float32
     assert refs[-1][0] == pytest.approx(20 * 2.0 * core.inner_dt)  # alpha still slewing
     assert refs[-1][1] == pytest.approx(-0.02)  # beta arrived (0.02 < 0.08)
 
@@ -278,12 +278,14 @@ def test_gains_are_applied_and_bad_gains_refused(params):
     assert r.caps & P.CAP_GAINS
     msg, st = _send(core, P.encode_gains(3, new))
     assert msg.type == P.STATE and msg.seq == 3 and isinstance(st, P.State)
-    assert core.inner.gains == new  # exact: all values are float32-representable
-    assert [pid.gains.kp for pid in core.inner.pids] == [120.0, 90.0]
+    assert core.gains == new  # exact: all values are float32-representable
+    # the firmware's loop acts on the crank angle: plate-angle gains times d/L (eq. 1)
+    assert [pid.gains.kp for pid in core.firmware.pids] == [
+        120.0 * params.linkage.ratio[0], 90.0 * params.linkage.ratio[1]]
     for bad in (P.AxisGains(-1.0), P.AxisGains(1.0, math.nan), P.AxisGains(1.0, tf=math.inf)):
         _, e = _send(core, P.encode_gains(4, P.Gains(new.alpha, bad)))
         assert e.code == P.ERR_BAD_VALUE and e.about == P.GAINS and "gains" in e.text
-        assert core.inner.gains == new  # a refused message changes nothing
+        assert core.gains == new  # a refused message changes nothing
     _, e = _send(core, P.encode(P.GAINS, 5, b"\x00" * 39))
     assert e.code == P.ERR_BAD_LENGTH
 
@@ -301,17 +303,18 @@ def test_gains_change_is_bumpless(params):
     for _ in range(4):
         core.advance(0.2)
         _send(core, P.encode(P.HEARTBEAT, 3))
-    pid = core.inner.pids[0]
-    g0 = pid.gains
+    fw = core.firmware
+    g0 = fw.gains[0]
     g1 = P.AxisGains(3.0 * g0.kp, g0.ki, g0.kd, g0.tf, 0.2)
     naive = r * (g1.kp * (g1.b - 1.0) - g0.kp * (g0.b - 1.0))
     assert abs(naive) > 1.0  # volts: a bump worth avoiding
     core.advance(core.inner_dt)
-    u_before = pid.u
-    _send(core, P.encode_gains(4, P.Gains(g1, _axis(core.inner.pids[1].gains))))
+    u_before = fw.volts[0]
+    _send(core, P.encode_gains(4, P.Gains(g1, _axis(fw.gains[1]))))
     core.advance(core.inner_dt)
-    assert abs(pid.u - u_before) < 0.05 * abs(naive)
-    assert pid.gains.kp == pytest.approx(g1.kp, rel=1e-6) and pid.gains.b == pytest.approx(0.2)
+    assert abs(fw.volts[0] - u_before) < 0.05 * abs(naive)
+    assert fw.gains[0].kp == pytest.approx(g1.kp, rel=1e-6)
+    assert fw.gains[0].b == pytest.approx(0.2)
 
 
 def test_a_revision_1_0_board(params):
@@ -331,9 +334,9 @@ def test_serial_board_falls_back_on_a_revision_1_0_board(params):
     with BoardEmulator(params, caps=0) as em:
         board = SerialBoard(em.port, clock=lambda: em.t)
         assert board.caps == 0 and board.hello.firmware == (1, 0)
-        before = em.core.inner.gains
-        assert board.set_inner_gains(em.core.inner.pids[0].gains for _ in range(2)) is False
-        assert em.core.inner.gains == before and em.core.errors_sent == 1  # the long HELLO
+        before = em.core.gains
+        assert board.set_inner_gains(em.core.firmware.gains[0] for _ in range(2)) is False
+        assert em.core.gains == before and em.core.errors_sent == 1  # the long HELLO
         (w,) = board.warnings
         assert "does not support GAINS" in w and "[controller.inner]" in w and "\n" not in w
         assert board.stats()["inner_gains"] == "unsupported"
@@ -353,7 +356,7 @@ def test_run_session_passes_the_gains_warning_on(params):
 
     em = BoardEmulator(params, caps=0).start()
     board = SerialBoard(em.port, clock=lambda: em.t)
-    board.set_inner_gains(em.core.inner.pids[0].gains for _ in range(2))
+    board.set_inner_gains(em.core.firmware.gains[0] for _ in range(2))
     rig = OpenRig(EmulatedCamera(em), board, params, lambda: em.t, em.advance, em, "emulator")
 
     def factory(source, actuator, recorder):
@@ -369,14 +372,14 @@ def test_bad_gains_through_pyserial_are_a_one_line_error(params):
     with BoardEmulator(params) as em:
         board = SerialBoard(em.port, clock=lambda: em.t)
         assert board.caps & P.CAP_GAINS
-        good = tuple(_axis(pid.gains) for pid in em.core.inner.pids)
+        good = tuple(_axis(g) for g in em.core.firmware.gains)
         with pytest.raises(BoardError) as ei:
             board.set_inner_gains((good[0], P.AxisGains(-5.0, 1.0, 0.0, 0.0, 1.0)))
         text = str(ei.value)
         assert "\n" not in text and text.startswith(f"board on {em.port}: board error")
         assert "value not finite or out of range" in text and "GAINS" in text
         assert "check [controller.inner]" in text
-        assert em.core.inner.gains == P.Gains(*good)
+        assert em.core.gains == P.Gains(*good)
         with pytest.raises(BoardError, match=r"cannot send the inner gains .*controller.inner"):
             board.set_inner_gains((P.AxisGains(1e40), good[1]))
         board.command_tilt(np.array([0.0, 0.0]))  # a refused GAINS does not break the link
@@ -394,7 +397,7 @@ def _step_response(tmp_path, name: str, inner: str) -> tuple[np.ndarray, object]
     opened = open_rig(rig, params=rig.params())
     try:
         em, board = opened.emulator, opened.actuator
-        gains = em.core.inner.gains
+        gains = em.core.gains
         board.command_tilt(np.array([0.02, 0.0]))  # within the rate limit after HELLO
         tilts = []
         for _ in range(15):

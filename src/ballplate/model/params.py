@@ -213,7 +213,9 @@ class CameraParams:
         Image size, pixels.  Paper's image coordinates span 640 x 480.
     fps : float
         Frame rate, frames/s.  Assumption: 50 fps, a common 640 x 480 rate of
-        USB and machine-vision cameras that divides the 1 kHz physics rate.
+        USB and machine-vision cameras.  Any rate up to ``rates.inner_hz``
+        works (25, 29.97, 30, 60 ...): the simulator schedules frames on the
+        physics clock (``ballplate.rig.simulated.FrameClock``), no divisor needed.
     exposure : float
         Exposure time, s (motion blur).  Assumption: 4 ms, indoor lab light.
     latency : float
@@ -267,7 +269,7 @@ class LimitsParams:
 
 @dataclass(frozen=True)
 class RatesParams:
-    """Loop rates.  Each is an integer multiple of the one below (checked).
+    """Loop rates.  ``physics_hz`` is an integer multiple of ``inner_hz`` (checked).
 
     Attributes
     ----------
@@ -384,11 +386,6 @@ class RigParams:
         """Physics steps per inner-loop period."""
         return int(round(self.rates.physics_hz / self.rates.inner_hz))
 
-    @property
-    def inner_per_frame(self) -> int:
-        """Inner-loop periods per camera frame."""
-        return int(round(self.rates.inner_hz / self.camera.fps))
-
     # ---- files -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict (TOML-ready): sections and SI values."""
@@ -438,26 +435,35 @@ class RigParams:
 
 
 def check_rates(params: RigParams) -> None:
-    """Check that physics, inner-loop and camera rates are integer multiples.
+    """Check the loop rates: whole physics steps per inner period, a camera the loop can follow.
+
+    The inner loop holds its volts over whole physics steps, so
+    ``physics_hz / inner_hz`` must be a whole number >= 1 (as dm_control's
+    ``n_sub_steps``).  The camera needs no ratio: frames are scheduled on the
+    physics clock at ``k / fps`` (``ballplate.rig.simulated.FrameClock``), so
+    any positive ``camera.fps`` up to ``inner_hz`` works (the loop sees at
+    most one frame per inner tick).
 
     Raises
     ------
     ParamsError
-        When ``physics_hz / inner_hz`` or ``inner_hz / camera.fps`` is not a
-        positive whole number.
+        When ``physics_hz / inner_hz`` is not a positive whole number, or
+        ``camera.fps`` is not a positive finite number up to ``inner_hz``.
     """
-    pairs = (
-        ("rates.physics_hz", params.rates.physics_hz, "rates.inner_hz", params.rates.inner_hz),
-        ("rates.inner_hz", params.rates.inner_hz, "camera.fps", params.camera.fps),
-    )
-    for name_hi, hi, name_lo, lo in pairs:
-        if not (lo > 0 and hi > 0):
-            raise ParamsError(f"{name_hi} and {name_lo} must be positive")
-        ratio = hi / lo
-        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
-            raise ParamsError(
-                f"{name_hi} = {hi:g} must be an integer multiple of {name_lo} = {lo:g}"
-            )
+    hi, lo = params.rates.physics_hz, params.rates.inner_hz
+    if not (lo > 0 and hi > 0):
+        raise ParamsError("rates.physics_hz and rates.inner_hz must be positive")
+    ratio = hi / lo
+    if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+        raise ParamsError(
+            f"rates.physics_hz = {hi:g} must be an integer multiple of rates.inner_hz = {lo:g}"
+        )
+    fps = params.camera.fps
+    if not (math.isfinite(fps) and fps > 0):
+        raise ParamsError(f"camera.fps must be a positive number, got {fps!r}")
+    if fps > lo:
+        raise ParamsError(f"camera.fps = {fps:g} must be at most rates.inner_hz = {lo:g} "
+                          "(the loop acts on the board's inner-loop ticks)")
 
 
 def _to_plain(obj: Any) -> Any:

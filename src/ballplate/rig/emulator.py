@@ -1,16 +1,17 @@
 """A motor-board emulator: the serial protocol on a pseudo-terminal, the simulated plant behind it.
 
 The emulator stands in for the rig's motor board so that the real host path
-(:class:`ballplate.hardware.SerialBoard`, pyserial, the protocol of
+(:class:`ballplate.rig.serial_board.SerialBoard`, pyserial, the protocol of
 ``docs/protocol.md``) is exercised end to end without hardware, in CI too.
 
 Layers:
 
-* :class:`BoardCore`: the board's firmware, pure logic.  It holds the
-  :class:`ballplate.model.sim.Plant`, runs the inner plate-angle PID per axis on the
-  encoder reading at ``params.rates.inner_hz`` (ZOH volts, physics steps), the
-  reference's tilt clamp and slew-rate limit, and the watchdog; it answers
-  protocol messages (:meth:`BoardCore.handle`).
+* :class:`ballplate.rig.firmware.Firmware`: the board's firmware, pure logic
+  (inner loop, clamp, slew, watchdog, level, motor mode, gains), the same
+  object the simulated rig runs; :class:`ballplate.rig.simulated.SimulatedBoard`
+  drives the plant with it.
+* :class:`BoardCore`: the protocol layer on top: it answers protocol
+  messages (:meth:`BoardCore.handle`) by calling the firmware.
 * :class:`BoardEmulator`: serves a :class:`BoardCore` on a pty pair
   (``os.openpty``): the host opens :attr:`BoardEmulator.port` with pyserial.
   A service thread answers frames as they arrive.
@@ -18,7 +19,7 @@ Layers:
 Clocks.  With ``clock="realtime"`` the service thread advances the plant with
 the wall clock (times ``speed``).  With ``clock="lockstep"`` the plant moves
 only when someone calls :meth:`BoardEmulator.advance`, which the emulated
-camera (:class:`EmulatedCamera`) does once per frame period: the run is
+camera (:class:`EmulatedCamera`) does once per frame: the run is
 deterministic and as fast as the host can go; the board's replies still cross
 the pty through pyserial.  Tests and ``ballplate run`` on an emulated rig use
 the lock-step clock; ``ballplate emulate-board`` runs in real time.
@@ -35,8 +36,6 @@ import os
 import select
 import threading
 import time
-from collections import deque
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,90 +43,23 @@ import numpy as np
 from ballplate.interfaces import Frame
 from ballplate.model.params import RigParams
 from ballplate.rig import protocol as P
+from ballplate.rig.firmware import BoardLimits, Firmware
 
 FIRMWARE = (1, 1)
 """Emulated firmware version (major, minor), reported in HELLO_REPLY (1.1: GAINS)."""
 
 
-@dataclass(frozen=True)
-class BoardLimits:
-    """What the emulated board itself allows (before the host declares its limits).
-
-    Attributes
-    ----------
-    tilt_max : float
-        Mechanical tilt limit, rad.  Default ``params.limits.tilt_max``.
-    tilt_rate_max : float
-        Fastest reference slew the board allows, rad/s.  Default
-        ``params.limits.tilt_rate_max``.
-    watchdog_max : float
-        Longest watchdog timeout the board accepts, s.  Assumption: 1 s.
-    watchdog_default : float
-        Watchdog timeout before a HELLO sets one, s.  Assumption: 0.5 s.
-    """
-
-    tilt_max: float
-    tilt_rate_max: float
-    watchdog_max: float = 1.0
-    watchdog_default: float = 0.5
-
-    @classmethod
-    def from_params(cls, params: RigParams) -> BoardLimits:
-        """The board limits for a rig."""
-        return cls(params.limits.tilt_max, params.limits.tilt_rate_max)
-
-
-class InnerLoop:
-    """The board's inner plate-angle loop: one ``ballplate.control`` PID per axis.
-
-    ``update(t, measured_tilt, tilt_ref) -> volts (2,)`` at ``params.inner_dt``
-    (the PIDs of :func:`ballplate.control.make_inner_pids`, designed from the
-    servo model, or ``design``: the rig file's ``[controller.inner]`` overrides);
-    ``reset()`` clears both; ``set_gains(alpha, beta)`` changes the gains bumplessly
-    (the GAINS message).
-    """
-
-    def __init__(self, params: RigParams, design: Any = None) -> None:
-        from ballplate.control.design import make_inner_pids
-
-        self.pids = make_inner_pids(params, design)
-
-    def update(self, t: float, measured: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Motor voltages (X motor, Y motor), V."""
-        a, b = self.pids
-        return np.array([a.update(float(ref[0]), float(measured[0])),
-                         b.update(float(ref[1]), float(measured[1]))])
-
-    def reset(self) -> None:
-        """Clear integrators and filters."""
-        for pid in self.pids:
-            pid.reset()
-
-    def set_gains(self, gains: P.Gains) -> None:
-        """New PID gains per axis, bumpless (``ballplate.control.PID.set_gains``)."""
-        from ballplate.control.pid import PIDGains
-
-        for pid, g in zip(self.pids, (gains.alpha, gains.beta), strict=True):
-            pid.set_gains(PIDGains(*g.values()))
-
-    @property
-    def gains(self) -> P.Gains:
-        """The gains in use, as a GAINS payload."""
-        a, b = (P.AxisGains(*(getattr(pid.gains, k) for k in P.GAIN_FIELDS))
-                for pid in self.pids)
-        return P.Gains(a, b)
-
-
-def make_inner_controller(params: RigParams, design: Any = None) -> InnerLoop:
-    """The inner loop the emulated board runs (:class:`InnerLoop`).
-
-    ``design``: a ``ballplate.control.InnerDesign`` (default: designed from ``params``).
-    """
-    return InnerLoop(params, design)
-
-
 class BoardCore:
-    """The board's firmware: protocol handling, inner loop, limits and watchdog.
+    """The emulated board: :class:`~ballplate.rig.firmware.Firmware` on a plant, and the protocol.
+
+    The firmware (inner loop, clamp, slew, watchdog, level, motor mode,
+    gains) is :class:`ballplate.rig.firmware.Firmware`, driving the plant
+    through :class:`ballplate.rig.simulated.SimulatedBoard`, the same two
+    objects the simulated rig runs.  This class is the thin protocol layer on
+    top: :meth:`handle` decodes frames, checks them (type, length, HELLO
+    first, capabilities) and calls the firmware method each message stands
+    for; its answer (``STATE``, ``HELLO_REPLY`` or ``ERROR``) reports the
+    firmware's float32 readings.
 
     Parameters
     ----------
@@ -142,8 +74,8 @@ class BoardCore:
     plant : ballplate.model.sim.Plant, optional
         A plant to use instead of a new one.
     history : float
-        Seconds of plant history kept for the emulated camera (render at the
-        capture time, ``camera.latency`` before delivery), s.
+        Seconds of frame snapshots kept for the emulated camera beyond its
+        latency (a reader that falls behind takes the newest), s.
     inner_design : ballplate.control.InnerDesign, optional
         Gains of the board's inner loop (default: designed from ``params``).
     caps : int
@@ -163,110 +95,88 @@ class BoardCore:
         inner_design: Any = None,
         caps: int = P.CAP_GAINS,
     ) -> None:
+        from ballplate.rig.simulated import SimulatedBoard
+
         if plant is None:
             from ballplate.model.sim import Plant
 
             plant = Plant(params, seed=seed, ball_pos=ball_pos)
         self.params = params
-        self.plant = plant
-        self.board_limits = limits or BoardLimits.from_params(params)
-        self.inner = make_inner_controller(params, inner_design)
+        self.firmware = Firmware(params, limits, inner_design)
+        self.board = SimulatedBoard(params, plant, self.firmware)
+        self.board_limits = self.firmware.board_limits
+        self.history = float(history)
         self.caps = int(caps)
         self.gains_received = 0
         self.inner_dt = params.inner_dt
-        self.steps_per_inner = params.steps_per_inner
-        self.tilt_max = self.board_limits.tilt_max
-        self.tilt_rate_max = self.board_limits.tilt_rate_max
-        self.watchdog = self.board_limits.watchdog_default
-        self.ready = False
-        self.target = np.zeros(2)
-        self.ref = np.zeros(2)
-        self.voltage = np.zeros(2)
-        self.motor_mode = False
-        self.limited = False
-        self.watchdog_tripped = False
-        self.watchdog_trips = 0
-        self.last_rx = 0.0
         self.rx_frames = 0
         self.errors_sent = 0
         self.decoder = P.Decoder()
-        n_hist = max(2, int(math.ceil(history / self.inner_dt)) + 2)
-        self.history: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = (
-            deque(maxlen=n_hist)
-        )
-        self._snapshot()
 
-    # ---- time ------------------------------------------------------------------------
+    # ---- the board ---------------------------------------------------------------------
+    @property
+    def plant(self) -> Any:
+        """The simulated plant behind the board."""
+        return self.board.plant
+
     @property
     def t(self) -> float:
         """Board clock = plant time, s."""
-        return float(self.plant.t)
+        return self.board.t
+
+    @property
+    def ref(self) -> np.ndarray:
+        """The slewed tilt reference the inner loop follows (alpha, beta), rad (float32)."""
+        return self.firmware.reference
+
+    @property
+    def target(self) -> np.ndarray:
+        """The host's tilt reference after the clamp (alpha, beta), rad."""
+        return self.firmware.target
+
+    @property
+    def watchdog_trips(self) -> int:
+        """How many times the watchdog tripped."""
+        return self.firmware.watchdog_trips
+
+    @property
+    def gains(self) -> P.Gains:
+        """The firmware's inner gains, as a GAINS payload (plate-angle units)."""
+        a, b = (P.AxisGains(*(getattr(g, k) for k in P.GAIN_FIELDS))
+                for g in self.firmware.gains)
+        return P.Gains(a, b)
 
     def advance(self, dt: float) -> None:
         """Run the board for ``dt`` seconds of its clock (whole inner periods)."""
-        n = int(round(dt / self.inner_dt))
-        for _ in range(n):
-            self._inner_step()
+        for _ in range(int(round(dt / self.inner_dt))):
+            self.board.step()
 
     def advance_to(self, t: float) -> None:
         """Run the board until its clock reaches ``t`` (s), in whole inner periods."""
-        while self.t + 0.5 * self.inner_dt < t:
-            self._inner_step()
-
-    def _inner_step(self) -> None:
-        t = self.t
-        if self.ready and not self.watchdog_tripped and t - self.last_rx > self.watchdog:
-            # Host silent: level the plate on the board's own authority, latched
-            # until the host sends HELLO again.
-            self.watchdog_tripped = True
-            self.watchdog_trips += 1
-            self.motor_mode = False
-            self.target = np.zeros(2)
-        if self.motor_mode:
-            volts = self.voltage
-        else:
-            step = self.tilt_rate_max * self.inner_dt
-            self.ref = self.ref + np.clip(self.target - self.ref, -step, step)
-            volts = np.asarray(self.inner.update(t, self.plant.measured_tilt(), self.ref), float)
-        self.plant.step(volts, self.steps_per_inner)
-        self._snapshot()
-
-    def _snapshot(self) -> None:
-        p = self.plant  # its readings are fresh arrays (Plant returns copies): no .copy()
-        self.history.append(
-            (self.t, p.tilt(), p.ball_position(), p.ball_velocity(), p.measured_tilt())
-        )
-
-    def state_at(self, t: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Plant snapshot at or just before board time ``t`` (for a camera), from the history."""
-        # times increase along the history and the camera asks for a recent one: scan back
-        for snap in reversed(self.history):
-            if snap[0] <= t + 1e-9:
-                return snap
-        return self.history[0]
+        while self.board.t + 0.5 * self.inner_dt < t:
+            self.board.step()
 
     # ---- protocol ----------------------------------------------------------------------
     def flags(self) -> int:
         """Current ``FLAG_*`` bits."""
+        fw = self.firmware
         f = 0
-        if self.watchdog_tripped:
+        if fw.watchdog_tripped:
             f |= P.FLAG_WATCHDOG
-        if self.limited:
+        if fw.limited:
             f |= P.FLAG_LIMITED
-        if self.motor_mode:
+        if fw.motor_mode:
             f |= P.FLAG_MOTOR_MODE
         if self.plant.status != "ok":
             f |= P.FLAG_FAULT
         return f
 
     def state(self) -> P.State:
-        """The STATE the board would send now."""
-        c = self.plant.encoder_counts()
-        m = self.plant.measured_tilt()
-        return P.State(
-            self.t, (int(c[0]), int(c[1])), (float(m[0]), float(m[1])),
-            (float(self.ref[0]), float(self.ref[1])), self.flags(),
-        )
+        """The STATE the board would send now (the firmware's float32 readings)."""
+        fw = self.firmware
+        m, r = fw.measured_tilt, fw.reference
+        return P.State(self.t, fw.counts, (float(m[0]), float(m[1])),
+                       (float(r[0]), float(r[1])), self.flags())
 
     def handle(self, data: bytes) -> bytes:
         """Feed received bytes; return the reply bytes for every complete frame."""
@@ -286,6 +196,7 @@ class BoardCore:
     def reply(self, msg: P.Message) -> bytes:
         """The reply to one decoded message."""
         self.rx_frames += 1
+        fw = self.firmware
         known = (P.HELLO, P.TILT, P.MOTOR, P.LEVEL, P.HEARTBEAT, P.BYE)
         if self.caps & P.CAP_GAINS:
             known += (P.GAINS,)
@@ -303,61 +214,34 @@ class BoardCore:
             return self._error(msg.seq, P.ERR_BAD_LENGTH, msg.type, str(exc))
         if msg.type == P.HELLO:
             h: P.Hello = value
-            if not all(math.isfinite(v) and v > 0 for v in (h.tilt_max, h.tilt_rate_max,
-                                                            h.watchdog)):
-                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, "limits must be > 0")
-            self.tilt_max = min(h.tilt_max, self.board_limits.tilt_max)
-            self.tilt_rate_max = min(h.tilt_rate_max, self.board_limits.tilt_rate_max)
-            self.watchdog = min(h.watchdog, self.board_limits.watchdog_max)
-            self.ready = True
-            self.watchdog_tripped = False
-            self.motor_mode = False
-            self.target = np.zeros(2)
-            self.last_rx = self.t
+            try:
+                tilt_max, rate_max, watchdog = fw.hello(h.tilt_max, h.tilt_rate_max, h.watchdog)
+            except ValueError as exc:
+                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, str(exc))
             firmware = FIRMWARE if self.caps else (1, 0)
             return P.encode_hello_reply(msg.seq, P.HelloReply(
-                P.PROTOCOL_VERSION, firmware, self.tilt_max, self.tilt_rate_max,
+                P.PROTOCOL_VERSION, firmware, tilt_max, rate_max,
                 float(self.params.rates.inner_hz), self.board_limits.tilt_max,
-                int(self.params.encoder.counts_per_rev), self.watchdog, self.caps,
+                int(self.params.encoder.counts_per_rev), watchdog, self.caps,
             ), with_caps=h.caps is not None)  # the long reply only to a 1.1 host
-        if not self.ready:
+        if not fw.armed:
             return self._error(msg.seq, P.ERR_NOT_READY, msg.type, "send HELLO first")
-        self.last_rx = self.t
-        if msg.type == P.GAINS:
-            g: P.Gains = value
-            if not (g.alpha.valid() and g.beta.valid()):
-                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type,
-                                   "gains must be finite and >= 0 (kp ki kd tf b)")
-            # bumpless: the integrators absorb the change (also in motor mode or
-            # after a watchdog trip: gains never move the plate by themselves)
-            self.inner.set_gains(g)
-            self.gains_received += 1
-        elif msg.type in (P.TILT, P.MOTOR):
-            a, b = value
-            if not (math.isfinite(a) and math.isfinite(b)):
-                return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, "NaN or inf")
-            if self.watchdog_tripped:
-                pass  # latched: keep levelling until a new HELLO
+        try:
+            if msg.type == P.GAINS:
+                fw.set_gains(value.alpha, value.beta)
+                self.gains_received += 1
             elif msg.type == P.TILT:
-                want = np.array([a, b])
-                self.target = np.clip(want, -self.tilt_max, self.tilt_max)
-                self.limited = bool(np.any(self.target != want))
-                if self.motor_mode:
-                    self.motor_mode = False
-                    self.ref = self.plant.measured_tilt().copy()
-                    self.inner.reset()
+                fw.tilt(*value)
+            elif msg.type == P.MOTOR:
+                fw.motor(*value)
+            elif msg.type == P.LEVEL:
+                fw.level()
+            elif msg.type == P.BYE:
+                fw.bye()  # the host left on purpose: no watchdog trip
             else:
-                vmax = self.params.motor.voltage_limit
-                self.voltage = np.clip([a, b], -vmax, vmax)
-                self.motor_mode = True
-        elif msg.type in (P.LEVEL, P.BYE):
-            if self.motor_mode:
-                self.motor_mode = False
-                self.ref = self.plant.measured_tilt().copy()
-                self.inner.reset()
-            self.target = np.zeros(2)
-            if msg.type == P.BYE:
-                self.ready = False  # host left on purpose: no watchdog trip
+                fw.heartbeat()
+        except ValueError as exc:  # refused: nothing changed but the watchdog was fed
+            return self._error(msg.seq, P.ERR_BAD_VALUE, msg.type, str(exc))
         return P.encode_state(msg.seq, self.state())
 
 
@@ -565,18 +449,20 @@ def _raw(fd: int) -> None:
 class EmulatedCamera:
     """A simulated overhead camera looking at the emulated board's plant (a FrameSource).
 
-    Frames are exposed on a fixed schedule, one per ``camera.period``; frame
-    ``k`` is delivered ``camera.latency`` after its capture (mid-exposure).
-    :meth:`read` moves the board's clock to the delivery time (lock-step) or
-    waits for it (real time) and renders the plant as it was at the capture
-    time.  If the reader falls behind by more than a period (a stall), the
-    stale frames are skipped and the newest one is delivered, as a camera
-    that keeps only its latest frame does: the index jumps (dropped frames).
+    Frames follow the schedule of :class:`ballplate.rig.simulated.FrameClock`
+    from the moment the camera is made (frame 0 captured then): frame ``k``
+    shows the plant at the physics tick nearest ``k / fps`` and is delivered
+    at the first inner tick at or after its capture plus ``camera.latency``,
+    exactly as in the simulated rig.  :meth:`read` moves the board's clock to
+    the delivery time (lock-step) or waits for it (real time) and renders the
+    snapshot.  If the reader falls behind (a stall), the stale frames are
+    skipped and the newest delivered one is read, as a camera that keeps
+    only its latest frame does: the index jumps (dropped frames).
 
     Parameters
     ----------
     emulator : BoardEmulator
-        The board whose plant the camera sees.
+        The board whose plant the camera sees (one camera per board).
     seed : int
         Seed of the renderer's noise.
     """
@@ -592,32 +478,40 @@ class EmulatedCamera:
         self.renderer = Renderer(self.camera, p, seed=seed)
         self.period = p.camera.period
         self.latency = p.camera.latency
-        self.t0 = emulator.t
-        self.index = 0
+        with emulator.lock:
+            self.frames = emulator.core.board.attach_camera(emulator.core.history)
+        self.t0 = self.frames.time(self.frames.start)
+        self.index = -1
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Next frame (the ROI only, if asked); None once the ball has left the plate.
 
-        As with ``ballplate.loop.SimulatedRig``, the run then ends ("the ball left
-        the plate") and the board, whose plant keeps integrating the plate and the
+        As with ``ballplate.rig.simulated.SimulatedRig``, the run then ends ("the ball
+        left the plate") and the board, whose plant keeps integrating the plate and the
         motors, levels the empty plate.
         """
         em = self.emulator
-        k = self.index + 1
-        newest = int(math.floor((em.t - self.t0 - self.latency) / self.period + 1e-9))
-        k = max(k, newest)
-        t_capture = self.t0 + k * self.period
-        em.wait_until(t_capture + self.latency)
+        board = em.core.board
+        clock = self.frames
+        k = max(self.index + 1, clock.newest(board.tick))
+        em.wait_until(clock.time(clock.delivery_tick(k)))
         if em.core.plant.status != "ok":
             return None  # the ball has left the plate: no more frames (see :attr:`status`)
-        self.index = k
         with em.lock:
             t_delivery = em.t
-            _, tilt, pos, vel, meas = em.core.state_at(t_capture)
-        image = self.renderer.render(tilt, pos, ball_vel=vel, roi=roi)
+            snap = board.capture(k)
+        if snap is None:  # fell behind by more than the kept history: the newest one
+            with em.lock:
+                k = clock.newest(board.tick)
+                snap = board.capture(k)
+            if snap is None:  # the board stopped before the frame was taken
+                return None
+        self.index = k
+        _, t_capture, truth = snap
+        image = self.renderer.render(truth["tilt"], truth["ball_pos"],
+                                     ball_vel=truth["ball_vel"], roi=roi)
         origin = (roi[0], roi[1]) if roi is not None else (0, 0)
-        truth = {"ball_pos": pos, "ball_vel": vel, "tilt": tilt, "measured_tilt": meas}
-        return Frame(image, t_capture, k, origin, t_delivery, truth)
+        return Frame(image, t_capture, k, origin, t_delivery, dict(truth))
 
     @property
     def status(self) -> str:
@@ -732,6 +626,4 @@ __all__ = [
     "BoardLimits",
     "EmulatedCamera",
     "FaultyCamera",
-    "InnerLoop",
-    "make_inner_controller",
 ]

@@ -86,16 +86,14 @@ class OpenRig:
 def open_simulator(params: RigParams, seed: int = 0,
                    ball_pos: tuple[float, float] = (0.0, 0.0),
                    inner_design: Any = None) -> OpenRig:
-    """The simulator (``ballplate.loop.SimulatedRig``) as an :class:`OpenRig`.
+    """The simulator (``ballplate.rig.simulated.SimulatedRig``) as an :class:`OpenRig`.
 
     ``inner_design``: gains of its inner loop (``ballplate.control.InnerDesign``;
     default designed from ``params``).
     """
-    from ballplate.control.design import make_crank_pids
     from ballplate.rig.simulated import SimulatedRig
 
-    inner = make_crank_pids(params, inner_design) if inner_design is not None else None
-    rig = SimulatedRig(params, seed=seed, ball_pos=ball_pos, inner=inner)
+    rig = SimulatedRig(params, seed=seed, ball_pos=ball_pos, inner_design=inner_design)
     return OpenRig(rig, rig, params, clock=lambda: rig.plant.t, wait=None, kind="simulator")
 
 

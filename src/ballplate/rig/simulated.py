@@ -1,8 +1,19 @@
 """The simulated rig: a frame source and an actuator on one simulated plant.
+
+Three pieces, shared with the board emulator (:mod:`ballplate.rig.emulator`):
+
+* :class:`FrameClock`: the camera's schedule on the physics clock, at any
+  frame rate (25, 29.97, 30, 50, 60 fps ...), asynchronous to the inner loop;
+* :class:`SimulatedBoard`: the board firmware (:class:`ballplate.rig.firmware.Firmware`)
+  driving a :class:`ballplate.model.sim.Plant`, one inner period per
+  :meth:`~SimulatedBoard.step`, with plant snapshots at the camera's capture ticks;
+* :class:`SimulatedRig`: both, with the renderer, as a FrameSource and an Actuator.
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -10,19 +21,208 @@ import numpy as np
 from ballplate.interfaces import Frame
 
 
+class FrameClock:
+    """When the camera captures frame ``k`` and when the loop can see it, in physics ticks.
+
+    Capture: frame ``k`` is exposed at ``t0 + k / fps`` (mid-exposure); the
+    snapshot is the plant state at the physics tick *nearest* that time (a
+    tick is ``1 / rates.physics_hz``, 1 ms by default), not an interpolation:
+    every snapshot is a state the plant really passed through, and the
+    frame's ``t_capture`` is that tick's time, the true instant it shows.
+    Capture times therefore sit within half a physics tick of the nominal
+    ``k / fps`` (0.5 ms at 1 kHz); frame intervals vary by a tick when the
+    rate does not divide ``physics_hz`` (30 fps: 33 or 34 ms).
+
+    Delivery: the frame reaches the program ``camera.latency`` after its
+    capture; in simulation the loop runs between inner-loop ticks (its
+    command acts at the board's next tick), so a frame is seen at the first
+    inner tick at or after ``t_capture + latency`` (rounded *up*: never
+    earlier than the camera can deliver it).  The delay the loop really sees
+    is therefore ``latency`` plus 0 to one inner period (2 ms at 500 Hz);
+    it is not hidden: ``t_delivery - t_capture`` is the frame's true
+    latency, the loop logs it per frame (``latency_s``) and the estimator
+    predicts over it exactly.  With the default 50 fps, 30 ms, 500 Hz and
+    1 kHz every capture and delivery falls on a tick and nothing is rounded.
+
+    Parameters
+    ----------
+    params : RigParams
+        ``camera.fps``, ``camera.latency``, ``rates.physics_hz`` and the inner rate.
+    start_tick : int
+        Physics tick of frame 0's capture; it must be an inner-loop tick.
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> from ballplate.model.params import RigParams
+    >>> p = RigParams()
+    >>> p = p.replace(camera=replace(p.camera, fps=30.0))
+    >>> clock = FrameClock(p)
+    >>> [clock.capture_tick(k) for k in range(4)]
+    [0, 33, 67, 100]
+    >>> [clock.delivery_tick(k) for k in range(4)]
+    [30, 64, 98, 130]
+    """
+
+    def __init__(self, params: Any, start_tick: int = 0) -> None:
+        self.start = int(start_tick)
+        self.fps = float(params.camera.fps)
+        self.physics_hz = float(params.rates.physics_hz)
+        self.physics_dt = params.physics_dt
+        self.steps_per_inner = int(params.steps_per_inner)
+        lat = float(params.camera.latency) * self.physics_hz
+        # a latency that is a whole number of ticks up to round-off is that number
+        self.latency_ticks: float = float(round(lat)) if abs(lat - round(lat)) < 1e-6 else lat
+
+    def capture_tick(self, k: int) -> int:
+        """Physics tick nearest frame ``k``'s exposure time ``t0 + k / fps``."""
+        return self.start + int(math.floor(k * self.physics_hz / self.fps + 0.5))
+
+    def delivery_tick(self, k: int) -> int:
+        """First inner-loop tick at or after frame ``k``'s capture plus the latency."""
+        n = self.steps_per_inner
+        arrive = self.capture_tick(k) - self.start + self.latency_ticks
+        return self.start + n * int(math.ceil(arrive / n))
+
+    def newest(self, tick: int) -> int:
+        """Index of the newest frame delivered by ``tick`` (-1 if none yet)."""
+        k = int(math.floor((tick - self.start - self.latency_ticks) * self.fps
+                           / self.physics_hz))
+        k = max(k, -1)
+        while k >= 0 and self.delivery_tick(k) > tick:
+            k -= 1
+        while self.delivery_tick(k + 1) <= tick:
+            k += 1
+        return k
+
+    def time(self, tick: int) -> float:
+        """Time of a physics tick, s (as ``Plant.t``)."""
+        return tick * self.physics_dt
+
+
+class SimulatedBoard:
+    """The board firmware driving a simulated plant; snapshots for a camera.
+
+    One :meth:`step` is one inner period: the encoders are read (whole counts
+    times the resolution when ``imperfections.encoder_quantisation`` is on,
+    the crank angle otherwise), :meth:`Firmware.tick` turns the reading into
+    motor voltages, and the plant integrates ``steps_per_inner`` physics
+    steps with them held (zero-order hold).  When a camera is attached
+    (:meth:`attach_camera`), the plant is snapshot at every capture tick of
+    its :class:`FrameClock`, also between inner ticks (the ZOH step is split
+    there; ``Plant.step`` in pieces is the same integration).
+
+    Parameters
+    ----------
+    params : RigParams
+    plant : ballplate.model.sim.Plant
+    firmware : ballplate.rig.firmware.Firmware
+    """
+
+    def __init__(self, params: Any, plant: Any, firmware: Any) -> None:
+        self.params = params
+        self.plant = plant
+        self.firmware = firmware
+        self.physics_dt = params.physics_dt
+        self.steps_per_inner = int(params.steps_per_inner)
+        self.tick = int(round(plant.t / self.physics_dt))  # physics ticks
+        self._res = params.encoder.resolution
+        self._quantise = bool(params.imperfections.encoder_quantisation)
+        self.frames: FrameClock | None = None
+        self.captures: deque[tuple[int, float, dict[str, Any]]] = deque()
+        self._next_frame = 0
+        self._next_capture = -1
+        self._reading = self.encoder_reading()
+        firmware.sense(self._reading)
+
+    @property
+    def t(self) -> float:
+        """Board and plant time, s (physics ticks times the physics step)."""
+        return self.tick * self.physics_dt
+
+    def encoder_reading(self) -> tuple[float, float]:
+        """Crank angles as the encoders read them now, rad.
+
+        The same reading as ``Plant.encoder_counts() * resolution`` (whole
+        counts), done on the crank angle directly because it runs at the inner rate.
+        """
+        c = self.plant.crank_angle()
+        if self._quantise:
+            r = self._res
+            return round(c[0] / r) * r, round(c[1] / r) * r
+        return float(c[0]), float(c[1])
+
+    def attach_camera(self, history: float = 0.5) -> FrameClock:
+        """Start a camera now: frame 0 is captured at this tick; returns its clock.
+
+        ``history``: how much of the past captures to keep beyond the
+        latency, s (a reader that falls behind takes the newest).  One camera per board: attaching
+        again restarts the schedule.
+        """
+        self.frames = FrameClock(self.params, self.tick)
+        keep = int(math.ceil((history + self.params.camera.latency) * self.frames.fps)) + 2
+        self.captures = deque(maxlen=keep)
+        self._next_frame = 0
+        self._next_capture = self.frames.capture_tick(0)
+        self._snapshot_due()
+        return self.frames
+
+    def capture(self, k: int) -> tuple[int, float, dict[str, Any]] | None:
+        """Frame ``k``'s snapshot ``(k, t_capture, truth)``, or None if not (or no longer) kept."""
+        for snap in reversed(self.captures):
+            if snap[0] == k:
+                return snap
+            if snap[0] < k:
+                break
+        return None
+
+    def step(self) -> None:
+        """One inner period: firmware tick on the encoders, then the plant under its volts."""
+        volts = self.firmware.tick(self._reading)
+        plant = self.plant
+        end = self.tick + self.steps_per_inner
+        while self.frames is not None and self._next_capture <= end:
+            n = self._next_capture - self.tick
+            if n > 0:
+                plant.step(volts, n)
+                self.tick += n
+            self._snapshot_due()
+        if end > self.tick:
+            plant.step(volts, end - self.tick)
+            self.tick = end
+        self._reading = self.encoder_reading()
+        self.firmware.sense(self._reading)
+
+    def run_to(self, tick: int) -> None:
+        """Step until the board's tick reaches ``tick`` (whole inner periods)."""
+        while self.tick < tick:
+            self.step()
+
+    def _snapshot_due(self) -> None:
+        """Snapshot every frame whose capture tick is now."""
+        while self.frames is not None and self._next_capture == self.tick:
+            p = self.plant  # its readings are fresh arrays: no copies needed
+            self.captures.append((self._next_frame, self.t, {
+                "ball_pos": p.ball_position(), "ball_vel": p.ball_velocity(),
+                "tilt": p.tilt(), "measured_tilt": p.measured_tilt(),
+            }))
+            self._next_frame += 1
+            self._next_capture = self.frames.capture_tick(self._next_frame)
+
+
 class SimulatedRig:
     """The simulated rig: a :class:`FrameSource` and an :class:`Actuator` on one plant.
 
-    ``read()`` advances the plant (``ballplate.model.sim.Plant``) by one camera
-    period, running the inner plate-angle PID per axis on the encoders at
-    ``rates.inner_hz`` (ZOH volts over ``steps_per_inner`` physics steps), and
-    returns the frame *captured* ``camera.latency`` earlier (the inner loop
-    acts on the crank angle read by the encoders, a motor board's view; see
-    :func:`ballplate.control.make_crank_pids`; its reference slews toward the
-    commanded one at ``limits.tilt_rate_max``): the plant state is
-    snapshot at every capture time (frame k at ``k / fps``) and rendered at
-    delivery (``k / fps + latency``), only the ROI when one is asked.  The
-    latency is rounded to whole inner-loop periods.
+    The board is :class:`ballplate.rig.firmware.Firmware` on the plant
+    (:class:`SimulatedBoard`), exactly as behind the emulator's
+    pseudo-terminal, called directly: :meth:`command_tilt` is its TILT,
+    :meth:`level` its LEVEL, :meth:`measured_tilt` the reading a STATE
+    reports (float32).  The board is never armed (no HELLO), so its watchdog
+    stays off.  ``read()`` steps the board to the next frame's delivery and
+    returns that frame, rendered (only the ROI when one is asked) from the
+    plant as snapshot at its capture; the schedule is :class:`FrameClock`'s
+    (any frame rate; capture at the nearest physics tick to ``k / fps``,
+    delivery at the first inner tick at or after capture + latency).
 
     Parameters
     ----------
@@ -35,8 +235,9 @@ class SimulatedRig:
     render : bool
         False for the fast path: frames carry no image, only ``truth``
         (use with :class:`TruthLocator`).
-    inner : list of ballplate.control.PID, optional
-        Inner PIDs (alpha, beta); default :func:`ballplate.control.make_inner_pids`.
+    inner_design : ballplate.control.InnerDesign, optional
+        Gains of the board's inner loop (default
+        :func:`ballplate.control.design_inner_pid`).
     """
 
     def __init__(
@@ -46,20 +247,16 @@ class SimulatedRig:
         ball_pos: tuple[float, float] = (0.0, 0.0),
         ball_vel: tuple[float, float] = (0.0, 0.0),
         render: bool = True,
-        inner=None,
+        inner_design: Any = None,
     ) -> None:
-        from ballplate.control.design import make_crank_pids
         from ballplate.model.sim import Plant
+        from ballplate.rig.firmware import Firmware
 
         self.params = params
         self.plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel)
-        self.inner = inner if inner is not None else make_crank_pids(params)
-        self._res = params.encoder.resolution
-        self._quantise = bool(params.imperfections.encoder_quantisation)
-        self._crank_ref = [0.0, 0.0]
-        self._ref_now = [0.0, 0.0]
-        self._slew = [params.limits.tilt_rate_max / r * params.inner_dt
-                      for r in params.linkage.ratio]
+        self.firmware = Firmware(params, design=inner_design)
+        self.board = SimulatedBoard(params, self.plant, self.firmware)
+        self.frames = self.board.attach_camera()
         self.renderer = None
         if render:
             from ballplate.vision.camera import Camera
@@ -67,31 +264,18 @@ class SimulatedRig:
 
             self.camera = Camera.from_params(params)
             self.renderer = Renderer(self.camera, params, seed=seed)
-        self.tilt_ref = [0.0, 0.0]
-        self._n_inner = params.steps_per_inner
-        self._inner_dt = params.inner_dt
-        self._frame_inner = params.inner_per_frame
-        self._lat_inner = int(round(params.camera.latency / params.inner_dt))
-        self._k_inner = 0  # inner-loop ticks done
-        self._next_frame = 0
-        self._captures: list[tuple[int, float, dict[str, Any]]] = []
+        self._next = 0
         self._closed = False
-        self._snapshot_due()
 
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
-        from ballplate.model.dynamics import crank_from_tilt
-
-        self.tilt_ref = [float(tilt_ref[0]), float(tilt_ref[1])]
-        c = crank_from_tilt(self.params, np.asarray(self.tilt_ref))
-        self._crank_ref = [float(c[0]), float(c[1])]
+        self.firmware.tilt(float(tilt_ref[0]), float(tilt_ref[1]))
 
     def measured_tilt(self) -> np.ndarray:
-        return self.plant.measured_tilt()
+        return self.firmware.measured_tilt
 
     def level(self) -> None:
-        self.tilt_ref = [0.0, 0.0]
-        self._crank_ref = [0.0, 0.0]
+        self.firmware.level()
 
     def close(self) -> None:
         self._closed = True
@@ -110,69 +294,32 @@ class SimulatedRig:
         True once every encoder tilt has stayed within ``tol`` (rad) for
         ``hold`` s, within ``timeout`` s of plant time.  ``wait`` is ignored
         (the plant's clock is the simulation's own); it keeps the signature of
-        ``ballplate.hardware.SerialBoard.settle_level``.
+        ``ballplate.rig.serial_board.SerialBoard.settle_level``.
         """
         self.level()
-        need = max(1, int(round(hold / self._inner_dt)))
+        inner_dt = self.params.inner_dt
+        need = max(1, int(round(hold / inner_dt)))
         good = 0
-        for _ in range(int(round(timeout / self._inner_dt))):
-            self._inner_tick()
+        for _ in range(int(round(timeout / inner_dt))):
+            self.board.step()
             good = good + 1 if float(np.max(np.abs(self.measured_tilt()))) < tol else 0
             if good >= need:
                 return True
         return False
-
-    # -- internals --
-    def _snapshot_due(self) -> None:
-        while self._next_frame * self._frame_inner == self._k_inner:
-            pl = self.plant
-            self._captures.append((self._next_frame, self._k_inner * self._inner_dt, {
-                "ball_pos": pl.ball_position(), "ball_vel": pl.ball_velocity(),
-                "tilt": pl.tilt(),
-            }))
-            self._next_frame += 1
-
-    def encoder_crank(self) -> tuple[float, float]:
-        """Crank angles as the encoders read them (whole counts when quantisation is on), rad.
-
-        The same reading as ``Plant.encoder_counts() * resolution``, done on the
-        crank angle directly because it runs 500 times per simulated second.
-        """
-        c = self.plant.crank_angle()
-        if self._quantise:
-            r = self._res
-            return round(c[0] / r) * r, round(c[1] / r) * r
-        return float(c[0]), float(c[1])
-
-    def _inner_tick(self) -> None:
-        pl = self.plant
-        ca, cb = self.encoder_crank()
-        # the board slews its reference toward the commanded one at the crank rate
-        # equivalent of limits.tilt_rate_max (no steps into the servo at frame times)
-        r = self._ref_now
-        step = self._slew
-        for i in (0, 1):
-            d = self._crank_ref[i] - r[i]
-            r[i] += min(max(d, -step[i]), step[i])
-        pa, pb = self.inner
-        pl.step((pa.update(r[0], ca), pb.update(r[1], cb)), self._n_inner)
-        self._k_inner += 1
-        self._snapshot_due()
 
     # -- FrameSource --
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Advance to the next frame's delivery and return it (None once the ball left)."""
         if self._closed or self.plant.status != "ok":
             return None
-        while not self._captures:
-            self._inner_tick()
-        k, t_cap, truth = self._captures[0]
-        due = k * self._frame_inner + self._lat_inner
-        while self._k_inner < due:
-            self._inner_tick()
+        board, k = self.board, self._next
+        due = self.frames.delivery_tick(k)
+        while board.tick < due:
+            board.step()
             if self.plant.status != "ok":
                 return None
-        self._captures.pop(0)
+        _, t_cap, truth = board.capture(k)
+        self._next = k + 1
         if self.renderer is None:
             image = np.zeros((0, 0), np.uint8)
             origin = (0, 0)
@@ -181,4 +328,4 @@ class SimulatedRig:
                                          ball_vel=truth["ball_vel"], roi=roi)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
-                     t_delivery=self._k_inner * self._inner_dt, truth=truth)
+                     t_delivery=board.t, truth=truth)
