@@ -39,7 +39,7 @@ def test_documented_derived_values():
     assert p.ball.inertia == pytest.approx(0.4 * p.ball.mass * p.ball.radius**2)
     assert p.encoder.counts_per_rev == 4000
     assert p.encoder.resolution == pytest.approx(2 * math.pi / 4000)
-    assert p.physics_dt == 1e-3 and p.steps_per_inner == 2 and p.inner_per_frame == 10
+    assert p.physics_dt == 1e-3 and p.steps_per_inner == 2 and p.inner_dt == 2e-3
     np.testing.assert_allclose(p.linkage.ratio, [23 / 98, 23 / 98])
 
 
@@ -110,18 +110,19 @@ def test_negative_values_allowed_only_where_meaningful(tmp_path):
     assert RigParams.load_toml(path).imperfections.level_offset == (-0.002, 0.001)
 
 
-def test_rates_must_be_integer_multiples():
+def test_physics_is_an_integer_multiple_of_the_inner_rate_the_camera_any_rate():
     with pytest.raises(ParamsError, match="rates.physics_hz.*integer multiple.*rates.inner_hz"):
         RigParams(rates=RatesParams(physics_hz=1000.0, inner_hz=300.0))
-    with pytest.raises(ParamsError, match="rates.inner_hz.*integer multiple.*camera.fps"):
-        RigParams(camera=CameraParams(fps=60.0))
+    assert RigParams(camera=CameraParams(fps=60.0)).camera.period == pytest.approx(1 / 60)
+    with pytest.raises(ParamsError, match="camera.fps = 600 must be at most rates.inner_hz"):
+        RigParams(camera=CameraParams(fps=600.0))
     with pytest.raises(ParamsError, match="positive"):
         RigParams(rates=RatesParams(physics_hz=0.0))
     with pytest.raises(ParamsError, match="integer multiple"):
         RigParams(rates=RatesParams(physics_hz=400.0, inner_hz=500.0))  # below the inner rate
     ok = RigParams(rates=RatesParams(physics_hz=2000.0, inner_hz=500.0),
                    camera=CameraParams(fps=25))
-    assert ok.steps_per_inner == 4 and ok.inner_per_frame == 20
+    assert ok.steps_per_inner == 4 and ok.inner_dt == 2e-3
 
 
 def test_rate_error_from_a_file_names_the_file(tmp_path):

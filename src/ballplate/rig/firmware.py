@@ -63,7 +63,6 @@ import numpy as np
 
 from ballplate.model.params import RigParams
 
-
 _F32_MAX = float(np.finfo(np.float32).max)
 
 
