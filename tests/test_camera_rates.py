@@ -206,3 +206,20 @@ def test_replay_of_a_29_97_fps_video_detects_the_ball(tmp_path):
     assert np.all(log["found"] == 1)
     meas = np.stack([log["x_meas_m"], log["y_meas_m"]], axis=1)
     assert np.max(np.abs(meas - truth)) < 1e-3  # located where it was drawn, within 1 mm
+
+
+def test_replay_of_a_video_faster_than_the_inner_loop_is_one_line_exit_2(tmp_path):
+    import cv2
+
+    video = tmp_path / "fast.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 1000.0, (64, 48))
+    for _ in range(3):
+        writer.write(np.zeros((48, 64, 3), np.uint8))
+    writer.release()
+    rig = tmp_path / "lab.toml"
+    rig.write_text("")
+    r = CliRunner().invoke(main, ["replay", str(video), "--rig", str(rig), "--out",
+                                  str(tmp_path / "out"), "--quiet"])
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and str(video) in lines[0] and "camera.fps = 1000" in lines[0]

@@ -617,7 +617,10 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
         cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
     except CameraError:  # the file is there (checked above) but OpenCV cannot decode it
         raise UserError(f"{video}: cannot open as a video (OpenCV cannot decode it)") from None
-    params = params.replace(camera=replace(params.camera, fps=cam.fps))
+    try:  # the video's own rate: any rate the loop can follow
+        params = params.replace(camera=replace(params.camera, fps=cam.fps))
+    except BallplateUserError as exc:
+        raise UserError(f"{video}: a {cam.fps:g} fps video: {exc}") from None
     actuator = ReplayActuator(cam, tilts)
     opened = OpenRig(cam, actuator, params, clock=lambda: cam.index / cam.fps, wait=None,
                      kind="replay")

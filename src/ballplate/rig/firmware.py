@@ -139,10 +139,10 @@ class Firmware:
     >>> from ballplate.model.params import RigParams
     >>> fw = Firmware(RigParams())
     >>> fw.tilt(0.5, -0.01)          # clamped to the board's 12 degree limit
-    >>> round(fw.target[0], 4), fw.limited
-    (0.2094, True)
+    >>> [round(v, 4) for v in fw.target.tolist()], fw.limited
+    ([0.2094, -0.01], True)
     >>> v = fw.tick((0.0, 0.0))      # one inner period: the reference slews 6 mrad
-    >>> fw.reference[0] == f32(3.0 * 0.002)
+    >>> bool(fw.reference[0] == f32(3.0 * 0.002))
     True
     """
 
@@ -177,7 +177,7 @@ class Firmware:
         self._voltage = (0.0, 0.0)
         self.volts = (0.0, 0.0)
         self._reading = (0.0, 0.0)
-        self._tilt_read: tuple[float, float] | None = (0.0, 0.0)
+        self._tilt_read: tuple[float, float] | None = None
 
     # ---- clock ----------------------------------------------------------------------
     @property
