@@ -261,7 +261,8 @@ def test_sigkill_mid_run_leaves_a_readable_csv(tmp_path):
     log = load_log(out)
     n = len(log["t_s"])
     assert n == complete >= 100  # every finished row reads back; a torn last line is dropped
-    assert np.array_equal(log["frame"], np.arange(1, n + 1))  # consecutive: none missing
+    # consecutive from frame 0 (captured when the camera starts): none missing
+    assert np.array_equal(log["frame"], np.arange(n))
     for col in ("t_s", "x_meas_m", "alpha_cmd_rad", "latency_total_s"):
         assert np.all(np.isfinite(log[col])), col
     assert not (out / "summary.json").exists()  # killed: no summary, but the log is intact

@@ -151,7 +151,7 @@ def test_rig_file_gains_reach_the_controllers_and_the_emulated_board(tmp_path):
     np.testing.assert_allclose(lqr.K, design_lqr(params, LQRWeights(input=0.02)).K.ravel())
     opened = open_rig(rig, params=params)
     try:
-        assert [q.gains.kp for q in opened.emulator.core.inner.pids] == [250.0, 250.0]
+        assert [g.kp for g in opened.emulator.core.firmware.gains] == [250.0, 250.0]
     finally:
         opened.close()
     assert rig.to_dict()["controller"]["gains"]["pid"] == {"kp": [0.9, 1.1]}
