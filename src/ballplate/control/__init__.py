@@ -36,8 +36,6 @@ if TYPE_CHECKING:  # pragma: no cover
         design_outer_pid,
         inner_time_constant,
         loop_delay,
-        make_crank_pids,
-        make_inner_pids,
         tilt_to_axis,
     )
     from ballplate.control.lqr import LQRController, LQRDesign, LQRWeights, design_lqr
@@ -54,8 +52,6 @@ _LAZY = {
     "design_outer_pid": "ballplate.control.design",
     "inner_time_constant": "ballplate.control.design",
     "loop_delay": "ballplate.control.design",
-    "make_crank_pids": "ballplate.control.design",
-    "make_inner_pids": "ballplate.control.design",
     "tilt_to_axis": "ballplate.control.design",
     "LQRController": "ballplate.control.lqr",
     "LQRDesign": "ballplate.control.lqr",
@@ -106,8 +102,6 @@ __all__ = [
     "inner_time_constant",
     "loop_delay",
     "make_controller",
-    "make_crank_pids",
-    "make_inner_pids",
     "resolve_name",
     "tilt_to_axis",
 ]

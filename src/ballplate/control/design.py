@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ballplate.control.pid import PID, PIDGains
+from ballplate.control.pid import PIDGains
 from ballplate.errors import ControlError
 from ballplate.model.linear import ball_gain, servo_model
 from ballplate.model.params import RigParams
@@ -94,31 +94,6 @@ def design_inner_pid(
         gains.append(PIDGains(kp=kp, ki=ki, kd=kd, tf=1.0 / (10.0 * w),
                               b=1.0 / (1.0 + 2.0 * zeta * alpha)))
     return InnerDesign(w, zeta, alpha, (gains[0], gains[1]))
-
-
-def make_inner_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
-    """Two inner PIDs (alpha, beta) on the plate angle, at ``params.inner_dt``, volt-limited.
-
-    Input: tilt reference and encoder-measured tilt, rad; output: motor volts.
-    """
-    design = design or design_inner_pid(params)
-    vmax = params.motor.voltage_limit
-    return [PID(g, params.inner_dt, -vmax, vmax) for g in design.gains]
-
-
-def make_crank_pids(params: RigParams, design: InnerDesign | None = None) -> list[PID]:
-    """The same inner loops acting on the crank (encoder shaft) angle, as a motor board does.
-
-    Eq. 1: tilt = (d/L) theta, so the gains on the crank angle are the plate-angle
-    gains times d/L; the reference is the crank angle of the tilt reference
-    (``ballplate.model.dynamics.crank_from_tilt``, the exact linkage).
-    """
-    from dataclasses import replace
-
-    design = design or design_inner_pid(params)
-    crank = tuple(replace(g, kp=g.kp * r, ki=g.ki * r, kd=g.kd * r)
-                  for g, r in zip(design.gains, params.linkage.ratio, strict=True))
-    return make_inner_pids(params, replace(design, gains=crank))
 
 
 @functools.lru_cache(maxsize=16)

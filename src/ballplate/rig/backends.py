@@ -179,13 +179,10 @@ class SimulatedBackend:
     """The simulated rig (``ballplate.rig.simulated.SimulatedRig``): camera and board in one."""
 
     def start(self, ctx: BackendContext) -> None:
-        from ballplate.control.design import make_crank_pids
         from ballplate.rig.simulated import SimulatedRig
 
-        inner = (make_crank_pids(ctx.params, ctx.inner_design)
-                 if ctx.inner_design is not None else None)
         rig = SimulatedRig(ctx.params, seed=ctx.seed, ball_pos=ctx.rig.controller.start,
-                           inner=inner)
+                           inner_design=ctx.inner_design)
         ctx.simulated = rig
         ctx.clock, ctx.wait = (lambda: rig.plant.t), None
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ballplate import units
-from ballplate.errors import HardwareError
+from ballplate.errors import HardwareError, UserError
 from ballplate.interfaces import CAP_SETTLE_LEVEL, CAP_STATS, CAP_STATUS, CAP_WARNINGS, capabilities
 from ballplate.model.params import RigParams
 from ballplate.rig.backends import BackendContext
@@ -189,7 +189,11 @@ def open_replay(rig: RigConfig, video: str, params: RigParams | None = None,
     params = params or rig.params()
     opened = open_rig(rig, params=params, paced=False, tilts=tilts)
     fps = opened.source.fps
-    opened.params = params.replace(camera=replace(params.camera, fps=fps))
+    try:  # the video's own rate: any rate the loop can follow
+        opened.params = params.replace(camera=replace(params.camera, fps=fps))
+    except UserError as exc:
+        opened.close()
+        raise UserError(f"{video}: a {fps:g} fps video: {exc}") from None
     return opened
 
 
