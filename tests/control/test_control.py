@@ -268,3 +268,22 @@ def test_bad_gain_overrides_name_the_key(data, key):
         GainOverrides.from_dict(data, source="lab.toml")
     msg = str(ei.value)
     assert msg.startswith("lab.toml: ") and key in msg and "\n" not in msg
+
+
+def test_dlqr_equals_python_control_dlqr():
+    """The LQR's Riccati step gives python-control's dlqr to the last bit, on random systems."""
+    import control as ct
+
+    from ballplate.control.lqr import dlqr
+
+    rng = np.random.default_rng(7)
+    for n, m in ((2, 1), (4, 1), (5, 2)):
+        A = rng.normal(size=(n, n)) * 0.5
+        B = rng.normal(size=(n, m))
+        Q = np.diag(rng.uniform(0.1, 10.0, n))
+        R = np.diag(rng.uniform(0.1, 10.0, m))
+        K, P = dlqr(A, B, Q, R)
+        K_ct, P_ct, _ = ct.dlqr(A, B, Q, R)
+        np.testing.assert_array_equal(K, K_ct)
+        np.testing.assert_array_equal(P, P_ct)
+        assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0

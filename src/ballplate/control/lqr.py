@@ -61,22 +61,47 @@ class LQRDesign:
 
 @functools.lru_cache(maxsize=16)
 def design_lqr(params: RigParams, weights: LQRWeights | None = None) -> LQRDesign:
-    """Per-axis discrete LQR (python-control ``dlqr``) on
-    :func:`ballplate.model.linear.axis_design_model`.
+    """Per-axis discrete LQR on :func:`ballplate.model.linear.axis_design_model`.
 
     Weights by Bryson's rule, ``Q = diag(1/s_i^2)``, ``R = 1/s_u^2`` with the
-    scales in :class:`LQRWeights`.
-    """
-    import control as ct
+    scales in :class:`LQRWeights`.  The Riccati equation is solved by SciPy's
+    ``solve_discrete_are`` and ``K = (B'PB + R)^-1 B'PA``, the same steps and
+    results as python-control's ``dlqr`` (a test compares them), without
+    python-control's import (about 1 s, it loads matplotlib) on the start-up path.
 
+    Examples
+    --------
+    >>> from ballplate import RigParams
+    >>> d = design_lqr(RigParams())
+    >>> d.K.shape, bool(abs(np.linalg.eigvals(d.A - d.B @ d.K)).max() < 1)
+    ((1, 4), True)
+    """
     w = weights or LQRWeights()
     dt = params.camera.period
     tau_i = inner_time_constant(params)
     A, B = axis_design_model(params, dt, tau_i)
     Q = np.diag([1 / w.pos**2, 1 / w.vel**2, 1 / w.tilt**2, 1 / w.integral**2])
     R = np.array([[1 / w.input**2]])
-    K, P, _ = ct.dlqr(A, B, Q, R)
-    return LQRDesign(A, B, Q, R, np.asarray(K), np.asarray(P), dt, tau_i)
+    K, P = dlqr(A, B, Q, R)
+    return LQRDesign(A, B, Q, R, K, P, dt, tau_i)
+
+
+def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete LQR gain and Riccati solution: ``u = -K x`` minimises ``sum x'Qx + u'Ru``.
+
+    Returns
+    -------
+    K : numpy.ndarray, (m, n)
+    P : numpy.ndarray, (n, n)
+        Stabilising solution of the discrete algebraic Riccati equation.
+    """
+    from scipy.linalg import solve, solve_discrete_are
+
+    S = np.zeros((A.shape[0], B.shape[1]))
+    P = solve_discrete_are(A, B, Q, R, s=S)
+    K = solve(B.T @ P @ B + R, B.T @ P @ A + S.T)
+    return np.asarray(K), np.asarray(P)
 
 
 class LQRController:
