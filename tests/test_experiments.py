@@ -18,7 +18,8 @@ from ballplate.experiments import (
     step_metrics,
     table2,
 )
-from ballplate.loop import LOOP_COLUMNS, LoopResult
+from ballplate.loop import LOOP_COLUMNS
+from ballplate.results import RunResult
 
 ROW_KEYS = {"start_mm", "target_mm", "final_mm", "measured_mm", "error_mm", "settling_time_s",
             "overshoot_pct", "tracking_rms_mm"}
@@ -86,7 +87,7 @@ def _synthetic(t, x, y, ref=None):
     sig.update(t_s=t, x_m=x, y_m=y, x_meas_m=x, y_meas_m=y)
     if ref is not None:
         sig.update(x_ref_m=ref[0], y_ref_m=ref[1])
-    return LoopResult(sig, "ok")
+    return RunResult("loop", sig, status="ok")
 
 
 def test_settling_and_overshoot_of_a_known_response():

@@ -92,7 +92,7 @@ def main() -> None:
 # ---- commands are added below, one block each --------------------------------
 
 
-# ---- calibrate (helper H2) --------------------------------------------------------------
+# ---- calibrate ---------------------------------------------------------------------------
 @main.command("calibrate",
               short_help="DLT camera calibration (eq. 7-10) from a CSV, or --simulate.")
 @click.argument("points", required=False)
@@ -209,7 +209,7 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
                    f"tilts up to +-10 deg)")
 
 
-# ---- rig, run, emulate-board, replay, plot (helper H4) -------------------------------------
+# ---- rig, run, emulate-board, replay, plot ------------------------------------------------
 def _mm_pair(text: str, option: str) -> tuple[float, float]:
     """``"X,Y"`` in mm -> (x, y) in m, or a one-line UserError naming the option."""
     from ballplate import units
@@ -490,15 +490,15 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
                                             "target_mm": list(units.m_to_mm(tgt))})
     finally:
         progress.close()
-    t = result.summary.get("timing", {})
+    t = result.meta.get("timing", {})
     med = t.get("latency_median_s")
     line = (f"{result.message}: {t.get('frames', 0)} frames, "
             f"{t.get('dropped_frames', 0)} dropped"
             + (f", latency median {units.s_to_ms(med):.1f} ms" if med is not None else "")
             + f"; run folder {recorder.path}")
-    if result.exit_code:
+    if result.meta["exit_code"]:
         click.echo(f"ballplate: failed: {line}", err=True)
-        sys.exit(result.exit_code)
+        sys.exit(result.meta["exit_code"])
     click.echo(line)
 
 
@@ -597,8 +597,9 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     from pathlib import Path
 
     from ballplate.errors import CameraError
+    from ballplate.results import RunResult
     from ballplate.rig.cameras import OpenCVCamera
-    from ballplate.rig.record import RunRecorder, load_log
+    from ballplate.rig.record import RunRecorder
     from ballplate.rig.replay import ReplayActuator
     from ballplate.rig.rigfile import load_rig
     from ballplate.rig.session import OpenRig, run_session
@@ -609,10 +610,11 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     params = rig.params()
     tilts = None
     if tilt_log:
-        log = load_log(tilt_log)
+        log = RunResult.from_run_dir(tilt_log, "loop")
         if "alpha_rad" not in log or "beta_rad" not in log:
             raise UserError(f"{tilt_log}: needs columns alpha_rad and beta_rad")
-        tilts = list(zip(log["alpha_rad"], log["beta_rad"], strict=True))
+        cols = log.read(["alpha_rad", "beta_rad"])
+        tilts = list(zip(cols["alpha_rad"], cols["beta_rad"], strict=True))
     try:
         cam = OpenCVCamera(video, fps=rig.camera.fps, latency=rig.camera.latency)
     except CameraError:  # the file is there (checked above) but OpenCV cannot decode it
@@ -642,10 +644,10 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
                              (lambda m: click.echo(f"ballplate: warning: {m}", err=True)))
     finally:
         progress.close()
-    frames = result.summary.get("timing", {}).get("frames", 0)
-    if result.exit_code:
+    frames = result.meta.get("timing", {}).get("frames", 0)
+    if result.meta["exit_code"]:
         click.echo(f"ballplate: failed: {result.message}; run folder {recorder.path}", err=True)
-        sys.exit(result.exit_code)
+        sys.exit(result.meta["exit_code"])
     click.echo(f"replayed {frames} frames; run folder {recorder.path}")
 
 
@@ -662,20 +664,18 @@ def plot_cmd(run_dir) -> None:
     from pathlib import Path
 
     from ballplate.plots import plot_run
-    from ballplate.rig.record import load_log
 
     # a folder of several runs (experiment table2 --out DIR: run1/, run2/, ...) plots each
     subruns = sorted(p.parent for p in Path(run_dir).glob("*/log.csv"))
     folders = subruns if subruns and not (Path(run_dir) / "log.csv").exists() else [run_dir]
     for folder in folders:
-        load_log(folder)  # a clear one-line error for a folder without a log
-        files = plot_run(folder)
+        files = plot_run(folder)  # a folder without a log: a one-line RecordError
         if not files:
             raise UserError(f"{folder}: the log has no rows to plot")
         click.echo("wrote " + ", ".join(str(f) for f in files))
 
 
-# ---- experiment, simulate, demo (helper H3) -----------------------------------------------
+# ---- experiment, simulate, demo ------------------------------------------------------------
 def _controller_option(name: str, where: str = "--controller") -> str:
     """``name`` if it is a known controller, else a UserError naming ``where`` it came from."""
     from ballplate.control.registry import controller_names

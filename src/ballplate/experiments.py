@@ -39,8 +39,9 @@ from ballplate import units
 from ballplate.control.reference import Step, parse_trajectory, trajectory_period
 from ballplate.control.registry import CONTROLLERS, make_controller, resolve_name
 from ballplate.errors import ControlError, ExperimentError
-from ballplate.loop import Loop, LoopResult, TruthLocator, VisionLocator
+from ballplate.loop import Loop, TruthLocator, VisionLocator
 from ballplate.model.params import RigParams
+from ballplate.results import RunResult
 from ballplate.rig.simulated import SimulatedRig
 
 
@@ -127,7 +128,7 @@ def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float
 class RunOutcome:
     """One closed-loop run: the result, its JSON row and what ran."""
 
-    result: LoopResult
+    result: RunResult
     row: dict[str, Any]
     start: np.ndarray
     target: np.ndarray
@@ -148,15 +149,18 @@ def run_closed_loop(
     camera=None,
     recorder=None,
     progress=None,
-) -> tuple[LoopResult, SimulatedRig]:
+) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
     With ``vision=False`` (the fast path) frames are not rendered and the
     position comes from :class:`TruthLocator` (true capture-time position plus
     the estimator's assumed measurement noise).  ``progress(t, duration)`` is
-    called after every frame with the run time and the run length, s.
+    called after every frame with the run time and the run length, s.  With a
+    run-folder ``recorder`` (``ballplate.rig.record.RunRecorder``) the result is
+    read from its ``log.csv`` and the run keeps no rows in memory.
     """
     from ballplate.control.estimate import BallEstimator
+    from ballplate.rig.record import RunRecorder
 
     rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
     est = BallEstimator(params)
@@ -168,25 +172,67 @@ def run_closed_loop(
                 estimator=est, recorder=recorder)
     try:
         result = loop.run(reference, duration, progress=None if progress is None else (
-            lambda t: progress(t, duration)))
+            lambda t: progress(t, duration)),
+            log=recorder.path if isinstance(recorder, RunRecorder) else None)
     finally:
         rig.level()
         rig.close()
     return result, rig
 
 
-def step_metrics(result: LoopResult, start, target, settle_band: float = SETTLE_BAND,
+def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_BAND,
                  period: float | None = None) -> dict[str, Any]:
-    """The JSON row (mm, s, %) of a run, as defined in the module docstring."""
-    t = result.t
-    true = result.xy()
-    meas = result.xy("meas")
+    """The JSON row (mm, s, %) of a run, as defined in the module docstring.
+
+    One pass over the result in chunks (``RunResult.chunks``): a run read from its
+    log on disk is never loaded whole.  Every figure but the tracking RMS is the
+    same whatever the chunking; the RMS sums squares chunk by chunk (round-off
+    only, and a run of up to ``ballplate.results.CHUNK_ROWS`` rows is one chunk).
+    """
     target = np.asarray(target, float)
     start = np.asarray(start, float)
-    last = t >= t[-1] - 1.0
-    final = np.nanmean(true[last], axis=0)
+    t_end = float(result.tail(1, ["t_s"])["t_s"][-1])
+    d = target - start
+    length = float(np.linalg.norm(d))
+    names = ["t_s", "x_m", "y_m", "x_meas_m", "y_meas_m"]
+    if period is not None:
+        names += ["x_ref_m", "y_ref_m"]
+    last_true, last_meas = [], []
+    settle: float | None = 0.0  # time the true position last entered the band
+    inside_from_next = False  # the last row seen so far is outside the band
+    peak = math.nan  # largest progress along the step direction, m
+    sq_sum, sq_n, any_after = 0.0, 0, False
+    for c in result.chunks(names):
+        t = c["t_s"]
+        true = np.stack([c["x_m"], c["y_m"]], axis=1)
+        meas = np.stack([c["x_meas_m"], c["y_meas_m"]], axis=1)
+        last = t >= t_end - 1.0
+        last_true.append(true[last])
+        last_meas.append(meas[last])
+        if period is None:
+            outside = np.nonzero(~(np.linalg.norm(true - target, axis=1) <= settle_band))[0]
+            if len(outside):
+                inside_from_next = outside[-1] == len(t) - 1
+                settle = None if inside_from_next else float(t[outside[-1] + 1])
+            elif inside_from_next:
+                inside_from_next, settle = False, float(t[0])
+            if length > 0:
+                s = (true - start) @ (d / length)
+                if np.any(~np.isnan(s)):
+                    peak = float(np.nanmax(s)) if math.isnan(peak) else max(
+                        peak, float(np.nanmax(s)))
+        else:
+            after = t >= period
+            any_after = any_after or bool(np.any(after))
+            ref = np.stack([c["x_ref_m"], c["y_ref_m"]], axis=1)
+            sq = np.linalg.norm(true[after] - ref[after], axis=1) ** 2
+            sq_sum += float(np.nansum(sq))
+            sq_n += int(np.count_nonzero(~np.isnan(sq)))
+    true_last = np.concatenate(last_true)
+    meas_last = np.concatenate(last_meas)
+    final = np.nanmean(true_last, axis=0)
     with np.errstate(all="ignore"):
-        measured = np.nanmean(meas[last], axis=0) if np.any(np.isfinite(meas[last])) else (
+        measured = np.nanmean(meas_last, axis=0) if np.any(np.isfinite(meas_last)) else (
             np.full(2, np.nan))
     row: dict[str, Any] = {
         "start_mm": _mm(start), "target_mm": _mm(target),
@@ -194,27 +240,11 @@ def step_metrics(result: LoopResult, start, target, settle_band: float = SETTLE_
         "error_mm": _mm(np.abs(final - target)),
     }
     if period is None:
-        dist = np.linalg.norm(true - target, axis=1)
-        outside = np.nonzero(~(dist <= settle_band))[0]
-        if len(outside) == 0:
-            settle = 0.0
-        elif outside[-1] == len(t) - 1:
-            settle = None
-        else:
-            settle = round(float(t[outside[-1] + 1]), 4)
-        d = target - start
-        length = float(np.linalg.norm(d))
-        if length > 0:
-            s = (true - start) @ (d / length)
-            over = max(0.0, float(np.nanmax(s)) - length) / length * 100.0
-        else:
-            over = 0.0
-        row.update(settling_time_s=settle, overshoot_pct=round(over, 3), tracking_rms_mm=None)
+        over = max(0.0, peak - length) / length * 100.0 if length > 0 else 0.0
+        row.update(settling_time_s=None if settle is None else round(settle, 4),
+                   overshoot_pct=round(over, 3), tracking_rms_mm=None)
     else:
-        ref = result.xy("ref")
-        after = t >= period
-        err = np.linalg.norm(true[after] - ref[after], axis=1)
-        rms = float(np.sqrt(np.nanmean(err**2))) if np.any(after) else math.nan
+        rms = math.sqrt(sq_sum / sq_n) if any_after and sq_n else math.nan
         # None, not NaN, when nothing is left to measure (run shorter than one period, or the
         # ball gone): NaN is not JSON, and the CLI's --json output must parse
         row.update(settling_time_s=None, overshoot_pct=0.0,

@@ -6,18 +6,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from ballplate import results
 from ballplate.interfaces import Actuator, Frame, FrameSource, Recorder
+from ballplate.results import RunResult, SignalBuffer
 
-LOOP_COLUMNS = (
-    "t_s", "t_capture_s", "latency_s", "found", "status",
-    "x_m", "y_m", "x_meas_m", "y_meas_m", "x_est_m", "y_est_m", "x_ref_m", "y_ref_m",
-    "alpha_rad", "beta_rad", "alpha_true_rad", "beta_true_rad", "alpha_cmd_rad", "beta_cmd_rad",
-    "u_px", "v_px",
-)
-"""Columns of the per-frame log (SI units in the names)."""
+LOOP_COLUMNS = tuple(results.LOOP_COLUMNS)
+"""Columns of the per-frame log, in order (SI units in the names; unit, meaning and the
+instant each value holds at: ``ballplate.results.LOOP_COLUMNS``)."""
 
 STATUS_CODES = {"init": 0, "tracking": 1, "coasting": 2, "lost": 3}
 """Estimator status as a number in the log's ``status`` column."""
@@ -106,39 +105,6 @@ class TruthLocator:
         return Sighting(True, pos)
 
 
-@dataclass
-class LoopResult:
-    """Per-frame signals of a run (arrays over frames) and how it ended.
-
-    Attributes
-    ----------
-    signals : dict of str to numpy.ndarray
-        One array per :data:`LOOP_COLUMNS` name (SI units; NaN where unknown).
-    status : str
-        ``"ok"`` (ran its duration), ``"source_ended"`` (no more frames; for
-        the simulator the ball left the plate) or ``"lost"`` (ball lost at
-        the end of the run).
-    lost_events : int
-        How many times the ball was declared lost.
-    """
-
-    signals: dict[str, np.ndarray]
-    status: str
-    lost_events: int = 0
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.signals[name]
-
-    @property
-    def t(self) -> np.ndarray:
-        return self.signals["t_s"]
-
-    def xy(self, kind: str = "") -> np.ndarray:
-        """(n, 2) positions: kind "" (true), "meas", "est" or "ref"."""
-        sfx = f"_{kind}" if kind else ""
-        return np.stack([self.signals[f"x{sfx}_m"], self.signals[f"y{sfx}_m"]], axis=1)
-
-
 class Loop:
     """The closed loop of Fig. 5, the same few lines for the simulator and a real rig.
 
@@ -190,6 +156,9 @@ class Loop:
         self._predicted_uv = None
         self._was_lost = False
         self.lost_events = 0
+        self.rows = 0
+        self._buffer: SignalBuffer | None = None
+        self._last_row: dict[str, float] | None = None
 
     def _limit(self, tilt: np.ndarray, dt: float) -> np.ndarray:
         lim = self.params.limits
@@ -266,26 +235,66 @@ class Loop:
             "u_px": seen.uv[0], "v_px": seen.uv[1],
         }
 
-    def run(self, reference, duration: float, t0: float = 0.0, progress=None) -> LoopResult:
+    def run(self, reference, duration: float, t0: float = 0.0, progress=None,
+            log: str | Path | None = None) -> RunResult:
         """Run frames until ``duration`` (s of rig time after ``t0``) or the source ends.
 
-        ``progress(t)``, if given, is called after every frame with its time ``t_s`` (s).
+        Parameters
+        ----------
+        reference : callable
+            ``reference(t) -> RefPoint``, t in s from ``t0``.
+        duration : float
+            Run length, s.
+        t0 : float
+            Rig time the run starts from, s.
+        progress : callable, optional
+            ``progress(t)`` after every frame with its time ``t_s`` (s).
+        log : str or Path, optional
+            The run folder (or ``log.csv``) where this loop's recorder writes
+            and flushes every row.  Given, the loop keeps no rows in memory (its
+            memory stays bounded however long it runs) and the result reads its
+            signals from that log.  Without it the rows are kept in memory, in
+            numpy chunks (8 bytes a value).
+
+        Returns
+        -------
+        RunResult
+            Kind ``"loop"`` (``"session"`` when the log also has a rig session's
+            timing columns); ``status`` ``"ok"`` (ran its duration),
+            ``"source_ended"`` (no more frames; for the simulator the ball left
+            the plate) or ``"lost"`` (ball lost at the end of the run);
+            ``meta["lost_events"]``, how many times the ball was declared lost.
         """
-        rows: list[dict[str, float]] = []
+        self._buffer = None if log is not None else SignalBuffer(LOOP_COLUMNS)
+        self._last_row = None
+        self.rows = 0
         status = "ok"
         while True:
             row = self.step(reference, t0)
             if row is None:
                 status = "source_ended"
                 break
-            rows.append(row)
+            if self._buffer is not None:
+                self._buffer.append(row)
+            self._last_row = row
+            self.rows += 1
             if progress is not None:
                 progress(row["t_s"])
             if row["t_s"] >= duration:
                 break
-        if status == "ok" and rows and rows[-1]["status"] == STATUS_CODES["lost"]:
+        last = self._last_row
+        if status == "ok" and last is not None and last["status"] == STATUS_CODES["lost"]:
             status = "lost"
-        signals = {c: np.array([r[c] for r in rows], float) for c in LOOP_COLUMNS}
-        return LoopResult(signals, status, self.lost_events)
+        return self.result(status, log)
 
+    def result(self, status: str, log: str | Path | None = None) -> RunResult:
+        """The rows of the current (or last) :meth:`run` so far as a result.
 
+        ``log``: as in :meth:`run` (the result is read from it); without it, the
+        rows this loop kept in memory.
+        """
+        meta = {"lost_events": self.lost_events}
+        if log is not None:
+            return RunResult.from_run_dir(log, status=status, meta=meta)
+        signals = self._buffer.arrays() if self._buffer is not None else {}
+        return RunResult("loop", signals, status=status, meta=meta)

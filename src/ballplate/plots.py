@@ -12,33 +12,50 @@ import numpy as np
 from ballplate import units
 
 
-# ---- run folders (helper H4) ---------------------------------------------------------------
+# ---- run folders ----------------------------------------------------------------------------
 def plot_run(run_dir: str | Path) -> list[Path]:
     """Draw a run folder's plots from its ``log.csv``; returns the files written.
+
+    See :func:`plot_loop_result`; the log is read from disk
+    (``ballplate.results.RunResult.from_run_dir``), every k-th row of a long run.
+    """
+    from ballplate.results import RunResult
+
+    return plot_loop_result(RunResult.from_run_dir(run_dir), run_dir)
+
+
+def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000) -> list[Path]:
+    """Draw a closed-loop run or a session into ``out_dir``; returns the files written.
 
     ``path.png``: the ball's path on the plate (measured, and true in
     simulation) with the reference; ``xy_t.png``: x and y against time;
     ``tilt_t.png``: the plate tilts (encoder, and true in simulation) and the
     commanded references against time.  Millimetres and degrees on the axes.
+    The folder is created if missing.  A signal the result lacks, or that is NaN throughout, is left out; a run of
+    more than ``max_points`` rows is drawn from every k-th row (bounded memory).
+    Nothing is drawn for a run without rows.
     """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from ballplate.rig.record import load_log
-
-    run_dir = Path(run_dir)
-    log = load_log(run_dir)
-    t = _first(log, "t_s", "t")
-    if t is None or t.size == 0:
+    run_dir = Path(out_dir)
+    n = len(result)
+    if n == 0 or "t_s" not in result:
         return []
+    run_dir.mkdir(parents=True, exist_ok=True)
+    wanted = ["t_s", "x_meas_m", "y_meas_m", "x_m", "y_m", "x_est_m", "y_est_m", "x_ref_m",
+              "y_ref_m"] + [f"{a}{s}_rad" for a in ("alpha", "beta")
+                            for s in ("", "_true", "_cmd")]
+    log = result.read([c for c in wanted if c in result], every=-(-n // max(1, max_points)))
+    t = log["t_s"]
     mm = units.MM_PER_M
     deg = units.DEG_PER_RAD
     out: list[Path] = []
 
-    def series(*names: str) -> np.ndarray | None:
-        v = _first(log, *names)
+    def series(name: str) -> np.ndarray | None:
+        v = log.get(name)
         return None if v is None or not np.any(np.isfinite(v)) else v
 
     meas = (series("x_meas_m"), series("y_meas_m"))
@@ -108,13 +125,6 @@ def _time_figure(t: np.ndarray, panels, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _first(log: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
-    for n in names:
-        if n in log:
-            return log[n]
-    return None
-
-
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -124,14 +134,15 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-# ---- positioning experiments, paper Fig. 6 (helper H3) -------------------------------------
+# ---- positioning experiments, paper Fig. 6 ------------------------------------------------
 def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     """Fig. 6-style figure of closed-loop runs: x and y against time, and the path on the plate.
 
     Parameters
     ----------
     runs : list of ballplate.experiments.RunOutcome
-        Each with ``result`` (a LoopResult) and ``target`` (m).
+        Each with ``result`` (a closed-loop ``ballplate.results.RunResult``) and
+        ``target`` (m).
     path : str or Path
         PNG file to write.
     title : str
@@ -178,24 +189,28 @@ def plot_positioning(runs, path: str | Path, title: str = "") -> Path:
     return _save(fig, Path(path))
 
 
-# ---- simulator runs (helper H1) ----------------------------------------------------------
-def plot_sim_result(result, path: str | Path) -> Path:
-    """Plot a :class:`ballplate.model.sim.SimResult`: ball position, plate tilt and the ball's path.
+# ---- simulator runs ---------------------------------------------------------------------
+def plot_sim_result(result, path: str | Path, max_points: int = 20000) -> Path:
+    """Plot a plant rollout: ball position, plate tilt and the ball's path.
 
     Parameters
     ----------
-    result : ballplate.model.sim.SimResult
-        A simulated run (``simulate_voltage`` or ``simulate_tilt``).
+    result : ballplate.results.RunResult
+        A rollout (``simulate_voltage`` or ``simulate_tilt``, kind ``"plant"``).
     path : str or Path
         Image file to write (PNG).  Millimetres and degrees on the axes.
+    max_points : int
+        At most this many samples per line (every k-th sample of a longer rollout).
     """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    t = result.t
-    s = result.signals
+    names = [n for n in ("t", "x", "y", "alpha", "beta", "measured_alpha", "measured_beta")
+             if n in result]
+    s = result.read(names, every=-(-len(result) // max(1, max_points)))
+    t = s["t"]
     fig, (ax_x, ax_t, ax_p) = plt.subplots(1, 3, figsize=(13, 4))
     ax_x.plot(t, units.m_to_mm(s["x"]), label="x")
     ax_x.plot(t, units.m_to_mm(s["y"]), label="y")
@@ -209,10 +224,13 @@ def plot_sim_result(result, path: str | Path) -> Path:
                       label=f"{name} (encoder)")
     ax_t.set_xlabel("t (s)")
     ax_t.set_ylabel("plate tilt (deg)")
-    half = units.m_to_mm(result.params.plate.half_width)
     ax_p.plot(units.m_to_mm(s["x"]), units.m_to_mm(s["y"]))
     ax_p.plot(units.m_to_mm(s["x"][0]), units.m_to_mm(s["y"][0]), "o", ms=4)
-    ax_p.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-", lw=0.8)
+    params = result.meta.get("params")
+    if params is not None:  # the plate's outline (a rollout read back from a CSV has no params)
+        half = units.m_to_mm(params.plate.half_width)
+        ax_p.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], "k-",
+                  lw=0.8)
     ax_p.set_aspect("equal", adjustable="datalim")
     ax_p.set_xlabel("x (mm)")
     ax_p.set_ylabel("y (mm)")

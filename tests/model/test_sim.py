@@ -376,7 +376,7 @@ def test_ball_leaving_the_plate_removes_the_ball_and_the_plate_goes_on():
     half = p.plate.half_width
     # the run as a recorded result ends at the exit
     res = sim.simulate_voltage(p, lambda t: (0.0, 5.0), 3.0, ball_pos=(0.1, 0.0))
-    assert res.status == "ball_left_plate" and "edge" in res.detail
+    assert res.status == "ball_left_plate" and "edge" in res.message
     t_exit = res.t[-1]
     assert 0.0 < t_exit < 3.0
     assert abs(res["x"][-1]) > half and np.all(np.abs(res["x"][:-1]) <= half)
@@ -423,7 +423,7 @@ def test_ball_lifts_off_a_violently_dropping_plate():
 
     res = sim.simulate_tilt(IDEAL, jerk, 0.01, ball_pos=(0.1, 0.0))
     assert res.status == "ball_left_plate"
-    assert "lifted" in res.detail
+    assert "lifted" in res.message
     assert all(np.all(np.isfinite(v)) for v in res.signals.values())
 
 

@@ -95,7 +95,7 @@ def assert_safe_end(res, log, summary, em, *, link_alive=True):
     n = len(log.get("t_s", []))
     assert n == summary["frames_logged"]
     in_flight = summary["timing"]["frames"] - n
-    if res.exit_code == 0:
+    if res.meta["exit_code"] == 0:
         assert in_flight == 0
     else:
         assert in_flight in (0, 1)
@@ -104,7 +104,7 @@ def assert_safe_end(res, log, summary, em, *, link_alive=True):
     # the plate level at the end
     core = em.core
     if not link_alive:
-        assert res.level is None  # the host could not reach the board...
+        assert res.meta["level_at_end"] is None  # the host could not reach the board...
         core.advance(1.5)  # ...so the board's own watchdog levels the plate
         assert core.watchdog_trips == 1
     assert np.allclose(core.ref, 0.0, atol=1e-12)
@@ -122,7 +122,7 @@ def final_error(log, t_last=1.0):
 def test_thirty_percent_of_frames_dropped(tmp_path):
     res, log, summary, em, _ = emulated_run(tmp_path, duration=7.0,
                                             faults={"drop_fraction": 0.3})
-    assert res.exit_code == 0 and res.status == "ok"
+    assert res.meta["exit_code"] == 0 and res.status == "ok"
     assert_safe_end(res, log, summary, em)
     timing = summary["timing"]
     frac = timing["dropped_frames"] / (timing["dropped_frames"] + timing["frames"])
@@ -133,7 +133,7 @@ def test_thirty_percent_of_frames_dropped(tmp_path):
 
 def test_ball_hidden_for_one_second(tmp_path):
     res, log, summary, em, _ = emulated_run(tmp_path, duration=8.0, faults={"hide": (2.0, 3.0)})
-    assert res.exit_code == 0
+    assert res.meta["exit_code"] == 0
     assert_safe_end(res, log, summary, em)
     t, cmd = log["t_capture_s"], np.hypot(log["alpha_cmd_rad"], log["beta_cmd_rad"])
     assert np.all(log["found"][(t > 2.05) & (t < 2.95)] == 0)
@@ -151,7 +151,7 @@ def test_ball_hidden_for_one_second(tmp_path):
 def test_latency_spikes_of_100_ms(tmp_path):
     res, log, summary, em, _ = emulated_run(tmp_path, duration=6.0,
                                             faults={"spike_every": 25, "spike": 0.1})
-    assert res.exit_code == 0
+    assert res.meta["exit_code"] == 0
     assert_safe_end(res, log, summary, em)
     lat = log["latency_s"]  # capture -> delivery, as the loop saw it
     assert np.sum(lat > 0.1) >= 8  # 300 frames / 25 = 12 spikes, minus skipped stale frames
@@ -162,7 +162,7 @@ def test_latency_spikes_of_100_ms(tmp_path):
 def test_serial_port_closed_mid_run(tmp_path):
     res, log, summary, em, _ = emulated_run(tmp_path, duration=6.0,
                                             hook=(2.0, lambda em: em.unplug()))
-    assert res.exit_code == 1 and res.status == "error"
+    assert res.meta["exit_code"] == 1 and res.status == "error"
     assert "port gone" in res.message and "watchdog levels the plate" in res.message
     assert_safe_end(res, log, summary, em, link_alive=False)
     assert 1.9 < log["t_s"][-1] < 2.2  # the log holds every frame up to the fault
@@ -176,7 +176,7 @@ def test_random_garbage_on_the_line(tmp_path):
 
     res, log, summary, em, _ = emulated_run(tmp_path, duration=6.0,
                                             hook=(1.0, garbage_both_ways))
-    assert res.exit_code == 0 and res.status == "ok"
+    assert res.meta["exit_code"] == 0 and res.status == "ok"
     assert_safe_end(res, log, summary, em)
     assert summary["board"]["garbage_bytes"] > 300
     assert em.core.decoder.stats.garbage_bytes >= 250
@@ -186,7 +186,7 @@ def test_random_garbage_on_the_line(tmp_path):
 def test_garbage_that_destroys_every_reply_stops_with_a_clear_line(tmp_path):
     res, log, summary, em, _ = emulated_run(
         tmp_path, duration=6.0, hook=(2.0, lambda em: setattr(em, "corrupt_rate", 1.0)))
-    assert res.exit_code == 1
+    assert res.meta["exit_code"] == 1
     assert "garbage on the line" in res.message and "bad CRC" in res.message
     assert_safe_end(res, log, summary, em, link_alive=False)
 
@@ -194,8 +194,8 @@ def test_garbage_that_destroys_every_reply_stops_with_a_clear_line(tmp_path):
 def test_camera_that_delivers_no_frames(tmp_path):
     res, log, summary, em, _ = emulated_run(
         tmp_path, duration=6.0, faults={"no_frames_after": 2.0, "timeout": 0.1}, timeout=1.0)
-    assert res.exit_code == 1 and "camera delivers no frames" in res.message
-    assert res.level is True  # the link is alive: the host levelled the plate
+    assert res.meta["exit_code"] == 1 and "camera delivers no frames" in res.message
+    assert res.meta["level_at_end"] is True  # the link is alive: the host levelled the plate
     assert_safe_end(res, log, summary, em)
     assert em.core.watchdog_trips == 0  # heartbeats kept the board's watchdog fed
     assert summary["timing"]["camera_waits"] >= 10
@@ -204,7 +204,7 @@ def test_camera_that_delivers_no_frames(tmp_path):
 def test_a_camera_with_no_frame_at_all(tmp_path):
     res, log, summary, em, _ = emulated_run(
         tmp_path, duration=3.0, faults={"no_frames_after": 0.0, "timeout": 0.1})
-    assert res.exit_code == 1 and "camera delivers no frames" in res.message
+    assert res.meta["exit_code"] == 1 and "camera delivers no frames" in res.message
     assert log == {} and summary["timing"]["frames"] == 0 and summary["frames_logged"] == 0
     assert np.max(np.abs(em.core.plant.measured_tilt())) < 2e-3
 
@@ -292,7 +292,7 @@ def test_ball_leaving_the_plate_ends_the_run_with_the_plate_level(tmp_path):
                       Step((0.0, 0.0), (0.0, 0.4)), 10.0, rec)  # 400 mm: past the edge
     log, summary = load_log(rec.path), load_summary(rec.path)
     assert em.core.plant.status == "ball_left_plate"
-    assert res.exit_code == 0 and res.status == "source_ended"
+    assert res.meta["exit_code"] == 0 and res.status == "source_ended"
     assert res.message.startswith("the ball left the plate")
     assert summary["level_at_end"] is True and log["t_s"][-1] < 5.0
     assert_safe_end(res, log, summary, em)

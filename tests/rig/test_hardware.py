@@ -48,7 +48,7 @@ def test_table2_target_through_pyserial_and_the_emulator(tmp_path, target_mm):
     rec = RunRecorder(tmp_path / "run", config=rig.to_dict(), plots=False)
     res = run_session(opened, lambda s, a, r: Loop(s, a, ctl, locator, params, recorder=r),
                       Step((0.0, 0.0), target, ctl.step_smooth_time), 6.0, rec)
-    assert res.exit_code == 0 and res.status == "ok", res.message
+    assert res.meta["exit_code"] == 0 and res.status == "ok", res.message
     log = load_log(rec.path)
     last = log["t_s"] >= log["t_s"][-1] - 1.0
     err = np.abs([log["x_m"][last].mean() - target[0], log["y_m"][last].mean() - target[1]])

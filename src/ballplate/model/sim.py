@@ -27,11 +27,8 @@ Ways to drive it: :class:`Plant` (motor voltages, step by step),
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -81,6 +78,7 @@ from ballplate.model.dynamics import (
     poly7,
     table_cell,
 )
+from ballplate.results import RunResult
 
 if TYPE_CHECKING:
     from ballplate.model.params import RigParams
@@ -718,63 +716,8 @@ class BatchPlant:
 
 
 # ---- results ---------------------------------------------------------------------------
-UNITS: dict[str, str] = {
-    "x": "m", "y": "m", "vx": "m_s", "vy": "m_s", "spin": "rad_s",
-    "alpha": "rad", "beta": "rad", "alpha_rate": "rad_s", "beta_rate": "rad_s",
-    "alpha_accel": "rad_s2", "beta_accel": "rad_s2",
-    "crank0": "rad", "crank1": "rad", "motor0": "rad", "motor1": "rad",
-    "measured_alpha": "rad", "measured_beta": "rad", "voltage0": "V", "voltage1": "V",
-}
-"""Unit suffix of each signal name (CSV header ``name_unit``, e.g. ``x_m``)."""
-
-
-@dataclass
-class SimResult:
-    """A simulated run: time, named signals, the parameters and how it ended.
-
-    Attributes
-    ----------
-    t : numpy.ndarray
-        Sample times, s.
-    signals : dict of str to numpy.ndarray
-        Named signals sampled at ``t`` (units in :data:`UNITS`).
-    params : RigParams
-    status : str
-        ``"ok"`` or ``"ball_left_plate"`` (then the signals stop there).
-    detail : str
-        Why it ended, in words.
-    """
-
-    t: np.ndarray
-    signals: dict[str, np.ndarray]
-    params: Any
-    status: str = "ok"
-    detail: str = ""
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.signals[name]
-
-    def to_csv(self, path: str | Path) -> None:
-        """Write ``t_s`` and every signal as CSV columns, headers with units (``x_m``)."""
-        names = list(self.signals)
-        header = ["t_s"] + [f"{n}_{UNITS.get(n, '1')}" for n in names]
-        cols = [self.t] + [self.signals[n] for n in names]
-        with Path(path).open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            for row in zip(*cols, strict=True):
-                w.writerow([repr(float(v)) for v in row])
-
-    def plot(self, path: str | Path) -> None:
-        """Plot the run to an image file (matplotlib, imported only here)."""
-        from ballplate.plots import plot_sim_result
-
-        plot_sim_result(self, path)
-
-
 def _result_from_states(params: RigParams, rec: np.ndarray, dt: float, status: int,
-                        volts: np.ndarray | None) -> SimResult:
+                        volts: np.ndarray | None) -> RunResult:
     n = rec.shape[0]
     t = np.arange(n) * dt
     crank = rec[:, S_TC:S_TC + 2]
@@ -794,13 +737,14 @@ def _result_from_states(params: RigParams, rec: np.ndarray, dt: float, status: i
         v = np.vstack([volts, volts[-1:]])[:n] if len(volts) else np.zeros((n, 2))
         sig["voltage0"] = v[:, 0]
         sig["voltage1"] = v[:, 1]
-    sig = {k: np.array(a) for k, a in sig.items()}
-    return SimResult(t, sig, params, _STATUS_TEXT[status], _STATUS_DETAIL[status])
+    sig = {"t": t, **{k: np.array(a) for k, a in sig.items()}}
+    return RunResult("plant", sig, status=_STATUS_TEXT[status], message=_STATUS_DETAIL[status],
+                     meta={"params": params})
 
 
 def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], duration: float,
                      ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), crank=(0.0, 0.0),
-                     seed: int = 0) -> SimResult:
+                     seed: int = 0) -> RunResult:
     """Open-loop run driven by motor voltages ``voltage_fn(t) -> (2,)`` V.
 
     ``voltage_fn`` is sampled at the start of every physics step and held
@@ -808,9 +752,11 @@ def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], dura
 
     Returns
     -------
-    SimResult
-        Signals at every physics step from ``t = 0``, including ``voltage0/1``
-        (the commanded, unsaturated voltages).
+    RunResult
+        Kind ``"plant"``: signals at every physics step from ``t = 0``
+        (``ballplate.results.PLANT_COLUMNS``), including ``voltage0/1`` (the
+        commanded, unsaturated voltages); ``status``, ``message`` (why it ended)
+        and ``meta["params"]``.
     """
     n = steps_for(params, duration)
     dt = params.physics_dt
@@ -828,7 +774,7 @@ def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], dura
 
 
 def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: float,
-                  ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), spin: float = 0.0) -> SimResult:
+                  ball_pos=(0.0, 0.0), ball_vel=(0.0, 0.0), spin: float = 0.0) -> RunResult:
     """Ball on a plate that follows a prescribed trajectory (no motors).
 
     Parameters
@@ -842,8 +788,9 @@ def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: 
 
     Returns
     -------
-    SimResult
-        Ball signals and the prescribed tilt; the crank and motor signals are absent.
+    RunResult
+        Kind ``"plant"``: ball signals and the prescribed tilt; the crank and motor
+        signals are absent.
     """
     n = steps_for(params, duration)
     dt = params.physics_dt
@@ -881,17 +828,16 @@ def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: 
         "alpha_rate": tv[:, 1, 0], "beta_rate": tv[:, 1, 1],
         "alpha_accel": tv[:, 2, 0], "beta_accel": tv[:, 2, 1],
     }
-    sig = {k: np.array(a) for k, a in sig.items()}
+    sig = {"t": np.arange(m) * dt, **{k: np.array(a) for k, a in sig.items()}}
     st = int(s[S_STATUS])
-    return SimResult(np.arange(m) * dt, sig, params, _STATUS_TEXT[st], _STATUS_DETAIL[st])
+    return RunResult("plant", sig, status=_STATUS_TEXT[st], message=_STATUS_DETAIL[st],
+                     meta={"params": params})
 
 
 __all__ = [
     "STATE_LEN",
-    "UNITS",
     "BatchPlant",
     "Plant",
-    "SimResult",
     "simulate_tilt",
     "simulate_voltage",
     "steps_for",

@@ -13,6 +13,7 @@ import numpy as np
 from ballplate import units
 from ballplate.errors import CameraError
 from ballplate.interfaces import Frame
+from ballplate.results import RunningStats
 
 
 # ==== real-time pacing and safety around the loop =========================================
@@ -120,10 +121,12 @@ class Pacer:
         self._last_wait_clock = math.nan
         self._keepalive: Any = None
         self._use_keepalive = bool(keepalive) and hasattr(actuator, "keepalive")
-        self.proc: list[float] = []
-        self.cmd: list[float] = []
-        self.latency: list[float] = []
-        self.intervals: list[float] = []
+        # per-frame figures as bounded running statistics: a run of any length keeps
+        # the same memory (exact figures for the first 65536 frames, 0.1 % after)
+        self.proc = RunningStats()
+        self.cmd = RunningStats()
+        self.latency = RunningStats()
+        self.intervals = RunningStats()
         self._last_delivery: float | None = None
         self.full_frames = False
         self.progress: Any = None
@@ -179,7 +182,7 @@ class Pacer:
         if dropped:
             self._warn(f"frame {frame.index}: {dropped} frame(s) dropped before it")
         if self._last_delivery is not None:
-            self.intervals.append(frame.t_delivery - self._last_delivery)
+            self.intervals.add(frame.t_delivery - self._last_delivery)
         self._last_delivery = frame.t_delivery
         if self.t_first is None:
             self.t_first = frame.t_capture
@@ -209,9 +212,9 @@ class Pacer:
         cam = c.t_delivery - c.t_capture if math.isfinite(c.t_delivery) else math.nan
         latency = cam + proc + cmd
         over = proc > self.budget and self.frames > 1  # frame 1 warms up caches and JITs
-        self.proc.append(proc)
-        self.cmd.append(cmd)
-        self.latency.append(latency)
+        self.proc.add(proc)
+        self.cmd.add(cmd)
+        self.latency.add(latency)
         if over:
             self.over_budget += 1
             self._warn(f"frame {c.index}: processing {units.s_to_ms(proc):.1f} ms "
@@ -231,14 +234,16 @@ class Pacer:
         return _PacedRecorder(self, inner)
 
     def stats(self) -> dict[str, Any]:
-        """Latency, jitter and dropped-frame statistics of the run so far (SI)."""
+        """Latency, jitter and dropped-frame statistics of the run so far (SI).
 
-        def q(values: list[float], p: float) -> float | None:
-            v = np.asarray(values, float)
-            v = v[np.isfinite(v)]
-            return float(np.percentile(v, p)) if v.size else None
+        Percentiles of the finite values (``ballplate.results.RunningStats``: exact
+        for the first 65536 frames, within 0.1 % after), None when there are none.
+        """
 
-        iv = np.asarray(self.intervals, float)
+        def q(values: RunningStats, p: float) -> float | None:
+            return values.quantile(p)
+
+        jitter = self.intervals.std()
         return {
             "frames": self.frames,
             "dropped_frames": self.dropped,
@@ -251,7 +256,7 @@ class Pacer:
             "latency_median_s": q(self.latency, 50),
             "latency_p99_s": q(self.latency, 99),
             "frame_interval_median_s": q(self.intervals, 50),
-            "frame_jitter_s": float(np.std(iv)) if iv.size > 1 else None,
+            "frame_jitter_s": jitter,
         }
 
 

@@ -20,9 +20,7 @@ are imported when used.
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
-import io
 import json
 import math
 import re
@@ -32,10 +30,8 @@ from typing import Any
 import numpy as np
 
 from ballplate.errors import RecordError
+from ballplate.results import CONFIG_NAME, LOG_NAME, SUMMARY_NAME, RunResult
 
-LOG_NAME = "log.csv"
-CONFIG_NAME = "config.toml"
-SUMMARY_NAME = "summary.json"
 VIDEO_NAME = "video.avi"
 
 
@@ -273,10 +269,13 @@ def _json_safe(value: Any) -> Any:
 
 
 def load_log(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a run's ``log.csv`` (a run folder or the file) into float columns.
+    """Read a run's ``log.csv`` (a run folder or the file) into float columns, by header.
 
     Empty cells read as NaN; a truncated last line (a run killed while
     writing) is dropped; an empty file (no frame ever came) gives ``{}``.
+    The file is streamed (``ballplate.results``), never read whole; the
+    columns themselves take 8 bytes a value.  For a run's result with units,
+    metadata and chunked reading use ``RunResult.from_run_dir``.
 
     Raises
     ------
@@ -284,29 +283,8 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
         No such file.
     """
     p = Path(path)
-    if p.is_dir():
-        p = p / LOG_NAME
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise RecordError(f"{p}: cannot read the run log ({exc.strerror})") from None
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]  # the line being written when the run died
-    reader = csv.reader(io.StringIO(text))
-    try:
-        header = next(reader)
-    except StopIteration:
-        return {}  # a run that ended before its first frame
-    cols: list[list[float]] = [[] for _ in header]
-    for rec in reader:
-        if len(rec) != len(header):
-            continue
-        for j, cell in enumerate(rec):
-            try:
-                cols[j].append(float(cell) if cell else math.nan)
-            except ValueError:
-                cols[j].append(math.nan)
-    return {name: np.asarray(c, float) for name, c in zip(header, cols, strict=True)}
+    res = RunResult.from_run_dir(p / LOG_NAME if p.is_dir() else p, "loop", meta={})
+    return res.signals
 
 
 def load_summary(path: str | Path) -> dict[str, Any]:

@@ -12,6 +12,7 @@ import numpy as np
 from ballplate import units
 from ballplate.errors import HardwareError
 from ballplate.model.params import RigParams
+from ballplate.results import RunResult
 from ballplate.rig.cameras import OpenCVCamera
 from ballplate.rig.pacing import Pacer, StopRun
 from ballplate.rig.rigfile import RigConfig
@@ -156,32 +157,6 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None) -> 
                    "emulator" if emulator is not None else "serial")
 
 
-@dataclass
-class SessionResult:
-    """How a run ended.
-
-    Attributes
-    ----------
-    status : str
-        ``"ok"`` (ran its duration), ``"source_ended"``, ``"lost"`` (ball lost
-        at the end), ``"stopped"`` (signal) or ``"error"``.
-    message : str
-        One line for the user.
-    exit_code : int
-        0 (ok or stopped on request) or 1 (runtime failure).
-    summary : dict
-        What went into ``summary.json``.
-    level : bool or None
-        Whether the plate was seen level at the end (None: could not tell).
-    """
-
-    status: str
-    message: str
-    exit_code: int
-    summary: dict[str, Any]
-    level: bool | None = None
-
-
 def settle_level(rig: OpenRig, timeout: float = 2.0, tol: float = 2e-3) -> bool | None:
     """Command the plate level and wait (rig clock) until the encoders read level.
 
@@ -221,7 +196,7 @@ def run_session(
     progress: Any = None,
     frame_hook: Any = None,
     extra_summary: dict[str, Any] | None = None,
-) -> SessionResult:
+) -> RunResult:
     """Run the loop on an opened rig with pacing, safety and a complete record.
 
     Parameters
@@ -253,10 +228,21 @@ def run_session(
 
     Returns
     -------
-    SessionResult
+    RunResult
+        Kind ``"session"``.  ``status``: ``"ok"`` (ran its duration),
+        ``"source_ended"``, ``"lost"`` (ball lost at the end), ``"stopped"``
+        (signal) or ``"error"``; ``message``: one line for the user; ``meta``:
+        what went into ``summary.json`` (``exit_code`` 0, ok or stopped on
+        request, or 1, runtime failure; ``level_at_end``: whether the plate was
+        seen level at the end, None if that could not be told; ``timing``...).
+        With a ``RunRecorder`` the signals are read from its ``log.csv`` (the
+        loop's and the timing columns; no rows are kept in memory during the
+        run), else they are the loop's rows kept in memory.
         Never raises for device faults: they end the run with status "error".
     """
     import signal
+
+    from ballplate.rig.record import RunRecorder
 
     budget = rig.params.camera.period * 0.5 if budget is None else budget
     if warn is not None:  # e.g. a board that cannot take [controller.inner]
@@ -281,11 +267,12 @@ def run_session(
     status, message, code = "ok", "run completed", 0
     loop_result = None
     loop = None
+    log = recorder.path if isinstance(recorder, RunRecorder) else None
     t0 = rig.clock()
     try:
         try:
             loop = loop_factory(pacer.source, pacer.actuator, prec)
-            loop_result = loop.run(reference, duration, t0)
+            loop_result = loop.run(reference, duration, t0, log=log)
             status = loop_result.status
             message = {
                 "ok": "run completed",
@@ -345,6 +332,10 @@ def run_session(
         rig.close()
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    return SessionResult(status, message, code, summary, level)
+    if log is not None:
+        return RunResult.from_run_dir(log, "session", status=status, message=message,
+                                      meta=summary)
+    signals = loop.result(status).signals if loop is not None else {}
+    return RunResult("session", signals, status=status, message=message, meta=summary)
 
 
