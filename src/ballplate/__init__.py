@@ -19,6 +19,7 @@ from ballplate.model.params import (
     RatesParams,
     RigParams,
 )
+from ballplate.results import RunResult
 
 __version__ = "0.1.0"
 
@@ -34,5 +35,6 @@ __all__ = [
     "PlateParams",
     "RatesParams",
     "RigParams",
+    "RunResult",
     "__version__",
 ]

@@ -31,8 +31,9 @@ def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000) -> lis
     simulation) with the reference; ``xy_t.png``: x and y against time;
     ``tilt_t.png``: the plate tilts (encoder, and true in simulation) and the
     commanded references against time.  Millimetres and degrees on the axes.
-    The folder is created if missing.  A signal the result lacks, or that is NaN throughout, is left out; a run of
-    more than ``max_points`` rows is drawn from every k-th row (bounded memory).
+    The folder is created if missing.  A signal the result lacks, or that is
+    NaN throughout, is left out; a run of more than ``max_points`` rows is drawn
+    from every k-th row (bounded memory: a 10 s run at 50 frames/s has 500).
     Nothing is drawn for a run without rows.
     """
     import matplotlib

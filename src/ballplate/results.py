@@ -614,7 +614,7 @@ class RunResult:
                               for row in zip(*arrays, strict=True))
         return p
 
-    def plot(self, out: str | Path, max_points: int = 20000) -> list[Path]:
+    def plot(self, out: str | Path, max_points: int | None = None) -> list[Path]:
         """Draw the run with :mod:`ballplate.plots` (matplotlib, imported there, when called).
 
         Parameters
@@ -622,8 +622,10 @@ class RunResult:
         out : str or Path
             A plant rollout: the image file to write.  A loop run or a session:
             the folder for ``path.png``, ``xy_t.png`` and ``tilt_t.png``.
-        max_points : int
-            At most this many samples per line (every k-th row of a longer run).
+        max_points : int, optional
+            At most this many samples per line (every k-th row of a longer run);
+            default that of :func:`ballplate.plots.plot_loop_result` (5000) or
+            :func:`ballplate.plots.plot_sim_result` (20000).
 
         Returns
         -------
@@ -632,9 +634,10 @@ class RunResult:
         """
         from ballplate import plots
 
+        opts = {} if max_points is None else {"max_points": max_points}
         if self.kind == "plant":
-            return [plots.plot_sim_result(self, out, max_points=max_points)]
-        return plots.plot_loop_result(self, out, max_points=max_points)
+            return [plots.plot_sim_result(self, out, **opts)]
+        return plots.plot_loop_result(self, out, **opts)
 
     def __repr__(self) -> str:
         where = f", log {self.log_path}" if self.log_path is not None else ""
