@@ -340,3 +340,15 @@ def test_results_and_the_model_import_no_matplotlib():
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": SRC},
                          check=True, capture_output=True, text=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_bad_results_are_refused():
+    with pytest.raises(ValueError, match="result kind"):
+        RunResult("rollout", {})
+    with pytest.raises(ValueError, match="one length"):
+        RunResult("loop", {"t_s": np.zeros(3), "x_m": np.zeros(2)})
+    res = RunResult("loop", {"t_s": np.zeros(2)})
+    with pytest.raises(KeyError, match="no signal 'x_m'"):
+        res["x_m"]
+    with pytest.raises(KeyError, match="plant rollout has no 'meas'"):
+        sim.simulate_tilt(IDEAL, lambda t: ((0.0, 0.0), (0, 0), (0, 0)), 0.01).xy("meas")
