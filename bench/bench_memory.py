@@ -2,10 +2,10 @@
 
 Runs ``ballplate simulate`` (camera in the loop) and ``ballplate run`` (the
 simulator through the rig session: pacing, timing columns) as a user does, each
-in a fresh process, for 10 s and for a long run, and prints a table:
-what was measured | figure | target.  The long ``simulate`` is the issue's
-1,800 s; before the single result type it peaked at 529 MB against 283 MB for
-10 s (every frame's row kept as a dict, about 0.65 GB per simulated hour).
+in a fresh process, for 10 s and for the issue's 1,800 s, and prints a table:
+what was measured | figure | target.  Before the single result type a 1,800 s
+``simulate`` peaked at 529 MB against 283 MB for 10 s (every frame's row kept
+as a dict, about 0.65 GB per simulated hour).
 Memory per simulated hour is the peak growth divided by the extra simulated
 time; with the rows streamed to the run log it should stay near zero (the
 growth is bounded, not proportional to the run length).
