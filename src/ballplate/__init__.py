@@ -75,6 +75,8 @@ _EXPORTS: dict[str, str] = {
     "open_rig": "ballplate.rig.session",
     "run_session": "ballplate.rig.session",
     "RunRecorder": "ballplate.rig.record",
+    # results
+    "RunResult": "ballplate.results",
     # experiments
     "table2": "ballplate.experiments",
     # errors
