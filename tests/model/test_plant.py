@@ -79,11 +79,13 @@ def test_names_follow_the_kernel_state_layout():
              "crank_rate0": kn.S_WC, "crank_rate1": kn.S_WC + 1}
     assert {n: plant.STATE_NAMES.index(n) for n in named} == named
     # the names the simulator's results use for the same signals, with the same units
+    from ballplate.results import PLANT_COLUMNS
+
     for name, unit in zip(plant.STATE_NAMES, plant.STATE_UNITS, strict=True):
-        if name in sim.UNITS:
-            assert sim.UNITS[name] == unit.replace("/", "_")
-    assert set(plant.INPUT_NAMES) <= set(sim.UNITS)
-    assert set(plant.OUTPUT_NAMES) <= set(sim.UNITS)
+        if name in PLANT_COLUMNS:
+            assert PLANT_COLUMNS[name].unit == unit
+    assert set(plant.INPUT_NAMES) <= set(PLANT_COLUMNS)
+    assert set(plant.OUTPUT_NAMES) <= set(PLANT_COLUMNS)
 
 
 def test_modes_of_reads_the_discrete_part_of_a_state():
