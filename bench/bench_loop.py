@@ -18,6 +18,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import statistics  # noqa: E402
 import time  # noqa: E402
 
+from _table import print_table  # noqa: E402
+
 
 def _speed(params, camera, repeats: int = 3, duration: float = 8.0) -> float:
     """Simulated seconds per CPU second of Loop.run (rendering + detection in the loop)."""
@@ -124,11 +126,7 @@ def main() -> None:
                  "wall time", f"{wall:.1f} s", "< 60 s", wall < 60.0))
 
     print(f"camera for localisation: {source}; rig: RigParams() (imperfections on), seed 0")
-    w = max(len(r[0]) for r in rows)
-    print(f"{'what was measured':<{w}} | {'figure (median)':>15} | {'target':>9} | met")
-    print("-" * (w + 40))
-    for what, fig, target, ok in rows:
-        print(f"{what:<{w}} | {fig:>15} | {target:>9} | {'yes' if ok else 'NO'}")
+    print_table(rows)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from _table import print_table  # noqa: E402
+
 SHORT_S = 10.0
 LONG_S = 1800.0
 BUDGET_MB = 30.0
@@ -79,11 +81,7 @@ def main() -> None:
         rows.append((f"ballplate {command}: memory per simulated hour (peak growth / extra "
                      "simulated time)", f"{per_hour:.1f} MB/h", f"~0 (< {BUDGET_MB:.0f} MB)",
                      growth < BUDGET_MB))
-    w = max(len(r[0]) for r in rows)
-    print(f"{'what was measured':<{w}} | {'figure':>15} | {'target':>12} | met")
-    print("-" * (w + 40))
-    for what, fig, target, ok in rows:
-        print(f"{what:<{w}} | {fig:>15} | {target:>12} | {'yes' if ok else 'NO'}")
+    print_table(rows, figure="figure")
 
 
 if __name__ == "__main__":

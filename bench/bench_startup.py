@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _table import print_table
+
 BIN = Path(sys.executable).with_name("ballplate")
 
 
@@ -63,17 +65,12 @@ def main() -> None:
     cold = _first_frame_time(tmp / "run", env)  # fills the cache
     warm = [_first_frame_time(tmp / "run", env) for _ in range(5)]
     shutil.rmtree(tmp, ignore_errors=True)
-    rows = [
-        ("ballplate --help, whole process", f"{statistics.median(helps):.2f} s", "<= 0.5 s"),
-        ("simulate: first frame logged, first run (cold cache)", f"{cold:.2f} s", "-"),
-        ("simulate: first frame logged, second run", f"{statistics.median(warm):.2f} s",
-         "<= 2 s"),
-    ]
-    w = max(len(r[0]) for r in rows)
-    print(f"{'what was measured':<{w}} | {'figure (median)':>15} | target")
-    for r in rows:
-        print(f"{r[0]:<{w}} | {r[1]:>15} | {r[2]}")
-
+    help_s, warm_s = statistics.median(helps), statistics.median(warm)
+    print_table([
+        ("ballplate --help, whole process", f"{help_s:.2f} s", "<= 0.5 s", help_s <= 0.5),
+        ("simulate: first frame logged, first run (cold cache)", f"{cold:.2f} s", "-", None),
+        ("simulate: first frame logged, second run", f"{warm_s:.2f} s", "<= 2 s", warm_s <= 2.0),
+    ])
 
 if __name__ == "__main__":
     main()

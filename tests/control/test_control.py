@@ -287,3 +287,36 @@ def test_dlqr_equals_python_control_dlqr():
         np.testing.assert_array_equal(K, K_ct)
         np.testing.assert_array_equal(P, P_ct)
         assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.6, 1.7])
+def test_inner_time_constant_equals_python_control_step_response(scale):
+    """The closed inner loop's step response matches python-control's (same 63 % grid point)."""
+    import math
+    from dataclasses import replace
+
+    import control as ct
+
+    from ballplate.control.design import (
+        design_inner_pid,
+        inner_closed_loop,
+        inner_time_constant,
+        servo_model,
+        step_response,
+    )
+    from ballplate.model.params import RigParams
+
+    base = RigParams()
+    p = base.replace(motor=replace(base.motor, resistance=base.motor.resistance * scale))
+    design, sm = design_inner_pid(p), servo_model(p, 0)
+    g = design.gains[0]
+    s = ct.tf("s")
+    plant = sm.gain / (s * (sm.tau * s + 1))
+    closed = ct.minreal((g.kp * g.b + g.ki / s) * plant
+                        / (1 + (g.kp + g.ki / s + g.kd * s / (g.tf * s + 1)) * plant),
+                        verbose=False)
+    t = np.linspace(0, 10.0 / design.omega * 10, 4000)
+    y_ct = np.asarray(ct.step_response(closed, t).outputs).ravel()
+    y = step_response(*inner_closed_loop(sm.gain, sm.tau, g), t)
+    np.testing.assert_allclose(y, y_ct, atol=1e-10)
+    assert inner_time_constant(p) == float(t[np.argmax(y_ct >= 1.0 - math.exp(-1.0))])

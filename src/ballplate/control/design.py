@@ -101,24 +101,85 @@ def inner_time_constant(params: RigParams, design: InnerDesign | None = None) ->
     """Equivalent first-order time constant of the closed inner loop, s.
 
     The 63 % rise time of the continuous closed-loop step response (servo
-    model + inner PID), computed with python-control; outer designs use it to
-    model the inner loop as ``1 / (tau_i s + 1)``.
-    """
-    import control as ct
+    model + inner PID), on a grid of 4000 points; outer designs use it to
+    model the inner loop as ``1 / (tau_i s + 1)``.  The closed loop is formed
+    with polynomials and its step response is the exact zero-order-hold
+    solution on the grid (matrix exponential), the same grid point as
+    python-control's ``step_response`` gives (a test compares them), without
+    its import on the start-up path.
 
+    Examples
+    --------
+    >>> from ballplate import RigParams
+    >>> round(inner_time_constant(RigParams()) * 1000, 1)  # ms
+    36.8
+    """
     design = design or design_inner_pid(params)
     sm = servo_model(params, 0)
     g = design.gains[0]
-    s = ct.tf("s")
-    plant = sm.gain / (s * (sm.tau * s + 1))
-    # 2-DOF PID: u = kp (b r - y) + ki/s (r - y) - kd s/(tf s+1) y
-    c_y = g.kp + g.ki / s + g.kd * s / (g.tf * s + 1)
-    c_r = g.kp * g.b + g.ki / s
-    closed = ct.minreal(c_r * plant / (1 + c_y * plant), verbose=False)
+    num, den = inner_closed_loop(sm.gain, sm.tau, g)
     t = np.linspace(0, 10.0 / design.omega * 10, 4000)
-    resp = ct.step_response(closed, t)
-    y = np.asarray(resp.outputs).ravel()
+    y = step_response(num, den, t)
     return float(t[np.argmax(y >= 1.0 - math.exp(-1.0))])
+
+
+def inner_closed_loop(gain: float, tau: float, g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator (descending powers of s) of the closed inner loop.
+
+    Servo ``K / (s (T s + 1))`` under the 2-DOF PID
+    ``u = kp (b r - y) + ki/s (r - y) - kd s/(tf s + 1) y`` (eq. 16 with the
+    filtered derivative on the measurement): ``y / r = C_r P / (1 + C_y P)``,
+    multiplied through by ``s^2 (tf s + 1) (T s + 1)``.
+    """
+    P = np.polynomial.polynomial
+    filt = np.array([1.0, g.tf])  # tf s + 1, ascending powers
+    servo_den = np.array([0.0, 1.0, tau])  # s (T s + 1)
+    num = gain * P.polymul([g.ki, g.kp * g.b], filt)
+    c_y = P.polyadd(P.polyadd(P.polymul([0.0, g.kp], filt), g.ki * filt), [0.0, 0.0, g.kd])
+    den = P.polyadd(P.polymul(P.polymul([0.0, 1.0], filt), servo_den), gain * c_y)
+    return num[::-1], den[::-1]
+
+
+def step_response(num: np.ndarray, den: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit-step response of ``num(s) / den(s)`` on the uniform grid ``t`` (from 0), exact.
+
+    Controllable canonical state space, discretised over the grid step with the
+    matrix exponential (the input is constant, so the zero-order hold is exact).
+
+    Examples
+    --------
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> y = step_response(np.array([1.0]), np.array([0.2, 1.0]), t)  # 1 / (0.2 s + 1)
+    >>> bool(np.allclose(y, 1 - np.exp(-t / 0.2)))
+    True
+    """
+    from scipy.linalg import expm
+
+    num = np.trim_zeros(np.atleast_1d(np.asarray(num, float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, float)), "f")
+    num, den = num / den[0], den / den[0]
+    n = len(den) - 1
+    if len(num) > n + 1:
+        raise ValueError("step_response: improper transfer function")
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    d = num[0]
+    c = (num[1:] - d * den[1:])[::-1]  # C of the canonical form, x1 the lowest state
+    A = np.zeros((n, n))
+    A[:-1, 1:] = np.eye(n - 1)
+    A[-1, :] = -den[1:][::-1]
+    B = np.zeros(n)
+    B[-1] = 1.0
+    dt = float(t[1] - t[0])
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A * dt, B * dt
+    E = expm(M)
+    Ad, Bd = E[:n, :n], E[:n, n]
+    y = np.empty(len(t))
+    x = np.zeros(n)
+    for k in range(len(t)):
+        y[k] = c @ x + d
+        x = Ad @ x + Bd
+    return y
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,18 @@
+"""The table every benchmark prints: what was measured | figure | target | met."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+
+def print_table(rows: Sequence[tuple[str, str, str, bool | None]],
+                figure: str = "figure (median)") -> None:
+    """Print ``(what, figure, target, met)`` rows; ``met`` None leaves the column empty."""
+    w = max(len(r[0]) for r in rows)
+    fw = max(len(figure), *(len(r[1]) for r in rows))
+    tw = max(len("target"), *(len(r[2]) for r in rows))
+    print(f"{'what was measured':<{w}} | {figure:>{fw}} | {'target':>{tw}} | met")
+    print("-" * (w + fw + tw + 12))
+    for what, fig, target, ok in rows:
+        met = "" if ok is None else ("yes" if ok else "NO")
+        print(f"{what:<{w}} | {fig:>{fw}} | {target:>{tw}} | {met}")
