@@ -125,3 +125,16 @@ def test_the_command_line_help_imports_no_numerics():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "", f"'ballplate --help' imported {res.stdout.strip()}"
+
+
+def test_the_default_controller_is_designed_without_python_control_or_matplotlib():
+    """Start-up path of ``simulate``: python-control (about 1 s, it loads matplotlib) stays out."""
+    code = (
+        "import sys\n"
+        "from ballplate.control.registry import make_controller\n"
+        "from ballplate.model.params import RigParams\n"
+        "make_controller('default', RigParams())\n"
+        "print(','.join(m for m in ('control', 'matplotlib') if m in sys.modules))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "", f"designing the default controller imported {res.stdout}"
