@@ -231,11 +231,18 @@ boards.register("replay", f"{_MOD}:ReplayBackend", port=None, cameras=("video",)
 
 # ==== choosing ===============================================================================
 def compatible(camera: str, board: str) -> bool:
-    """Whether camera backend ``camera`` and board backend ``board`` work together."""
+    """Whether camera backend ``camera`` and board backend ``board`` work together.
+
+    A camera that names its boards (``boards=(...)``) works with exactly those:
+    so a plug-in camera registers alone, without editing the board's
+    registration.  A camera that names none works with every board whose
+    ``cameras`` is None or lists it.
+    """
     want_boards = cameras.metadata(camera).get("boards")
+    if want_boards is not None:
+        return board in want_boards
     want_cameras = boards.metadata(board).get("cameras")
-    return ((want_boards is None or board in want_boards)
-            and (want_cameras is None or camera in want_cameras))
+    return want_cameras is None or camera in want_cameras
 
 
 def resolve_backends(rig: RigConfig) -> tuple[str, str]:
