@@ -19,6 +19,13 @@ def test_every_exported_name_resolves_to_its_module(name):
     assert obj.__doc__, f"ballplate.{name} has no docstring"
 
 
+def test_every_public_name_has_an_example():
+    """Each public name's docstring carries a runnable example (run by ``--doctest-modules``)."""
+    missing = [n for n in ballplate.__all__
+               if n != "__version__" and ">>>" not in (getattr(ballplate, n).__doc__ or "")]
+    assert missing == [], f"no '>>>' example in the docstring of: {', '.join(missing)}"
+
+
 def test_unknown_attribute_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         ballplate.nope  # noqa: B018

@@ -323,10 +323,34 @@ def _field_specs(cls: type) -> tuple[FieldSpec, ...]:
 
 
 def documented(cls: type) -> type:
-    """Class decorator: append a numpydoc ``Attributes`` section built from the metadata.
+    """Class decorator: add a numpydoc ``Attributes`` section built from the metadata.
 
     Apply it over ``@dataclass``; each entry gives the description, the unit,
-    the file key and unit when they differ, the bounds and the source.
+    the file key and unit when they differ, the bounds and the source.  The
+    section goes before the docstring's first section that numpydoc places after
+    ``Attributes`` (``Methods``, ``See Also``, ``Notes``, ``References``,
+    ``Examples``), else at the end.
+
+    Examples
+    --------
+    >>> from dataclasses import dataclass
+    >>> @documented
+    ... @dataclass(frozen=True)
+    ... class Lamp:
+    ...     "A lamp.\\n\\nExamples\\n--------\\nA lamp is off until switched on.\\n"
+    ...     delay: float = param(0.25, unit="s", bounds=POSITIVE, doc="Switch-on delay")
+    >>> print(Lamp.__doc__)
+    A lamp.
+    <BLANKLINE>
+    Attributes
+    ----------
+    delay : float
+        Switch-on delay, s, > 0.
+    <BLANKLINE>
+    Examples
+    --------
+    A lamp is off until switched on.
+    <BLANKLINE>
     """
     lines = ["", "Attributes", "----------"]
     for sp in field_specs(cls):
@@ -350,8 +374,19 @@ def documented(cls: type) -> type:
         if sp.source:
             text += f"  Source: {sp.source.rstrip('.')}."
         lines += textwrap.wrap(text, 76, initial_indent="    ", subsequent_indent="    ")
-    cls.__doc__ = _cleandoc(cls.__doc__) + "\n" + "\n".join(lines) + "\n"
+    doc = _cleandoc(cls.__doc__)
+    after = _LATER_SECTION.search(doc)
+    if after is None:
+        cls.__doc__ = doc + "\n" + "\n".join(lines) + "\n"
+    else:
+        head, tail = doc[:after.start()].rstrip("\n"), doc[after.start():]
+        cls.__doc__ = head + "\n" + "\n".join(lines) + "\n\n" + tail + "\n"
     return cls
+
+
+_LATER_SECTION = re.compile(r"^(Methods|See Also|Notes|References|Examples)\n-{3,}$",
+                            re.MULTILINE)
+"""A numpydoc section heading that comes after ``Attributes``."""
 
 
 # ---- reading -----------------------------------------------------------------------------

@@ -25,13 +25,38 @@ from __future__ import annotations
 
 
 class BallplateError(Exception):
-    """Base of every ballplate exception."""
+    """Base of every ballplate exception.
+
+    Examples
+    --------
+    One ``except`` catches every ballplate error; ``exit_code`` is the CLI's:
+
+    >>> from ballplate.model.params import RigParams
+    >>> try:
+    ...     RigParams.from_dict({"ball": {"radius": 0.0}}, source="rig.toml")
+    ... except BallplateError as exc:
+    ...     print(f"ballplate: {exc} (exit {exc.exit_code})")
+    ballplate: rig.toml: 'ball.radius' must be > 0 m, got 0.0 (exit 2)
+    """
 
     exit_code = 1
 
 
 class UserError(BallplateError, ValueError):
-    """Bad input the user can fix; the message names the file, row or key (CLI exit 2)."""
+    """Bad input the user can fix; the message names the file, row or key (CLI exit 2).
+
+    Examples
+    --------
+    >>> from ballplate.control.registry import make_controller
+    >>> from ballplate.model.params import RigParams
+    >>> try:
+    ...     make_controller("pdi", RigParams())
+    ... except UserError as exc:   # also a ValueError
+    ...     print(type(exc).__name__, exc.exit_code, exc)
+    RegistryError 2 unknown controller 'pdi' (known: pid, lqr, default)
+    >>> UserError.exit_code, RuntimeFailure.exit_code, issubclass(UserError, ValueError)
+    (2, 1, True)
+    """
 
     exit_code = 2
 
@@ -44,7 +69,16 @@ class RuntimeFailure(BallplateError, RuntimeError):
 
 # ---- user errors -------------------------------------------------------------------------
 class ParamsError(UserError):
-    """An invalid parameter value or parameter file; the message names the key."""
+    """An invalid parameter value or parameter file; the message names the key.
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> RigParams.from_dict({"ball": {"radus": 0.02}}, source="rig.toml")
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.ParamsError: rig.toml: unknown key 'ball.radus' (did you mean 'ball.radius'?...
+    """
 
 
 class RigFileError(ParamsError):

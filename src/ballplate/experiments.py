@@ -485,6 +485,22 @@ def table2(
     is recorded (``run1``..``run3``) and the Fig. 6-style figure is written.
     ``progress(t, total)`` is called after every frame with the simulated time
     of the runs so far and that of all three (``3 duration``), s.
+
+    Examples
+    --------
+    The fast path (no rendering) with runs of 2 s, beside the paper's rows:
+
+    >>> res = table2(vision=False, duration=2.0)
+    >>> res.controller, res.camera_source   # "default" is the LQR controller
+    ('lqr', 'fast path')
+    >>> [row["target_mm"] for row in res.rows]   # the paper's three targets, mm
+    [[50.0, 50.0], [40.0, -20.0], [-20.0, 30.0]]
+    >>> all(max(row["error_mm"]) < 1.0 for row in res.rows)   # final error per axis, mm
+    True
+    >>> res.paper[0].target, res.paper[0].error   # the paper's first row, mm
+    ((50.0, 50.0), (0.79, 0.93))
+    >>> print(res.text().splitlines()[2])   # doctest: +ELLIPSIS
+           (50,50) |    (49.21,50.93)  (0.79,0.93) | ...
     """
     params = params or RigParams()
     paper = load_table2()

@@ -45,6 +45,25 @@ class VisionLocator:
     window : int, optional
         Side of the ROI asked from the camera, px; default the detector's
         window plus 8 px for the prediction error.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ballplate import RigParams, SimulatedRig
+    >>> p = RigParams()
+    >>> rig = SimulatedRig(p, seed=0, ball_pos=(0.05, -0.03))   # ball at (50, -30) mm
+    >>> locator = VisionLocator(rig.camera, p)
+    >>> frame = rig.read()   # full 640 x 480 frame
+    >>> tilt = rig.measured_tilt()   # encoder tilt, rad
+    >>> seen = locator.locate(frame, tilt)
+    >>> seen.found, bool(np.abs(seen.position - frame.truth["ball_pos"]).max() < 2e-4)  # m
+    (True, True)
+
+    While tracking, only a window around the predicted ball is read:
+
+    >>> roi = locator.roi(seen.position, tilt)   # (u0, v0, w, h), px
+    >>> roi[2:], rig.read(roi).image.shape
+    ((72, 72), (72, 72))
     """
 
     def __init__(self, camera, params, detector=None, window: int | None = None) -> None:
@@ -89,6 +108,21 @@ class TruthLocator:
 
     It reads ``frame.truth["ball_pos"]`` (simulator frames only) and adds
     seeded noise of ``sigma`` per axis, m; no image is rendered or searched.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ballplate import RigParams, SimulatedRig
+    >>> rig = SimulatedRig(RigParams(), ball_pos=(0.05, -0.03), render=False)
+    >>> frame = rig.read()
+    >>> frame.image.shape, frame.truth["ball_pos"]   # no image; the true position, m
+    ((0, 0), array([ 0.05, -0.03]))
+    >>> seen = TruthLocator(sigma=2.5e-4, seed=0).locate(frame, np.zeros(2))
+    >>> seen.found, bool(np.abs(seen.position - frame.truth["ball_pos"]).max() < 1e-3)  # m
+    (True, True)
+    >>> again = TruthLocator(sigma=2.5e-4, seed=0).locate(frame, np.zeros(2))
+    >>> bool(np.array_equal(again.position, seen.position))   # same seed, same noise
+    True
     """
 
     def __init__(self, sigma: float = 2.5e-4, seed: int = 0) -> None:
@@ -131,6 +165,25 @@ class Loop:
     recorder : Recorder, optional
     level_tau : float
         Time constant of the levelling when the ball is lost, s.
+
+    Examples
+    --------
+    The default controller brings the ball from (50, 0) mm to the centre of the
+    simulated rig, on the fast path (no rendering; :class:`TruthLocator`):
+
+    >>> from ballplate import RigParams, SimulatedRig, Step, make_controller
+    >>> p = RigParams()
+    >>> rig = SimulatedRig(p, seed=0, ball_pos=(0.05, 0.0), render=False)
+    >>> ctl = make_controller("default", p)
+    >>> loop = Loop(rig, rig, ctl, TruthLocator(seed=1), p)
+    >>> move = Step((0.05, 0.0), (0.0, 0.0), smooth_time=ctl.step_smooth_time)
+    >>> r = loop.run(move, duration=3.0)   # s
+    >>> r.kind, r.status, len(r)   # one row per frame, 50 frames/s
+    ('loop', 'ok', 150)
+    >>> float(r["latency_s"][0]), r.unit("latency_s")   # capture to command
+    (0.03, 's')
+    >>> bool(abs(r["x_m"][-1]) < 2e-3 and abs(r["y_m"][-1]) < 2e-3)   # within 2 mm, m
+    True
     """
 
     def __init__(

@@ -118,6 +118,29 @@ class BallEstimator:
     config : EstimatorConfig, optional
     history : float
         How much tilt history to keep, s.
+
+    Examples
+    --------
+    A ball rolling at 0.1 m/s along x on the level plate, located in frames
+    captured every 20 ms; each frame arrives 30 ms after its capture, and the
+    estimate is predicted to then:
+
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> est = BallEstimator(RigParams())
+    >>> for k in range(11):
+    ...     t = 0.02 * k   # capture time, s
+    ...     est.record_tilt(t + 0.03, np.zeros(2))   # encoder tilt at delivery, rad
+    ...     accepted = est.update(t, np.array([0.1 * t, 0.0]))   # located position, m
+    >>> e = est.estimate(0.23)   # the last frame (captured at 0.2 s) arrives at 0.23 s
+    >>> e.status, e.position.round(4), e.velocity.round(3)   # m, m/s
+    ('tracking', array([0.023, 0.   ]), array([0.1, 0. ]))
+    >>> bool(e.std.max() < 5e-4)   # position standard deviation, m
+    True
+    >>> est.update(0.22, np.array([0.2, 0.0]))   # a 180 mm jump is gated out
+    False
+    >>> est.estimate(0.25).status, est.estimate(0.9).status   # s: coasting, then lost
+    ('coasting', 'lost')
     """
 
     def __init__(

@@ -41,6 +41,14 @@ class PIDGains:
         Derivative filter time constant T_f, s: ``kd s / (1 + tf s)``.
     b : float
         Setpoint weight on the proportional term (1 = eq. 16 as printed).
+
+    Examples
+    --------
+    >>> g = PIDGains.from_paper(Kp=2.0, Ti=4.0, Td=0.5)   # eq. 16: K_p, T_i in s, T_d in s
+    >>> g.ki, g.kd   # K_p / T_i, 1/s; K_p T_d, s
+    (0.5, 1.0)
+    >>> PIDGains.from_paper(Kp=2.0, Ti=float("inf"), Td=0.0).ki   # T_i = inf: no integral
+    0.0
     """
 
     kp: float
@@ -84,6 +92,21 @@ class PID:
         Back-calculation tracking time constant, s; default ``sqrt(Ti Td)``
         (or ``Ti`` without derivative), the rule of Astrom & Hagglund.
     antiwindup : {"back_calculation", "conditional"}
+
+    Examples
+    --------
+    A PI at 100 Hz on a constant error of 1: the proportional part at once, then
+    ``ki dt e`` more each sample:
+
+    >>> pi = PID(PIDGains(kp=2.0, ki=10.0), dt=0.01)   # dt in s
+    >>> [round(pi.update(r=1.0, y=0.0), 3) for _ in range(4)]
+    [2.0, 2.1, 2.2, 2.3]
+
+    With an output limit the output stays at it:
+
+    >>> limited = PID(PIDGains(kp=2.0, ki=10.0), dt=0.01, u_max=2.15)
+    >>> [round(limited.update(1.0, 0.0), 3) for _ in range(4)]
+    [2.0, 2.1, 2.15, 2.15]
     """
 
     def __init__(

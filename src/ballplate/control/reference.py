@@ -57,6 +57,17 @@ class Step:
     follows the minimum-jerk quintic over T seconds (zero velocity and
     acceleration at both ends), which a controller with acceleration
     feedforward can follow without overshoot.
+
+    Examples
+    --------
+    >>> Step((0.0, 0.0), (0.1, 0.0))(0.0).position   # the paper's step: at the target, m
+    array([0.1, 0. ])
+    >>> move = Step((0.0, 0.0), (0.1, 0.0), smooth_time=1.0)   # 100 mm in 1 s
+    >>> ref = move(0.5)
+    >>> ref.position, ref.velocity   # half way; peak speed 15/8 of 0.1 m/s, m and m/s
+    (array([0.05, 0.  ]), array([0.1875, 0.    ]))
+    >>> move(2.0).position, move(2.0).velocity   # at rest on the target
+    (array([0.1, 0. ]), array([0., 0.]))
     """
 
     start: tuple[float, float]
@@ -205,6 +216,22 @@ def parse_trajectory(spec: str, center: tuple[float, float]) -> Reference:
     ------
     ValueError
         With a one-line message naming the spec and what to fix.
+
+    Examples
+    --------
+    >>> import math
+    >>> ref = parse_trajectory("circle:50,8", (0.0, 0.0))   # R = 50 mm, T = 8 s
+    >>> ref
+    Circle(center=(0.0, 0.0), radius=0.05, period=8.0, ramp_time=0.0)
+    >>> point = ref(1.3)
+    >>> round(math.hypot(*point.position), 6)   # on the circle, m
+    0.05
+    >>> round(math.hypot(*point.velocity), 5), round(2 * math.pi * 0.05 / 8, 5)   # m/s
+    (0.03927, 0.03927)
+    >>> parse_trajectory("circle:50", (0.0, 0.0))
+    Traceback (most recent call last):
+    ...
+    ValueError: trajectory 'circle:50': expected two numbers R,T after 'circle:' (R in mm, T in s)
     """
     kinds = {"circle": Circle, "figure8": Figure8, "square": Square}
     kind, sep, rest = spec.partition(":")

@@ -290,7 +290,15 @@ controllers.alias("default", DEFAULT_CONTROLLER,
 
 # ==== queries ================================================================================
 def controller_names(aliases: bool = True) -> list[str]:
-    """Names accepted by :func:`make_controller` (registration order; aliases too by default)."""
+    """Names accepted by :func:`make_controller` (registration order; aliases too by default).
+
+    Examples
+    --------
+    >>> controller_names()
+    ['pid', 'lqr', 'default']
+    >>> controller_names(aliases=False)   # without ``default``, the alias of the best one
+    ['pid', 'lqr']
+    """
     return list(controllers.names(aliases=aliases))
 
 
@@ -441,6 +449,31 @@ def make_controller(name: str, params: RigParams,
     ------
     RegistryError
         For an unknown name, listing the known ones.
+
+    Examples
+    --------
+    The paper's PID with its model-derived gains, on a ball seen at (50, 50) mm
+    that should go to the centre:
+
+    >>> import numpy as np
+    >>> from ballplate.control.estimate import BallEstimator
+    >>> from ballplate.control.reference import Step
+    >>> from ballplate.interfaces import Controller
+    >>> from ballplate.model.params import RigParams
+    >>> p = RigParams()
+    >>> ctl = make_controller("pid", p)
+    >>> ctl.name, isinstance(ctl, Controller)
+    ('pid', True)
+    >>> est = BallEstimator(p)
+    >>> est.update(0.0, np.array([0.05, 0.05]))   # located ball, m, captured at t = 0 s
+    True
+    >>> tilt = ctl.update(0.03, est.estimate(0.03), Step((0.0, 0.0), (0.0, 0.0))(0.03))
+    >>> tilt.round(4)   # (alpha, beta), rad: alpha > 0 rolls the ball to -y, beta < 0 to -x
+    array([ 0.0361, -0.0361])
+    >>> make_controller("pdi", p)
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.RegistryError: unknown controller 'pdi' (known: pid, lqr, default)
     """
     spec = controllers.spec(name)
     values = (gains or GainOverrides()).for_controller(spec.name, params)

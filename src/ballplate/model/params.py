@@ -53,7 +53,16 @@ def _paper_projection_si() -> tuple[tuple[float, ...], ...]:
 @documented
 @dataclass(frozen=True)
 class BallParams:
-    """The ball."""
+    """The ball.
+
+    Examples
+    --------
+    >>> b = BallParams()
+    >>> round(b.radius * 1000, 1), b.inertia   # radius in mm; inertia 2/5 m r^2, kg m^2
+    (12.7, 4.348e-06)
+    >>> round(1.0 / (1.0 + b.inertia_ratio), 4)  # the 5/7 of eq. 4: a = 5/7 g sin(tilt)
+    0.7143
+    """
 
     radius: float = param(0.0127, unit="m", bounds=POSITIVE, doc="Ball radius r_b",
                           source="assumption: 25.4 mm (1 inch) steel ball, the common ball of "
@@ -75,7 +84,16 @@ class BallParams:
 @documented
 @dataclass(frozen=True)
 class PlateParams:
-    """The plate."""
+    """The plate.
+
+    Examples
+    --------
+    >>> plate = PlateParams()
+    >>> round(2 * plate.half_width, 3), plate.surface_offset   # side and h of eq. 2-4, m
+    (0.3, 0.01)
+    >>> RigParams().replace(plate=PlateParams(half_width=0.2)).plate.half_width   # m
+    0.2
+    """
 
     half_width: float = param(
         0.15, unit="m", bounds=POSITIVE,
@@ -96,7 +114,14 @@ class PlateParams:
 @documented
 @dataclass(frozen=True)
 class LinkageParams:
-    """Motor-to-plate crank and rod, per axis ``(X motor, Y motor)`` (paper eq. 1)."""
+    """Motor-to-plate crank and rod, per axis ``(X motor, Y motor)`` (paper eq. 1).
+
+    Examples
+    --------
+    >>> link = LinkageParams()
+    >>> link.ratio.round(4)   # eq. 1: plate tilt per crank angle, d / L = 23 / 98, rad/rad
+    array([0.2347, 0.2347])
+    """
 
     crank_radius: tuple[float, float] = param(
         (0.023, 0.023), unit="m", bounds=POSITIVE, axes=("X motor", "Y motor"),
@@ -126,6 +151,14 @@ class MotorParams:
     The paper does not give its motors.  Values are the Quanser SRV02 servo's
     datasheet (high-gear configuration), the servo of Quanser's 2 DOF ball
     balancer, a rig of the same class.
+
+    Examples
+    --------
+    >>> m = MotorParams()
+    >>> round(m.voltage_limit / m.resistance, 3)   # stall current at full voltage, A
+    3.846
+    >>> round(m.voltage_limit / (m.back_emf_constant * m.gear_ratio), 2)  # no-load, rad/s
+    18.6
     """
 
     resistance: float = param(2.6, unit="ohm", bounds=POSITIVE, doc="Armature resistance R_m",
@@ -158,7 +191,14 @@ class MotorParams:
 @documented
 @dataclass(frozen=True)
 class EncoderParams:
-    """Incremental encoders on the crank (gearbox output) shafts."""
+    """Incremental encoders on the crank (gearbox output) shafts.
+
+    Examples
+    --------
+    >>> enc = EncoderParams()
+    >>> enc.counts_per_rev, round(enc.resolution * 1000, 4)   # counts/rev; mrad of crank a count
+    (4000, 1.5708)
+    """
 
     lines: int = param(1000, unit="1/rev", bounds=Bounds(1), doc="Lines per revolution",
                        source="vendor: the rig family's vendor (Googol) lists 1000-line "
@@ -181,7 +221,16 @@ class EncoderParams:
 @documented
 @dataclass(frozen=True)
 class CameraParams:
-    """The overhead camera."""
+    """The overhead camera.
+
+    Examples
+    --------
+    >>> cam = CameraParams()
+    >>> cam.matrix.shape, float(cam.matrix[2, 3]), cam.period   # M of eq. 10, m34 = 1; s
+    ((3, 4), 1.0, 0.02)
+    >>> cam.matrix[:2, 3].round(2)   # where the world origin (plate centre) images, px
+    array([378.86, 278.05])
+    """
 
     projection: tuple[tuple[float, ...], ...] = param(
         factory=_paper_projection_si, unit="homogeneous, m to px",
@@ -224,7 +273,19 @@ class CameraParams:
 @documented
 @dataclass(frozen=True)
 class LimitsParams:
-    """Mechanical and software limits."""
+    """Mechanical and software limits.
+
+    Examples
+    --------
+    >>> from ballplate import units
+    >>> lim = LimitsParams()
+    >>> round(units.rad_to_deg(lim.tilt_max), 6)   # mechanical range, degrees
+    12.0
+    >>> round(units.rad_to_deg(lim.tilt_command_max), 6)   # largest reference, degrees
+    10.0
+    >>> lim.tilt_rate_max   # rad/s
+    3.0
+    """
 
     tilt_max: float = param(math.radians(12.0), unit="rad", bounds=POSITIVE,
                             doc="Mechanical tilt range of the plate",
@@ -244,7 +305,18 @@ class LimitsParams:
 @dataclass(frozen=True)
 class RatesParams:
     """Loop rates.  ``physics_hz`` is an integer multiple of ``inner_hz`` (checked); the
-    camera runs on its own clock at any rate up to ``inner_hz``."""
+    camera runs on its own clock at any rate up to ``inner_hz``.
+
+    Examples
+    --------
+    >>> p = RigParams(rates=RatesParams(physics_hz=2000.0, inner_hz=500.0))
+    >>> p.physics_dt, p.inner_dt, p.steps_per_inner   # s, s, physics steps per inner period
+    (0.0005, 0.002, 4)
+    >>> RigParams(rates=RatesParams(inner_hz=300.0))
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.ParamsError: rates.physics_hz = 1000 must be an integer multiple of ...
+    """
 
     physics_hz: float = param(1000.0, unit="Hz", bounds=POSITIVE,
                               doc="Fixed integration rate of the simulator",
@@ -258,7 +330,15 @@ class RatesParams:
 @documented
 @dataclass(frozen=True)
 class ImperfectionParams:
-    """Imperfections of a real rig.  Each one is off when zero (or False)."""
+    """Imperfections of a real rig.  Each one is off when zero (or False).
+
+    Examples
+    --------
+    >>> ImperfectionParams().backlash, ImperfectionParams.none().backlash   # gear play, rad
+    (0.002, 0.0)
+    >>> RigParams().ideal().imperfections == ImperfectionParams.none()
+    True
+    """
 
     rolling_resistance: float = param(
         1.5e-3, unit="1", bounds=NONNEGATIVE,
@@ -310,6 +390,20 @@ class RigParams:
 
     ``RigParams()`` is the paper's rig with realistic imperfections;
     :meth:`ideal` switches them off (camera noise included).
+
+    Examples
+    --------
+    >>> p = RigParams()
+    >>> p.physics_dt, p.inner_dt, p.g   # s, s, m/s^2
+    (0.001, 0.002, 9.81)
+    >>> p.ideal().camera.noise_sigma, p.camera.noise_sigma   # grey levels
+    (0.0, 2.0)
+    >>> RigParams.from_dict(p.to_dict()) == p   # the file form round-trips
+    True
+    >>> RigParams.from_dict({"ball": {"radius": 0.0}}, source="rig.toml")
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.ParamsError: rig.toml: 'ball.radius' must be > 0 m, got 0.0
     """
 
     ball: BallParams = section(BallParams, doc="The ball")

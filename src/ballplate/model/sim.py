@@ -164,6 +164,18 @@ class Plant:
         Initial crank angles, rad (0 = level linkage; the encoders count from here).
     spin : float
         Initial ball spin about the plate normal, rad/s.
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> plant = Plant(RigParams().ideal(), ball_pos=(0.05, 0.0))
+    >>> plant.advance((1.0, 0.0), 0.1)   # 1 V on the X motor for 0.1 s
+    >>> plant.t, plant.status   # s
+    (0.1, 'ok')
+    >>> plant.tilt().round(4)   # (alpha, beta), rad: the X motor turns the plate about X
+    array([0.0252, 0.    ])
+    >>> plant.encoder_counts()   # the crank encoders, whole counts
+    array([69,  0])
     """
 
     def __init__(self, params: RigParams, seed: int = 0, ball_pos=(0.0, 0.0),
@@ -308,6 +320,22 @@ class BatchPlant:
         Initial ball positions and velocities, m and m/s.
     crank : (2,) or (n, 2)
         Initial crank angles, rad.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> p = RigParams().ideal()
+    >>> batch = BatchPlant(p, 3, ball_pos=[(0.0, 0.0), (0.05, 0.0), (0.0, 0.05)])
+    >>> batch.step((1.0, 0.0), 100)   # 100 physics steps (0.1 s) at 1 V on each X motor
+    >>> batch.t, batch.status   # s
+    (array([0.1, 0.1, 0.1]), ['ok', 'ok', 'ok'])
+    >>> batch.ball_position().shape   # (n, 2), m
+    (3, 2)
+    >>> one = Plant(p, ball_pos=(0.05, 0.0))
+    >>> one.advance((1.0, 0.0), 0.1)
+    >>> np.allclose(batch.ball_position()[1], one.ball_position())   # the same as one rollout
+    True
     """
 
     def __init__(self, params: RigParams, n: int, seed: int = 0, ball_pos=(0.0, 0.0),
@@ -419,6 +447,15 @@ def simulate_voltage(params: RigParams, voltage_fn: Callable[[float], Any], dura
         (``ballplate.results.PLANT_COLUMNS``), including ``voltage0/1`` (the
         commanded, unsaturated voltages); ``status``, ``message`` (why it ended)
         and ``meta["params"]``.
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> r = simulate_voltage(RigParams().ideal(), lambda t: (1.0, 0.0), 0.1)  # 1 V, X motor
+    >>> r.kind, r.status, len(r), r.unit("alpha")   # 101 rows: t = 0 to 0.1 s at 1 kHz
+    ('plant', 'ok', 101, 'rad')
+    >>> float(r["voltage0"][0]), round(float(r["alpha"][-1]), 4)   # V; tilt at 0.1 s, rad
+    (1.0, 0.0252)
     """
     n = steps_for(params, duration)
     dt = params.physics_dt
@@ -453,6 +490,23 @@ def simulate_tilt(params: RigParams, tilt_fn: Callable[[float], Any], duration: 
     RunResult
         Kind ``"plant"``: ball signals and the prescribed tilt; the crank and motor
         signals are absent.
+
+    Examples
+    --------
+    A plate held at beta = 10 mrad: the ball starts at rest and rolls towards +x
+    with eq. 4's constant acceleration ``5/7 g sin(beta)``.
+
+    >>> import math
+    >>> from ballplate.model.params import RigParams
+    >>> p = RigParams().ideal()
+    >>> held = lambda t: ((0.0, 0.01), (0.0, 0.0), (0.0, 0.0))   # rad, rad/s, rad/s^2
+    >>> r = simulate_tilt(p, held, 0.5)
+    >>> r.kind, r.status, len(r)
+    ('plant', 'ok', 501)
+    >>> round(float(r["x"][-1]), 6)   # m after 0.5 s
+    0.008759
+    >>> round(5 / 7 * p.g * math.sin(0.01) * 0.5**2 / 2, 6)   # eq. 4, a t^2 / 2, m
+    0.008759
     """
     n = steps_for(params, duration)
     dt = params.physics_dt

@@ -96,6 +96,30 @@ class RunRecorder:
     ------
     RecordError
         The folder cannot be created or already holds a run.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from ballplate.results import RunResult
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> out = Path(tmp.name) / "run1"
+    >>> with RunRecorder(out, plots=False) as rec:
+    ...     rec.write({"t_s": 0.0, "x_m": 0.05})
+    ...     rec.write({"t_s": 0.02, "x_m": 0.049})
+    >>> print((out / "log.csv").read_text(), end="")   # s, m
+    t_s,x_m
+    0.0,0.05
+    0.02,0.049
+    >>> RunResult.from_run_dir(out)["x_m"]   # the log read back, m
+    array([0.05 , 0.049])
+    >>> sorted(f.name for f in out.iterdir())
+    ['log.csv', 'summary.json']
+    >>> RunRecorder(out)
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.RecordError: ...run1: already holds a run (log.csv); choose another --out
+    >>> tmp.cleanup()
     """
 
     def __init__(

@@ -308,13 +308,32 @@ def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
 
 
 def load_rig(path: str | Path) -> RigConfig:
-    """Read a rig file (TOML, UTF-8; a byte-order mark is accepted, an empty file is the defaults).
+    r"""Read a rig file (TOML, UTF-8; a byte-order mark is accepted, an empty file is the defaults).
 
     Raises
     ------
     RigFileError
         Missing or unreadable file, bad TOML, unknown keys or bad values: one
         line naming the file and the key.
+
+    Examples
+    --------
+    A rig file in millimetres is read in metres; every key left out keeps its default:
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> path = Path(tmp.name) / "lab.toml"
+    >>> _ = path.write_text('[controller]\nname = "pid"\ntarget_mm = [40, -20]\n')
+    >>> rig = load_rig(path)
+    >>> rig.controller.name, rig.controller.target, rig.camera.latency   # m; s
+    ('pid', (0.04, -0.02), 0.03)
+    >>> _ = path.write_text("[controller]\ntarget = [40, -20]\n")
+    >>> load_rig(path)
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.RigFileError: ...lab.toml: unknown key 'controller.target' (did you mean ...
+    >>> tmp.cleanup()
     """
     rig = config.load(RigConfig, path, error=RigFileError, what="the rig file")
     return _check_rig(replace(rig, source=str(Path(path))))

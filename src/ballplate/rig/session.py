@@ -144,6 +144,23 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
         named by the rig file.
     BoardError, CameraError
         A device cannot be opened.
+
+    Examples
+    --------
+    >>> from ballplate.rig.rigfile import BoardConfig, CameraConfig, RigConfig
+    >>> rig = RigConfig(camera=CameraConfig(backend="simulated"),
+    ...                 board=BoardConfig(backend="simulated"))
+    >>> opened = open_rig(rig, seed=0)
+    >>> opened.kind, opened.camera_backend, opened.realtime
+    ('simulated', 'simulated', False)
+    >>> frame = opened.source.read()
+    >>> frame.image.shape, frame.t_delivery - frame.t_capture   # px; latency, s
+    ((480, 640), 0.03)
+    >>> opened.close()
+    >>> open_rig(RigConfig(board=BoardConfig(backend="nope")))
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.RigFileError: <defaults>: 'board.backend': unknown board backend 'nope' ...
     """
     from ballplate.registry import boards, cameras
 
@@ -280,6 +297,33 @@ def run_session(
         loop's and the timing columns; no rows are kept in memory during the
         run), else they are the loop's rows kept in memory.
         Never raises for device faults: they end the run with status "error".
+
+    Examples
+    --------
+    A 0.2 s run on the simulated rig, recorded in a temporary folder:
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from ballplate import Loop, RunRecorder, Step, VisionLocator, make_controller
+    >>> from ballplate.rig.rigfile import BoardConfig, CameraConfig, RigConfig
+    >>> from ballplate.vision.camera import Camera
+    >>> opened = open_rig(RigConfig(camera=CameraConfig(backend="simulated"),
+    ...                             board=BoardConfig(backend="simulated")), seed=0)
+    >>> p = opened.params
+    >>> ctl = make_controller("default", p)
+    >>> def loop(source, actuator, recorder):
+    ...     locator = VisionLocator(Camera.from_params(p), p)
+    ...     return Loop(source, actuator, ctl, locator, p, recorder=recorder)
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> rec = RunRecorder(Path(tmp.name) / "run1", plots=False)
+    >>> r = run_session(opened, loop, Step((0.0, 0.0), (0.0, 0.0)), 0.2, rec)
+    >>> r.kind, r.status, r.message, r.meta["exit_code"], r.meta["level_at_end"]
+    ('session', 'ok', 'run completed', 0, True)
+    >>> r.meta["timing"]["frames"], r.meta["timing"]["latency_median_s"]   # 50 frames/s; s
+    (10, 0.03)
+    >>> len(r), sorted(f.name for f in rec.path.iterdir())   # read back from log.csv
+    (10, ['log.csv', 'summary.json'])
+    >>> tmp.cleanup()
     """
     import signal
 

@@ -241,6 +241,22 @@ class SimulatedRig:
 
     Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
     ``settle_level``, and ``roi`` when it renders.
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> rig = SimulatedRig(RigParams(), seed=0, ball_pos=(0.05, -0.03))
+    >>> frame = rig.read()   # frame 0: captured at 0 s, delivered 30 ms later
+    >>> frame.image.shape, frame.t_capture, frame.t_delivery   # px, s, s
+    ((480, 640), 0.0, 0.03)
+    >>> rig.command_tilt((0.0, 0.02))   # plate-angle reference (alpha, beta), rad
+    >>> frames = [rig.read() for _ in range(10)]   # 10 more frames at 50 frames/s
+    >>> frames[-1].t_capture, rig.measured_tilt().round(3)   # s; the inner loop follows, rad
+    (0.2, array([0.  , 0.02]))
+    >>> bool(frames[-1].truth["ball_pos"][0] > 0.05)   # beta > 0 rolls the ball to +x (eq. 4)
+    True
+    >>> rig.settle_level(), rig.status
+    (True, 'ok')
     """
 
     def __init__(

@@ -232,6 +232,24 @@ def dlt(
     CalibrationError
         Fewer than 6 distinct points, NaN/inf, a world point repeated at
         different pixels, all points coplanar.
+
+    Examples
+    --------
+    Eight corners of a box seen by the paper's camera give its M back:
+
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.vision.camera import Camera
+    >>> cam = Camera.from_params(RigParams())
+    >>> XYZ = np.array([[x, y, z] for x in (-0.1, 0.1) for y in (-0.1, 0.1)
+    ...                 for z in (0.0, 0.02)])   # m
+    >>> M = dlt(cam.project(XYZ), XYZ)
+    >>> M.shape, np.allclose(M, cam.M)
+    ((3, 4), True)
+    >>> dlt(cam.project(XYZ[::2]), XYZ[::2])   # the 4 points at Z = 0 only
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.CalibrationError: points: 4 distinct world points; DLT needs at least 6 ...
     """
     uv = np.asarray(uv, dtype=float)
     XYZ = np.asarray(XYZ, dtype=float)
@@ -369,6 +387,27 @@ def calibrate(
     CalibrationError
         See :func:`dlt`; also when robust mode finds fewer than 6 consistent
         non-coplanar points.
+
+    Examples
+    --------
+    Twelve exact correspondences of the paper's camera, one of them 15 px off:
+
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.vision.camera import Camera
+    >>> cam = Camera.from_params(RigParams())
+    >>> XYZ = np.array([[x, y, z] for x in (-0.1, 0.0, 0.1) for y in (-0.1, 0.1)
+    ...                 for z in (0.0, 0.02)])   # m
+    >>> uv = cam.project(XYZ)
+    >>> uv[3, 0] += 15.0   # px
+    >>> plain = calibrate(uv, XYZ)   # every row in the fit: the bad one is flagged
+    >>> plain.suspect.nonzero()[0], bool(plain.rms_px > 1.0)
+    (array([3]), True)
+    >>> fit = calibrate(uv, XYZ, robust=True, trials=500)   # rejected, then refit
+    >>> (~fit.inliers).nonzero()[0], bool(fit.rms_px < 1e-6), fit.labels[3]
+    (array([3]), True, 'row 4')
+    >>> round(float(fit.residuals_px[3]), 3)   # px
+    15.0
     """
     uv = np.asarray(uv, dtype=float)
     XYZ = np.asarray(XYZ, dtype=float)

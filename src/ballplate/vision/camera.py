@@ -117,6 +117,21 @@ class Camera:
     ------
     CameraModelError
         For a matrix of the wrong shape, non-finite entries or a singular left block.
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> cam = Camera.from_params(RigParams())   # the paper's eq. 10, acting on metres
+    >>> cam.shape, cam.project([0.0, 0.0, 0.0]).round(2)   # (height, width); plate centre, px
+    ((480, 640), array([378.86, 278.05]))
+    >>> cam.centre.round(3)   # camera centre, m
+    array([ 0.059, -0.05 ,  0.824])
+
+    Back-projecting a pixel and meeting the plane Z = 0 gives the world point back:
+
+    >>> C, d = cam.ray(cam.project([0.1, 0.05, 0.0]))
+    >>> (C - C[2] / d[2] * d).round(6)   # m
+    array([0.1 , 0.05, 0.  ])
     """
 
     def __init__(

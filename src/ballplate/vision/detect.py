@@ -127,6 +127,29 @@ class BallDetector:
     soft_level : float
         Sub-pixel weights saturate at ``soft_level`` of the ball-to-background
         contrast (see :meth:`_soft_centre`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.vision.camera import Camera
+    >>> from ballplate.vision.localize import ball_centre_world
+    >>> from ballplate.vision.render import Renderer
+    >>> p = RigParams()
+    >>> cam = Camera.from_params(p)
+    >>> img = Renderer(cam, p, seed=0).render((0.0, 0.0), (0.05, -0.03))  # ball at (50, -30) mm
+    >>> det = BallDetector(cam, p)
+    >>> d = det.detect(img)
+    >>> d.found, round(d.radius_px)   # px
+    (True, 22)
+    >>> centre = ball_centre_world(p, np.zeros(2), np.array([0.05, -0.03]))   # world, m
+    >>> true_uv = cam.sphere_image_centre(centre, p.ball.radius)   # silhouette centre, px
+    >>> bool(np.abs(d.uv - true_uv).max() < 0.1)   # sub-pixel, px
+    True
+    >>> det.detect(img, predicted_uv=(350.0, 370.0)).found   # a window around a prediction
+    True
+    >>> det.detect(np.zeros((480, 640), np.uint8)).reason   # never raises for a bad frame
+    'no bright blob (contrast 0 < 50)'
     """
 
     def __init__(

@@ -160,6 +160,26 @@ def locate_ball(
         Remove the silhouette-centre bias (default True).
     iterations : int
         Fixed-point iterations for the bias correction.
+
+    Examples
+    --------
+    Where the camera sees the centre of the silhouette of a ball at (50, -30) mm
+    on a plate tilted by (3, -2) degrees, and back:
+
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.vision.camera import Camera
+    >>> p = RigParams()
+    >>> cam = Camera.from_params(p)
+    >>> tilt = np.radians([3.0, -2.0])
+    >>> centre = ball_centre_world(p, tilt, np.array([0.05, -0.03]))   # world, m
+    >>> uv = cam.sphere_image_centre(centre, p.ball.radius)
+    >>> uv.round(2)   # px
+    array([349.86, 373.13])
+    >>> locate_ball(cam, uv, tilt, p).round(6)   # plate frame, m
+    array([ 0.05, -0.03])
+    >>> (locate_ball(cam, uv, tilt, p, correct_bias=False) * 1000).round(2)   # mm, biased
+    array([ 49.98, -30.  ])
     """
     uv = np.asarray(uv, dtype=float)
     if camera.dist is not None:

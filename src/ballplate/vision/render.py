@@ -287,6 +287,26 @@ class Renderer:
         Appearance of the scene.
     max_blur_samples : int
         Most sub-exposure ball positions averaged for motion blur.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.vision.camera import Camera
+    >>> p = RigParams()
+    >>> cam = Camera.from_params(p)
+    >>> img = Renderer(cam, p, seed=0).render((0.0, 0.0), (0.05, -0.03))  # ball at (50, -30) mm
+    >>> img.shape, img.dtype
+    ((480, 640), dtype('uint8'))
+    >>> int(img[372, 347]) - int(img[100, 300]) > 100   # bright ball on the grey plate
+    True
+
+    A region of interest is the same crop of the full frame (same seed, same noise):
+
+    >>> patch = Renderer(cam, p, seed=0).render((0.0, 0.0), (0.05, -0.03),
+    ...                                         roi=(316, 340, 64, 64))   # (u0, v0, w, h), px
+    >>> np.array_equal(patch, img[340:404, 316:380])
+    True
     """
 
     def __init__(
