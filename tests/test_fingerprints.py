@@ -13,7 +13,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from fingerprints import fingerprints, versions  # tests/ is on sys.path (pytest)
 
 DATA = json.loads((Path(__file__).parent / "data" / "fingerprints.json").read_text())
