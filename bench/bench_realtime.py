@@ -39,10 +39,28 @@ def _loop_on(rig_source, rig_actuator, params, clock):
 
     pacer = Pacer(rig_source, rig_actuator, clock=clock, budget=params.camera.period)
     ctl = make_controller("default", params)
+    rows = _Rows()
     loop = Loop(pacer.source, pacer.actuator, ctl, VisionLocator(Camera.from_params(params),
                                                                  params), params,
-                recorder=pacer.recorder(None))
-    return pacer, loop, ctl
+                recorder=pacer.recorder(rows))
+    return rows, loop, ctl
+
+
+class _Rows:
+    """A recorder keeping the pacer's per-frame timing columns (s) in memory."""
+
+    def __init__(self) -> None:
+        self.proc: list[float] = []
+        self.cmd: list[float] = []
+        self.latency: list[float] = []
+
+    def write(self, row: dict[str, float]) -> None:
+        self.proc.append(row["proc_s"])
+        self.cmd.append(row["cmd_s"])
+        self.latency.append(row["latency_total_s"])
+
+    def close(self, summary=None) -> None:
+        """Nothing to flush."""
 
 
 def _targets(k: int) -> tuple[float, float]:
@@ -63,7 +81,7 @@ def measure(kind: str, frames: int = FRAMES, seed: int = 0) -> dict[str, np.ndar
     else:
         rig = open_rig(RigConfig(), seed=seed)
     try:
-        pacer, loop, ctl = _loop_on(rig.source, rig.actuator, rig.params, rig.clock)
+        rows, loop, ctl = _loop_on(rig.source, rig.actuator, rig.params, rig.clock)
         start = (0.0, 0.0)
         for k in range(WARMUP + frames):
             tgt = _targets(k)
@@ -73,9 +91,9 @@ def measure(kind: str, frames: int = FRAMES, seed: int = 0) -> dict[str, np.ndar
             loop.step(ref)
     finally:
         rig.close()
-    proc = np.asarray(pacer.proc[WARMUP:], float)
-    cmd = np.asarray(pacer.cmd[WARMUP:], float)
-    lat = np.asarray(pacer.latency[WARMUP:], float)
+    proc = np.asarray(rows.proc[WARMUP:], float)
+    cmd = np.asarray(rows.cmd[WARMUP:], float)
+    lat = np.asarray(rows.latency[WARMUP:], float)
     return {"proc": proc, "cmd": cmd, "latency": lat,
             "camera_latency": np.array([rig.params.camera.latency])}
 
