@@ -417,6 +417,8 @@ def loads(cls: type, text: str, source: str = "<string>", *,
         data = tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{source}: not valid TOML ({exc})") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays or tables
+        raise error(f"{source}: not valid TOML (arrays or tables nested too deeply)") from None
     return from_dict(cls, data, source, error=error)
 
 
@@ -441,6 +443,8 @@ def load(cls: type, path: str | Path, *, error: type[UserError] = ParamsError,
     except OSError as exc:
         what = f" {what}" if what else ""
         raise error(f"{p}: cannot read{what} ({exc.strerror})") from None
+    except ValueError:  # a name with a NUL character, e.g. from a file naming another file
+        raise error(f"{str(p)!r}: not a file name (it contains a NUL character)") from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -498,7 +502,9 @@ class _Reader:
             what = "section" if isinstance(value, Mapping) else "top-level key"
         close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
         hint = f"did you mean '{prefix}{close[0]}'? " if close else ""
-        return self.fail(f"unknown {what} '{prefix}{key}' ({hint}known: {', '.join(shown)})")
+        full = prefix + key
+        quoted = f"'{full}'" if full.isprintable() else repr(full)  # a line break, escaped
+        return self.fail(f"unknown {what} {quoted} ({hint}known: {', '.join(shown)})")
 
     def value(self, sp: FieldSpec, value: Any, key: str) -> Any:
         if sp.is_section:

@@ -166,15 +166,20 @@ class GainTable:
             try:
                 decl = self.key(key)
             except KeyError:
-                raise ControlError(f"{source}: unknown key '{full}' "
+                raise ControlError(f"{source}: unknown key {_quoted(full)} "
                                    f"(known: {', '.join(self.key_names)})") from None
             items.append((key, self._value(source, full, decl, value)))
         return tuple(items)
 
     def _value(self, source: str, full: str, decl: GainKey, value: Any) -> GainValue:
         def number(v: Any) -> bool:
-            return (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                    and decl.accepts(v))
+            if not isinstance(v, int | float) or isinstance(v, bool):
+                return False
+            try:
+                v = float(v)  # a TOML int may be too large for a float
+            except OverflowError:
+                return False
+            return math.isfinite(v) and decl.accepts(v)
 
         if self.per_axis:
             vals = [value, value] if number(value) else value
@@ -185,6 +190,11 @@ class GainTable:
         if not number(value):
             raise ControlError(f"{source}: '{full}' must be {decl.bound_text()}, got {value!r}")
         return float(value)
+
+
+def _quoted(key: str) -> str:
+    """``'key'`` for a message; escaped (``repr``) when it holds a line break or other control."""
+    return f"'{key}'" if key.isprintable() else repr(key)
 
 
 def pid_keys(out_unit: str, in_unit: str) -> tuple[GainKey, ...]:
@@ -386,7 +396,7 @@ class GainOverrides:
         out = {}
         for table, body in data.items():
             if table not in known:
-                raise ControlError(f"{source}: unknown gain table '{prefix}{table}' "
+                raise ControlError(f"{source}: unknown gain table {_quoted(prefix + table)} "
                                    f"(known: {', '.join(known)})")
             items = known[table].check(body, source, prefix)
             if items:  # an empty table overrides nothing

@@ -45,6 +45,8 @@ SYNC = b"\xa5\x5a"
 HEADER_SIZE = 6  # sync(2) ver type seq len
 CRC_SIZE = 2
 MAX_PAYLOAD = 64
+MAX_FOREIGN = 16
+"""Frames of another version a :class:`Decoder` keeps in ``foreign`` (older ones are dropped)."""
 
 # ---- message types: host -> board ---------------------------------------------
 HELLO = 0x01
@@ -489,9 +491,14 @@ class Decoder:
     Feed it whatever bytes arrive (:meth:`feed`); it returns every complete,
     CRC-checked frame.  A false start (a sync pattern inside garbage, a length
     over :data:`MAX_PAYLOAD`, a CRC failure) costs one byte: the search resumes
-    at the next byte, so a real frame hidden behind garbage is still found.
+    at the next byte, so a real frame hidden behind garbage is still found.  A
+    false start whose declared length reaches past the bytes received so far is
+    dropped as soon as a complete frame with a good CRC starts inside it, so
+    the real frame is not held back until the false one's length has arrived.
     Frames of another protocol version are counted and kept in
-    :attr:`foreign` (the board answers them with :data:`ERR_VERSION`).
+    :attr:`foreign` (the board answers them with :data:`ERR_VERSION`), the
+    newest :data:`MAX_FOREIGN` of them, so a reader that never empties it
+    (the host) does not grow without bound.
     """
 
     stats: DecoderStats = field(default_factory=DecoderStats)
@@ -522,7 +529,15 @@ class Decoder:
                 continue
             total = HEADER_SIZE + n + CRC_SIZE
             if len(buf) < total:
-                break
+                j = self._next_frame(buf)
+                if j is None:
+                    break
+                # a whole, CRC-checked frame starts inside the length this header
+                # declares: the header was garbage (say a noise burst ending in
+                # A5 5A .. .. .. 40), so do not hold the real frame back for it
+                self.stats.garbage_bytes += j
+                del buf[:j]
+                continue
             body = bytes(buf[2 : HEADER_SIZE + n])
             (crc,) = struct.unpack_from("<H", buf, HEADER_SIZE + n)
             if crc != crc16(body):
@@ -534,10 +549,25 @@ class Decoder:
             if ver != PROTOCOL_VERSION:
                 self.stats.bad_version += 1
                 self.foreign.append(msg)
+                del self.foreign[:-MAX_FOREIGN]
                 continue
             self.stats.frames += 1
             out.append(msg)
         return out
+
+    @staticmethod
+    def _next_frame(buf: bytearray) -> int | None:
+        """Offset > 0 of the first complete frame with a good CRC in ``buf``, None if none."""
+        j = buf.find(SYNC, 1)
+        while 0 <= j <= len(buf) - HEADER_SIZE:
+            n = buf[j + 5]
+            end = j + HEADER_SIZE + n + CRC_SIZE
+            if n <= MAX_PAYLOAD and end <= len(buf):
+                (crc,) = struct.unpack_from("<H", buf, end - CRC_SIZE)
+                if crc == crc16(bytes(buf[j + 2 : end - CRC_SIZE])):
+                    return j
+            j = buf.find(SYNC, j + 1)
+        return None
 
     def _skip(self, buf: bytearray) -> None:
         self.stats.garbage_bytes += 1
@@ -564,6 +594,7 @@ __all__ = [
     "HELLO",
     "HELLO_REPLY",
     "LEVEL",
+    "MAX_FOREIGN",
     "MAX_PAYLOAD",
     "MOTOR",
     "PROTOCOL_VERSION",

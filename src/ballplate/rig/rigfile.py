@@ -395,12 +395,26 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
                            "check 'camera.calibration'") from None
     except json.JSONDecodeError as exc:
         raise RigFileError(f"{p}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except UnicodeDecodeError as exc:
+        raise RigFileError(f"{p}: not UTF-8 text (byte {exc.start}); check "
+                           "'camera.calibration'") from None
+    except ValueError:  # a name with a NUL character
+        raise RigFileError(f"{str(p)!r}: not a file name (it contains a NUL character); "
+                           "check 'camera.calibration'") from None
+    except RecursionError:
+        raise RigFileError(f"{p}: not valid JSON (nested too deeply)") from None
     M = data.get("M") if isinstance(data, dict) else None
     try:
         arr = np.array(M, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond a float
         arr = np.zeros(0)
     if arr.shape != (3, 4) or not np.all(np.isfinite(arr)):
         raise RigFileError(f"{p}: 'M' must be a 3x4 matrix of numbers (mm, m34 = 1)")
-    arr = units.projection_mm_to_m(arr / arr[2, 3])
+    if arr[2, 3] == 0.0:
+        raise RigFileError(f"{p}: 'M' has m34 = 0, which cannot be scaled to m34 = 1; "
+                           "use the matrix `ballplate calibrate --json` prints")
+    with np.errstate(over="ignore"):
+        arr = units.projection_mm_to_m(arr / arr[2, 3])
+    if not np.all(np.isfinite(arr)):
+        raise RigFileError(f"{p}: 'M' is too large to use once scaled to m34 = 1 and to metres")
     return tuple(tuple(float(v) for v in row) for row in arr)

@@ -54,6 +54,9 @@ __all__ = [
 ]
 
 REQUIRED_COLUMNS = ("u", "v", "X", "Y", "Z")
+MAX_MAGNITUDE = 1e6
+"""px or mm: a CSV value beyond +-this is no pixel or plate point (a typo; and the fit would
+overflow)."""
 DUPLICATE_PIXEL_TOLERANCE = 1.0
 """px: two rows with the same world point whose pixels differ by more are an error."""
 
@@ -90,8 +93,8 @@ def read_points(path: str | Path) -> PointSet:
     ------
     CalibrationError
         Unreadable file, missing columns, wrong field count, non-numeric or
-        non-finite values; the message names the file and the data row
-        (1 = first row after the header).
+        non-finite values, values beyond +-:data:`MAX_MAGNITUDE` (px, mm); the
+        message names the file and the data row (1 = first row after the header).
     """
     p = Path(path)
     try:
@@ -104,7 +107,11 @@ def read_points(path: str | Path) -> PointSet:
     if not lines:
         raise CalibrationError(f"{p}: empty file; expected a header line with u,v,X,Y,Z")
     reader = csv.reader(lines)
-    header = [h.strip() for h in next(reader)]
+    try:
+        rows = list(reader)
+    except csv.Error as exc:  # e.g. a field over csv's size limit (an unclosed quote)
+        raise CalibrationError(f"{p}: row {reader.line_num - 1}: {exc}") from None
+    header = [h.strip() for h in rows[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         hint = ""
@@ -119,7 +126,7 @@ def read_points(path: str | Path) -> PointSet:
         raise CalibrationError(f"{p}: header repeats column(s) {', '.join(dupes)}")
     idx = {c: header.index(c) for c in REQUIRED_COLUMNS}
     uv, xyz, labels = [], [], []
-    for row_no, fields_ in enumerate(reader, start=1):
+    for row_no, fields_ in enumerate(rows[1:], start=1):
         if len(fields_) != len(header):
             raise CalibrationError(
                 f"{p}: row {row_no}: {len(fields_)} fields, the header has {len(header)}"
@@ -136,6 +143,11 @@ def read_points(path: str | Path) -> PointSet:
             if not math.isfinite(x):
                 raise CalibrationError(
                     f"{p}: row {row_no}: column {c} = {s!r} is not finite (NaN or inf)"
+                )
+            if abs(x) > MAX_MAGNITUDE:
+                raise CalibrationError(
+                    f"{p}: row {row_no}: column {c} = {s!r} is beyond +-{MAX_MAGNITUDE:g} "
+                    f"({'px' if c in 'uv' else 'mm'}); check the row for a typo"
                 )
             vals[c] = x
         uv.append((vals["u"], vals["v"]))
