@@ -79,7 +79,9 @@ class _Rigs:
             port = em.port
         source = {"device": "0", "file": str(self.clip), None: "sim"}[
             cameras.metadata(camera).get("source")]
-        rig = RigConfig(camera=CameraConfig(backend=camera, source=source, fps=CLIP_FPS),
+        # the clip's frame size: an OpenCV camera refuses frames of another size
+        rig = RigConfig(camera=CameraConfig(backend=camera, source=source, fps=CLIP_FPS,
+                                            width=160, height=120),
                         board=BoardConfig(backend=board, port=port, timeout=0.5, watchdog=1.0))
         opened = open_rig(rig, seed=3, params=P)
         self.opened.append(opened)

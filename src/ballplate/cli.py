@@ -178,7 +178,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
 
             params = RigParams.load_toml(params_file) if params_file else RigParams()
             sim = simulate_calibration(params, seed=seed, robust=True)
-            res, extra, rows = sim.result, sim.to_dict()["error_vs_true"], None
+            res, extra, rows = sim.result, sim.to_dict()["error_vs_true"], sim.points
             source = "the simulated three-tilt procedure"
         else:
             if params_file:
@@ -200,6 +200,13 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
     _print_calibration(res, rows, source, robust or simulate, extra)
 
 
+def _cell(x: float, width: int, prec: int) -> str:
+    """``x`` right-aligned in ``width`` characters: fixed-point with ``prec`` decimals, or
+    in exponent form when that does not fit (a column stays a column for any value)."""
+    s = f"{x:{width}.{prec}f}"
+    return s if len(s) <= width else f"{x:{width}.{max(width - 7, 1)}g}"
+
+
 def _print_calibration(res, rows, source, robust, extra) -> None:
     from ballplate import units
 
@@ -207,7 +214,7 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
     n = len(res.inliers)
     click.echo(f"M (acting on mm, m34 = 1) from {n} rows of {source}:")
     for r in M:
-        click.echo("  [" + " ".join(f"{x:14.6f}" for x in r) + " ]")
+        click.echo("  [" + " ".join(_cell(x, 14, 6) for x in r) + " ]")
     click.echo("")
     click.echo(f"{'row':>4}  {'label':<10} {'u':>8} {'v':>8} {'X':>9} {'Y':>9} {'Z':>9}"
                f" {'resid_px':>9}  status")
@@ -215,7 +222,8 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
         if rows is not None:
             u, v = rows.uv[i]
             X, Y, Z = units.m_to_mm(rows.XYZ[i])
-            coords = f"{u:8.2f} {v:8.2f} {X:9.3f} {Y:9.3f} {Z:9.3f}"
+            coords = (f"{_cell(u, 8, 2)} {_cell(v, 8, 2)} {_cell(X, 9, 3)} {_cell(Y, 9, 3)} "
+                      f"{_cell(Z, 9, 3)}")
         else:
             coords = " " * 48
         if not res.inliers[i]:
@@ -224,7 +232,8 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
             status = "suspect"
         else:
             status = "ok"
-        click.echo(f"{i + 1:>4}  {res.labels[i]:<10} {coords} {res.residuals_px[i]:9.2f}  {status}")
+        click.echo(f"{i + 1:>4}  {res.labels[i]:<10} {coords} "
+                   f"{_cell(res.residuals_px[i], 9, 2)}  {status}")
     click.echo("")
     click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px "
                f"(threshold {res.threshold_px:.2f} px)")
@@ -692,7 +701,12 @@ def plot_cmd(run_dir) -> None:
     subruns = sorted(p.parent for p in Path(run_dir).glob("*/log.csv"))
     folders = subruns if subruns and not (Path(run_dir) / "log.csv").exists() else [run_dir]
     for folder in folders:
-        files = plot_run(folder)  # a folder without a log: a one-line RecordError
+        try:
+            files = plot_run(folder)  # a folder without a log: a one-line RecordError
+        except OSError as exc:  # the log was read (RecordError otherwise): a plot not written
+            raise UserError(f"{folder}: cannot be written ({exc.strerror or exc}: "
+                            f"{Path(exc.filename or folder).name}); copy the run folder "
+                            "somewhere writable or make it writable") from None
         if not files:
             raise UserError(f"{folder}: the log has no rows to plot")
         click.echo("wrote " + ", ".join(str(f) for f in files))

@@ -109,6 +109,11 @@ class RegistryError(UserError):
     """An unknown or duplicate name in a registry (controllers, cameras, boards)."""
 
 
+class FrameSizeError(UserError):
+    """Camera frames of another size than the rig file's camera (its calibration's): the
+    message names the device or file, both sizes and the keys to change."""
+
+
 # ---- runtime failures --------------------------------------------------------------------
 class HardwareError(RuntimeFailure):
     """A device failed at run time (port gone, timeouts, garbage); one-line message."""
@@ -140,6 +145,7 @@ __all__ = [
     "ConformanceError",
     "ControlError",
     "ExperimentError",
+    "FrameSizeError",
     "HardwareError",
     "ParamsError",
     "ProtocolError",

@@ -299,7 +299,11 @@ class _LogStore:
             self.header: list[str] = []
             self._start = self._end = 0
         else:
-            self.header = first.decode("utf-8").rstrip("\r\n").split(",")
+            try:  # a byte-order mark (a log saved by a spreadsheet) is not part of the header
+                text = first.decode("utf-8-sig")
+            except UnicodeDecodeError:
+                raise RecordError(f"{path}: not a text (UTF-8) CSV log") from None
+            self.header = text.rstrip("\r\n").split(",")
             self._start = len(first)
         rename = rename or {}
         self.names = tuple(rename.get(h, h) for h in self.header)
@@ -489,13 +493,20 @@ class RunResult:
         summary: dict[str, Any] = {}
         if meta is None and folder is not None:
             f = folder / SUMMARY_NAME
-            if f.exists():
-                summary = json.loads(f.read_text())
+            if f.exists():  # a byte-order mark (an edited file) is accepted, as in the log
+                try:
+                    summary = json.loads(f.read_text(encoding="utf-8-sig"))
+                except (UnicodeDecodeError, json.JSONDecodeError):
+                    raise RecordError(f"{f}: not valid JSON") from None
             c = folder / CONFIG_NAME
             if c.exists():
                 import tomllib
 
-                summary = {**summary, "config": tomllib.loads(c.read_text())}
+                try:
+                    cfg = tomllib.loads(c.read_text(encoding="utf-8-sig"))
+                except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+                    raise RecordError(f"{c}: not valid TOML") from None
+                summary = {**summary, "config": cfg}
         closed = meta is not None or folder is None or (folder / SUMMARY_NAME).exists()
         if status is None:
             status = str(summary.get("status", "ok" if closed else "incomplete"))

@@ -104,7 +104,8 @@ def open_opencv(ctx: BackendContext) -> FrameSource:
 
     c = ctx.rig.camera
     return OpenCVCamera(int(c.source), fps=c.fps, latency=c.latency, width=c.width,
-                        height=c.height, clock=ctx.clock, paced=True)
+                        height=c.height, clock=ctx.clock, paced=True,
+                        expected_size=(c.width, c.height), size_from=ctx.rig.source)
 
 
 def open_video(ctx: BackendContext) -> FrameSource:
@@ -113,7 +114,8 @@ def open_video(ctx: BackendContext) -> FrameSource:
 
     c = ctx.rig.camera
     return OpenCVCamera(str(ctx.rig.base_dir() / c.source), fps=c.fps, latency=c.latency,
-                        clock=ctx.clock, paced=ctx.paced)
+                        clock=ctx.clock, paced=ctx.paced, expected_size=(c.width, c.height),
+                        size_from=ctx.rig.source)
 
 
 def open_emulated(ctx: BackendContext) -> FrameSource:

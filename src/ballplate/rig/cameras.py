@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.errors import CameraError
+from ballplate.errors import CameraError, FrameSizeError
 from ballplate.interfaces import CAP_EOF, CAP_ROI, Frame
 
 
@@ -34,6 +34,13 @@ class OpenCVCamera:
         Frame size asked of a device.
     clock : callable
         Rig clock, s.
+    expected_size : (int, int), optional
+        Frame size (width, height), px, the calibration is for (the rig file's
+        ``camera.width``/``camera.height``): the first frame of another size
+        raises :class:`~ballplate.errors.FrameSizeError` naming the source,
+        both sizes and ``size_from``.
+    size_from : str
+        Where ``expected_size`` comes from, for that message (the rig file).
     paced : bool
         For a file: deliver each frame at its time (``index / fps`` after the
         first read, on ``clock``), as a live camera would, with times on the
@@ -56,6 +63,8 @@ class OpenCVCamera:
         height: int | None = None,
         clock: Any = time.monotonic,
         paced: bool = False,
+        expected_size: tuple[int, int] | None = None,
+        size_from: str = "the rig file",
     ) -> None:
         import cv2
 
@@ -87,6 +96,9 @@ class OpenCVCamera:
         self.capabilities = frozenset({CAP_ROI, CAP_EOF} if self.is_file else {CAP_ROI})
         self.paced = bool(paced)
         self._t_start: float | None = None
+        self.expected_size = None if expected_size is None else (
+            int(expected_size[0]), int(expected_size[1]))
+        self.size_from = size_from
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Next frame as grey uint8 (the ROI is cut out after capture), or None."""
@@ -101,6 +113,8 @@ class OpenCVCamera:
         self.index += 1
         if img.ndim == 3:
             img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
+        if self.index == 1 and self.expected_size is not None:
+            self._check_size(img.shape[1], img.shape[0])
         if self.is_file and self.paced:
             if self._t_start is None:
                 self._t_start = t_now
@@ -131,6 +145,18 @@ class OpenCVCamera:
             img = np.ascontiguousarray(img[v0 : v0 + h, u0 : u0 + w])
             origin = (u0, v0)
         return Frame(img, t_capture, self.index, origin, t_delivery, None)
+
+    def _check_size(self, width: int, height: int) -> None:
+        """Refuse frames of another size than the calibration's (FrameSizeError)."""
+        ew, eh = self.expected_size  # type: ignore[misc]
+        if (width, height) != (ew, eh):
+            kind = "video file" if self.is_file else "camera device"
+            raise FrameSizeError(
+                f"{kind} {self.source}: frames are {width}x{height} px but {self.size_from} "
+                f"says camera.width x camera.height = {ew}x{eh} px; set camera.width = "
+                f"{width}, camera.height = {height} and a camera.calibration made at that "
+                f"size, or use a source of {ew}x{eh} px"
+            )
 
     @property
     def frame_count(self) -> int | None:

@@ -385,7 +385,8 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
     Raises
     ------
     RigFileError
-        Missing file, bad JSON, no ``M`` or not 3x4 finite numbers.
+        Missing file, bad JSON, no ``M`` or not 3x4 finite numbers, all zeros,
+        m34 = 0 or a singular left 3x3 block; the message names the file.
     """
     p = Path(path)
     try:
@@ -402,5 +403,16 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
         arr = np.zeros(0)
     if arr.shape != (3, 4) or not np.all(np.isfinite(arr)):
         raise RigFileError(f"{p}: 'M' must be a 3x4 matrix of numbers (mm, m34 = 1)")
+    scale = np.abs(arr).max()
+    if not scale > 0:
+        raise RigFileError(f"{p}: 'M' is all zeros, not a camera; write it with "
+                           "`ballplate calibrate POINTS.csv --json`")
+    if not abs(arr[2, 3]) > 1e-12 * scale:
+        raise RigFileError(f"{p}: 'M' has m34 = {arr[2, 3]:g} (the world origin in the "
+                           "camera's focal plane); M must be scaled to m34 = 1")
+    A = arr[:, :3] / arr[2, 3]
+    if not abs(np.linalg.det(A)) >= 1e-15 * np.abs(A).max() ** 3:
+        raise RigFileError(f"{p}: 'M' is singular (its left 3x3 block has rank < 3), not a "
+                           "camera; write it with `ballplate calibrate POINTS.csv --json`")
     arr = units.projection_mm_to_m(arr / arr[2, 3])
     return tuple(tuple(float(v) for v in row) for row in arr)

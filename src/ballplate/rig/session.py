@@ -291,7 +291,8 @@ def run_session(
         ``"source_ended"``, ``"lost"`` (ball lost at the end), ``"stopped"``
         (signal) or ``"error"``; ``message``: one line for the user; ``meta``:
         what went into ``summary.json`` (``exit_code`` 0, ok or stopped on
-        request, or 1, runtime failure; ``level_at_end``: whether the plate was
+        request, 1, runtime failure, or 2, input found wrong while running, such as
+        frames of another size than the rig file's camera; ``level_at_end``: whether the plate was
         seen level at the end, None if that could not be told; ``timing``...).
         With a ``RunRecorder`` the signals are read from its ``log.csv`` (the
         loop's and the timing columns; no rows are kept in memory during the
@@ -374,6 +375,8 @@ def run_session(
             status, message = "stopped", "stopped by SIGINT"
         except HardwareError as exc:
             status, message, code = "error", str(exc), 1
+        except UserError as exc:  # input found wrong once running (a frame size): exit 2
+            status, message, code = "error", str(exc), 2
         except Exception as exc:  # noqa: BLE001 - no traceback for the user; the log is kept
             status, message, code = "error", f"internal error: {type(exc).__name__}: {exc}", 1
         pacer.end_warmup()

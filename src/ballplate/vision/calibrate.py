@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +45,7 @@ __all__ = [
     "CalibrationError",
     "CalibrationResult",
     "PointSet",
+    "RowLabels",
     "SimulationResult",
     "calibrate",
     "dlt",
@@ -56,7 +59,14 @@ __all__ = [
 REQUIRED_COLUMNS = ("u", "v", "X", "Y", "Z")
 DUPLICATE_PIXEL_TOLERANCE = 1.0
 """px: two rows with the same world point whose pixels differ by more are an error."""
-
+DLT_CHUNK_ROWS = 65536
+"""Correspondences per block of the DLT's QR reduction (a block's 2n x 12 rows: 12 MB)."""
+LMEDS_SCORE_ROWS = 20000
+"""Rows on which the robust fit's random samples are scored (all rows of smaller sets)."""
+MAX_PIXEL = 1e6
+"""px: a pixel coordinate beyond +-this in a CSV is refused (no sensor is that large)."""
+MAX_WORLD_MM = 1e6
+"""mm: a world coordinate beyond +-this (1 km) in a CSV is refused."""
 
 
 # ---- input -----------------------------------------------------------------
@@ -70,41 +80,102 @@ class PointSet:
         (n, 2) pixels.
     XYZ : numpy.ndarray
         (n, 3) world points, m.
-    labels : list of str
+    labels : sequence of str
         One label per row for reports (the ``label`` and ``position`` columns
-        when present, else ``"row i"``).
+        when present, else ``"row i"``, a :class:`RowLabels`).
     source : str
         File name (for messages).
     """
 
     uv: np.ndarray
     XYZ: np.ndarray
-    labels: list[str]
+    labels: Sequence[str]
     source: str = "<points>"
+
+
+class RowLabels(Sequence[str]):
+    """The labels ``"row 1"``, ``"row 2"``, ... of a file without label columns, made on demand.
+
+    A sequence of ``n`` strings that holds no string per row (a CSV of 10^6
+    rows keeps only its numbers in memory).
+
+    Examples
+    --------
+    >>> labels = RowLabels(3)
+    >>> len(labels), labels[0], labels[-1], list(labels), labels.index("row 2")
+    (3, 'row 1', 'row 3', ['row 1', 'row 2', 'row 3'], 1)
+    >>> labels == ["row 1", "row 2", "row 3"]
+    True
+    """
+
+    def __init__(self, n: int) -> None:
+        self._n = int(n)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [f"row {k + 1}" for k in range(*i.indices(self._n))]
+        k = int(i) + self._n if int(i) < 0 else int(i)
+        if not 0 <= k < self._n:
+            raise IndexError(f"row label {i} out of range (n = {self._n})")
+        return f"row {k + 1}"
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, RowLabels):
+            return other._n == self._n
+        if isinstance(other, Sequence) and not isinstance(other, str):
+            return list(self) == list(other)
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(("RowLabels", self._n))
+
+    def __repr__(self) -> str:
+        return f"RowLabels({self._n})"
+
+
+def _data_lines(f: Iterable[str]) -> Iterator[str]:
+    """The lines of a CSV that are neither blank nor ``#`` comments, one at a time."""
+    for ln in f:
+        if ln.strip() and not ln.lstrip().startswith("#"):
+            yield ln
 
 
 def read_points(path: str | Path) -> PointSet:
     """Read a correspondence CSV: header with ``u,v,X,Y,Z`` (px, mm), extra columns allowed.
 
+    The file is read row by row into flat float arrays: memory is the numbers
+    (40 bytes a row) plus, only when the file has ``label`` or ``position``
+    columns, one label string a row.
+
     Raises
     ------
     CalibrationError
         Unreadable file, missing columns, wrong field count, non-numeric or
-        non-finite values; the message names the file and the data row
-        (1 = first row after the header).
+        non-finite values, pixels beyond +-``MAX_PIXEL`` px or world
+        coordinates beyond +-``MAX_WORLD_MM`` mm; the message names the file
+        and the data row (1 = first row after the header).
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8-sig")
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            return _read_points(p, f)
     except OSError as exc:
         raise CalibrationError(f"{p}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise CalibrationError(f"{p}: not a text (UTF-8) CSV file") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    except csv.Error as exc:
+        raise CalibrationError(f"{p}: not a CSV file ({exc})") from None
+
+
+def _read_points(p: Path, f: Iterable[str]) -> PointSet:
+    reader = csv.reader(_data_lines(f))
+    first = next(reader, None)
+    if first is None:
         raise CalibrationError(f"{p}: empty file; expected a header line with u,v,X,Y,Z")
-    reader = csv.reader(lines)
-    header = [h.strip() for h in next(reader)]
+    header = [h.strip() for h in first]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         hint = ""
@@ -117,39 +188,69 @@ def read_points(path: str | Path) -> PointSet:
     dupes = sorted({h for h in header if header.count(h) > 1})
     if dupes:
         raise CalibrationError(f"{p}: header repeats column(s) {', '.join(dupes)}")
-    idx = {c: header.index(c) for c in REQUIRED_COLUMNS}
-    uv, xyz, labels = [], [], []
+    cols = [(c, header.index(c), MAX_PIXEL if c in "uv" else MAX_WORLD_MM,
+             "px" if c in "uv" else "mm") for c in REQUIRED_COLUMNS]
+    label_idx = [header.index(c) for c in ("label", "position") if c in header]
+    values = array("d")  # u, v, X, Y, Z of every row, flat
+    labels: list[str] = []
+    n = 0
     for row_no, fields_ in enumerate(reader, start=1):
         if len(fields_) != len(header):
             raise CalibrationError(
                 f"{p}: row {row_no}: {len(fields_)} fields, the header has {len(header)}"
             )
-        vals = {}
-        for c in REQUIRED_COLUMNS:
-            s = fields_[idx[c]].strip()
+        for c, i, limit, unit in cols:
+            s = fields_[i].strip()
             try:
                 x = float(s)
             except ValueError:
                 raise CalibrationError(
-                    f"{p}: row {row_no}: column {c} = {s!r} is not a number"
+                    f"{p}: row {row_no}: column {c} = {_short(s)!r} is not a number"
                 ) from None
             if not math.isfinite(x):
                 raise CalibrationError(
-                    f"{p}: row {row_no}: column {c} = {s!r} is not finite (NaN or inf)"
+                    f"{p}: row {row_no}: column {c} = {_short(s)!r} is not finite (NaN or inf)"
                 )
-            vals[c] = x
-        uv.append((vals["u"], vals["v"]))
-        xyz.append((vals["X"], vals["Y"], vals["Z"]))
-        parts = [fields_[header.index(c)].strip() for c in ("label", "position") if c in header]
-        labels.append(" @".join(parts) if parts else f"row {row_no}")
-    if not uv:
+            if abs(x) > limit:
+                raise CalibrationError(
+                    f"{p}: row {row_no}: column {c} = {_short(s)} {unit} is beyond "
+                    f"+-{limit:,.0f} {unit}; columns u,v are pixels and X,Y,Z mm"
+                )
+            values.append(x)
+        if label_idx:
+            labels.append(" @".join(fields_[i].strip() for i in label_idx))
+        n = row_no
+    if n == 0:
         raise CalibrationError(f"{p}: no data rows after the header")
+    a = np.frombuffer(values, dtype=float).reshape(n, 5)
     return PointSet(
-        uv=np.array(uv, dtype=float),
-        XYZ=units.mm_to_m(np.array(xyz, dtype=float)),
-        labels=labels,
+        uv=a[:, 0:2].copy(),
+        XYZ=units.mm_to_m(a[:, 2:5]),
+        labels=labels if label_idx else RowLabels(n),
         source=str(p),
     )
+
+
+def _short(s: str, width: int = 24) -> str:
+    """``s`` as it is, or cut to ``width`` characters with an ellipsis."""
+    return s if len(s) <= width else s[: width - 3] + "..."
+
+
+def _unique_rows(XYZ: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct world points (rounded to 1e-9), found with one stable sort.
+
+    Returns ``(first, inverse)``: ``first[g]`` is the first row of distinct point
+    ``g`` (points in lexicographic order, as ``numpy.unique(..., axis=0)``) and
+    ``inverse[i]`` the point of row ``i``.
+    """
+    P = np.round(XYZ, 9)
+    order = np.lexsort(P.T[::-1])  # stable: the first row of each point comes first
+    S = P[order]
+    new = np.ones(len(P), dtype=bool)
+    new[1:] = np.any(S[1:] != S[:-1], axis=1)
+    inverse = np.empty(len(P), dtype=np.intp)
+    inverse[order] = np.cumsum(new) - 1
+    return order[new], inverse
 
 
 def _check(uv: np.ndarray, XYZ: np.ndarray, source: str) -> None:
@@ -166,18 +267,18 @@ def _check(uv: np.ndarray, XYZ: np.ndarray, source: str) -> None:
         raise CalibrationError(f"{source}: row {int(np.argmax(bad)) + 1}: NaN or inf value")
     # the same world point twice: fine if it images to the same pixel (a repeated
     # observation, e.g. the plate centre in Table 1's three positions), an error if not
-    _, first, inverse = np.unique(
-        np.round(XYZ, 9), axis=0, return_index=True, return_inverse=True
-    )
-    inverse = inverse.ravel()
-    for i in range(len(XYZ)):
-        j = first[inverse[i]]
-        if j != i and np.linalg.norm(uv[i] - uv[j]) > DUPLICATE_PIXEL_TOLERANCE:
-            mm = np.round(units.m_to_mm(XYZ[i]), 3).tolist()
-            raise CalibrationError(
-                f"{source}: rows {j + 1} and {i + 1} give the same world point {mm} mm at "
-                f"different pixels {uv[j].tolist()} and {uv[i].tolist()}; fix or remove one"
-            )
+    first, inverse = _unique_rows(XYZ)
+    # each row against the first row with its world point, all rows at once
+    firsts = first[inverse.ravel()]
+    apart = np.hypot(*(uv - uv[firsts]).T) > DUPLICATE_PIXEL_TOLERANCE
+    if np.any(apart):
+        i = int(np.argmax(apart))
+        j = int(firsts[i])
+        mm = np.round(units.m_to_mm(XYZ[i]), 3).tolist()
+        raise CalibrationError(
+            f"{source}: rows {j + 1} and {i + 1} give the same world point {mm} mm at "
+            f"different pixels {uv[j].tolist()} and {uv[i].tolist()}; fix or remove one"
+        )
     n_unique = len(first)
     if n_unique < 6:
         raise CalibrationError(
@@ -260,29 +361,23 @@ def dlt(
 def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points") -> np.ndarray:
     n = len(uv)
     if not normalise:
-        # eq. 8: rows [X Y Z 1 0 0 0 0 -uX -uY -uZ] m = u m34, and the v row; m34 = 1
-        K = np.zeros((2 * n, 11))
-        K[0::2, 0:3] = XYZ
-        K[0::2, 3] = 1.0
-        K[1::2, 4:7] = XYZ
-        K[1::2, 7] = 1.0
-        K[0::2, 8:11] = -uv[:, 0:1] * XYZ
-        K[1::2, 8:11] = -uv[:, 1:2] * XYZ
-        U = uv.reshape(-1)
-        m, *_ = np.linalg.lstsq(K, U, rcond=None)  # eq. 9, least squares
+        # eq. 9, least squares of K m = U: [K | U] is reduced chunk by chunk to its 12 x 12
+        # QR factor [[R, r], [0, rho]]; min |K m - U| is min |R m - r| (the same solution)
+        R = np.zeros((0, 12))
+        for k in range(0, n, DLT_CHUNK_ROWS):
+            KU = _inhomogeneous_rows(uv[k : k + DLT_CHUNK_ROWS], XYZ[k : k + DLT_CHUNK_ROWS], R)
+            R = np.linalg.qr(KU, mode="r")
+        m, *_ = np.linalg.lstsq(R[:11, :11], R[:11, 11], rcond=None)
         return np.append(m, 1.0).reshape(3, 4)
     Ti = _normaliser(uv)
     Tw = _normaliser(XYZ)
-    x = uv @ Ti[:2, :2].T + Ti[:2, 2]
-    X = XYZ @ Tw[:3, :3].T + Tw[:3, 3]
-    Xh = np.column_stack([X, np.ones(n)])
-    A = np.zeros((2 * n, 12))
-    # eq. 7 in homogeneous form: m1.X - u m3.X = 0, m2.X - v m3.X = 0
-    A[0::2, 0:4] = Xh
-    A[0::2, 8:12] = -x[:, 0:1] * Xh
-    A[1::2, 4:8] = Xh
-    A[1::2, 8:12] = -x[:, 1:2] * Xh
-    _, _, Vt = np.linalg.svd(A)
+    # the 2n x 12 system of eq. 7 is reduced chunk by chunk to its 12 x 12 QR factor R
+    # (A = Q R: A and R have the same right singular vectors), so memory stays linear in n
+    R = np.zeros((0, 12))
+    for k in range(0, n, DLT_CHUNK_ROWS):
+        A = _homogeneous_rows(uv[k : k + DLT_CHUNK_ROWS], XYZ[k : k + DLT_CHUNK_ROWS], Ti, Tw, R)
+        R = np.linalg.qr(A, mode="r")
+    _, _, Vt = np.linalg.svd(R)
     Mn = Vt[-1].reshape(3, 4)
     M = np.linalg.solve(Ti, Mn @ Tw)
     if abs(M[2, 3]) < 1e-12 * np.abs(M).max():
@@ -291,6 +386,48 @@ def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points
             "plane); put the world origin where the camera sees it"
         )
     return M / M[2, 3]
+
+
+def _inhomogeneous_rows(uv: np.ndarray, XYZ: np.ndarray,
+                        head: np.ndarray | None = None) -> np.ndarray:
+    """The 2n x 12 rows ``[K | U]`` of eq. 8 (m34 = 1) on raw points, below ``head``'s rows."""
+    KU, out = _rows_below(head, len(uv))
+    # rows [X Y Z 1 0 0 0 0 -uX -uY -uZ] m = u m34, and the v row
+    KU[0::2, 0:3] = XYZ
+    KU[0::2, 3] = 1.0
+    KU[1::2, 4:7] = XYZ
+    KU[1::2, 7] = 1.0
+    KU[0::2, 8:11] = -uv[:, 0:1] * XYZ
+    KU[1::2, 8:11] = -uv[:, 1:2] * XYZ
+    KU[:, 11] = uv.reshape(-1)
+    return out
+
+
+def _homogeneous_rows(uv: np.ndarray, XYZ: np.ndarray, Ti: np.ndarray, Tw: np.ndarray,
+                      head: np.ndarray | None = None) -> np.ndarray:
+    """The 2n x 12 rows of eq. 7 in homogeneous form on Hartley-normalised points, below
+    ``head``'s rows."""
+    n = len(uv)
+    A, out = _rows_below(head, n)
+    x = uv @ Ti[:2, :2].T + Ti[:2, 2]
+    X = XYZ @ Tw[:3, :3].T + Tw[:3, 3]
+    Xh = np.column_stack([X, np.ones(n)])
+    # m1.X - u m3.X = 0, m2.X - v m3.X = 0
+    A[0::2, 0:4] = Xh
+    A[0::2, 8:12] = -x[:, 0:1] * Xh
+    A[1::2, 4:8] = Xh
+    A[1::2, 8:12] = -x[:, 1:2] * Xh
+    return out
+
+
+def _rows_below(head: np.ndarray | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A zero (k + 2n) x 12 array in column-major order (LAPACK's QR is fastest on it) with
+    ``head`` (k x 12) in its first rows; returns (the 2n rows below, the whole array)."""
+    k = 0 if head is None else len(head)
+    out = np.zeros((k + 2 * n, 12), order="F")
+    if k:
+        out[:k] = head
+    return out[k:], out
 
 
 def reprojection_residuals(M: np.ndarray, uv: np.ndarray, XYZ: np.ndarray) -> np.ndarray:
@@ -317,8 +454,8 @@ class CalibrationResult:
     threshold_px : float
         Residual above which a row is rejected (robust) or flagged as suspect
         (plain fit), px.
-    labels : list of str
-        Row labels for the report.
+    labels : sequence of str
+        Row labels for the report (a list, or :class:`RowLabels`).
     """
 
     M: np.ndarray
@@ -326,7 +463,7 @@ class CalibrationResult:
     residuals_px: np.ndarray
     rms_px: float
     threshold_px: float
-    labels: list[str] = field(default_factory=list)
+    labels: Sequence[str] = field(default_factory=list)
 
     @property
     def suspect(self) -> np.ndarray:
@@ -413,7 +550,9 @@ def calibrate(
     XYZ = np.asarray(XYZ, dtype=float)
     _check(uv, XYZ, source)
     n = len(uv)
-    labels = list(labels) if labels is not None else [f"row {i + 1}" for i in range(n)]
+    # "row i" labels are made on demand (RowLabels): no string per row of a large set
+    labels = RowLabels(n) if labels is None else (
+        labels if isinstance(labels, RowLabels) else list(labels))
     if not robust:
         M = _dlt(uv, XYZ, normalise, source)
         res = reprojection_residuals(M, uv, XYZ)
@@ -434,7 +573,7 @@ def calibrate(
 
 
 def _nondegenerate(XYZ: np.ndarray) -> bool:
-    U = np.unique(np.round(XYZ, 9), axis=0)
+    U = XYZ[_unique_rows(XYZ)[0]]
     if len(U) < 6:
         return False
     s = np.linalg.svd(U - U.mean(axis=0), compute_uv=False)
@@ -452,7 +591,8 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
 
     1. ``trials`` random 6-point samples, each fitted by DLT; keep the one with
        the least (weighted) median residual (LMedS: no threshold needed, up to
-       ~50 % outliers).
+       ~50 % outliers), the median taken over at most ``LMEDS_SCORE_ROWS`` rows
+       (a seeded random subset of larger sets).
     2. Threshold: ``thr`` if given, else ``4 sigma`` (a 2-D Gaussian residual
        exceeds 4 sigma with probability 3e-4), sigma from the median residual
        (Rayleigh: median = 1.177 sigma), at least ``min_thr``.
@@ -464,10 +604,18 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
     """
     n = len(uv)
     rng = np.random.default_rng(seed)
-    _, group = np.unique(np.round(XYZ, 9), axis=0, return_inverse=True)
-    group = group.ravel()
+    group = _unique_rows(XYZ)[1]
     weight = 1.0 / np.bincount(group)[group]
-    best_med, best_r = np.inf, None
+    # the samples are scored on at most LMEDS_SCORE_ROWS rows (all of them in smaller sets,
+    # else a seeded random subset): a median of 20,000 residuals ranks the samples as well
+    # as one of 10^6, at a fiftieth of the work
+    if n > LMEDS_SCORE_ROWS:
+        score = np.sort(np.random.default_rng([seed, 1]).choice(n, LMEDS_SCORE_ROWS,
+                                                                replace=False))
+        uv_s, XYZ_s, w_s = uv[score], XYZ[score], weight[score]
+    else:
+        uv_s, XYZ_s, w_s = uv, XYZ, weight
+    best_med, best_M = np.inf, None
     for _ in range(int(trials)):
         idx = rng.choice(n, size=6, replace=False)
         if len(set(group[idx].tolist())) < 6:
@@ -481,13 +629,16 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
         except (CalibrationError, np.linalg.LinAlgError):
             continue
         with np.errstate(all="ignore"):
-            r = reprojection_residuals(M, uv, XYZ)
+            r = reprojection_residuals(M, uv_s, XYZ_s)
         r = np.where(np.isfinite(r), r, np.inf)
-        med = _wmedian(r, weight)
+        med = _wmedian(r, w_s)
         if med < best_med:
-            best_med, best_r = med, r
-    if best_r is None:
+            best_med, best_M = med, M
+    if best_M is None:
         raise CalibrationError(f"{source}: robust fit found no non-degenerate 6-point sample")
+    with np.errstate(all="ignore"):
+        best_r = reprojection_residuals(best_M, uv, XYZ)
+    best_r = np.where(np.isfinite(best_r), best_r, np.inf)
 
     def threshold(sigma: float) -> float:
         return float(thr) if thr is not None else max(4.0 * sigma, float(min_thr))
@@ -550,6 +701,9 @@ class SimulationResult:
     locate_rms_mm, locate_max_mm : float
         Localisation error on the same grid with :func:`locate_ball` using the
         estimated camera on exact silhouette centres from the true camera, mm.
+    points : PointSet, optional
+        The detected markers the calibration was fitted to: pixels, world
+        points (m) and labels, one row per row of ``result``.
     """
 
     result: CalibrationResult
@@ -559,6 +713,7 @@ class SimulationResult:
     reproj_max_px: float
     locate_rms_mm: float
     locate_max_mm: float
+    points: PointSet | None = None
 
     def to_dict(self) -> dict:
         """:meth:`CalibrationResult.to_dict` plus the error against the true camera."""
@@ -658,4 +813,5 @@ def simulate_calibration(
         reproj_max_px=float(d.max()),
         locate_rms_mm=float(np.sqrt(np.mean(err**2))),
         locate_max_mm=float(err.max()),
+        points=PointSet(uv_a, XYZ_a, labels, source="simulated markers"),
     )
