@@ -495,7 +495,12 @@ def _tweaked(draw: Any, base: dict[str, Any], gains: bool) -> dict[str, Any]:
             key = draw(st.sampled_from([*table.key_names, "kq"]))
             value = draw(st.one_of(SCALARS, st.lists(SCALARS, min_size=2, max_size=2),
                                    st.lists(SCALARS, max_size=3)))
-            doc.setdefault("controller", {}).setdefault(table.name, {})[key] = value
+            section = doc.setdefault("controller", {})
+            if not isinstance(section, dict):  # an earlier tweak made it another kind
+                continue
+            body = section.setdefault(table.name, {})
+            if isinstance(body, dict):
+                body[key] = value
             continue
         paths = _leaves(doc)
         if not paths:
@@ -658,8 +663,8 @@ def test_a_file_name_with_a_nul_character_is_a_file_error(tmp_path: Path, key: s
 
 
 @pytest.mark.parametrize("content, what", [
-    (b'{"M": [[0,0,0,0],[0,0,0,0],[0,0,0,0]]}', "m34 = 0"),       # was a NaN camera
-    (b'{"M": [[1e308,0,0,0],[0,1,0,0],[0,0,0,1e-10]]}', "too large"),  # was an inf camera
+    (b'{"M": [[0,0,0,0],[0,0,0,0],[0,0,0,0]]}', "all zeros"),     # was a NaN camera
+    (b'{"M": [[1e308,0,0,0],[0,1,0,0],[0,0,0,1e-10]]}', "m34"),  # was an inf camera
     (b'{"M": [[1' + b"0" * 400 + b',0,0,0],[0,1,0,0],[0,0,0,1]]}', "3x4"),  # OverflowError
     (b'{"M": "\xff"}', "UTF-8"),                                    # UnicodeDecodeError
     (b'{"M": ' + b"[" * 5000 + b"]" * 5000 + b"}", "nested"),      # RecursionError

@@ -385,7 +385,8 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
     Raises
     ------
     RigFileError
-        Missing file, bad JSON, no ``M`` or not 3x4 finite numbers.
+        Missing file, bad JSON, no ``M`` or not 3x4 finite numbers, all zeros,
+        m34 = 0 or a singular left 3x3 block; the message names the file.
     """
     p = Path(path)
     try:
@@ -410,11 +411,20 @@ def load_calibration(path: str | Path) -> tuple[tuple[float, ...], ...]:
         arr = np.zeros(0)
     if arr.shape != (3, 4) or not np.all(np.isfinite(arr)):
         raise RigFileError(f"{p}: 'M' must be a 3x4 matrix of numbers (mm, m34 = 1)")
-    if arr[2, 3] == 0.0:
-        raise RigFileError(f"{p}: 'M' has m34 = 0, which cannot be scaled to m34 = 1; "
-                           "use the matrix `ballplate calibrate --json` prints")
-    with np.errstate(over="ignore"):
+    scale = np.abs(arr).max()
+    if not scale > 0:
+        raise RigFileError(f"{p}: 'M' is all zeros, not a camera; write it with "
+                           "`ballplate calibrate POINTS.csv --json`")
+    if not abs(arr[2, 3]) > 1e-12 * scale:
+        raise RigFileError(f"{p}: 'M' has m34 = {arr[2, 3]:g} (the world origin in the "
+                           "camera's focal plane); M must be scaled to m34 = 1")
+    with np.errstate(over="ignore", invalid="ignore"):
+        A = arr[:, :3] / arr[2, 3]
+        singular = not abs(np.linalg.det(A)) >= 1e-15 * np.abs(A).max() ** 3
         arr = units.projection_mm_to_m(arr / arr[2, 3])
     if not np.all(np.isfinite(arr)):
         raise RigFileError(f"{p}: 'M' is too large to use once scaled to m34 = 1 and to metres")
+    if singular:
+        raise RigFileError(f"{p}: 'M' is singular (its left 3x3 block has rank < 3), not a "
+                           "camera; write it with `ballplate calibrate POINTS.csv --json`")
     return tuple(tuple(float(v) for v in row) for row in arr)
