@@ -215,7 +215,7 @@ def test_progress_bar_on_stderr_keeps_json_stdout_clean(tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["simulate", "--target", "10,0", "--duration", "2", "--json"])
     assert r.exit_code == 0, r.output
     json.loads(r.stdout)  # stdout is the JSON object alone
-    assert "simulate lqr" in r.stderr  # the bar's label (a terminal would also show the bar)
+    assert "simulate lqr" not in r.stderr  # no bar (nor its label alone) off a terminal
     (folder,) = (tmp_path / "runs").iterdir()
     assert folder.name.endswith("-simulate") and (folder / "log.csv").exists()
     quiet = CliRunner().invoke(main, ["simulate", "--target", "10,0", "--duration", "2",

@@ -248,13 +248,39 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
 # ---- rig, run, emulate-board, replay, plot ------------------------------------------------
 def _mm_pair(text: str, option: str) -> tuple[float, float]:
     """``"X,Y"`` in mm -> (x, y) in m, or a one-line UserError naming the option."""
+    import math
+
     from ballplate import units
 
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
         raise UserError(f"{option} '{text}': expected two numbers X,Y in mm, e.g. 50,-20") from None
+    for v in (x, y):
+        if math.isnan(v):
+            raise UserError(f"{option} '{text}': {v} is not a number; give X,Y in mm, "
+                            "e.g. 50,-20")
+        if math.isinf(v):
+            raise UserError(f"{option} '{text}': {v} must be finite; give X,Y in mm, "
+                            "e.g. 50,-20")
     return units.mm_to_m(x), units.mm_to_m(y)
+
+
+def _check_duration(value: float, zero_ok: bool) -> None:
+    """A UserError naming ``--duration`` unless it is a finite number of seconds (more than
+    1 s, or with ``zero_ok`` zero for "until Ctrl-C" or positive)."""
+    import math
+
+    if math.isnan(value):
+        raise UserError("--duration nan: not a number; give the run length in s")
+    if math.isinf(value):
+        raise UserError(f"--duration {value:g}: must be finite"
+                        + (" (0 runs until Ctrl-C)" if zero_ok else ""))
+    if zero_ok and value < 0:
+        raise UserError(f"--duration {value:g}: must be zero (until Ctrl-C) or positive")
+    if not zero_ok and not value > 1.0:
+        raise UserError(f"--duration {value:g}: must be more than 1 s (the final position "
+                        "is averaged over the last second)")
 
 
 @main.group("rig", short_help="Rig files: write a commented template.")
@@ -272,7 +298,7 @@ def rig_group() -> None:
 @click.argument("path", type=click.Path(dir_okay=False))
 @click.option("--force", is_flag=True, help="Overwrite an existing file.")
 def rig_init(path: str, force: bool) -> None:
-    """Write a commented rig-file template to PATH.
+    """Write a commented rig-file template to PATH ("-": to stdout).
 
     The template runs as it is on the built-in board emulator with a simulated
     camera; edit [camera] source and [board] port for a real rig (docs/rig.md).
@@ -281,11 +307,15 @@ def rig_init(path: str, force: bool) -> None:
     Examples:
       ballplate rig init lab.toml
       ballplate rig init lab.toml --force
+      ballplate rig init - | less
     """
     from pathlib import Path
 
     from ballplate.rig.rigfile import load_rig, rig_template
 
+    if path == "-":  # standard output, as most tools read "-"
+        click.echo(rig_template(), nl=False)
+        return
     p = Path(path)
     if p.exists() and not force:
         raise UserError(f"{p}: already exists; use --force to overwrite it")
@@ -315,17 +345,20 @@ def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, 
     return controller, factory
 
 
-def _reference(controller, start, target, trajectory: str, params=None, where: str = ""):
-    """The run's reference; a bad trajectory, or one leaving the plate of ``params``, is a
-    UserError prefixed with ``where`` (e.g. the rig file and key it came from)."""
+def _reference(controller, start, target, trajectory: str, params=None, where: str = "",
+               tilt_max: float | None = None):
+    """The run's reference; a bad trajectory, or one leaving the plate or the camera's view
+    of ``params`` or needing more tilt than ``tilt_max`` (rad) allows
+    (``ballplate.experiments.check_trajectory``), is a UserError prefixed with ``where``
+    (e.g. the rig file and key it came from)."""
     from ballplate.control.reference import Step, parse_trajectory
-    from ballplate.experiments import check_on_plate
+    from ballplate.experiments import check_trajectory
 
     if trajectory:
         try:
             ref = parse_trajectory(trajectory, target)
             if params is not None:
-                check_on_plate(ref, params, trajectory)
+                check_trajectory(ref, params, trajectory, tilt_max)
         except ValueError as exc:
             raise UserError(f"{where}{exc}") from None
         return ref
@@ -359,7 +392,8 @@ def _check_rig_camera(rig, rig_path: str) -> None:
 
 
 class _Progress:
-    """A click progress bar over rig time (stderr), or nothing for open-ended runs."""
+    """A click progress bar over rig time on a terminal's stderr; nothing for open-ended
+    runs or when stderr is not a terminal."""
 
     def __init__(self, duration: float, show: bool, label: str = "running") -> None:
         import math
@@ -367,7 +401,8 @@ class _Progress:
 
         self.bar = None
         self.done = 0
-        if show and math.isfinite(duration) and duration > 0:
+        # a bar only on a terminal: elsewhere click prints its label alone, a stray line
+        if show and math.isfinite(duration) and duration > 0 and sys.stderr.isatty():
             self.scale = 100.0
             self.bar = click.progressbar(length=int(duration * self.scale), label=label,
                                          file=sys.stderr, show_eta=True)
@@ -437,7 +472,9 @@ def _video_hook(recorder, params):
 @click.option("--controller", type=CONTROLLER, default=None,
               help="A registered controller (overrides the rig file's controller.name).")
 @click.option("--target", default=None, help="Target X,Y in mm (overrides the rig file).")
-@click.option("--start", default=None, help="Simulated ball start X,Y in mm.")
+@click.option("--start", default=None,
+              help="Simulated ball start X,Y in mm (not with a serial board: a real ball "
+                   "is placed by hand).")
 @click.option("--trajectory", default=None, help="circle:R,T | figure8:R,T | square:R,T (mm, s).")
 @click.option("--duration", type=float, default=None,
               help="Run length in s; 0 runs until Ctrl-C (default: rig file, else 10).")
@@ -453,7 +490,10 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     frame, written as the run goes), summary.json (status, latency, jitter,
     dropped frames, board link) and path/xy/tilt plots.  Ctrl-C or SIGTERM
     levels the plate, flushes the log, closes the devices and exits 0; a
-    device failure levels the plate if it can and exits 1 with one line.
+    device failure levels the plate if it can and exits 1 with one line, as
+    does a run that ends with the ball never seen, lost or off the plate (the
+    reason is in summary.json).  A target, start or trajectory outside the
+    camera's view or beyond the tilt limit is refused before the run (exit 2).
 
     \b
     Examples:
@@ -466,6 +506,9 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     import sys
 
     from ballplate import units
+    from ballplate.experiments import check_in_view, run_failure
+    from ballplate.interfaces import CAP_STATUS, capabilities
+    from ballplate.registry import boards
     from ballplate.rig.record import RunRecorder
     from ballplate.rig.rigfile import RigConfig, load_rig
     from ballplate.rig.session import open_rig, open_simulator, run_session
@@ -473,22 +516,32 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     rig = load_rig(rig_path) if rig_path else RigConfig()
     c = rig.controller
     ctrl_name = controller or c.name
-    tgt = _mm_pair(target, "--target") if target else c.target
-    st = _mm_pair(start, "--start") if start else c.start
+    tgt = _mm_pair(target, "--target") if target is not None else c.target
+    st = _mm_pair(start, "--start") if start is not None else c.start
     traj = trajectory if trajectory is not None else c.trajectory
+    if duration is not None:
+        _check_duration(duration, zero_ok=True)
     dur = c.duration if duration is None else duration
-    if dur < 0:
-        raise UserError(f"--duration {dur:g}: must be zero (until Ctrl-C) or positive")
     dur = math.inf if dur == 0 else dur
     params = rig.params()
     key = f"{rig_path}: 'controller." if rig_path else "'controller."
-    _on_plate(tgt, params, "--target" if target else f"{key}target_mm' =")
-    _on_plate(st, params, "--start" if start else f"{key}start_mm' =")
+    tgt_what = "--target" if target is not None else f"{key}target_mm' ="
+    st_what = "--start" if start is not None else f"{key}start_mm' ="
+    _on_plate(tgt, params, tgt_what)
+    _on_plate(st, params, st_what)
+    board = rig.backends()[1] if rig_path else "simulated"
+    if start is not None and boards.metadata(board).get("port") == "device":
+        raise UserError(f"--start: {rig_path} drives a real rig (board backend {board!r}), "
+                        "where the ball cannot be placed from here; put it on the plate by "
+                        "hand and leave --start out")
+    tilt_max = min(rig.limits.tilt_max, params.limits.tilt_command_max)
+    check_in_view(tgt, params, tgt_what, tilt_max)
+    check_in_view(st, params, st_what, tilt_max)
     if rig_path:
         _check_rig_camera(rig, rig_path)
     ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
     reference = _reference(ctl, st, tgt, traj, params,
-                           "" if trajectory is not None else f"{key}trajectory': ")
+                           "" if trajectory is not None else f"{key}trajectory': ", tilt_max)
     run_name = name or (rig.name if rig_path else "sim")
     config = {
         "rig": rig.to_dict() if rig_path else {"kind": "simulator"},
@@ -521,7 +574,14 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         progress.close()
     t = result.meta.get("timing", {})
     med = t.get("latency_median_s")
-    line = (f"{result.message}: {t.get('frames', 0)} frames, "
+    message = result.message
+    if result.meta["exit_code"] == 0 and result.status != "stopped":  # Ctrl-C stays exit 0
+        src = opened.source
+        reason = run_failure(result, src.status if CAP_STATUS in capabilities(src) else "ok")
+        if reason is not None:  # the run did not reach its goal: exit 1, said in the summary
+            _amend_summary(recorder.path, {"exit_code": 1, "reason": reason})
+            result.meta["exit_code"], message = 1, reason
+    line = (f"{message}: {t.get('frames', 0)} frames, "
             f"{t.get('dropped_frames', 0)} dropped"
             + (f", latency median {units.s_to_ms(med):.1f} ms" if med is not None else "")
             + f"; run folder {recorder.path}")
@@ -531,13 +591,24 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     click.echo(line)
 
 
+def _amend_summary(folder, updates: dict) -> None:
+    """Merge ``updates`` into a closed run folder's summary.json."""
+    import json
+    from pathlib import Path
+
+    f = Path(folder) / "summary.json"
+    summary = json.loads(f.read_text()) if f.exists() else {}
+    summary.update(updates)
+    f.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+
 def _with_start(rig, start):
     from dataclasses import replace
 
     return replace(rig, controller=replace(rig.controller, start=tuple(start)))
 
 
-@main.command("emulate-board", short_help="Motor-board emulator on a pty (protocol v1).")
+@main.command("emulate-board", short_help="Motor-board emulator on a pty (protocol 1.1).")
 @click.option("--speed", type=float, default=1.0, show_default=True,
               help="Clock factor: 1 is real time, 2 twice as fast.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
@@ -582,7 +653,7 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     click.echo(f"{em.port}", nl=True)
-    click.echo(f"board emulator on {em.port} (protocol v1, clock x{speed:g}); "
+    click.echo(f"board emulator on {em.port} (protocol 1.1, clock x{speed:g}); "
                "Ctrl-C to stop", err=True)
     try:
         while "by" not in stop and em.exception is None:
@@ -801,7 +872,10 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     averaged over the last second), the vision's, the error per axis, settling
     time (2 mm band) and overshoot, or the tracking RMS after the first period
     for a --trajectory (centred on --target; the ball starts at --start).  The
-    run folder holds log.csv, summary.json and the plots.
+    run folder holds config.toml, log.csv, summary.json and the plots.  A run
+    that ends with the ball never seen, lost or off the plate exits 1 (the
+    reason on stderr and in summary.json); points or a trajectory outside the
+    camera's view or beyond the tilt limit are refused before the run (exit 2).
 
     \b
     Examples:
@@ -810,25 +884,39 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
       ballplate simulate --target 0,0 --trajectory circle:50,8 --out runs/circle
     """
     import json
+    import sys
 
     from ballplate.control.registry import resolve_name
     from ballplate.experiments import (
+        check_in_view,
         close_recorder,
         closed_on_error,
         make_recorder,
         plan_run,
+        run_failure,
         simulate,
     )
+    from ballplate.model.params import RigParams
 
     name = controller
-    if duration is not None and not 1.0 < duration < float("inf"):
-        raise UserError(f"--duration {duration:g}: must be more than 1 s (the final position "
-                        "is averaged over the last second)")
+    if duration is not None:
+        _check_duration(duration, zero_ok=False)
     st = _mm_pair(start, "--start")
     tg = _mm_pair(target, "--target")
-    plan_run(st, tg, duration, name, trajectory)  # bad input: one line, no folder left behind
+    # bad input (off the plate or the camera's view, a trajectory beyond the tilt limit):
+    # one line, no folder left behind
+    params = RigParams()
+    for p, what in ((st, "--start"), (tg, "--target")):
+        _on_plate(p, params, what)
+    for p, what in ((st, "--start"), (tg, "--target")):
+        check_in_view(p, params, what)
+    plan = plan_run(st, tg, duration, name, trajectory, params, smooth_time=0.0)
     folder = _out_folder(out_dir, "simulate")
-    recorder = make_recorder(folder, name="simulate")
+    recorder = make_recorder(folder, name="simulate", config={
+        "run": {"command": "simulate", "controller": plan.controller, "start_m": list(st),
+                "target_m": list(tg), "trajectory": trajectory, "duration_s": plan.duration,
+                "seed": seed},
+        "params": params.to_dict()})
     progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
         with closed_on_error(recorder):
@@ -837,11 +925,22 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     finally:
         progress.close()
     out = {"controller": run.controller, "rows": [run.row]}
+    reason = run_failure(run.result, run.plant_status)
     close_recorder(recorder, {**out, "status": run.result.status,
-                              "plant_status": run.plant_status, "camera": run.camera_source})
+                              "plant_status": run.plant_status, "camera": run.camera_source,
+                              "exit_code": 0 if reason is None else 1,
+                              **({} if reason is None else {"reason": reason})})
     if as_json:
         click.echo(json.dumps(out))
-        return
+    else:
+        _print_simulation(run, trajectory, folder)
+    if reason is not None:  # the run did not reach its goal: exit 1, said in the summary
+        click.echo(f"ballplate: failed: {reason}; run folder {folder}", err=True)
+        sys.exit(1)
+
+
+def _print_simulation(run, trajectory, folder) -> None:
+    """The report of ``simulate`` (without --json)."""
     r = run.row
 
     def xy(v) -> str:

@@ -319,6 +319,169 @@ def check_on_plate(ref: Any, params: RigParams, spec: str) -> None:
             "use a smaller R or move the centre (--target)")
 
 
+_VIEW_SAMPLES = 721
+"""Points per period at which a trajectory is checked (on the plate, in view, reachable)."""
+
+REACH_MARGIN = 0.5
+"""Fraction of the tilt limit a trajectory's feedforward may use (the rest is for feedback)."""
+
+
+def view_margin(params: RigParams, pos, tilt_max: float | None = None) -> np.ndarray:
+    """How far the ball's image stays inside the camera's frame, px (negative: outside).
+
+    The ball centre at plate position ``pos`` is projected with the camera of
+    ``params`` (``params.camera.matrix``, width, height) with the plate level
+    and at every combination of 0 and +-``tilt_max`` on each axis; the ball's
+    image radius (the outline ellipse's semi-major axis) must fit between the
+    projected centre and each frame edge.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig (camera, plate, ball).
+    pos : array_like
+        (..., 2) ball positions, plate frame, m.
+    tilt_max : float, optional
+        Tilt limit, rad; default ``params.limits.tilt_command_max``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (...) the smallest margin over the tilts, px.
+
+    Examples
+    --------
+    >>> p = RigParams()
+    >>> bool(view_margin(p, (0.0, 0.0)) > 100)   # the plate centre: well inside, px
+    True
+    >>> bool(view_margin(p, (0.1, -0.1)) < 0)    # a plate corner the eq. 10 camera misses
+    True
+    """
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.localize import ball_centre_world
+
+    cam = Camera.from_params(params)
+    t = params.limits.tilt_command_max if tilt_max is None else float(tilt_max)
+    pos = np.asarray(pos, float)
+    rb = float(params.ball.radius)
+    worst = np.full(pos.shape[:-1], np.inf)
+    for a in (0.0, -t, t):
+        for b in (0.0, -t, t):
+            tilt = np.broadcast_to(np.array([a, b]), pos.shape)
+            c = ball_centre_world(params, tilt, pos)
+            uv = cam.project(c)
+            # image radius: the semi-major axis of the outline ellipse (dual conic, normalised)
+            Cs = cam.sphere_dual_conic(c, rb)
+            Cs = Cs / Cs[..., 2:3, 2:3]
+            ctr = Cs[..., :2, 2]
+            S = ctr[..., :, None] * ctr[..., None, :] - Cs[..., :2, :2]
+            r = np.sqrt(np.max(np.abs(np.linalg.eigvalsh(S)), axis=-1))
+            m = np.minimum.reduce([uv[..., 0] - r, cam.width - uv[..., 0] - r,
+                                   uv[..., 1] - r, cam.height - uv[..., 1] - r])
+            worst = np.minimum(worst, np.where(np.isfinite(m), m, -np.inf))
+    return worst
+
+
+def _view_end(params: RigParams, p: np.ndarray, tilt_max: float | None) -> str:
+    """Where the camera's view ends on the way from the plate centre to ``p`` (m), as text."""
+    if not view_margin(params, np.zeros(2), tilt_max) >= 0:
+        return "the view does not hold the plate centre either (check the camera calibration)"
+    lo, hi = 0.0, 1.0  # fraction of p: in view at lo, out at hi
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if view_margin(params, mid * p, tilt_max) >= 0 else (lo, mid)
+    return (f"in that direction the view ends at "
+            f"{units.m_to_mm(lo * p).round(1).tolist()} mm")
+
+
+def _tilt_text(params: RigParams, tilt_max: float | None) -> str:
+    t = params.limits.tilt_command_max if tilt_max is None else tilt_max
+    c = params.camera
+    return (f"{c.width}x{c.height} px, plate level and tilted up to +-{units.rad_to_deg(t):.0f} "
+            "deg, the whole ball in the frame")
+
+
+def check_in_view(p, params: RigParams, what: str, tilt_max: float | None = None) -> None:
+    """Check that a ball at ``p`` (plate frame, m) stays in the camera's view.
+
+    See :func:`view_margin` for the test (level plate and the tilt limit, the
+    ball's image radius inside the frame).
+
+    Raises
+    ------
+    ExperimentError
+        One line naming ``what`` (e.g. ``"--target"``), the point (mm) and where
+        the view ends in its direction.
+    """
+    p = np.asarray(p, float)
+    if view_margin(params, p, tilt_max) >= 0:
+        return
+    raise ExperimentError(
+        f"{what} {units.m_to_mm(p).round(1).tolist()} mm is outside the camera's view "
+        f"({_tilt_text(params, tilt_max)}); {_view_end(params, p, tilt_max)}")
+
+
+def check_trajectory(ref: Any, params: RigParams, spec: str,
+                     tilt_max: float | None = None) -> None:
+    """Check that a trajectory can be run: on the plate, in view and within the tilt limit.
+
+    :func:`check_on_plate`, then one period (721 points) in the camera's view
+    (:func:`view_margin`), then its peak acceleration on each axis (e.g.
+    ``4 pi^2 R / T^2`` for a circle) against :data:`REACH_MARGIN` of what the
+    tilt limit gives, ``ball_gain * tilt_max`` (eq. 4, small angles).
+
+    Parameters
+    ----------
+    ref : Reference
+        A periodic reference (a step is not checked).
+    params : RigParams
+        The rig.
+    spec : str
+        The trajectory as the user wrote it, for the message.
+    tilt_max : float, optional
+        Tilt limit, rad; default ``params.limits.tilt_command_max``.
+
+    Raises
+    ------
+    ExperimentError
+        One line naming the trajectory, what it needs and the limit.
+
+    Examples
+    --------
+    >>> p = RigParams()
+    >>> check_trajectory(parse_trajectory("circle:50,8", (0.0, 0.0)), p, "circle:50,8")
+    >>> check_trajectory(parse_trajectory("circle:100,0.5", (0.0, 0.0)), p, "circle:100,0.5")
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.ExperimentError: trajectory 'circle:100,0.5' needs 15.79 m/s^2, more than ...
+    """
+    from ballplate.model.linear import ball_gain
+
+    period = trajectory_period(ref)
+    if period is None:
+        return
+    check_on_plate(ref, params, spec)
+    t0 = float(getattr(ref, "ramp_time", 0.0))
+    pts = [ref(t) for t in np.linspace(t0, t0 + period, _VIEW_SAMPLES)]
+    pos = np.array([q.position for q in pts])
+    margin = view_margin(params, pos, tilt_max)
+    if np.any(margin < 0):
+        k = int(np.argmin(margin))
+        raise ExperimentError(
+            f"trajectory '{spec}' reaches {units.m_to_mm(pos[k]).round(1).tolist()} mm, "
+            f"outside the camera's view ({_tilt_text(params, tilt_max)}); "
+            f"{_view_end(params, pos[k], tilt_max)}; use a smaller R or move the centre "
+            "(--target)")
+    t = params.limits.tilt_command_max if tilt_max is None else float(tilt_max)
+    peak = float(np.max(np.abs([q.acceleration for q in pts])))
+    allowed = REACH_MARGIN * ball_gain(params) * t
+    if peak > allowed:
+        raise ExperimentError(
+            f"trajectory '{spec}' needs {peak:.2f} m/s^2, more than the {allowed:.2f} m/s^2 "
+            f"the tilt limit allows ({REACH_MARGIN:.0%} of ball_gain {ball_gain(params):.2f} "
+            f"m/s^2/rad x {units.rad_to_deg(t):.0f} deg); use a smaller R or a longer T")
+
+
 def plan_run(
     start: tuple[float, float],
     target: tuple[float, float],
@@ -351,13 +514,15 @@ def plan_run(
             raise ExperimentError(
                 f"{label} {units.m_to_mm(p).round(1).tolist()} mm is off the plate "
                 f"(each coordinate within +-{units.m_to_mm(hw):.0f} mm)")
+    for label, p in (("start", start_a), ("target", target_a)):
+        check_in_view(p, params, label)
     period = None
     if trajectory:
         try:
             ref = parse_trajectory(trajectory, tuple(target_a))
         except ValueError as exc:
             raise ExperimentError(str(exc)) from None
-        check_on_plate(ref, params, trajectory)
+        check_trajectory(ref, params, trajectory)
         period = trajectory_period(ref)
         if duration is None:
             duration = 2 * period + 1.0
@@ -435,6 +600,50 @@ def simulate(
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
 
+def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
+    """Why a finished run did not reach its goal, in one line, or None if it did.
+
+    Parameters
+    ----------
+    result : RunResult
+        A loop or session result (``status`` "ok", "lost" or "source_ended"; its
+        ``status`` column holds the estimator's state per frame,
+        ``ballplate.loop.STATUS_CODES``).
+    plant_status : str
+        The simulated plant's (or frame source's) status: ``"ok"`` or why it ended
+        (``"ball_left_plate"``).
+
+    Returns
+    -------
+    str or None
+        ``"the ball left the plate at t = 2.34 s"``, ``"the camera source ended at
+        t = ... s, before the end of the run"``, ``"the ball was never seen (N
+        frames)"``, ``"the ball was lost at t = ... s and not found again"``; None
+        when the run ended with the ball tracked.
+    """
+    from ballplate.loop import STATUS_CODES
+
+    if len(result) == 0:
+        return "no frame was processed"
+    last = result.tail(1, ["t_s", "status"])
+    t_end, code = float(last["t_s"][-1]), int(last["status"][-1])
+    if plant_status not in ("ok", None, ""):
+        what = "the ball left the plate" if plant_status == "ball_left_plate" else (
+            f"the rig stopped ({plant_status})")
+        return f"{what} at t = {t_end:.2f} s"
+    if result.status == "source_ended":
+        return f"the camera source ended at t = {t_end:.2f} s, before the end of the run"
+    if code == STATUS_CODES["init"]:
+        return (f"the ball was never seen ({len(result)} frames; check that it is on the "
+                "plate and in the camera's view)")
+    if code == STATUS_CODES["lost"]:
+        seen = result.read(["t_s", "status"])
+        tracked = np.nonzero(seen["status"] != STATUS_CODES["lost"])[0]
+        t_lost = float(seen["t_s"][tracked[-1] + 1]) if len(tracked) else float(seen["t_s"][0])
+        return f"the ball was lost at t = {t_lost:.2f} s and not found again"
+    return None
+
+
 @dataclass
 class Table2Result:
     """Table 2 reproduced: our rows beside the paper's."""
@@ -506,6 +715,9 @@ def table2(
     paper = load_table2()
     camera, source = calibrated_camera(params, seed) if vision else (None, "fast path")
     name = resolve_name(controller)
+    for pr in paper:  # every row on the plate and in view before anything runs
+        plan_run(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
+                 duration, name, None, params, smooth_time=0.0)
     rows, runs = [], []
     for i, pr in enumerate(paper, start=1):
         recorder = None
@@ -531,11 +743,12 @@ def table2(
     return res
 
 
-def make_recorder(out_dir: str | Path, name: str = "run"):
-    """A run-folder recorder (``ballplate.rig.record.RunRecorder``)."""
+def make_recorder(out_dir: str | Path, name: str = "run", config: dict[str, Any] | None = None):
+    """A run-folder recorder (``ballplate.rig.record.RunRecorder``); ``config``, if given, is
+    written to the folder's ``config.toml`` (SI units)."""
     from ballplate.rig.record import RunRecorder
 
-    return RunRecorder(out_dir, name=name)
+    return RunRecorder(out_dir, name=name, config=config)
 
 
 @contextlib.contextmanager
@@ -578,14 +791,18 @@ __all__ = [
     "RunPlan",
     "Table2Result",
     "calibrated_camera",
+    "check_in_view",
     "check_on_plate",
+    "check_trajectory",
     "load_table2",
     "close_recorder",
     "closed_on_error",
     "make_recorder",
     "plan_run",
     "run_closed_loop",
+    "run_failure",
     "simulate",
     "step_metrics",
     "table2",
+    "view_margin",
 ]
