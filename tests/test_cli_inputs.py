@@ -230,3 +230,22 @@ def test_emulator_banner_states_protocol_1_1():
     help_line = next(ln for ln in CliRunner().invoke(main, ["--help"]).output.splitlines()
                      if "emulate-board" in ln)
     assert "protocol 1.1" in help_line
+
+
+def _strict(text: str):
+    """Parse JSON as strict parsers do: NaN and Infinity are not JSON."""
+    def refuse(name: str):
+        raise ValueError(f"{name} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_never_seen_ball_still_writes_strict_json(tmp_path, no_view_check):
+    out = tmp_path / "run"
+    r = CliRunner().invoke(main, ["simulate", "--start", "130,-130", "--target", "0,0",
+                                  "--duration", "1.5", "--quiet", "--json", "--out", str(out)])
+    assert r.exit_code == 1
+    printed = _strict(r.stdout)
+    summary = _strict((out / "summary.json").read_text())
+    assert summary["exit_code"] == 1
+    assert printed["rows"][0]["measured_mm"] == [None, None], printed

@@ -159,6 +159,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
     """
     import json
 
+    from ballplate.rig.record import json_safe
     from ballplate.vision.calibrate import (
         CalibrationError,
         calibrate,
@@ -195,7 +196,7 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         out["threshold_px"] = res.threshold_px
         if extra is not None:
             out["error_vs_true"] = extra
-        click.echo(json.dumps(out))
+        click.echo(json.dumps(json_safe(out), allow_nan=False))
         return
     _print_calibration(res, rows, source, robust or simulate, extra)
 
@@ -605,10 +606,12 @@ def _amend_summary(folder, updates: dict) -> None:
     import json
     from pathlib import Path
 
+    from ballplate.rig.record import json_safe
+
     f = Path(folder) / "summary.json"
     summary = json.loads(f.read_text()) if f.exists() else {}
     summary.update(updates)
-    f.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    f.write_text(json.dumps(json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def _with_start(rig, start):
@@ -844,6 +847,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 
     from ballplate.control.registry import resolve_name
     from ballplate.experiments import table2
+    from ballplate.rig.record import json_safe
 
     name = controller
     folder = _out_folder(out_dir, f"table2-{name}")
@@ -852,9 +856,10 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
         res = table2(name, seed=seed, out_dir=folder, progress=progress)
     finally:
         progress.close()
-    (folder / "summary.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
+    summary = json_safe(res.to_json())
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if as_json:
-        click.echo(json.dumps(res.to_json()))
+        click.echo(json.dumps(json_safe(res.to_json()), allow_nan=False))
     else:
         click.echo(res.text())
         click.echo(f"wrote {folder}/ (summary.json, fig6.png, run1..run3)")
@@ -911,6 +916,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         simulate,
     )
     from ballplate.model.params import RigParams
+    from ballplate.rig.record import json_safe
 
     name = controller
     if duration is not None:
@@ -945,7 +951,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
                               "exit_code": 0 if reason is None else 1,
                               **({} if reason is None else {"reason": reason})})
     if as_json:
-        click.echo(json.dumps(out))
+        click.echo(json.dumps(json_safe(out), allow_nan=False))
     else:
         _print_simulation(run, trajectory, folder)
     if reason is not None:  # the run did not reach its goal: exit 1, said in the summary
@@ -996,6 +1002,7 @@ def demo_cmd(out_dir, quiet) -> None:
     from ballplate.control.registry import resolve_name
     from ballplate.experiments import table2
     from ballplate.plots import plot_positioning
+    from ballplate.rig.record import json_safe
 
     folder = _out_folder(out_dir, "demo")
     names = ("pid", resolve_name("default"))
@@ -1022,6 +1029,7 @@ def demo_cmd(out_dir, quiet) -> None:
         tgt = f"({a['target_mm'][0]:.0f},{a['target_mm'][1]:.0f})"
         click.echo(f"{tgt:>14} | {fmt(a)} | {fmt(b)}")
     (folder / "summary.json").write_text(
-        json.dumps({"runs": [r.to_json() for r in results]}, indent=2) + "\n")
+        json.dumps(json_safe({"runs": [r.to_json() for r in results]}), indent=2,
+                   allow_nan=False) + "\n")
     click.echo(f"wrote {folder}/ (fig6_{pid.controller}.png, fig6_{best.controller}.png, "
                "summary.json)")

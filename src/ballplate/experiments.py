@@ -773,6 +773,8 @@ def close_recorder(recorder, summary: dict[str, Any]) -> None:
     """
     import json
 
+    from ballplate.rig.record import json_safe
+
     recorder.close(summary)
     path = getattr(recorder, "path", None)
     if path is None:
@@ -780,7 +782,7 @@ def close_recorder(recorder, summary: dict[str, Any]) -> None:
     f = Path(path) / "summary.json"
     merged = json.loads(f.read_text()) if f.exists() else {}
     merged.update(summary)
-    f.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
+    f.write_text(json.dumps(json_safe(merged), indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 __all__ = [

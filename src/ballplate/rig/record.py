@@ -271,7 +271,7 @@ class RunRecorder:
 
     def _write_summary(self, summary: dict[str, Any]) -> None:
         (self.path / SUMMARY_NAME).write_text(
-            json.dumps(_json_safe(summary), indent=2, sort_keys=True) + "\n"
+            json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n"
         )
 
     def __enter__(self) -> RunRecorder:
@@ -281,12 +281,20 @@ class RunRecorder:
         self.close()
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
+    """``value`` as strict JSON allows: NaN and infinities become null, numpy values plain.
+
+    Examples
+    --------
+    >>> import json, math
+    >>> json.dumps(json_safe({"x_mm": [1.0, math.nan], "t": math.inf}), allow_nan=False)
+    '{"x_mm": [1.0, null], "t": null}'
+    """
     value = _plain(value)
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
