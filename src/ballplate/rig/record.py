@@ -284,17 +284,25 @@ class RunRecorder:
 def json_safe(value: Any) -> Any:
     """``value`` as strict JSON allows: NaN and infinities become null, numpy values plain.
 
+    Keys whose value is None stay (as null), unlike the TOML form.
+
     Examples
     --------
     >>> import json, math
-    >>> json.dumps(json_safe({"x_mm": [1.0, math.nan], "t": math.inf}), allow_nan=False)
-    '{"x_mm": [1.0, null], "t": null}'
+    >>> json.dumps(json_safe({"x_mm": [1.0, math.nan], "t": math.inf, "rms": None}),
+    ...            allow_nan=False)
+    '{"x_mm": [1.0, null], "t": null, "rms": null}'
     """
-    value = _plain(value)
     if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, Path):
+        return str(value)
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
