@@ -11,6 +11,7 @@ import os
 import click
 
 from ballplate import __version__
+from ballplate.errors import RecordWriteError
 from ballplate.errors import UserError as BallplateUserError
 
 
@@ -110,6 +111,8 @@ class _Group(click.Group):
                 raise UserError(str(exc)) from None
             if isinstance(exc, FileNotFoundError):
                 raise UserError(f"{exc.filename}: no such file") from None
+            if isinstance(exc, RecordWriteError):  # its message names the file and the reason
+                raise RuntimeFailure(str(exc)) from None
             raise RuntimeFailure(f"{type(exc).__name__}: {exc}") from None
 
 
@@ -446,6 +449,7 @@ class _LazyProgress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+            self.bar = None  # closed once: a stopped command closes it before its last line
 
 
 def _video_hook(recorder, params):
@@ -501,7 +505,8 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     dropped frames, board link) and path/xy/tilt plots.  Ctrl-C or SIGTERM
     levels the plate, flushes the log, closes the devices and exits 0; a
     device failure levels the plate if it can and exits 1 with one line, as
-    does a run that ends with the ball never seen, lost or off the plate (the
+    do a file that cannot be written (disk full, read-only: the file and the
+    reason named) and a run that ends with the ball never seen, lost or off the plate (the
     reason is in summary.json).  A target, start or trajectory outside the
     camera's view or beyond the tilt limit is refused before the run (exit 2).
 
@@ -584,7 +589,9 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         progress.close()
     t = result.meta.get("timing", {})
     med = t.get("latency_median_s")
-    message = result.message
+    message = result.message + _warn_plots(recorder)
+    if recorder.write_errors and result.meta["exit_code"] == 0:  # the summary: disk full
+        result.meta["exit_code"], message = 1, recorder.write_errors[0]
     if result.meta["exit_code"] == 0 and result.status != "stopped":  # Ctrl-C stays exit 0
         src = opened.source
         reason = run_failure(result, src.status if CAP_STATUS in capabilities(src) else "ok")
@@ -787,6 +794,35 @@ def plot_cmd(run_dir) -> None:
 
 
 # ---- experiment, simulate, demo -----------------------------------------------
+def _ignore_sigint() -> None:
+    """Ignore further Ctrl-C while a stopped command writes what it completed."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _write_json(path, obj: dict) -> None:
+    """Write ``obj`` as strict JSON to ``path`` (a file that cannot be written: exit 1)."""
+    import json
+
+    from ballplate.rig.record import json_safe
+
+    try:
+        path.write_text(json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+    except OSError as exc:
+        raise RuntimeFailure(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def _warn_plots(recorder) -> str:
+    """Warn about the plots a closed run folder is missing; return a note for the last line."""
+    missing = getattr(recorder, "plots_missing", [])
+    if not missing:
+        return ""
+    names = ", ".join(str(recorder.path / n) for n in missing)
+    click.echo(f"ballplate: warning: plots not written: {names}", err=True)
+    return f", plots missing ({', '.join(missing)})"
+
+
 def _out_folder(out_dir: str | None, name: str):
     """The run folder to write: --out DIR, or runs/<timestamp>-<name>."""
     from pathlib import Path
@@ -835,7 +871,8 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     rendered frames, detection and localisation with the camera matrix from the
     simulated three-tilt calibration; prints target, reached position, X and Y
     error, settling time (2 mm band) and overshoot, and writes a figure like
-    the paper's Fig. 6.
+    the paper's Fig. 6.  Ctrl-C stops as `run` does (exit 0): the rows completed
+    and their figure are kept, summary.json says "stopped" and how many completed.
 
     \b
     Examples:
@@ -844,9 +881,10 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
       ballplate experiment table2 --out runs/t2
     """
     import json
+    import sys
 
     from ballplate.control.registry import resolve_name
-    from ballplate.experiments import table2
+    from ballplate.experiments import STOPPED_SUMMARY, table2
     from ballplate.rig.record import json_safe
 
     name = controller
@@ -854,6 +892,16 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     progress = _LazyProgress(not quiet, f"table2 {resolve_name(name)}")
     try:
         res = table2(name, seed=seed, out_dir=folder, progress=progress)
+    except KeyboardInterrupt as exc:  # Ctrl-C, as `run`: the rows completed kept, exit 0
+        _ignore_sigint()
+        progress.close()
+        part = getattr(exc, "partial", None)
+        rows = part.rows if part is not None else []
+        _write_json(folder / "summary.json", {
+            **STOPPED_SUMMARY, "controller": resolve_name(name), "rows": rows,
+            "completed": len(rows), "figure": "fig6.png" if rows else None})
+        click.echo(f"stopped by SIGINT: {len(rows)} of 3 runs completed; run folder {folder}")
+        sys.exit(0)
     finally:
         progress.close()
     summary = json_safe(res.to_json())
@@ -895,6 +943,9 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     that ends with the ball never seen, lost or off the plate exits 1 (the
     reason on stderr and in summary.json); points or a trajectory outside the
     camera's view or beyond the tilt limit are refused before the run (exit 2).
+    Ctrl-C stops the run as for `run`: the log so far is kept, summary.json says
+    "stopped", one line names the folder, exit 0.  A file that cannot be
+    written (disk full...) ends the run with one line naming it, exit 1.
 
     \b
     Examples:
@@ -906,6 +957,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     import sys
 
     from ballplate.control.registry import resolve_name
+    from ballplate.errors import RecordWriteError
     from ballplate.experiments import (
         check_in_view,
         close_recorder,
@@ -942,6 +994,15 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         with closed_on_error(recorder):
             run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
                            seed=seed, recorder=recorder, progress=progress)
+    except KeyboardInterrupt:  # Ctrl-C, as `run`: the log so far kept, exit 0
+        _ignore_sigint()
+        progress.close()
+        click.echo(f"stopped by SIGINT: {recorder.rows} frames logged; run folder {folder}")
+        sys.exit(0)
+    except RecordWriteError as exc:  # disk full, read-only...: the file named, exit 1
+        progress.close()
+        click.echo(f"ballplate: failed: {exc}; run folder {folder}", err=True)
+        sys.exit(1)
     finally:
         progress.close()
     out = {"controller": run.controller, "rows": [run.row]}
@@ -950,6 +1011,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
                               "plant_status": run.plant_status, "camera": run.camera_source,
                               "exit_code": 0 if reason is None else 1,
                               **({} if reason is None else {"reason": reason})})
+    _warn_plots(recorder)
     if as_json:
         click.echo(json.dumps(json_safe(out), allow_nan=False))
     else:
@@ -992,25 +1054,48 @@ def _print_simulation(run, trajectory, folder) -> None:
 def demo_cmd(out_dir, quiet) -> None:
     """Table 2 for the paper's PID and the default controller, side by side (< 1 min).
 
+    Ctrl-C stops as `run` does (exit 0): the rows completed, their figures and a
+    summary.json that says "stopped" are kept.
+
     \b
     Examples:
       ballplate demo
       ballplate demo --out runs/demo
     """
     import json
+    import sys
 
     from ballplate.control.registry import resolve_name
-    from ballplate.experiments import table2
+    from ballplate.experiments import STOPPED_SUMMARY, table2
     from ballplate.plots import plot_positioning
     from ballplate.rig.record import json_safe
 
     folder = _out_folder(out_dir, "demo")
     names = ("pid", resolve_name("default"))
     progress = _LazyProgress(not quiet, "demo")
+    results = []
     try:  # one bar over both controllers' Table 2 runs (simulated seconds)
-        results = [table2(name, progress=lambda t, total, k=k: progress(k * total + t,
-                                                                          len(names) * total))
-                   for k, name in enumerate(names)]
+        for k, name in enumerate(names):
+            results.append(table2(name, progress=lambda t, total, k=k: progress(
+                k * total + t, len(names) * total)))
+    except KeyboardInterrupt as exc:  # Ctrl-C, as `run`: the rows completed kept, exit 0
+        _ignore_sigint()
+        progress.close()
+        part = getattr(exc, "partial", None)
+        done = [r for r in (*results, part) if r is not None and r.rows]
+        figures = []
+        for res in done:
+            figures.append(f"fig6_{res.controller}.png")
+            plot_positioning(res.runs, folder / figures[-1],
+                             title=f"Table 2 runs, controller '{res.controller}' "
+                                   "(cf. paper Fig. 6), stopped")
+        n = sum(len(r.rows) for r in done)
+        _write_json(folder / "summary.json", {
+            **STOPPED_SUMMARY, "runs": [r.to_json() for r in done], "completed": n,
+            "figures": figures})
+        click.echo(f"stopped by SIGINT: {n} of {3 * len(names)} runs completed; "
+                   f"run folder {folder}")
+        sys.exit(0)
     finally:
         progress.close()
     for res in results:

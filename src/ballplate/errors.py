@@ -127,6 +127,11 @@ class CameraError(HardwareError):
     """The camera failed: the message names the device or file."""
 
 
+class RecordWriteError(RuntimeFailure):
+    """A run-folder file could not be written (disk full, read-only, no permission):
+    the message names the file and the operating system's reason."""
+
+
 class ConformanceError(BallplateError, AssertionError):
     """A backend or controller does not meet its interface (``ballplate.testing``)."""
 
@@ -150,6 +155,7 @@ __all__ = [
     "ParamsError",
     "ProtocolError",
     "RecordError",
+    "RecordWriteError",
     "RegistryError",
     "RigFileError",
     "RuntimeFailure",

@@ -38,7 +38,7 @@ import numpy as np
 from ballplate import units
 from ballplate.control.reference import Step, parse_trajectory, trajectory_period
 from ballplate.control.registry import make_controller, resolve_name
-from ballplate.errors import ExperimentError, RegistryError
+from ballplate.errors import ExperimentError, RecordWriteError, RegistryError
 from ballplate.loop import Loop, TruthLocator, VisionLocator
 from ballplate.model.params import RigParams
 from ballplate.results import RunResult
@@ -665,7 +665,7 @@ class Table2Result:
             f"{'target mm':>14} | {'paper reached':>16} {'paper err':>12} | "
             f"{'reached':>16} {'err X':>6} {'err Y':>6} {'settle s':>8} {'over %':>6}",
         ]
-        for r, p in zip(self.rows, self.paper, strict=True):
+        for r, p in zip(self.rows, self.paper[: len(self.rows)], strict=True):
             st = "-" if r["settling_time_s"] is None else f"{r['settling_time_s']:.2f}"
             lines.append(
                 f"{_pair(r['target_mm'], 0):>14} | {_pair(p.actual, 2):>16} "
@@ -693,7 +693,9 @@ def table2(
     Every controller runs on the same rig and seeds.  With ``out_dir`` each run
     is recorded (``run1``..``run3``) and the Fig. 6-style figure is written.
     ``progress(t, total)`` is called after every frame with the simulated time
-    of the runs so far and that of all three (``3 duration``), s.
+    of the runs so far and that of all three (``3 duration``), s.  Ctrl-C
+    (``KeyboardInterrupt``) raises :class:`Stopped` with the rows completed
+    (their figure written first when ``out_dir`` is given).
 
     Examples
     --------
@@ -719,28 +721,38 @@ def table2(
         plan_run(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
                  duration, name, None, params, smooth_time=0.0)
     rows, runs = [], []
-    for i, pr in enumerate(paper, start=1):
-        recorder = None
-        if out_dir is not None:
-            recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}")
-        with closed_on_error(recorder):
-            run = simulate(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
-                           duration=duration, controller=name, seed=seed, params=params,
-                           vision=vision, camera=camera, recorder=recorder,
-                           progress=None if progress is None else (
-                               lambda t, _d, off=(i - 1) * duration: progress(
-                                   off + t, len(paper) * duration)))
-        if recorder is not None:
-            close_recorder(recorder, {"controller": name, "rows": [run.row]})
-        rows.append(run.row)
-        runs.append(run)
     res = Table2Result(name, rows, paper, runs, source)
+    try:
+        for i, pr in enumerate(paper, start=1):
+            recorder = None
+            if out_dir is not None:
+                recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}")
+            with closed_on_error(recorder):
+                run = simulate(units.mm_to_m(np.array(pr.start)),
+                               units.mm_to_m(np.array(pr.target)),
+                               duration=duration, controller=name, seed=seed, params=params,
+                               vision=vision, camera=camera, recorder=recorder,
+                               progress=None if progress is None else (
+                                   lambda t, _d, off=(i - 1) * duration: progress(
+                                       off + t, len(paper) * duration)))
+            if recorder is not None:
+                close_recorder(recorder, {"controller": name, "rows": [run.row]})
+            rows.append(run.row)
+            runs.append(run)
+    except KeyboardInterrupt:  # Ctrl-C: the rows completed, and their figure, are kept
+        if out_dir is not None and runs:
+            _fig6(runs, Path(out_dir) / "fig6.png", name)
+        raise Stopped(res) from None
     if out_dir is not None:
-        from ballplate.plots import plot_positioning
-
-        plot_positioning(runs, Path(out_dir) / "fig6.png",
-                         title=f"Table 2 runs, controller '{name}' (cf. paper Fig. 6)")
+        _fig6(runs, Path(out_dir) / "fig6.png", name)
     return res
+
+
+def _fig6(runs: list[RunOutcome], path: Path, name: str) -> None:
+    """Write the Fig. 6-style figure of the Table 2 ``runs`` to ``path``."""
+    from ballplate.plots import plot_positioning
+
+    plot_positioning(runs, path, title=f"Table 2 runs, controller '{name}' (cf. paper Fig. 6)")
 
 
 def make_recorder(out_dir: str | Path, name: str = "run", config: dict[str, Any] | None = None):
@@ -751,17 +763,39 @@ def make_recorder(out_dir: str | Path, name: str = "run", config: dict[str, Any]
     return RunRecorder(out_dir, name=name, config=config)
 
 
+class Stopped(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during an experiment; ``partial`` holds what was completed.
+
+    A ``KeyboardInterrupt``, so code that does not know it still sees an interrupt.
+    """
+
+    def __init__(self, partial: Any = None) -> None:
+        super().__init__("stopped by SIGINT")
+        self.partial = partial
+
+
+STOPPED_SUMMARY = {"status": "stopped", "message": "stopped by SIGINT", "exit_code": 0}
+
+
 @contextlib.contextmanager
 def closed_on_error(recorder):
-    """Context: if the body raises, close ``recorder`` (if any) with ``{"error": "run aborted"}``.
+    """Context: if the body raises, close ``recorder`` (if any) with a summary that says why.
 
-    The run folder then holds the log so far and a summary that says it ended early.
+    Ctrl-C (``KeyboardInterrupt``): ``status`` "stopped", ``exit_code`` 0; a
+    file that could not be written or another error: ``status`` "error",
+    ``exit_code`` 1 and the one-line ``message``.  The run folder then holds
+    the log so far and a summary that says it ended early.
     """
     try:
         yield recorder
-    except BaseException:
+    except KeyboardInterrupt:
         if recorder is not None:
-            recorder.close({"error": "run aborted"})
+            recorder.close(dict(STOPPED_SUMMARY))
+        raise
+    except BaseException as exc:
+        if recorder is not None:
+            recorder.close({"status": "error", "error": "run aborted",
+                            "message": str(exc) or type(exc).__name__, "exit_code": 1})
         raise
 
 
@@ -780,17 +814,26 @@ def close_recorder(recorder, summary: dict[str, Any]) -> None:
     if path is None:
         return
     f = Path(path) / "summary.json"
+    errors = getattr(recorder, "write_errors", [])
+    if errors:  # the disk is full or read-only: the first file that could not be written
+        raise RecordWriteError(errors[0])
     merged = json.loads(f.read_text()) if f.exists() else {}
     merged.update(summary)
-    f.write_text(json.dumps(json_safe(merged), indent=2, sort_keys=True, allow_nan=False) + "\n")
+    try:
+        f.write_text(json.dumps(json_safe(merged), indent=2, sort_keys=True,
+                                allow_nan=False) + "\n")
+    except OSError as exc:
+        raise RecordWriteError(f"{f}: cannot write ({exc.strerror or exc})") from None
 
 
 __all__ = [
     "SETTLE_BAND",
+    "STOPPED_SUMMARY",
     "ExperimentError",
     "PaperRow",
     "RunOutcome",
     "RunPlan",
+    "Stopped",
     "Table2Result",
     "calibrated_camera",
     "check_in_view",

@@ -20,6 +20,7 @@ are imported when used.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -29,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.errors import RecordError
+from ballplate.errors import RecordError, RecordWriteError
 from ballplate.results import CONFIG_NAME, LOG_NAME, SUMMARY_NAME, RunResult
 
 VIDEO_NAME = "video.avi"
+PLOT_NAMES = ("path.png", "xy_t.png", "tilt_t.png")  # ballplate.plots.plot_run's files
 
 
 
@@ -158,6 +160,8 @@ class RunRecorder:
         self.plots = plots
         self._writer = None
         self._closed = False
+        self.write_errors: list[str] = []  # "<file>: cannot write (<reason>)", in order
+        self.plots_missing: list[str] = []  # plot files that could not be written
         self._file = open(out / LOG_NAME, "w", newline="", buffering=1 << 16)  # noqa: SIM115
         if config is not None:
             self.write_config(config)
@@ -169,7 +173,10 @@ class RunRecorder:
 
         text = "# ballplate run configuration, resolved (SI units: m, rad, s, V).\n"
         text += tomli_w.dumps(_plain(config))
-        (self.path / CONFIG_NAME).write_text(text)
+        try:
+            (self.path / CONFIG_NAME).write_text(text)
+        except OSError as exc:  # disk full, read-only: one line naming the file
+            raise self._write_failed(CONFIG_NAME, exc) from None
 
     # ---- rows --------------------------------------------------------------------
     def write(self, row: dict[str, float]) -> None:
@@ -189,9 +196,19 @@ class RunRecorder:
         if extra:
             self.dropped_keys |= extra
         line = ",".join(_fmt(row.get(c)) for c in self.columns) + "\n"
-        self._file.write(line)
-        self._file.flush()
+        try:
+            self._file.write(line)
+            self._file.flush()
+        except OSError as exc:  # disk full, read-only, no permission: end the run, named
+            raise self._write_failed(LOG_NAME, exc) from None
         self.rows += 1
+
+    def _write_failed(self, name: str, exc: OSError) -> RecordWriteError:
+        """Note that ``name`` could not be written and return the error to raise."""
+        line = f"{self.path / name}: cannot write ({exc.strerror or exc})"
+        if line not in self.write_errors:
+            self.write_errors.append(line)
+        return RecordWriteError(line)
 
     def write_frame(
         self,
@@ -245,14 +262,22 @@ class RunRecorder:
         """Flush and close the log; write ``summary.json`` and the plots.
 
         Safe to call twice (the second call does nothing).  A plot that
-        fails is reported in ``summary.json`` under ``plot_error``; it never
-        loses the log or the summary.
+        fails is reported in ``summary.json`` under ``plot_error`` and
+        ``plots_missing`` (also kept in ``self.plots_missing``); it never
+        loses the log or the summary.  A file that cannot be written (disk
+        full...) never raises here: it is listed in ``self.write_errors``
+        and everything else is still written.
         """
         if self._closed:
             return
         self._closed = True
-        self._file.flush()
-        self._file.close()
+        for step in (self._file.flush, self._file.close):
+            try:
+                step()
+            except OSError as exc:
+                self._write_failed(LOG_NAME, exc)
+                with contextlib.suppress(OSError):
+                    self._file.close()
         if self._writer is not None:
             self._writer.release()
         out = dict(summary or {})
@@ -266,13 +291,18 @@ class RunRecorder:
 
                 plot_run(self.path)
             except Exception as exc:  # noqa: BLE001 - plots must never lose a run
-                out["plot_error"] = f"{type(exc).__name__}: {exc}"
+                reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                out["plot_error"] = f"{type(exc).__name__}: {reason}"
+                self.plots_missing = [n for n in PLOT_NAMES if not (self.path / n).exists()]
+                out["plots_missing"] = self.plots_missing
                 self._write_summary(out)
 
     def _write_summary(self, summary: dict[str, Any]) -> None:
-        (self.path / SUMMARY_NAME).write_text(
-            json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n"
-        )
+        text = json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n"
+        try:
+            (self.path / SUMMARY_NAME).write_text(text)
+        except OSError as exc:
+            self._write_failed(SUMMARY_NAME, exc)
 
     def __enter__(self) -> RunRecorder:
         return self

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ballplate import units
-from ballplate.errors import HardwareError, UserError
+from ballplate.errors import HardwareError, RecordWriteError, UserError
 from ballplate.interfaces import CAP_SETTLE_LEVEL, CAP_STATS, CAP_STATUS, CAP_WARNINGS, capabilities
 from ballplate.model.params import RigParams
 from ballplate.results import RunResult
@@ -375,6 +375,8 @@ def run_session(
             status, message = "stopped", "stopped by SIGINT"
         except HardwareError as exc:
             status, message, code = "error", str(exc), 1
+        except RecordWriteError as exc:  # a log file could not be written: named, exit 1
+            status, message, code = "error", str(exc), 1
         except UserError as exc:  # input found wrong once running (a frame size): exit 2
             status, message, code = "error", str(exc), 2
         except Exception as exc:  # noqa: BLE001 - no traceback for the user; the log is kept
@@ -389,6 +391,8 @@ def run_session(
             message += "; the board is unreachable: its watchdog levels the plate"
         elif not level:
             message += "; the plate did not read level within 2 s"
+        elif status == "error":
+            message += "; plate levelled"
         summary: dict[str, Any] = {
             "status": status,
             "message": message,
