@@ -689,14 +689,19 @@ def emulate_board_cmd(speed, seed, ball, params_path, duration) -> None:
               help="Rig file: camera calibration, latency, controller.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Run folder to write.")
 @click.option("--tilt-log", type=click.Path(dir_okay=False),
-              help="log.csv of the recorded run: plate tilt per frame (default: level).")
+              help="log.csv of the recorded run: plate tilt at each frame's capture, from its "
+                   "t_s, t_capture_s, alpha_rad, beta_rad columns (default: level).")
 @click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     """Run detection and localisation on a recorded video and write the same log as a run.
 
     The controller runs too (its commands are logged, not sent anywhere).
-    Tilts come from --tilt-log (alpha_rad, beta_rad columns, by row) or are
-    taken as level.
+    Tilts come from --tilt-log or are taken as level.  Row k of the log is
+    frame k of the video; a frame shows the plate at its capture
+    (t_capture_s), while the log's encoder tilt (alpha_rad, beta_rad) was read
+    at delivery (t_s, one camera latency later).  Replay uses for each frame
+    the encoder tilt interpolated in t_s at that frame's t_capture_s.  A log
+    without t_s, t_capture_s, alpha_rad and beta_rad is refused.
 
     \b
     Examples:
@@ -710,6 +715,7 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     from ballplate.errors import CameraError
     from ballplate.results import RunResult
     from ballplate.rig.record import RunRecorder
+    from ballplate.rig.replay import TiltLog
     from ballplate.rig.rigfile import load_rig
     from ballplate.rig.session import open_replay, run_session
 
@@ -719,11 +725,7 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
     params = rig.params()
     tilts = None
     if tilt_log:
-        log = RunResult.from_run_dir(tilt_log, "loop")
-        if "alpha_rad" not in log or "beta_rad" not in log:
-            raise UserError(f"{tilt_log}: needs columns alpha_rad and beta_rad")
-        cols = log.read(["alpha_rad", "beta_rad"])
-        tilts = list(zip(cols["alpha_rad"], cols["beta_rad"], strict=True))
+        tilts = TiltLog.from_log(RunResult.from_run_dir(tilt_log, "loop"), str(tilt_log))
     try:  # camera backend "video" (unpaced), board backend "replay"
         opened = open_replay(rig, video, params, tilts)
     except CameraError:  # the file is there (checked above) but OpenCV cannot decode it

@@ -31,7 +31,7 @@ Examples
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -68,8 +68,8 @@ class BackendContext:
     paced : bool
         A video file is delivered at its frame times on the rig clock (a live
         camera); False (replay): as fast as it is read.
-    tilts : sequence of (float, float), optional
-        Replay only: the recorded encoder tilt per frame, rad.
+    tilts : TiltLog, optional
+        Replay only: the recorded run's tilt history (row k = video frame k).
     inner_design : ballplate.control.InnerDesign or None
         Inner-loop gains from the rig file's ``[controller.inner]`` (None: the
         board's own).
@@ -89,7 +89,7 @@ class BackendContext:
     clock: Callable[[], float] = time.monotonic
     wait: Callable[[float], Any] | None = time.sleep
     paced: bool = True
-    tilts: Sequence[tuple[float, float]] | None = None
+    tilts: Any = None
     inner_design: Any = None
     port: str = ""
     emulator: Any = None
@@ -203,7 +203,7 @@ class ReplayBackend:
 
         # the rig clock is the video's own: frame number over frame rate
         ctx.clock = lambda: source.index / source.fps
-        return ReplayActuator(source, list(ctx.tilts) if ctx.tilts is not None else None)
+        return ReplayActuator(source, ctx.tilts)
 
 
 # ==== registrations ==========================================================================

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -17,6 +17,7 @@ from ballplate.model.params import RigParams
 from ballplate.results import RunResult
 from ballplate.rig.backends import BackendContext
 from ballplate.rig.pacing import Pacer, StopRun
+from ballplate.rig.replay import TiltLog
 from ballplate.rig.rigfile import BoardConfig, CameraConfig, ControllerConfig, RigConfig
 
 
@@ -114,7 +115,7 @@ def open_simulator(params: RigParams, seed: int = 0,
 
 
 def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
-             paced: bool = True, tilts: Sequence[tuple[float, float]] | None = None,
+             paced: bool = True, tilts: TiltLog | None = None,
              inner_design: Any = None) -> OpenRig:
     """Open the camera and the board backends a rig file names (``ballplate.registry``).
 
@@ -132,8 +133,8 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
         Default ``rig.params()``.
     paced : bool
         A video-file camera delivers at its frame times (False for replay).
-    tilts : sequence of (float, float), optional
-        Replay: recorded encoder tilts per frame, rad.
+    tilts : TiltLog, optional
+        Replay: the recorded run's tilt history (:class:`ballplate.rig.replay.TiltLog`).
     inner_design : ballplate.control.InnerDesign, optional
         Inner-loop gains; default the rig file's ``[controller.inner]``, if any.
 
@@ -193,7 +194,7 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
 
 
 def open_replay(rig: RigConfig, video: str, params: RigParams | None = None,
-                tilts: Sequence[tuple[float, float]] | None = None) -> OpenRig:
+                tilts: TiltLog | None = None) -> OpenRig:
     """A recorded video (camera backend ``video``, unpaced) with the ``replay`` board.
 
     ``params`` get the video's own frame rate.  Raises CameraError if OpenCV
