@@ -75,6 +75,12 @@ class VisionLocator:
         self.window = int(window) if window is not None else int(self.detector.window) + 8
         self._sensor = (camera.height, camera.width)
 
+    def warm_up(self) -> None:
+        """Run the detector once on a synthetic ball (see ``BallDetector.warm_up``)."""
+        warm = getattr(self.detector, "warm_up", None)
+        if warm is not None:
+            warm()
+
     def roi(self, predicted_pos: np.ndarray | None, tilt: np.ndarray):
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
         if predicted_pos is None:

@@ -360,6 +360,11 @@ def run_session(
     try:
         try:
             loop = loop_factory(pacer.source, pacer.actuator, prec)
+            # the first detection loads compiled code (~0.25 s): done before the first
+            # frame is asked for, so a live camera's frames do not queue up behind it
+            warm = getattr(getattr(loop, "locator", None), "warm_up", None)
+            if warm is not None:
+                warm()
             loop_result = loop.run(reference, duration, t0, log=log)
             status = loop_result.status
             message = {

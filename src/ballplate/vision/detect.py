@@ -202,6 +202,22 @@ class BallDetector:
         return S
 
     # ---- public ------------------------------------------------------------
+    def warm_up(self) -> Detection:
+        """Detect a synthetic ball once, so that the first real frame is not slow.
+
+        The first detection loads the compiled (numba) kernels and runs OpenCV's
+        first calls: about 0.25 s.  A run calls this before it asks the camera
+        for its first frame, so a live camera's frames are not left waiting.
+        Returns the synthetic frame's detection.
+        """
+        import cv2
+
+        r = 0.5 * (self.rmin + self.rmax)
+        side = int(2 * math.ceil(r) + 24)
+        img = np.full((side, side), 40, np.uint8)
+        cv2.circle(img, (side // 2, side // 2), int(round(r)), 220, -1, cv2.LINE_AA)
+        return self.detect(img, sensor_shape=(side, side))
+
     def detect(
         self,
         image: np.ndarray,
