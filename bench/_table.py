@@ -1,7 +1,8 @@
-"""The table every benchmark prints: what was measured | figure | target | met."""
+"""What every benchmark shares: the table it prints, and running on one core."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
 
@@ -16,3 +17,12 @@ def print_table(rows: Sequence[tuple[str, str, str, bool | None]],
     for what, fig, target, ok in rows:
         met = "" if ok is None else ("yes" if ok else "NO")
         print(f"{what:<{w}} | {fig:>{fw}} | {target:>{tw}} | {met}")
+
+
+def pin_one_core() -> None:
+    """Run this process on one core (the figures are quoted per core); no-op where unsupported."""
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        except OSError:
+            pass

@@ -18,7 +18,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import statistics  # noqa: E402
 import time  # noqa: E402
 
-from _table import print_table  # noqa: E402
+from _table import pin_one_core, print_table  # noqa: E402
 
 
 def _speed(params, camera, repeats: int = 3, duration: float = 8.0) -> float:
@@ -58,11 +58,7 @@ def _demo_wall_time() -> float:
 
 
 def main() -> None:
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        except OSError:
-            pass
+    pin_one_core()
     from ballplate.experiments import calibrated_camera, simulate, table2
     from ballplate.model.params import RigParams
 

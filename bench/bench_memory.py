@@ -28,7 +28,7 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from _table import print_table  # noqa: E402
+from _table import pin_one_core, print_table  # noqa: E402
 
 SHORT_S = 10.0
 LONG_S = 1800.0
@@ -64,11 +64,7 @@ def _peak_mb(command: str, duration: float) -> float:
 
 
 def main() -> None:
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-        except OSError:
-            pass
+    pin_one_core()
     rows: list[tuple[str, str, str, bool]] = []
     for command in ("simulate", "run"):
         short = _peak_mb(command, SHORT_S)

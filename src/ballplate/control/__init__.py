@@ -10,9 +10,9 @@ Nothing here imports OpenCV, matplotlib or serial.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from ballplate._lazy import lazy_exports
 from ballplate.control.registry import (
     DEFAULT_CONTROLLER,
     GainKey,
@@ -63,18 +63,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    """Import a controller or design name on first use (PEP 562)."""
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ballplate.control' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_exports("ballplate.control", _LAZY, globals())
 
 
 __all__ = [
