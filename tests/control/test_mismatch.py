@@ -1,0 +1,74 @@
+"""Every registered controller on plants it was not designed from.
+
+The controller, the estimator and the loop believe the default rig
+(``RigParams()``); the simulated plant is another one: a hollow ball
+(I/(m r^2) = 2/3 instead of 2/5), 45 ms camera latency instead of 30 ms, motor
+resistance +10 %, rolling resistance and static friction doubled, and all of
+them at once.  Fast path (true capture-time position plus the estimator's
+assumed 0.25 mm noise), the three Table 2 moves, 8 s each, seed 1.
+
+Measured (worst of the three moves, mean over the last second):
+
+| truth       | pid     | lqr     |
+|-------------|---------|---------|
+| hollow ball | 0.38 mm | 0.43 mm |
+| latency     | 0.42 mm | 0.46 mm |
+| motor       | 0.42 mm | 0.38 mm |
+| friction x2 | 1.12 mm | 0.35 mm |
+| all of them | 1.00 mm | 0.43 mm |
+
+The paper's PID exceeds the paper's 1 mm with doubled friction (its integral
+is slow against the static-friction dead zone); the bounds below hold what is
+measured, with a margin, so a regression shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from ballplate.control.estimate import BallEstimator
+from ballplate.control.reference import Step
+from ballplate.control.registry import make_controller
+from ballplate.loop import Loop, TruthLocator
+from ballplate.model.params import RigParams
+from ballplate.registry import controllers
+from ballplate.rig.simulated import SimulatedRig
+
+BELIEF = RigParams()
+MOVES = ((0.05, 0.05), (0.04, -0.02), (-0.02, 0.03))  # paper Table 2 targets, m
+BOUND_M = {"pid": 1.4e-3, "lqr": 0.6e-3}
+
+
+def _truth(kind: str) -> RigParams:
+    p = BELIEF
+    if kind in ("hollow", "all"):
+        p = p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0))
+    if kind in ("latency", "all"):
+        p = p.replace(camera=replace(p.camera, latency=0.045))
+    if kind in ("motor", "all"):
+        p = p.replace(motor=replace(p.motor, resistance=p.motor.resistance * 1.1))
+    if kind in ("friction", "all"):
+        im = p.imperfections
+        p = p.replace(imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
+                                            static_tilt=2 * im.static_tilt))
+    return p
+
+
+@pytest.mark.parametrize("kind", ["hollow", "latency", "motor", "friction", "all"])
+@pytest.mark.parametrize("name", controllers.names(aliases=False))
+def test_controller_reaches_table2_on_a_plant_it_was_not_designed_from(name, kind):
+    truth = _truth(kind)
+    assert truth != BELIEF
+    for target in MOVES:
+        rig = SimulatedRig(truth, seed=1, render=False)
+        ctl = make_controller(name, BELIEF)
+        loop = Loop(rig, rig, ctl, TruthLocator(seed=1), BELIEF,
+                    estimator=BallEstimator(BELIEF))
+        res = loop.run(Step((0.0, 0.0), target, ctl.step_smooth_time), 8.0)
+        assert res.status == "ok" and loop.lost_events == 0, (name, kind, target, res.status)
+        last = res.t >= res.t[-1] - 1.0
+        err = max(abs(res["x_m"][last].mean() - target[0]),
+                  abs(res["y_m"][last].mean() - target[1]))
+        assert err <= BOUND_M.get(name, 1.0e-3), (name, kind, target, err)
