@@ -21,7 +21,8 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "ballplate"
 
 # ballplate modules and subpackages each layer may import (besides third-party libraries)
 CORE = {"ballplate", "ballplate.units", "ballplate.errors", "ballplate.registry",
-        "ballplate.interfaces", "ballplate.results", "ballplate.config", "ballplate._lazy"}
+        "ballplate.alarms", "ballplate.interfaces", "ballplate.results", "ballplate.config",
+        "ballplate._lazy"}
 ALLOWED = {
     "model": CORE | {"ballplate.model"},
     "vision": CORE | {"ballplate.model", "ballplate.vision"},

@@ -45,6 +45,9 @@ _EXPORTS: dict[str, str] = {
     "PlateParams": "ballplate.model.params",
     "RatesParams": "ballplate.model.params",
     "RigParams": "ballplate.model.params",
+    # alarms
+    "Alarm": "ballplate.alarms",
+    "AlarmLog": "ballplate.alarms",
     # model
     "Plant": "ballplate.model.sim",
     "BatchPlant": "ballplate.model.sim",

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ballplate import results
+from ballplate.alarms import AlarmLog
 from ballplate.interfaces import Actuator, Frame, FrameSource, Recorder
 from ballplate.results import RunResult, SignalBuffer
 
@@ -171,6 +172,10 @@ class Loop:
     recorder : Recorder, optional
     level_tau : float
         Time constant of the levelling when the ball is lost, s.
+    alarms : ballplate.alarms.AlarmLog, optional
+        Where the run's alarms go; default a new one that forwards each alarm to
+        ``recorder.write_alarm`` when the recorder has it (a run folder's
+        ``alarms.jsonl``).  The loop raises ``ball_lost`` and ``ball_found``.
 
     Examples
     --------
@@ -202,6 +207,7 @@ class Loop:
         estimator=None,
         recorder: Recorder | None = None,
         level_tau: float = 0.3,
+        alarms: AlarmLog | None = None,
     ) -> None:
         from ballplate.control.estimate import BallEstimator
 
@@ -209,6 +215,10 @@ class Loop:
         self.locator, self.params, self.recorder = locator, params, recorder
         self.estimator = estimator if estimator is not None else BallEstimator(params)
         self.level_tau = float(level_tau)
+        if alarms is None:
+            alarms = AlarmLog(sink=getattr(recorder, "write_alarm", None))
+        self.alarms = alarms
+        self.t_run = 0.0  # run time of the last frame (its t_s), s
         self.tilt_cmd = np.zeros(2)
         self._t_last: float | None = None
         self._roi = None
@@ -239,6 +249,7 @@ class Loop:
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
+        self.t_run = t_now - t0
         self.tilt_cmd = self._command(e, ref, t_now)
         self.actuator.command_tilt(self.tilt_cmd)
         self._next_window(accepted and e.status == "tracking", frame, tilt_c)
@@ -255,14 +266,25 @@ class Loop:
             if self._was_lost:
                 self.controller.reset()
                 self._was_lost = False
+                if self.lost_events:
+                    self.alarm("ball_found", "ball seen again at "
+                               f"({e.position[0] * 1e3:.1f}, {e.position[1] * 1e3:.1f}) mm")
             cmd = self.controller.update(t_now, e, ref)
         else:  # lost (or never seen): level smoothly, forget the integrators
             if not self._was_lost:
                 self.lost_events += e.status == "lost"
+                if e.status == "lost":
+                    self.alarm("ball_lost", "ball lost near "
+                               f"({e.position[0] * 1e3:.1f}, {e.position[1] * 1e3:.1f}) mm; "
+                               "levelling the plate")
                 self.controller.reset()
                 self._was_lost = True
             cmd = self.tilt_cmd * math.exp(-dt / self.level_tau)
         return self._limit(np.asarray(cmd, float), dt)
+
+    def alarm(self, kind: str, message: str, t_s: float | None = None):
+        """Raise an alarm at run time ``t_s`` (default: the current frame's ``t_s``), s."""
+        return self.alarms.raise_alarm(self.t_run if t_s is None else t_s, kind, message)
 
     def _next_window(self, tracking: bool, frame: Frame, tilt: np.ndarray) -> None:
         """Where to look next: a window around the prediction while tracking, else everywhere."""
@@ -352,7 +374,8 @@ class Loop:
         ``log``: as in :meth:`run` (the result is read from it); without it, the
         rows this loop kept in memory.
         """
-        meta = {"lost_events": self.lost_events}
+        meta = {"lost_events": self.lost_events, "alarms": self.alarms.to_json(),
+                "alarm_count": len(self.alarms)}
         if log is not None:
             return RunResult.from_run_dir(log, status=status, meta=meta)
         signals = self._buffer.arrays() if self._buffer is not None else {}

@@ -384,6 +384,12 @@ class _PacedRecorder:
         if self.inner is not None:
             self.inner.write(row)
 
+    def write_alarm(self, alarm: Any) -> None:
+        """Pass an alarm to the wrapped recorder (its ``alarms.jsonl``), if it keeps them."""
+        sink = getattr(self.inner, "write_alarm", None)
+        if sink is not None:
+            sink(alarm)
+
     def close(self, summary: dict[str, Any] | None = None) -> None:
         # The loop may close its recorder when it ends; the run's own summary
         # (status, timing, link statistics) is added by :meth:`finish`.

@@ -5,6 +5,7 @@ interface and writes, in ``runs/<timestamp>-<name>/`` (or a folder given)::
 
     config.toml     the resolved configuration, written when the run starts
     log.csv         one row per frame, written and flushed as the run goes
+    alarms.jsonl    one alarm a line (``ballplate.alarms``), flushed as raised
     summary.json    run summary (given by the caller, plus counts from the log)
     path.png, xy_t.png, tilt_t.png   plots drawn at close (ballplate.plots)
     video.avi       optional annotated camera view (detection and target drawn)
@@ -34,6 +35,7 @@ from ballplate.errors import RecordError, RecordWriteError
 from ballplate.results import CONFIG_NAME, LOG_NAME, SUMMARY_NAME, RunResult
 
 VIDEO_NAME = "video.avi"
+ALARMS_NAME = "alarms.jsonl"
 PLOT_NAMES = ("path.png", "xy_t.png", "tilt_t.png")  # ballplate.plots.plot_run's files
 
 
@@ -162,6 +164,9 @@ class RunRecorder:
         self._closed = False
         self.write_errors: list[str] = []  # "<file>: cannot write (<reason>)", in order
         self.plots_missing: list[str] = []  # plot files that could not be written
+        self.alarms: list[dict[str, Any]] = []  # the first SUMMARY_LIMIT, for the summary
+        self.alarm_count = 0
+        self._alarm_file = None
         self._file = open(out / LOG_NAME, "w", newline="", buffering=1 << 16)  # noqa: SIM115
         if config is not None:
             self.write_config(config)
@@ -202,6 +207,25 @@ class RunRecorder:
         except OSError as exc:  # disk full, read-only, no permission: end the run, named
             raise self._write_failed(LOG_NAME, exc) from None
         self.rows += 1
+
+    def write_alarm(self, alarm: Any) -> None:
+        """Append one alarm (``ballplate.alarms.Alarm``) to ``alarms.jsonl`` and flush it.
+
+        The first ``ballplate.alarms.SUMMARY_LIMIT`` also go into ``summary.json``.
+        """
+        from ballplate.alarms import SUMMARY_LIMIT
+
+        item = json_safe(alarm.to_json())
+        self.alarm_count += 1
+        if len(self.alarms) < SUMMARY_LIMIT:
+            self.alarms.append(item)
+        try:
+            if self._alarm_file is None:
+                self._alarm_file = open(self.path / ALARMS_NAME, "a")  # noqa: SIM115
+            self._alarm_file.write(json.dumps(item, allow_nan=False) + "\n")
+            self._alarm_file.flush()
+        except OSError as exc:
+            raise self._write_failed(ALARMS_NAME, exc) from None
 
     def _write_failed(self, name: str, exc: OSError) -> RecordWriteError:
         """Note that ``name`` could not be written and return the error to raise."""
@@ -280,8 +304,13 @@ class RunRecorder:
                     self._file.close()
         if self._writer is not None:
             self._writer.release()
+        if self._alarm_file is not None:
+            with contextlib.suppress(OSError):
+                self._alarm_file.close()
         out = dict(summary or {})
         out.setdefault("frames_logged", self.rows)
+        out.setdefault("alarms", self.alarms)
+        out.setdefault("alarm_count", self.alarm_count)
         if self.dropped_keys:
             out["dropped_columns"] = sorted(self.dropped_keys)
         self._write_summary(out)
@@ -366,6 +395,7 @@ def load_summary(path: str | Path) -> dict[str, Any]:
 
 
 __all__ = [
+    "ALARMS_NAME",
     "CONFIG_NAME",
     "LOG_NAME",
     "SUMMARY_NAME",

@@ -408,6 +408,8 @@ def run_session(
             "level_at_end": level,
             "timing": pacer.stats(),
             "lost_events": loop.lost_events if loop is not None else None,
+            "alarms": loop.alarms.to_json() if loop is not None else [],
+            "alarm_count": len(loop.alarms) if loop is not None else 0,
             "backends": {"camera": rig.camera_backend, "board": rig.kind},
         }
         if link is not None:
