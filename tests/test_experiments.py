@@ -22,7 +22,7 @@ from ballplate.loop import LOOP_COLUMNS
 from ballplate.results import RunResult
 
 ROW_KEYS = {"start_mm", "target_mm", "final_mm", "measured_mm", "error_mm", "settling_time_s",
-            "overshoot_pct", "tracking_rms_mm"}
+            "overshoot_pct", "tracking_rms_mm", "tracking_max_mm", "tracking_lag_s"}
 
 
 def test_table2_csv_is_the_printed_table():
@@ -121,6 +121,67 @@ def test_tracking_rms_after_the_first_period():
     short = step_metrics(res, (0, 0), (0, 0), period=20.0)
     assert short["tracking_rms_mm"] is None
     json.loads(json.dumps(short, allow_nan=False))
+
+
+def _circle(t):
+    w = 2 * np.pi / 8.0  # r = 50 mm, T = 8 s
+    return np.stack([0.05 * np.cos(w * t), 0.05 * np.sin(w * t)], axis=1)
+
+
+def _latent(t_cap, true, latency=0.03, lag=0.0):
+    """A loop-like result: truth at capture, reference logged at delivery (capture + latency)."""
+    t = t_cap + latency
+    sig = {c: np.full(t.shape, np.nan) for c in LOOP_COLUMNS}
+    ref = _circle(t)
+    sig.update(t_s=t, t_capture_s=t_cap, x_m=true[:, 0], y_m=true[:, 1], x_meas_m=true[:, 0],
+               y_meas_m=true[:, 1], x_ref_m=ref[:, 0], y_ref_m=ref[:, 1])
+    return RunResult("loop", sig, status="ok")
+
+
+def test_tracking_compares_the_ball_and_the_reference_at_the_same_instant():
+    """The ball exactly on the circle at every capture, the reference logged 30 ms later:
+    the row-by-row difference is 30 ms of path (1.18 mm); the metric finds 0."""
+    t_cap = np.arange(0, 20, 0.02)
+    res = _latent(t_cap, _circle(t_cap))
+    row = step_metrics(res, (0, 0), (0, 0), period=8.0)
+    # what is left is the linear interpolation of the logged reference between frames:
+    # at most r (w h)^2 / 8 for a sampling step h = 20 ms (0.0015 mm)
+    interp = 1e3 * 0.05 * (2 * np.pi / 8.0 * 0.02) ** 2 / 8
+    assert row["tracking_rms_mm"] <= interp * 1.01 and row["tracking_max_mm"] <= interp * 1.01
+    assert row["tracking_lag_s"] == pytest.approx(0.0, abs=1e-9)
+    naive = np.linalg.norm(res.xy() - np.stack([res["x_ref_m"], res["y_ref_m"]], 1), axis=1)
+    assert 1e3 * np.sqrt(np.mean(naive[t_cap >= 8] ** 2)) == pytest.approx(
+        1e3 * 0.05 * 2 * np.sin(np.pi / 8 * 0.03), rel=1e-3)  # the chord of 30 ms: 1.18 mm
+    # the same with the reference itself given: the same figures
+    from ballplate.control.reference import parse_trajectory
+
+    ref = parse_trajectory("circle:50,8", (0.0, 0.0))
+    exact = step_metrics(res, (0, 0), (0, 0), period=8.0, reference=ref)
+    assert exact["tracking_rms_mm"] < 1e-6 and exact["tracking_lag_s"] == 0.0
+
+
+@pytest.mark.parametrize("lag", [0.05, 0.12, 0.3])
+def test_a_planted_lag_is_found(lag):
+    """The ball follows the circle ``lag`` s late: the lag is found to the 5 ms grid and the
+    RMS is the chord of that lag (analytic: 2 r sin(pi lag / T))."""
+    t_cap = np.arange(0, 24, 0.02)
+    res = _latent(t_cap, _circle(t_cap - lag))
+    row = step_metrics(res, (0, 0), (0, 0), period=8.0)
+    assert row["tracking_lag_s"] == pytest.approx(lag, abs=2.5e-3)
+    chord = 1e3 * 2 * 0.05 * np.sin(np.pi * lag / 8.0)
+    assert row["tracking_rms_mm"] == pytest.approx(chord, rel=1e-3)
+    assert row["tracking_max_mm"] == pytest.approx(chord, rel=1e-3)
+
+
+def test_settling_is_read_at_the_capture_instant():
+    """An exponential approach captured at t_cap: the settling time is the capture time
+    the ball entered the band, not the delivery time 30 ms later."""
+    t_cap = np.arange(0, 6, 0.02)
+    x = 0.05 * (1 - np.exp(-t_cap / 0.4))
+    res = _latent(t_cap, np.stack([x, 0 * x], 1))
+    row = step_metrics(res, (0, 0), (0.05, 0))
+    first_in = t_cap[np.nonzero(np.abs(x - 0.05) <= 0.002)[0][0]]
+    assert row["settling_time_s"] == pytest.approx(first_in, abs=1e-9)
 
 
 def test_never_settling_gives_none():
@@ -276,12 +337,20 @@ def test_cli_demo_runs_pid_and_the_default_side_by_side(tmp_path, table2_runs):
 def test_default_controller_tracks_the_trajectories_camera_in_the_loop(spec):
     """Issue 4's tracking target, circle of 50 mm radius with an 8 s period: RMS distance
     to the moving reference after the first period <= 2 mm; the figure-8 and the square of
-    the same scale are held to the same bound.  The metric is checked on the log."""
+    the same scale are held to the same bound.  The metric is checked on the log: the true
+    position at each capture against the reference at that capture instant."""
+    from ballplate.control.reference import parse_trajectory
+
     run = simulate((0.0, 0.0), (0.0, 0.0), controller="default", trajectory=spec, seed=0)
     assert run.plant_status == "ok" and run.period == 8.0
     rms = run.row["tracking_rms_mm"]
     assert rms is not None and rms <= 2.0
     res = run.result
-    after = res.t >= 8.0
-    err = np.linalg.norm(res.xy()[after] - res.xy("ref")[after], axis=1)
+    tc = res["t_capture_s"]
+    after = tc >= 8.0
+    ref = parse_trajectory(spec, (0.0, 0.0))
+    ref_c = np.array([ref(float(t)).position for t in tc[after]])
+    err = np.linalg.norm(res.xy()[after] - ref_c, axis=1)
     assert rms == pytest.approx(1000.0 * np.sqrt(np.mean(err**2)), abs=1e-3)
+    assert run.row["tracking_max_mm"] == pytest.approx(1000.0 * err.max(), abs=1e-3)
+    assert 0.0 <= run.row["tracking_lag_s"] < 0.1

@@ -1040,6 +1040,12 @@ def _print_simulation(run, trajectory, folder) -> None:
         rms = r["tracking_rms_mm"]
         click.echo("  tracking RMS (after T)   " + (f"{rms:.2f} mm" if rms is not None else
                    "n/a (nothing after the first period: run longer, --duration)"))
+        if rms is not None:
+            from ballplate import units
+
+            lag_ms = units.s_to_ms(r["tracking_lag_s"])
+            click.echo(f"  tracking max, lag        {r['tracking_max_mm']:.2f} mm, "
+                       f"{lag_ms:.0f} ms (ball and reference at capture)")
     else:
         st_s = r["settling_time_s"]
         click.echo(f"  settling (2 mm)          {'never' if st_s is None else f'{st_s:.2f} s'}")

@@ -15,12 +15,19 @@ Row metrics (the CLI's JSON contract):
 * ``measured_mm``: the same from the vision pipeline (located positions);
 * ``error_mm``: ``|final - target|`` per axis;
 * ``settling_time_s``: when the true position enters, and stays within,
-  ``settle_band`` (2 mm) of the target; None if it never does;
+  ``settle_band`` (2 mm) of the target; None if it never does.  Read at the
+  capture instants, the instant the true position holds at;
 * ``overshoot_pct``: the largest excursion past the target along the step
   direction, in percent of the step length;
-* ``tracking_rms_mm``: RMS distance to the moving reference after the first
-  period (trajectories only, else None; None too when the run has nothing after
-  the first period to measure).
+* ``tracking_rms_mm``, ``tracking_max_mm``: RMS and largest distance to the
+  moving reference after the first period, the ball and the reference taken
+  at the same instant (the frame's capture); trajectories only, else None
+  (None too when the run has nothing after the first period to measure);
+* ``tracking_lag_s``: the delay of the ball behind the reference that fits
+  best (least mean square distance between the ball at t and the reference at
+  t - lag, lags -0.2 to 0.5 s in 5 ms steps); trajectories only.
+
+Every metric compares values at the same instant (see :func:`step_metrics`).
 """
 
 from __future__ import annotations
@@ -196,14 +203,91 @@ def run_closed_loop(
     return result, rig
 
 
+LAG_GRID = np.arange(-0.2, 0.5 + 1e-9, 0.005)
+"""Lags searched for ``tracking_lag_s``, s (5 ms steps; positive: the ball behind)."""
+
+
+def _capture_times(c: dict[str, np.ndarray]) -> np.ndarray:
+    """The instant the true position ``x_m``/``y_m`` of each row holds at, s.
+
+    Loop logs carry it in ``t_capture_s`` (the frame's capture time); a result
+    without it (a plant rollout, a synthetic result) samples truth at ``t_s``.
+    """
+    tc = c.get("t_capture_s")
+    if tc is None:
+        return c["t_s"]
+    return np.where(np.isfinite(tc), tc, c["t_s"])
+
+
+class _RefAt:
+    """The reference position at any instant, from samples kept chunk by chunk.
+
+    With the reference itself (``reference(t)``) the samples are its exact
+    values at the rows' capture instants; without it, the logged
+    ``x_ref_m``/``y_ref_m`` at ``t_s`` (the instant they hold at).  Other
+    instants (the lag search) are interpolated linearly; outside the samples
+    the value is NaN.  :meth:`feed` each chunk first; the last :attr:`CARRY`
+    samples of the previous chunk are kept for instants just before the chunk.
+    """
+
+    CARRY = 64
+
+    def __init__(self, reference: Any = None) -> None:
+        self.reference = reference
+        self._t = np.zeros(0)
+        self._xy = np.zeros((0, 2))
+        self.t, self.xy = self._t, self._xy
+
+    def feed(self, c: dict[str, np.ndarray], tc: np.ndarray) -> None:
+        if self.reference is not None:
+            ts = tc
+            new = np.array([self.reference(float(ti)).position for ti in tc]).reshape(-1, 2)
+        else:
+            ts = c["t_s"]
+            new = np.stack([c["x_ref_m"], c["y_ref_m"]], axis=1)
+        self.t = np.concatenate([self._t, ts])
+        self.xy = np.concatenate([self._xy, new])
+        self._t, self._xy = self.t[-self.CARRY:], self.xy[-self.CARRY:]
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        known, xy = self.t, self.xy
+        if len(known) == 0:
+            return np.full((len(t), 2), np.nan)
+        out = np.stack([np.interp(t, known, xy[:, i]) for i in range(2)], axis=1)
+        out[(t < known[0]) | (t > known[-1])] = np.nan  # no extrapolation
+        return out
+
+
 def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_BAND,
-                 period: float | None = None) -> dict[str, Any]:
+                 period: float | None = None, reference: Any = None) -> dict[str, Any]:
     """The JSON row (mm, s, %) of a run, as defined in the module docstring.
 
+    Every figure compares values at the same instant: the true position holds at
+    the frame's capture (``t_capture_s``; ``ballplate.results`` column registry),
+    so the settling time is read at capture times and the tracking error
+    compares it with the reference at that same capture time (``reference(t)``
+    when given, else the logged ``x_ref_m``, which holds at delivery ``t_s``,
+    interpolated to the capture instant).  Comparing the capture-time truth with
+    the delivery-time reference row by row would add the latency's worth of
+    path to the error (30 ms on a circle of 50 mm in 8 s is 1.2 mm).
+
     One pass over the result in chunks (``RunResult.chunks``): a run read from its
-    log on disk is never loaded whole.  Every figure but the tracking RMS is the
-    same whatever the chunking; the RMS sums squares chunk by chunk (round-off
+    log on disk is never loaded whole.  Every step figure is the same whatever
+    the chunking; the tracking sums square errors chunk by chunk (round-off
     only, and a run of up to ``ballplate.results.CHUNK_ROWS`` rows is one chunk).
+
+    Parameters
+    ----------
+    result : RunResult
+    start, target : array_like
+        Step start and target (trajectory centre), m.
+    settle_band : float
+        Settling band around the target, m.
+    period : float, optional
+        Trajectory period, s; given, the tracking figures are computed (after
+        the first period) instead of the step figures.
+    reference : callable, optional
+        ``reference(t) -> RefPoint`` (t in run time, s), the exact reference.
     """
     target = np.asarray(target, float)
     start = np.asarray(start, float)
@@ -211,15 +295,21 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
     d = target - start
     length = float(np.linalg.norm(d))
     names = ["t_s", "x_m", "y_m", "x_meas_m", "y_meas_m"]
-    if period is not None:
+    if "t_capture_s" in result:
+        names.append("t_capture_s")
+    if period is not None and reference is None:
         names += ["x_ref_m", "y_ref_m"]
+    ref_at = _RefAt(reference)
     last_true, last_meas = [], []
     settle: float | None = 0.0  # time the true position last entered the band
     inside_from_next = False  # the last row seen so far is outside the band
     peak = math.nan  # largest progress along the step direction, m
-    sq_sum, sq_n, any_after = 0.0, 0, False
+    sq_sum, sq_n, any_after, err_max = 0.0, 0, False, math.nan
+    lag_sq = np.zeros(len(LAG_GRID))
+    lag_n = np.zeros(len(LAG_GRID))
     for c in result.chunks(names):
         t = c["t_s"]
+        tc = _capture_times(c)
         true = np.stack([c["x_m"], c["y_m"]], axis=1)
         meas = np.stack([c["x_meas_m"], c["y_meas_m"]], axis=1)
         last = t >= t_end - 1.0
@@ -229,21 +319,32 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
             outside = np.nonzero(~(np.linalg.norm(true - target, axis=1) <= settle_band))[0]
             if len(outside):
                 inside_from_next = outside[-1] == len(t) - 1
-                settle = None if inside_from_next else float(t[outside[-1] + 1])
+                settle = None if inside_from_next else float(tc[outside[-1] + 1])
             elif inside_from_next:
-                inside_from_next, settle = False, float(t[0])
+                inside_from_next, settle = False, float(tc[0])
             if length > 0:
                 s = (true - start) @ (d / length)
                 if np.any(~np.isnan(s)):
                     peak = float(np.nanmax(s)) if math.isnan(peak) else max(
                         peak, float(np.nanmax(s)))
         else:
-            after = t >= period
+            ref_at.feed(c, tc)
+            after = tc >= period
             any_after = any_after or bool(np.any(after))
-            ref = np.stack([c["x_ref_m"], c["y_ref_m"]], axis=1)
-            sq = np.linalg.norm(true[after] - ref[after], axis=1) ** 2
-            sq_sum += float(np.nansum(sq))
-            sq_n += int(np.count_nonzero(~np.isnan(sq)))
+            if not np.any(after):
+                continue
+            ta, xa = tc[after], true[after]
+            err = np.linalg.norm(xa - ref_at(ta), axis=1)
+            sq_sum += float(np.nansum(err ** 2))
+            sq_n += int(np.count_nonzero(~np.isnan(err)))
+            if np.any(np.isfinite(err)):
+                m = float(np.nanmax(err))
+                err_max = m if math.isnan(err_max) else max(err_max, m)
+            for i, lag in enumerate(LAG_GRID):  # the ball at t against the reference at t - lag
+                e2 = np.sum((xa - ref_at(ta - lag)) ** 2, axis=1)
+                ok = np.isfinite(e2)
+                lag_sq[i] += float(np.sum(e2[ok]))
+                lag_n[i] += int(np.count_nonzero(ok))
     true_last = np.concatenate(last_true)
     meas_last = np.concatenate(last_meas)
     final = np.nanmean(true_last, axis=0)
@@ -258,13 +359,22 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
     if period is None:
         over = max(0.0, peak - length) / length * 100.0 if length > 0 else 0.0
         row.update(settling_time_s=None if settle is None else round(settle, 4),
-                   overshoot_pct=round(over, 3), tracking_rms_mm=None)
+                   overshoot_pct=round(over, 3), tracking_rms_mm=None, tracking_max_mm=None,
+                   tracking_lag_s=None)
     else:
         rms = math.sqrt(sq_sum / sq_n) if any_after and sq_n else math.nan
+        lag = None
+        if np.any(lag_n > 0):
+            with np.errstate(all="ignore"):
+                mean_sq = np.where(lag_n > 0, lag_sq / np.maximum(lag_n, 1), np.inf)
+            lag = round(float(LAG_GRID[int(np.argmin(mean_sq))]), 4)
         # None, not NaN, when nothing is left to measure (run shorter than one period, or the
         # ball gone): NaN is not JSON, and the CLI's --json output must parse
         row.update(settling_time_s=None, overshoot_pct=0.0,
-                   tracking_rms_mm=round(units.m_to_mm(rms), 4) if math.isfinite(rms) else None)
+                   tracking_rms_mm=round(units.m_to_mm(rms), 4) if math.isfinite(rms) else None,
+                   tracking_max_mm=(round(units.m_to_mm(err_max), 4)
+                                    if math.isfinite(err_max) else None),
+                   tracking_lag_s=lag if math.isfinite(rms) else None)
     return row
 
 
@@ -596,7 +706,7 @@ def simulate(
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
                                   progress=progress)
-    row = step_metrics(result, start_a, target_a, period=period)
+    row = step_metrics(result, start_a, target_a, period=period, reference=ref)
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
 

@@ -21,17 +21,34 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     """
     from ballplate.results import RunResult
 
-    return plot_loop_result(RunResult.from_run_dir(run_dir), run_dir)
+    return plot_loop_result(RunResult.from_run_dir(run_dir), run_dir,
+                            plate_half_width=_plate_half_width(Path(run_dir)))
 
 
-def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000) -> list[Path]:
+def _plate_half_width(run_dir: Path) -> float:
+    """The plate half-width of a run folder's ``config.toml`` (``[params.plate]``), m;
+    the paper's rig's when the folder does not say."""
+    import tomllib
+
+    from ballplate.model.params import PlateParams
+
+    try:
+        cfg = tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8-sig"))
+        return float(cfg["params"]["plate"]["half_width"])
+    except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError):
+        return PlateParams().half_width
+
+
+def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000,
+                     plate_half_width: float | None = None) -> list[Path]:
     """Draw a closed-loop run or a session into ``out_dir``; returns the files written.
 
     ``path.png``: the ball's path on the plate (measured, and true in
     simulation) with the reference; ``xy_t.png``: x and y against time;
     ``tilt_t.png``: the plate tilts (encoder, and true in simulation) and the
     commanded references against time.  Millimetres and degrees on the axes.
-    The folder is created if missing.  A signal the result lacks, or that is
+    ``plate_half_width`` (m, default the paper's rig's) draws the plate's edge
+    on the path.  The folder is created if missing.  A signal the result lacks, or that is
     NaN throughout, is left out; a run of more than ``max_points`` rows is drawn
     from every k-th row (bounded memory: a 10 s run at 50 frames/s has 500).
     Nothing is drawn for a run without rows.
@@ -70,6 +87,12 @@ def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000) -> lis
             ax.plot(xs * mm, ys * mm, label=label, **_STYLE[label])
     if ref[0] is not None:
         ax.plot(ref[0][-1] * mm, ref[1][-1] * mm, "r+", ms=14, mew=2)
+    if plate_half_width is None:
+        from ballplate.model.params import PlateParams
+
+        plate_half_width = PlateParams().half_width
+    h = plate_half_width * mm
+    ax.plot([-h, h, h, -h, -h], [-h, -h, h, h, -h], color="0.6", lw=1.5, label="plate edge")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_aspect("equal", adjustable="datalim")
