@@ -75,8 +75,8 @@ RIG_CASES = [
     ("[camera]\nwidth = 0\n", "'camera.width' must be >= 1 px", "got 0"),
     ("[controller]\nduration_s = -2\n", "'controller.duration_s' must be >= 0 s", "got -2"),
     ("[axes]\nsign = [1, 0]\n", "'axes.sign'[1] must be one of 1, -1", "got 0"),
-    ('[controller]\nname = "lqx"\n', "'controller.name' must be one of 'pid', 'lqr', 'default'",
-     "did you mean 'lqr'"),
+    ('[controller]\nname = "lqx"\n',
+     "'controller.name' must be one of 'pid', 'lqr', 'mpc', 'default'", "did you mean 'lqr'"),
     # not finite
     ("[camera]\nfps = nan\n", "'camera.fps' must be finite", "got nan"),
     ("[controller]\ntarget_mm = [0, inf]\n", "'controller.target_mm'[1] must be finite",

@@ -63,9 +63,11 @@ def test_table2_targets_reached_camera_in_the_loop(controller, table2_runs):
             assert row["overshoot_pct"] <= 5.0
 
 
-def test_the_default_controller_is_the_best_on_the_same_rig_and_seeds(table2_runs):
-    """The default beats every other controller on Table 2: worst per-axis error and worst
-    settling time over the three rows, all runs on RigParams() with seed 0."""
+def test_controllers_rank_on_the_same_rig_and_seeds(table2_runs):
+    """On Table 2 (worst per-axis error and worst settling time over the three rows, all
+    runs on RigParams() with seed 0) the default (LQR) beats the paper's PID, and the MPC
+    beats the default: it is not the default yet because it has not run on a real rig
+    (``ballplate.control.registry.DEFAULT_CONTROLLER``)."""
     def worst(res):
         return (max(max(r["error_mm"]) for r in res.rows),
                 max(r["settling_time_s"] for r in res.rows))
@@ -75,11 +77,12 @@ def test_the_default_controller_is_the_best_on_the_same_rig_and_seeds(table2_run
     first = {n: res.runs[0].result.xy()[0] for n, res in table2_runs.items()}
     for n in first:
         np.testing.assert_array_equal(first[n], first[default])
-    e_best, s_best = worst(table2_runs[default])
-    for name, res in table2_runs.items():
-        if name != default:
-            e, st = worst(res)
-            assert e_best < e and s_best < st, (name, worst(res), (e_best, s_best))
+    ranked = ["pid", default, "mpc"]
+    assert set(ranked) == set(table2_runs)
+    for worse, better in zip(ranked, ranked[1:], strict=False):
+        e_w, s_w = worst(table2_runs[worse])
+        e_b, s_b = worst(table2_runs[better])
+        assert e_b < e_w and s_b < s_w, (better, (e_b, s_b), worse, (e_w, s_w))
 
 
 def _synthetic(t, x, y, ref=None):
@@ -210,7 +213,7 @@ def test_simulate_rejects_bad_input():
     with pytest.raises(ExperimentError, match="trajectory"):
         simulate((0, 0), (0, 0), trajectory="spiral:5,5", vision=False)
     with pytest.raises(ExperimentError, match="unknown controller"):
-        simulate((0, 0), (0.01, 0), controller="mpc", vision=False)
+        simulate((0, 0), (0.01, 0), controller="smc", vision=False)
     with pytest.raises(ExperimentError, match="duration"):
         simulate((0, 0), (0.01, 0), duration=0.5, vision=False)
 
@@ -305,7 +308,7 @@ def test_every_command_has_help_with_examples():
 @pytest.mark.parametrize("args, words", [
     (["simulate", "--target", "50"], "--target '50'"),
     (["simulate", "--target", "400,0"], "off the plate"),
-    (["simulate", "--target", "0,0", "--controller", "mpc"], "unknown"),
+    (["simulate", "--target", "0,0", "--controller", "smc"], "unknown"),
     (["simulate", "--target", "0,0", "--trajectory", "circle:5"], "trajectory"),
     (["experiment", "table2", "--controller", "nope"], "unknown"),
 ])

@@ -858,7 +858,7 @@ def experiment_group() -> None:
 
 @experiment_group.command("table2")
 @click.option("--controller", type=CONTROLLER, default="default", show_default=True,
-              help="A registered controller; default: the best one.")
+              help="A registered controller (pid, lqr, mpc, ...); default: lqr.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the runs, summary.json and fig6.png "
@@ -915,6 +915,75 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
         click.echo(f"wrote {folder}/ (summary.json, fig6.png, run1..run3)")
 
 
+@experiment_group.command("compare")
+@click.option("--controllers", default="pid,lqr,mpc", show_default=True,
+              help="Registered controllers to compare, comma-separated.")
+@click.option("--seeds", default="0", show_default=True,
+              help="Seeds, comma-separated (every controller runs every seed).")
+@click.option("--fast", is_flag=True, help="The fast path (no rendering) instead of the camera.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Folder for the runs, summary.json and compare.png "
+                   "(default runs/<timestamp>-compare).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> None:
+    """PID, LQR and MPC on the same rig, seeds and moves, in one table.
+
+    Every controller runs Table 2 and a circle (50 mm, 8 s), a figure-8 and a
+    square (40 mm, 8 s), camera in the loop, with the same seeds; the table
+    gives medians over the seeds of the worst Table 2 error, settling and
+    overshoot and the time-aligned tracking RMS, max and lag.  A run in which
+    the ball is lost or leaves the plate is listed and the command exits 1.
+
+    \b
+    Examples:
+      ballplate experiment compare
+      ballplate experiment compare --controllers lqr,mpc --seeds 0,1,2 --json
+    """
+    import json
+    import sys
+
+    from ballplate.experiments import compare
+    from ballplate.rig.record import json_safe
+
+    names = [c.strip() for c in controllers.split(",") if c.strip()]
+    if not names:
+        raise UserError("--controllers: give at least one registered controller name")
+    for n in names:
+        CONTROLLER.convert(n, None, None)  # unknown names: exit 2, listing the known ones
+    try:
+        seed_list = [int(x) for x in seeds.split(",") if x.strip()]
+    except ValueError:
+        raise UserError(f"--seeds: '{seeds}' is not a comma-separated list of whole "
+                        "numbers, e.g. 0,1,2") from None
+    if not seed_list or min(seed_list) < 0:
+        raise UserError(f"--seeds: '{seeds}': give one or more seeds >= 0, e.g. 0,1,2")
+    folder = _out_folder(out_dir, "compare")
+    bar = _LazyProgress(not quiet, "compare")
+    try:
+        res = compare(names, seed_list, vision=not fast, out_dir=folder,
+                      progress=lambda done, total: bar(done, total))
+    except KeyboardInterrupt:
+        _ignore_sigint()
+        bar.close()
+        click.echo(f"stopped by SIGINT; the runs so far are in {folder}")
+        sys.exit(0)
+    finally:
+        bar.close()
+    out = json_safe(res.to_json())
+    code = 1 if res.failures else 0
+    _write_json(folder / "summary.json", {**out, "exit_code": code})
+    if as_json:
+        click.echo(json.dumps(out, allow_nan=False))
+    else:
+        click.echo(res.text())
+        click.echo(f"wrote {folder}/ (summary.json, compare.png, one folder per run)")
+    if res.failures:
+        for line in res.failures:
+            click.echo(f"ballplate: failed: {line}", err=True)
+        sys.exit(1)
+
+
 @main.command("simulate",
               short_help="One closed-loop run on the simulated rig, camera in the loop.")
 @click.option("--start", default="0,0", show_default=True, help="Ball start X,Y in mm.")
@@ -922,7 +991,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 @click.option("--duration", type=float, default=None,
               help="Run length, s (default 8 for a step, two periods + 1 for a trajectory).")
 @click.option("--controller", type=CONTROLLER, default="default", show_default=True,
-              help="A registered controller; default: the best one.")
+              help="A registered controller (pid, lqr, mpc, ...); default: lqr.")
 @click.option("--trajectory", default=None,
               help="circle:R,T | figure8:R,T | square:R,T (R in mm, T in s), centred on "
                    "--target.")

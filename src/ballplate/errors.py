@@ -53,7 +53,7 @@ class UserError(BallplateError, ValueError):
     ...     make_controller("pdi", RigParams())
     ... except UserError as exc:   # also a ValueError
     ...     print(type(exc).__name__, exc.exit_code, exc)
-    RegistryError 2 unknown controller 'pdi' (known: pid, lqr, default)
+    RegistryError 2 unknown controller 'pdi' (known: pid, lqr, mpc, default)
     >>> UserError.exit_code, RuntimeFailure.exit_code, issubclass(UserError, ValueError)
     (2, 1, True)
     """

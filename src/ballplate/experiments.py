@@ -25,7 +25,8 @@ Row metrics (the CLI's JSON contract):
   (None too when the run has nothing after the first period to measure);
 * ``tracking_lag_s``: the delay of the ball behind the reference that fits
   best (least mean square distance between the ball at t and the reference at
-  t - lag, lags -0.2 to 0.5 s in 5 ms steps); trajectories only.
+  t - lag, lags -0.2 to 1.5 s in 5 ms steps; None when the best fit is at
+  either end: the path is not a delayed copy of the reference); trajectories only.
 
 Every metric compares values at the same instant (see :func:`step_metrics`).
 """
@@ -203,8 +204,10 @@ def run_closed_loop(
     return result, rig
 
 
-LAG_GRID = np.arange(-0.2, 0.5 + 1e-9, 0.005)
-"""Lags searched for ``tracking_lag_s``, s (5 ms steps; positive: the ball behind)."""
+LAG_GRID = np.arange(-0.2, 1.5 + 1e-9, 0.005)
+"""Lags searched for ``tracking_lag_s``, s (5 ms steps; positive: the ball behind).  A best
+fit at either end of the range is no lag at all (the path is not a delayed reference):
+``tracking_lag_s`` is then None."""
 
 
 def _capture_times(c: dict[str, np.ndarray]) -> np.ndarray:
@@ -367,7 +370,8 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
         if np.any(lag_n > 0):
             with np.errstate(all="ignore"):
                 mean_sq = np.where(lag_n > 0, lag_sq / np.maximum(lag_n, 1), np.inf)
-            lag = round(float(LAG_GRID[int(np.argmin(mean_sq))]), 4)
+            best = int(np.argmin(mean_sq))
+            lag = None if best in (0, len(LAG_GRID) - 1) else round(float(LAG_GRID[best]), 4)
         # None, not NaN, when nothing is left to measure (run shorter than one period, or the
         # ball gone): NaN is not JSON, and the CLI's --json output must parse
         row.update(settling_time_s=None, overshoot_pct=0.0,
@@ -863,6 +867,153 @@ def _fig6(runs: list[RunOutcome], path: Path, name: str) -> None:
     from ballplate.plots import plot_positioning
 
     plot_positioning(runs, path, title=f"Table 2 runs, controller '{name}' (cf. paper Fig. 6)")
+
+
+COMPARE_TRAJECTORIES = ("circle:50,8", "figure8:40,8", "square:40,8")
+"""The trajectories of :func:`compare` (R in mm, T in s), centred on the plate."""
+
+COMPARE_METRICS = (
+    ("table2_error_mm", "Table 2 worst final error", "mm"),
+    ("table2_settling_s", "Table 2 worst settling, 2 mm band", "s"),
+    ("table2_overshoot_pct", "Table 2 worst overshoot", "%"),
+) + tuple(
+    (f"{spec.split(':')[0]}_{what}", f"{spec} tracking {label}", unit)
+    for spec in COMPARE_TRAJECTORIES
+    for what, label, unit in (("rms_mm", "RMS", "mm"), ("max_mm", "max", "mm"),
+                              ("lag_s", "lag", "s"))
+)
+"""``(key, label, unit)`` of every figure of the comparison table."""
+
+
+@dataclass
+class CompareResult:
+    """PID, LQR, MPC (or any registered controllers) on the same seeds and moves.
+
+    Attributes
+    ----------
+    controllers : list of str
+    seeds : list of int
+    runs : dict
+        ``{controller: [per-seed {metric: value}]}``, the figures of every seed
+        (:data:`COMPARE_METRICS`; None where a run had nothing to measure).
+    failures : list of str
+        One line per run that did not reach its goal (ball lost, left the plate).
+    """
+
+    controllers: list[str]
+    seeds: list[int]
+    runs: dict[str, list[dict[str, Any]]]
+    failures: list[str] = field(default_factory=list)
+
+    def median(self, controller: str, key: str) -> float | None:
+        """Median over the seeds of one figure (None if no seed has it)."""
+        vals = [r[key] for r in self.runs[controller] if r.get(key) is not None]
+        return float(np.median(vals)) if vals else None
+
+    def to_json(self) -> dict[str, Any]:
+        """``{"controllers", "seeds", "median": {controller: {metric: v}}, "runs", "failures"}``."""
+        return {"controllers": self.controllers, "seeds": self.seeds,
+                "median": {c: {k: self.median(c, k) for k, _, _ in COMPARE_METRICS}
+                           for c in self.controllers},
+                "runs": self.runs, "failures": self.failures}
+
+    def text(self) -> str:
+        """The comparison table: one row per figure, one column per controller (medians)."""
+        w = max(len(label) + len(unit) + 3 for _, label, unit in COMPARE_METRICS)
+        head = f"{'median over seeds ' + ','.join(map(str, self.seeds)):<{w}}"
+        lines = [head + "".join(f"{c:>10}" for c in self.controllers)]
+        for key, label, unit in COMPARE_METRICS:
+            cells = []
+            for c in self.controllers:
+                v = self.median(c, key)
+                if v is None:
+                    cells.append(f"{'-':>10}")
+                elif unit == "s" and key.endswith("lag_s"):
+                    cells.append(f"{units.s_to_ms(v):>8.0f}ms")
+                else:
+                    cells.append(f"{v:>10.3f}")
+            lines.append(f"{label + ' (' + unit + ')':<{w}}" + "".join(cells))
+        return "\n".join(lines)
+
+
+def compare(
+    controllers: list[str] | tuple[str, ...] = ("pid", "lqr", "mpc"),
+    seeds: list[int] | tuple[int, ...] = (0,),
+    params: RigParams | None = None,
+    vision: bool = True,
+    out_dir: str | Path | None = None,
+    progress=None,
+) -> CompareResult:
+    """Run every controller on the same rig, seeds and moves: Table 2 and the trajectories.
+
+    Each controller runs the paper's Table 2 (:func:`table2`) and the trajectories of
+    :data:`COMPARE_TRAJECTORIES` (:func:`simulate`, two periods plus 1 s), camera in
+    the loop unless ``vision=False``, on ``params`` (default ``RigParams()``) with
+    the same seeds; the figures are time-aligned (:func:`step_metrics`).  With
+    ``out_dir`` every run is recorded (``<controller>/seed<k>/...``) and
+    ``compare.png`` draws the trajectories' paths and the figures side by side.
+    ``progress(done, total)`` after every run.
+
+    Examples
+    --------
+    >>> res = compare(["pid", "lqr"], seeds=[0], vision=False)   # the fast path
+    >>> res.controllers, len(res.runs["lqr"])
+    (['pid', 'lqr'], 1)
+    >>> res.median("lqr", "circle_rms_mm") < res.median("pid", "circle_rms_mm")   # mm
+    True
+    """
+    params = params or RigParams()
+    names = [resolve_name(c) for c in controllers]
+    out = Path(out_dir) if out_dir is not None else None
+    runs: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    failures: list[str] = []
+    paths: dict[str, Any] = {}
+    total = len(names) * len(seeds) * (1 + len(COMPARE_TRAJECTORIES))
+    done = 0
+    for name in names:
+        for seed in seeds:
+            base = None if out is None else out / name / f"seed{seed}"
+            t2 = table2(name, seed=seed, params=params, vision=vision,
+                        out_dir=None if base is None else base / "table2")
+            fig: dict[str, Any] = {
+                "table2_error_mm": max(max(r["error_mm"]) for r in t2.rows),
+                "table2_settling_s": (None if any(r["settling_time_s"] is None for r in t2.rows)
+                                      else max(r["settling_time_s"] for r in t2.rows)),
+                "table2_overshoot_pct": max(r["overshoot_pct"] for r in t2.rows),
+            }
+            for run in t2.runs:
+                why = run_failure(run.result, run.plant_status)
+                if why is not None:
+                    failures.append(f"{name} seed {seed} Table 2 to {_mm(run.target)} mm: {why}")
+            done += 1
+            if progress is not None:
+                progress(done, total)
+            for spec in COMPARE_TRAJECTORIES:
+                key = spec.split(":")[0]
+                rec = None if base is None else make_recorder(base / key, name=key)
+                with closed_on_error(rec):
+                    run = simulate((0.0, 0.0), (0.0, 0.0), controller=name, trajectory=spec,
+                                   seed=seed, params=params, vision=vision, recorder=rec)
+                if rec is not None:
+                    close_recorder(rec, {"controller": name, "rows": [run.row]})
+                fig[f"{key}_rms_mm"] = run.row["tracking_rms_mm"]
+                fig[f"{key}_max_mm"] = run.row["tracking_max_mm"]
+                fig[f"{key}_lag_s"] = run.row["tracking_lag_s"]
+                why = run_failure(run.result, run.plant_status)
+                if why is not None:
+                    failures.append(f"{name} seed {seed} {spec}: {why}")
+                if seed == seeds[0]:
+                    paths[(name, key)] = run.result.xy()
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+            runs[name].append(fig)
+    res = CompareResult(names, list(seeds), runs, failures)
+    if out is not None:
+        from ballplate.plots import plot_comparison
+
+        plot_comparison(res, paths, out / "compare.png")
+    return res
 
 
 def make_recorder(out_dir: str | Path, name: str = "run", config: dict[str, Any] | None = None):

@@ -215,6 +215,8 @@ class Loop:
         self.locator, self.params, self.recorder = locator, params, recorder
         self.estimator = estimator if estimator is not None else BallEstimator(params)
         self.level_tau = float(level_tau)
+        # a controller with preview (MPC) is given the whole reference before each update
+        self._preview = bool(getattr(controller, "wants_preview", False))
         if alarms is None:
             alarms = AlarmLog(sink=getattr(recorder, "write_alarm", None))
         self.alarms = alarms
@@ -249,6 +251,8 @@ class Loop:
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
+        if self._preview:
+            self.controller.set_preview(reference, t0)
         self.t_run = t_now - t0
         self.tilt_cmd = self._command(e, ref, t_now)
         self.actuator.command_tilt(self.tilt_cmd)

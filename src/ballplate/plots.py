@@ -264,3 +264,48 @@ def plot_sim_result(result, path: str | Path, max_points: int = 20000) -> Path:
     for ax in (ax_x, ax_t, ax_p):
         ax.grid(True, alpha=0.3)
     return _save(fig, Path(path))
+
+
+def plot_comparison(result, paths, path: str | Path) -> Path:
+    """The controller comparison (``ballplate.experiments.compare``): the trajectories'
+    paths of the first seed, one panel each, and the tracking RMS per controller.
+
+    Parameters
+    ----------
+    result : ballplate.experiments.CompareResult
+    paths : dict
+        ``{(controller, trajectory): (n, 2) true positions, m}``.
+    path : str or Path
+        PNG file to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from ballplate.experiments import COMPARE_TRAJECTORIES
+
+    mm = units.MM_PER_M
+    keys = [s.split(":")[0] for s in COMPARE_TRAJECTORIES]
+    fig, axes = plt.subplots(1, len(keys) + 1, figsize=(4.0 * (len(keys) + 1), 4.0))
+    for ax, key, spec in zip(axes, keys, COMPARE_TRAJECTORIES, strict=False):
+        for c in result.controllers:
+            xy = paths.get((c, key))
+            if xy is not None:
+                ax.plot(xy[:, 0] * mm, xy[:, 1] * mm, lw=0.8, label=c)
+        ax.set_title(spec, fontsize=9)
+        ax.set_xlabel("x (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("y (mm)")
+    axes[0].legend(fontsize=8)
+    ax = axes[-1]
+    width = 0.8 / max(1, len(result.controllers))
+    for i, c in enumerate(result.controllers):
+        vals = [result.median(c, f"{k}_rms_mm") or 0.0 for k in keys]
+        ax.bar(np.arange(len(keys)) + i * width, vals, width, label=c)
+    ax.set_xticks(np.arange(len(keys)) + width * (len(result.controllers) - 1) / 2, keys)
+    ax.set_ylabel("tracking RMS (mm), time-aligned")
+    ax.legend(fontsize=8)
+    ax.grid(True, axis="y", alpha=0.3)
+    return _save(fig, Path(path))

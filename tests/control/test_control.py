@@ -216,8 +216,9 @@ def test_controller_output_respects_tilt_limit():
 def test_unknown_controller_name():
     from ballplate.errors import RegistryError
 
-    with pytest.raises(RegistryError, match=r"unknown controller 'mpc' \(known: pid, lqr, default"):
-        make_controller("mpc", P)
+    with pytest.raises(RegistryError,
+                       match=r"unknown controller 'smc' \(known: pid, lqr, mpc, default"):
+        make_controller("smc", P)
 
 
 # ---- gain overrides (rig file [controller.pid] / [controller.inner] / [controller.lqr]) -------

@@ -9,13 +9,13 @@ assumed 0.25 mm noise), the three Table 2 moves, 8 s each, seed 1.
 
 Measured (worst of the three moves, mean over the last second):
 
-| truth       | pid     | lqr     |
-|-------------|---------|---------|
-| hollow ball | 0.38 mm | 0.43 mm |
-| latency     | 0.42 mm | 0.46 mm |
-| motor       | 0.42 mm | 0.38 mm |
-| friction x2 | 1.12 mm | 0.35 mm |
-| all of them | 1.00 mm | 0.43 mm |
+| truth       | pid     | lqr     | mpc     |
+|-------------|---------|---------|---------|
+| hollow ball | 0.38 mm | 0.43 mm | 0.23 mm |
+| latency     | 0.42 mm | 0.46 mm | 0.34 mm |
+| motor       | 0.42 mm | 0.38 mm | 0.19 mm |
+| friction x2 | 1.12 mm | 0.35 mm | 0.25 mm |
+| all of them | 1.00 mm | 0.43 mm | 0.46 mm |
 
 The paper's PID exceeds the paper's 1 mm with doubled friction (its integral
 is slow against the static-friction dead zone); the bounds below hold what is
@@ -38,7 +38,7 @@ from ballplate.rig.simulated import SimulatedRig
 
 BELIEF = RigParams()
 MOVES = ((0.05, 0.05), (0.04, -0.02), (-0.02, 0.03))  # paper Table 2 targets, m
-BOUND_M = {"pid": 1.4e-3, "lqr": 0.6e-3}
+BOUND_M = {"pid": 1.4e-3, "lqr": 0.6e-3, "mpc": 0.6e-3}
 
 
 def _truth(kind: str) -> RigParams:

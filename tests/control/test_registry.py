@@ -125,10 +125,10 @@ def test_its_gains_come_from_the_rig_file_table(pd, tmp_path):
 
 def test_it_is_listed_and_checked_like_the_built_ins(pd):
     assert "pd" in controllers.names() and "pd" in [t.name for t in gain_tables()]
-    r = CliRunner().invoke(main, ["simulate", "--target", "0,0", "--controller", "mpc"])
-    assert r.exit_code == 2 and "unknown controller 'mpc' (known: pid, lqr, default, pd)" in (
+    r = CliRunner().invoke(main, ["simulate", "--target", "0,0", "--controller", "smc"])
+    assert r.exit_code == 2 and "unknown controller 'smc' (known: pid, lqr, mpc, default, pd)" in (
         r.output)
-    assert "[pid|lqr|default|pd]" in CliRunner().invoke(main, ["simulate", "--help"]).output
+    assert "[pid|lqr|mpc|default|pd]" in CliRunner().invoke(main, ["simulate", "--help"]).output
     P = RigParams()
     check_controller(make_controller("pd", P), P, again=lambda: make_controller("pd", P))
 
@@ -175,10 +175,12 @@ def test_listing_the_controllers_imports_no_controller_module():
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('numba', 'scipy', 'control', 'cv2', 'serial') "
             "or m in ('ballplate.control.cascade', 'ballplate.control.lqr', "
+            "'ballplate.control.mpc', "
             "'ballplate.rig.cameras', 'ballplate.rig.serial_board')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.splitlines()
-    assert out[0] == ("('pid', 'lqr', 'default') ('opencv', 'video', 'emulated', 'simulated') "
+    assert out[0] == ("('pid', 'lqr', 'mpc', 'default') "
+                      "('opencv', 'video', 'emulated', 'simulated') "
                       "('serial', 'emulator', 'simulated', 'replay')")
     assert out[1] == "[]"
 
@@ -187,7 +189,7 @@ def test_gain_table_declarations_are_data():
     """What the rig-file reader and its template use: names, keys, units, bounds, defaults."""
     P = RigParams()
     tables = {t.name: t for t in gain_tables()}
-    assert list(tables) == ["pid", "lqr", "inner"]
+    assert list(tables) == ["pid", "lqr", "mpc", "inner"]
     assert tables["pid"].axes == ("x", "y") and tables["inner"].axes == ("alpha", "beta")
     assert tables["lqr"].axes is None and all(k.strict for k in tables["lqr"].keys)
     assert [k.unit for k in tables["pid"].keys] == ["rad/m", "rad/(m s)", "rad s/m", "s", "-"]

@@ -402,7 +402,7 @@ def test_cli_bad_gain_in_the_rig_file_is_one_line_exit_2(tmp_path):
     assert r.exit_code == 2, r.output
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and "'controller.pid.kq'" in lines[0] and str(rig) in lines[0]
-    rig.write_text('[controller]\nname = "mpc"\n')
+    rig.write_text('[controller]\nname = "smc"\n')
     r = CliRunner().invoke(main, ["run", "--rig", str(rig), "--quiet"])
     assert r.exit_code == 2 and "'controller.name'" in r.output and str(rig) in r.output
 

@@ -14,9 +14,9 @@ Examples
 --------
 >>> from ballplate.control.registry import controller_names, gain_tables
 >>> controller_names()
-['pid', 'lqr', 'default']
+['pid', 'lqr', 'mpc', 'default']
 >>> [t.name for t in gain_tables()]
-['pid', 'lqr', 'inner']
+['pid', 'lqr', 'mpc', 'inner']
 >>> gain_tables()[0].key_names
 ('kp', 'ki', 'kd', 'tf', 'b')
 """
@@ -232,6 +232,19 @@ LQR_TABLE = GainTable(
     defaults="ballplate.control.registry:_lqr_defaults",
     notes=("smaller = weighed more; the gain K is dlqr of these scales",), owner="lqr",
 )
+MPC_TABLE = GainTable(
+    "mpc", "constrained MPC with preview: the LQR's Bryson's-rule scales and the horizon",
+    (GainKey("pos", "m", "position error", strict=True),
+     GainKey("vel", "m/s", "velocity error", strict=True),
+     GainKey("tilt", "rad", "tilt off the feedforward", strict=True),
+     GainKey("integral", "m s", "integrated error", strict=True),
+     GainKey("input", "rad", "tilt reference", strict=True),
+     GainKey("horizon", "frames", "prediction horizon (rounded to whole frames)",
+             minimum=2.0)),
+    defaults="ballplate.control.registry:_mpc_defaults",
+    notes=("the terminal cost is the LQR's of the same scales; tilt and tilt-rate limits "
+           "are hard constraints",), owner="mpc",
+)
 INNER_TABLE = GainTable(
     "inner", "inner plate-angle PID per axis [alpha, beta], on the encoders at rates.inner_hz",
     pid_keys("V", "rad"), axes=("alpha", "beta"),
@@ -244,7 +257,10 @@ INNER_TABLE = GainTable(
 controller runs (:meth:`GainOverrides.inner_design`)."""
 
 DEFAULT_CONTROLLER = "lqr"
-"""The best controller we have (LQR + Kalman latency compensation + feedforward)."""
+"""The default: LQR + Kalman latency compensation + feedforward, proven on the emulated and
+simulated rigs.  The MPC (``mpc``) does better in simulation on every figure of
+``ballplate experiment compare`` and on mismatched plants, at ~0.6 ms a frame; it becomes
+the default once it has run on a real rig."""
 
 
 def _pid_defaults(params: RigParams) -> dict[str, tuple[float, float]]:
@@ -269,6 +285,15 @@ def _lqr_defaults(params: RigParams) -> dict[str, float]:
     return asdict(LQRWeights())
 
 
+def _mpc_defaults(params: RigParams) -> dict[str, float]:
+    from dataclasses import asdict
+
+    from ballplate.control.mpc import MPCWeights
+
+    w = MPCWeights()
+    return {**asdict(w.lqr), "horizon": float(w.horizon)}  # type: ignore[call-overload]
+
+
 def pid_pair(values: Mapping[str, GainValue]) -> tuple[Any, Any]:
     """Two :class:`~ballplate.control.PIDGains` (one per axis) from a per-axis PID table."""
     from ballplate.control.pid import PIDGains
@@ -289,13 +314,25 @@ def _build_lqr(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) 
     return LQRController(params, design_lqr(params, LQRWeights(**gains["lqr"])))
 
 
+def _build_mpc(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) -> Controller:
+    from ballplate.control.lqr import LQRWeights
+    from ballplate.control.mpc import MPCController, MPCWeights
+
+    g = dict(gains["mpc"])
+    horizon = int(round(float(g.pop("horizon"))))  # type: ignore[arg-type]
+    return MPCController(params, MPCWeights(LQRWeights(**g), horizon))  # type: ignore[arg-type]
+
+
 register_controller("pid", _build_pid, gain_tables=(PID_TABLE,),
                     description="the paper's cascade PID (eq. 16) on the measured position")
 register_controller("lqr", _build_lqr, gain_tables=(LQR_TABLE,),
                     description="LQR with integral action, Kalman latency compensation and "
                                 "acceleration feedforward")
+register_controller("mpc", _build_mpc, gain_tables=(MPC_TABLE,),
+                    description="constrained MPC with reference preview (OSQP), on the LQR's "
+                                "model and cost")
 controllers.alias("default", DEFAULT_CONTROLLER,
-                  description=f"the best controller we have (today '{DEFAULT_CONTROLLER}')")
+                  description=f"the default controller (today '{DEFAULT_CONTROLLER}')")
 
 
 # ==== queries ================================================================================
@@ -305,9 +342,9 @@ def controller_names(aliases: bool = True) -> list[str]:
     Examples
     --------
     >>> controller_names()
-    ['pid', 'lqr', 'default']
+    ['pid', 'lqr', 'mpc', 'default']
     >>> controller_names(aliases=False)   # without ``default``, the alias of the best one
-    ['pid', 'lqr']
+    ['pid', 'lqr', 'mpc']
     """
     return list(controllers.names(aliases=aliases))
 
@@ -483,7 +520,7 @@ def make_controller(name: str, params: RigParams,
     >>> make_controller("pdi", p)
     Traceback (most recent call last):
     ...
-    ballplate.errors.RegistryError: unknown controller 'pdi' (known: pid, lqr, default)
+    ballplate.errors.RegistryError: unknown controller 'pdi' (known: pid, lqr, mpc, default)
     """
     spec = controllers.spec(name)
     values = (gains or GainOverrides()).for_controller(spec.name, params)
