@@ -53,7 +53,8 @@ class RegisteredName(click.ParamType):
         return getattr(ballplate.registry, self.registry)
 
     def get_metavar(self, param, ctx=None) -> str:
-        return "[" + "|".join(self._registry().names()) + "]"
+        reg = self._registry()
+        return "[" + "|".join(reg.names() + reg.families()) + "]"
 
     def convert(self, value, param, ctx):
         from ballplate.errors import RegistryError

@@ -120,6 +120,7 @@ class Registry:
         self.kind = kind
         self._builtins = tuple(builtins)
         self._specs: dict[str, Spec] = {}
+        self._families: dict[str, Spec] = {}
         self._loaded = not self._builtins
         self._lock = threading.RLock()
 
@@ -175,6 +176,35 @@ class Registry:
             self._specs[name] = spec
         return spec
 
+    def register_family(self, prefix: str, entry_point: Any, *, argument: str = "ARG",
+                        description: str = "", **metadata: Any) -> Spec:
+        """Register parameterised names ``prefix:VALUE`` (``policy:PATH``).
+
+        ``spec("prefix:VALUE")`` gives a spec named so whose entry point is
+        ``entry_point`` called with ``argument=VALUE`` after the usual arguments;
+        :meth:`names` does not list families (:meth:`families` does).
+
+        Examples
+        --------
+        >>> toys = Registry("toy")
+        >>> _ = toys.register_family("frac", "fractions:Fraction", argument="N")
+        >>> toys.families(), toys.spec("frac:3").name
+        (('frac:N',), 'frac:3')
+        """
+        self._ensure_builtins()
+        _check_name(self.kind, prefix)
+        with self._lock:
+            if prefix in self._families or prefix in self._specs:
+                raise RegistryError(f"{self.kind} '{prefix}' is already registered")
+            self._families[prefix] = Spec(f"{prefix}:{argument}", entry_point, description,
+                                          MappingProxyType(dict(metadata)))
+        return self._families[prefix]
+
+    def families(self) -> tuple[str, ...]:
+        """The parameterised names, as patterns (``"policy:PATH"``)."""
+        self._ensure_builtins()
+        return tuple(s.name for s in self._families.values())
+
     def alias(self, name: str, target: str, *, description: str = "") -> Spec:
         """Register ``name`` as another name for ``target`` (e.g. ``"default"``).
 
@@ -229,7 +259,11 @@ class Registry:
         try:
             return self._specs[name]
         except (KeyError, TypeError):
-            raise self.unknown(name) from None
+            prefix, sep, value = name.partition(":") if isinstance(name, str) else ("", "", "")
+            fam = self._families.get(prefix)
+            if fam is None or not sep or not value:
+                raise self.unknown(name) from None
+            return Spec(name, _Bound(fam.entry_point, value), fam.description, fam.metadata)
 
     def resolve(self, name: str) -> str:
         """The registered name ``name`` stands for (an alias's target, else itself)."""
@@ -264,6 +298,17 @@ class Registry:
 
     def __repr__(self) -> str:
         return f"Registry({self.kind!r}, names={list(self._specs)})"
+
+
+@dataclass(frozen=True)
+class _Bound:
+    """A family's entry point with its ``argument`` bound (imported on first call)."""
+
+    entry_point: Any
+    argument: str
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return load_entry_point(self.entry_point)(*args, argument=self.argument, **kwargs)
 
 
 def _check_name(kind: str, name: Any) -> None:

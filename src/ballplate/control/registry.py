@@ -296,6 +296,9 @@ register_controller("lqr", _build_lqr, gain_tables=(LQR_TABLE,),
                                 "acceleration feedforward")
 controllers.alias("default", DEFAULT_CONTROLLER,
                   description=f"the best controller we have (today '{DEFAULT_CONTROLLER}')")
+controllers.register_family("policy", "ballplate.control.policy:build_policy_controller",
+                            argument="PATH", description="a learned policy from a file "
+                            "(.npz, .onnx or a stable-baselines3 .zip; docs/gym.md)")
 
 
 # ==== queries ================================================================================
