@@ -128,7 +128,8 @@ def test_it_is_listed_and_checked_like_the_built_ins(pd):
     r = CliRunner().invoke(main, ["simulate", "--target", "0,0", "--controller", "mpc"])
     assert r.exit_code == 2 and "unknown controller 'mpc' (known: pid, lqr, default, pd)" in (
         r.output)
-    assert "[pid|lqr|default|pd]" in CliRunner().invoke(main, ["simulate", "--help"]).output
+    help_text = CliRunner().invoke(main, ["simulate", "--help"]).output
+    assert "[pid|lqr|default|pd|policy:PATH]" in help_text
     P = RigParams()
     check_controller(make_controller("pd", P), P, again=lambda: make_controller("pd", P))
 
