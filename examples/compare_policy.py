@@ -16,8 +16,9 @@ Mismatch: every controller believes the default rig, the plant is another one
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
-from dataclasses import replace
+from pathlib import Path
 
 from ballplate.control.estimate import BallEstimator
 from ballplate.control.reference import Step
@@ -32,20 +33,18 @@ MOVES = ((0.05, 0.05), (0.04, -0.02), (-0.02, 0.03))  # paper Table 2 targets, m
 KINDS = ("hollow", "latency", "motor", "friction", "all")
 
 
+def _mismatch_plants():
+    """tests/control/test_mismatch.py, the one definition of the mismatched plants."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "control" / "test_mismatch.py"
+    spec = importlib.util.spec_from_file_location("_mismatch_plants", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def truth(kind: str) -> RigParams:
     """The mismatched plant of ``tests/control/test_mismatch.py``."""
-    p = BELIEF
-    if kind in ("hollow", "all"):
-        p = p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0))
-    if kind in ("latency", "all"):
-        p = p.replace(camera=replace(p.camera, latency=0.045))
-    if kind in ("motor", "all"):
-        p = p.replace(motor=replace(p.motor, resistance=p.motor.resistance * 1.1))
-    if kind in ("friction", "all"):
-        im = p.imperfections
-        p = p.replace(imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
-                                            static_tilt=2 * im.static_tilt))
-    return p
+    return _mismatch_plants()._truth(kind)
 
 
 def mismatch(name: str, kind: str) -> tuple[float, bool]:

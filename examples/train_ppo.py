@@ -5,8 +5,10 @@ rigs in one numba kernel), handed to stable-baselines3 through a small ``VecEnv`
 adapter; observations and rewards are normalised by ``VecNormalize``, whose
 observation statistics go into the exported policy.  Every ``--export-every``
 steps and at the end the policy is written as ``OUT.npz`` (numpy MLP, what
-``--controller policy:OUT.npz`` runs), with ``OUT.onnx`` and ``OUT.zip`` beside it
-at the end.
+``--controller policy:OUT.npz`` runs), with ``OUT.onnx`` beside it at the end (the
+stable-baselines3 model itself expects normalised observations, so it is not the
+policy file; it is saved as ``OUT_sb3.zip`` with ``OUT_vecnormalize.pkl`` to go on
+training).
 
 Example::
 
@@ -95,7 +97,8 @@ def export(model, vecnorm, out: Path, final: bool, **meta: str) -> None:
     save_mlp(out.with_suffix(".npz"), W, b, "tanh", rms.mean, rms.var, vecnorm.clip_obs, **meta)
     if final:
         mlp_to_onnx(load_policy(out.with_suffix(".npz")), out.with_suffix(".onnx"))
-        model.save(out.with_suffix(".zip"))
+        model.save(out.with_name(out.name + "_sb3.zip"))
+        vecnorm.save(str(out.with_name(out.name + "_vecnormalize.pkl")))
 
 
 def main() -> None:

@@ -4,6 +4,7 @@ registry, the loop with the camera, and the command line."""
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -135,3 +136,20 @@ def test_cli_simulate_with_a_policy(pid_npz):
                                   "policy:missing.npz"])
     assert r.exit_code == 2 and "policy file" in r.output and "Traceback" not in r.output
     assert len(r.output.strip().splitlines()) == 1
+
+
+def test_sb3_zip_policy_gives_the_model_s_deterministic_actions(tmp_path, monkeypatch):
+    # tests/gym/ on the test path would pass for the old ``gym`` package, which
+    # stable-baselines3 probes for its version: make that import fail as it does outside
+    monkeypatch.setitem(sys.modules, "gym", None)
+    sb3 = pytest.importorskip("stable_baselines3")
+    gymnasium = pytest.importorskip("gymnasium")
+    import ballplate.gym  # noqa: F401
+
+    model = sb3.PPO("MlpPolicy", gymnasium.make("ballplate/Reach-v0"), n_steps=64,
+                    batch_size=64, seed=0, device="cpu")
+    model.save(tmp_path / "m.zip")
+    pol = load_policy(tmp_path / "m.zip")
+    x = np.random.default_rng(3).normal(size=OBS_LEN).astype(np.float32)
+    want, _ = model.predict(x, deterministic=True)
+    assert np.allclose(pol(x), want)

@@ -18,8 +18,10 @@ Policy files, by suffix:
   ``examples/train_ppo.py`` writes.
 * ``.onnx``: any ONNX model from observation (1, 12) float32 to action (1, 2),
   run by onnxruntime (the ``ballplate[rl]`` extra); :func:`mlp_to_onnx` writes one.
-* ``.zip``: a stable-baselines3 model (PPO, SAC, TD3, A2C), deterministic
-  actions (the ``ballplate[rl]`` extra, with torch).
+* ``.zip``: a stable-baselines3 model (PPO, SAC, TD3, A2C) trained on the raw
+  observations, deterministic actions (the ``ballplate[rl]`` extra, with torch);
+  a model trained behind ``VecNormalize`` goes through ``.npz`` instead, which
+  carries the normaliser.
 
 Examples
 --------
