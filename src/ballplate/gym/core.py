@@ -66,6 +66,11 @@ class Randomization:
         Bias of the located position per axis, uniform in ``+-`` this, m.
     calibration_scale : float
         Scale error of the located position, uniform in ``1 +-`` this, 1.
+
+    Examples
+    --------
+    >>> Randomization().latency   # s
+    (0.02, 0.05)
     """
 
     latency: tuple[float, float] = (0.020, 0.050)
@@ -107,6 +112,16 @@ class EnvConfig:
         Distance scales of the reward's linear and precision terms, m.
     reward_rate : float
         Weight of the squared change of the action between steps.
+
+    Examples
+    --------
+    >>> cfg = EnvConfig(task="track")
+    >>> cfg.horizon(), cfg.inner_per_control(RigParams())   # steps per episode, inner per step
+    (400, 10)
+    >>> EnvConfig(task="juggle")
+    Traceback (most recent call last):
+    ...
+    ballplate.errors.ParamsError: task must be one of hold, reach, track, got 'juggle'
     """
 
     task: str = "reach"
@@ -178,6 +193,12 @@ def draw_task(task: str, rng: np.random.Generator, start: Any = None,
 
     ``start`` and ``target`` (m) replace the drawn ones (``target`` is the
     circle's centre for ``track``).
+
+    Examples
+    --------
+    >>> pos, vel, row = draw_task("reach", np.random.default_rng(0), target=(0.05, 0.05))
+    >>> row[:2].tolist(), vel.tolist()
+    ([0.05, 0.05], [0.0, 0.0])
     """
     u = rng.uniform
     row = np.zeros(K.TASK_LEN)
