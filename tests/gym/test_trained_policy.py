@@ -71,3 +71,15 @@ def test_trained_policy_on_a_plant_it_was_not_trained_on(kind):
                   abs(res["y_m"][last].mean() - target[1]))
         assert err <= BOUND_M, (kind, target, err)
     assert RigParams() == MISMATCH.BELIEF
+
+
+def test_tracking_policy_follows_the_circle_with_the_camera_in_the_loop():
+    """data/policies/ppo_track.npz (PPO on ``ballplate/Track-v0``): the README's circle
+    (r = 50 mm, T = 8 s), tracking RMS within the README's 2 mm target."""
+    from ballplate.experiments import simulate
+
+    track = POLICY.with_name("ppo_track.npz")
+    run = simulate((0.0, 0.0), (0.0, 0.0), controller=f"policy:{track}",
+                   trajectory="circle:50,8", seed=0, vision=True)
+    assert run.plant_status == "ok" and run.result.status == "ok"
+    assert run.row["tracking_rms_mm"] <= 2.0, run.row
