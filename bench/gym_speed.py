@@ -7,8 +7,10 @@ plant at 1 kHz under it) and the single environment (``gymnasium.make``, with
 its TimeLimit and checker wrappers), on the Reach task.  The actions come from a
 PD law on the observations (so that the balls stay on the plate and every step is
 a real step; episodes still end and autoreset every 400 steps); only the
-environments' ``step`` calls are timed.  Beside them, the peers' published
-figures as the issue quotes them.
+environments' ``step`` calls are timed, by the process's CPU clock (the figure
+per second of one core, also on a machine whose other cores' work preempts this
+one) and by the wall clock.  Beside them, the peers' published figures as the
+issue quotes them.
 
 Run: ``python bench/gym_speed.py``.  Needs gymnasium (the test or ``rl`` extra).
 """
@@ -38,57 +40,65 @@ def _pd(obs: np.ndarray) -> np.ndarray:
     return np.clip(a, -1.0, 1.0)
 
 
-def _vector(steps: int) -> list[float]:
+def _vector(steps: int) -> tuple[list[float], list[float]]:
     from ballplate.gym.vector import BallPlateVectorEnv
 
     env = BallPlateVectorEnv(N_ENVS, task="reach")
     obs, _ = env.reset(seed=0)
     env.step(_pd(obs))  # compiled and warm
-    rates = []
+    cpu, wall = [], []
     for _ in range(REPEATS):
-        spent = 0.0
+        spent_cpu = spent_wall = 0.0
         for _ in range(steps):
             act = _pd(obs)
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             obs, *_ = env.step(act)
-            spent += time.perf_counter() - t0
-        rates.append(N_ENVS * steps / spent)
-    return rates
+            spent_cpu += time.process_time() - c0
+            spent_wall += time.perf_counter() - t0
+        cpu.append(N_ENVS * steps / spent_cpu)
+        wall.append(N_ENVS * steps / spent_wall)
+    return cpu, wall
 
 
-def _single(steps: int) -> list[float]:
+def _single(steps: int) -> tuple[list[float], list[float]]:
     import gymnasium
 
     import ballplate.gym  # noqa: F401  (registers the environments)
 
     env = gymnasium.make("ballplate/Reach-v0")
     obs, _ = env.reset(seed=0)
-    rates = []
+    cpu, wall = [], []
     for _ in range(REPEATS):
-        spent = 0.0
+        spent_cpu = spent_wall = 0.0
         for _ in range(steps):
             act = _pd(obs)
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             obs, _, term, trunc, _ = env.step(act)
             if term or trunc:
                 obs, _ = env.reset()
-            spent += time.perf_counter() - t0
-        rates.append(steps / spent)
-    return rates
+            spent_cpu += time.process_time() - c0
+            spent_wall += time.perf_counter() - t0
+        cpu.append(steps / spent_cpu)
+        wall.append(steps / spent_wall)
+    return cpu, wall
 
 
 def main() -> None:
     pin_one_core()
-    vec = float(np.median(_vector(100)))
-    one = float(np.median(_single(2000)))
+    vec, vec_wall = (float(np.median(r)) for r in _vector(100))
+    one, one_wall = (float(np.median(r)) for r in _single(2000))
     rt = 50.0  # control steps per simulated second
     print_table([
-        (f"vector env, {N_ENVS} rigs, state obs, 50 Hz: env steps/s", f"{vec:,.0f}",
+        (f"vector env, {N_ENVS} rigs, state obs, 50 Hz: env steps per CPU s", f"{vec:,.0f}",
          f">= {TARGET:,.0f}", vec >= TARGET),
-        ("  the same in simulated seconds per wall second", f"{vec / rt:,.0f}x", "", None),
-        ("single env (gymnasium.make, wrappers): env steps/s", f"{one:,.0f}", "(reference)",
+        ("  the same in simulated seconds per CPU second", f"{vec / rt:,.0f}x", "", None),
+        ("  the same per wall-clock second (this machine's load)", f"{vec_wall:,.0f}", "",
          None),
-        ("  the same in simulated seconds per wall second", f"{one / rt:,.0f}x", "", None),
+        ("single env (gymnasium.make, wrappers): env steps per CPU s", f"{one:,.0f}",
+         "(reference)", None),
+        ("  the same in simulated seconds per CPU second", f"{one / rt:,.0f}x", "", None),
+        ("  the same per wall-clock second (this machine's load)", f"{one_wall:,.0f}", "",
+         None),
         ("fastest peer (PyBullet env, 60 Hz control), as quoted", f"{PEER:,.0f}",
          "(reference)", None),
         ("  the same in simulated seconds per wall second", "about 200x", "", None),
