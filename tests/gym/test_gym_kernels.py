@@ -11,12 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ballplate.gym import kernels as K
-from ballplate.gym.core import EnvConfig, Rigs
-from ballplate.model.params import RigParams
-from ballplate.model.sim import Plant
-from ballplate.rig.firmware import Firmware
-from ballplate.rig.simulated import SimulatedBoard
+pytest.importorskip("gymnasium")  # ballplate.gym needs it (the test and rl extras)
+
+from ballplate.gym import kernels as K  # noqa: E402
+from ballplate.gym.core import EnvConfig, Rigs  # noqa: E402
+from ballplate.model.params import RigParams  # noqa: E402
+from ballplate.model.sim import Plant  # noqa: E402
+from ballplate.rig.firmware import Firmware  # noqa: E402
+from ballplate.rig.simulated import SimulatedBoard  # noqa: E402
 
 
 @pytest.mark.parametrize("ideal", [False, True], ids=["imperfect", "ideal"])
