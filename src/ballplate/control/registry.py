@@ -333,6 +333,9 @@ register_controller("mpc", _build_mpc, gain_tables=(MPC_TABLE,),
                                 "model and cost")
 controllers.alias("default", DEFAULT_CONTROLLER,
                   description=f"the default controller (today '{DEFAULT_CONTROLLER}')")
+controllers.register_family("policy", "ballplate.control.policy:build_policy_controller",
+                            argument="PATH", description="a learned policy from a file "
+                            "(.npz, .onnx or a stable-baselines3 .zip; docs/gym.md)")
 
 
 # ==== queries ================================================================================
