@@ -378,6 +378,29 @@ def _reference(controller, start, target, trajectory: str, params=None, where: s
     return Step(tuple(start), tuple(target), smooth_time=controller.step_smooth_time)
 
 
+_FAULT_HELP = ("Inject a fault into the simulated rig at T s for D s, e.g. push:vx=200@5, "
+               "drop@3+1, latency:ms=150@4+2 (repeatable; kinds and arguments: "
+               "docs/faults.md).")
+
+
+def _faults(cli_specs, rig=None, rig_path: str = "", board: str = "simulated") -> tuple:
+    """The faults to inject: the rig file's ``faults``, then ``--fault``; a bad spec or a
+    board backend that cannot take one is a one-line UserError (exit 2)."""
+    from ballplate.faults import fault_meta, parse_fault, parse_faults
+
+    specs = []
+    if rig is not None and rig.faults:
+        specs += [(f"{rig_path}: 'faults'", s) for s in parse_faults(rig.faults)]
+    specs += [("--fault", parse_fault(t)) for t in cli_specs]
+    for where, spec in specs:
+        boards = fault_meta(spec.kind)["boards"]
+        if board not in boards:
+            raise UserError(f"{where} {spec.text()!r}: faults are injected into a simulated rig "
+                            f"(board backend {' or '.join(boards)}), not board backend "
+                            f"{board!r}; leave it out")
+    return tuple(sorted((s for _, s in specs), key=lambda s: s.t_s))
+
+
 def _on_plate(p, params, what: str) -> None:
     """A UserError naming ``what`` unless each coordinate of ``p`` (m) is on the plate."""
     import math
@@ -495,9 +518,11 @@ def _video_hook(recorder, params):
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the simulation.")
 @click.option("--video", is_flag=True, help="Also write an annotated video.avi.")
+@click.option("--fault", "fault_specs", multiple=True, metavar="KIND[:K=V,...]@T[+D]",
+              help=_FAULT_HELP + " Simulated board backend only.")
 @click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, duration, seed,
-            video, quiet) -> None:
+            video, fault_specs, quiet) -> None:
     """Run the closed loop on a rig (or the simulator) and write a run folder.
 
     The folder holds config.toml (resolved configuration), log.csv (one row per
@@ -516,6 +541,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
       ballplate run --target 40,-20 --controller pid
       ballplate rig init lab.toml && ballplate run --rig lab.toml --out runs/lab1
       ballplate run --rig lab.toml --trajectory circle:50,8 --duration 20 --video
+      ballplate run --fault push:vx=300@4 --fault drop@7+1   # watch it recover
     """
     import math
     import sys
@@ -549,6 +575,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         raise UserError(f"--start: {rig_path} drives a real rig (board backend {board!r}), "
                         "where the ball cannot be placed from here; put it on the plate by "
                         "hand and leave --start out")
+    fault_list = _faults(fault_specs, rig, rig_path, board)
     tilt_max = min(rig.limits.tilt_max, params.limits.tilt_command_max)
     check_in_view(tgt, params, tgt_what, tilt_max)
     check_in_view(st, params, st_what, tilt_max)
@@ -562,7 +589,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         "rig": rig.to_dict() if rig_path else {"kind": "simulator"},
         "run": {"controller": ctrl_name, "target_m": list(tgt), "start_m": list(st),
                 "trajectory": traj, "duration_s": dur if math.isfinite(dur) else 0.0,
-                "seed": seed},
+                "seed": seed, "faults": [f.text() for f in fault_list]},
         "params": params.to_dict(),
     }
     recorder = RunRecorder(out_dir, name=run_name, config=config, video=video,
@@ -575,6 +602,9 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     except Exception as exc:  # the run folder still says what happened
         recorder.close({"status": "error", "message": str(exc), "exit_code": 1})
         raise
+    extra = {"controller": ctrl_name, "target_mm": list(units.m_to_mm(tgt))}
+    if fault_list:  # the simulated rig (checked above); its records fill in as the run goes
+        extra["faults"] = opened.source.inject_faults(fault_list, seed=seed).records
     warn = None if quiet else (lambda m: click.echo(f"ballplate: warning: {m}", err=True))
     progress = _Progress(dur, show=not quiet)
     try:
@@ -582,9 +612,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
                              frame_hook=_video_hook(recorder, params) if video else None,
                              timeout=rig.camera.timeout, budget=rig.limits.budget
                              * params.camera.period, warn=warn, stop_signals=True,
-                             progress=progress,
-                             extra_summary={"controller": ctrl_name,
-                                            "target_mm": list(units.m_to_mm(tgt))})
+                             progress=progress, extra_summary=extra)
     finally:
         progress.close()
     t = result.meta.get("timing", {})
@@ -932,9 +960,11 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Run folder: log.csv, summary.json, PNG plots "
                    "(default runs/<timestamp>-simulate).")
+@click.option("--fault", "fault_specs", multiple=True, metavar="KIND[:K=V,...]@T[+D]",
+              help=_FAULT_HELP)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir,
-                 quiet) -> None:
+                 fault_specs, quiet) -> None:
     """One closed-loop run on the simulated rig, camera in the loop.
 
     Prints (or with --json, one JSON object on stdout) the final position (true,
@@ -954,6 +984,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
       ballplate simulate --target 50,50
       ballplate simulate --start 20,-10 --target -30,40 --controller pid --json
       ballplate simulate --target 0,0 --trajectory circle:50,8 --out runs/circle
+      ballplate simulate --target 50,50 --fault push:vx=300@2 --fault occlusion@5+1
     """
     import json
     import sys
@@ -985,17 +1016,18 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     for p, what in ((st, "--start"), (tg, "--target")):
         check_in_view(p, params, what)
     plan = plan_run(st, tg, duration, name, trajectory, params, smooth_time=0.0)
+    fault_list = _faults(fault_specs)
     folder = _out_folder(out_dir, "simulate")
     recorder = make_recorder(folder, name="simulate", config={
         "run": {"command": "simulate", "controller": plan.controller, "start_m": list(st),
                 "target_m": list(tg), "trajectory": trajectory, "duration_s": plan.duration,
-                "seed": seed},
+                "seed": seed, "faults": [f.text() for f in fault_list]},
         "params": params.to_dict()})
     progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
         with closed_on_error(recorder):
             run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
-                           seed=seed, recorder=recorder, progress=progress)
+                           seed=seed, recorder=recorder, progress=progress, faults=fault_list)
     except KeyboardInterrupt:  # Ctrl-C, as `run`: the log so far kept, exit 0
         _ignore_sigint()
         progress.close()
@@ -1008,6 +1040,8 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     finally:
         progress.close()
     out = {"controller": run.controller, "rows": [run.row]}
+    if fault_list:
+        out["faults"] = run.faults
     reason = run_failure(run.result, run.plant_status)
     close_recorder(recorder, {**out, "status": run.result.status,
                               "plant_status": run.plant_status, "camera": run.camera_source,

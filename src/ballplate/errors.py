@@ -109,6 +109,11 @@ class RegistryError(UserError):
     """An unknown or duplicate name in a registry (controllers, cameras, boards)."""
 
 
+class FaultSpecError(UserError):
+    """A fault spec (``--fault``, the rig file's ``faults``) that cannot be injected: the
+    message names the spec and what to fix."""
+
+
 class FrameSizeError(UserError):
     """Camera frames of another size than the rig file's camera (its calibration's): the
     message names the device or file, both sizes and the keys to change."""
@@ -150,6 +155,7 @@ __all__ = [
     "ConformanceError",
     "ControlError",
     "ExperimentError",
+    "FaultSpecError",
     "FrameSizeError",
     "HardwareError",
     "ParamsError",

@@ -152,6 +152,7 @@ class RunOutcome:
     plant_status: str
     period: float | None = None
     camera_source: str = ""
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 def run_closed_loop(
@@ -165,6 +166,7 @@ def run_closed_loop(
     camera=None,
     recorder=None,
     progress=None,
+    faults=(),
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
@@ -173,12 +175,16 @@ def run_closed_loop(
     the estimator's assumed measurement noise).  ``progress(t, duration)`` is
     called after every frame with the run time and the run length, s.  With a
     run-folder ``recorder`` (``ballplate.rig.record.RunRecorder``) the result is
-    read from its ``log.csv`` and the run keeps no rows in memory.
+    read from its ``log.csv`` and the run keeps no rows in memory.  ``faults``
+    (``ballplate.faults.FaultSpec`` s or spec strings) are injected into the rig
+    (``rig.faults.report()`` says what became of them).
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
 
     rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
+    if faults:
+        rig.inject_faults(faults)
     est = BallEstimator(params)
     if vision:
         locator = VisionLocator(camera if camera is not None else rig.camera, params)
@@ -550,6 +556,7 @@ def simulate(
     recorder=None,
     smooth_time: float | None = None,
     progress=None,
+    faults=(),
 ) -> RunOutcome:
     """One closed-loop run on the simulated rig.
 
@@ -580,6 +587,9 @@ def simulate(
     progress : callable, optional
         ``progress(t, duration)`` after every frame with the run time and the run
         length, s (a progress bar).
+    faults : sequence of FaultSpec or str, optional
+        Faults to inject (``docs/faults.md``); what became of each is in
+        ``RunOutcome.faults``.
 
     Raises
     ------
@@ -595,9 +605,11 @@ def simulate(
         camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
-                                  progress=progress)
+                                  progress=progress, faults=faults)
     row = step_metrics(result, start_a, target_a, period=period)
-    return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
+    report = rig.faults.report() if rig.faults is not None else []
+    return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source,
+                      faults=report)
 
 
 def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:

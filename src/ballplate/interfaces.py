@@ -19,6 +19,8 @@ name                    role       what it promises
 ``CAP_SETTLE_LEVEL``    actuator   ``settle_level(timeout, tol, wait) -> bool``
 ``CAP_STATS``           actuator   ``stats() -> dict`` for the run summary (JSON)
 ``CAP_WARNINGS``        actuator   ``warnings``: list of one-line start-up warnings
+``CAP_ALARMS``          both       ``attach_alarms(log)``: the loop's AlarmLog, given once;
+                                   ``observe(row)``: every logged row (fault injection)
 ======================  =========  =================================================
 
 Examples
@@ -57,11 +59,12 @@ CAP_KEEPALIVE = "keepalive"
 CAP_SETTLE_LEVEL = "settle_level"
 CAP_STATS = "stats"
 CAP_WARNINGS = "warnings"
+CAP_ALARMS = "alarms"
 
-SOURCE_CAPABILITIES = frozenset({CAP_ROI, CAP_TRUTH, CAP_EOF, CAP_STATUS})
+SOURCE_CAPABILITIES = frozenset({CAP_ROI, CAP_TRUTH, CAP_EOF, CAP_STATUS, CAP_ALARMS})
 """Capabilities a frame source may declare."""
 ACTUATOR_CAPABILITIES = frozenset({CAP_HEARTBEAT, CAP_KEEPALIVE, CAP_SETTLE_LEVEL, CAP_STATS,
-                                   CAP_STATUS, CAP_WARNINGS})
+                                   CAP_STATUS, CAP_WARNINGS, CAP_ALARMS})
 """Capabilities an actuator may declare."""
 CAPABILITIES = SOURCE_CAPABILITIES | ACTUATOR_CAPABILITIES
 """Every capability name."""
@@ -202,7 +205,22 @@ class SupportsWarnings(Protocol):
     warnings: list[str]
 
 
+@runtime_checkable
+class SupportsAlarms(Protocol):
+    """:data:`CAP_ALARMS`: a device that raises alarms itself (a fault injector) and sees
+    the logged rows (to judge recovery from them)."""
+
+    def attach_alarms(self, alarms: Any) -> None:
+        """The loop's ``ballplate.alarms.AlarmLog``, given once before the first frame."""
+        ...
+
+    def observe(self, row: dict[str, float]) -> None:
+        """One logged row, after it was written."""
+        ...
+
+
 CAPABILITY_PROTOCOLS: dict[str, type] = {
+    CAP_ALARMS: SupportsAlarms,
     CAP_EOF: SupportsEOF,
     CAP_STATUS: SupportsStatus,
     CAP_HEARTBEAT: SupportsHeartbeat,

@@ -12,7 +12,7 @@ import numpy as np
 
 from ballplate import results
 from ballplate.alarms import AlarmLog
-from ballplate.interfaces import Actuator, Frame, FrameSource, Recorder
+from ballplate.interfaces import CAP_ALARMS, Actuator, Frame, FrameSource, Recorder
 from ballplate.results import RunResult, SignalBuffer
 
 LOOP_COLUMNS = tuple(results.LOOP_COLUMNS)
@@ -21,6 +21,22 @@ instant each value holds at: ``ballplate.results.LOOP_COLUMNS``)."""
 
 STATUS_CODES = {"init": 0, "tracking": 1, "coasting": 2, "lost": 3}
 """Estimator status as a number in the log's ``status`` column."""
+
+FOLLOW_TOL = 0.02
+"""A plate axis farther than this from its command, rad (1.1 deg), for :data:`FOLLOW_TIME`
+raises a ``motor`` alarm (assumption: nominal steps exceed it for a few frames, while the
+rate-limited reference runs ahead of the inner loop, never for 0.3 s)."""
+FOLLOW_TIME = 0.3
+"""How long an axis must stay off its command for a ``motor`` alarm, s (assumption: about
+three settling times of the inner loop)."""
+RESUME_GAP = 0.25
+"""After this long without a frame, s, the loop restarts the controller (its integrators and
+filters would take the whole gap as one step) and rate-limits the next command as over one
+frame period (assumption: 12 periods at 50 fps, beyond any jitter, within the estimator's
+0.5 s coast time)."""
+REARM_TIME = 1.0
+"""An alarm of the loop's watch (latency, frames_dropped, motor) is raised again only after
+this long, s, so a burst of late or missing frames is one alarm."""
 
 
 @dataclass
@@ -228,6 +244,14 @@ class Loop:
         self.rows = 0
         self._buffer: SignalBuffer | None = None
         self._last_row: dict[str, float] | None = None
+        self._last_index: int | None = None
+        self._off_since: float | None = None
+        self._raised: dict[str, float] = {}
+        # devices that raise alarms themselves (fault injection) get the log and every row
+        self._observers = [d for d in {id(d): d for d in (source, actuator)}.values()
+                           if CAP_ALARMS in getattr(d, "capabilities", ())]
+        for d in self._observers:
+            d.attach_alarms(self.alarms)
 
     def _limit(self, tilt: np.ndarray, dt: float) -> np.ndarray:
         lim = self.params.limits
@@ -243,25 +267,63 @@ class Loop:
         est = self.estimator
         t_now = frame.t_delivery if math.isfinite(frame.t_delivery) else (
             frame.t_capture + self.params.camera.latency)
-        est.record_tilt(t_now, self.actuator.measured_tilt())
+        measured = self.actuator.measured_tilt()
+        est.record_tilt(t_now, measured)
         tilt_c = est.tilt_at(frame.t_capture)
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
         self.t_run = t_now - t0
+        self._watch(frame, t_now - frame.t_capture, measured)
         self.tilt_cmd = self._command(e, ref, t_now)
         self.actuator.command_tilt(self.tilt_cmd)
         self._next_window(accepted and e.status == "tracking", frame, tilt_c)
         row = self._row(frame, seen, e, ref, t_now, t0)
         if self.recorder is not None:
             self.recorder.write(row)
+        for d in self._observers:
+            d.observe(row)
         return row
+
+    def _watch(self, frame: Frame, latency: float, measured: np.ndarray) -> None:
+        """Alarms from what the loop itself sees: a late frame (``latency``: capture to
+        now beyond the camera's latency plus one period), missing frames (a gap in the
+        frame indices) and a plate axis that does not follow its command (``motor``:
+        beyond :data:`FOLLOW_TOL` for :data:`FOLLOW_TIME`)."""
+        t, cam = self.t_run, self.params.camera
+        if latency > cam.latency + cam.period and self._rearmed("latency", t):
+            self.alarm("latency", f"frame {frame.index} arrived {latency * 1e3:.0f} ms after "
+                       f"capture (nominal {cam.latency * 1e3:.0f} ms)")
+        last, self._last_index = self._last_index, frame.index
+        if last is not None and frame.index > last + 1 and self._rearmed("frames_dropped", t):
+            self.alarm("frames_dropped", f"{frame.index - last - 1} frame(s) missing before "
+                       f"frame {frame.index}")
+        off = np.abs(np.asarray(measured, float) - self.tilt_cmd)
+        if float(off.max()) <= FOLLOW_TOL:
+            self._off_since = None
+        elif self._off_since is None:
+            self._off_since = t
+        elif (t - self._off_since >= FOLLOW_TIME and self._off_since > self._raised.get(
+                "motor", -math.inf) and self._rearmed("motor", t)):
+            axis = "alpha" if off[0] >= off[1] else "beta"
+            self.alarm("motor", f"the plate's {axis} axis is {math.degrees(off.max()):.1f} deg "
+                       f"off its command for {t - self._off_since:.1f} s")
+
+    def _rearmed(self, kind: str, t: float) -> bool:
+        """True (and noted) unless the watch raised ``kind`` within :data:`REARM_TIME`."""
+        if t - self._raised.get(kind, -math.inf) < REARM_TIME:
+            return False
+        self._raised[kind] = t
+        return True
 
     def _command(self, e, ref, t_now: float) -> np.ndarray:
         """Controller output (or smooth levelling when the ball is lost), limited."""
         dt = self.params.camera.period if self._t_last is None else t_now - self._t_last
         self._t_last = t_now
+        if dt > RESUME_GAP:  # frames stopped for a while: start the controller afresh
+            self.controller.reset()
+            dt = self.params.camera.period
         if e.status in ("tracking", "coasting"):
             if self._was_lost:
                 self.controller.reset()

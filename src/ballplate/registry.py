@@ -7,14 +7,16 @@ so listing the names (the CLI's ``--controller`` choices, a rig file's check)
 imports nothing heavy.  Each registration carries a one-line description and
 metadata (a controller's gain tables, a backend's compatible partners).
 
-Three registries hold what the package knows how to build:
+Four registries hold what the package knows how to build:
 
 * :data:`controllers`: outer controllers, ``entry(params, gains) -> Controller``
   (built-ins registered by :mod:`ballplate.control.registry`);
 * :data:`cameras`: camera backends, ``entry(ctx) -> FrameSource``;
 * :data:`boards`: board backends, ``entry()`` gives an object with
   ``start(ctx)`` and ``connect(ctx, source) -> Actuator``
-  (camera and board built-ins registered by :mod:`ballplate.rig.backends`).
+  (camera and board built-ins registered by :mod:`ballplate.rig.backends`);
+* :data:`faults`: fault kinds for simulated rigs (:func:`register_fault`,
+  built-ins registered by :mod:`ballplate.rig.faults`).
 
 A registry imports the module of its built-ins the first time it is asked
 anything, so ``ballplate.registry.controllers.names()`` always lists them.
@@ -295,6 +297,57 @@ Metadata: ``port`` (what ``board.port`` names: ``"device"`` or None),
 ``realtime`` (its clock is the wall clock)."""
 
 
+faults = Registry("fault", builtins=("ballplate.rig.faults",))
+"""Fault kinds for simulated rigs (``--fault KIND[:ARGS]@T[+D]``, :mod:`ballplate.faults`):
+``entry(spec: FaultSpec, seed: int) -> fault`` with ``begin(rig) -> str`` and
+``end(rig) -> str`` (the alarm's message), optionally ``install(rig)`` (hooks that
+must be known ahead, e.g. which frames come late) and ``on_volts(volts)``.
+
+Metadata: ``args`` (tuple of :class:`ballplate.faults.FaultArg`), ``duration``
+(``"required"``, ``"optional"`` or ``"none"``), ``boards`` (board backends it
+works on), ``render`` (needs rendered frames), ``check`` (optional
+``check(args, duration) -> str`` naming a bad combination), ``example`` (a spec
+with ``{t}`` for its start, used by docs and ``ballplate.rig.faults.fault_cycle``).  Register with
+:func:`register_fault`."""
+
+
+def register_fault(name: str, entry_point: Callable[..., Any] | str, *, description: str,
+                   args: tuple[Any, ...] = (), duration: str = "required",
+                   boards: tuple[str, ...] = ("simulated",), render: bool = False,
+                   check: Callable[..., Any] | None = None, example: str = "",
+                   **metadata: Any) -> Spec:
+    """Register a fault kind (see :data:`faults`).
+
+    Parameters
+    ----------
+    name : str
+        ``--fault NAME...``.
+    entry_point : callable or str
+        ``entry(spec, seed) -> fault``.
+    description : str
+        One line: what it does.
+    args : tuple of FaultArg
+        Its arguments, in the units of the edge.
+    duration : str
+        ``"required"`` (lasts ``D`` s), ``"optional"`` (without ``D``: to the end),
+        ``"none"`` (an instant).
+    boards : tuple of str
+        Board backends it can be injected on.
+    render : bool
+        It acts on rendered frames only (refused on the fast path).
+    check : callable, optional
+        ``check(args_si, duration) -> str`` (empty when fine).
+    example : str
+        A typical spec with ``{t}`` for its start time, e.g. ``"drop@{t}+1"``.
+    """
+    if duration not in ("required", "optional", "none"):
+        raise RegistryError(f"fault '{name}': duration must be 'required', 'optional' or "
+                            f"'none', got {duration!r}")
+    return faults.register(name, entry_point, description=description, args=tuple(args),
+                           duration=duration, boards=tuple(boards), render=bool(render),
+                           check=check, example=example, **metadata)
+
+
 def register_controller(name: str, entry_point: Callable[..., Any] | str, *,
                         description: str = "", gain_tables: tuple[Any, ...] = (),
                         **metadata: Any) -> Spec:
@@ -323,6 +376,8 @@ __all__ = [
     "boards",
     "cameras",
     "controllers",
+    "faults",
     "load_entry_point",
     "register_controller",
+    "register_fault",
 ]

@@ -26,6 +26,10 @@ Outliers are gated with the Mahalanobis distance of the innovation
 (chi-square, 2 degrees of freedom over both axes).  With no accepted
 measurement the estimate coasts on the prediction for ``coast_time``; after
 that the status is ``"lost"`` and the next measurement re-initialises it.
+A ball that really jumped (pushed, knocked) is gated out too: when
+``reacquire`` consecutive gated-out measurements lie on one straight path
+(within ``reacquire_tol`` of the line through the first and the last), the filter
+restarts on that path, with its velocity, instead of coasting on to "lost".
 """
 
 from __future__ import annotations
@@ -61,6 +65,13 @@ class EstimatorConfig:
         How long the estimate runs on prediction alone before ``"lost"``, s.
     init_vel_sigma : float
         Velocity standard deviation at (re)initialisation, m/s.
+    reacquire : int
+        Consecutive gated-out measurements on one straight path that restart
+        the filter on them (0: never).  Assumption: 3 frames (60 ms at 50 fps), short
+        against ``coast_time`` and long enough that a stray detection is not a path.
+    reacquire_tol : float
+        Largest distance of those measurements from the straight line through the
+        first and the last, m.  Assumption: 1 mm, four times ``meas_sigma``.
     """
 
     meas_sigma: float = 2.5e-4
@@ -68,6 +79,8 @@ class EstimatorConfig:
     gate_chi2: float = 13.8
     coast_time: float = 0.5
     init_vel_sigma: float = 0.2
+    reacquire: int = 3
+    reacquire_tol: float = 1e-3
 
 
 @dataclass
@@ -168,6 +181,8 @@ class BallEstimator:
         self.measured = np.full(2, np.nan)
         self.n_rejected = 0
         self.last_nis = math.nan
+        self.n_reacquired = 0
+        self._rejected: list[tuple[float, np.ndarray]] = []
 
     def record_tilt(self, t: float, tilt: np.ndarray) -> None:
         """Add an encoder tilt sample (alpha, beta), rad, taken at time ``t`` (s)."""
@@ -268,6 +283,7 @@ class BallEstimator:
             self.P = np.stack([p0, p0])
             self.t_meas = float(t_capture)
             self.initialised = True
+            self._rejected.clear()
             self._accept(t_capture, z)
             return True
         x = self._propagate_mean(self.x, self.t_meas, t_capture)
@@ -279,7 +295,8 @@ class BallEstimator:
         self.x, self.P, self.t_meas = x, P, float(t_capture)
         if nis > cfg.gate_chi2:
             self.n_rejected += 1
-            return False
+            return self._reacquire(float(t_capture), z)
+        self._rejected.clear()
         Kg = P[:, :, 0] / S[:, None]  # (axis, 2) gains
         self.x = x + Kg * nu[:, None]
         # P+ = (I - K H) P with H = [1, 0], written out (symmetric by construction)
@@ -291,6 +308,35 @@ class BallEstimator:
             Pn[i, 1, 1] = c - b * b / si
         self.P = Pn
         self._accept(t_capture, z)
+        return True
+
+    def _reacquire(self, t: float, z: np.ndarray) -> bool:
+        """A gated-out measurement: restart on the last ``reacquire`` of them if they lie on
+        one straight path (True), else keep coasting (False)."""
+        cfg = self.config
+        rej = self._rejected
+        rej.append((t, z))
+        n = cfg.reacquire
+        if n <= 1 or len(rej) < n:
+            return False
+        del rej[:-n]
+        (t0, z0), (t1, z1) = rej[0], rej[-1]
+        if t1 <= t0:
+            return False
+        v = (z1 - z0) / (t1 - t0)
+        if max(float(np.abs(zi - z0 - v * (ti - t0)).max()) for ti, zi in rej) > cfg.reacquire_tol:
+            return False
+        u, ud = self._axis_tilt_at(t1), self._axis_tilt_rate_at(t1)
+        zs = z1 + self.c * np.array(u)
+        vs = v + self.c * np.array(ud)  # the shifted position's rate
+        r = cfg.meas_sigma**2
+        self.x = np.array([[zs[0], vs[0]], [zs[1], vs[1]]])
+        p0 = np.diag([r, 2.0 * r / (t1 - t0) ** 2])
+        self.P = np.stack([p0, p0])
+        self.t_meas = t1
+        rej.clear()
+        self.n_reacquired += 1
+        self._accept(t1, z1)
         return True
 
     def _accept(self, t: float, z: np.ndarray) -> None:

@@ -41,6 +41,7 @@ from ballplate.model.kernels import (
     S_MODE,
     S_SPIN,
     S_STATUS,
+    S_STUCK,
     S_TC,
     S_TM,
     S_VX,
@@ -234,6 +235,21 @@ class Plant:
     def advance(self, voltage, duration: float) -> None:
         """Advance ``duration`` s (a whole number of physics steps, checked)."""
         self.step(voltage, steps_for(self.params, duration))
+
+    def push(self, dv) -> None:
+        """Add ``dv`` (2,) m/s to the ball's velocity now: an impulse ``m * dv`` on the ball
+        (a finger's flick; fault injection).  Static friction lets go of it.
+
+        >>> from ballplate.model.params import RigParams
+        >>> plant = Plant(RigParams().ideal())
+        >>> plant.push((0.2, 0.0))
+        >>> plant.ball_velocity()   # m/s
+        array([0.2, 0. ])
+        """
+        d = _vec2(dv, "dv")
+        if self._s[S_STATUS] == 0.0:
+            self._s[S_VX:S_VY + 1] += d
+            self._s[S_STUCK] = 0.0
 
     # -- readings
     @property

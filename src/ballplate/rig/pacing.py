@@ -13,6 +13,7 @@ import numpy as np
 from ballplate import units
 from ballplate.errors import CameraError
 from ballplate.interfaces import (
+    CAP_ALARMS,
     CAP_EOF,
     CAP_HEARTBEAT,
     CAP_KEEPALIVE,
@@ -290,9 +291,9 @@ class Pacer:
 class _PacedSource:
     """The loop's frame source: the pacer's :meth:`Pacer.read`.
 
-    Declares the wrapped source's ``truth``, and its ``roi`` unless the pacer
-    asks for full frames; the end of the source (``eof``, ``status``) is the
-    pacer's business and shows as ``read() -> None``.
+    Declares the wrapped source's ``truth`` and ``alarms`` (passed through), and its
+    ``roi`` unless the pacer asks for full frames; the end of the source (``eof``,
+    ``status``) is the pacer's business and shows as ``read() -> None``.
     """
 
     def __init__(self, pacer: Pacer) -> None:
@@ -300,8 +301,15 @@ class _PacedSource:
 
     @property
     def capabilities(self) -> frozenset[str]:
-        keep = {CAP_TRUTH} if self._p.full_frames else {CAP_TRUTH, CAP_ROI}
+        keep = {CAP_TRUTH, CAP_ALARMS} if self._p.full_frames else {CAP_TRUTH, CAP_ROI,
+                                                                    CAP_ALARMS}
         return self._p._source_caps & keep
+
+    def attach_alarms(self, alarms: Any) -> None:
+        self._p._source.attach_alarms(alarms)
+
+    def observe(self, row: dict[str, float]) -> None:
+        self._p._source.observe(row)
 
     @property
     def unwrapped(self) -> Any:

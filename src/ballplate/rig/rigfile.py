@@ -249,6 +249,10 @@ class RigConfig:
     """A whole rig file, resolved, SI units (:func:`load_rig`; the file is in mm, ms, deg)."""
 
     name: str = param("rig", doc="rig name, used in run-folder names")
+    faults: str = param(
+        "", doc='faults to inject into a simulated rig (board backend "simulated"), separated '
+        'by ";": KIND[:K=V,...]@T[+D] (T, D in s), e.g. "push:vx=200@5; drop@8+1" '
+        "(docs/faults.md)")
     camera: CameraConfig = section(CameraConfig, doc="where frames come from")
     board: BoardConfig = section(BoardConfig, doc="the motor board")
     axes: AxesConfig = section(AxesConfig,
@@ -340,8 +344,17 @@ def load_rig(path: str | Path) -> RigConfig:
 
 
 def _check_rig(rig: RigConfig) -> RigConfig:
-    """Checks across sections: the camera and the board backends work together."""
+    """Checks across sections: the camera and the board backends work together; the
+    fault specs parse."""
+    from ballplate.errors import FaultSpecError
+    from ballplate.faults import parse_faults
+
     rig.backends()
+    if rig.faults:
+        try:
+            parse_faults(rig.faults)
+        except FaultSpecError as exc:
+            raise RigFileError(f"{rig.source}: 'faults': {exc}") from None
     return rig
 
 

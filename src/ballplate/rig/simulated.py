@@ -18,7 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.interfaces import CAP_ROI, CAP_SETTLE_LEVEL, CAP_STATUS, CAP_TRUTH, Frame
+from ballplate.interfaces import (
+    CAP_ALARMS,
+    CAP_ROI,
+    CAP_SETTLE_LEVEL,
+    CAP_STATUS,
+    CAP_TRUTH,
+    Frame,
+)
+
+_NO_OPTIONS: dict[str, Any] = {}
 
 
 class FrameClock:
@@ -73,6 +82,8 @@ class FrameClock:
         lat = float(params.camera.latency) * self.physics_hz
         # a latency that is a whole number of ticks up to round-off is that number
         self.latency_ticks: float = float(round(lat)) if abs(lat - round(lat)) < 1e-6 else lat
+        self.delay: Any = None
+        """Fault hook: ``delay(capture_tick) -> extra physics ticks`` (a latency spike), or None."""
 
     def capture_tick(self, k: int) -> int:
         """Physics tick nearest frame ``k``'s exposure time ``t0 + k / fps``."""
@@ -81,7 +92,10 @@ class FrameClock:
     def delivery_tick(self, k: int) -> int:
         """First inner-loop tick at or after frame ``k``'s capture plus the latency."""
         n = self.steps_per_inner
-        arrive = self.capture_tick(k) - self.start + self.latency_ticks
+        c = self.capture_tick(k)
+        arrive = c - self.start + self.latency_ticks
+        if self.delay is not None:
+            arrive += self.delay(c)
         return self.start + n * int(math.ceil(arrive / n))
 
     def newest(self, tick: int) -> int:
@@ -134,6 +148,9 @@ class SimulatedBoard:
         self._next_capture = -1
         self._reading = self.encoder_reading()
         firmware.sense(self._reading)
+        self.faults: Any = None
+        """Fault hook (``ballplate.rig.faults.FaultInjector``): ``on_step(board, volts) -> volts``
+        at every inner tick, or None."""
 
     @property
     def t(self) -> float:
@@ -179,6 +196,8 @@ class SimulatedBoard:
     def step(self) -> None:
         """One inner period: firmware tick on the encoders, then the plant under its volts."""
         volts = self.firmware.tick(self._reading)
+        if self.faults is not None:
+            volts = self.faults.on_step(self, volts)
         plant = self.plant
         end = self.tick + self.steps_per_inner
         while self.frames is not None and self._next_capture <= end:
@@ -240,7 +259,8 @@ class SimulatedRig:
         :func:`ballplate.control.design_inner_pid`).
 
     Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
-    ``settle_level``, and ``roi`` when it renders.
+    ``settle_level``, ``roi`` when it renders, and ``alarms`` once faults are
+    injected (:meth:`inject_faults`, ``docs/faults.md``).
 
     Examples
     --------
@@ -272,6 +292,7 @@ class SimulatedRig:
         from ballplate.rig.firmware import Firmware
 
         self.params = params
+        self.seed = int(seed)
         self.plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel)
         self.firmware = Firmware(params, design=inner_design)
         self.board = SimulatedBoard(params, self.plant, self.firmware)
@@ -288,15 +309,48 @@ class SimulatedRig:
             self.renderer = Renderer(self.camera, params, seed=seed)
         self._next = 0
         self._closed = False
+        self.faults: Any = None  # the fault injector (inject_faults), or None
+
+    # -- faults --
+    def inject_faults(self, specs: Any, seed: int | None = None) -> Any:
+        """Inject faults (``ballplate.faults.FaultSpec``, or spec strings) into this rig.
+
+        Returns the :class:`ballplate.rig.faults.FaultInjector`; the rig then
+        declares ``alarms`` (the loop hands it its AlarmLog and every row).
+        ``seed`` (default the rig's) seeds random drops and garbage.
+        """
+        from ballplate.rig.faults import FaultInjector
+
+        injector = FaultInjector(self, specs, seed=self.seed if seed is None else seed)
+        self.capabilities = self.capabilities | {CAP_ALARMS}
+        return injector
+
+    def attach_alarms(self, alarms: Any) -> None:
+        """The loop's AlarmLog: the fault injector raises its alarms there."""
+        if self.faults is not None:
+            self.faults.attach_alarms(alarms)
+
+    def observe(self, row: dict[str, float]) -> None:
+        """Every logged row (the injector judges recovery from them)."""
+        if self.faults is not None:
+            self.faults.observe(row)
 
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
+        if self.faults is not None:  # the link may lose or garble the command
+            tilt_ref = self.faults.command(tilt_ref)
+            if tilt_ref is None:
+                return
         self.firmware.tilt(float(tilt_ref[0]), float(tilt_ref[1]))
 
     def measured_tilt(self) -> np.ndarray:
+        if self.faults is not None:  # a lost reply leaves the last one the host had
+            return self.faults.reply(self.firmware.measured_tilt)
         return self.firmware.measured_tilt
 
     def level(self) -> None:
+        if self.faults is not None and self.faults.command(np.zeros(2)) is None:
+            return
         self.firmware.level()
 
     def close(self) -> None:
@@ -334,7 +388,9 @@ class SimulatedRig:
         """Advance to the next frame's delivery and return it (None once the ball left)."""
         if self._closed or self.plant.status != "ok":
             return None
-        board, k = self.board, self._next
+        board, k, faults = self.board, self._next, self.faults
+        if faults is not None:  # frames that never arrive
+            k = faults.next_frame(k)
         due = self.frames.delivery_tick(k)
         while board.tick < due:
             board.step()
@@ -342,12 +398,15 @@ class SimulatedRig:
                 return None
         _, t_cap, truth = board.capture(k)
         self._next = k + 1
+        if faults is not None:  # what the scene shows (an occluded ball is not visible)
+            truth = faults.frame_truth(t_cap, truth)
         if self.renderer is None:
             image = np.zeros((0, 0), np.uint8)
             origin = (0, 0)
         else:
+            opts = _NO_OPTIONS if faults is None else faults.frame_options(t_cap, truth)
             image = self.renderer.render(truth["tilt"], truth["ball_pos"],
-                                         ball_vel=truth["ball_vel"], roi=roi)
+                                         ball_vel=truth["ball_vel"], roi=roi, **opts)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
                      t_delivery=board.t, truth=truth)
