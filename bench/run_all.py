@@ -1,8 +1,9 @@
 """Run every benchmark in bench/ and print their tables (``make bench``).
 
 Each ``bench/bench_*.py`` has a ``main()`` that prints a table:
-what was measured | figure (median) | target.  Benchmarks run on one core
-(the numba and BLAS thread counts are pinned to 1 here).
+what was measured | figure (median) | target.  Then the soak runs, short
+(``bench/soak.py --short``; the simulated hour is ``make soak``).  Benchmarks
+run on one core (the numba and BLAS thread counts are pinned to 1 here).
 """
 
 from __future__ import annotations
@@ -34,6 +35,18 @@ def main() -> int:
             failures += 1
             print(f"{path.name}: FAILED: {type(exc).__name__}: {exc}", flush=True)
         print(f"({path.name}: {time.perf_counter() - t0:.1f} s)", flush=True)
+    # the soak, short (the hour: `make soak`, python bench/soak.py)
+    print("\n=== soak.py --short ===", flush=True)
+    spec = importlib.util.spec_from_file_location("soak", here / "soak.py")
+    module = importlib.util.module_from_spec(spec)
+    t0 = time.perf_counter()
+    try:
+        spec.loader.exec_module(module)
+        failures += module.main(["--short"]) != 0
+    except Exception as exc:
+        failures += 1
+        print(f"soak.py: FAILED: {type(exc).__name__}: {exc}", flush=True)
+    print(f"(soak.py --short: {time.perf_counter() - t0:.1f} s)", flush=True)
     return 1 if failures else 0
 
 

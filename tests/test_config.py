@@ -442,7 +442,9 @@ _gains = st.builds(
 @st.composite
 def _rigs(draw):
     rig = draw(_config(RigConfig, controller=_config(ControllerConfig, gains=_gains),
-                       source=st.just("random.toml")))
+                       source=st.just("random.toml"),
+                       faults=st.sampled_from(["", "push:vx=200@5", "drop@8+1; stall:motor=2@3"
+                                               "+0.5"])))
     # backends picked from source and port; the simulated camera needs the emulated board
     rig = replace(rig, camera=replace(rig.camera, backend="auto"),
                   board=replace(rig.board, backend="auto"))

@@ -395,9 +395,8 @@ def _faults(cli_specs, rig=None, rig_path: str = "", board: str = "simulated") -
     for where, spec in specs:
         boards = fault_meta(spec.kind)["boards"]
         if board not in boards:
-            raise UserError(f"{where} {spec.text()!r}: faults are injected into a simulated rig "
-                            f"(board backend {' or '.join(boards)}), not board backend "
-                            f"{board!r}; leave it out")
+            raise UserError(f"{where} {spec.text()!r}: {spec.kind} is injected on board "
+                            f"backend {' or '.join(boards)} only, not {board!r}; leave it out")
     return tuple(sorted((s for _, s in specs), key=lambda s: s.t_s))
 
 
@@ -603,8 +602,15 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
         recorder.close({"status": "error", "message": str(exc), "exit_code": 1})
         raise
     extra = {"controller": ctrl_name, "target_mm": list(units.m_to_mm(tgt))}
-    if fault_list:  # the simulated rig (checked above); its records fill in as the run goes
-        extra["faults"] = opened.source.inject_faults(fault_list, seed=seed).records
+    if fault_list:  # a simulated rig or the emulator (checked above); records fill in
+        from ballplate.rig.faults import inject
+
+        try:
+            extra["faults"] = inject(opened, fault_list, seed=seed).records
+        except BaseException:
+            opened.close()
+            recorder.close({"status": "error", "message": "faults not injected", "exit_code": 2})
+            raise
     warn = None if quiet else (lambda m: click.echo(f"ballplate: warning: {m}", err=True))
     progress = _Progress(dur, show=not quiet)
     try:

@@ -34,6 +34,14 @@ RESUME_GAP = 0.25
 filters would take the whole gap as one step) and rate-limits the next command as over one
 frame period (assumption: 12 periods at 50 fps, beyond any jitter, within the estimator's
 0.5 s coast time)."""
+RAMP_TIME = 0.3
+"""For this long after the ball is found again or the frames resume after a gap, s, the
+rate limit is :data:`RAMP_RATE` (assumption: about two settling times of the outer loop)."""
+RAMP_RATE = 0.5
+"""There the command may change at most this fast, rad/s, not ``limits.tilt_rate_max``:
+the controller restarts on a fresh estimate whose velocity is still settling, and a
+full-rate swing of the plate there can throw the ball off (seen in the soak,
+``bench/soak.py``).  Assumption: twice the fastest command change of a nominal run."""
 REARM_TIME = 1.0
 """An alarm of the loop's watch (latency, frames_dropped, motor) is raised again only after
 this long, s, so a burst of late or missing frames is one alarm."""
@@ -174,7 +182,10 @@ class Loop:
     Ball lost (estimator status ``"lost"``): the plate is levelled smoothly
     (the reference decays with time constant ``level_tau`` under the rate
     limit), the controller's integrators are reset, and control resumes when
-    the ball is found again.
+    the ball is found again.  After a gap in the frames longer than
+    :data:`RESUME_GAP` the controller restarts too; after either, the command's
+    rate limit is :data:`RAMP_RATE` for :data:`RAMP_TIME`.  The loop raises
+    alarms for what it sees (``_watch``): ``latency``, ``frames_dropped``, ``motor``.
 
     Parameters
     ----------
@@ -237,6 +248,7 @@ class Loop:
         self.t_run = 0.0  # run time of the last frame (its t_s), s
         self.tilt_cmd = np.zeros(2)
         self._t_last: float | None = None
+        self._ramp_until = -math.inf
         self._roi = None
         self._predicted_uv = None
         self._was_lost = False
@@ -253,9 +265,9 @@ class Loop:
         for d in self._observers:
             d.attach_alarms(self.alarms)
 
-    def _limit(self, tilt: np.ndarray, dt: float) -> np.ndarray:
+    def _limit(self, tilt: np.ndarray, dt: float, t_now: float) -> np.ndarray:
         lim = self.params.limits
-        step = lim.tilt_rate_max * dt
+        step = (lim.tilt_rate_max if t_now >= self._ramp_until else RAMP_RATE) * dt
         tilt = np.clip(tilt, self.tilt_cmd - step, self.tilt_cmd + step)
         return np.clip(tilt, -lim.tilt_command_max, lim.tilt_command_max)
 
@@ -324,11 +336,13 @@ class Loop:
         if dt > RESUME_GAP:  # frames stopped for a while: start the controller afresh
             self.controller.reset()
             dt = self.params.camera.period
+            self._ramp_until = t_now + RAMP_TIME
         if e.status in ("tracking", "coasting"):
             if self._was_lost:
                 self.controller.reset()
                 self._was_lost = False
-                if self.lost_events:
+                if self.lost_events:  # found again (not the first sighting)
+                    self._ramp_until = t_now + RAMP_TIME
                     self.alarm("ball_found", "ball seen again at "
                                f"({e.position[0] * 1e3:.1f}, {e.position[1] * 1e3:.1f}) mm")
             cmd = self.controller.update(t_now, e, ref)
@@ -342,7 +356,7 @@ class Loop:
                 self.controller.reset()
                 self._was_lost = True
             cmd = self.tilt_cmd * math.exp(-dt / self.level_tau)
-        return self._limit(np.asarray(cmd, float), dt)
+        return self._limit(np.asarray(cmd, float), dt, t_now)
 
     def alarm(self, kind: str, message: str, t_s: float | None = None):
         """Raise an alarm at run time ``t_s`` (default: the current frame's ``t_s``), s."""

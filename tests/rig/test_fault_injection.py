@@ -249,4 +249,22 @@ def test_a_fault_in_a_rig_file_is_checked_and_refused_on_a_real_board(tmp_path):
     emu.write_text('faults = "push:vx=100@3"\n')
     p = subprocess.run([BALLPLATE, "run", "--rig", str(emu)], capture_output=True, text=True,
                        timeout=120)
-    assert p.returncode == 2 and "not board backend 'emulator'" in p.stderr
+    assert p.returncode == 2 and "simulated only, not 'emulator'" in p.stderr
+
+
+def test_garbage_on_the_emulator_goes_through_the_real_decoder(tmp_path):
+    """The board emulator behind a pty: garbage before its replies reaches SerialBoard's
+    decoder over pyserial; the host sees it in its link statistics."""
+    rig = tmp_path / "emu.toml"  # camera "sim" and board "emulator": the defaults
+    rig.write_text('faults = "garbage:bytes=30,corrupt=0@1.5+1"\n[controller]\n'
+                   'duration_s = 4\n')
+    out = tmp_path / "run"
+    p = subprocess.run([BALLPLATE, "run", "--rig", str(rig), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["board"]["garbage_bytes"] >= 30 * 40  # ~50 replies in the second
+    board = [a["message"] for a in summary["alarms"] if a["kind"] == "board"]
+    assert board and "garbage on the serial line" in board[0]
+    (record,) = summary["faults"]
+    assert record["kind"] == "garbage" and record["recover_s"] is not None

@@ -89,6 +89,35 @@ class _Entry:
         self.watch_from = math.inf  # rig time recovery is judged from, s
 
 
+def _judge(watch: list[_Entry], row: dict[str, float], alarms: AlarmLog) -> None:
+    """Recovery from one logged row, for the faults in ``watch`` (removed once recovered)."""
+    t = row["t_s"]
+    x, y = row["x_m"], row["y_m"]
+    if not (math.isfinite(x) and math.isfinite(y)):
+        x, y = row["x_est_m"], row["y_est_m"]
+    on_target = (row["status"] == STATUS_TRACKING
+                 and math.hypot(x - row["x_ref_m"], y - row["y_ref_m"]) < RECOVER_BAND)
+    level = (row["status"] == STATUS_LOST and abs(row["alpha_rad"]) < LEVEL_TOL
+             and abs(row["beta_rad"]) < LEVEL_TOL)
+    for e in list(watch):
+        if t < e.watch_from:
+            continue
+        if not (on_target or level):
+            e.ok_since = None
+            continue
+        if e.ok_since is None:
+            e.ok_since = t
+        if t - e.ok_since >= RECOVER_HOLD:
+            watch.remove(e)
+            e.record["recovered_t_s"] = e.ok_since
+            e.record["recover_s"] = e.ok_since - e.watch_from
+            what = (f"ball within {units.m_to_mm(RECOVER_BAND):.0f} mm of its target"
+                    if on_target else "plate level with the ball lost")
+            alarms.raise_alarm(t, "recovered", f"{e.spec.text()}: {what} "
+                               f"{e.record['recover_s']:.2f} s after "
+                               + ("it ended" if e.end_tick is not None else "it began"))
+
+
 class FaultInjector:
     """Schedules faults on a :class:`~ballplate.rig.simulated.SimulatedRig` and raises alarms.
 
@@ -162,33 +191,8 @@ class FaultInjector:
 
     def observe(self, row: dict[str, float]) -> None:
         """One logged row: is the ball back on target (or the plate level, ball lost)?"""
-        if not self._watch:
-            return
-        t = row["t_s"]
-        x, y = row["x_m"], row["y_m"]
-        if not (math.isfinite(x) and math.isfinite(y)):
-            x, y = row["x_est_m"], row["y_est_m"]
-        on_target = (row["status"] == STATUS_TRACKING
-                     and math.hypot(x - row["x_ref_m"], y - row["y_ref_m"]) < RECOVER_BAND)
-        level = (row["status"] == STATUS_LOST and abs(row["alpha_rad"]) < LEVEL_TOL
-                 and abs(row["beta_rad"]) < LEVEL_TOL)
-        for e in list(self._watch):
-            if t < e.watch_from:
-                continue
-            if not (on_target or level):
-                e.ok_since = None
-                continue
-            if e.ok_since is None:
-                e.ok_since = t
-            if t - e.ok_since >= RECOVER_HOLD:
-                self._watch.remove(e)
-                e.record["recovered_t_s"] = e.ok_since
-                e.record["recover_s"] = e.ok_since - e.watch_from
-                what = (f"ball within {units.m_to_mm(RECOVER_BAND):.0f} mm of its target"
-                        if on_target else "plate level with the ball lost")
-                self.alarms.raise_alarm(t, "recovered", f"{e.spec.text()}: {what} "
-                                        f"{e.record['recover_s']:.2f} s after "
-                                        + ("it ended" if e.end_tick is not None else "it began"))
+        if self._watch:
+            _judge(self._watch, row, self.alarms)
 
     # ---- the board's side: every inner tick --------------------------------------------------
     def on_step(self, board: Any, volts: Any) -> Any:
@@ -294,6 +298,124 @@ class FaultInjector:
     def report(self) -> list[dict[str, Any]]:
         """:attr:`records` (for ``summary.json``)."""
         return [dict(r) for r in self.records]
+
+
+class EmulatorFaults:
+    """Faults on the board emulator's serial line (board backend ``emulator``).
+
+    A frame-source wrapper around the emulated camera: before each frame it
+    begins and ends the faults due on the emulator's clock and lets the active
+    ones act on the :class:`~ballplate.rig.emulator.BoardEmulator` (garbage bytes
+    and flipped bytes in its replies), so they reach the host through the pty,
+    pyserial and the real protocol decoder of
+    :class:`~ballplate.rig.serial_board.SerialBoard`.  The host notices from its
+    own link statistics (``stats()``: bytes the decoder skipped, retries): a
+    ``board`` alarm per bad spell.  Recovery is judged as for the simulated rig.
+
+    Parameters
+    ----------
+    source : FrameSource
+        The emulated camera.
+    emulator : BoardEmulator
+    actuator : SerialBoard
+        The host's board, whose ``stats()`` the wrapper reads.
+    specs : iterable of FaultSpec or str
+        Kinds registered with ``"emulator"`` in their ``boards``.
+    seed : int
+    """
+
+    def __init__(self, source: Any, emulator: Any, actuator: Any,
+                 specs: Iterable[FaultSpec | str], seed: int = 0) -> None:
+        from ballplate.interfaces import CAP_ALARMS, capabilities
+
+        self.source, self.em, self.actuator = source, emulator, actuator
+        self.capabilities = capabilities(source) | {CAP_ALARMS}
+        self.alarms = AlarmLog()
+        self.entries = []
+        for i, spec in enumerate(specs):
+            spec = parse_fault(spec) if isinstance(spec, str) else spec
+            if "emulator" not in fault_meta(spec.kind)["boards"]:
+                raise FaultSpecError(f"fault {spec.text()!r}: {spec.kind} is not injected on "
+                                     "the board emulator")
+            fault = faults.make(spec.kind, spec, seed=int(seed) * 1000 + 17 * i + 1)
+            self.entries.append(_Entry(spec, fault, 1e-3))
+        self.entries.sort(key=lambda e: e.spec.t_s)
+        self.records = [e.record for e in self.entries]
+        self._pending = list(self.entries)
+        self._active: list[_Entry] = []
+        self._watch: list[_Entry] = []
+        self._skipped = 0
+        self._t_bad = -math.inf
+        self.t0 = float(emulator.t)
+
+    @property
+    def status(self) -> str:
+        return self.source.status
+
+    def attach_alarms(self, alarms: AlarmLog) -> None:
+        for a in self.alarms:
+            alarms.raise_alarm(a.t_s, a.kind, a.message)
+        self.alarms = alarms
+
+    def read(self, roi: Any = None) -> Any:
+        t = float(self.em.t) - self.t0
+        while self._pending and self._pending[0].spec.t_s <= t:
+            e = self._pending.pop(0)
+            self._active.append(e)
+            self.alarms.raise_alarm(t, "fault", f"{e.spec.text()}: {e.fault.begin_line(self.em)}")
+        for e in [e for e in self._active if e.spec.t_end_s <= t]:
+            self._active.remove(e)
+            e.record["t_end_s"] = t
+            e.watch_from = t
+            self._watch.append(e)
+            self.alarms.raise_alarm(t, "fault_cleared",
+                                    f"{e.spec.text()}: {e.fault.end_line(self.em)}")
+        for e in self._active:
+            e.fault.on_line(self.em)
+        return self.source.read(roi)
+
+    def observe(self, row: dict[str, float]) -> None:
+        s = self.actuator.stats()
+        skipped = int(s.get("garbage_bytes", 0)) + int(s.get("retries", 0))
+        if skipped > self._skipped:
+            if row["t_s"] - self._t_bad >= LINK_OK_TIME:  # a new bad spell
+                self.alarms.raise_alarm(row["t_s"], "board", "garbage on the serial line: "
+                                        f"{s.get('garbage_bytes', 0)} bytes skipped, "
+                                        f"{s.get('bad_crc', 0)} bad CRC, "
+                                        f"{s.get('retries', 0)} retries so far")
+            self._t_bad = row["t_s"]
+            self._skipped = skipped
+        if self._watch:
+            _judge(self._watch, row, self.alarms)
+
+    def close(self) -> None:
+        self.source.close()
+
+    def report(self) -> list[dict[str, Any]]:
+        """Per fault: what became of it (as :meth:`FaultInjector.report`)."""
+        return [dict(r) for r in self.records]
+
+
+def inject(opened: Any, specs: Iterable[FaultSpec], seed: int = 0) -> Any:
+    """Inject ``specs`` into an opened rig (``ballplate.rig.session.OpenRig``); returns the
+    injector (its ``records`` fill in as the run goes).
+
+    The simulated rig takes them itself (:meth:`SimulatedRig.inject_faults`); on the
+    board emulator its camera is wrapped (:class:`EmulatorFaults`).
+
+    Raises
+    ------
+    FaultSpecError
+        Another board backend, or a kind it cannot take.
+    """
+    if opened.kind == "simulated":
+        return opened.source.inject_faults(specs, seed=seed)
+    if opened.kind == "emulator" and opened.emulator is not None:
+        wrapped = EmulatorFaults(opened.source, opened.emulator, opened.actuator, specs, seed)
+        opened.source = wrapped
+        return wrapped
+    raise FaultSpecError(f"faults are injected into a simulated rig, not board backend "
+                         f"{opened.kind!r}")
 
 
 # ==== the fault kinds ============================================================================
@@ -436,6 +558,19 @@ class Garbage(_Fault):
         s = self.decoder.stats
         return f"line clean ({s.garbage_bytes} bytes skipped, {s.bad_crc} bad CRC)"
 
+    # on the board emulator: garbage before its replies, some replies with a flipped byte
+    def begin_line(self, em: Any) -> str:
+        em.corrupt_rate = self.args["corrupt"]
+        return (f"{int(self.args['bytes'])} garbage bytes before the board's replies, "
+                f"{100 * self.args['corrupt']:.0f} % corrupted")
+
+    def on_line(self, em: Any) -> None:
+        em.inject_garbage(int(self.args["bytes"]))
+
+    def end_line(self, em: Any) -> str:
+        em.corrupt_rate = 0.0
+        return "line clean"
+
 
 class Stall(_Fault):
     """Motor ``motor`` (1: X, alpha; 2: Y, beta) gets 0 V for ``D`` s: its driver trips; the
@@ -478,6 +613,7 @@ register_fault("lighting", f"{_MOD}:Lighting", duration=DURATION_OPTIONAL, rende
 register_fault("serial-loss", f"{_MOD}:SerialLoss", example="serial-loss@{t}+0.5",
                description="commands and replies to the board are lost (a cut cable)")
 register_fault("garbage", f"{_MOD}:Garbage", example="garbage:bytes=24,corrupt=0.5@{t}+2",
+               boards=("simulated", "emulator"),
                description="random bytes before every command, some commands corrupted",
                args=(FaultArg("bytes", "1", 16, "garbage bytes before each command", 1, 64,
                               integer=True),
@@ -512,4 +648,5 @@ def fault_cycle(duration: float, every: float, kinds: Any = None,
     return tuple(out)
 
 
-__all__ = ["LEVEL_TOL", "RECOVER_BAND", "RECOVER_HOLD", "FaultInjector", "fault_cycle"]
+__all__ = ["LEVEL_TOL", "RECOVER_BAND", "RECOVER_HOLD", "EmulatorFaults", "FaultInjector",
+           "fault_cycle", "inject"]
