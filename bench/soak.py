@@ -9,7 +9,8 @@ fault kind (``docs/faults.md``), logged to a run folder; then figures:
   says it should be), per-minute medians, the first 10 minutes against the last 10;
 * timing drift: per-minute medians of the capture-to-command latency (simulated)
   and of the CPU time per frame (the loop's own work, the whole simulated rig
-  included; CPU time, not wall time, as the machine is shared), first 10 minutes
+  included; CPU time, not wall time, and the 10th percentile in each minute, as the
+  machine is shared and its neighbours slow the caches too), first 10 minutes
   against the last 10;
 * faults recovered (``recovered`` alarms, judged from the logged rows) and the
   median time to recover per kind.
@@ -99,11 +100,13 @@ class _Probe:
         if self.rss_warm != self.rss_warm and row["t_s"] >= WARMUP_S:
             self.rss_warm, self.hwm_warm = _status_mb("VmRSS"), _status_mb("VmHWM")
 
-    def per_minute(self, values: np.ndarray) -> np.ndarray:
+    def per_minute(self, values: np.ndarray, q: float = 50.0) -> np.ndarray:
+        """The ``q`` th percentile of ``values`` in each whole minute of the run."""
         t = self.t[:self.n]
         v = values[:self.n]
         minute = (t // 60.0).astype(int)
-        return np.array([np.median(v[minute == m]) for m in range(int(minute.max()) + 1)
+        whole = int(t[-1] // 60.0)  # the last, partial minute is left out
+        return np.array([np.percentile(v[minute == m], q) for m in range(whole)
                          if np.any(minute == m)])
 
 
@@ -142,7 +145,7 @@ def soak(minutes: float, render: bool, out: Path, seed: int = 0) -> dict:
     rec.close({"status": res.status, "faults": inj.report(), "plant_status": rig.status})
     err_min = probe.per_minute(probe.err)
     lat_min = probe.per_minute(probe.lat)
-    cpu_min = probe.per_minute(probe.cpu)
+    cpu_min = probe.per_minute(probe.cpu, q=10.0)  # the quiet frames: less of the neighbours
     n = min(DRIFT_WINDOW_MIN, len(err_min) // 2)
     by_kind: dict[str, list[float]] = defaultdict(list)
     for r in inj.records:
@@ -190,7 +193,7 @@ def _rows(f: dict) -> list[tuple[str, str, str, bool | None]]:
         (f"latency capture->command, first / last {n} min",
          f"{units.s_to_ms(f['lat_first']):.1f} / {units.s_to_ms(f['lat_last']):.1f} ms",
          "equal", within(f["lat_first"], f["lat_last"], 0.0, 1e-6)),
-        (f"CPU time per frame, first / last {n} min",
+        (f"CPU time per frame (p10 a minute), first / last {n} min",
          f"{units.s_to_ms(f['cpu_first']):.3f} / {units.s_to_ms(f['cpu_last']):.3f} ms",
          "last <= 1.2 x first", f["cpu_last"] <= 1.2 * f["cpu_first"]),
         ("faults recovered", f"{f['recovered']}/{f['faults']}", f"{f['faults']}/{f['faults']}",

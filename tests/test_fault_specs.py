@@ -108,3 +108,15 @@ def test_a_new_kind_is_one_registration():
         faults.unregister("nudge-test")
     with pytest.raises(FaultSpecError):
         parse_fault("nudge-test@1")
+
+
+def test_parsing_loads_no_simulator_and_no_io_library():
+    import subprocess
+    import sys
+
+    code = ("import sys; from ballplate.faults import parse_fault; parse_fault('push:vx=1@2'); "
+            "print(sorted(m for m in ('cv2', 'matplotlib', 'serial', 'numba', "
+            "'ballplate.rig.simulated', 'ballplate.model.sim') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"

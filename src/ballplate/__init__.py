@@ -48,6 +48,9 @@ _EXPORTS: dict[str, str] = {
     # alarms
     "Alarm": "ballplate.alarms",
     "AlarmLog": "ballplate.alarms",
+    # fault injection
+    "FaultSpec": "ballplate.faults",
+    "parse_fault": "ballplate.faults",
     # model
     "Plant": "ballplate.model.sim",
     "BatchPlant": "ballplate.model.sim",

@@ -124,6 +124,12 @@ class FaultSpec:
         Every argument of the kind (defaults filled in), SI.
     duration_s : float or None
         How long it lasts, s; None for an instant or a fault that stays.
+
+    Examples
+    --------
+    >>> s = FaultSpec("drop", 3.0, {"fraction": 0.5}, 1.0)
+    >>> s.t_end_s, s.text()   # s
+    (4.0, 'drop:fraction=0.5@3+1')
     """
 
     kind: str

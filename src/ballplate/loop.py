@@ -311,15 +311,18 @@ class Loop:
         if last is not None and frame.index > last + 1 and self._rearmed("frames_dropped", t):
             self.alarm("frames_dropped", f"{frame.index - last - 1} frame(s) missing before "
                        f"frame {frame.index}")
-        off = np.abs(np.asarray(measured, float) - self.tilt_cmd)
-        if float(off.max()) <= FOLLOW_TOL:
+        cmd = self.tilt_cmd
+        off_a = abs(float(measured[0]) - float(cmd[0]))
+        off_b = abs(float(measured[1]) - float(cmd[1]))
+        off = max(off_a, off_b)
+        if off <= FOLLOW_TOL:
             self._off_since = None
         elif self._off_since is None:
             self._off_since = t
         elif (t - self._off_since >= FOLLOW_TIME and self._off_since > self._raised.get(
                 "motor", -math.inf) and self._rearmed("motor", t)):
-            axis = "alpha" if off[0] >= off[1] else "beta"
-            self.alarm("motor", f"the plate's {axis} axis is {math.degrees(off.max()):.1f} deg "
+            axis = "alpha" if off_a >= off_b else "beta"
+            self.alarm("motor", f"the plate's {axis} axis is {math.degrees(off):.1f} deg "
                        f"off its command for {t - self._off_since:.1f} s")
 
     def _rearmed(self, kind: str, t: float) -> bool:
