@@ -250,9 +250,9 @@ class RigConfig:
 
     name: str = param("rig", doc="rig name, used in run-folder names")
     faults: str = param(
-        "", doc='faults to inject into a simulated rig (board backend "simulated"), separated '
-        'by ";": KIND[:K=V,...]@T[+D] (T, D in s), e.g. "push:vx=200@5; drop@8+1" '
-        "(docs/faults.md)")
+        "", doc='faults to inject into a simulated rig (board backend "simulated"; garbage '
+        'also on "emulator"), separated by ";": KIND[:K=V,...]@T[+D] (T, D in s), e.g. '
+        '"push:vx=200@5; drop@8+1" (docs/faults.md)')
     camera: CameraConfig = section(CameraConfig, doc="where frames come from")
     board: BoardConfig = section(BoardConfig, doc="the motor board")
     axes: AxesConfig = section(AxesConfig,
