@@ -2,8 +2,8 @@
 fault kind (``docs/faults.md``), logged to a run folder; then figures:
 
 * memory: the process's resident set (``VmRSS`` in ``/proc/self/status``) after a
-  warm-up (the first 5 minutes: compiled kernels, caches, the first faults) against
-  the end, and its peak (``VmHWM``); target flat within 30 MB;
+  warm-up (the first 5 minutes, a third of a shorter run: compiled kernels, caches,
+  the first faults) against the end, and its peak (``VmHWM``); target flat within 30 MB;
 * estimate drift: the estimate's error against the true ball position at the same
   instant (the time the command acts, when the plant is where the loop's estimate
   says it should be), per-minute medians, the first 10 minutes against the last 10;
@@ -78,8 +78,9 @@ class _Probe:
 
     Kept in arrays allocated up front, so the probe itself does not grow the RSS."""
 
-    def __init__(self, rig: SimulatedRig, frames: int) -> None:
+    def __init__(self, rig: SimulatedRig, frames: int, warmup: float) -> None:
         self.rig = rig
+        self.warmup = warmup
         self.n = 0
         self.t, self.err, self.lat, self.cpu = (np.full(frames, np.nan) for _ in range(4))
         self._last = time.process_time()
@@ -97,7 +98,7 @@ class _Probe:
             self.cpu[i] = now - self._last
             self.n = i + 1
         self._last = now
-        if self.rss_warm != self.rss_warm and row["t_s"] >= WARMUP_S:
+        if self.rss_warm != self.rss_warm and row["t_s"] >= self.warmup:
             self.rss_warm, self.hwm_warm = _status_mb("VmRSS"), _status_mb("VmHWM")
 
     def per_minute(self, values: np.ndarray, q: float = 50.0) -> np.ndarray:
@@ -119,7 +120,8 @@ def soak(minutes: float, render: bool, out: Path, seed: int = 0) -> dict:
     p = RigParams()
     rig = SimulatedRig(p, seed=seed, ball_pos=(0.0, 0.0), render=render)
     inj = rig.inject_faults(specs)
-    probe = _Probe(rig, int(duration * p.camera.fps) + 10)
+    warmup = min(WARMUP_S, duration / 3.0)
+    probe = _Probe(rig, int(duration * p.camera.fps) + 10, warmup)
     inner = rig.observe
 
     def observe(row: dict[str, float]) -> None:  # the loop hands the rig every row
@@ -154,8 +156,8 @@ def soak(minutes: float, render: bool, out: Path, seed: int = 0) -> dict:
     return {
         "minutes": minutes, "render": render, "status": res.status, "plant": rig.status,
         "rows": probe.n, "wall_s": wall, "folder": str(rec.path),
-        "rss_warm": probe.rss_warm, "rss_end": rss_end, "hwm_warm": probe.hwm_warm,
-        "hwm_end": hwm_end,
+        "warmup_s": warmup, "rss_warm": probe.rss_warm, "rss_end": rss_end,
+        "hwm_warm": probe.hwm_warm, "hwm_end": hwm_end,
         "err_first": float(np.median(err_min[:n])), "err_last": float(np.median(err_min[-n:])),
         "lat_first": float(np.median(lat_min[:n])), "lat_last": float(np.median(lat_min[-n:])),
         "cpu_first": float(np.median(cpu_min[:n])),
@@ -181,7 +183,7 @@ def _rows(f: dict) -> list[tuple[str, str, str, bool | None]]:
         (f"{mode}: simulated time, frames", f"{f['minutes']:g} min, {f['rows']}",
          f"{f['minutes']:g} min", f["status"] == "ok" and f["plant"] == "ok"),
         (f"{mode}: wall time", f"{f['wall_s']:.0f} s", "", None),
-        ("RSS growth, after 5 min warm-up to the end", f"{grow:+.1f} MB",
+        (f"RSS growth, after {f['warmup_s'] / 60:.3g} min warm-up to the end", f"{grow:+.1f} MB",
          f"<= {RSS_BUDGET_MB:.0f} MB", grow <= RSS_BUDGET_MB),
         ("peak RSS (VmHWM) growth, same span", f"{peak:+.1f} MB",
          f"<= {RSS_BUDGET_MB:.0f} MB", peak <= RSS_BUDGET_MB),
