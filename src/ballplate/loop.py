@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate import results
+from ballplate import results, units
 from ballplate.alarms import AlarmLog
 from ballplate.interfaces import CAP_ALARMS, Actuator, Frame, FrameSource, Recorder
 from ballplate.results import RunResult, SignalBuffer
@@ -45,6 +45,11 @@ full-rate swing of the plate there can throw the ball off (seen in the soak,
 REARM_TIME = 1.0
 """An alarm of the loop's watch (latency, frames_dropped, motor) is raised again only after
 this long, s, so a burst of late or missing frames is one alarm."""
+
+
+def _mm_text(pos) -> str:
+    """``"(x, y) mm"`` of a plate position in m, for messages."""
+    return f"({units.m_to_mm(float(pos[0])):.1f}, {units.m_to_mm(float(pos[1])):.1f}) mm"
 
 
 @dataclass
@@ -309,8 +314,8 @@ class Loop:
         beyond :data:`FOLLOW_TOL` for :data:`FOLLOW_TIME`)."""
         t, cam = self.t_run, self.params.camera
         if latency > cam.latency + cam.period and self._rearmed("latency", t):
-            self.alarm("latency", f"frame {frame.index} arrived {latency * 1e3:.0f} ms after "
-                       f"capture (nominal {cam.latency * 1e3:.0f} ms)")
+            self.alarm("latency", f"frame {frame.index} arrived {units.s_to_ms(latency):.0f} "
+                       f"ms after capture (nominal {units.s_to_ms(cam.latency):.0f} ms)")
         last, self._last_index = self._last_index, frame.index
         if last is not None and frame.index > last + 1 and self._rearmed("frames_dropped", t):
             self.alarm("frames_dropped", f"{frame.index - last - 1} frame(s) missing before "
@@ -326,7 +331,7 @@ class Loop:
         elif (t - self._off_since >= FOLLOW_TIME and self._off_since > self._raised.get(
                 "motor", -math.inf) and self._rearmed("motor", t)):
             axis = "alpha" if off_a >= off_b else "beta"
-            self.alarm("motor", f"the plate's {axis} axis is {math.degrees(off):.1f} deg "
+            self.alarm("motor", f"the plate's {axis} axis is {units.rad_to_deg(off):.1f} deg "
                        f"off its command for {t - self._off_since:.1f} s")
 
     def _rearmed(self, kind: str, t: float) -> bool:
@@ -350,15 +355,13 @@ class Loop:
                 self._was_lost = False
                 if self.lost_events:  # found again (not the first sighting)
                     self._ramp_until = t_now + RAMP_TIME
-                    self.alarm("ball_found", "ball seen again at "
-                               f"({e.position[0] * 1e3:.1f}, {e.position[1] * 1e3:.1f}) mm")
+                    self.alarm("ball_found", f"ball seen again at {_mm_text(e.position)}")
             cmd = self.controller.update(t_now, e, ref)
         else:  # lost (or never seen): level smoothly, forget the integrators
             if not self._was_lost:
                 self.lost_events += e.status == "lost"
                 if e.status == "lost":
-                    self.alarm("ball_lost", "ball lost near "
-                               f"({e.position[0] * 1e3:.1f}, {e.position[1] * 1e3:.1f}) mm; "
+                    self.alarm("ball_lost", f"ball lost near {_mm_text(e.position)}; "
                                "levelling the plate")
                 self.controller.reset()
                 self._was_lost = True
