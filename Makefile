@@ -4,6 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
+# the browser tests drive Debian's Chromium (tests/dashboard); installed when missing
+CHROMIUM := /usr/bin/chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
 .PHONY: demo test bench lint clean
 
 $(BIN)/python:
@@ -17,11 +21,15 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/ballplate demo
 
-test: $(STAMP)
+$(CHROMIUM):
+	$(SUDO) apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium
+
+test: $(STAMP) $(CHROMIUM)
 	MPLBACKEND=Agg $(BIN)/python -m pytest
 	$(BIN)/ruff check src tests bench
 
-bench: $(STAMP)
+bench: $(STAMP) $(CHROMIUM)
 	MPLBACKEND=Agg $(BIN)/python bench/run_all.py
 
 lint: $(STAMP)

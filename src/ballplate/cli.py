@@ -795,6 +795,61 @@ def plot_cmd(run_dir) -> None:
         click.echo("wrote " + ", ".join(str(f) for f in files))
 
 
+# ---- dashboard ---------------------------------------------------------------------------
+@main.command("dashboard", short_help="A live dashboard in the browser: watch, steer, tune.")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="Rig file (TOML); without it the simulator runs.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to serve on; any other than this machine's needs the access token.")
+@click.option("--port", type=click.IntRange(1, 65535), default=8050, show_default=True)
+@click.option("--controller", type=CONTROLLER, default=None,
+              help="A registered controller (overrides the rig file's controller.name).")
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="Simulator: simulated seconds per wall second.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the simulation.")
+@click.option("--out", "out_root", type=click.Path(file_okay=False), default="runs",
+              show_default=True, help="Where the record toggle writes run folders.")
+@click.option("--token", default=None,
+              help="Access token to require (default: a new one when --host is not local).")
+def dashboard_cmd(rig_path, host, port, controller, speed, seed, out_root, token) -> None:
+    """Serve a live dashboard: the camera view with the detection, estimate and target drawn,
+    live plots, click on the plate to send the ball there, trajectories, controller and gain
+    changes while running, level / stop / start and a record toggle (docs/dashboard.md).
+
+    \b
+    Examples:
+      ballplate dashboard                       # simulator on http://127.0.0.1:8050/
+      ballplate dashboard --rig lab.toml --host 0.0.0.0   # prints the URL with its token
+    """
+    try:
+        import starlette  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError:
+        raise UserError("the dashboard needs its extra: "
+                        "pip install 'ballplate[dashboard]'") from None
+    from ballplate.dashboard.app import serve
+    from ballplate.dashboard.engine import LiveLoop
+    from ballplate.rig.rigfile import RigConfig, load_rig
+    from ballplate.rig.session import open_rig, open_simulator
+
+    rig = load_rig(rig_path) if rig_path else RigConfig()
+    params = rig.params()
+    if rig_path:
+        _check_rig_camera(rig, rig_path)
+        opened = open_rig(rig, seed=seed, params=params)
+    else:
+        opened = open_simulator(params, seed=seed, ball_pos=rig.controller.start)
+    try:
+        live = LiveLoop(opened, controller or rig.controller.name, rig.controller.gains,
+                        speed=speed, ball_lost=rig.limits.ball_lost, out_root=out_root,
+                        config={"rig": rig.to_dict() if rig_path else {"kind": "simulator"}})
+    except BaseException:
+        opened.close()
+        raise
+    serve(live, host, port, token, echo=click.echo)
+
+
 # ---- experiment, simulate, demo -----------------------------------------------
 def _ignore_sigint() -> None:
     """Ignore further Ctrl-C while a stopped command writes what it completed."""
