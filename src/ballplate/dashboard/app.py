@@ -385,7 +385,10 @@ def serve(live: LiveLoop, host: str = "127.0.0.1", port: int = 8050, token: str 
         echo(f"ballplate dashboard on {url} (Ctrl-C stops, levels the plate and closes the rig)")
         if token:
             echo(f"access token: {token}")
-        uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
-                                      ws_max_size=1 << 20)).run()
+        try:
+            uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
+                                          ws_max_size=1 << 20)).run()
+        except KeyboardInterrupt:  # uvicorn re-raises the Ctrl-C it shut down for: a clean stop
+            pass
     finally:
         live.close()

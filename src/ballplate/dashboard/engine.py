@@ -520,17 +520,20 @@ class LiveLoop:
         self._fail_pending()
 
     def step_once(self) -> dict[str, float] | None:
-        """Apply the queued commands, run one frame, publish it, pace; returns its row."""
+        """Apply the queued commands, run one frame, publish it, pace; returns its row.
+
+        The frame's wall time from the commands to the publishing (no pacing wait) goes
+        into :attr:`step_times` (the status panel's loop time).
+        """
+        t_start = time.perf_counter()
         self._apply_commands()
         if self.t0 is None:  # run time 0: the rig clock now, and the wall clock with it
             self.t0, self._wall0 = float(self.opened.clock()), time.time()
-        t_start = time.perf_counter()
         row = self.loop.step(self._reference, self.t0)
         if row is None:
             self.status = "ended"
             self.message = self._ended_reason()
             return None
-        self.step_times.append(time.perf_counter() - t_start)
         frame = self.pacer.last_frame
         self.status = "live"
         if self.recorder is not None:
@@ -543,6 +546,7 @@ class LiveLoop:
         self.latest = Latest(row, frame, self.tap.full, self.tap.roi, self.seq,
                              self._capture_wall(frame, now), self.reference_path, self.target)
         self._check_latency(row)
+        self.step_times.append(time.perf_counter() - t_start)
         if self.paced and self.simulated:
             due = self._wall0 + (row["t_s"] + self.params.camera.period) / self.speed
             delay = due - time.time()

@@ -208,7 +208,7 @@ class ViewEncoder:
         if self._proc is not None and self._proc.stdout.read(5) != b"ready":
             self.error = "view renderer failed to start"
             return
-        last_seq, last_t = -1, 0.0
+        last_seq, due = -1, 0.0  # due: when the next view frame is, on a fixed schedule
         period = 1.0 / self.fps
         while not self._stop.is_set():
             live = self.live
@@ -218,7 +218,8 @@ class ViewEncoder:
                 continue
             live.view_wanted = True
             latest = live.latest
-            wait = last_t + period - time.monotonic()
+            now = time.monotonic()
+            wait = due - now
             if latest is None or latest.seq == last_seq or wait > 0:
                 self._stop.wait(max(wait, 0.004))
                 continue
@@ -226,7 +227,8 @@ class ViewEncoder:
             if jpeg is None:
                 self._stop.wait(0.004)
                 continue
-            last_seq, last_t = latest.seq, time.monotonic()
+            last_seq = latest.seq
+            due = max(due + period, now - period)  # a late frame does not shift the schedule
             try:
                 self.view = (latest.seq, pack(self._meta(latest), jpeg))
                 self.encoded += 1

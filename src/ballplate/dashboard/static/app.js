@@ -77,7 +77,7 @@ function drawOverlay(o) {
       COLORS.window, 1, true);
     vctx.setLineDash([]);
   }
-  if (o.path) line(o.path, COLORS.reference, 1.5, true);
+  if (o.path) line(o.path, COLORS.reference, 2, true);
   if (o.trail) { vctx.globalAlpha = 0.7; line(o.trail, COLORS.estimate, 2); vctx.globalAlpha = 1; }
   circle(o.detected, COLORS.detected, 11, 2);
   cross(o.estimate, COLORS.estimate, 7, 2);
@@ -101,6 +101,7 @@ async function onFrame(buf) {
   if (bitmap) bitmap.close();
   bitmap = img;
   meta = m;
+  window.__lastMeta = m;
   drawView();
   const v = window.__view;
   v.frames++;

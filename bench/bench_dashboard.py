@@ -1,0 +1,164 @@
+"""The live dashboard: what viewers cost the loop, camera-to-browser latency, server CPU.
+
+The seeded simulator, paced to real time, served on a free port of 127.0.0.1
+(the dashboard's own server: ``LiveLoop`` + ``ViewEncoder`` at 20 frames/s +
+uvicorn, in this process, pinned to one core; the simulator view's renderer is
+its child process, on the same core).  Three phases of the same length:
+
+1. no viewer: the loop's time per frame (one frame in the loop thread: queued
+   commands, ``Loop.step``, publishing; ``LiveLoop.step_times``) and the
+   server's CPU;
+2. two Chromium pages connected (Debian's ``/usr/bin/chromium``, headless, by
+   Playwright): the same figures, the camera-to-browser latency (the frame's
+   capture on the wall clock to the page having drawn it, measured in the page),
+   the frames each page drew a second;
+3. none again (the viewers closed): the loop's time per frame.
+
+Run: ``PYTHONPATH=src python bench/bench_dashboard.py`` (``make bench``).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _table import pin_one_core, print_table  # noqa: E402
+
+PHASE_S = 8.0
+"""Length of each phase, s of wall time."""
+VIEW_FPS = 20.0
+"""The camera view's rate in the benchmark (the issue's 20 frames/s)."""
+CHROMIUM = "/usr/bin/chromium"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _child_cpu(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far, s (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _phase(live, enc, seconds: float) -> dict:
+    """Run ``seconds`` of wall time; the loop's frame times and the server's CPU share."""
+    child = enc._proc.pid if enc._proc is not None else None
+    live.step_times.clear()
+    times: list[float] = []
+    t0, c0 = time.monotonic(), os.times()
+    k0 = _child_cpu(child) if child else 0.0
+    while time.monotonic() - t0 < seconds:
+        time.sleep(0.5)
+        times.extend(live.step_times)  # the deque holds 10 s: drain it every half second
+        live.step_times.clear()
+    wall = time.monotonic() - t0
+    c1 = os.times()
+    k1 = _child_cpu(child) if child else 0.0
+    own = (c1.user - c0.user) + (c1.system - c0.system)
+    return {"times": np.array(times), "cpu_server": own / wall, "cpu_render": (k1 - k0) / wall}
+
+
+def main() -> None:
+    import uvicorn
+    from playwright.sync_api import sync_playwright
+
+    from ballplate.dashboard.app import create_app
+    from ballplate.dashboard.engine import LiveLoop
+    from ballplate.dashboard.view import ViewEncoder
+    from ballplate.model.params import RigParams
+    from ballplate.rig.session import open_simulator
+
+    pin_one_core()
+    live = LiveLoop(open_simulator(RigParams(), seed=0))
+    live.start()
+    enc = ViewEncoder(live, fps=VIEW_FPS)
+    enc.start()
+    port = _free_port()
+    srv = uvicorn.Server(uvicorn.Config(create_app(live, enc), host="127.0.0.1", port=port,
+                                        log_level="warning"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    while not srv.started:
+        time.sleep(0.05)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        live.post("trajectory", reference=_circle(), spec={"kind": "circle"}, path=None)
+        time.sleep(2.0)  # warm-up: compiled code, the renderer child
+        none = _phase(live, enc, PHASE_S)
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                  args=["--no-sandbox", "--disable-background-networking"])
+            pages = [b.new_page() for _ in range(2)]
+            for pg in pages:
+                pg.goto(url)
+            for pg in pages:
+                pg.wait_for_function("window.__view.frames > 5", timeout=30000)
+                pg.evaluate("window.__view.latency = []; window.__t0 = performance.now();"
+                            "window.__f0 = window.__view.frames")
+            two = _phase(live, enc, PHASE_S)
+            lat, rates = [], []
+            for pg in pages:
+                lat += pg.evaluate("window.__view.latency")
+                rates.append(pg.evaluate("(window.__view.frames - window.__f0) * 1000 / "
+                                         "(performance.now() - window.__t0)"))
+            b.close()
+        time.sleep(1.0)
+        after = _phase(live, enc, PHASE_S)
+    finally:
+        srv.should_exit = True
+        th.join(timeout=10)
+        enc.close()
+        live.close()
+
+    def ms(a, q=50):
+        return float(np.percentile(a, q)) * 1e3
+
+    added = ms(two["times"]) - ms(none["times"])
+    lat = np.array(lat)
+    rows = [
+        ("loop time per frame, no viewer (median / p99)",
+         f"{ms(none['times']):.3f} / {ms(none['times'], 99):.2f} ms", "", None),
+        ("loop time per frame, two viewers (median / p99)",
+         f"{ms(two['times']):.3f} / {ms(two['times'], 99):.2f} ms", "", None),
+        ("loop time per frame, viewers closed (median / p99)",
+         f"{ms(after['times']):.3f} / {ms(after['times'], 99):.2f} ms", "", None),
+        ("added by two viewers (median)", f"{added:+.3f} ms", "<= 0.2 ms", added <= 0.2),
+        ("frames run (no viewer / two / closed)",
+         f"{len(none['times'])} / {len(two['times'])} / {len(after['times'])}",
+         f"{int(PHASE_S * 50)} each", None),
+        ("camera-to-browser latency (median / p90)",
+         f"{np.median(lat):.1f} / {np.percentile(lat, 90):.1f} ms", "<= 100 ms median",
+         bool(np.median(lat) <= 100.0)),
+        ("view frames drawn per page, per s (each page)",
+         " / ".join(f"{r:.1f}" for r in rates), ">= 20", bool(min(rates) >= 0.95 * VIEW_FPS)),
+        ("server CPU, no viewer (% of one core)",
+         f"{100 * none['cpu_server']:.1f} %", "", None),
+        ("server CPU, two viewers at 20 fps: server + renderer",
+         f"{100 * two['cpu_server']:.1f} + {100 * two['cpu_render']:.1f} %", "", None),
+    ]
+    print(f"dashboard: simulator paced to real time (50 frames/s), view {VIEW_FPS:g} frames/s, "
+          f"{PHASE_S:g} s per phase, server on one core")
+    print_table(rows)
+
+
+def _circle():
+    from ballplate.dashboard.engine import make_trajectory
+
+    return make_trajectory("circle", 0.05, 8.0, (0.0, 0.0))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,99 @@
+"""``ballplate dashboard``: bad options exit 2 with one line; the command serves and stops."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from dashboard_util import free_port, wait_for
+
+from ballplate.cli import main
+
+pytest.importorskip("uvicorn")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--speed", "-1"], "--speed must be a positive number"),
+    (["--port", "0"], "0 is not in the range"),
+    (["--controller", "nope"], "unknown controller 'nope'"),
+    (["--rig", "no-such-rig.toml"], "no-such-rig.toml"),
+])
+def test_bad_options_exit_2_with_one_line(args, message):
+    r = CliRunner().invoke(main, ["dashboard", *args])
+    assert r.exit_code == 2, r.output
+    assert message in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def get(url: str, token: str | None = None):
+    req = urllib.request.Request(url)
+    if token:
+        req.add_header("Authorization", f"Bearer {token}")
+    with urllib.request.urlopen(req, timeout=5) as resp:  # noqa: S310 - our own local server
+        return json.loads(resp.read())
+
+
+def test_serves_the_simulator_and_stops_on_ctrl_c(tmp_path):
+    port = free_port()
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-m", "ballplate", "dashboard", "--port", str(port),
+                             "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        def state():
+            try:
+                return get(f"http://127.0.0.1:{port}/api/state")
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                return None
+
+        s = wait_for(lambda: (st := state()) and st["frames"] > 10 and st, timeout=60)
+        assert s["loop"] == "live" and s["simulated"] and s["controller"] == "lqr"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert f"ballplate dashboard on http://127.0.0.1:{port}/" in out
+    assert "token" not in out  # local: no token
+
+
+def test_another_host_needs_the_printed_token(tmp_path):
+    port = free_port()
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    # 127.0.0.2 is loopback too (nothing leaves the machine) but not "this machine only"
+    proc = subprocess.Popen([sys.executable, "-m", "ballplate", "dashboard", "--host",
+                             "127.0.0.2", "--port", str(port), "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        assert "?token=" in line, line
+        token = line.split("?token=")[1].split()[0]
+        url = f"http://127.0.0.2:{port}/api/state"
+
+        def up():
+            try:
+                return get(url, token)
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                return None
+
+        wait_for(up, timeout=60)
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            get(url)
+        assert exc.value.code == 401
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            get(url, "wrong")
+        assert exc.value.code == 401
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    assert proc.returncode == 0
