@@ -3,7 +3,8 @@
 The seeded simulator, paced to real time, served on a free port of 127.0.0.1
 (the dashboard's own server: ``LiveLoop`` + ``ViewEncoder`` at 20 frames/s +
 uvicorn, in this process, pinned to one core; the simulator view's renderer is
-its child process, on the same core).  Three phases of the same length:
+its child process, on the same core; the browser is started before the pinning
+and runs on the other cores).  Three phases of the same length:
 
 1. no viewer: the loop's time per frame (one frame in the loop thread: queued
    commands, ``Loop.step``, publishing; ``LiveLoop.step_times``) and the
@@ -60,6 +61,7 @@ def _phase(live, enc, seconds: float) -> dict:
     times: list[float] = []
     t0, c0 = time.monotonic(), os.times()
     k0 = _child_cpu(child) if child else 0.0
+    e0 = enc.encoded
     while time.monotonic() - t0 < seconds:
         time.sleep(0.5)
         times.extend(live.step_times)  # the deque holds 10 s: drain it every half second
@@ -68,7 +70,8 @@ def _phase(live, enc, seconds: float) -> dict:
     c1 = os.times()
     k1 = _child_cpu(child) if child else 0.0
     own = (c1.user - c0.user) + (c1.system - c0.system)
-    return {"times": np.array(times), "cpu_server": own / wall, "cpu_render": (k1 - k0) / wall}
+    return {"times": np.array(times), "cpu_server": own / wall, "cpu_render": (k1 - k0) / wall,
+            "made": (enc.encoded - e0) / wall}
 
 
 def main() -> None:
@@ -81,26 +84,28 @@ def main() -> None:
     from ballplate.model.params import RigParams
     from ballplate.rig.session import open_simulator
 
-    pin_one_core()
-    live = LiveLoop(open_simulator(RigParams(), seed=0))
-    live.start()
-    enc = ViewEncoder(live, fps=VIEW_FPS)
-    enc.start()
-    port = _free_port()
-    srv = uvicorn.Server(uvicorn.Config(create_app(live, enc), host="127.0.0.1", port=port,
-                                        log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    while not srv.started:
-        time.sleep(0.05)
-    url = f"http://127.0.0.1:{port}/"
-    try:
-        live.post("trajectory", reference=_circle(), spec={"kind": "circle"}, path=None)
-        time.sleep(2.0)  # warm-up: compiled code, the renderer child
-        none = _phase(live, enc, PHASE_S)
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                  args=["--no-sandbox", "--disable-background-networking"])
+    with sync_playwright() as p:
+        # the browser first: started before the pinning, it runs on the other cores
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                              args=["--no-sandbox", "--disable-background-networking"])
+        if os.environ.get("BENCH_PIN", "1") == "1":  # the server, its threads, the renderer
+            pin_one_core()
+        live = LiveLoop(open_simulator(RigParams(), seed=0))
+        live.start()
+        enc = ViewEncoder(live, fps=VIEW_FPS)
+        enc.start()
+        port = _free_port()
+        srv = uvicorn.Server(uvicorn.Config(create_app(live, enc), host="127.0.0.1", port=port,
+                                            log_level="warning"))
+        th = threading.Thread(target=srv.run, daemon=True)
+        th.start()
+        while not srv.started:
+            time.sleep(0.05)
+        url = f"http://127.0.0.1:{port}/"
+        try:
+            live.post("trajectory", reference=_circle(), spec={"kind": "circle"}, path=None)
+            time.sleep(2.0)  # warm-up: compiled code, the renderer child
+            none = _phase(live, enc, PHASE_S)
             pages = [b.new_page() for _ in range(2)]
             for pg in pages:
                 pg.goto(url)
@@ -114,14 +119,15 @@ def main() -> None:
                 lat += pg.evaluate("window.__view.latency")
                 rates.append(pg.evaluate("(window.__view.frames - window.__f0) * 1000 / "
                                          "(performance.now() - window.__t0)"))
+                pg.close()
+            time.sleep(1.0)
+            after = _phase(live, enc, PHASE_S)
+        finally:
+            srv.should_exit = True
+            th.join(timeout=10)
+            enc.close()
+            live.close()
             b.close()
-        time.sleep(1.0)
-        after = _phase(live, enc, PHASE_S)
-    finally:
-        srv.should_exit = True
-        th.join(timeout=10)
-        enc.close()
-        live.close()
 
     def ms(a, q=50):
         return float(np.percentile(a, q)) * 1e3
@@ -142,6 +148,8 @@ def main() -> None:
         ("camera-to-browser latency (median / p90)",
          f"{np.median(lat):.1f} / {np.percentile(lat, 90):.1f} ms", "<= 100 ms median",
          bool(np.median(lat) <= 100.0)),
+        ("view frames made per s (server)", f"{two['made']:.1f}", f"{VIEW_FPS:g}",
+         bool(two["made"] >= 0.95 * VIEW_FPS)),
         ("view frames drawn per page, per s (each page)",
          " / ".join(f"{r:.1f}" for r in rates), ">= 20", bool(min(rates) >= 0.95 * VIEW_FPS)),
         ("server CPU, no viewer (% of one core)",
@@ -149,8 +157,10 @@ def main() -> None:
         ("server CPU, two viewers at 20 fps: server + renderer",
          f"{100 * two['cpu_server']:.1f} + {100 * two['cpu_render']:.1f} %", "", None),
     ]
+    pinned = "server on one core" if os.environ.get("BENCH_PIN", "1") == "1" else "unpinned"
     print(f"dashboard: simulator paced to real time (50 frames/s), view {VIEW_FPS:g} frames/s, "
-          f"{PHASE_S:g} s per phase, server on one core")
+          f"{PHASE_S:g} s per phase, {pinned}; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores")
     print_table(rows)
 
 

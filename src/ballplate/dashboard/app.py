@@ -41,6 +41,11 @@ SEND_TIMEOUT = 5.0
 """A viewer that takes longer to accept one message is dropped, s."""
 COMMAND_TIMEOUT = 2.0
 """Longest wait for the loop to take a command, s."""
+FRAMES_IN_FLIGHT = 2
+"""View messages a viewer may have unanswered (the page answers ``"f"`` once it has drawn
+one): a slow page gets fewer frames, never older ones."""
+STATES_IN_FLIGHT = 3
+"""State messages a viewer may have unanswered (answered ``"s"``)."""
 
 PLOT_COLUMNS = {"t": "t_s", "x": "x_est_m", "y": "y_est_m", "xr": "x_ref_m", "yr": "y_ref_m",
                 "a_cmd": "alpha_cmd_rad", "b_cmd": "beta_cmd_rad", "a": "alpha_rad",
@@ -285,13 +290,18 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
         await ws.accept()
         enc.viewers += 1
         closed = asyncio.Event()
+        acked = {"f": 0, "s": 0}  # messages the page has answered, by kind
+        sent = {"f": 0, "s": 0}
 
-        async def reader() -> None:  # notices a closed page at once
+        async def reader() -> None:  # the page's answers; notices a closed page at once
             try:
                 while True:
                     msg = await ws.receive()
                     if msg["type"] == "websocket.disconnect":
                         break
+                    text = msg.get("text") or ""
+                    for kind in ("f", "s"):
+                        acked[kind] += text.count(kind)
             except (WebSocketDisconnect, RuntimeError):
                 pass
             closed.set()
@@ -304,10 +314,12 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
         try:
             while not closed.is_set():
                 view = enc.view
-                if view is not None and view[0] != last_view:
+                if (view is not None and view[0] != last_view
+                        and sent["f"] - acked["f"] < FRAMES_IN_FLIGHT):
                     last_view = view[0]
+                    sent["f"] += 1
                     await asyncio.wait_for(ws.send_bytes(view[1]), SEND_TIMEOUT)
-                if clock() >= next_state:
+                if clock() >= next_state and sent["s"] - acked["s"] < STATES_IN_FLIGHT:
                     next_state = clock() + STATE_PERIOD
                     rows = live.rows_since(last_row)
                     if rows:
@@ -315,6 +327,7 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
                     state = live.state()
                     state["viewers"] = enc.viewers
                     msg = {"type": "state", "state": state, "rows": plot_rows(rows)}
+                    sent["s"] += 1
                     await asyncio.wait_for(ws.send_text(json.dumps(json_safe(msg))),
                                            SEND_TIMEOUT)
                 try:

@@ -93,6 +93,9 @@ function drawView() {
   window.__view.drawn++;
 }
 
+let socket = null;
+const answer = (kind) => { if (socket && socket.readyState === 1) socket.send(kind); };
+
 async function onFrame(buf) {
   const n = new DataView(buf).getUint32(0);
   const m = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
@@ -103,6 +106,7 @@ async function onFrame(buf) {
   meta = m;
   window.__lastMeta = m;
   drawView();
+  answer("f"); // drawn: the server may send the next frame
   const v = window.__view;
   v.frames++;
   v.latency.push(Date.now() - m.capture_wall_ms);
@@ -194,6 +198,8 @@ function drawPlots() {
 const fmt = (v, d = 1) => (v === null || v === undefined ? "-" : Number(v).toFixed(d));
 const pair = (p, d = 1) => (p ? `(${fmt(p[0], d)}, ${fmt(p[1], d)})` : "-");
 
+let shownAlarms = -1;
+
 function onState(s) {
   window.__state = s;
   const board = Object.entries(s.board || {}).map(([k, v]) => `${k}: ${v}`).join(", ");
@@ -209,19 +215,29 @@ function onState(s) {
     ["trajectory", s.trajectory ? `${s.trajectory.kind} ${fmt(s.trajectory.size_mm, 0)} mm, ${fmt(s.trajectory.period_s, 1)} s` : "-"],
     ["board", board], ["viewers", s.viewers], ["recording", s.recording || "-"],
   ];
-  $("status").innerHTML = "";
-  for (const [k, v] of rows) {
-    const tr = document.createElement("tr");
-    const a = document.createElement("td"); a.textContent = k;
-    const b = document.createElement("td"); b.textContent = String(v);
-    tr.append(a, b); $("status").append(tr);
+  const table = $("status");
+  if (table.rows.length !== rows.length) { // built once; then only the values change
+    table.innerHTML = "";
+    for (const [k] of rows) {
+      const tr = table.insertRow();
+      tr.insertCell().textContent = k;
+      tr.insertCell();
+    }
   }
-  $("alarm-count").textContent = s.alarm_count ? `(${s.alarm_count})` : "";
-  const ul = $("alarms"); ul.innerHTML = "";
-  for (const a of s.alarms.slice().reverse()) {
-    const li = document.createElement("li");
-    li.textContent = `${fmt(a.t_s, 2)} s ${a.kind}: ${a.message}`;
-    ul.append(li);
+  rows.forEach(([, v], i) => {
+    const cell = table.rows[i].cells[1];
+    const text = String(v);
+    if (cell.textContent !== text) cell.textContent = text;
+  });
+  if (s.alarm_count !== shownAlarms) {
+    shownAlarms = s.alarm_count;
+    $("alarm-count").textContent = s.alarm_count ? `(${s.alarm_count})` : "";
+    const ul = $("alarms"); ul.innerHTML = "";
+    for (const a of s.alarms.slice().reverse()) {
+      const li = document.createElement("li");
+      li.textContent = `${fmt(a.t_s, 2)} s ${a.kind}: ${a.message}`;
+      ul.append(li);
+    }
   }
   $("mode").textContent = s.mode;
   $("mode").className = "pill " + (s.mode === "running" ? "ok" : "bad");
@@ -285,8 +301,11 @@ $("btn-gains").onclick = () => {
 };
 
 // ---- the WebSocket -----------------------------------------------------------------------------
+let plotPending = false;
+
 function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
+  socket = ws;
   ws.binaryType = "arraybuffer";
   ws.onopen = () => { $("conn").textContent = "live"; $("conn").className = "pill ok"; };
   ws.onclose = () => {
@@ -298,9 +317,13 @@ function connect() {
       const m = JSON.parse(ev.data);
       addRows(m.rows);
       onState(m.state);
-      drawPlots();
+      answer("s");
+      if (!plotPending) { // redrawn once per animation frame at most
+        plotPending = true;
+        requestAnimationFrame(() => { plotPending = false; drawPlots(); });
+      }
     } else {
-      onFrame(ev.data);
+      onFrame(ev.data).catch(() => answer("f"));
     }
   };
 }
