@@ -87,7 +87,8 @@ def main() -> None:
     with sync_playwright() as p:
         # the browser first: started before the pinning, it runs on the other cores
         b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                              args=["--no-sandbox", "--disable-background-networking"])
+                              args=["--no-sandbox", "--disable-background-networking",
+                                    *os.environ.get("BENCH_CHROMIUM_ARGS", "").split()])
         if os.environ.get("BENCH_PIN", "1") == "1":  # the server, its threads, the renderer
             pin_one_core()
         live = LiveLoop(open_simulator(RigParams(), seed=0))
