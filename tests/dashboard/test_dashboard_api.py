@@ -109,6 +109,25 @@ def test_gains_info_and_a_change(client, live):
     assert keys["pos"]["value"] == 0.005 and keys["vel"]["value"] == 0.04  # the rest kept
 
 
+def test_record_toggle(client, live, tmp_path):
+    live.out_root = str(tmp_path)
+    r = client.post("/api/record", json={"on": True})
+    assert r.status_code == 200, r.text
+    folder = r.json()["recording"]
+    assert client.get("/api/state").json()["recording"] == folder
+    seq = live.seq
+    wait_for(lambda: live.seq > seq + 10)
+    assert client.post("/api/gains", json={"gains": {"lqr": {"vel": 0.05}}}).status_code == 200
+    r = client.post("/api/stop", json={})  # stop closes the recording
+    assert r.json()["recorded"] == folder and r.json()["mode"] == "stopped"
+    assert client.get("/api/state").json()["recording"] is None
+    events = [json.loads(x) for x in (tmp_path / folder.rsplit("/", 1)[1] / "gains.jsonl")
+              .read_text().splitlines()]
+    assert [e["event"] for e in events] == ["record", "change"]
+    assert events[-1]["gains"]["lqr"]["vel"] == 0.05
+    assert client.post("/api/start", json={}).json()["mode"] == "running"
+
+
 def test_websocket_streams_state_rows_and_frames(client, live):
     with client.websocket_connect("/ws") as ws:
         got_state = got_frame = None

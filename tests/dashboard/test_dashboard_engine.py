@@ -170,18 +170,19 @@ def test_record_toggle_writes_a_run_folder_with_the_gain_changes(live, tmp_path)
     fut = live.post("record", on=True)
     run(live, 0.5)
     folder = tmp_path / next(p.name for p in tmp_path.iterdir())
-    assert fut.result(0)["recording"] == str(folder)
+    assert fut.result(0)["recording"] == str(folder) == live.state()["recording"]
     gains = GainOverrides.from_dict({"lqr": {"pos": 0.003}})
     live.post("gains", controller="lqr", gains=gains, built=make_controller("lqr", P, gains))
     run(live, 0.5)
     done = live.post("record", on=False)
     live.step_once()
     assert done.result(0)["recorded"] == str(folder)
+    assert live.state()["recording"] is None
     assert {"log.csv", "summary.json", "config.toml", "gains.jsonl"} <= {
         p.name for p in folder.iterdir()}
     lines = (folder / "log.csv").read_text().splitlines()
     assert len(lines) == 1 + 50  # header + 1 s of frames
-    assert "proc_s" in lines[0] or "t_s" in lines[0]
+    assert {"t_s", "x_m", "proc_s", "latency_total_s"} <= set(lines[0].split(","))  # + timing
     events = [json.loads(x) for x in (folder / "gains.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events] == ["record", "change"]
     assert events[1]["gains"] == {"lqr": {"pos": 0.003}}
@@ -198,3 +199,61 @@ def test_latency_budget_alarm():
         assert lv.state()["alarms"][0]["kind"] == "latency"
     finally:
         lv.close()
+
+
+class _Camera:
+    """A camera with windows: the whole sensor is a known pattern, a window its crop."""
+
+    capabilities = frozenset({"roi"})
+
+    def __init__(self) -> None:
+        self.image = (np.arange(480 * 640) % 251).astype(np.uint8).reshape(480, 640)
+        self.asked: list = []
+
+    def read(self, roi=None):
+        from ballplate.interfaces import Frame
+
+        self.asked.append(roi)
+        if roi is None:
+            return Frame(self.image.copy(), 0.0, len(self.asked))
+        u0, v0, w, h = roi
+        return Frame(self.image[v0:v0 + h, u0:u0 + w].copy(), 0.0, len(self.asked),
+                     origin=(u0, v0))
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_tap_reads_the_whole_sensor_for_a_viewer_and_gives_the_loop_its_window():
+    from ballplate.dashboard.engine import _Tap
+
+    cam = _Camera()
+    tap = _Tap(cam, full_ok=True)
+    roi = (100, 50, 72, 72)
+    plain = tap.read(roi)
+    assert tap.full is None and cam.asked[-1] == roi  # no viewer: the window only
+    tap.want_full = True
+    cut = tap.read(roi)
+    assert cam.asked[-1] is None and tap.want_full is False  # once, then windows again
+    assert np.array_equal(cut.image, plain.image) and cut.origin == plain.origin == (100, 50)
+    assert np.array_equal(tap.full, cam.image)
+    tap.read(roi)
+    assert cam.asked[-1] == roi and tap.full is None
+
+
+def test_a_real_cameras_full_frame_is_encoded_as_is():
+    import cv2
+
+    from ballplate.dashboard.engine import Latest
+    from ballplate.dashboard.view import ViewEncoder
+
+    class Live:  # what the encoder reads of a live loop on a real camera
+        simulated = False
+
+    img = np.zeros((480, 640), np.uint8)
+    img[200:240, 300:340] = 255
+    latest = Latest(row={}, frame=None, full=img, roi=None, seq=1, capture_wall=0.0)
+    jpeg = ViewEncoder(Live())._jpeg(latest)
+    back = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert back.shape == img.shape and np.abs(back.astype(int) - img).mean() < 3
+    assert ViewEncoder(Live())._jpeg(Latest({}, None, None, None, 2, 0.0)) is None

@@ -394,6 +394,7 @@ class LiveLoop:
         self.reference_path: np.ndarray | None = None
         self.mode = "running"
         self.recorder: Any = None
+        self.recording: str | None = None  # the run folder being written
         self.gain_changes: list[dict[str, Any]] = []
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         n = int(HISTORY_S * p.camera.fps) + 1
@@ -468,7 +469,7 @@ class LiveLoop:
             "dropped_frames": t["dropped_frames"],
             "controller": self.controller_name,
             "trajectory": self.trajectory,
-            "recording": str(self.recorder.path) if self.recorder is not None else None,
+            "recording": self.recording,
             "alarm_count": len(alarms),
             "alarms": [a.to_json() for a in alarms[-20:]],
             "board": self._board(),
@@ -680,7 +681,8 @@ class LiveLoop:
             self.loop.alarms.sink = rec.write_alarm
             self._rec_gains0 = len(self.gain_changes)
             self._log_gains("record")
-            return {"recording": str(rec.path)}
+            self.recording = str(rec.path)
+            return {"recording": self.recording}
         if not on:
             return {"recorded": self._stop_recording()}
         return {"recording": str(self._rec_inner.path)}
@@ -693,7 +695,7 @@ class LiveLoop:
             self._rec_rows += 1
         except RecordWriteError as exc:
             self.loop.alarms.sink = None
-            self.recorder, self.message = None, str(exc)
+            self.recorder, self.recording, self.message = None, None, str(exc)
 
     def _stop_recording(self) -> str | None:
         if self.recorder is None:
@@ -705,7 +707,7 @@ class LiveLoop:
                    "rig": self.opened.kind, "timing": self.pacer.stats(),
                    "controller": self.controller_name, "gain_changes": changes,
                    "lost_events": self.loop.lost_events}
-        self.recorder = None
+        self.recorder, self.recording = None, None
         rec.close(summary)
         return str(rec.path)
 
