@@ -7,8 +7,9 @@ its child process, on the same core; the browser is started before the pinning
 and runs on the other cores).  Three phases of the same length:
 
 1. no viewer: the loop's time per frame (one frame in the loop thread: queued
-   commands, ``Loop.step``, publishing; ``LiveLoop.step_times``) and the
-   server's CPU;
+   commands, ``Loop.step``, publishing; wall time ``LiveLoop.step_times`` and the
+   thread's own CPU time ``LiveLoop.step_cpu``, which other processes on a busy
+   machine do not inflate) and the server's CPU;
 2. two Chromium pages connected (Debian's ``/usr/bin/chromium``, headless, by
    Playwright): the same figures, the camera-to-browser latency (the frame's
    capture on the wall clock to the page having drawn it, measured in the page),
@@ -58,7 +59,9 @@ def _phase(live, enc, seconds: float) -> dict:
     """Run ``seconds`` of wall time; the loop's frame times and the server's CPU share."""
     child = enc._proc.pid if enc._proc is not None else None
     live.step_times.clear()
+    live.step_cpu.clear()
     times: list[float] = []
+    cpu: list[float] = []
     t0, c0 = time.monotonic(), os.times()
     k0 = _child_cpu(child) if child else 0.0
     e0 = enc.encoded
@@ -66,12 +69,14 @@ def _phase(live, enc, seconds: float) -> dict:
         time.sleep(0.5)
         times.extend(live.step_times)  # the deque holds 10 s: drain it every half second
         live.step_times.clear()
+        cpu.extend(live.step_cpu)
+        live.step_cpu.clear()
     wall = time.monotonic() - t0
     c1 = os.times()
     k1 = _child_cpu(child) if child else 0.0
     own = (c1.user - c0.user) + (c1.system - c0.system)
-    return {"times": np.array(times), "cpu_server": own / wall, "cpu_render": (k1 - k0) / wall,
-            "made": (enc.encoded - e0) / wall}
+    return {"times": np.array(times), "cpu": np.array(cpu), "cpu_server": own / wall,
+            "cpu_render": (k1 - k0) / wall, "made": (enc.encoded - e0) / wall}
 
 
 def main() -> None:
@@ -134,6 +139,7 @@ def main() -> None:
         return float(np.percentile(a, q)) * 1e3
 
     added = ms(two["times"]) - ms(none["times"])
+    added_cpu = ms(two["cpu"]) - ms(none["cpu"])
     lat = np.array(lat)
     rows = [
         ("loop time per frame, no viewer (median / p99)",
@@ -142,7 +148,12 @@ def main() -> None:
          f"{ms(two['times']):.3f} / {ms(two['times'], 99):.2f} ms", "", None),
         ("loop time per frame, viewers closed (median / p99)",
          f"{ms(after['times']):.3f} / {ms(after['times'], 99):.2f} ms", "", None),
-        ("added by two viewers (median)", f"{added:+.3f} ms", "<= 0.2 ms", added <= 0.2),
+        ("added by two viewers (median wall time)", f"{added:+.3f} ms", "<= 0.2 ms",
+         added <= 0.2),
+        ("loop thread CPU per frame, no viewer / two / closed",
+         f"{ms(none['cpu']):.3f} / {ms(two['cpu']):.3f} / {ms(after['cpu']):.3f} ms", "", None),
+        ("added by two viewers (median thread CPU)", f"{added_cpu:+.3f} ms", "<= 0.2 ms",
+         added_cpu <= 0.2),
         ("frames run (no viewer / two / closed)",
          f"{len(none['times'])} / {len(two['times'])} / {len(after['times'])}",
          f"{int(PHASE_S * 50)} each", None),

@@ -399,7 +399,8 @@ class LiveLoop:
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         n = int(HISTORY_S * p.camera.fps) + 1
         self.rows: deque[tuple[int, dict[str, float]]] = deque(maxlen=n)
-        self.step_times: deque[float] = deque(maxlen=int(10 * p.camera.fps))
+        self.step_times: deque[float] = deque(maxlen=int(10 * p.camera.fps))  # wall, s
+        self.step_cpu: deque[float] = deque(maxlen=int(10 * p.camera.fps))  # thread CPU, s
         self.frame_walls: deque[float] = deque(maxlen=int(2 * p.camera.fps))
         self.latest: Latest | None = None
         self.seq = 0
@@ -524,9 +525,10 @@ class LiveLoop:
         """Apply the queued commands, run one frame, publish it, pace; returns its row.
 
         The frame's wall time from the commands to the publishing (no pacing wait) goes
-        into :attr:`step_times` (the status panel's loop time).
+        into :attr:`step_times` (the status panel's loop time), the loop thread's CPU
+        time for it into :attr:`step_cpu`.
         """
-        t_start = time.perf_counter()
+        t_start, c_start = time.perf_counter(), time.thread_time()
         self._apply_commands()
         if self.t0 is None:  # run time 0: the rig clock now, and the wall clock with it
             self.t0, self._wall0 = float(self.opened.clock()), time.time()
@@ -548,6 +550,7 @@ class LiveLoop:
                              self._capture_wall(frame, now), self.reference_path, self.target)
         self._check_latency(row)
         self.step_times.append(time.perf_counter() - t_start)
+        self.step_cpu.append(time.thread_time() - c_start)
         if self.paced and self.simulated:
             due = self._wall0 + (row["t_s"] + self.params.camera.period) / self.speed
             delay = due - time.time()
