@@ -140,8 +140,8 @@ def main() -> None:
               help="Run the paper's three-tilt procedure on rendered frames instead.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--threshold", type=float, default=None,
-              help="Fixed inlier threshold, px (default: 4 sigma of the data's own noise, "
-                   "at least 1 px); POINTS.csv only.")
+              help="Fixed rejection threshold, px (default: a row goes when inconsistent "
+                   "with the noise estimated from the data, at 1 %); POINTS.csv only.")
 @click.option("--params", "params_file", default=None,
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
@@ -221,7 +221,7 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
         click.echo("  [" + " ".join(_cell(x, 14, 6) for x in r) + " ]")
     click.echo("")
     click.echo(f"{'row':>4}  {'label':<10} {'u':>8} {'v':>8} {'X':>9} {'Y':>9} {'Z':>9}"
-               f" {'resid_px':>9}  status")
+               f" {'resid_px':>9} {'p':>7}  status")
     for i in range(n):
         if rows is not None:
             u, v = rows.uv[i]
@@ -230,24 +230,27 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
                       f"{_cell(Z, 9, 3)}")
         else:
             coords = " " * 48
+        suspect = res.suspect
         if not res.inliers[i]:
             status = "REJECTED"
-        elif res.residuals_px[i] > res.threshold_px:
+        elif suspect[i]:
             status = "suspect"
         else:
             status = "ok"
+        p = res.significance[i] if res.significance is not None else float("nan")
         click.echo(f"{i + 1:>4}  {res.labels[i]:<10} {coords} "
-                   f"{_cell(res.residuals_px[i], 9, 2)}  {status}")
+                   f"{_cell(res.residuals_px[i], 9, 2)} {p:7.3g}  {status}")
     click.echo("")
-    click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px "
-               f"(threshold {res.threshold_px:.2f} px)")
+    click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px; noise "
+               f"sigma from the data {res.sigma_px:.3f} px; threshold {res.threshold_px:.2f} px "
+               "(p: chance that a consistent row lies this far out)")
     bad = [i for i in range(n) if not res.inliers[i]]
-    sus = [i for i in range(n) if res.inliers[i] and res.residuals_px[i] > res.threshold_px]
+    sus = [i for i in range(n) if res.inliers[i] and suspect[i]]
     if robust:
         click.echo("rejected rows: " + (", ".join(f"{i + 1} ({res.labels[i]})" for i in bad)
                                         or "none"))
     if sus:
-        click.echo("suspect rows (residual above the threshold): "
+        click.echo("suspect rows (p below 0.05 or residual above the threshold; kept): "
                    + ", ".join(f"{i + 1} ({res.labels[i]})" for i in sus)
                    + ("" if robust else "; try --robust"))
     if extra is not None:

@@ -115,6 +115,40 @@ def test_robust_mode_is_deterministic():
     np.testing.assert_array_equal(r1.inliers, r2.inliers)
 
 
+def test_robust_rows_do_not_depend_on_the_seed_and_sigma_is_the_noise():
+    """Synthetic rows with 0.5 px noise and gross errors: the same rows go for every seed
+    of the random start, exactly the gross ones, and the noise scale is found."""
+    rng = np.random.default_rng(11)
+    cam = random_camera(rng)
+    X = random_points(rng, 80)
+    noise = rng.normal(0, 0.5, (80, 2))
+    uv = cam.project(X) + noise
+    bad = rng.choice(80, size=6, replace=False)
+    uv[bad] += rng.choice([-1, 1], (6, 2)) * rng.uniform(8, 40, (6, 2))
+    fits = [calibrate(uv, X, robust=True, seed=s, trials=300) for s in range(6)]
+    for f in fits:
+        np.testing.assert_array_equal(f.inliers, fits[0].inliers)
+    rejected = set(np.flatnonzero(~fits[0].inliers).tolist())
+    assert set(bad.tolist()) <= rejected
+    # besides the gross errors, only a row whose own noise is a 3.8 sigma draw (the 5 %
+    # tail of the largest of 80 Rayleigh draws) goes: the test is at its stated level
+    extra = sorted(rejected - set(bad.tolist()))
+    assert len(extra) <= 1 and all(np.hypot(*noise[i]) > 3.5 * 0.5 for i in extra)
+    assert fits[0].sigma_px == pytest.approx(0.5, rel=0.2)
+    # rejected exactly when not significant at 1 %: the test and the threshold agree
+    f = fits[0]
+    np.testing.assert_array_equal(~f.inliers, f.residuals_px > f.threshold_px)
+    assert np.all(f.significance[~f.inliers] < 0.01)
+
+
+def test_a_fixed_threshold_overrides_the_test():
+    pts = read_points(TABLE1)
+    res = calibrate(pts.uv, pts.XYZ, robust=True, threshold_px=8.0, labels=pts.labels)
+    assert res.threshold_px == 8.0
+    assert np.all(res.residuals_px[~res.inliers] > 8.0)
+    assert (~res.inliers).sum() > 2  # tighter than the data's own 4 px noise: more go
+
+
 # ---- Table 1 ------------------------------------------------------------------------
 def test_table1_is_shipped_as_printed():
     pts = read_points(TABLE1)
@@ -141,14 +175,30 @@ def test_paper_eq10_misses_three_printed_rows():
     assert np.median(r) < 6  # px: the others scatter by a few pixels
 
 
-def test_table1_report_names_the_rows_that_disagree():
+MISPRINTED = {"x+ @1", "x-y- @2", "x+y+ @3"}
+"""The rows of Table 1 that the paper's own eq. 10 misses by more than 8 px."""
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_table1_robust_fit_names_only_the_misprinted_rows(seed):
     pts = read_points(TABLE1)
-    res = calibrate(pts.uv, pts.XYZ, robust=True, labels=pts.labels)
+    res = calibrate(pts.uv, pts.XYZ, robust=True, labels=pts.labels, seed=seed)
     rejected = {lab for lab, ok in zip(pts.labels, res.inliers, strict=True) if not ok}
-    # the gross transcription errors are always among the rejected rows
-    assert {"x+ @1", "x-y- @2"} <= rejected
-    assert len(rejected) <= 8
-    assert res.rms_px < 3.0
+    named = {lab for lab, s in zip(pts.labels, res.suspect, strict=True) if s}
+    # the two gross errors are rejected; x+y+ @3 (14 px, 3.5 sigma) is named suspect and
+    # kept: at 1 % over 21 points it is not inconsistent with the data's 3.9 px noise
+    assert rejected == {"x+ @1", "x-y- @2"}
+    assert named == MISPRINTED
+    assert res.sigma_px == pytest.approx(3.9, abs=0.3)
+    # eq. 10 fits the kept rows on about the same scale: the noise is the table's own
+    M10 = units.projection_mm_to_m(np.array(PAPER_M_MM))
+    r10 = reprojection_residuals(M10, pts.uv, pts.XYZ)
+    assert np.median(r10[res.inliers]) / 1.1774 == pytest.approx(res.sigma_px, rel=0.25)
+    # M lands close to eq. 10 over the plate (was ~10 px away with the old fit)
+    g = np.linspace(-0.12, 0.12, 9)
+    P = np.array([[x, y, 0.0] for x in g for y in g])
+    d = np.linalg.norm(Camera(res.M).project(P) - Camera(M10).project(P), axis=1)
+    assert d.mean() < 3.0 and d.max() < 8.0  # px
     # the plain fit of all 27 rows is ruined by them (and flags x+ @1)
     plain = calibrate(pts.uv, pts.XYZ, labels=pts.labels)
     assert plain.rms_px > 30
@@ -249,7 +299,9 @@ def test_cli_text_report_names_rejected_rows():
 def test_simulated_three_tilt_calibration_recovers_the_camera():
     p = RigParams()
     a = simulate_calibration(p, seed=0)
-    assert len(a.result.inliers) == 27 and a.result.inliers.all()
+    # 27 rows; a row goes only when inconsistent with the detections' own ~0.02 px noise
+    assert len(a.result.inliers) == 27 and a.result.inliers.sum() >= 25
+    assert np.all(a.result.significance[~a.result.inliers] < 0.01)
     assert a.result.rms_px < 0.1
     assert a.reproj_rms_px < 0.1
     assert a.locate_rms_mm < 0.05 and a.locate_max_mm < 0.2

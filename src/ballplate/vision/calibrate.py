@@ -67,6 +67,16 @@ MAX_PIXEL = 1e6
 """px: a pixel coordinate beyond +-this in a CSV is refused (no sensor is that large)."""
 MAX_WORLD_MM = 1e6
 """mm: a world coordinate beyond +-this (1 km) in a CSV is refused."""
+RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
+"""Median of the length of a 2-D standard normal vector (Rayleigh): 1.1774."""
+TUKEY_C = 4.685
+"""Tukey biweight tuning constant, in noise sigmas (95 % efficiency at Gaussian noise;
+Holland & Welsch 1977)."""
+REJECT_ALPHA = 0.01
+"""Default family-wise significance: a row is rejected when a consistent row would
+show a residual that large with probability below this, over all rows (Sidak)."""
+SUSPECT_ALPHA = 0.05
+"""Family-wise significance below which a kept row is reported as ``suspect``."""
 
 
 # ---- input -----------------------------------------------------------------
@@ -358,14 +368,19 @@ def dlt(
     return _dlt(uv, XYZ, normalise, source)
 
 
-def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points") -> np.ndarray:
+def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points",
+         w: np.ndarray | None = None) -> np.ndarray:
+    """:func:`dlt` without the input checks; ``w`` (n,) weights the rows of each point
+    (weighted least squares: both rows of point i are multiplied by sqrt(w_i))."""
     n = len(uv)
+    sw = None if w is None else np.sqrt(np.asarray(w, float))
     if not normalise:
         # eq. 9, least squares of K m = U: [K | U] is reduced chunk by chunk to its 12 x 12
         # QR factor [[R, r], [0, rho]]; min |K m - U| is min |R m - r| (the same solution)
         R = np.zeros((0, 12))
         for k in range(0, n, DLT_CHUNK_ROWS):
             KU = _inhomogeneous_rows(uv[k : k + DLT_CHUNK_ROWS], XYZ[k : k + DLT_CHUNK_ROWS], R)
+            _weigh(KU, len(R), sw, k)
             R = np.linalg.qr(KU, mode="r")
         m, *_ = np.linalg.lstsq(R[:11, :11], R[:11, 11], rcond=None)
         return np.append(m, 1.0).reshape(3, 4)
@@ -376,6 +391,7 @@ def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points
     R = np.zeros((0, 12))
     for k in range(0, n, DLT_CHUNK_ROWS):
         A = _homogeneous_rows(uv[k : k + DLT_CHUNK_ROWS], XYZ[k : k + DLT_CHUNK_ROWS], Ti, Tw, R)
+        _weigh(A, len(R), sw, k)
         R = np.linalg.qr(A, mode="r")
     _, _, Vt = np.linalg.svd(R)
     Mn = Vt[-1].reshape(3, 4)
@@ -386,6 +402,13 @@ def _dlt(uv: np.ndarray, XYZ: np.ndarray, normalise: bool, source: str = "points
             "plane); put the world origin where the camera sees it"
         )
     return M / M[2, 3]
+
+
+def _weigh(A: np.ndarray, head: int, sw: np.ndarray | None, k: int) -> None:
+    """Multiply the two rows of each point of a chunk (below ``head`` rows of ``A``, the
+    chunk's points starting at point ``k``) by ``sw`` of that point, in place."""
+    if sw is not None:
+        A[head:] *= np.repeat(sw[k : k + (len(A) - head) // 2], 2)[:, None]
 
 
 def _inhomogeneous_rows(uv: np.ndarray, XYZ: np.ndarray,
@@ -456,6 +479,14 @@ class CalibrationResult:
         (plain fit), px.
     labels : sequence of str
         Row labels for the report (a list, or :class:`RowLabels`).
+    sigma_px : float
+        Noise sigma per image axis estimated from the data (robust: at the
+        M-estimate, from the median residual of all rows; plain: from the
+        median residual), px.
+    significance : numpy.ndarray
+        (n,) family-wise p-value of each row's residual under ``sigma_px``
+        (:func:`significance`): near 1 is consistent, below ``alpha`` (0.01)
+        is an outlier.
     """
 
     M: np.ndarray
@@ -464,20 +495,30 @@ class CalibrationResult:
     rms_px: float
     threshold_px: float
     labels: Sequence[str] = field(default_factory=list)
+    sigma_px: float = float("nan")
+    significance: np.ndarray | None = None
 
     @property
     def suspect(self) -> np.ndarray:
-        """(n,) bool: rows whose residual exceeds the threshold."""
-        return self.residuals_px > self.threshold_px
+        """(n,) bool: rows whose residual exceeds the threshold, or whose significance is
+        below ``SUSPECT_ALPHA`` (0.05: worth a look, not rejected)."""
+        out = self.residuals_px > self.threshold_px
+        if self.significance is not None:
+            out = out | (self.significance < SUSPECT_ALPHA)
+        return out
 
     def to_dict(self, mm: bool = True) -> dict:
-        """Plain dict: ``M`` (in mm if ``mm``), ``inliers``, ``residuals_px``, ``rms_px``."""
+        """Plain dict: ``M`` (in mm if ``mm``), ``inliers``, ``residuals_px``, ``rms_px``,
+        ``sigma_px``, ``significance``."""
         M = units.projection_m_to_mm(self.M) if mm else self.M
+        sig = self.significance
         return {
             "M": M.tolist(),
             "inliers": [bool(b) for b in self.inliers],
             "residuals_px": [float(r) for r in self.residuals_px],
             "rms_px": float(self.rms_px),
+            "sigma_px": float(self.sigma_px),
+            "significance": None if sig is None else [float(x) for x in sig],
         }
 
 
@@ -487,37 +528,41 @@ def calibrate(
     robust: bool = False,
     *,
     threshold_px: float | None = None,
-    min_threshold_px: float = 1.0,
+    min_threshold_px: float = 1e-3,
     normalise: bool = True,
     labels: list[str] | None = None,
     source: str = "points",
     seed: int = 0,
-    trials: int = 5000,
+    trials: int = 2000,
+    alpha: float = REJECT_ALPHA,
 ) -> CalibrationResult:
-    """DLT calibration with a per-row residual report, optionally robust.
+    """DLT calibration with a per-row residual and significance report, optionally robust.
 
     Parameters
     ----------
     uv, XYZ : array_like
         (n, 2) pixels and (n, 3) world points (m).
     robust : bool
-        Find outlier rows and refit on the inliers (:func:`_robust`: least
-        median of squares over ``trials`` random 6-point samples, seeded with
-        ``seed`` -- same data, same answer -- then refits on the inliers until
-        the inlier set stops changing).
+        Reject the rows inconsistent with the data's own noise and refit on
+        the others (:func:`_robust`: a least-median-of-squares start from
+        ``trials`` seeded 6-point samples, a Tukey M-estimate with the noise
+        scale from the median residual, then a significance test per row).
+        The rows kept do not depend on ``seed``.
     threshold_px : float, optional
-        Fixed inlier threshold, px.  Default: adaptive, 4 times the residual
-        noise sigma estimated from the data (so hand-measured data such as
-        Table 1, with pixels rounded and a few px of scatter, and sub-pixel
-        detections are both judged on their own noise level).
+        Fixed rejection threshold, px, instead of the significance test.
     min_threshold_px : float
-        Floor of the adaptive threshold, px.
+        Floor of the adaptive threshold, px (exact data: round-off only).
     normalise : bool
         Passed to :func:`dlt`.
     labels : list of str, optional
         Row labels for the report.
     source : str
         Name for error messages.
+    seed, trials : int
+        The robust start's random samples.
+    alpha : float
+        Family-wise significance of the rejection test (robust) or of the
+        ``suspect`` flag (plain fit).
 
     Raises
     ------
@@ -527,7 +572,7 @@ def calibrate(
 
     Examples
     --------
-    Twelve exact correspondences of the paper's camera, one of them 15 px off:
+    Twelve correspondences of the paper's camera with 0.2 px noise, one of them 15 px off:
 
     >>> import numpy as np
     >>> from ballplate.model.params import RigParams
@@ -535,16 +580,16 @@ def calibrate(
     >>> cam = Camera.from_params(RigParams())
     >>> XYZ = np.array([[x, y, z] for x in (-0.1, 0.0, 0.1) for y in (-0.1, 0.1)
     ...                 for z in (0.0, 0.02)])   # m
-    >>> uv = cam.project(XYZ)
+    >>> uv = cam.project(XYZ) + np.random.default_rng(0).normal(0.0, 0.2, (12, 2))   # px
     >>> uv[3, 0] += 15.0   # px
     >>> plain = calibrate(uv, XYZ)   # every row in the fit: the bad one is flagged
     >>> plain.suspect.nonzero()[0], bool(plain.rms_px > 1.0)
     (array([3]), True)
     >>> fit = calibrate(uv, XYZ, robust=True, trials=500)   # rejected, then refit
-    >>> (~fit.inliers).nonzero()[0], bool(fit.rms_px < 1e-6), fit.labels[3]
+    >>> (~fit.inliers).nonzero()[0], bool(fit.rms_px < 0.3), fit.labels[3]
     (array([3]), True, 'row 4')
-    >>> round(float(fit.residuals_px[3]), 3)   # px
-    15.0
+    >>> bool(fit.significance[3] < 1e-6), bool(fit.significance[0] > 0.5)
+    (True, True)
     """
     uv = np.asarray(uv, dtype=float)
     XYZ = np.asarray(XYZ, dtype=float)
@@ -557,19 +602,20 @@ def calibrate(
         M = _dlt(uv, XYZ, normalise, source)
         res = reprojection_residuals(M, uv, XYZ)
         inl = np.ones(n, dtype=bool)
-        # rows flagged (not rejected) above 4 sigma, sigma from the median residual
-        thr = (
-            float(threshold_px)
-            if threshold_px is not None
-            else max(4.0 * float(np.median(res)) / 1.1774, float(min_threshold_px))
-        )
+        group = _unique_rows(XYZ)[1]
+        weight = 1.0 / np.bincount(group)[group]
+        n_eff = float(weight.sum())
+        sigma = robust_sigma(res, weight)
+        # rows flagged (not rejected) when inconsistent with the median-based sigma
+        thr = (float(threshold_px) if threshold_px is not None
+               else max(threshold_for(sigma, n_eff, alpha), float(min_threshold_px)))
     else:
-        M, inl, thr = _robust(
-            uv, XYZ, threshold_px, min_threshold_px, normalise, seed, trials, source
-        )
+        M, inl, thr, sigma, n_eff = _robust(uv, XYZ, threshold_px, min_threshold_px,
+                                            normalise, seed, trials, source, alpha)
         res = reprojection_residuals(M, uv, XYZ)
     rms = float(np.sqrt(np.mean(res[inl] ** 2)))
-    return CalibrationResult(M, inl, res, rms, float(thr), labels)
+    return CalibrationResult(M, inl, res, rms, float(thr), labels, float(sigma),
+                             significance(res, sigma, n_eff))
 
 
 def _nondegenerate(XYZ: np.ndarray) -> bool:
@@ -586,35 +632,64 @@ def _wmedian(x: np.ndarray, w: np.ndarray) -> float:
     return float(x[o][np.searchsorted(c, 0.5 * c[-1])])
 
 
-def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
-    """Outlier rejection: least-median-of-squares sampling, then iterative refits.
+def robust_sigma(r: np.ndarray, w: np.ndarray | None = None, n_params: int = 11) -> float:
+    """Noise sigma per image axis, px, from 2-D residual lengths by their (weighted) median.
 
-    1. ``trials`` random 6-point samples, each fitted by DLT; keep the one with
-       the least (weighted) median residual (LMedS: no threshold needed, up to
-       ~50 % outliers), the median taken over at most ``LMEDS_SCORE_ROWS`` rows
-       (a seeded random subset of larger sets).
-    2. Threshold: ``thr`` if given, else ``4 sigma`` (a 2-D Gaussian residual
-       exceeds 4 sigma with probability 3e-4), sigma from the median residual
-       (Rayleigh: median = 1.177 sigma), at least ``min_thr``.
-    3. Refit on the inliers, re-estimate sigma from their residuals (with the
-       fit's 11 degrees of freedom removed) and re-select, until stable.
+    The residual length of isotropic Gaussian noise is Rayleigh distributed,
+    median ``1.1774 sigma``; a fit of ``n_params`` parameters to ``2 n`` numbers
+    shrinks the residuals by ``sqrt((2n - n_params) / 2n)`` (``n`` the sum of the
+    weights), which is undone.
 
-    Repeated observations of one world point (Table 1 repeats three points in
-    all three positions) weigh 1/k each, so they do not outvote the others.
+    Examples
+    --------
+    >>> import numpy as np
+    >>> e = np.random.default_rng(0).normal(0.0, 2.0, (20000, 2))   # px
+    >>> round(robust_sigma(np.hypot(*e.T), n_params=0), 1)
+    2.0
     """
+    r = np.asarray(r, float)
+    w = np.ones(len(r)) if w is None else np.asarray(w, float)
+    n = float(np.sum(w))
+    dof = max(2.0 * n - n_params, 1.0)
+    return _wmedian(r, w) / RAYLEIGH_MEDIAN * math.sqrt(2.0 * n / dof)
+
+
+def significance(r: np.ndarray, sigma: float, n: float) -> np.ndarray:
+    """Per-row family-wise p-value: how likely one of ``n`` consistent rows is this far out.
+
+    A consistent row's residual length over ``sigma`` is Rayleigh (chi with 2
+    degrees of freedom): ``P(r > x) = exp(-x^2 / (2 sigma^2))``; over ``n``
+    rows (Sidak) ``1 - (1 - P)^n``.  Small values mean inconsistent.
+
+    Examples
+    --------
+    >>> significance(np.array([0.0, 4.0, 8.0]), sigma=1.0, n=27).round(4)
+    array([1.   , 0.009, 0.   ])
+    """
+    r = np.asarray(r, float)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        p = np.exp(-0.5 * (r / sigma) ** 2) if sigma > 0 else np.where(r > 0, 0.0, 1.0)
+        return -np.expm1(float(n) * np.log1p(-np.minimum(p, 1.0 - 1e-16))) if n > 1 else p
+
+
+def threshold_for(sigma: float, n: float, alpha: float = REJECT_ALPHA) -> float:
+    """Residual, px, at which :func:`significance` falls to ``alpha``:
+    ``sigma sqrt(-2 ln(1 - (1 - alpha)^(1/n)))``."""
+    p = -math.expm1(math.log1p(-alpha) / max(float(n), 1.0))
+    return float(sigma) * math.sqrt(-2.0 * math.log(p))
+
+
+def _lmeds(uv, XYZ, normalise, seed, trials, weight, group, source):
+    """Least-median-of-squares start: ``trials`` seeded 6-point samples, each fitted by
+    DLT, scored by the weighted median residual over at most ``LMEDS_SCORE_ROWS`` rows."""
     n = len(uv)
     rng = np.random.default_rng(seed)
-    group = _unique_rows(XYZ)[1]
-    weight = 1.0 / np.bincount(group)[group]
-    # the samples are scored on at most LMEDS_SCORE_ROWS rows (all of them in smaller sets,
-    # else a seeded random subset): a median of 20,000 residuals ranks the samples as well
-    # as one of 10^6, at a fiftieth of the work
     if n > LMEDS_SCORE_ROWS:
         score = np.sort(np.random.default_rng([seed, 1]).choice(n, LMEDS_SCORE_ROWS,
                                                                 replace=False))
-        uv_s, XYZ_s, w_s = uv[score], XYZ[score], weight[score]
     else:
-        uv_s, XYZ_s, w_s = uv, XYZ, weight
+        score = np.arange(n)
+    uv_s, XYZ_s, w_s = uv[score], XYZ[score], weight[score]
     best_med, best_M = np.inf, None
     for _ in range(int(trials)):
         idx = rng.choice(n, size=6, replace=False)
@@ -630,35 +705,116 @@ def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source):
             continue
         with np.errstate(all="ignore"):
             r = reprojection_residuals(M, uv_s, XYZ_s)
-        r = np.where(np.isfinite(r), r, np.inf)
-        med = _wmedian(r, w_s)
+        med = _wmedian(np.where(np.isfinite(r), r, np.inf), w_s)
         if med < best_med:
             best_med, best_M = med, M
     if best_M is None:
         raise CalibrationError(f"{source}: robust fit found no non-degenerate 6-point sample")
-    with np.errstate(all="ignore"):
-        best_r = reprojection_residuals(best_M, uv, XYZ)
-    best_r = np.where(np.isfinite(best_r), best_r, np.inf)
+    return best_M, score
 
-    def threshold(sigma: float) -> float:
-        return float(thr) if thr is not None else max(4.0 * sigma, float(min_thr))
 
-    inl = best_r < threshold(best_med / 1.1774)
-    M = None
-    for _ in range(30):
-        if not _nondegenerate(XYZ[inl]):
-            raise CalibrationError(
-                f"{source}: robust fit found fewer than 6 consistent, non-coplanar points"
-            )
-        M = _dlt(uv[inl], XYZ[inl], normalise, source)
-        r = reprojection_residuals(M, uv, XYZ)
-        dof = max(2 * int(inl.sum()) - 11, 1)
-        sigma = math.sqrt(float(np.sum(r[inl] ** 2)) / dof)
-        new = r < threshold(sigma)
-        if np.array_equal(new, inl):
+HUBER_K = 1.345
+"""Huber tuning constant, in noise sigmas (95 % efficiency at Gaussian noise)."""
+
+
+def _irls(M, uv, XYZ, w, n_params, normalise, source, kind: str, iterations: int = 100):
+    """Iteratively reweighted DLT from ``M``: Huber (``kind="huber"``, convex: one
+    minimum) or Tukey's biweight (``"tukey"``); the scale is re-estimated at every
+    step from the weighted median residual (:func:`robust_sigma`)."""
+    old = None
+    for _ in range(iterations):
+        with np.errstate(all="ignore"):
+            r = reprojection_residuals(M, uv, XYZ)
+        r = np.where(np.isfinite(r), r, np.inf)
+        sigma = robust_sigma(r, w, n_params)
+        if not sigma > 0:
+            break  # exact data: M fits every consistent row
+        if kind == "huber":
+            k = HUBER_K * sigma
+            rw = np.where(r <= k, 1.0, k / np.maximum(r, k))
+        else:
+            rw = np.clip(1.0 - (r / (TUKEY_C * sigma)) ** 2, 0.0, None) ** 2
+        if old is not None and np.max(np.abs(rw - old)) < 1e-9:
             break
-        inl = new
-    return M, inl, threshold(sigma)
+        old = rw
+        keep = rw > 0
+        if not _nondegenerate(XYZ[keep]):
+            break
+        try:
+            M = _dlt(uv[keep], XYZ[keep], normalise, source, w=(rw * w)[keep])
+        except (CalibrationError, np.linalg.LinAlgError):
+            break
+    return M
+
+
+def _robust(uv, XYZ, thr, min_thr, normalise, seed, trials, source, alpha=REJECT_ALPHA):
+    """Outlier rejection on the data's own noise scale; for data with one clear answer
+    the rows it keeps do not depend on ``seed``.
+
+    1. Two starts: the plain DLT refined by a Huber M-estimate (convex in the
+       DLT's linear system: one answer, no randomness), and least median of
+       squares (:func:`_lmeds`, seeded random samples, high breakdown: up to
+       ~50 % gross errors).
+    2. From each, an M-estimate with Tukey's biweight
+       (``w = (1 - (r / c sigma)^2)^2``, ``c = 4.685``, zero beyond), the noise
+       scale ``sigma`` re-estimated at every step from the weighted median
+       residual of all rows (:func:`robust_sigma`), until the weights settle.
+    3. Rows are rejected when inconsistent with that ``sigma`` at family-wise
+       level ``alpha`` (:func:`significance`, threshold :func:`threshold_for`,
+       at least ``min_thr``), or above ``thr`` px when that is given.
+    4. Of the two, the fit with the higher likelihood under a mixture of
+       Gaussian noise (the kept rows, at ``sigma``) and gross errors spread
+       uniformly over the pixels' bounding box (the rejected rows) is kept
+       (as MLESAC, Torr & Zisserman 2000); then the DLT of its kept rows,
+       each weighted by its biweight (the M-estimate on every row).
+
+    Repeated observations of one world point (Table 1 repeats three points in
+    all three positions) weigh 1/k each, so they do not outvote the others.
+
+    Returns ``(M, inliers, threshold_px, sigma_px, n_eff)``.
+    """
+    group = _unique_rows(XYZ)[1]
+    weight = 1.0 / np.bincount(group)[group]
+    n_eff = float(np.sum(weight))
+    M_lmeds, score = _lmeds(uv, XYZ, normalise, seed, trials, weight, group, source)
+    uv_s, XYZ_s, w_s = uv[score], XYZ[score], weight[score]
+    n_params = 11 * len(score) / len(uv)  # the fit's parameters, per scored share of rows
+    ext = np.ptp(uv, axis=0)
+    log_area = math.log(max(float(ext[0]) * float(ext[1]), 1.0))  # gross-error density, px^-2
+    starts = []
+    try:
+        M_ls = _dlt(uv_s, XYZ_s, normalise, source, w=w_s)
+        starts.append(_irls(M_ls, uv_s, XYZ_s, w_s, n_params, normalise, source, "huber"))
+    except (CalibrationError, np.linalg.LinAlgError):
+        pass
+    starts.append(M_lmeds)
+    best = None
+    for M0 in starts:
+        M = _irls(M0, uv_s, XYZ_s, w_s, n_params, normalise, source, "tukey")
+        with np.errstate(all="ignore"):
+            r = reprojection_residuals(M, uv, XYZ)
+        r = np.where(np.isfinite(r), r, np.inf)
+        sigma = robust_sigma(r, weight)
+        limit = float(thr) if thr is not None else max(threshold_for(sigma, n_eff, alpha),
+                                                       float(min_thr))
+        inl = r <= limit
+        s2 = max(sigma, float(min_thr)) ** 2
+        nll = float(np.sum(weight[inl] * (math.log(2 * math.pi * s2) + 0.5 * r[inl] ** 2 / s2))
+                    + np.sum(weight[~inl]) * log_area)
+        if best is None or nll < best[0] - 1e-9:
+            best = (nll, inl, limit, sigma, r)
+    _, inl, limit, sigma, r = best
+    if not _nondegenerate(XYZ[inl]):
+        raise CalibrationError(
+            f"{source}: robust fit found fewer than 6 consistent, non-coplanar points"
+        )
+    # the final fit: the kept rows with their biweights (all rows of a large set)
+    tw = np.clip(1.0 - (r / (TUKEY_C * max(sigma, float(min_thr)))) ** 2, 0.0, None) ** 2
+    keep = inl & (tw > 0)
+    if not _nondegenerate(XYZ[keep]):
+        keep, tw = inl, np.ones(len(r))
+    M = _dlt(uv[keep], XYZ[keep], normalise, source, w=(tw * weight)[keep])
+    return M, inl, limit, sigma, n_eff
 
 
 def undistort_pixels(uv: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
