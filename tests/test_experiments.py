@@ -285,3 +285,37 @@ def test_default_controller_tracks_the_trajectories_camera_in_the_loop(spec):
     after = res.t >= 8.0
     err = np.linalg.norm(res.xy()[after] - res.xy("ref")[after], axis=1)
     assert rms == pytest.approx(1000.0 * np.sqrt(np.mean(err**2)), abs=1e-3)
+
+
+def test_simulated_paths_localise_with_a_camera_they_calibrated(monkeypatch, tmp_path):
+    """Issue 10 item 5: run_closed_loop(camera=None) and `ballplate run` on the simulator
+    localise with a camera calibrated on the simulator, never its true camera."""
+    import ballplate.experiments as ex
+    import ballplate.loop
+    from ballplate.control.reference import Step
+    from ballplate.model.params import RigParams
+
+    p = RigParams()
+    used = []
+    real = ballplate.loop.VisionLocator
+
+    class Spy(real):
+        def __init__(self, camera, params, *a, **k):
+            used.append(np.asarray(camera.M, float))
+            super().__init__(camera, params, *a, **k)
+
+    monkeypatch.setattr(ex, "VisionLocator", Spy)
+    monkeypatch.setattr(ballplate.loop, "VisionLocator", Spy)
+    ex.run_closed_loop(p, "default", Step((0, 0), (0, 0)), np.zeros(2), 0.1, seed=0)
+    calibrated = np.asarray(ex.calibrated_camera(p, 0)[0].M, float)
+    true = p.camera.matrix
+    assert len(used) == 1
+    np.testing.assert_array_equal(used[0], calibrated)
+    assert not np.array_equal(used[0], true)
+    # the CLI's run on the simulator, too; the summary says which camera
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["run", "--duration", "0.2", "--quiet", "--out", "runs"])
+    assert r.exit_code in (0, 1), r.output
+    np.testing.assert_array_equal(used[-1], calibrated)
+    summary = json.loads(next(tmp_path.glob("runs/**/summary.json")).read_text())
+    assert summary["camera"].startswith("three-tilt calibration")

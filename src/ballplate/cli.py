@@ -343,7 +343,8 @@ def rig_init(path: str, force: bool) -> None:
     click.echo(f"wrote {p}")
 
 
-def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None):
+def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None,
+                  camera=None):
     from ballplate.control.estimate import BallEstimator, EstimatorConfig
     from ballplate.control.registry import make_controller
     from ballplate.loop import Loop, VisionLocator
@@ -351,7 +352,8 @@ def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, 
 
     controller = make_controller(controller_name, params, gains)
     if locator is None:
-        locator = VisionLocator(Camera.from_params(params), params)
+        locator = VisionLocator(camera if camera is not None else Camera.from_params(params),
+                                params)
 
     def factory(source, actuator, recorder):
         est = BallEstimator(params, EstimatorConfig(coast_time=ball_lost))
@@ -392,6 +394,19 @@ def _on_plate(p, params, what: str) -> None:
         mm = [round(float(v), 1) for v in units.m_to_mm(list(p))]
         raise UserError(f"{what} {mm} mm is off the plate (each coordinate within "
                         f"+-{units.m_to_mm(hw):.0f} mm)")
+
+
+def _localisation_camera(rig, params, seed: int):
+    """The camera the run localises with: a real camera's stored calibration (the rig
+    file's, ``params.camera``); for a simulated camera (it renders ``params.camera``,
+    the simulator's truth) a calibration made on the simulator, never the truth."""
+    from ballplate.registry import cameras
+
+    if cameras.metadata(rig.backends()[0]).get("source") is not None:
+        return None, "the rig file's calibration"  # a device or a video: params.camera
+    from ballplate.experiments import calibrated_camera
+
+    return calibrated_camera(params, seed)
 
 
 def _check_rig_camera(rig, rig_path: str) -> None:
@@ -557,7 +572,9 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     check_in_view(st, params, st_what, tilt_max)
     if rig_path:
         _check_rig_camera(rig, rig_path)
-    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
+    loc_camera, camera_source = _localisation_camera(rig, params, seed)
+    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains,
+                                 camera=loc_camera)
     reference = _reference(ctl, st, tgt, traj, params,
                            "" if trajectory is not None else f"{key}trajectory': ", tilt_max)
     run_name = name or (rig.name if rig_path else "sim")
@@ -586,7 +603,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
                              timeout=rig.camera.timeout, budget=rig.limits.budget
                              * params.camera.period, warn=warn, stop_signals=True,
                              progress=progress,
-                             extra_summary={"controller": ctrl_name,
+                             extra_summary={"controller": ctrl_name, "camera": camera_source,
                                             "target_mm": list(units.m_to_mm(tgt))})
     finally:
         progress.close()

@@ -3,11 +3,11 @@
 ``table2(controller)`` runs the three experiments of the paper's Table 2,
 (0, 0) -> (50, 50), (40, -20) and (-20, 30) mm, on ``RigParams()`` (the rig
 with its imperfections) with rendered camera frames, detection and
-localisation in the loop.  Localisation uses the camera matrix estimated by
-the simulated three-tilt calibration of paper sec. 2
-(``ballplate.vision.calibrate.simulate_calibration``), as on the real rig; only if
-that is unavailable does it fall back to the true matrix, and says so in
-``camera_source``.
+localisation in the loop.  Localisation always uses a camera matrix
+estimated by calibrating the simulated rig (the three-tilt procedure of
+paper sec. 2, ``ballplate.vision.calibrate.simulate_calibration``), as on the
+real rig, never the simulator's true camera; ``camera_source`` says which
+calibration.
 
 Row metrics (the CLI's JSON contract):
 
@@ -168,12 +168,15 @@ def run_closed_loop(
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
-    With ``vision=False`` (the fast path) frames are not rendered and the
-    position comes from :class:`TruthLocator` (true capture-time position plus
-    the estimator's assumed measurement noise).  ``progress(t, duration)`` is
-    called after every frame with the run time and the run length, s.  With a
-    run-folder ``recorder`` (``ballplate.rig.record.RunRecorder``) the result is
-    read from its ``log.csv`` and the run keeps no rows in memory.
+    ``camera``: the camera model for localisation; default the simulated
+    calibration's (:func:`calibrated_camera` of ``params`` and ``seed``), never
+    the simulator's true camera.  With ``vision=False`` (the fast path) frames
+    are not rendered and the position comes from :class:`TruthLocator` (true
+    capture-time position plus the estimator's assumed measurement noise).
+    ``progress(t, duration)`` is called after every frame with the run time and
+    the run length, s.  With a run-folder ``recorder``
+    (``ballplate.rig.record.RunRecorder``) the result is read from its ``log.csv``
+    and the run keeps no rows in memory.
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
@@ -181,7 +184,9 @@ def run_closed_loop(
     rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
     est = BallEstimator(params)
     if vision:
-        locator = VisionLocator(camera if camera is not None else rig.camera, params)
+        if camera is None:
+            camera = calibrated_camera(params, seed)[0]
+        locator = VisionLocator(camera, params)
     else:
         locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
     loop = Loop(rig, rig, make_controller(controller, params), locator, params,
