@@ -344,9 +344,10 @@ def rig_init(path: str, force: bool) -> None:
 
 
 def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None,
-                  camera=None):
+                  camera=None, drift=None):
     from ballplate.control.estimate import BallEstimator, EstimatorConfig
     from ballplate.control.registry import make_controller
+    from ballplate.experiments import drift_watch
     from ballplate.loop import Loop, VisionLocator
     from ballplate.vision.camera import Camera
 
@@ -358,7 +359,7 @@ def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, 
     def factory(source, actuator, recorder):
         est = BallEstimator(params, EstimatorConfig(coast_time=ball_lost))
         return Loop(source, actuator, controller, locator, params, estimator=est,
-                    recorder=recorder)
+                    recorder=recorder, watch=drift_watch(params, drift))
 
     return controller, factory
 
@@ -513,9 +514,13 @@ def _video_hook(recorder, params):
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the simulation.")
 @click.option("--video", is_flag=True, help="Also write an annotated video.avi.")
+@click.option("--auto-correct/--no-auto-correct", default=True, show_default=True,
+              help="When the drift watch sees the camera moved: re-estimate its pose from the "
+                   "plate markers and go on, or only raise the alarm (beyond its limit the "
+                   "plate is levelled and the run stops, exit 1, either way).")
 @click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, duration, seed,
-            video, quiet) -> None:
+            video, auto_correct, quiet) -> None:
     """Run the closed loop on a rig (or the simulator) and write a run folder.
 
     The folder holds config.toml (resolved configuration), log.csv (one row per
@@ -573,8 +578,10 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     if rig_path:
         _check_rig_camera(rig, rig_path)
     loc_camera, camera_source = _localisation_camera(rig, params, seed)
+    from ballplate.vision.drift import DriftConfig
+
     ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains,
-                                 camera=loc_camera)
+                                 camera=loc_camera, drift=DriftConfig(auto_correct=auto_correct))
     reference = _reference(ctl, st, tgt, traj, params,
                            "" if trajectory is not None else f"{key}trajectory': ", tilt_max)
     run_name = name or (rig.name if rig_path else "sim")
@@ -952,9 +959,13 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Run folder: log.csv, summary.json, PNG plots "
                    "(default runs/<timestamp>-simulate).")
+@click.option("--auto-correct/--no-auto-correct", default=True, show_default=True,
+              help="When the drift watch sees the camera moved: re-estimate its pose from the "
+                   "plate markers and go on, or only raise the alarm (beyond its limit the "
+                   "plate is levelled and the run stops, exit 1, either way).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir,
-                 quiet) -> None:
+                 auto_correct, quiet) -> None:
     """One closed-loop run on the simulated rig, camera in the loop.
 
     Prints (or with --json, one JSON object on stdout) the final position (true,
@@ -1014,8 +1025,11 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
         with closed_on_error(recorder):
+            from ballplate.vision.drift import DriftConfig
+
             run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
-                           seed=seed, recorder=recorder, progress=progress)
+                           seed=seed, recorder=recorder, progress=progress,
+                           drift=DriftConfig(auto_correct=auto_correct))
     except KeyboardInterrupt:  # Ctrl-C, as `run`: the log so far kept, exit 0
         _ignore_sigint()
         progress.close()

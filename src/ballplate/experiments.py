@@ -165,6 +165,7 @@ def run_closed_loop(
     camera=None,
     recorder=None,
     progress=None,
+    drift: Any = True,
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
@@ -176,7 +177,9 @@ def run_closed_loop(
     ``progress(t, duration)`` is called after every frame with the run time and
     the run length, s.  With a run-folder ``recorder``
     (``ballplate.rig.record.RunRecorder``) the result is read from its ``log.csv``
-    and the run keeps no rows in memory.
+    and the run keeps no rows in memory.  ``drift``: the camera drift watch
+    (``ballplate.vision.drift``) with vision: True for its defaults, a
+    ``DriftConfig``, or False for none.
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
@@ -190,7 +193,7 @@ def run_closed_loop(
     else:
         locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
     loop = Loop(rig, rig, make_controller(controller, params), locator, params,
-                estimator=est, recorder=recorder)
+                estimator=est, recorder=recorder, watch=drift_watch(params, drift, vision))
     try:
         result = loop.run(reference, duration, progress=None if progress is None else (
             lambda t: progress(t, duration)),
@@ -199,6 +202,16 @@ def run_closed_loop(
         rig.level()
         rig.close()
     return result, rig
+
+
+def drift_watch(params: RigParams, drift: Any = True, vision: bool = True):
+    """The camera drift watch of a run (None without vision or with ``drift`` False):
+    ``drift`` True for the defaults or a ``ballplate.vision.drift.DriftConfig``."""
+    if not vision or drift is False or drift is None:
+        return None
+    from ballplate.vision.drift import DriftConfig, DriftWatch
+
+    return DriftWatch(params, drift if isinstance(drift, DriftConfig) else None)
 
 
 def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_BAND,
@@ -555,6 +568,7 @@ def simulate(
     recorder=None,
     smooth_time: float | None = None,
     progress=None,
+    drift: Any = True,
 ) -> RunOutcome:
     """One closed-loop run on the simulated rig.
 
@@ -585,6 +599,8 @@ def simulate(
     progress : callable, optional
         ``progress(t, duration)`` after every frame with the run time and the run
         length, s (a progress bar).
+    drift : bool or DriftConfig
+        The camera drift watch (:func:`run_closed_loop`).
 
     Raises
     ------
@@ -600,7 +616,7 @@ def simulate(
         camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
-                                  progress=progress)
+                                  progress=progress, drift=drift)
     row = step_metrics(result, start_a, target_a, period=period)
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
@@ -638,6 +654,9 @@ def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
         return f"{what} at t = {t_end:.2f} s"
     if result.status == "source_ended":
         return f"the camera source ended at t = {t_end:.2f} s, before the end of the run"
+    if result.status == "safe_stop":  # e.g. the drift watch: the camera was knocked
+        why = result.meta.get("stop_reason") or result.message or "stopped safely"
+        return f"{why} at t = {t_end:.2f} s"
     if code == STATUS_CODES["init"]:
         return (f"the ball was never seen ({len(result)} frames; check that it is on the "
                 "plate and in the camera's view)")
@@ -849,6 +868,7 @@ __all__ = [
     "closed_on_error",
     "make_recorder",
     "plan_run",
+    "drift_watch",
     "run_closed_loop",
     "run_failure",
     "simulate",

@@ -176,6 +176,12 @@ class Loop:
         Where the run's alarms go; default a new one that forwards each alarm to
         ``recorder.write_alarm`` when the recorder has it (a run folder's
         ``alarms.jsonl``).  The loop raises ``ball_lost`` and ``ball_found``.
+    watch : optional
+        A frame watcher such as ``ballplate.vision.drift.DriftWatch``: before
+        each read ``watch.due()`` says whether to read the whole frame, and
+        after the ball is located ``watch.check(loop, frame, tilt, ball_uv)``
+        looks at it (it may raise alarms, swap ``locator.camera`` or call
+        :meth:`stop`).
 
     Examples
     --------
@@ -208,6 +214,7 @@ class Loop:
         recorder: Recorder | None = None,
         level_tau: float = 0.3,
         alarms: AlarmLog | None = None,
+        watch=None,
     ) -> None:
         from ballplate.control.estimate import BallEstimator
 
@@ -218,6 +225,8 @@ class Loop:
         if alarms is None:
             alarms = AlarmLog(sink=getattr(recorder, "write_alarm", None))
         self.alarms = alarms
+        self.watch = watch
+        self.stop_reason: str | None = None
         self.t_run = 0.0  # run time of the last frame (its t_s), s
         self.tilt_cmd = np.zeros(2)
         self._t_last: float | None = None
@@ -237,7 +246,8 @@ class Loop:
 
     def step(self, reference, t0: float = 0.0) -> dict[str, float] | None:
         """Run one frame; returns the logged row, or None when the source has no frame."""
-        frame = self.source.read(self._roi)
+        watched = self.watch is not None and self.watch.due()
+        frame = self.source.read(None if watched else self._roi)
         if frame is None:
             return None
         est = self.estimator
@@ -246,12 +256,18 @@ class Loop:
         est.record_tilt(t_now, self.actuator.measured_tilt())
         tilt_c = est.tilt_at(frame.t_capture)
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
+        self.t_run = t_now - t0
+        if watched:
+            self.watch.check(self, frame, tilt_c, seen.uv if seen.found else None)
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
-        self.t_run = t_now - t0
         self.tilt_cmd = self._command(e, ref, t_now)
-        self.actuator.command_tilt(self.tilt_cmd)
+        if self.stop_reason is None:
+            self.actuator.command_tilt(self.tilt_cmd)
+        else:  # a safe stop: the plate goes level, nothing else is commanded
+            self.tilt_cmd = np.zeros(2)
+            self.actuator.level()
         self._next_window(accepted and e.status == "tracking", frame, tilt_c)
         row = self._row(frame, seen, e, ref, t_now, t0)
         if self.recorder is not None:
@@ -281,6 +297,13 @@ class Loop:
                 self._was_lost = True
             cmd = self.tilt_cmd * math.exp(-dt / self.level_tau)
         return self._limit(np.asarray(cmd, float), dt)
+
+    def stop(self, reason: str) -> None:
+        """Stop safely after this frame: the plate is levelled and :meth:`run` returns with
+        status ``"safe_stop"`` and ``meta["stop_reason"] = reason`` (one line)."""
+        if self.stop_reason is None:
+            self.stop_reason = str(reason)
+        self.actuator.level()
 
     def alarm(self, kind: str, message: str, t_s: float | None = None):
         """Raise an alarm at run time ``t_s`` (default: the current frame's ``t_s``), s."""
@@ -343,7 +366,8 @@ class Loop:
             Kind ``"loop"`` (``"session"`` when the log also has a rig session's
             timing columns); ``status`` ``"ok"`` (ran its duration),
             ``"source_ended"`` (no more frames; for the simulator the ball left
-            the plate) or ``"lost"`` (ball lost at the end of the run);
+            the plate), ``"lost"`` (ball lost at the end of the run) or
+            ``"safe_stop"`` (:meth:`stop`: ``meta["stop_reason"]``);
             ``meta["lost_events"]``, how many times the ball was declared lost.
         """
         self._buffer = None if log is not None else SignalBuffer(LOOP_COLUMNS)
@@ -361,6 +385,9 @@ class Loop:
             self.rows += 1
             if progress is not None:
                 progress(row["t_s"])
+            if self.stop_reason is not None:
+                status = "safe_stop"
+                break
             if row["t_s"] >= duration:
                 break
         last = self._last_row
@@ -376,6 +403,8 @@ class Loop:
         """
         meta = {"lost_events": self.lost_events, "alarms": self.alarms.to_json(),
                 "alarm_count": len(self.alarms)}
+        if self.stop_reason is not None:
+            meta["stop_reason"] = self.stop_reason
         if log is not None:
             return RunResult.from_run_dir(log, status=status, meta=meta)
         signals = self._buffer.arrays() if self._buffer is not None else {}

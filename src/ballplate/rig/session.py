@@ -371,7 +371,7 @@ def run_session(
                 "ok": "run completed",
                 "source_ended": "the camera source ended",
                 "lost": "run completed with the ball lost",
-            }.get(status, status)
+            }.get(status, loop_result.meta.get("stop_reason") or status)
             if (status == "source_ended" and CAP_STATUS in capabilities(rig.source)
                     and rig.source.status != "ok"):
                 message = "the ball left the plate"

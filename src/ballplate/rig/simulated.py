@@ -289,6 +289,42 @@ class SimulatedRig:
         self._next = 0
         self._closed = False
 
+    def move_camera(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0,
+                    shift=(0.0, 0.0, 0.0)) -> None:
+        """Knock the simulated camera: turn it about its own centre, then shift it.
+
+        Moves the TRUE camera, the one the renderer draws with
+        (``self.camera``); a camera calibrated earlier and used for
+        localisation is not touched (that is what a knock does).  The axes
+        are the world's, through the camera centre: ``roll`` about X,
+        ``pitch`` about Y, ``yaw`` about Z (vertical, near this overhead
+        camera's optical axis), rad, turned as ``Rz(yaw) Ry(pitch) Rx(roll)``
+        (right-handed: positive turns counter-clockwise seen from the axis'
+        positive end); ``shift`` (x, y, z), m, world frame.  Moves compose
+        (each acts on the camera as it is).  A 1 deg pitch moves the image of
+        the plate by about 25 px (14 mm on the plate).
+
+        Examples
+        --------
+        >>> import math
+        >>> from ballplate.model.params import RigParams
+        >>> rig = SimulatedRig(RigParams())
+        >>> before = rig.camera.project([0.0, 0.0, 0.0])
+        >>> rig.move_camera(pitch=math.radians(1.0))
+        >>> float(np.linalg.norm(rig.camera.project([0.0, 0.0, 0.0]) - before)).__round__(1)  # px
+        24.9
+        """
+        from ballplate.model.dynamics import plate_rotation
+
+        if self.renderer is None:
+            raise RuntimeError("the fast path (render=False) has no camera to move")
+        rx = plate_rotation(np.array([float(roll), 0.0]))   # Rx(roll) (eq. 11's factor)
+        ry = plate_rotation(np.array([0.0, float(pitch)]))  # Ry(pitch)
+        c, s = math.cos(float(yaw)), math.sin(float(yaw))
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self.camera = self.camera.moved(rz @ ry @ rx, shift)
+        self.renderer.set_camera(self.camera)
+
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
         self.firmware.tilt(float(tilt_ref[0]), float(tilt_ref[1]))

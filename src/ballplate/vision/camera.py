@@ -223,6 +223,28 @@ class Camera:
         """(height, width) of the image, px."""
         return (self.height, self.width)
 
+    def moved(self, rotation: np.ndarray, shift=(0.0, 0.0, 0.0)) -> Camera:
+        """The camera after its body turned by ``rotation`` about its centre, then shifted.
+
+        The body motion is ``G: X -> rotation (X - C) + C + shift`` (world frame,
+        m); the moved camera sees a world point X where this one saw
+        ``G^-1 X``, so its matrix is ``M G^-1``.  Intrinsics are unchanged.
+
+        Examples
+        --------
+        >>> from ballplate.model.params import RigParams
+        >>> cam = Camera.from_params(RigParams())
+        >>> far = cam.moved(np.eye(3), shift=(0.0, 0.0, 0.824))   # twice as high, m
+        >>> (far.centre - cam.centre).round(6)
+        array([0.   , 0.   , 0.824])
+        """
+        R = np.asarray(rotation, dtype=float).reshape(3, 3)
+        C = self.centre
+        Ginv = np.eye(4)
+        Ginv[:3, :3] = R.T
+        Ginv[:3, 3] = C - R.T @ (C + np.asarray(shift, dtype=float).reshape(3))
+        return Camera(self._M @ Ginv, self.width, self.height, K=self.K, dist=self.dist)
+
     def decompose(self) -> Decomposition:
         """Split M into ``K [R | t]`` (paper eq. 5) by RQ decomposition.
 

@@ -336,6 +336,17 @@ class Renderer:
         self._no_centres = np.zeros((0, 3))
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
 
+    def set_camera(self, camera: Camera) -> None:
+        """Render with ``camera`` from now on (e.g. a simulated knock of the camera);
+        the noise bank and the random stream go on."""
+        if camera.dist is not None:
+            raise CameraModelError("the renderer draws pinhole cameras only (dist must be None)")
+        if camera.shape != self.camera.shape:
+            raise CameraModelError(f"camera image {camera.shape} differs from {self.camera.shape}")
+        self.camera = camera
+        self._ainv = np.ascontiguousarray(np.linalg.inv(camera.M[:, :3]) * camera.front)
+        self._cc = camera.centre
+
     # ---- geometry helpers ----------------------------------------------------
     def plate_homography(self, tilt) -> np.ndarray:
         """3x3 homography from plate-surface coordinates (x, y, 1), m, to pixels."""

@@ -1,0 +1,257 @@
+"""Camera drift watch: the plate's markers checked against the calibration while a run goes.
+
+Every few frames (:attr:`DriftConfig.every`) the loop reads a whole frame and
+:class:`DriftWatch` looks for the 9 plate markers (paper Table 1) near where
+the localisation camera puts them at the encoder tilt of that frame (eq. 11).
+The median distance between where they are and where they should be is the
+drift, px.  Beyond :attr:`DriftConfig.threshold_px` on
+:attr:`DriftConfig.confirm` checks in a row the watch raises the alarm
+``camera_moved`` through the loop's alarm log (the run folder's
+``alarms.jsonl`` and ``summary.json``), then either
+
+* re-estimates the camera pose from the markers (:func:`correct_pose`:
+  ``cv2.solvePnP`` with the calibrated intrinsics held), hands the loop's
+  locator the corrected camera and raises ``camera_corrected``
+  (``auto_correct``, the default, for drifts up to ``stop_px``), or
+* stops the run safely (:meth:`ballplate.loop.Loop.stop`: the plate is
+  levelled, the run ends with status ``"safe_stop"`` and the reason) when the
+  drift is beyond ``stop_px``, the markers are not found, or the corrected
+  pose does not explain them.
+
+Without ``auto_correct`` a drift below ``stop_px`` is only reported.
+
+Image work with OpenCV, on top of the geometry (:mod:`ballplate.vision.camera`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ballplate.config import POSITIVE, Bounds, param
+from ballplate.model.dynamics import plate_to_world
+from ballplate.vision.camera import Camera
+
+__all__ = ["DriftConfig", "DriftWatch", "correct_pose", "marker_world"]
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """How the drift watch checks the plate markers."""
+
+    every: int = param(5, unit="frames", bounds=Bounds(1),
+                       doc="frames between checks (a whole frame is read for each)",
+                       source="assumption: 0.1 s at 50 frames/s, so a knock is seen within "
+                       "the issue's 1 s even after `confirm` checks")
+    threshold_px: float = param(
+        3.0, unit="px", bounds=POSITIVE,
+        doc="median marker drift that counts as the camera having moved",
+        source="assumption: the detected marker centres scatter by ~0.05 px and the encoder's "
+        "whole counts move them by < 0.5 px; 3 px (~1.8 mm on the plate) is far above both "
+        "and an eighth of a 1 deg knock (25 px)")
+    stop_px: float = param(
+        60.0, unit="px", bounds=POSITIVE,
+        doc="drift beyond which the run stops (plate levelled) instead of correcting",
+        source="assumption: ~35 mm on the plate, a 2.4 deg knock: a camera knocked that far "
+        "is not trusted to a re-estimated pose (nor the plate to stay in view)")
+    search_px: float = param(
+        40.0, unit="px", bounds=POSITIVE,
+        doc="half side of the square each marker is looked for in, around where the camera "
+        "puts it",
+        source="assumption: below half the 100 px between neighbouring markers, above a "
+        "1.5 deg knock")
+    min_markers: int = param(5, unit="1", bounds=Bounds(4, 9),
+                             doc="markers needed for a check (the ball may hide some)",
+                             source="assumption: PnP needs 4; one spare against an outlier")
+    confirm: int = param(2, unit="1", bounds=Bounds(1),
+                         doc="checks in a row beyond the threshold before the alarm",
+                         source="assumption: one glitched frame is not a knock")
+    auto_correct: bool = param(True, unit="1", doc="re-estimate the camera pose (PnP) and go "
+                               "on after a move below stop_px")
+
+
+def marker_world(params, tilt: np.ndarray) -> np.ndarray:
+    """World positions (9, 3), m, of the plate markers' centres at a tilt (eq. 11)."""
+    from ballplate.vision.render import MARKERS_PLATE
+
+    p = np.column_stack([MARKERS_PLATE, np.zeros(len(MARKERS_PLATE))])
+    return plate_to_world(params, np.asarray(tilt, float), p)
+
+
+def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
+    """The camera re-posed to image ``world`` (n >= 4, m) at ``uv`` (px), intrinsics held.
+
+    ``camera`` is split into ``K [R | t]`` (:meth:`Camera.decompose`); a
+    mirrored camera (``det R = -1``, as the paper's eq. 10) is written as a
+    proper rotation of the mirrored world ``D X``, ``D = diag(1, 1, -1)``.  The
+    pixels are normalised by ``K^-1`` (so any skew is exact) and
+    ``cv2.solvePnP`` (iterative, from the old pose) finds the new rotation and
+    translation.
+
+    Examples
+    --------
+    >>> import math
+    >>> from ballplate.model.params import RigParams
+    >>> from ballplate.model.dynamics import plate_rotation
+    >>> cam = Camera.from_params(RigParams())
+    >>> knocked = cam.moved(plate_rotation([0.0, math.radians(1.0)]))
+    >>> W = marker_world(RigParams(), [0.0, 0.0])
+    >>> fixed = correct_pose(cam, W, knocked.project(W))
+    >>> float(np.abs(fixed.project(W) - knocked.project(W)).max()) < 1e-3   # px
+    True
+    """
+    import cv2
+
+    d = camera.decompose()
+    D = np.eye(3) if d.proper else np.diag([1.0, 1.0, -1.0])
+    R0 = d.R @ D
+    W = np.asarray(world, float) @ D.T
+    x = np.column_stack([np.asarray(uv, float), np.ones(len(uv))]) @ np.linalg.inv(d.K).T
+    xn = np.ascontiguousarray(x[:, :2] / x[:, 2:3]).reshape(-1, 1, 2)
+    rvec0, _ = cv2.Rodrigues(R0)
+    ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(W).reshape(-1, 1, 3), xn, np.eye(3),
+                                  None, rvec0.copy(), d.t.reshape(3, 1).copy(),
+                                  useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise ValueError("solvePnP found no pose")
+    R = cv2.Rodrigues(rvec)[0] @ D
+    M = d.K @ np.column_stack([R, tvec.reshape(3)])
+    return Camera(M, camera.width, camera.height)
+
+
+class DriftWatch:
+    """Watches the plate markers during a run (see the module docstring).
+
+    The loop calls :meth:`due` before it reads a frame (a whole frame when
+    due) and :meth:`check` after it located the ball in it.
+
+    Parameters
+    ----------
+    params : RigParams
+        Plate geometry (eq. 11), ball radius.
+    config : DriftConfig, optional
+
+    Attributes
+    ----------
+    state : str
+        ``"ok"``, ``"moved"`` (reported, not corrected) or ``"stopped"``.
+    drift_px : float
+        The last check's median marker drift, px (NaN before the first).
+    corrections : list of dict
+        One per re-estimated pose: ``t_s``, ``drift_px``, ``residual_px``.
+
+    Examples
+    --------
+    >>> import math
+    >>> from ballplate import RigParams, SimulatedRig
+    >>> from ballplate.loop import Loop, VisionLocator
+    >>> from ballplate.control.reference import Step
+    >>> from ballplate.control.registry import make_controller
+    >>> p = RigParams()
+    >>> rig = SimulatedRig(p, seed=0)
+    >>> loop = Loop(rig, rig, make_controller("default", p), VisionLocator(rig.camera, p), p,
+    ...             watch=DriftWatch(p))
+    >>> _ = loop.run(Step((0, 0), (0, 0)), duration=0.3)
+    >>> rig.move_camera(pitch=math.radians(1.0))   # knocked
+    >>> r = loop.run(Step((0, 0), (0, 0)), duration=0.6)
+    >>> loop.alarms.kinds(), loop.watch.state
+    (['camera_moved', 'camera_corrected'], 'ok')
+    """
+
+    def __init__(self, params, config: DriftConfig | None = None) -> None:
+        self.params = params
+        self.config = config or DriftConfig()
+        self.state = "ok"
+        self.drift_px = math.nan
+        self.corrections: list[dict] = []
+        self._strikes = 0
+        self._frames = 0
+        self._mm_per_px: float | None = None
+
+    def due(self) -> bool:
+        """Whether the frame about to be read is checked (counts the frames)."""
+        k = self._frames
+        self._frames += 1
+        return self.state != "stopped" and k % int(self.config.every) == 0
+
+    def _scale(self, cam: Camera) -> float:
+        """mm on the level plate per px at its centre (for messages)."""
+        if self._mm_per_px is None:
+            uv = cam.project(np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]))
+            self._mm_per_px = 10.0 / float(np.linalg.norm(uv[1] - uv[0]))
+        return self._mm_per_px
+
+    def measure(self, cam: Camera, image: np.ndarray, tilt: np.ndarray,
+                ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Markers found near where ``cam`` puts them: ``(world (9, 3) m, expected (9, 2)
+        px, found (9, 2) px with NaN rows for markers not found or near the ball)``."""
+        from ballplate.vision.detect import detect_markers
+
+        W = marker_world(self.params, tilt)
+        exp = cam.project(W)
+        found = detect_markers(image, exp, search_radius=self.config.search_px)
+        if ball_uv is not None and np.all(np.isfinite(ball_uv)):
+            # a marker under or beside the ball is hidden or pulled: not used
+            r_px = float(self.params.ball.radius) * 1e3 / self._scale(cam) + 12.0
+            near = (np.hypot(*(exp - np.asarray(ball_uv, float)).T) < r_px + self.config.search_px
+                    / 2) | (np.hypot(*(found - np.asarray(ball_uv, float)).T) < r_px)
+            found[near] = np.nan
+        return W, exp, found
+
+    def check(self, loop, frame, tilt: np.ndarray, ball_uv=None) -> None:
+        """Check one whole frame; alarms, corrections and stops go through ``loop``."""
+        cam = loop.locator.camera
+        img = np.asarray(frame.image)
+        if img.shape != cam.shape or tuple(frame.origin) != (0, 0):
+            return  # not a whole frame (a camera that cannot give one is not watched)
+        cfg = self.config
+        W, exp, found = self.measure(cam, img, tilt, ball_uv)
+        ok = np.all(np.isfinite(found), axis=1)
+        n_ok = int(ok.sum())
+        d = np.hypot(*(found - exp)[ok].T)
+        self.drift_px = float(np.median(d)) if n_ok >= cfg.min_markers else math.inf
+        if self.drift_px < cfg.threshold_px:
+            self._strikes = 0
+            return
+        self._strikes += 1
+        if self._strikes < cfg.confirm:
+            return
+        beyond = n_ok < cfg.min_markers or self.drift_px > cfg.stop_px
+        if self.state == "moved" and not beyond:
+            return  # reported already, not corrected (auto_correct off)
+        mm = self.drift_px * self._scale(cam)
+        what = (f"plate markers {self.drift_px:.1f} px (~{mm:.1f} mm on the plate) from where "
+                "the calibration puts them" if n_ok >= cfg.min_markers else
+                f"only {n_ok} of 9 plate markers within {cfg.search_px:.0f} px of where the "
+                "calibration puts them")
+        loop.alarm("camera_moved", f"{what}: the camera moved")
+        if beyond:
+            limit = f", beyond the {cfg.stop_px:.0f} px limit" if n_ok >= cfg.min_markers else ""
+            self._stop(loop, f"the camera moved ({what}{limit}); plate levelled, run stopped")
+            return
+        if not cfg.auto_correct:
+            self.state = "moved"
+            return
+        try:
+            new = correct_pose(cam, W[ok], found[ok])
+        except ValueError:
+            new = None
+        res = math.inf if new is None else float(np.median(np.hypot(
+            *(new.project(W[ok]) - found[ok]).T)))
+        if not res < cfg.threshold_px / 2:
+            self._stop(loop, f"the camera moved ({what}) and its pose could not be "
+                       f"re-estimated (residual {res:.1f} px); plate levelled, run stopped")
+            return
+        loop.locator.camera = new
+        self.corrections.append({"t_s": loop.t_run, "drift_px": self.drift_px,
+                                 "residual_px": res})
+        loop.alarm("camera_corrected", f"camera pose re-estimated from {n_ok} plate markers "
+                   f"(PnP): drift {self.drift_px:.1f} px, residual {res:.2f} px; run goes on")
+        self._strikes = 0
+        self.state = "ok"
+
+    def _stop(self, loop, reason: str) -> None:
+        self.state = "stopped"
+        loop.stop(reason)

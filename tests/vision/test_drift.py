@@ -1,0 +1,186 @@
+"""Camera knocks (SimulatedRig.move_camera) and the drift watch (issue 10, item 4).
+
+The loop localises with the camera calibrated on the simulator; at t = 5 s the
+simulator's true camera is knocked from the progress callback.  Every result
+runs on the nominal plant and on a mismatched one (tests/control/test_mismatch.py:
+hollow ball, +15 ms latency, motor +10 %, friction x2, all at once).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ballplate.control.estimate import BallEstimator
+from ballplate.control.reference import Step
+from ballplate.control.registry import make_controller
+from ballplate.experiments import calibrated_camera, run_failure
+from ballplate.loop import Loop, VisionLocator
+from ballplate.model.params import RigParams
+from ballplate.rig.simulated import SimulatedRig
+from ballplate.vision.camera import Camera
+from ballplate.vision.detect import detect_markers
+from ballplate.vision.drift import DriftConfig, DriftWatch, correct_pose, marker_world
+
+BELIEF = RigParams()
+WATCH = DriftConfig()
+TARGET = (0.05, 0.05)  # paper Table 2, first row, m
+T_BUMP = 5.0  # s
+
+
+def _run(truth: RigParams, knock: dict | None, config: DriftConfig | None = WATCH,
+         duration: float = 10.0):
+    """Table 2's first move with the calibrated camera; ``knock`` at T_BUMP."""
+    rig = SimulatedRig(truth, seed=1)
+    ctl = make_controller("default", BELIEF)
+    watch = DriftWatch(BELIEF, config) if config is not None else None
+    loop = Loop(rig, rig, ctl, VisionLocator(calibrated_camera(BELIEF, 0)[0], BELIEF), BELIEF,
+                estimator=BallEstimator(BELIEF), watch=watch)
+    knocked = []
+
+    def progress(t: float) -> None:
+        if knock is not None and t >= T_BUMP and not knocked:
+            rig.move_camera(**knock)
+            knocked.append(t)
+
+    res = loop.run(Step((0.0, 0.0), TARGET, ctl.step_smooth_time), duration, progress=progress)
+    err = np.hypot(res["x_m"] - TARGET[0], res["y_m"] - TARGET[1])
+    return rig, loop, res, err, (knocked[0] if knocked else None)
+
+
+def _mismatched(p: RigParams) -> RigParams:
+    """tests/control/test_mismatch.py's "all": every mismatch at once."""
+    im = p.imperfections
+    return p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0),
+                     camera=replace(p.camera, latency=0.045),
+                     motor=replace(p.motor, resistance=p.motor.resistance * 1.1),
+                     imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
+                                           static_tilt=2 * im.static_tilt))
+
+
+PLANTS = {"nominal": BELIEF, "mismatched": _mismatched(BELIEF)}
+
+
+@pytest.mark.parametrize("plant", sorted(PLANTS))
+def test_a_one_degree_pitch_knock_is_seen_within_1s_and_corrected_within_3s(plant):
+    rig, loop, res, err, t_k = _run(PLANTS[plant], {"pitch": math.radians(1.0)})
+    assert res.status == "ok"
+    kinds = [(a.kind, a.t_s) for a in loop.alarms]
+    assert [k for k, _ in kinds] == ["camera_moved", "camera_corrected"]
+    assert 0 < kinds[0][1] - t_k <= 1.0  # s
+    after = res.t >= t_k + 3.0
+    assert err[after].max() < 0.3e-3  # m: back under 0.3 mm within 3 s, and stays
+    # the vision agrees with the truth again (the corrected camera)
+    meas = np.hypot(res["x_meas_m"] - res["x_m"], res["y_meas_m"] - res["y_m"])
+    assert np.nanmax(meas[after]) < 0.3e-3
+    assert loop.watch.corrections[0]["residual_px"] < 0.5
+
+
+def test_without_the_watch_the_knock_goes_unnoticed_and_costs_millimetres():
+    """The failure the watch prevents: the vision says on target, the ball is 14 mm off."""
+    _, loop, res, err, t_k = _run(BELIEF, {"pitch": math.radians(1.0)}, config=None)
+    last = res.t >= res.t[-1] - 1.0
+    meas = np.hypot(res["x_meas_m"] - TARGET[0], res["y_meas_m"] - TARGET[1])
+    assert err[last].min() > 10e-3 and np.nanmax(meas[last]) < 0.5e-3
+    assert len(loop.alarms) == 0
+
+
+@pytest.mark.parametrize("plant", sorted(PLANTS))
+def test_a_five_degree_knock_stops_the_run_with_the_plate_level(plant):
+    rig, loop, res, err, t_k = _run(PLANTS[plant], {"pitch": math.radians(5.0)})
+    assert res.status == "safe_stop"
+    assert res.t[-1] - t_k <= 1.0  # stopped within 1 s of the knock
+    assert [a.kind for a in loop.alarms] == ["camera_moved"]
+    assert "plate levelled, run stopped" in res.meta["stop_reason"]
+    reason = run_failure(res, rig.status)  # the CLI's exit 1 and its line
+    assert reason is not None and reason.startswith("the camera moved")
+    assert res["alpha_cmd_rad"][-1] == 0.0 and res["beta_cmd_rad"][-1] == 0.0
+    assert rig.settle_level()  # the plate reads level
+    assert np.abs(rig.measured_tilt()).max() < 2e-3
+
+
+@pytest.mark.parametrize("plant", sorted(PLANTS))
+def test_no_false_alarm_without_a_knock(plant):
+    _, loop, res, err, _ = _run(PLANTS[plant], None)
+    assert res.status == "ok" and len(loop.alarms) == 0
+    assert loop.watch.drift_px < 1.0  # px: the calibrated camera explains the markers
+
+
+def test_without_auto_correct_the_knock_is_reported_and_the_run_goes_on():
+    _, loop, res, err, t_k = _run(BELIEF, {"pitch": math.radians(1.0)},
+                                  DriftConfig(auto_correct=False), duration=7.0)
+    assert res.status == "ok"
+    assert [a.kind for a in loop.alarms] == ["camera_moved"]
+    assert loop.watch.state == "moved" and not loop.watch.corrections
+
+
+@pytest.mark.parametrize("knock", [{"roll": math.radians(1.0)}, {"yaw": math.radians(2.0)},
+                                   {"shift": (0.008, -0.004, 0.01)}])
+def test_roll_yaw_and_shift_knocks_are_corrected(knock):
+    p = BELIEF
+    rig = SimulatedRig(p, seed=2, ball_pos=(0.02, 0.0))
+    loop = Loop(rig, rig, make_controller("default", p),
+                VisionLocator(calibrated_camera(p, 0)[0], p), p, watch=DriftWatch(p))
+    ref = Step((0.02, 0.0), (0.0, 0.0))
+    loop.run(ref, 1.0)
+    rig.move_camera(**knock)
+    res = loop.run(ref, 2.0)
+    alarms = list(loop.alarms)
+    assert [a.kind for a in alarms] == ["camera_moved", "camera_corrected"]
+    assert alarms[0].t_s - 1.0 <= 1.0  # s after the knock
+    meas = np.hypot(res["x_meas_m"] - res["x_m"], res["y_meas_m"] - res["y_m"])
+    assert np.nanmax(meas[res.t > alarms[1].t_s]) < 0.3e-3  # m, once corrected
+
+
+def test_move_camera_moves_the_rendered_camera_only():
+    p = BELIEF
+    rig = SimulatedRig(p, seed=0)
+    calibrated = calibrated_camera(p, 0)[0]
+    M_cal, M_true = calibrated.M.copy(), rig.camera.M.copy()
+    rig.move_camera(roll=0.01, pitch=-0.02, yaw=0.03, shift=(0.01, 0.0, -0.02))
+    np.testing.assert_array_equal(calibrated.M, M_cal)  # the calibration is not touched
+    assert not np.allclose(rig.camera.M, M_true)
+    assert rig.renderer.camera is rig.camera
+    # the rendered markers are where the moved camera puts them
+    W = marker_world(p, (0.0, 0.0))
+    found = detect_markers(rig.renderer.render_markers((0.0, 0.0)), rig.camera.project(W))
+    assert np.nanmax(np.abs(found - rig.camera.project(W))) < 0.2  # px
+    # the centre moved by the shift; a pure rotation keeps it
+    C0 = Camera(M_true).centre
+    np.testing.assert_allclose(rig.camera.centre - C0, (0.01, 0.0, -0.02), atol=1e-9)
+    turned = Camera(M_true).moved(np.eye(3))
+    np.testing.assert_allclose(turned.M, Camera(M_true).M, atol=1e-12)
+
+
+def test_correct_pose_recovers_a_knocked_camera_from_noisy_markers():
+    p = BELIEF
+    cam = calibrated_camera(p, 0)[0]
+    rng = np.random.default_rng(5)
+    from ballplate.model.dynamics import plate_rotation
+
+    knocked = cam.moved(plate_rotation(np.radians([0.7, -0.9])), shift=(0.004, 0.002, 0.0))
+    tilt = np.radians([3.0, -2.0])
+    W = marker_world(p, tilt)
+    uv = knocked.project(W) + rng.normal(0, 0.05, (9, 2))
+    fixed = correct_pose(cam, W, uv)
+    g = np.linspace(-0.12, 0.12, 7)
+    P = np.array([[x, y, 0.0] for x in g for y in g])
+    assert np.abs(fixed.project(P) - knocked.project(P)).max() < 0.2  # px over the plate
+
+
+def test_cli_simulate_takes_the_auto_correct_switch(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from ballplate.cli import main
+
+    for flag in ("--auto-correct", "--no-auto-correct"):
+        r = CliRunner().invoke(main, ["simulate", "--target", "5,0", "--duration", "1.2",
+                                      flag, "--quiet", "--out", str(tmp_path / flag)])
+        assert r.exit_code == 0, r.output
+        summary = json.loads((tmp_path / flag / "summary.json").read_text())
+        assert summary["alarm_count"] == 0
