@@ -49,7 +49,7 @@ def test_table2_targets_reached_camera_in_the_loop(controller, table2_runs):
     The default controller also meets issue 4's targets: <= 0.2 mm per axis, settling
     (2 mm band) <= 2.0 s, overshoot <= 5 %."""
     res = table2_runs[controller]
-    assert "three-tilt calibration" in res.camera_source
+    assert "rig calibration (9 tilts" in res.camera_source
     assert len(res.rows) == 3
     best = controller == resolve_name("default")
     for row, paper in zip(res.rows, res.paper, strict=True):
@@ -318,4 +318,4 @@ def test_simulated_paths_localise_with_a_camera_they_calibrated(monkeypatch, tmp
     assert r.exit_code in (0, 1), r.output
     np.testing.assert_array_equal(used[-1], calibrated)
     summary = json.loads(next(tmp_path.glob("runs/**/summary.json")).read_text())
-    assert summary["camera"].startswith("three-tilt calibration")
+    assert summary["camera"].startswith("rig calibration (9 tilts")

@@ -146,7 +146,20 @@ def main() -> None:
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the robust fit's random samples and of --simulate's noise.")
-def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed) -> None:
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help="Calibrate this rig through its backends (the plate's markers at a grid "
+                   "of tilts) and store the result in its [calibration] section.")
+@click.option("--check", is_flag=True,
+              help="With --rig: verify the stored calibration on the current camera.")
+@click.option("--poses", type=click.IntRange(min=2, max=7), default=3, show_default=True,
+              help="With --rig: an N x N grid of plate tilts over +-9 deg.")
+@click.option("--frames", type=click.IntRange(min=1, max=50), default=4, show_default=True,
+              help="With --rig: frames averaged at each tilt.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="With --rig: folder for calibration.json and uncertainty.png "
+                   "(default runs/<timestamp>-calibrate).")
+def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed, rig_path,
+                  check, poses, frames, out_dir) -> None:
     """DLT camera calibration (paper eq. 7-10) from a CSV of correspondences.
 
     POINTS.csv has a header with columns u,v,X,Y,Z (px, mm); other columns
@@ -159,6 +172,8 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
       ballplate calibrate data/table1.csv --robust
       ballplate calibrate points.csv --json
       ballplate calibrate --simulate
+      ballplate calibrate --rig lab.toml           # calibrate, store in lab.toml
+      ballplate calibrate --rig lab.toml --check   # does the stored one still hold?
     """
     import json
 
@@ -170,6 +185,16 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         simulate_calibration,
     )
 
+    if check and rig_path is None:
+        raise UserError("--check needs --rig PATH (the rig whose stored calibration to verify)")
+    if rig_path is not None:
+        if simulate or points is not None or params_file:
+            raise UserError("--rig calibrates the rig itself: leave out POINTS.csv, --simulate "
+                            "and --params")
+        if threshold is not None and not threshold > 0:
+            raise UserError(f"--threshold {threshold}: must be a positive number of pixels")
+        _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out_dir)
+        return
     if simulate == (points is not None):
         raise UserError("give either POINTS.csv or --simulate (one of them)")
     if threshold is not None and not threshold > 0:
@@ -202,6 +227,90 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         click.echo(json.dumps(json_safe(out), allow_nan=False))
         return
     _print_calibration(res, rows, source, robust or simulate, extra)
+
+
+def _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out_dir) -> None:
+    """``calibrate --rig`` (and ``--check``): the procedure through the rig's backends."""
+    import json
+    import math
+    import sys
+
+    from ballplate.errors import CalibrationError
+    from ballplate.rig.calibration import calibrate_rig, check_calibration, tilt_grid
+    from ballplate.rig.record import json_safe
+    from ballplate.rig.rigfile import CalibrationConfig, load_rig, save_calibration
+    from ballplate.rig.session import open_rig
+    from ballplate.vision.camera import Camera
+
+    rig = load_rig(rig_path)
+    params = rig.params()
+    stored = rig.calibration
+    if check and not stored.stored:
+        raise UserError(f"{rig_path}: no calibration stored in [calibration]; run "
+                        f"`ballplate calibrate --rig {rig_path}` first")
+    # the camera to start from (where to look) or to check: the stored calibration, else
+    # the parameters' (a real rig's calibration file or eq. 10)
+    cam = Camera(stored.matrix if stored.stored else params.camera.matrix,
+                 params.camera.width, params.camera.height)
+    opened = open_rig(_with_start(rig, rig.controller.start), seed=seed, params=params)
+    try:
+        if check:
+            res = check_calibration(opened.source, opened.actuator, params, cam)
+        else:
+            cal = calibrate_rig(opened.source, opened.actuator, params, cam,
+                                tilts=tilt_grid(poses), frames=frames, threshold_px=threshold)
+    except CalibrationError as exc:
+        click.echo(f"ballplate: failed: {exc}", err=True)
+        sys.exit(1)
+    finally:
+        opened.close()
+    if check:
+        holds = res.found == res.expected and res.max_px <= 3.0
+        if as_json:
+            click.echo(json.dumps(json_safe({**res.to_dict(), "holds": holds}),
+                                  allow_nan=False))
+        else:
+            click.echo(f"stored calibration of {rig_path} against the current camera: "
+                       f"{res.found} of {res.expected} markers found; residual "
+                       f"{res.rms_px:.3f} px RMS, {res.max_px:.3f} px max (about "
+                       f"{res.rms_mm:.3f} mm RMS, {res.max_mm:.3f} mm max on the plate)")
+            click.echo("the calibration holds" if holds else
+                       "the calibration does NOT hold (the camera moved?): run "
+                       f"`ballplate calibrate --rig {rig_path}`")
+        if not holds:
+            sys.exit(1)
+        return
+    r, u = cal.result, cal.uncertainty
+    folder = _out_folder(out_dir, "calibrate")
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_json(folder / "calibration.json", json_safe(cal.to_dict()))
+    from ballplate.plots import plot_uncertainty
+
+    plot_uncertainty(u, folder / "uncertainty.png", title=f"calibration of {rig_path}")
+    from ballplate import units
+
+    new = CalibrationConfig(
+        M_mm=tuple(map(tuple, units.projection_m_to_mm(r.M).tolist())),
+        sigma_px=float(r.sigma_px), rms_px=float(r.rms_px), poses=len(cal.tilts),
+        markers=int(r.inliers.sum()), uncertainty_rms=u.rms_mm / 1e3,
+        uncertainty_worst=u.worst_mm / 1e3, accuracy=stored.accuracy)
+    save_calibration(rig_path, new)
+    poor = 3.0 * u.worst_mm > stored.accuracy * 1e3
+    if as_json:
+        click.echo(json.dumps(json_safe({**cal.to_dict(), "folder": str(folder),
+                                         "poor": poor}), allow_nan=False))
+    else:
+        _print_calibration(r, cal.points, f"{rig_path} ({len(cal.tilts)} tilts, {frames} "
+                           "frames each)", True, None)
+        click.echo(f"1-sigma localisation error the calibration implies: {u.rms_mm:.4f} mm "
+                   f"RMS, {u.worst_mm:.4f} mm worst (plate +-120 mm, tilts up to "
+                   f"{math.degrees(u.tilt_max):.0f} deg); map in {folder / 'uncertainty.png'}")
+        click.echo(f"stored in [calibration] of {rig_path}")
+    if poor:
+        click.echo(f"ballplate: warning: the calibration is too poor for the rig's accuracy "
+                   f"target: 3 x {u.worst_mm:.3f} mm > calibration.accuracy_mm = "
+                   f"{stored.accuracy * 1e3:g} mm; add poses or frames, check the focus and "
+                   "the lighting", err=True)
 
 
 def _cell(x: float, width: int, prec: int) -> str:
@@ -405,6 +514,11 @@ def _localisation_camera(rig, params, seed: int):
 
     if cameras.metadata(rig.backends()[0]).get("source") is not None:
         return None, "the rig file's calibration"  # a device or a video: params.camera
+    if rig.calibration.stored:  # made on this simulator by `calibrate --rig`
+        from ballplate.vision.camera import Camera
+
+        return (Camera(rig.calibration.matrix, params.camera.width, params.camera.height),
+                f"the calibration stored in {rig.source}")
     from ballplate.experiments import calibrated_camera
 
     return calibrated_camera(params, seed)
@@ -898,7 +1012,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 
     Runs each positioning experiment on RigParams() (with its imperfections),
     rendered frames, detection and localisation with the camera matrix from the
-    simulated three-tilt calibration; prints target, reached position, X and Y
+    calibration made on the simulated rig (3 x 3 tilts); prints target, reached position, X and Y
     error, settling time (2 mm band) and overshoot, and writes a figure like
     the paper's Fig. 6.  Ctrl-C stops as `run` does (exit 0): the rows completed
     and their figure are kept, summary.json says "stopped" and how many completed.

@@ -4,10 +4,11 @@
 (0, 0) -> (50, 50), (40, -20) and (-20, 30) mm, on ``RigParams()`` (the rig
 with its imperfections) with rendered camera frames, detection and
 localisation in the loop.  Localisation always uses a camera matrix
-estimated by calibrating the simulated rig (the three-tilt procedure of
-paper sec. 2, ``ballplate.vision.calibrate.simulate_calibration``), as on the
-real rig, never the simulator's true camera; ``camera_source`` says which
-calibration.
+estimated by calibrating the simulated rig through its backends, as on the
+real rig (``ballplate.rig.calibration.calibrate_rig``: the plate's markers at
+a 3 x 3 grid of tilts, world points from the encoder tilts, the robust DLT of
+paper sec. 2), never the simulator's true camera; ``camera_source`` says
+which calibration.
 
 Row metrics (the CLI's JSON contract):
 
@@ -106,25 +107,29 @@ def calibrated_camera(params: RigParams, seed: int = 0):
     -------
     camera : ballplate.vision.camera.Camera
     source : str
-        ``"three-tilt calibration (seed N, localisation RMS ... mm)"``.
+        ``"rig calibration (9 tilts, seed N, localisation RMS ... mm)"``.
     """
     from ballplate.vision.camera import Camera
 
     M, rms_mm = _calibration_matrix(params, seed)
     return Camera(M, params.camera.width, params.camera.height), (
-        f"three-tilt calibration (seed {seed}, localisation RMS {rms_mm:.3f} mm)")
+        f"rig calibration (9 tilts, seed {seed}, localisation RMS {rms_mm:.3f} mm)")
 
 
 @functools.lru_cache(maxsize=8)
 def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float]:
-    """M (m) and localisation RMS (mm) of the simulated three-tilt calibration."""
+    """M (m) and localisation RMS (mm, realistic: encoder tilts) of the calibration made on
+    a simulated rig of ``params`` through its backends (``calibrate_rig``)."""
     from ballplate.cache import cached
 
     def compute() -> dict:
-        from ballplate.vision.calibrate import simulate_calibration  # OpenCV: imported on use
+        from ballplate.rig.calibration import calibrate_rig, localisation_error  # OpenCV
+        from ballplate.vision.camera import Camera
 
-        res = simulate_calibration(params, seed=seed)
-        return {"M": np.asarray(res.result.M, float).tolist(), "rms_mm": float(res.locate_rms_mm)}
+        rig = SimulatedRig(params, seed=seed)
+        cal = calibrate_rig(rig, rig, params, Camera.from_params(params))
+        rms, _ = localisation_error(cal.camera, params, Camera.from_params(params))
+        return {"M": np.asarray(cal.result.M, float).tolist(), "rms_mm": rms}
 
     # on disk, keyed by the parameters, the seed and the code of every module it runs
     entry = cached("calibration", {"params": params, "seed": int(seed)}, compute,
@@ -134,8 +139,11 @@ def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float
 
 CALIBRATION_MODULES = (
     "ballplate.vision.calibrate", "ballplate.vision.camera", "ballplate.vision.detect",
-    "ballplate.vision.localize", "ballplate.vision.render", "ballplate.model.dynamics",
-    "ballplate.model.params",
+    "ballplate.vision.localize", "ballplate.vision.render", "ballplate.vision.targets",
+    "ballplate.vision.drift", "ballplate.vision.uncertainty", "ballplate.model.dynamics",
+    "ballplate.model.params", "ballplate.model.sim", "ballplate.model.kernels",
+    "ballplate.model.plant", "ballplate.rig.calibration", "ballplate.rig.simulated",
+    "ballplate.rig.firmware", "ballplate.interfaces",
 )
 """Modules whose code the simulated calibration runs (their source is part of its cache key)."""
 

@@ -241,3 +241,28 @@ def plot_sim_result(result, path: str | Path, max_points: int = 20000) -> Path:
     for ax in (ax_x, ax_t, ax_p):
         ax.grid(True, alpha=0.3)
     return _save(fig, Path(path))
+
+
+# ---- calibration --------------------------------------------------------------------------
+def plot_uncertainty(umap, path: str | Path, title: str = "") -> Path:
+    """The 1-sigma localisation error map of a calibration
+    (``ballplate.vision.uncertainty.UncertaintyMap``) over the plate, mm, as a colour map
+    with the worst and RMS values in the title; returns the file written."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    mm = units.MM_PER_M
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
+    x, y = umap.x * mm, umap.y * mm
+    half = (x[1] - x[0]) / 2 if len(x) > 1 else 1.0
+    im = ax.imshow(umap.sigma * mm, origin="lower", cmap="viridis",
+                   extent=(x[0] - half, x[-1] + half, y[0] - half, y[-1] + half))
+    fig.colorbar(im, ax=ax, label="1-sigma localisation error (mm)")
+    ax.set_xlabel("x on the plate (mm)")
+    ax.set_ylabel("y on the plate (mm)")
+    ax.set_title((title + "\n" if title else "")
+                 + f"worst {umap.worst_mm:.3f} mm, RMS {umap.rms_mm:.3f} mm "
+                 f"(tilts up to {np.degrees(umap.tilt_max):.0f} deg)", fontsize=9)
+    return _save(fig, Path(path))

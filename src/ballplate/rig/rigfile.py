@@ -125,6 +125,50 @@ class SafetyConfig:
         doc="warn when a frame's processing takes more than this fraction of the frame period")
 
 
+_NO_M = ((0.0, 0.0, 0.0, 0.0),) * 3
+
+
+@documented
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """``[calibration]``: the camera calibration ``ballplate calibrate --rig`` stored."""
+
+    M_mm: tuple[tuple[float, ...], ...] = param(
+        _NO_M, unit="homogeneous, mm to px",
+        doc="3x4 projection matrix (acting on mm, m34 = 1; kept as written, converted to "
+        "metres where used) fitted by `ballplate calibrate --rig`; all zeros: none stored "
+        "(then camera.calibration, else eq. 10)")
+    sigma_px: float = param(0.0, unit="px", bounds=NONNEGATIVE,
+                            doc="pixel noise per axis the fit estimated from its markers")
+    rms_px: float = param(0.0, unit="px", bounds=NONNEGATIVE,
+                          doc="RMS residual of the markers kept")
+    poses: int = param(0, unit="1", bounds=Bounds(0), doc="plate tilts the markers were seen at")
+    markers: int = param(0, unit="1", bounds=Bounds(0), doc="marker observations kept")
+    uncertainty_rms: float = param(
+        0.0, unit="m", file_unit="mm", key="uncertainty_rms_mm", bounds=NONNEGATIVE,
+        doc="1-sigma localisation error the calibration implies, RMS over the plate "
+        "(+-120 mm, tilts up to 10 deg)")
+    uncertainty_worst: float = param(
+        0.0, unit="m", file_unit="mm", key="uncertainty_worst_mm", bounds=NONNEGATIVE,
+        doc="the same, worst point and tilt")
+    accuracy: float = param(
+        1.0e-3, unit="m", file_unit="mm", key="accuracy_mm", bounds=POSITIVE,
+        doc="the rig's accuracy target: `calibrate --rig` warns when 3 x the worst 1-sigma "
+        "localisation error exceeds it",
+        source="the paper's Table 2 errors, within 1 mm")
+
+    @property
+    def stored(self) -> bool:
+        """Whether a calibration is stored (M not all zeros)."""
+        return any(v != 0.0 for row in self.M_mm for v in row)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The stored M acting on metres (m34 = 1), (3, 4)."""
+        M = np.array(self.M_mm, dtype=float)
+        return units.projection_mm_to_m(M / M[2, 3])
+
+
 def _controller_names() -> list[str]:
     """The registered controller names (``controller.name`` choices)."""
     from ballplate.control.registry import controller_names
@@ -259,6 +303,8 @@ class RigConfig:
         "and these)")
     controller: ControllerConfig = section(
         ControllerConfig, doc="which controller, where the ball goes, and gain overrides")
+    calibration: CalibrationConfig = section(
+        CalibrationConfig, doc="the camera calibration stored by `ballplate calibrate --rig`")
     source: str = param("<defaults>", in_file=False, doc="where it was read from")
 
     def to_dict(self) -> dict[str, Any]:
@@ -272,6 +318,13 @@ class RigConfig:
         from ballplate.rig.backends import resolve_backends
 
         return resolve_backends(self)
+
+    def simulated_camera(self) -> bool:
+        """Whether the camera backend renders the parameters' camera (the simulator's
+        truth), rather than a device or a video file."""
+        from ballplate.registry import cameras
+
+        return cameras.metadata(self.backends()[0]).get("source") is None
 
     def base_dir(self) -> Path:
         """Folder the rig file's relative paths are taken from."""
@@ -287,6 +340,8 @@ class RigConfig:
         if self.camera.calibration:
             cam = replace(cam, projection=load_calibration(
                 self.base_dir() / self.camera.calibration))
+        if self.calibration.stored and not self.simulated_camera():
+            cam = replace(cam, projection=tuple(map(tuple, self.calibration.matrix.tolist())))
         try:
             return base.replace(camera=cam)
         except ParamsError as exc:
@@ -364,6 +419,42 @@ def dump_rig(rig: RigConfig, params: RigParams | None = None, *, comments: bool 
 def save_rig(rig: RigConfig, path: str | Path, params: RigParams | None = None) -> None:
     """Write :func:`dump_rig` of ``rig`` to ``path``."""
     Path(path).write_text(dump_rig(rig, params), encoding="utf-8")
+
+
+def save_calibration(path: str | Path, calibration: CalibrationConfig) -> RigConfig:
+    """Write ``calibration`` as the ``[calibration]`` section of the rig file at ``path``,
+    replacing the one there (the rest of the file, comments included, is kept); returns
+    the rig file read back.
+
+    Raises
+    ------
+    RigFileError
+        The file cannot be read or written, or does not read back.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise RigFileError(f"{p}: cannot read ({exc.strerror})") from None
+    full = dump_rig(replace(RigConfig(), calibration=calibration))
+    block = full[full.index("\n[calibration]\n") + 1:]
+    nxt = [i for i, ln in enumerate(block.splitlines()) if ln.startswith("[") and i > 0
+           and not ln.startswith("[calibration.")]
+    if nxt:
+        block = "\n".join(block.splitlines()[: nxt[0]]) + "\n"
+    kept, skipping = [], False
+    for ln in text.splitlines():
+        head = ln.strip()
+        if head.startswith("[") and not head.startswith("[["):
+            skipping = head == "[calibration]" or head.startswith("[calibration.")
+        if not skipping:
+            kept.append(ln)
+    out = "\n".join(kept).rstrip() + "\n\n" + block.rstrip() + "\n"
+    try:
+        p.write_text(out, encoding="utf-8")
+    except OSError as exc:
+        raise RigFileError(f"{p}: cannot write the calibration ({exc.strerror})") from None
+    return load_rig(p)
 
 
 def rig_template(params: RigParams | None = None) -> str:

@@ -288,6 +288,12 @@ class SimulatedRig:
             self.renderer = Renderer(self.camera, params, seed=seed)
         self._next = 0
         self._closed = False
+        self.ball_on_plate = True
+
+    def remove_ball(self) -> None:
+        """Take the ball off the plate (camera calibration): frames show the plate and its
+        markers only, and keep coming whatever the simulated ball does."""
+        self.ball_on_plate = False
 
     def move_camera(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0,
                     shift=(0.0, 0.0, 0.0)) -> None:
@@ -368,13 +374,13 @@ class SimulatedRig:
     # -- FrameSource --
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Advance to the next frame's delivery and return it (None once the ball left)."""
-        if self._closed or self.plant.status != "ok":
+        if self._closed or (self.ball_on_plate and self.plant.status != "ok"):
             return None
         board, k = self.board, self._next
         due = self.frames.delivery_tick(k)
         while board.tick < due:
             board.step()
-            if self.plant.status != "ok":
+            if self.ball_on_plate and self.plant.status != "ok":
                 return None
         _, t_cap, truth = board.capture(k)
         self._next = k + 1
@@ -382,7 +388,8 @@ class SimulatedRig:
             image = np.zeros((0, 0), np.uint8)
             origin = (0, 0)
         else:
-            image = self.renderer.render(truth["tilt"], truth["ball_pos"],
+            image = self.renderer.render(truth["tilt"],
+                                         truth["ball_pos"] if self.ball_on_plate else None,
                                          ball_vel=truth["ball_vel"], roi=roi)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
