@@ -436,17 +436,23 @@ def save_calibration(path: str | Path, calibration: CalibrationConfig) -> RigCon
         text = p.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise RigFileError(f"{p}: cannot read ({exc.strerror})") from None
-    full = dump_rig(replace(RigConfig(), calibration=calibration))
-    block = full[full.index("\n[calibration]\n") + 1:]
-    nxt = [i for i, ln in enumerate(block.splitlines()) if ln.startswith("[") and i > 0
-           and not ln.startswith("[calibration.")]
-    if nxt:
-        block = "\n".join(block.splitlines()[: nxt[0]]) + "\n"
+    import re
+
+    header = re.compile(r"^\s*\[\s*([A-Za-z_][\w.\-]*)\s*\]\s*(#.*)?$")  # [table] only
+
+    def ours(ln: str) -> bool | None:
+        m = header.match(ln)
+        return None if m is None else m.group(1).split(".")[0] == "calibration"
+
+    full = dump_rig(replace(RigConfig(), calibration=calibration)).splitlines()
+    start = full.index("[calibration]")
+    end = next((i for i in range(start + 1, len(full)) if ours(full[i]) is False), len(full))
+    block = "\n".join(full[start:end])
     kept, skipping = [], False
     for ln in text.splitlines():
-        head = ln.strip()
-        if head.startswith("[") and not head.startswith("[["):
-            skipping = head == "[calibration]" or head.startswith("[calibration.")
+        mine = ours(ln)
+        if mine is not None:
+            skipping = mine
         if not skipping:
             kept.append(ln)
     out = "\n".join(kept).rstrip() + "\n\n" + block.rstrip() + "\n"

@@ -1,0 +1,139 @@
+"""Calibration through the rig's backends (issue 10, item 2) and its check (item 6).
+
+The simulated rig has a real rig's errors: whole encoder counts, gear backlash,
+a level offset the encoders cannot see, sensor noise on the rendered frames.
+Localisation is judged as a run uses it: balls imaged by the true camera,
+located with the calibrated one at the tilt the encoders read.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ballplate.cli import main
+from ballplate.model.params import RigParams
+from ballplate.rig.calibration import (
+    calibrate_rig,
+    check_calibration,
+    encoder_tilt,
+    localisation_error,
+    tilt_grid,
+)
+from ballplate.rig.rigfile import load_rig
+from ballplate.rig.simulated import SimulatedRig
+from ballplate.vision.camera import Camera
+
+P = RigParams()
+
+
+def _mismatched(p: RigParams) -> RigParams:
+    """tests/control/test_mismatch.py's "all": every mismatch at once (the procedure runs
+    the board's inner loop on this plant)."""
+    im = p.imperfections
+    return p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0),
+                     camera=replace(p.camera, latency=0.045),
+                     motor=replace(p.motor, resistance=p.motor.resistance * 1.1),
+                     imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
+                                           static_tilt=2 * im.static_tilt,
+                                           level_offset=(-2.0e-3, 2.5e-3)))
+
+
+@pytest.mark.parametrize(("plant", "seed"), [("nominal", 0), ("nominal", 1), ("mismatched", 2)])
+def test_automatic_calibration_localises_within_the_issue_figures(plant, seed):
+    truth = P if plant == "nominal" else _mismatched(P)
+    rig = SimulatedRig(truth, seed=seed)
+    cal = calibrate_rig(rig, rig, truth, Camera.from_params(truth))
+    assert len(cal.tilts) == 9 and len(cal.result.inliers) == 81
+    # the encoder tilts are what the fit used: whole counts, without the level offset
+    np.testing.assert_allclose(cal.tilts, tilt_grid(), atol=2e-3)
+    rms, worst = localisation_error(cal.camera, truth, Camera.from_params(truth))
+    assert rms <= 0.1 and worst <= 0.3  # mm, issue 10 (measured 0.02 / 0.07)
+    assert cal.result.sigma_px < 0.1 and cal.uncertainty.worst_mm < 0.05
+
+
+def test_the_rig_errors_are_in_the_data():
+    """The encoder reading differs from the true tilt (level offset, whole counts): with the
+    true tilts the world points would be off by tenths of a millimetre at the markers."""
+    true = np.radians([[9.0, -9.0], [0.0, 0.0]])
+    read = encoder_tilt(P, true)
+    off = read - true
+    assert np.all(np.abs(off) > 5e-4) and np.all(np.abs(off) < 3e-3)  # rad
+    ideal = RigParams().ideal()
+    np.testing.assert_allclose(encoder_tilt(ideal, true), true, atol=1e-12)
+
+
+def test_check_holds_until_the_camera_is_knocked():
+    rig = SimulatedRig(P, seed=3)
+    cal = calibrate_rig(rig, rig, P, rig.camera, frames=2)
+    ok = check_calibration(rig, rig, P, cal.camera)
+    assert ok.found == ok.expected == 90 and ok.max_px < 0.3 and ok.max_mm < 0.2
+    rig.move_camera(pitch=math.radians(0.5))
+    moved = check_calibration(rig, rig, P, cal.camera)
+    assert 10 < moved.rms_px < 15 and 5 < moved.rms_mm < 10  # 0.5 deg: ~12 px, ~7 mm
+
+
+def _sim_rig(tmp_path):
+    path = tmp_path / "sim.toml"
+    path.write_text('# my lab rig: keep this comment\nname = "simlab"\n'
+                    '[camera]\nbackend = "simulated"\n[board]\nbackend = "simulated"\n')
+    return path
+
+
+def test_cli_calibrate_rig_stores_and_checks(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = _sim_rig(tmp_path)
+    r = CliRunner().invoke(main, ["calibrate", "--check", "--rig", str(path)])
+    assert r.exit_code == 2 and "no calibration stored" in r.output
+    r = CliRunner().invoke(main, ["calibrate", "--rig", str(path), "--poses", "2",
+                                  "--frames", "2", "--out", "cal"])
+    assert r.exit_code == 0, r.output
+    assert "stored in [calibration]" in r.output and "1-sigma localisation error" in r.output
+    text = path.read_text()
+    assert text.startswith("# my lab rig: keep this comment")
+    rig = load_rig(path)
+    assert rig.calibration.stored and rig.calibration.poses == 4
+    assert rig.calibration.uncertainty_worst < 1e-4  # m
+    assert tomllib.loads(text)["calibration"]["markers"] == 36
+    assert (tmp_path / "cal" / "uncertainty.png").stat().st_size > 0
+    assert (tmp_path / "cal" / "calibration.json").exists()
+    # calibrating again replaces the section, once
+    r = CliRunner().invoke(main, ["calibrate", "--rig", str(path), "--poses", "2",
+                                  "--frames", "1", "--out", "cal2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert path.read_text().count("[calibration]") == 1
+    r = CliRunner().invoke(main, ["calibrate", "--rig", str(path), "--check"])
+    assert r.exit_code == 0 and "the calibration holds" in r.output
+    # a run on this rig localises with the stored calibration
+    r = CliRunner().invoke(main, ["run", "--rig", str(path), "--duration", "0.2", "--quiet",
+                                  "--out", "run1"])
+    assert r.exit_code in (0, 1), r.output
+    import json
+
+    summary = json.loads(next(tmp_path.glob("run1/**/summary.json")).read_text())
+    assert summary["camera"] == f"the calibration stored in {path}"
+
+
+def test_cli_calibrate_rig_refuses_mixed_inputs(tmp_path):
+    path = _sim_rig(tmp_path)
+    for extra in (["--simulate"], ["points.csv"], ["--threshold", "-1"]):
+        r = CliRunner().invoke(main, ["calibrate", "--rig", str(path), *extra])
+        assert r.exit_code == 2, (extra, r.output)
+    r = CliRunner().invoke(main, ["calibrate", "--check"])
+    assert r.exit_code == 2 and "--check needs --rig" in r.output
+
+
+def test_a_poor_calibration_is_warned_about(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = _sim_rig(tmp_path)
+    path.write_text(path.read_text() + "[calibration]\naccuracy_mm = 0.01\n")
+    r = CliRunner().invoke(main, ["calibrate", "--rig", str(path), "--poses", "2",
+                                  "--frames", "1", "--out", "cal"])
+    assert r.exit_code == 0, r.output
+    assert "too poor for the rig's accuracy target" in r.output
+    assert load_rig(path).calibration.accuracy == pytest.approx(1e-5)
