@@ -1,8 +1,9 @@
 """Fixed-seed runs give the same bits as recorded (tests/data/fingerprints.json).
 
-The plant rollouts, rendered frames, detections and the calibration are the
-same bits as before the package was laid out by role; the closed loops are the
-bits recorded after the one deliberate change (the one board firmware).  The
+The plant rollouts, rendered frames and detections are the same bits as
+before the package was laid out by role; the closed loops are the bits
+recorded after the one deliberate change (the one board firmware), and the
+calibration after its own (issue 10: the deterministic robust DLT).  The
 bits depend on the builds of numpy, SciPy, numba and OpenCV: with other
 versions than the recorded ones the comparison is skipped, saying why.
 """
@@ -27,7 +28,7 @@ def now():
 
 def test_unchanged_parts_are_the_same_bits_as_before_the_refactor(now):
     same = [k for k in DATA["before"] if k not in DATA["changed_on_purpose"]]
-    assert len(same) >= 6
+    assert len(same) >= 5  # the plant (3), the frames and the detections
     assert {k: now[k] for k in same} == {k: DATA["before"][k] for k in same}
 
 
