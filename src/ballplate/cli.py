@@ -250,8 +250,11 @@ def _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out
                         f"`ballplate calibrate --rig {rig_path}` first")
     # the camera to start from (where to look) or to check: the stored calibration, else
     # the parameters' (a real rig's calibration file or eq. 10)
-    cam = Camera(stored.matrix if stored.stored else params.camera.matrix,
-                 params.camera.width, params.camera.height)
+    cam = (stored.camera(params.camera.width, params.camera.height) if stored.stored else
+           Camera(params.camera.matrix, params.camera.width, params.camera.height))
+    if not as_json:
+        click.echo(f"{'checking' if check else 'calibrating'} {rig_path}: take the ball off the "
+                   "plate; the plate tilts to each pose in turn", err=True)
     opened = open_rig(_with_start(rig, rig.controller.start), seed=seed, params=params)
     try:
         if check:
@@ -289,8 +292,11 @@ def _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out
     plot_uncertainty(u, folder / "uncertainty.png", title=f"calibration of {rig_path}")
     from ballplate import units
 
+    pin = cal.pinhole
+    model = {} if pin is None else {"model": "pinhole", "K_px": tuple(map(tuple, pin.K.tolist())),
+                                    "dist": tuple(float(v) for v in pin.dist)}
     new = CalibrationConfig(
-        M_mm=tuple(map(tuple, units.projection_m_to_mm(r.M).tolist())),
+        M_mm=tuple(map(tuple, units.projection_m_to_mm(cal.camera.M).tolist())), **model,
         sigma_px=float(r.sigma_px), rms_px=float(r.rms_px), poses=len(cal.tilts),
         markers=int(r.inliers.sum()), uncertainty_rms=u.rms_mm / 1e3,
         uncertainty_worst=u.worst_mm / 1e3, accuracy=stored.accuracy)
@@ -305,6 +311,10 @@ def _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out
         click.echo(f"1-sigma localisation error the calibration implies: {u.rms_mm:.4f} mm "
                    f"RMS, {u.worst_mm:.4f} mm worst (plate +-120 mm, tilts up to "
                    f"{math.degrees(u.tilt_max):.0f} deg); map in {folder / 'uncertainty.png'}")
+        if cal.choice is not None:
+            h = cal.choice.held_out_px
+            click.echo(f"model: {cal.model} (held-out error, one pose left out at a time: DLT "
+                       f"{h['dlt']:.3f} px, pinhole with lens distortion {h['pinhole']:.3f} px)")
         click.echo(f"stored in [calibration] of {rig_path}")
     if poor:
         click.echo(f"ballplate: warning: the calibration is too poor for the rig's accuracy "
@@ -512,13 +522,11 @@ def _localisation_camera(rig, params, seed: int):
     the simulator's truth) a calibration made on the simulator, never the truth."""
     from ballplate.registry import cameras
 
+    if rig.calibration.stored:  # made by `calibrate --rig` (on this camera or simulator)
+        return (rig.calibration.camera(params.camera.width, params.camera.height),
+                f"the calibration stored in {rig.source}")
     if cameras.metadata(rig.backends()[0]).get("source") is not None:
         return None, "the rig file's calibration"  # a device or a video: params.camera
-    if rig.calibration.stored:  # made on this simulator by `calibrate --rig`
-        from ballplate.vision.camera import Camera
-
-        return (Camera(rig.calibration.matrix, params.camera.width, params.camera.height),
-                f"the calibration stored in {rig.source}")
     from ballplate.experiments import calibrated_camera
 
     return calibrated_camera(params, seed)

@@ -15,7 +15,10 @@ actuator (``ballplate.interfaces``), the same ones a run uses:
    in the data, not hidden;
 4. the robust DLT (:func:`ballplate.vision.calibrate.calibrate`, eq. 7-9) fits
    M, and its covariance gives the 1-sigma localisation map
-   (:mod:`ballplate.vision.uncertainty`).
+   (:mod:`ballplate.vision.uncertainty`);
+5. with 6 poses or more a full pinhole model with lens distortion
+   (:mod:`ballplate.vision.pinhole`, ``cv2.calibrateCamera``) is fitted too,
+   and the model that predicts held-out poses better is kept.
 
 On the simulator the ball is taken off the plate first
 (``SimulatedRig.remove_ball``); on a real rig the user does it.
@@ -42,6 +45,10 @@ __all__ = ["CalibrationCheck", "RigCalibration", "calibrate_rig", "check_calibra
 POSE_TILT = math.radians(9.0)
 """Largest tilt of the default pose grid, rad (assumption: inside the 10 deg command limit
 with room for the inner loop's overshoot)."""
+MODEL_CHOICE_POSES = 6
+"""Poses from which the full pinhole model with distortion is also fitted and the two
+models are compared by leave-one-pose-out error (assumption: with fewer, each held-out fit
+has too few poses to pin the 9 + 6 parameters of K, distortion and pose)."""
 SETTLE_TOL = 1.0e-3
 """rad: the encoders must read within this of the pose, and move less than a tenth of it
 between frames, for the plate to count as settled (assumption: 0.06 deg, a few counts)."""
@@ -91,9 +98,14 @@ class RigCalibration:
     frames : int
         Frames averaged per pose.
     uncertainty : ballplate.vision.uncertainty.UncertaintyMap
-        1-sigma localisation error over the plate from the fit's covariance.
+        1-sigma localisation error over the plate from the DLT fit's covariance.
     cov : numpy.ndarray
         (11, 11) covariance of M's free entries (m34 = 1, acting on m).
+    choice : ballplate.vision.pinhole.ModelChoice or None
+        Held-out error of the DLT and of the full pinhole model with distortion
+        (leave one pose out; with 6 poses or more), and the one chosen.
+    pinhole : ballplate.vision.pinhole.PinholeFit or None
+        The full model fitted on every kept row, when it was chosen.
     """
 
     result: Any
@@ -103,22 +115,39 @@ class RigCalibration:
     uncertainty: Any
     cov: np.ndarray
     meta: dict = field(default_factory=dict)
+    choice: Any = None
+    pinhole: Any = None
+
+    @property
+    def model(self) -> str:
+        """``"dlt"`` or ``"pinhole"`` (with lens distortion): the model chosen."""
+        return "pinhole" if self.pinhole is not None else "dlt"
 
     @property
     def camera(self):
-        """The calibrated :class:`ballplate.vision.camera.Camera`."""
+        """The calibrated :class:`ballplate.vision.camera.Camera` (the model chosen)."""
         from ballplate.vision.camera import Camera
 
+        if self.pinhole is not None:
+            return self.pinhole.camera
         return Camera(self.result.M, *self.meta.get("size", (640, 480)))
 
     def to_dict(self) -> dict:
-        """The fit's dict (M in mm, residuals, significance, sigma) plus the procedure and
-        the uncertainty (``"uncertainty": {"rms_mm", "worst_mm", ...}``)."""
+        """The fit's dict (M in mm, residuals, significance, sigma) plus the procedure, the
+        model chosen (``"model"``, ``"held_out_px"``; ``"K"`` and ``"dist"`` for the
+        pinhole model, whose ``"M"`` then is ``K [R | t]`` in mm) and the uncertainty
+        (``"uncertainty": {"rms_mm", "worst_mm", ...}``)."""
+        from ballplate import units
+
         d = self.result.to_dict()
         d.update(labels=list(self.result.labels), threshold_px=self.result.threshold_px,
                  poses=len(self.tilts), frames_per_pose=self.frames,
                  tilts_deg=np.degrees(self.tilts).tolist(),
-                 uncertainty=self.uncertainty.to_dict())
+                 uncertainty=self.uncertainty.to_dict(), model=self.model,
+                 held_out_px=None if self.choice is None else self.choice.held_out_px)
+        if self.pinhole is not None:
+            d.update(M=units.projection_m_to_mm(self.pinhole.camera.M).tolist(),
+                     K=self.pinhole.K.tolist(), dist=self.pinhole.dist.tolist())
         return d
 
 
@@ -203,7 +232,7 @@ def calibrate_rig(source, actuator, params, camera, *, tilts: np.ndarray | None 
     if callable(remove):
         remove()
     small = (0, 0, 8, 8) if CAP_ROI in capabilities(source) else None
-    uv_all, XYZ_all, labels, enc = [], [], [], []
+    uv_all, XYZ_all, labels, enc, pose_of = [], [], [], [], []
     try:
         for k, tilt in enumerate(poses):
             _settle(source, actuator, tilt, settle_timeout, small)
@@ -226,6 +255,7 @@ def calibrate_rig(source, actuator, params, camera, *, tilts: np.ndarray | None 
                     uv_all.append(uv[i])
                     XYZ_all.append(W[i])
                     labels.append(f"{MARKER_LABELS[i]} @{k + 1}")
+                    pose_of.append(k)
             enc.append(m)
             if progress is not None:
                 progress(k + 1, len(poses))
@@ -242,8 +272,18 @@ def calibrate_rig(source, actuator, params, camera, *, tilts: np.ndarray | None 
     cov = dlt_covariance(res.M, XYZ_a[inl], res.sigma_px)
     size = (int(params.camera.width), int(params.camera.height))
     umap = uncertainty_map(res.M, cov, params, width=size[0], height=size[1])
+    choice = fit = None
+    if len(poses) >= MODEL_CHOICE_POSES:  # enough poses: the full model, by held-out error
+        from ballplate.vision.calibrate import dlt
+        from ballplate.vision.camera import Camera
+        from ballplate.vision.pinhole import choose_model, fit_pinhole
+
+        pose_a = np.array(pose_of)
+        choice = choose_model(uv_a[inl], XYZ_a[inl], pose_a[inl], dlt)
+        if choice.chosen == "pinhole":
+            fit = fit_pinhole(uv_a[inl], XYZ_a[inl], Camera(res.M, *size))
     return RigCalibration(res, PointSet(uv_a, XYZ_a, labels, source="the rig's markers"),
-                          np.array(enc), int(frames), umap, cov, {"size": size})
+                          np.array(enc), int(frames), umap, cov, {"size": size}, choice, fit)
 
 
 def localisation_error(camera, params, true_camera, n_pos: int = 7, n_tilt: int = 5,

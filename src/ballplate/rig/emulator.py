@@ -486,6 +486,12 @@ class EmulatedCamera:
             self.frames = emulator.core.board.attach_camera(emulator.core.history)
         self.t0 = self.frames.time(self.frames.start)
         self.index = -1
+        self.ball_on_plate = True
+
+    def remove_ball(self) -> None:
+        """Take the ball off the plate (camera calibration): frames show the plate and its
+        markers only, and keep coming whatever the simulated ball does."""
+        self.ball_on_plate = False
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Next frame (the ROI only, if asked); None once the ball has left the plate.
@@ -499,7 +505,7 @@ class EmulatedCamera:
         clock = self.frames
         k = max(self.index + 1, clock.newest(board.tick))
         em.wait_until(clock.time(clock.delivery_tick(k)))
-        if em.core.plant.status != "ok":
+        if self.ball_on_plate and em.core.plant.status != "ok":
             return None  # the ball has left the plate: no more frames (see :attr:`status`)
         with em.lock:
             t_delivery = em.t
@@ -512,7 +518,8 @@ class EmulatedCamera:
                 return None
         self.index = k
         _, t_capture, truth = snap
-        image = self.renderer.render(truth["tilt"], truth["ball_pos"],
+        image = self.renderer.render(truth["tilt"],
+                                     truth["ball_pos"] if self.ball_on_plate else None,
                                      ball_vel=truth["ball_vel"], roi=roi)
         origin = (roi[0], roi[1]) if roi is not None else (0, 0)
         return Frame(image, t_capture, k, origin, t_delivery, dict(truth))

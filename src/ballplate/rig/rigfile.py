@@ -138,6 +138,16 @@ class CalibrationConfig:
         doc="3x4 projection matrix (acting on mm, m34 = 1; kept as written, converted to "
         "metres where used) fitted by `ballplate calibrate --rig`; all zeros: none stored "
         "(then camera.calibration, else eq. 10)")
+    model: str = param("dlt", choices=("dlt", "pinhole"),
+                       doc='"dlt": M alone (the linear DLT, eq. 7-9); "pinhole": M = K [R | t] '
+                       "with the lens distortion below (chosen by held-out error)")
+    K_px: tuple[tuple[float, ...], ...] = param(
+        ((0.0, 0.0, 0.0),) * 3, unit="px", doc="intrinsics of the pinhole model (model = "
+        '"pinhole" only)')
+    dist: tuple[float, float, float, float, float] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0), unit="1",
+        doc='OpenCV lens distortion (k1, k2, p1, p2, k3) of the pinhole model (model = "pinhole"'
+        " only)")
     sigma_px: float = param(0.0, unit="px", bounds=NONNEGATIVE,
                             doc="pixel noise per axis the fit estimated from its markers")
     rms_px: float = param(0.0, unit="px", bounds=NONNEGATIVE,
@@ -167,6 +177,16 @@ class CalibrationConfig:
         """The stored M acting on metres (m34 = 1), (3, 4)."""
         M = np.array(self.M_mm, dtype=float)
         return units.projection_mm_to_m(M / M[2, 3])
+
+    def camera(self, width: int, height: int) -> Any:
+        """The stored calibration as a :class:`ballplate.vision.camera.Camera` (with K and
+        the distortion for the pinhole model)."""
+        from ballplate.vision.camera import Camera
+
+        if self.model == "pinhole":
+            return Camera(self.matrix, width, height, K=np.array(self.K_px, float),
+                          dist=np.array(self.dist, float))
+        return Camera(self.matrix, width, height)
 
 
 def _controller_names() -> list[str]:

@@ -108,7 +108,8 @@ def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
     D = np.eye(3) if d.proper else np.diag([1.0, 1.0, -1.0])
     R0 = d.R @ D
     W = np.asarray(world, float) @ D.T
-    x = np.column_stack([np.asarray(uv, float), np.ones(len(uv))]) @ np.linalg.inv(d.K).T
+    uv = camera.undistort(np.asarray(uv, float))  # identity without lens distortion
+    x = np.column_stack([uv, np.ones(len(uv))]) @ np.linalg.inv(d.K).T
     xn = np.ascontiguousarray(x[:, :2] / x[:, 2:3]).reshape(-1, 1, 2)
     rvec0, _ = cv2.Rodrigues(R0)
     ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(W).reshape(-1, 1, 3), xn, np.eye(3),
@@ -118,7 +119,7 @@ def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
         raise ValueError("solvePnP found no pose")
     R = cv2.Rodrigues(rvec)[0] @ D
     M = d.K @ np.column_stack([R, tvec.reshape(3)])
-    return Camera(M, camera.width, camera.height)
+    return Camera(M, camera.width, camera.height, K=camera.K, dist=camera.dist)
 
 
 class DriftWatch:
