@@ -88,7 +88,11 @@ def test_sigint_during_demo_writes_what_completed(tmp_path, monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(experiments, "simulate", simulate)
-    monkeypatch.setattr(experiments, "calibrated_camera", lambda p, s: (None, "fast path"))
+    from ballplate.vision.camera import Camera
+
+    # no calibration run here (speed): the runs are handed the rig's camera explicitly
+    monkeypatch.setattr(experiments, "calibrated_camera",
+                        lambda p, s: (Camera.from_params(p), "test: the rig's camera"))
     out = tmp_path / "demo"
     r = CliRunner().invoke(main, ["demo", "--quiet", "--out", str(out)])
     assert r.exit_code == 0, r.output
