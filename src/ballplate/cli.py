@@ -361,8 +361,8 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
                    f"{_cell(res.residuals_px[i], 9, 2)} {p:7.3g}  {status}")
     click.echo("")
     click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px; noise "
-               f"sigma from the data {res.sigma_px:.3f} px; threshold {res.threshold_px:.2f} px "
-               "(p: chance that a consistent row lies this far out)")
+               f"sigma from the data {res.sigma_px:.3f} px; threshold {res.threshold_px:.2f} px")
+    click.echo("(p: the chance that a row consistent with that noise lies this far out)")
     bad = [i for i in range(n) if not res.inliers[i]]
     sus = [i for i in range(n) if res.inliers[i] and suspect[i]]
     if robust:
