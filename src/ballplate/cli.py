@@ -141,13 +141,26 @@ def main() -> None:
               help="Run the paper's three-tilt procedure on rendered frames instead.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
 @click.option("--threshold", type=float, default=None,
-              help="Fixed inlier threshold, px (default: 4 sigma of the data's own noise, "
-                   "at least 1 px); POINTS.csv only.")
+              help="Fixed rejection threshold, px (default: a row goes when inconsistent "
+                   "with the noise estimated from the data, at 1 %); POINTS.csv only.")
 @click.option("--params", "params_file", default=None,
               help="Rig parameter TOML for --simulate (default: the paper's rig).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the robust fit's random samples and of --simulate's noise.")
-def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed) -> None:
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help="Calibrate this rig through its backends (the plate's markers at a grid "
+                   "of tilts) and store the result in its [calibration] section.")
+@click.option("--check", is_flag=True,
+              help="With --rig: verify the stored calibration on the current camera.")
+@click.option("--poses", type=click.IntRange(min=2, max=7), default=3, show_default=True,
+              help="With --rig: an N x N grid of plate tilts over +-9 deg.")
+@click.option("--frames", type=click.IntRange(min=1, max=50), default=4, show_default=True,
+              help="With --rig: frames averaged at each tilt.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="With --rig: folder for calibration.json and uncertainty.png "
+                   "(default runs/<timestamp>-calibrate).")
+def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, seed, rig_path,
+                  check, poses, frames, out_dir) -> None:
     """DLT camera calibration (paper eq. 7-10) from a CSV of correspondences.
 
     POINTS.csv has a header with columns u,v,X,Y,Z (px, mm); other columns
@@ -160,6 +173,8 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
       ballplate calibrate data/table1.csv --robust
       ballplate calibrate points.csv --json
       ballplate calibrate --simulate
+      ballplate calibrate --rig lab.toml           # calibrate, store in lab.toml
+      ballplate calibrate --rig lab.toml --check   # does the stored one still hold?
     """
     import json
 
@@ -171,6 +186,16 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
         simulate_calibration,
     )
 
+    if check and rig_path is None:
+        raise UserError("--check needs --rig PATH (the rig whose stored calibration to verify)")
+    if rig_path is not None:
+        if simulate or points is not None or params_file:
+            raise UserError("--rig calibrates the rig itself: leave out POINTS.csv, --simulate "
+                            "and --params")
+        if threshold is not None and not threshold > 0:
+            raise UserError(f"--threshold {threshold}: must be a positive number of pixels")
+        _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out_dir)
+        return
     if simulate == (points is not None):
         raise UserError("give either POINTS.csv or --simulate (one of them)")
     if threshold is not None and not threshold > 0:
@@ -205,6 +230,100 @@ def calibrate_cmd(points, robust, simulate, as_json, threshold, params_file, see
     _print_calibration(res, rows, source, robust or simulate, extra)
 
 
+def _calibrate_rig(rig_path, check, as_json, threshold, seed, poses, frames, out_dir) -> None:
+    """``calibrate --rig`` (and ``--check``): the procedure through the rig's backends."""
+    import json
+    import math
+    import sys
+
+    from ballplate.errors import CalibrationError
+    from ballplate.rig.calibration import calibrate_rig, check_calibration, tilt_grid
+    from ballplate.rig.record import json_safe
+    from ballplate.rig.rigfile import CalibrationConfig, load_rig, save_calibration
+    from ballplate.rig.session import open_rig
+    from ballplate.vision.camera import Camera
+
+    rig = load_rig(rig_path)
+    params = rig.params()
+    stored = rig.calibration
+    if check and not stored.stored:
+        raise UserError(f"{rig_path}: no calibration stored in [calibration]; run "
+                        f"`ballplate calibrate --rig {rig_path}` first")
+    # the camera to start from (where to look) or to check: the stored calibration, else
+    # the parameters' (a real rig's calibration file or eq. 10)
+    cam = (stored.camera(params.camera.width, params.camera.height) if stored.stored else
+           Camera(params.camera.matrix, params.camera.width, params.camera.height))
+    if not as_json:
+        click.echo(f"{'checking' if check else 'calibrating'} {rig_path}: take the ball off the "
+                   "plate; the plate tilts to each pose in turn", err=True)
+    opened = open_rig(_with_start(rig, rig.controller.start), seed=seed, params=params)
+    try:
+        if check:
+            res = check_calibration(opened.source, opened.actuator, params, cam)
+        else:
+            cal = calibrate_rig(opened.source, opened.actuator, params, cam,
+                                tilts=tilt_grid(poses), frames=frames, threshold_px=threshold)
+    except CalibrationError as exc:
+        click.echo(f"ballplate: failed: {exc}", err=True)
+        sys.exit(1)
+    finally:
+        opened.close()
+    if check:
+        holds = res.found == res.expected and res.max_px <= 3.0
+        if as_json:
+            click.echo(json.dumps(json_safe({**res.to_dict(), "holds": holds}),
+                                  allow_nan=False))
+        else:
+            click.echo(f"stored calibration of {rig_path} against the current camera: "
+                       f"{res.found} of {res.expected} markers found; residual "
+                       f"{res.rms_px:.3f} px RMS, {res.max_px:.3f} px max (about "
+                       f"{res.rms_mm:.3f} mm RMS, {res.max_mm:.3f} mm max on the plate)")
+            click.echo("the calibration holds" if holds else
+                       "the calibration does NOT hold (the camera moved?): run "
+                       f"`ballplate calibrate --rig {rig_path}`")
+        if not holds:
+            sys.exit(1)
+        return
+    r, u = cal.result, cal.uncertainty
+    folder = _out_folder(out_dir, "calibrate")
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_json(folder / "calibration.json", json_safe(cal.to_dict()))
+    from ballplate.plots import plot_uncertainty
+
+    plot_uncertainty(u, folder / "uncertainty.png", title=f"calibration of {rig_path}")
+    from ballplate import units
+
+    pin = cal.pinhole
+    model = {} if pin is None else {"model": "pinhole", "K_px": tuple(map(tuple, pin.K.tolist())),
+                                    "dist": tuple(float(v) for v in pin.dist)}
+    new = CalibrationConfig(
+        M_mm=tuple(map(tuple, units.projection_m_to_mm(cal.camera.M).tolist())), **model,
+        sigma_px=float(r.sigma_px), rms_px=float(r.rms_px), poses=len(cal.tilts),
+        markers=int(r.inliers.sum()), uncertainty_rms=u.rms_mm / 1e3,
+        uncertainty_worst=u.worst_mm / 1e3, accuracy=stored.accuracy)
+    save_calibration(rig_path, new)
+    poor = 3.0 * u.worst_mm > stored.accuracy * 1e3
+    if as_json:
+        click.echo(json.dumps(json_safe({**cal.to_dict(), "folder": str(folder),
+                                         "poor": poor}), allow_nan=False))
+    else:
+        _print_calibration(r, cal.points, f"{rig_path} ({len(cal.tilts)} tilts, {frames} "
+                           "frames each)", True, None)
+        click.echo(f"1-sigma localisation error the calibration implies: {u.rms_mm:.4f} mm "
+                   f"RMS, {u.worst_mm:.4f} mm worst (plate +-120 mm, tilts up to "
+                   f"{math.degrees(u.tilt_max):.0f} deg); map in {folder / 'uncertainty.png'}")
+        if cal.choice is not None:
+            h = cal.choice.held_out_px
+            click.echo(f"model: {cal.model} (held-out error, one pose left out at a time: DLT "
+                       f"{h['dlt']:.3f} px, pinhole with lens distortion {h['pinhole']:.3f} px)")
+        click.echo(f"stored in [calibration] of {rig_path}")
+    if poor:
+        click.echo(f"ballplate: warning: the calibration is too poor for the rig's accuracy "
+                   f"target: 3 x {u.worst_mm:.3f} mm > calibration.accuracy_mm = "
+                   f"{stored.accuracy * 1e3:g} mm; add poses or frames, check the focus and "
+                   "the lighting", err=True)
+
+
 def _cell(x: float, width: int, prec: int) -> str:
     """``x`` right-aligned in ``width`` characters: fixed-point with ``prec`` decimals, or
     in exponent form when that does not fit (a column stays a column for any value)."""
@@ -222,7 +341,7 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
         click.echo("  [" + " ".join(_cell(x, 14, 6) for x in r) + " ]")
     click.echo("")
     click.echo(f"{'row':>4}  {'label':<10} {'u':>8} {'v':>8} {'X':>9} {'Y':>9} {'Z':>9}"
-               f" {'resid_px':>9}  status")
+               f" {'resid_px':>9} {'p':>7}  status")
     for i in range(n):
         if rows is not None:
             u, v = rows.uv[i]
@@ -231,24 +350,27 @@ def _print_calibration(res, rows, source, robust, extra) -> None:
                       f"{_cell(Z, 9, 3)}")
         else:
             coords = " " * 48
+        suspect = res.suspect
         if not res.inliers[i]:
             status = "REJECTED"
-        elif res.residuals_px[i] > res.threshold_px:
+        elif suspect[i]:
             status = "suspect"
         else:
             status = "ok"
+        p = res.significance[i] if res.significance is not None else float("nan")
         click.echo(f"{i + 1:>4}  {res.labels[i]:<10} {coords} "
-                   f"{_cell(res.residuals_px[i], 9, 2)}  {status}")
+                   f"{_cell(res.residuals_px[i], 9, 2)} {p:7.3g}  {status}")
     click.echo("")
-    click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px "
-               f"(threshold {res.threshold_px:.2f} px)")
+    click.echo(f"rms over {int(res.inliers.sum())} inliers: {res.rms_px:.3f} px; noise "
+               f"sigma from the data {res.sigma_px:.3f} px; threshold {res.threshold_px:.2f} px")
+    click.echo("(p: the chance that a row consistent with that noise lies this far out)")
     bad = [i for i in range(n) if not res.inliers[i]]
-    sus = [i for i in range(n) if res.inliers[i] and res.residuals_px[i] > res.threshold_px]
+    sus = [i for i in range(n) if res.inliers[i] and suspect[i]]
     if robust:
         click.echo("rejected rows: " + (", ".join(f"{i + 1} ({res.labels[i]})" for i in bad)
                                         or "none"))
     if sus:
-        click.echo("suspect rows (residual above the threshold): "
+        click.echo("suspect rows (p below 0.05 or residual above the threshold; kept): "
                    + ", ".join(f"{i + 1} ({res.labels[i]})" for i in sus)
                    + ("" if robust else "; try --robust"))
     if extra is not None:
@@ -341,20 +463,23 @@ def rig_init(path: str, force: bool) -> None:
     click.echo(f"wrote {p}")
 
 
-def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None):
+def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None,
+                  camera=None, drift=None):
     from ballplate.control.estimate import BallEstimator, EstimatorConfig
     from ballplate.control.registry import make_controller
+    from ballplate.experiments import drift_watch
     from ballplate.loop import Loop, VisionLocator
     from ballplate.vision.camera import Camera
 
     controller = make_controller(controller_name, params, gains)
     if locator is None:
-        locator = VisionLocator(Camera.from_params(params), params)
+        locator = VisionLocator(camera if camera is not None else Camera.from_params(params),
+                                params)
 
     def factory(source, actuator, recorder):
         est = BallEstimator(params, EstimatorConfig(coast_time=ball_lost))
         return Loop(source, actuator, controller, locator, params, estimator=est,
-                    recorder=recorder)
+                    recorder=recorder, watch=drift_watch(params, drift))
 
     return controller, factory
 
@@ -412,6 +537,22 @@ def _on_plate(p, params, what: str) -> None:
         mm = [round(float(v), 1) for v in units.m_to_mm(list(p))]
         raise UserError(f"{what} {mm} mm is off the plate (each coordinate within "
                         f"+-{units.m_to_mm(hw):.0f} mm)")
+
+
+def _localisation_camera(rig, params, seed: int):
+    """The camera the run localises with: a real camera's stored calibration (the rig
+    file's, ``params.camera``); for a simulated camera (it renders ``params.camera``,
+    the simulator's truth) a calibration made on the simulator, never the truth."""
+    from ballplate.registry import cameras
+
+    if rig.calibration.stored:  # made by `calibrate --rig` (on this camera or simulator)
+        return (rig.calibration.camera(params.camera.width, params.camera.height),
+                f"the calibration stored in {rig.source}")
+    if cameras.metadata(rig.backends()[0]).get("source") is not None:
+        return None, "the rig file's calibration"  # a device or a video: params.camera
+    from ballplate.experiments import calibrated_camera
+
+    return calibrated_camera(params, seed)
 
 
 def _check_rig_camera(rig, rig_path: str) -> None:
@@ -520,9 +661,13 @@ def _video_hook(recorder, params):
 @click.option("--video", is_flag=True, help="Also write an annotated video.avi.")
 @click.option("--fault", "fault_specs", multiple=True, metavar="KIND[:K=V,...]@T[+D]",
               help=_FAULT_HELP + " Simulated board backend only.")
+@click.option("--auto-correct/--no-auto-correct", default=True, show_default=True,
+              help="When the drift watch sees the camera moved: re-estimate its pose from the "
+                   "plate markers and go on, or only raise the alarm (beyond its limit the "
+                   "plate is levelled and the run stops, exit 1, either way).")
 @click.option("--quiet", is_flag=True, help="No progress bar, no warnings.")
 def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, duration, seed,
-            video, fault_specs, quiet) -> None:
+            video, fault_specs, auto_correct, quiet) -> None:
     """Run the closed loop on a rig (or the simulator) and write a run folder.
 
     The folder holds config.toml (resolved configuration), log.csv (one row per
@@ -581,7 +726,11 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     check_in_view(st, params, st_what, tilt_max)
     if rig_path:
         _check_rig_camera(rig, rig_path)
-    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
+    loc_camera, camera_source = _localisation_camera(rig, params, seed)
+    from ballplate.vision.drift import DriftConfig
+
+    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains,
+                                 camera=loc_camera, drift=DriftConfig(auto_correct=auto_correct))
     reference = _reference(ctl, st, tgt, traj, params,
                            "" if trajectory is not None else f"{key}trajectory': ", tilt_max)
     run_name = name or (rig.name if rig_path else "sim")
@@ -602,7 +751,8 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     except Exception as exc:  # the run folder still says what happened
         recorder.close({"status": "error", "message": str(exc), "exit_code": 1})
         raise
-    extra = {"controller": ctrl_name, "target_mm": list(units.m_to_mm(tgt))}
+    extra = {"controller": ctrl_name, "camera": camera_source,
+             "target_mm": list(units.m_to_mm(tgt))}
     if fault_list:  # a simulated rig or the emulator (checked above); records fill in
         from ballplate.rig.faults import inject
 
@@ -961,7 +1111,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
 
     Runs each positioning experiment on RigParams() (with its imperfections),
     rendered frames, detection and localisation with the camera matrix from the
-    simulated three-tilt calibration; prints target, reached position, X and Y
+    calibration made on the simulated rig (3 x 3 tilts); prints target, reached position, X and Y
     error, settling time (2 mm band) and overshoot, and writes a figure like
     the paper's Fig. 6.  Ctrl-C stops as `run` does (exit 0): the rows completed
     and their figure are kept, summary.json says "stopped" and how many completed.
@@ -1093,9 +1243,13 @@ def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> Non
                    "(default runs/<timestamp>-simulate).")
 @click.option("--fault", "fault_specs", multiple=True, metavar="KIND[:K=V,...]@T[+D]",
               help=_FAULT_HELP)
+@click.option("--auto-correct/--no-auto-correct", default=True, show_default=True,
+              help="When the drift watch sees the camera moved: re-estimate its pose from the "
+                   "plate markers and go on, or only raise the alarm (beyond its limit the "
+                   "plate is levelled and the run stops, exit 1, either way).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir,
-                 fault_specs, quiet) -> None:
+                 fault_specs, auto_correct, quiet) -> None:
     """One closed-loop run on the simulated rig, camera in the loop.
 
     Prints (or with --json, one JSON object on stdout) the final position (true,
@@ -1157,8 +1311,11 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
         with closed_on_error(recorder):
+            from ballplate.vision.drift import DriftConfig
+
             run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
-                           seed=seed, recorder=recorder, progress=progress, faults=fault_list)
+                           seed=seed, recorder=recorder, progress=progress, faults=fault_list,
+                           drift=DriftConfig(auto_correct=auto_correct))
     except KeyboardInterrupt:  # Ctrl-C, as `run`: the log so far kept, exit 0
         _ignore_sigint()
         progress.close()

@@ -3,11 +3,12 @@
 ``table2(controller)`` runs the three experiments of the paper's Table 2,
 (0, 0) -> (50, 50), (40, -20) and (-20, 30) mm, on ``RigParams()`` (the rig
 with its imperfections) with rendered camera frames, detection and
-localisation in the loop.  Localisation uses the camera matrix estimated by
-the simulated three-tilt calibration of paper sec. 2
-(``ballplate.vision.calibrate.simulate_calibration``), as on the real rig; only if
-that is unavailable does it fall back to the true matrix, and says so in
-``camera_source``.
+localisation in the loop.  Localisation always uses a camera matrix
+estimated by calibrating the simulated rig through its backends, as on the
+real rig (``ballplate.rig.calibration.calibrate_rig``: the plate's markers at
+a 3 x 3 grid of tilts, world points from the encoder tilts, the robust DLT of
+paper sec. 2), never the simulator's true camera; ``camera_source`` says
+which calibration.
 
 Row metrics (the CLI's JSON contract):
 
@@ -114,25 +115,29 @@ def calibrated_camera(params: RigParams, seed: int = 0):
     -------
     camera : ballplate.vision.camera.Camera
     source : str
-        ``"three-tilt calibration (seed N, localisation RMS ... mm)"``.
+        ``"rig calibration (9 tilts, seed N, localisation RMS ... mm)"``.
     """
     from ballplate.vision.camera import Camera
 
     M, rms_mm = _calibration_matrix(params, seed)
     return Camera(M, params.camera.width, params.camera.height), (
-        f"three-tilt calibration (seed {seed}, localisation RMS {rms_mm:.3f} mm)")
+        f"rig calibration (9 tilts, seed {seed}, localisation RMS {rms_mm:.3f} mm)")
 
 
 @functools.lru_cache(maxsize=8)
 def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float]:
-    """M (m) and localisation RMS (mm) of the simulated three-tilt calibration."""
+    """M (m) and localisation RMS (mm, realistic: encoder tilts) of the calibration made on
+    a simulated rig of ``params`` through its backends (``calibrate_rig``)."""
     from ballplate.cache import cached
 
     def compute() -> dict:
-        from ballplate.vision.calibrate import simulate_calibration  # OpenCV: imported on use
+        from ballplate.rig.calibration import calibrate_rig, localisation_error  # OpenCV
+        from ballplate.vision.camera import Camera
 
-        res = simulate_calibration(params, seed=seed)
-        return {"M": np.asarray(res.result.M, float).tolist(), "rms_mm": float(res.locate_rms_mm)}
+        rig = SimulatedRig(params, seed=seed)
+        cal = calibrate_rig(rig, rig, params, Camera.from_params(params))
+        rms, _ = localisation_error(cal.camera, params, Camera.from_params(params))
+        return {"M": np.asarray(cal.result.M, float).tolist(), "rms_mm": rms}
 
     # on disk, keyed by the parameters, the seed and the code of every module it runs
     entry = cached("calibration", {"params": params, "seed": int(seed)}, compute,
@@ -142,8 +147,11 @@ def _calibration_matrix(params: RigParams, seed: int) -> tuple[np.ndarray, float
 
 CALIBRATION_MODULES = (
     "ballplate.vision.calibrate", "ballplate.vision.camera", "ballplate.vision.detect",
-    "ballplate.vision.localize", "ballplate.vision.render", "ballplate.model.dynamics",
-    "ballplate.model.params",
+    "ballplate.vision.localize", "ballplate.vision.render", "ballplate.vision.targets",
+    "ballplate.vision.drift", "ballplate.vision.uncertainty", "ballplate.model.dynamics",
+    "ballplate.model.params", "ballplate.model.sim", "ballplate.model.kernels",
+    "ballplate.model.plant", "ballplate.rig.calibration", "ballplate.rig.simulated",
+    "ballplate.rig.firmware", "ballplate.interfaces",
 )
 """Modules whose code the simulated calibration runs (their source is part of its cache key)."""
 
@@ -175,17 +183,22 @@ def run_closed_loop(
     recorder=None,
     progress=None,
     faults=(),
+    drift: Any = True,
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
-    With ``vision=False`` (the fast path) frames are not rendered and the
-    position comes from :class:`TruthLocator` (true capture-time position plus
-    the estimator's assumed measurement noise).  ``progress(t, duration)`` is
-    called after every frame with the run time and the run length, s.  With a
-    run-folder ``recorder`` (``ballplate.rig.record.RunRecorder``) the result is
-    read from its ``log.csv`` and the run keeps no rows in memory.  ``faults``
-    (``ballplate.faults.FaultSpec`` s or spec strings) are injected into the rig
-    (``rig.faults.report()`` says what became of them).
+    ``camera``: the camera model for localisation; default the simulated
+    calibration's (:func:`calibrated_camera` of ``params`` and ``seed``), never
+    the simulator's true camera.  With ``vision=False`` (the fast path) frames
+    are not rendered and the position comes from :class:`TruthLocator` (true
+    capture-time position plus the estimator's assumed measurement noise).
+    ``progress(t, duration)`` is called after every frame with the run time and
+    the run length, s.  With a run-folder ``recorder``
+    (``ballplate.rig.record.RunRecorder``) the result is read from its ``log.csv``
+    and the run keeps no rows in memory.  ``faults`` (``ballplate.faults.FaultSpec``
+    s or spec strings) are injected into the rig (``rig.faults.report()`` says what
+    became of them).  ``drift``: the camera drift watch (``ballplate.vision.drift``)
+    with vision: True for its defaults, a ``DriftConfig``, or False for none.
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
@@ -195,11 +208,13 @@ def run_closed_loop(
         rig.inject_faults(faults)
     est = BallEstimator(params)
     if vision:
-        locator = VisionLocator(camera if camera is not None else rig.camera, params)
+        if camera is None:
+            camera = calibrated_camera(params, seed)[0]
+        locator = VisionLocator(camera, params)
     else:
         locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
     loop = Loop(rig, rig, make_controller(controller, params), locator, params,
-                estimator=est, recorder=recorder)
+                estimator=est, recorder=recorder, watch=drift_watch(params, drift, vision))
     try:
         result = loop.run(reference, duration, progress=None if progress is None else (
             lambda t: progress(t, duration)),
@@ -265,6 +280,16 @@ class _RefAt:
         out = np.stack([np.interp(t, known, xy[:, i]) for i in range(2)], axis=1)
         out[(t < known[0]) | (t > known[-1])] = np.nan  # no extrapolation
         return out
+
+
+def drift_watch(params: RigParams, drift: Any = True, vision: bool = True):
+    """The camera drift watch of a run (None without vision or with ``drift`` False):
+    ``drift`` True for the defaults or a ``ballplate.vision.drift.DriftConfig``."""
+    if not vision or drift is False or drift is None:
+        return None
+    from ballplate.vision.drift import DriftConfig, DriftWatch
+
+    return DriftWatch(params, drift if isinstance(drift, DriftConfig) else None)
 
 
 def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_BAND,
@@ -671,6 +696,7 @@ def simulate(
     smooth_time: float | None = None,
     progress=None,
     faults=(),
+    drift: Any = True,
 ) -> RunOutcome:
     """One closed-loop run on the simulated rig.
 
@@ -704,6 +730,8 @@ def simulate(
     faults : sequence of FaultSpec or str, optional
         Faults to inject (``docs/faults.md``); what became of each is in
         ``RunOutcome.faults``.
+    drift : bool or DriftConfig
+        The camera drift watch (:func:`run_closed_loop`).
 
     Raises
     ------
@@ -719,7 +747,7 @@ def simulate(
         camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
-                                  progress=progress, faults=faults)
+                                  progress=progress, faults=faults, drift=drift)
     row = step_metrics(result, start_a, target_a, period=period, reference=ref)
     report = rig.faults.report() if rig.faults is not None else []
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source,
@@ -759,6 +787,9 @@ def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
         return f"{what} at t = {t_end:.2f} s"
     if result.status == "source_ended":
         return f"the camera source ended at t = {t_end:.2f} s, before the end of the run"
+    if result.status == "safe_stop":  # e.g. the drift watch: the camera was knocked
+        why = result.meta.get("stop_reason") or result.message or "stopped safely"
+        return f"{why} at t = {t_end:.2f} s"
     if code == STATUS_CODES["init"]:
         return (f"the ball was never seen ({len(result)} frames; check that it is on the "
                 "plate and in the camera's view)")
@@ -1117,6 +1148,7 @@ __all__ = [
     "closed_on_error",
     "make_recorder",
     "plan_run",
+    "drift_watch",
     "run_closed_loop",
     "run_failure",
     "simulate",

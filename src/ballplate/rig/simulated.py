@@ -310,6 +310,7 @@ class SimulatedRig:
         self._next = 0
         self._closed = False
         self.faults: Any = None  # the fault injector (inject_faults), or None
+        self.ball_on_plate = True
 
     # -- faults --
     def inject_faults(self, specs: Any, seed: int | None = None) -> Any:
@@ -334,6 +335,47 @@ class SimulatedRig:
         """Every logged row (the injector judges recovery from them)."""
         if self.faults is not None:
             self.faults.observe(row)
+
+    def remove_ball(self) -> None:
+        """Take the ball off the plate (camera calibration): frames show the plate and its
+        markers only, and keep coming whatever the simulated ball does."""
+        self.ball_on_plate = False
+
+    def move_camera(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0,
+                    shift=(0.0, 0.0, 0.0)) -> None:
+        """Knock the simulated camera: turn it about its own centre, then shift it.
+
+        Moves the TRUE camera, the one the renderer draws with
+        (``self.camera``); a camera calibrated earlier and used for
+        localisation is not touched (that is what a knock does).  The axes
+        are the world's, through the camera centre: ``roll`` about X,
+        ``pitch`` about Y, ``yaw`` about Z (vertical, near this overhead
+        camera's optical axis), rad, turned as ``Rz(yaw) Ry(pitch) Rx(roll)``
+        (right-handed: positive turns counter-clockwise seen from the axis'
+        positive end); ``shift`` (x, y, z), m, world frame.  Moves compose
+        (each acts on the camera as it is).  A 1 deg pitch moves the image of
+        the plate by about 25 px (14 mm on the plate).
+
+        Examples
+        --------
+        >>> import math
+        >>> from ballplate.model.params import RigParams
+        >>> rig = SimulatedRig(RigParams())
+        >>> before = rig.camera.project([0.0, 0.0, 0.0])
+        >>> rig.move_camera(pitch=math.radians(1.0))
+        >>> float(np.linalg.norm(rig.camera.project([0.0, 0.0, 0.0]) - before)).__round__(1)  # px
+        24.9
+        """
+        from ballplate.model.dynamics import plate_rotation
+
+        if self.renderer is None:
+            raise RuntimeError("the fast path (render=False) has no camera to move")
+        rx = plate_rotation(np.array([float(roll), 0.0]))   # Rx(roll) (eq. 11's factor)
+        ry = plate_rotation(np.array([0.0, float(pitch)]))  # Ry(pitch)
+        c, s = math.cos(float(yaw)), math.sin(float(yaw))
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self.camera = self.camera.moved(rz @ ry @ rx, shift)
+        self.renderer.set_camera(self.camera)
 
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
@@ -386,7 +428,7 @@ class SimulatedRig:
     # -- FrameSource --
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
         """Advance to the next frame's delivery and return it (None once the ball left)."""
-        if self._closed or self.plant.status != "ok":
+        if self._closed or (self.ball_on_plate and self.plant.status != "ok"):
             return None
         board, k, faults = self.board, self._next, self.faults
         if faults is not None:  # frames that never arrive
@@ -394,7 +436,7 @@ class SimulatedRig:
         due = self.frames.delivery_tick(k)
         while board.tick < due:
             board.step()
-            if self.plant.status != "ok":
+            if self.ball_on_plate and self.plant.status != "ok":
                 return None
         _, t_cap, truth = board.capture(k)
         self._next = k + 1
@@ -405,7 +447,8 @@ class SimulatedRig:
             origin = (0, 0)
         else:
             opts = _NO_OPTIONS if faults is None else faults.frame_options(t_cap, truth)
-            image = self.renderer.render(truth["tilt"], truth["ball_pos"],
+            image = self.renderer.render(truth["tilt"],
+                                         truth["ball_pos"] if self.ball_on_plate else None,
                                          ball_vel=truth["ball_vel"], roi=roi, **opts)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
