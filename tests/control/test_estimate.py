@@ -101,6 +101,33 @@ def test_outlier_is_gated_and_loss_is_reported_then_reacquired():
     np.testing.assert_allclose(est.estimate(1.02).position, [-0.03, 0.04])
 
 
+def _rolling(est, v, n=40, dt=0.02):
+    """A ball rolling at constant velocity v (m/s) on a level plate, measured exactly."""
+    for k in range(n):
+        est.record_tilt(k * dt, (0.0, 0.0))
+        assert est.update(k * dt, np.array([0.01 + v * k * dt, 0.0]))
+    return n * dt
+
+
+@pytest.mark.parametrize(("dv", "reacquired"), [(0.0, False), (0.2, True)])
+def test_a_jump_is_reacquired_only_when_the_ball_moves_otherwise(dv, reacquired):
+    """The ball's image jumps 14 mm: pushed (its velocity changed by 0.2 m/s) the filter
+    restarts on the new path after three frames; a camera knock (the same velocity, beside
+    the prediction) is not followed, the filter coasts for the drift watch to correct."""
+    est = BallEstimator(P)
+    v, dt = 0.03, 0.02
+    t0 = _rolling(est, v)
+    for j in range(4):
+        t = t0 + j * dt
+        est.record_tilt(t, (0.0, 0.0))
+        est.update(t, np.array([0.01 + v * t + 0.014 + dv * j * dt, 0.0]))
+    assert (est.n_reacquired > 0) == reacquired
+    e = est.estimate(t0 + 3 * dt)
+    expect = 0.01 + v * (t0 + 3 * dt) + (0.014 + dv * 3 * dt if reacquired else 0.0)
+    assert e.position[0] == pytest.approx(expect, abs=1e-3)
+    assert e.status == ("tracking" if reacquired else "coasting")
+
+
 def test_tilt_interpolation_and_hold():
     est = BallEstimator(P)
     est.record_tilt(0.0, (0.0, 0.0))

@@ -30,6 +30,10 @@ A ball that really jumped (pushed, knocked) is gated out too: when
 ``reacquire`` consecutive gated-out measurements lie on one straight path
 (within ``reacquire_tol`` of the line through the first and the last), the filter
 restarts on that path, with its velocity, instead of coasting on to "lost".
+A path that moves as the filter predicts but beside it (the velocity within
+``reacquire_vel_tol`` of the prediction) is not a ball that jumped but a camera
+that moved: the filter keeps coasting (the drift watch, ``ballplate.vision.drift``,
+re-estimates the camera; without it the ball is declared lost).
 """
 
 from __future__ import annotations
@@ -72,6 +76,11 @@ class EstimatorConfig:
     reacquire_tol : float
         Largest distance of those measurements from the straight line through the
         first and the last, m.  Assumption: 1 mm, four times ``meas_sigma``.
+    reacquire_vel_tol : float
+        A path whose velocity is within this of the filter's prediction is the camera's
+        shift, not the ball's jump: no restart, m/s.  Assumption: 30 mm/s, about 3
+        standard deviations of a velocity from 3 measurements 40 ms apart at
+        ``meas_sigma``; a push that gets gated out changes the velocity by far more.
     """
 
     meas_sigma: float = 2.5e-4
@@ -81,6 +90,7 @@ class EstimatorConfig:
     init_vel_sigma: float = 0.2
     reacquire: int = 3
     reacquire_tol: float = 1e-3
+    reacquire_vel_tol: float = 0.03
 
 
 @dataclass
@@ -326,6 +336,8 @@ class BallEstimator:
         v = (z1 - z0) / (t1 - t0)
         if max(float(np.abs(zi - z0 - v * (ti - t0)).max()) for ti, zi in rej) > cfg.reacquire_tol:
             return False
+        if float(np.abs(v - self.predict(t1)[1]).max()) < cfg.reacquire_vel_tol:
+            return False  # moving as predicted, beside the prediction: the camera moved
         u, ud = self._axis_tilt_at(t1), self._axis_tilt_rate_at(t1)
         zs = z1 + self.c * np.array(u)
         vs = v + self.c * np.array(ud)  # the shifted position's rate
