@@ -22,8 +22,16 @@ What is drawn (grey levels of the :class:`RenderStyle`):
   a bank of unit normal noise drawn once per renderer, read at a random offset
   drawn per frame from the renderer's one ``numpy.random.Generator``.
 
-Not modelled: the ball's shadow, specular highlights, lens distortion
-(a camera with distortion is refused), rolling shutter.
+With a :class:`~ballplate.vision.scene.Scene` (``Renderer(..., scene=...)``) a second
+kernel draws real scenes, each effect switchable: BGR colour, a point light with
+the ball's shadow on the plate (the ray from each plate point to the light
+tested against the sphere, with a penumbra), a Blinn-Phong highlight, uneven
+illumination and flicker, lens distortion (each output pixel is undistorted with
+the camera's own Brown-Conrady model, then drawn as above), a distractor disc
+and sensor noise drawn afresh for every frame.  Without a scene the grey
+kernel above runs, unchanged.
+
+Not modelled: rolling shutter, the highlight's reflection on the plate.
 """
 
 from __future__ import annotations
@@ -288,6 +296,12 @@ class Renderer:
     max_blur_samples : int
         Most sub-exposure ball positions averaged for motion blur.
 
+    scene : ballplate.vision.scene.Scene, optional
+        A scene for real conditions (colour, point light and shadow, highlight,
+        uneven light, flicker, lens distortion of ``camera``, a distractor,
+        fresh noise): see :mod:`ballplate.vision.scene`.  None: the grey default
+        (``style``), bit-identical to earlier versions.
+
     Examples
     --------
     >>> import numpy as np
@@ -307,6 +321,13 @@ class Renderer:
     ...                                         roi=(316, 340, 64, 64))   # (u0, v0, w, h), px
     >>> np.array_equal(patch, img[340:404, 316:380])
     True
+
+    A colour scene: an orange ball on a grey plate, BGR:
+
+    >>> from ballplate.vision.scene import SCENES
+    >>> bgr = Renderer(cam, p, seed=0, scene=SCENES["orange_on_grey"]).render((0, 0), (0.05, -0.03))
+    >>> bgr.shape, bgr[372, 347].tolist(), bgr[100, 300].tolist()   # ball, plate (B, G, R)
+    ((480, 640, 3), [...], [...])
     """
 
     def __init__(
@@ -316,9 +337,12 @@ class Renderer:
         seed: int = 0,
         style: RenderStyle | None = None,
         max_blur_samples: int = 16,
+        scene=None,
     ) -> None:
-        if camera.dist is not None:
-            raise CameraModelError("the renderer draws pinhole cameras only (dist must be None)")
+        if camera.dist is not None and scene is None:
+            raise CameraModelError("the grey default renderer draws pinhole cameras only (dist "
+                                   "must be None); give a scene to draw lens distortion")
+        self.scene = scene
         self.camera = camera
         self.params = params
         self.style = style or RenderStyle()
@@ -396,6 +420,7 @@ class Renderer:
         lighting: float = 1.0,
         occluder=None,
         roi=None,
+        t: float | None = None,
     ) -> np.ndarray:
         """Render one frame (or its region of interest).
 
@@ -417,11 +442,18 @@ class Renderer:
             ``(x0, y0, w, h)`` px: render only that patch of the sensor; it is
             pixel-identical to the same crop of the full frame (same noise draw).
 
+        t : float, optional
+            Capture time, s: the scene's brightness change during a run
+            (``Scene.flicker``); ignored without a scene.
+
         Returns
         -------
         numpy.ndarray
-            uint8 image, (height, width) or (h, w) of the ROI.
+            uint8 image, (height, width) or (h, w) of the ROI; with a colour
+            scene BGR, (height, width, 3).
         """
+        if self.scene is not None:
+            return self._render_scene(tilt, ball_pos, ball_vel, lighting, occluder, roi, t)
         cam = self.camera
         offs = self.rng.integers(0, _NOISE_PAD, size=2)
         oy, ox = int(offs[0]), int(offs[1])
@@ -461,6 +493,239 @@ class Renderer:
         )
         return out
 
+    def _render_scene(self, tilt, ball_pos, ball_vel, lighting, occluder, roi, t):
+        """:meth:`Renderer.render` with a :class:`~ballplate.vision.scene.Scene`."""
+        cam, sc, p = self.camera, self.scene, self.params
+        nch = 3 if sc.colour else 1
+        if roi is None:
+            x0, y0, w, h = 0, 0, cam.width, cam.height
+        else:
+            x0, y0, w, h = (int(r) for r in roi)
+            if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > cam.width or y0 + h > cam.height:
+                raise ValueError(
+                    f"roi {tuple(roi)} must lie inside the {cam.width}x{cam.height} sensor")
+        sigma = float(p.camera.noise_sigma if sc.noise_sigma is None else sc.noise_sigma)
+        if sc.fresh_noise:
+            fnoise = self.rng.standard_normal((h, w, nch), dtype=np.float32)
+            oy = ox = np.zeros(nch, np.int64)
+        else:
+            fnoise = _NO_NOISE
+            offs = self.rng.integers(0, _NOISE_PAD, size=(2, nch))
+            oy, ox = offs[0].astype(np.int64), offs[1].astype(np.int64)
+
+        def col(bgr):
+            c = np.asarray(bgr, float)
+            return c if sc.colour else np.array([0.114 * c[0] + 0.587 * c[1] + 0.299 * c[2]])
+
+        tilt = np.asarray(tilt, dtype=float).reshape(2)
+        R = plate_rotation(tilt)  # eq. 11
+        H = self._homography(R)
+        hoff = float(p.plate.surface_offset)
+        porg = R[:, 2] * hoff
+        porg[2] -= hoff
+        rb = float(p.ball.radius)
+        if ball_pos is not None:
+            vel = ball_vel if sc.motion_blur else (0.0, 0.0)
+            centres = self._ball_positions(R, ball_pos, vel)
+        else:
+            centres, rb = self._no_centres, 0.0
+        markers = self._markers_h if sc.markers else self._markers_h[:0]
+        Hinv, edge_scale, mk_box, conics, ball_box = _setup(
+            cam.M, H, markers, self.style.marker_radius, np.ascontiguousarray(centres), rb)
+        lpos = np.asarray(sc.light_pos, float)
+        # plate_bgr is the level plate's colour at its centre under this light
+        l0 = lpos - np.array([0.0, 0.0, 0.0])
+        level = 1.0 / (sc.ambient + sc.diffuse * max(l0[2] / np.linalg.norm(l0), 0.0))
+        bnorm = 1.0 / (sc.ambient + sc.diffuse)
+
+        def plate_box(xy, r):  # image box (pinhole px) of a disc on the plate
+            a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+            q = np.column_stack([xy[0] + r * np.cos(a), xy[1] + r * np.sin(a), np.ones(16)]) @ H.T
+            q = q[:, :2] / q[:, 2:3]
+            return np.array([*(q.min(axis=0) - 2.0), *(q.max(axis=0) + 2.0)])
+
+        empty = np.array([np.inf, np.inf, -np.inf, -np.inf])
+        ds_xy = np.zeros(2) if sc.distractor_xy is None else np.asarray(sc.distractor_xy, float)
+        ds_box = empty if sc.distractor_xy is None else plate_box(ds_xy, sc.distractor_radius)
+        cb = centres[len(centres) // 2] if len(centres) else np.zeros(3)
+        sh_box = empty
+        if sc.shadow > 0 and len(centres):
+            n = R[:, 2]
+            den = float(n @ (cb - lpos))
+            if abs(den) > 1e-12:  # shadow centre: the ray light -> ball meets the plate plane
+                s = float(n @ (porg - lpos)) / den
+                S = lpos + s * (cb - lpos)
+                xy = R[:, :2].T @ (S - porg)
+                cos = abs(den) / np.linalg.norm(cb - lpos)
+                sh_box = plate_box(xy, rb * s / max(cos, 0.2) + 2 * sc.shadow_soft
+                                   + float(np.linalg.norm(centres[-1] - centres[0])))
+        occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
+        has_dist = cam.dist is not None
+        K = cam.K if has_dist else np.eye(3)
+        Kinv = np.linalg.inv(K)
+        dist = cam.dist if has_dist else np.zeros(5)
+        out = np.empty((h, w, nch), dtype=np.uint8)
+        st = self.style
+        _scene_kernel(
+            out, x0, y0, has_dist, Kinv, K, dist, Hinv, float(p.plate.half_width), edge_scale,
+            np.ascontiguousarray(R), porg, col(sc.plate_bgr), col(sc.floor_bgr), col(sc.marker_bgr),
+            np.ascontiguousarray(MARKERS_PLATE[: len(markers)]), st.marker_radius, mk_box,
+            ds_xy, float(sc.distractor_radius), col(sc.distractor_bgr), ds_box,
+            conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv, lpos, col(sc.ball_bgr),
+            float(sc.ambient), float(sc.diffuse), float(sc.specular), float(sc.shininess), ball_box,
+            float(sc.shadow), float(sc.shadow_soft), sh_box, np.ascontiguousarray(cb), occ,
+            col((st.occluder_grey,) * 3), (cam.width - 1) / 2, (cam.height - 1) / 2,
+            1.0 / ((cam.width / 2) ** 2 + (cam.height / 2) ** 2), float(sc.uneven),
+            bool(sc.fresh_noise), self._noise, oy, ox, fnoise, sigma,
+            float(lighting) * sc.gain(t), level, bnorm,
+        )
+        return out if sc.colour else out[:, :, 0]
+
     def render_markers(self, tilt, **kwargs) -> np.ndarray:
         """A calibration frame: the plate and its 9 markers at a tilt, no ball."""
         return self.render(tilt, None, **kwargs)
+
+
+# ==== scenes: colour, light and shadow, lens, distractors (ballplate.vision.scene) ===========
+@numba.njit(cache=True, fastmath=False)
+def _scene_kernel(
+    out, x0, y0, has_dist, Kinv, K, dist, Hinv, half_width, edge_scale, Rp, porg,
+    plate_col, floor_col, mk_col, mk_xy, mk_r, mk_box, ds_xy, ds_r, ds_col, ds_box,
+    conics, centres, rb, cc, ainv, lpos, ball_col, ambient, diffuse, spec, shin, ball_box,
+    shadow, soft, sh_box, cb, occ, occ_col, uc, vc, inv_r2, uneven,
+    fresh, bank, oy, ox, fnoise, sigma, gain, level, bnorm,
+):  # pragma: no cover - compiled
+    h, w, nch = out.shape
+    nk = conics.shape[0]
+    nmk = mk_xy.shape[0]
+    val = np.empty(nch)
+    acc = np.empty(nch)
+    for i in range(h):
+        vo = y0 + i
+        for j in range(w):
+            uo = x0 + j
+            u = float(uo)
+            v = float(vo)
+            if has_dist:  # the ideal (pinhole) pixel seen at (uo, vo): undistort, fixed point
+                xd = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
+                yd = Kinv[1, 1] * v + Kinv[1, 2]
+                xx, yy = xd, yd
+                for _ in range(12):
+                    r2 = xx * xx + yy * yy
+                    rad = 1.0 + dist[0] * r2 + dist[1] * r2 * r2 + dist[4] * r2 * r2 * r2
+                    dx = 2.0 * dist[2] * xx * yy + dist[3] * (r2 + 2.0 * xx * xx)
+                    dy = dist[2] * (r2 + 2.0 * yy * yy) + 2.0 * dist[3] * xx * yy
+                    xx = (xd - dx) / rad
+                    yy = (yd - dy) / rad
+                u = K[0, 0] * xx + K[0, 1] * yy + K[0, 2]
+                v = K[1, 1] * yy + K[1, 2]
+            px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
+            py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
+            pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
+            x = px / pw
+            y = py / pw
+            # plate point in the world; Lambert of the point light on the plate normal
+            wx = Rp[0, 0] * x + Rp[0, 1] * y + porg[0]
+            wy = Rp[1, 0] * x + Rp[1, 1] * y + porg[1]
+            wz = Rp[2, 0] * x + Rp[2, 1] * y + porg[2]
+            lx, ly, lz = lpos[0] - wx, lpos[1] - wy, lpos[2] - wz
+            ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+            ndl = (Rp[0, 2] * lx + Rp[1, 2] * ly + Rp[2, 2] * lz) / ln
+            direct = diffuse * max(ndl, 0.0)
+            if shadow > 0.0 and sh_box[0] <= u <= sh_box[2] and sh_box[1] <= v <= sh_box[3]:
+                qx, qy, qz = cb[0] - wx, cb[1] - wy, cb[2] - wz
+                t = (qx * lx + qy * ly + qz * lz) / ln
+                if t > 0.0:
+                    perp = math.sqrt(max(qx * qx + qy * qy + qz * qz - t * t, 0.0)) - rb
+                    cs = min(max(0.5 - perp / soft, 0.0), 1.0)
+                    direct *= 1.0 - shadow * cs
+            light = (ambient + direct) * level
+            sd = max(abs(x), abs(y)) - half_width
+            c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
+            for ch in range(nch):
+                val[ch] = floor_col[ch] + (plate_col[ch] * light - floor_col[ch]) * c
+            for k in range(nmk):
+                if mk_box[k, 0] <= u <= mk_box[k, 2] and mk_box[k, 1] <= v <= mk_box[k, 3]:
+                    dxm = x - mk_xy[k, 0]
+                    dym = y - mk_xy[k, 1]
+                    c = min(max(0.5 - (math.sqrt(dxm * dxm + dym * dym) - mk_r) * edge_scale,
+                                0.0), 1.0)
+                    for ch in range(nch):
+                        val[ch] += (mk_col[ch] * light - val[ch]) * c
+            if ds_box[0] <= u <= ds_box[2] and ds_box[1] <= v <= ds_box[3]:
+                dxm = x - ds_xy[0]
+                dym = y - ds_xy[1]
+                c = min(max(0.5 - (math.sqrt(dxm * dxm + dym * dym) - ds_r) * edge_scale,
+                            0.0), 1.0)
+                for ch in range(nch):
+                    val[ch] += (ds_col[ch] * light - val[ch]) * c
+            if nk > 0 and ball_box[0] <= u <= ball_box[2] and ball_box[1] <= v <= ball_box[3]:
+                for ch in range(nch):
+                    acc[ch] = 0.0
+                dxr = ainv[0, 0] * u + ainv[0, 1] * v + ainv[0, 2]
+                dyr = ainv[1, 0] * u + ainv[1, 1] * v + ainv[1, 2]
+                dzr = ainv[2, 0] * u + ainv[2, 1] * v + ainv[2, 2]
+                for k in range(nk):
+                    C = conics[k]
+                    q0 = C[0, 0] * u + C[0, 1] * v + C[0, 2]
+                    q1 = C[1, 0] * u + C[1, 1] * v + C[1, 2]
+                    q2 = C[2, 0] * u + C[2, 1] * v + C[2, 2]
+                    f = u * q0 + v * q1 + q2
+                    g = 2.0 * math.sqrt(q0 * q0 + q1 * q1)
+                    if g > 0.0:
+                        c = min(max(0.5 - f / g, 0.0), 1.0)
+                    else:
+                        c = 1.0 if f < 0.0 else 0.0
+                    if c > 0.0:
+                        ocx = cc[0] - centres[k, 0]
+                        ocy = cc[1] - centres[k, 1]
+                        ocz = cc[2] - centres[k, 2]
+                        a = dxr * dxr + dyr * dyr + dzr * dzr
+                        b = dxr * ocx + dyr * ocy + dzr * ocz
+                        cq = ocx * ocx + ocy * ocy + ocz * ocz - rb * rb
+                        s = (-b - math.sqrt(max(b * b - a * cq, 0.0))) / a
+                        sx, sy, sz = cc[0] + s * dxr, cc[1] + s * dyr, cc[2] + s * dzr
+                        nx, ny, nz = sx - centres[k, 0], sy - centres[k, 1], sz - centres[k, 2]
+                        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+                        lx, ly, lz = lpos[0] - sx, lpos[1] - sy, lpos[2] - sz
+                        ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+                        ndl = (nx * lx + ny * ly + nz * lz) / (nn * ln)
+                        shade = (ambient + diffuse * max(ndl, 0.0)) * bnorm
+                        hl = 0.0
+                        if spec > 0.0 and ndl > 0.0:  # Blinn-Phong: half vector of light, view
+                            vx, vy, vz = cc[0] - sx, cc[1] - sy, cc[2] - sz
+                            vn = math.sqrt(vx * vx + vy * vy + vz * vz)
+                            hx, hy, hz = lx / ln + vx / vn, ly / ln + vy / vn, lz / ln + vz / vn
+                            hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+                            ndh = (nx * hx + ny * hy + nz * hz) / (nn * hn)
+                            if ndh > 0.0:
+                                hl = spec * ndh**shin
+                        for ch in range(nch):
+                            acc[ch] += c * (ball_col[ch] * shade + hl - val[ch])
+                for ch in range(nch):
+                    val[ch] += acc[ch] / nk
+            if occ[2] > occ[0]:
+                cx = min(uo + 0.5, occ[2]) - max(uo - 0.5, occ[0])
+                cy = min(vo + 0.5, occ[3]) - max(vo - 0.5, occ[1])
+                if cx > 0.0 and cy > 0.0:
+                    for ch in range(nch):
+                        val[ch] += (occ_col[ch] - val[ch]) * min(cx, 1.0) * min(cy, 1.0)
+            gg = gain
+            if uneven > 0.0:
+                du = uo - uc
+                dv = vo - vc
+                gg *= 1.0 - uneven * (du * du + dv * dv) * inv_r2
+            for ch in range(nch):
+                if fresh:
+                    nz_ = fnoise[i, j, ch]
+                else:
+                    nz_ = bank[oy[ch] + vo, ox[ch] + uo]
+                r = math.floor(val[ch] * gg + sigma * nz_ + 0.5)
+                if r < 0.0:
+                    r = 0.0
+                elif r > 255.0:
+                    r = 255.0
+                out[i, j, ch] = np.uint8(r)
+
+
+_NO_NOISE = np.zeros((1, 1, 1), np.float32)
