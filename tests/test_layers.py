@@ -31,7 +31,7 @@ ALLOWED = {
 # third-party modules that only the I/O layers may import
 IO_LIBS = {"cv2", "matplotlib", "serial"}
 # modules of the pure layers that are image work on top of the geometry: OpenCV allowed
-IMAGE_WORK = {"ballplate.vision.detect"}
+IMAGE_WORK = {"ballplate.vision.detect", "ballplate.vision.ballmodel"}
 
 
 def _modules(layer: str) -> list[tuple[str, Path]]:

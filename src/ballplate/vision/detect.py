@@ -31,7 +31,7 @@ centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numba
@@ -58,6 +58,11 @@ class Detection:
     partial : bool
         The centre comes from a robust outline fit (ball occluded or cut by the
         image border); expect a few tenths of a pixel of error.
+    size_ratio : float
+        Measured radius over the radius the camera model and the configured
+        ball give at that place in the image (NaN when the detector knows no
+        camera).  Outside ``BallDetector.size_tolerance`` of 1 the ball's size
+        disagrees with the rig file: :attr:`size_mismatch`.
     """
 
     found: bool
@@ -66,11 +71,17 @@ class Detection:
     radius_px: float = math.nan
     reason: str = ""
     partial: bool = False
+    size_ratio: float = math.nan
 
     @property
     def uv(self) -> np.ndarray:
         """(u, v) as an array, px."""
         return np.array([self.u, self.v])
+
+    @property
+    def size_mismatch(self) -> bool:
+        """Found, but more than 15 % larger or smaller than the configured ball."""
+        return self.found and math.isfinite(self.size_ratio) and abs(self.size_ratio - 1) > 0.15
 
 
 def _not_found(reason: str) -> Detection:
@@ -163,15 +174,30 @@ class BallDetector:
         max_roundness: float = 0.05,
         min_inlier_fraction: float = 0.5,
         soft_level: float = 0.3,
+        model=None,
+        polarity: str = "any",
     ) -> None:
-        if radius_range_px is None:
+        from ballplate.vision.ballmodel import BallModel
+
+        self.model = model if model is not None else BallModel()
+        scale = float(self.model.radius_scale)
+        from_camera = radius_range_px is None
+        if from_camera:
             if camera is None or params is None:
                 raise ValueError("give camera and params, or radius_range_px")
             radius_range_px = expected_radius_range(camera, params)
+            radius_range_px = (radius_range_px[0] * scale, radius_range_px[1] * scale)
         rmin, rmax = (float(r) for r in radius_range_px)
         if not 0 < rmin < rmax:
             raise ValueError(f"radius_range_px must be 0 < min < max, got {radius_range_px}")
+        if polarity not in ("bright", "any"):
+            raise ValueError(f"polarity must be 'bright' or 'any', got {polarity!r}")
+        self.polarity = polarity
         self.rmin, self.rmax = rmin, rmax
+        # accepted sizes: from the camera model, a ball up to ~40 % smaller or larger than
+        # configured is found (and flagged, Detection.size_ratio); an explicit range is strict
+        self.amin, self.amax = (rmin * 0.7, rmax * 1.4) if from_camera else (rmin, rmax)
+        self._radius_scale = scale
         # default window: the largest nominal ball (range without its margin) plus ~5 px
         self.window = int(window) if window is not None else int(2 * math.ceil(rmax / 1.2 + 5))
         self.min_contrast = float(min_contrast)
@@ -250,10 +276,12 @@ class BallDetector:
             Never raises for a bad frame; ``found`` False and a ``reason``.
         """
         img = np.asarray(image)
-        if img.ndim != 2 or img.dtype != np.uint8:
-            return _not_found(f"expected a 2-D uint8 image, got {img.dtype} {img.shape}")
+        colour = img.ndim == 3 and img.shape[2] == 3
+        if img.dtype != np.uint8 or not (img.ndim == 2 or colour):
+            return _not_found("expected a 2-D uint8 image or a (H, W, 3) uint8 BGR one, got "
+                              f"{img.dtype} {img.shape}")
         ou, ov = int(origin[0]), int(origin[1])
-        H, W = img.shape
+        H, W = img.shape[:2]
         if sensor_shape is None and self._camera is not None:
             sensor = (0, 0, self._camera.width, self._camera.height)
         elif sensor_shape is None:
@@ -265,9 +293,18 @@ class BallDetector:
             if not (math.isfinite(pu) and math.isfinite(pv)):
                 return _not_found("predicted position is not finite")
             win = int(window) if window is not None else self.window
-            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor)
+            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor, colour)
+            if not det.found and not colour and self.polarity == "any":
+                other = self._window_recentred(img, pu, pv, win, ou, ov, sensor, True)
+                det = other if other.found else det
             return det if det.found else _not_found(det.reason)
-        return self._full(img, ou, ov, sensor)
+        if colour:
+            return self._full_mapped(img, ou, ov, sensor)
+        det = self._full(img, ou, ov, sensor)
+        if not det.found and self.polarity == "any":  # a dark ball, a ball of any grey
+            other = self._full_mapped(img, ou, ov, sensor)
+            det = other if other.found else det
+        return det
 
     # ---- full frame ----------------------------------------------------------
     def _full(self, img, ou, ov, sensor) -> Detection:
@@ -311,16 +348,21 @@ class BallDetector:
         return _not_found(f"no ball in the frame ({best.reason})")
 
     # ---- window ------------------------------------------------------------------
-    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
+    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor, mapped=False) -> Detection:
         """:meth:`_window` at (pu, pv); if the blob is cut by the window's edge (the
-        guess was off), once more centred on what was seen."""
-        det = self._window(img, pu, pv, win, ou, ov, sensor)
+        guess was off), once more centred on what was seen; if it is still cut (a
+        ball larger than configured), once more in a window for the largest
+        accepted ball."""
+        det = self._window(img, pu, pv, win, ou, ov, sensor, mapped)
         if not det.found and det.reason.startswith("blob cut by the window"):
-            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor, mapped)
+            big = int(2 * math.ceil(self.amax) + 12)
+            if not det.found and det.reason.startswith("blob cut by the window") and big > win:
+                det = self._window(img, det.u - ou, det.v - ov, big, ou, ov, sensor, mapped)
         return det
 
-    def _window(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
-        H, W = img.shape
+    def _window(self, img, pu, pv, win, ou, ov, sensor, mapped=False) -> Detection:
+        H, W = img.shape[:2]
         half = win // 2
         x0 = int(round(pu)) - half
         y0 = int(round(pv)) - half
@@ -331,9 +373,91 @@ class BallDetector:
         patch = img[y0c:y1c, x0c:x1c]
         if not patch.flags.c_contiguous:
             patch = np.ascontiguousarray(patch)
+        if mapped:  # colour (or a grey ball of either polarity): the window's ball map
+            ball_map, contrast = self._ball_map(patch)
+            return self._blob(ball_map, x0c, y0c, ou, ov, sensor, contrast=contrast)
         return self._blob(patch, x0c, y0c, ou, ov, sensor)
 
-    def _blob(self, patch, x0, y0, ou, ov, sensor) -> Detection:
+    # ---- colour, either polarity ---------------------------------------------------
+    def _lab(self, patch: np.ndarray) -> np.ndarray:
+        """CIE Lab (OpenCV's 8-bit scaling) of a BGR patch; a grey patch as one channel."""
+        if patch.ndim == 3:
+            return cv2.cvtColor(patch, cv2.COLOR_BGR2Lab)
+        return patch[:, :, None]
+
+    def _ball_map(self, patch: np.ndarray) -> tuple[np.ndarray, float]:
+        """A bright-on-dark map of the ball in a window (uint8) and the ball-to-plate
+        colour distance (grey levels).  The plate's colour is the median of the window's
+        border, the ball's the median of the window's centre (where the prediction puts
+        it; else the mean of the pixels farthest from the plate's colour).  The map is
+        ``100 + 100 p``, p the projection of each pixel's BGR colour on the
+        plate-to-ball direction (0 at the plate, 1 at the ball): linear in a pixel's
+        coverage, so the anti-aliased edge keeps its sub-pixel information, whatever
+        the ball's colour or polarity.  (A rim darker than the plate, a light ball's
+        shading on a light plate, maps below 100 and does not weigh: its centre is
+        biased away from that side.)"""
+        px = patch if patch.ndim == 3 else patch[:, :, None]
+        out = np.empty(px.shape[:2], np.uint8)
+        contrast = _ball_map(px, out, self.min_contrast**2)
+        return out, contrast
+
+    def _model_lab(self, nch: int) -> np.ndarray:
+        lab = self.model.lab
+        return np.asarray(lab, float) if (lab is not None and nch == 3) else _NO_COLOUR
+
+    def _full_mapped(self, img, ou, ov, sensor) -> Detection:
+        """Full-frame search by colour distance to the plate (4x sub-sampled, then
+        :meth:`_window` on the ball map at full resolution)."""
+        s = 4
+        H, W = img.shape[:2]
+        if H < 2 * s or W < 2 * s:
+            return _not_found("image too small")
+        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
+        lab = self._lab(small)
+        ball = self._model_lab(lab.shape[2])
+        dist = np.empty(lab.shape[:2], np.uint8)
+        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist)
+        if dmax < 2 * self.min_contrast:
+            return _not_found(f"no blob of another colour than the plate (colour contrast "
+                              f"{dmax:.0f} < {2 * self.min_contrast:.0f})")
+        _, binary = cv2.threshold(dist, self.min_contrast, 255, cv2.THRESH_BINARY)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        if n <= 1:
+            return _not_found("no blob of another colour than the plate")
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
+        r0 = math.sqrt(self.rmin * self.rmax) / s
+        score = np.abs(np.log(np.maximum(areas, 0.5) / (math.pi * r0 * r0)))
+        order = np.argsort(score)[:5]
+        best = None
+        for k in order:
+            if score[k] > 2.5:
+                break
+            if ball is not _NO_COLOUR:  # a blob of another colour than the model's: not it
+                c = np.array(cv2.mean(lab, (labels == k + 1).astype(np.uint8))[:3])
+                if np.linalg.norm(c - ball) > self.model.tolerance:
+                    best = best or _not_found(
+                        f"no blob of the ball's colour (nearest {np.linalg.norm(c - ball):.0f} "
+                        f"Lab units off, tolerance {self.model.tolerance:.0f})")
+                    continue
+            cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
+            cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
+            r_c = math.sqrt(areas[k] / math.pi) * s
+            win = self.window if r_c <= self.rmax else int(2 * math.ceil(1.2 * r_c) + 12)
+            det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
+            if det.found:
+                return det
+            best = best or _not_found(det.reason)
+        if best is None:
+            big = float(np.sqrt(areas.max() / math.pi) * s)
+            return _not_found(
+                f"no blob of the ball's size (largest radius ~{big:.1f} px, "
+                f"expected {self.rmin:.1f}-{self.rmax:.1f} px)"
+            )
+        return _not_found(f"no ball in the frame ({best.reason})")
+
+    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None) -> Detection:
+        """The ball in a bright-on-dark ``patch`` (grey, or a colour map with
+        ``contrast``, the ball-to-plate colour distance, given)."""
         T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not contours:
@@ -344,6 +468,12 @@ class BallDetector:
         fg = cv2.mean(patch, binary)[0]
         total = cv2.mean(patch)[0]
         bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
+        core = contrast is not None
+        if core:  # the map is 100 at the plate's colour (the window border's median)
+            bg = 100.0
+        if core and contrast < self.min_contrast:
+            return _not_found(f"no ball-coloured blob (colour contrast {contrast:.0f} < "
+                              f"{self.min_contrast:.0f})")
         if fg - bg < self.min_contrast:
             return _not_found(f"no bright blob (contrast {fg - bg:.0f} < {self.min_contrast:.0f})")
         gx0, gy0 = ou + x0, ov + y0
@@ -385,16 +515,17 @@ class BallDetector:
             r_eq = 2.0 * det**0.25 + 0.5  # the outline runs ~0.5 px inside the edge
             spread = _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy)
             if spread <= self.max_roundness:
-                if not self.rmin <= r_eq <= self.rmax:
+                if not self.amin <= r_eq <= self.amax:
                     return _not_found(
                         f"blob radius {r_eq:.1f} px outside the expected "
-                        f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                        f"{self.amin:.1f}-{self.amax:.1f} px"
                     )
-                return self._soft_centre(patch, binary, bg, fg, gx0, gy0)
-            if r_eq > self.rmax:
+                return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
+                                                     core))
+            if r_eq > self.amax:
                 return _not_found(
                     f"blob radius {r_eq:.1f} px outside the expected "
-                    f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                    f"{self.amin:.1f}-{self.amax:.1f} px"
                 )
             pts = cnt[:, 0, :].astype(float)
             usable = np.ones(len(pts), bool)
@@ -403,15 +534,34 @@ class BallDetector:
             usable = ~sensor_edge
         return self._partial(pts, usable, gx0, gy0, patch)
 
-    def _soft_centre(self, patch, binary, bg, fg, gx0, gy0) -> Detection:
+    def _sized(self, det: Detection) -> Detection:
+        """``det`` with its size ratio to the ball the camera model expects there."""
+        if not det.found or self._camera is None:
+            return det
+        S = self._expected_shape((det.u, det.v))
+        if S is None:
+            return det
+        r_exp = float(np.linalg.det(S)) ** 0.25 * self._radius_scale
+        return replace(det, size_ratio=float(det.radius_px / r_exp))
+
+    def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
         # inside a 2-px ring around the Otsu blob (so far-away background noise does
         # not weigh in).  d well below the limb's contrast makes w saturate inside
         # the ball whatever its shading; the shading still tilts the weights of the
         # edge pixels a little (bench: ~0.03 px bias).
-        mask = cv2.dilate(binary, self._kernel, iterations=2)
         d = self.soft_level * (fg - bg)
-        a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
+        if core:
+            # a colour map may have holes inside the ball (a highlight, a shading that
+            # passes through the plate's colour): the outline's inside weighs 1
+            filled = np.zeros_like(binary)
+            cv2.drawContours(filled, [cnt], -1, 255, -1)
+            mask = cv2.dilate(filled, self._kernel, iterations=2)
+            inner = cv2.erode(filled, self._kernel, iterations=2)
+            a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d)
+        else:
+            mask = cv2.dilate(binary, self._kernel, iterations=2)
+            a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
         if a <= 0:
             return _not_found("no bright blob in the window")
         return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
@@ -427,7 +577,7 @@ class BallDetector:
         trials = 64
         idx = rng.integers(0, n, size=(trials, 3))
         c, r = _circle3(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
-        ok = np.isfinite(r) & (r >= self.rmin - 0.5) & (r <= self.rmax)
+        ok = np.isfinite(r) & (r >= self.amin - 0.5) & (r <= self.amax)
         if not np.any(ok):
             return _not_found("blob is not round (no circle of the ball's size fits its outline)")
         c, r = c[ok], r[ok]
@@ -473,11 +623,12 @@ class BallDetector:
                     Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
                     cw, _ = _kasa((E[keep] - cc) @ Wh.T)
                     cc = cc + np.linalg.solve(Wh, cw)
-        if not self.rmin <= rr <= self.rmax:
+        if not self.amin <= rr <= self.amax:
             return _not_found(
-                f"blob radius {rr:.1f} px outside the expected {self.rmin:.1f}-{self.rmax:.1f} px"
+                f"blob radius {rr:.1f} px outside the expected {self.amin:.1f}-{self.amax:.1f} px"
             )
-        return Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr), partial=True)
+        return self._sized(Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr),
+                                     partial=True))
 
 
 @numba.njit(cache=True)
@@ -516,6 +667,188 @@ def _soft_moments(patch, mask, bg, inv_d):  # pragma: no cover - compiled
                     su += x * j
                     sv += x * i
     return a, su, sv
+
+
+@numba.njit(cache=True)
+def _soft_moments_core(patch, mask, inner, bg, inv_d):  # pragma: no cover - compiled
+    """:func:`_soft_moments`, with weight 1 wherever ``inner`` != 0 (inside the outline:
+    a highlight or a shading that crosses the plate's colour leaves no hole)."""
+    h, w = patch.shape
+    a = 0.0
+    su = 0.0
+    sv = 0.0
+    for i in range(h):
+        for j in range(w):
+            if mask[i, j] != 0:
+                if inner[i, j] != 0:
+                    x = 1.0
+                else:
+                    x = (patch[i, j] - bg) * inv_d
+                    if x > 1.0:
+                        x = 1.0
+                if x > 0.0:
+                    a += x
+                    su += x * j
+                    sv += x * i
+    return a, su, sv
+
+
+_NO_COLOUR = np.zeros(3)
+
+
+@numba.njit(cache=True)
+def _border_median(lab):  # pragma: no cover - compiled
+    """Per-channel median of the outermost ring of pixels of ``lab`` (h, w, c)."""
+    h, w, nch = lab.shape
+    n = 2 * (h + w) - 4
+    bg = np.empty(nch)
+    buf = np.empty(n)
+    for ch in range(nch):
+        k = 0
+        for j in range(w):
+            buf[k] = lab[0, j, ch]
+            buf[k + 1] = lab[h - 1, j, ch]
+            k += 2
+        for i in range(1, h - 1):
+            buf[k] = lab[i, 0, ch]
+            buf[k + 1] = lab[i, w - 1, ch]
+            k += 2
+        bg[ch] = np.median(buf)
+    return bg
+
+
+@numba.njit(cache=True)
+def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
+    """``out = clip(100 + 100 (x - bg) . d / |d|^2)``, d = ball - bg (see
+    ``BallDetector._ball_map``); returns |d|."""
+    h, w, nch = px.shape
+    bg = _border_median(px)
+    col = np.empty(nch)
+    rc = max(min(h, w) // 8, 1)
+    ci, cj = h // 2, w // 2
+    cbuf = np.empty((2 * rc + 1) ** 2)
+    dc = 0.0
+    for ch in range(nch):
+        k = 0
+        for i in range(max(ci - rc, 0), min(ci + rc + 1, h)):
+            for j in range(max(cj - rc, 0), min(cj + rc + 1, w)):
+                cbuf[k] = px[i, j, ch]
+                k += 1
+        col[ch] = np.median(cbuf[:k])
+        dc += (col[ch] - bg[ch]) ** 2
+    if dc < min_d2:  # the centre looks like the plate: the pixels farthest from it
+        d2max = 0.0
+        for i in range(h):
+            for j in range(w):
+                d2 = 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    d2 += e * e
+                d2max = max(d2max, d2)
+        cnt = 0
+        for ch in range(nch):
+            col[ch] = 0.0
+        for i in range(h):
+            for j in range(w):
+                d2 = 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    d2 += e * e
+                if d2 >= 0.25 * d2max:
+                    cnt += 1
+                    for ch in range(nch):
+                        col[ch] += px[i, j, ch]
+        for ch in range(nch):
+            col[ch] /= max(cnt, 1)
+    # chromatic ball and plate: x - bg = alpha (s ball - bg), solved per pixel for
+    # (a, b) = (alpha s, alpha) by least squares; alpha is the ball's coverage whatever its
+    # shading s, and a pixel with s out of [0.5, 1.6] or off that plane (a dark marker, a
+    # shadow, another colour) is not the ball
+    n00, n01, n11 = 0.0, 0.0, 0.0
+    for ch in range(nch):
+        n00 += col[ch] * col[ch]
+        n01 -= col[ch] * bg[ch]
+        n11 += bg[ch] * bg[ch]
+    det = n00 * n11 - n01 * n01
+    dd = 0.0
+    for ch in range(nch):
+        dd += (col[ch] - bg[ch]) ** 2
+    if dd < 1.0:
+        out[:, :] = 100
+        return 0.0
+    if nch == 3 and det > 0.03 * n00 * n11:
+        i00, i01, i11 = n11 / det, -n01 / det, n00 / det
+        for i in range(h):
+            for j in range(w):
+                r0, r1, e2 = 0.0, 0.0, 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    r0 += col[ch] * e
+                    r1 -= bg[ch] * e
+                    e2 += e * e
+                a = i00 * r0 + i01 * r1
+                b = i01 * r0 + i11 * r1
+                x = b
+                if b > 0.15:
+                    res2 = 0.0
+                    for ch in range(nch):
+                        e = px[i, j, ch] - bg[ch] - a * col[ch] + b * bg[ch]
+                        res2 += e * e
+                    sh = a / b
+                    if sh < 0.5 or sh > 1.6 or res2 > 400.0 + 0.02 * e2:
+                        x = 0.0
+                x = math.floor(100.0 + 100.0 * x + 0.5)
+                out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+        return math.sqrt(dd)
+    for ch in range(nch):
+        col[ch] -= bg[ch]
+    k = 100.0 / dd
+    for i in range(h):
+        for j in range(w):
+            x = 0.0
+            for ch in range(nch):
+                x += (px[i, j, ch] - bg[ch]) * col[ch]
+            x = math.floor(100.0 + x * k + 0.5)
+            out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+    return math.sqrt(dd)
+
+
+@numba.njit(cache=True)
+def _distance_map(lab, ball, has_model, out):  # pragma: no cover - compiled
+    """Lab distance of every pixel to the plate's colour (the median of a 1-in-16
+    subsample of the frame), clipped to 255; returns the largest.  With a ball
+    colour, a pixel nearer to it than to the plate counts in full, so that a ball
+    of lightness near the plate's stands out."""
+    h, w, nch = lab.shape
+    m = ((h + 3) // 4) * ((w + 3) // 4)
+    bg = np.empty(nch)
+    buf = np.empty(m)
+    for ch in range(nch):
+        k = 0
+        for i in range(0, h, 4):
+            for j in range(0, w, 4):
+                buf[k] = lab[i, j, ch]
+                k += 1
+        bg[ch] = np.median(buf[:k])
+    dmax = 0.0
+    for i in range(h):
+        for j in range(w):
+            d2 = 0.0
+            for ch in range(nch):
+                e = lab[i, j, ch] - bg[ch]
+                d2 += e * e
+            d = math.sqrt(d2)
+            if has_model:
+                b2 = 0.0
+                for ch in range(nch):
+                    e = lab[i, j, ch] - ball[ch]
+                    b2 += e * e
+                if b2 > d2:  # nearer to the plate than to the ball: halved
+                    d *= 0.5
+            d = min(d, 255.0)
+            dmax = max(dmax, d)
+            out[i, j] = np.uint8(d)
+    return dmax
 
 
 def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
