@@ -340,20 +340,27 @@ def rig_init(path: str, force: bool) -> None:
     click.echo(f"wrote {p}")
 
 
-def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None):
+def _loop_factory(params, controller_name: str, ball_lost: float, locator=None, gains=None,
+                  rig=None):
+    """The controller and a loop factory; ``rig`` (a RigConfig) gives the detector's
+    ``[detector]`` model, the ``[limits]`` not-found time and a ``[scene]``'s lens."""
     from ballplate.control.estimate import BallEstimator, EstimatorConfig
     from ballplate.control.registry import make_controller
     from ballplate.loop import Loop, VisionLocator
     from ballplate.vision.camera import Camera
 
     controller = make_controller(controller_name, params, gains)
+    scene = rig.scene.scene() if rig is not None else None
     if locator is None:
-        locator = VisionLocator(Camera.from_params(params), params)
+        camera = scene.camera(params) if scene is not None else Camera.from_params(params)
+        detector = rig.detector.make(camera, params) if rig is not None else None
+        locator = VisionLocator(camera, params, detector=detector)
+    not_found = rig.limits.ball_not_found if rig is not None else 2.0
 
     def factory(source, actuator, recorder):
         est = BallEstimator(params, EstimatorConfig(coast_time=ball_lost))
         return Loop(source, actuator, controller, locator, params, estimator=est,
-                    recorder=recorder)
+                    recorder=recorder, not_found_timeout=not_found)
 
     return controller, factory
 
@@ -554,7 +561,8 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
     check_in_view(st, params, st_what, tilt_max)
     if rig_path:
         _check_rig_camera(rig, rig_path)
-    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains)
+    ctl, factory = _loop_factory(params, ctrl_name, rig.limits.ball_lost, gains=c.gains,
+                                 rig=rig)
     reference = _reference(ctl, st, tgt, traj, params,
                            "" if trajectory is not None else f"{key}trajectory': ", tilt_max)
     run_name = name or (rig.name if rig_path else "sim")
@@ -739,7 +747,7 @@ def replay_cmd(video, rig_path, out_dir, tilt_log, quiet) -> None:
         raise UserError(f"{video}: cannot open as a video (OpenCV cannot decode it)") from None
     params, cam = opened.params, opened.source
     ctl, factory = _loop_factory(params, rig.controller.name, rig.limits.ball_lost,
-                                 gains=rig.controller.gains)
+                                 gains=rig.controller.gains, rig=rig)
     reference = _reference(ctl, rig.controller.start, rig.controller.target,
                            rig.controller.trajectory, params,
                            f"{rig_path}: 'controller.trajectory': ")

@@ -165,6 +165,8 @@ def run_closed_loop(
     camera=None,
     recorder=None,
     progress=None,
+    scene=None,
+    detector=None,
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
@@ -173,15 +175,19 @@ def run_closed_loop(
     the estimator's assumed measurement noise).  ``progress(t, duration)`` is
     called after every frame with the run time and the run length, s.  With a
     run-folder ``recorder`` (``ballplate.rig.record.RunRecorder``) the result is
-    read from its ``log.csv`` and the run keeps no rows in memory.
+    read from its ``log.csv`` and the run keeps no rows in memory.  ``scene``: what
+    the simulated camera draws (``ballplate.vision.scene.Scene``; None: the grey
+    default); ``detector``: the locator's ``BallDetector`` (default one from the
+    camera model).
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
 
-    rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision)
+    rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision, scene=scene)
     est = BallEstimator(params)
     if vision:
-        locator = VisionLocator(camera if camera is not None else rig.camera, params)
+        locator = VisionLocator(camera if camera is not None else rig.camera, params,
+                                detector=detector)
     else:
         locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
     loop = Loop(rig, rig, make_controller(controller, params), locator, params,
@@ -550,6 +556,8 @@ def simulate(
     recorder=None,
     smooth_time: float | None = None,
     progress=None,
+    scene=None,
+    detector=None,
 ) -> RunOutcome:
     """One closed-loop run on the simulated rig.
 
@@ -580,6 +588,8 @@ def simulate(
     progress : callable, optional
         ``progress(t, duration)`` after every frame with the run time and the run
         length, s (a progress bar).
+    scene, detector
+        As for :func:`run_closed_loop`.
 
     Raises
     ------
@@ -595,7 +605,7 @@ def simulate(
         camera, source = calibrated_camera(params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
-                                  progress=progress)
+                                  progress=progress, scene=scene, detector=detector)
     row = step_metrics(result, start_a, target_a, period=period)
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source)
 
@@ -606,7 +616,8 @@ def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
     Parameters
     ----------
     result : RunResult
-        A loop or session result (``status`` "ok", "lost" or "source_ended"; its
+        A loop or session result (``status`` "ok", "lost", "source_ended" or
+        "ball_not_found"; its
         ``status`` column holds the estimator's state per frame,
         ``ballplate.loop.STATUS_CODES``).
     plant_status : str
@@ -617,7 +628,8 @@ def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
     -------
     str or None
         ``"the ball left the plate at t = 2.34 s"``, ``"the camera source ended at
-        t = ... s, before the end of the run"``, ``"the ball was never seen (N
+        t = ... s, before the end of the run"``, the ``ball_not_found`` alarm's message
+        (``"the ball was not found in the first 2.00 s (...)"``), ``"the ball was never seen (N
         frames)"``, ``"the ball was lost at t = ... s and not found again"``; None
         when the run ended with the ball tracked.
     """
@@ -633,6 +645,10 @@ def run_failure(result: RunResult, plant_status: str = "ok") -> str | None:
         return f"{what} at t = {t_end:.2f} s"
     if result.status == "source_ended":
         return f"the camera source ended at t = {t_end:.2f} s, before the end of the run"
+    if result.status == "ball_not_found" or result.meta.get("loop_status") == "ball_not_found":
+        said = [a["message"] for a in result.meta.get("alarms", [])
+                if a.get("kind") == "ball_not_found"]
+        return said[-1] if said else f"the ball was not found (t = {t_end:.2f} s)"
     if code == STATUS_CODES["init"]:
         return (f"the ball was never seen ({len(result)} frames; check that it is on the "
                 "plate and in the camera's view)")
@@ -687,6 +703,8 @@ def table2(
     vision: bool = True,
     out_dir: str | Path | None = None,
     progress=None,
+    scene=None,
+    detector=None,
 ) -> Table2Result:
     """Run the paper's three positioning experiments (Table 2) camera in the loop.
 
@@ -695,7 +713,10 @@ def table2(
     ``progress(t, total)`` is called after every frame with the simulated time
     of the runs so far and that of all three (``3 duration``), s.  Ctrl-C
     (``KeyboardInterrupt``) raises :class:`Stopped` with the rows completed
-    (their figure written first when ``out_dir`` is given).
+    (their figure written first when ``out_dir`` is given).  ``scene`` and
+    ``detector``: as for :func:`run_closed_loop` (with a scene's lens distortion,
+    localisation uses the scene's camera, as a calibration that models the lens
+    would give).
 
     Examples
     --------
@@ -716,6 +737,8 @@ def table2(
     params = params or RigParams()
     paper = load_table2()
     camera, source = calibrated_camera(params, seed) if vision else (None, "fast path")
+    if vision and scene is not None and scene.distortion:
+        camera, source = scene.camera(params), "the scene's camera (lens distortion)"
     name = resolve_name(controller)
     for pr in paper:  # every row on the plate and in view before anything runs
         plan_run(units.mm_to_m(np.array(pr.start)), units.mm_to_m(np.array(pr.target)),
@@ -732,6 +755,7 @@ def table2(
                                units.mm_to_m(np.array(pr.target)),
                                duration=duration, controller=name, seed=seed, params=params,
                                vision=vision, camera=camera, recorder=recorder,
+                               scene=scene, detector=detector,
                                progress=None if progress is None else (
                                    lambda t, _d, off=(i - 1) * duration: progress(
                                        off + t, len(paper) * duration)))

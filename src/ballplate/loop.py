@@ -31,6 +31,7 @@ class Sighting:
     position: np.ndarray | None = None  # (2,) plate frame, m
     uv: tuple[float, float] = (float("nan"), float("nan"))
     reason: str = ""
+    size_ratio: float = float("nan")  # measured / configured image radius (Detection)
 
 
 class VisionLocator:
@@ -104,10 +105,16 @@ class VisionLocator:
                                    sensor_shape=self._sensor)
         if not det.found:
             return Sighting(False, reason=det.reason)
+        if 2 * det.radius_px + 14 > self.window:  # a ball larger than configured
+            self.window = int(2 * math.ceil(1.15 * det.radius_px) + 14)
+        uv = np.array([det.u, det.v])
+        if self.camera.dist is not None:  # a lens with distortion: the ideal (pinhole) pixel
+            uv = self.camera.undistort(uv)
         # two fixed-point iterations of the silhouette-bias correction leave < 1e-6 px
         # (each shrinks the error ~1e3 times, see locate_ball)
-        pos = locate_ball(self.camera, np.array([det.u, det.v]), tilt, self.params, iterations=2)
-        return Sighting(True, np.asarray(pos, float), (float(det.u), float(det.v)))
+        pos = locate_ball(self.camera, uv, tilt, self.params, iterations=2)
+        return Sighting(True, np.asarray(pos, float), (float(det.u), float(det.v)),
+                        size_ratio=float(det.size_ratio))
 
 
 class TruthLocator:
@@ -175,7 +182,12 @@ class Loop:
     alarms : ballplate.alarms.AlarmLog, optional
         Where the run's alarms go; default a new one that forwards each alarm to
         ``recorder.write_alarm`` when the recorder has it (a run folder's
-        ``alarms.jsonl``).  The loop raises ``ball_lost`` and ``ball_found``.
+        ``alarms.jsonl``).  The loop raises ``ball_lost``, ``ball_found``,
+        ``ball_not_found`` and ``ball_size``.
+    not_found_timeout : float or None
+        The ball not found once within this long from the start of the run, s:
+        the run ends with status ``"ball_not_found"`` (alarm ``ball_not_found``,
+        its one-line message saying why the detector found nothing).  None: never.
 
     Examples
     --------
@@ -208,6 +220,7 @@ class Loop:
         recorder: Recorder | None = None,
         level_tau: float = 0.3,
         alarms: AlarmLog | None = None,
+        not_found_timeout: float | None = 2.0,
     ) -> None:
         from ballplate.control.estimate import BallEstimator
 
@@ -218,6 +231,10 @@ class Loop:
         if alarms is None:
             alarms = AlarmLog(sink=getattr(recorder, "write_alarm", None))
         self.alarms = alarms
+        self.not_found_timeout = None if not_found_timeout is None else float(not_found_timeout)
+        self._ever_found = False
+        self._last_reason = ""
+        self._size_warned = False
         self.t_run = 0.0  # run time of the last frame (its t_s), s
         self.tilt_cmd = np.zeros(2)
         self._t_last: float | None = None
@@ -246,6 +263,8 @@ class Loop:
         est.record_tilt(t_now, self.actuator.measured_tilt())
         tilt_c = est.tilt_at(frame.t_capture)
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
+        self._check_sighting(seen, frame.t_delivery - t0 if math.isfinite(frame.t_delivery)
+                             else None)
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
@@ -281,6 +300,21 @@ class Loop:
                 self._was_lost = True
             cmd = self.tilt_cmd * math.exp(-dt / self.level_tau)
         return self._limit(np.asarray(cmd, float), dt)
+
+    def _check_sighting(self, seen: Sighting, t_s: float | None) -> None:
+        """Remember whether the ball was ever found (and why not); warn once about a
+        ball whose image size disagrees with the rig file (alarm ``ball_size``)."""
+        if seen.found:
+            self._ever_found = True
+        else:
+            self._last_reason = seen.reason
+        ratio = getattr(seen, "size_ratio", math.nan)
+        if seen.found and math.isfinite(ratio) and abs(ratio - 1) > 0.15 and not self._size_warned:
+            self._size_warned = True
+            self.alarm("ball_size", f"the ball looks {100 * (ratio - 1):+.0f} % "
+                       "the size the rig file gives (ball radius and camera); it is tracked "
+                       "anyway, with the configured radius: check the ball or run "
+                       "`ballplate vision setup`", t_s=t_s)
 
     def alarm(self, kind: str, message: str, t_s: float | None = None):
         """Raise an alarm at run time ``t_s`` (default: the current frame's ``t_s``), s."""
@@ -343,7 +377,8 @@ class Loop:
             Kind ``"loop"`` (``"session"`` when the log also has a rig session's
             timing columns); ``status`` ``"ok"`` (ran its duration),
             ``"source_ended"`` (no more frames; for the simulator the ball left
-            the plate) or ``"lost"`` (ball lost at the end of the run);
+            the plate), ``"lost"`` (ball lost at the end of the run) or
+            ``"ball_not_found"`` (never found within ``not_found_timeout``);
             ``meta["lost_events"]``, how many times the ball was declared lost.
         """
         self._buffer = None if log is not None else SignalBuffer(LOOP_COLUMNS)
@@ -362,6 +397,14 @@ class Loop:
             if progress is not None:
                 progress(row["t_s"])
             if row["t_s"] >= duration:
+                break
+            if (self.not_found_timeout is not None and not self._ever_found
+                    and row["t_s"] >= self.not_found_timeout):
+                why = f": {self._last_reason}" if self._last_reason else ""
+                self.alarm("ball_not_found", f"the ball was not found in the first "
+                           f"{row['t_s']:.2f} s ({self.rows} frames; check that it is on the "
+                           f"plate and in the camera's view){why}")
+                status = "ball_not_found"
                 break
         last = self._last_row
         if status == "ok" and last is not None and last["status"] == STATUS_CODES["lost"]:

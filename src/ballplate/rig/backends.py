@@ -122,7 +122,7 @@ def open_emulated(ctx: BackendContext) -> FrameSource:
     """The simulated camera rendering the emulated board's plant."""
     from ballplate.rig.emulator import EmulatedCamera
 
-    return EmulatedCamera(ctx.emulator, seed=ctx.seed)
+    return EmulatedCamera(ctx.emulator, seed=ctx.seed, scene=ctx.rig.scene.scene())
 
 
 def open_simulated(ctx: BackendContext) -> FrameSource:
@@ -184,7 +184,7 @@ class SimulatedBackend:
         from ballplate.rig.simulated import SimulatedRig
 
         rig = SimulatedRig(ctx.params, seed=ctx.seed, ball_pos=ctx.rig.controller.start,
-                           inner_design=ctx.inner_design)
+                           inner_design=ctx.inner_design, scene=ctx.rig.scene.scene())
         ctx.simulated = rig
         ctx.clock, ctx.wait = (lambda: rig.plant.t), None
 

@@ -471,15 +471,15 @@ class EmulatedCamera:
 
     capabilities = frozenset({CAP_ROI, CAP_TRUTH, CAP_STATUS})
 
-    def __init__(self, emulator: BoardEmulator, seed: int = 0) -> None:
+    def __init__(self, emulator: BoardEmulator, seed: int = 0, scene=None) -> None:
         from ballplate.vision.camera import Camera
         from ballplate.vision.render import Renderer
 
         self.emulator = emulator
         p = emulator.params
         self.params = p
-        self.camera = Camera.from_params(p)
-        self.renderer = Renderer(self.camera, p, seed=seed)
+        self.camera = scene.camera(p) if scene is not None else Camera.from_params(p)
+        self.renderer = Renderer(self.camera, p, seed=seed, scene=scene)
         self.period = p.camera.period
         self.latency = p.camera.latency
         with emulator.lock:
@@ -513,7 +513,7 @@ class EmulatedCamera:
         self.index = k
         _, t_capture, truth = snap
         image = self.renderer.render(truth["tilt"], truth["ball_pos"],
-                                     ball_vel=truth["ball_vel"], roi=roi)
+                                     ball_vel=truth["ball_vel"], roi=roi, t=t_capture)
         origin = (roi[0], roi[1]) if roi is not None else (0, 0)
         return Frame(image, t_capture, k, origin, t_delivery, dict(truth))
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +123,106 @@ class SafetyConfig:
     budget: float = param(
         0.5, unit="1", bounds=POSITIVE,
         doc="warn when a frame's processing takes more than this fraction of the frame period")
+    ball_not_found: float = param(
+        2.0, unit="s", file_unit="ms", key="ball_not_found_ms", bounds=POSITIVE,
+        doc="the ball not found once this long after the start: the run fails "
+        "(status ball_not_found, exit 1)")
+
+
+@documented
+@dataclass(frozen=True)
+class DetectorConfig:
+    """``[detector]``: the ball's colour and size model (``ballplate vision setup`` writes it)."""
+
+    polarity: str = param("any", choices=("any", "bright"),
+                          doc='"any": a ball of any colour, lighter or darker than the plate; '
+                          '"bright": only a ball brighter than the plate (grey frames)')
+    ball_lab: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="1", bounds=Bounds(0.0, 255.0),
+        doc="the ball's mean colour, OpenCV 8-bit Lab (L, a, b); [0, 0, 0]: none, the "
+        "detector takes the ball's colour from each frame")
+    tolerance: float = param(40.0, unit="1", bounds=POSITIVE,
+                             doc="largest Lab distance of a blob's colour from ball_lab")
+    radius_scale: float = param(
+        1.0, unit="1", bounds=POSITIVE,
+        doc="measured image radius over the camera model's for the configured ball; scales "
+        "the size gate (localisation keeps the configured ball radius)")
+    radius_px: float = param(0.0, unit="px", bounds=NONNEGATIVE,
+                             doc="median measured image radius (information; 0: not measured)")
+
+    def model(self) -> Any:
+        """The :class:`ballplate.vision.ballmodel.BallModel` of this section."""
+        from ballplate.vision.ballmodel import BallModel
+
+        lab = None if self.ball_lab == (0.0, 0.0, 0.0) else self.ball_lab
+        return BallModel(lab=lab, tolerance=self.tolerance, radius_scale=self.radius_scale,
+                         radius_px=self.radius_px or math.nan)
+
+    def make(self, camera: Any, params: RigParams) -> Any:
+        """The :class:`ballplate.vision.detect.BallDetector` of this section."""
+        from ballplate.vision.detect import BallDetector
+
+        return BallDetector(camera, params, model=self.model(), polarity=self.polarity)
+
+
+def _scene_fields() -> dict[str, Any]:
+    from ballplate.vision.scene import Scene
+
+    return {f.name: getattr(Scene(), f.name) for f in fields(Scene)}
+
+
+@documented
+@dataclass(frozen=True)
+class SceneConfig:
+    """``[scene]``: what the simulated camera draws (ballplate.vision.scene.Scene)."""
+
+    enabled: bool = param(False, doc="draw this scene; false: the grey default renderer")
+    colour: bool = param(True, doc="BGR frames (false: grey)")
+    ball_bgr: tuple[float, float, float] = param((240.0, 240.0, 240.0), unit="1",
+                                                 bounds=Bounds(0.0, 255.0),
+                                                 doc="ball colour (B, G, R) at its brightest")
+    plate_bgr: tuple[float, float, float] = param((80.0, 80.0, 80.0), unit="1",
+                                                  bounds=Bounds(0.0, 255.0), doc="plate colour")
+    floor_bgr: tuple[float, float, float] = param((40.0, 40.0, 40.0), unit="1",
+                                                  bounds=Bounds(0.0, 255.0),
+                                                  doc="table colour outside the plate")
+    light_pos: tuple[float, float, float] = param(
+        (0.3, -0.2, 1.0), unit="m", file_unit="mm", key="light_pos_mm",
+        doc="point light, world frame")
+    shadow: float = param(0.0, unit="1", bounds=Bounds(0.0, 1.0),
+                          doc="share of the diffuse light the ball's shadow takes (0: none)")
+    specular: float = param(0.0, unit="grey levels", bounds=NONNEGATIVE,
+                            doc="peak of the ball's highlight (0: none)")
+    uneven: float = param(0.0, unit="1", bounds=Bounds(0.0, 1.0, hi_open=True),
+                          doc="illumination drop at the image corners (0: even)")
+    flicker: float = param(0.0, unit="1", bounds=Bounds(0.0, 1.0, hi_open=True),
+                           doc="brightness change during a run, 1 + flicker sin(2 pi t / 2 s)")
+    distortion: tuple[float, float, float, float, float] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0), unit="1",
+        doc="lens distortion (k1, k2, p1, p2, k3) of the simulated camera")
+    markers: bool = param(True, doc="draw the calibration markers")
+    distractor: bool = param(False, doc="draw a disc of another colour on the plate")
+    distractor_xy: tuple[float, float] = param((-0.06, 0.03), unit="m", file_unit="mm",
+                                               key="distractor_mm", axes=("x", "y"),
+                                               doc="its centre, plate frame")
+    distractor_bgr: tuple[float, float, float] = param((200.0, 90.0, 30.0), unit="1",
+                                                       bounds=Bounds(0.0, 255.0),
+                                                       doc="its colour")
+    motion_blur: bool = param(True, doc="blur the ball over the exposure")
+    noise_sigma: float = param(-1.0, unit="grey levels",
+                               doc="sensor noise; < 0: the parameters' camera.noise_sigma")
+
+    def scene(self) -> Any:
+        """The :class:`ballplate.vision.scene.Scene`, or None when not enabled."""
+        if not self.enabled:
+            return None
+        from ballplate.vision.scene import Scene
+
+        kw = {k: getattr(self, k) for k in _scene_fields() if hasattr(self, k)}
+        kw["distractor_xy"] = self.distractor_xy if self.distractor else None
+        kw["noise_sigma"] = None if self.noise_sigma < 0 else self.noise_sigma
+        kw["distortion"] = () if not any(self.distortion) else self.distortion
+        return Scene(**kw)
 
 
 def _controller_names() -> list[str]:
@@ -259,6 +359,8 @@ class RigConfig:
         "and these)")
     controller: ControllerConfig = section(
         ControllerConfig, doc="which controller, where the ball goes, and gain overrides")
+    detector: DetectorConfig = section(DetectorConfig, doc="the ball's colour and size model")
+    scene: SceneConfig = section(SceneConfig, doc="what the simulated camera draws")
     source: str = param("<defaults>", in_file=False, doc="where it was read from")
 
     def to_dict(self) -> dict[str, Any]:

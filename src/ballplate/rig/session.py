@@ -371,6 +371,7 @@ def run_session(
                 "ok": "run completed",
                 "source_ended": "the camera source ended",
                 "lost": "run completed with the ball lost",
+                "ball_not_found": "the ball was not found",
             }.get(status, status)
             if (status == "source_ended" and CAP_STATUS in capabilities(rig.source)
                     and rig.source.status != "ok"):

@@ -238,6 +238,9 @@ class SimulatedRig:
     inner_design : ballplate.control.InnerDesign, optional
         Gains of the board's inner loop (default
         :func:`ballplate.control.design_inner_pid`).
+    scene : ballplate.vision.scene.Scene, optional
+        What the camera draws (colour, light, lens distortion...); None: the grey
+        default renderer.
 
     Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
     ``settle_level``, and ``roi`` when it renders.
@@ -267,6 +270,7 @@ class SimulatedRig:
         ball_vel: tuple[float, float] = (0.0, 0.0),
         render: bool = True,
         inner_design: Any = None,
+        scene: Any = None,
     ) -> None:
         from ballplate.model.sim import Plant
         from ballplate.rig.firmware import Firmware
@@ -284,8 +288,9 @@ class SimulatedRig:
             from ballplate.vision.camera import Camera
             from ballplate.vision.render import Renderer
 
-            self.camera = Camera.from_params(params)
-            self.renderer = Renderer(self.camera, params, seed=seed)
+            # a scene (ballplate.vision.scene.Scene) draws colour, light, lens distortion
+            self.camera = scene.camera(params) if scene is not None else Camera.from_params(params)
+            self.renderer = Renderer(self.camera, params, seed=seed, scene=scene)
         self._next = 0
         self._closed = False
 
@@ -347,7 +352,7 @@ class SimulatedRig:
             origin = (0, 0)
         else:
             image = self.renderer.render(truth["tilt"], truth["ball_pos"],
-                                         ball_vel=truth["ball_vel"], roi=roi)
+                                         ball_vel=truth["ball_vel"], roi=roi, t=t_cap)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
                      t_delivery=board.t, truth=truth)
