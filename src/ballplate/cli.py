@@ -1128,3 +1128,145 @@ def demo_cmd(out_dir, quiet) -> None:
                    allow_nan=False) + "\n")
     click.echo(f"wrote {folder}/ (fig6_{pid.controller}.png, fig6_{best.controller}.png, "
                "summary.json)")
+
+
+# ---- detect, vision setup ------------------------------------------------------------------
+def _rig_detector(rig_path, any_size: bool = False):
+    """The detector of a rig file's ``[detector]`` and camera; without a rig file one
+    that finds a ball of any colour and polarity with an image radius of 6-60 px."""
+    from ballplate.vision.detect import BallDetector
+
+    if not rig_path or any_size:
+        return BallDetector(radius_range_px=(6.0, 60.0)), None
+    from ballplate.rig.rigfile import load_rig
+    from ballplate.vision.camera import Camera
+
+    rig = load_rig(rig_path)
+    params = rig.params()
+    scene = rig.scene.scene()
+    camera = scene.camera(params) if scene is not None else Camera.from_params(params)
+    return rig.detector.make(camera, params), rig
+
+
+@main.command("detect", short_help="Find the ball in images or a video; how well it works.")
+@click.argument("source")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="Rig file: camera model and [detector] (default: any ball of 6-60 px).")
+@click.option("--truth", "truth_path", type=click.Path(dir_okay=False),
+              help="CSV with columns index,u,v (true centres, px): adds error statistics.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+def detect_cmd(source, rig_path, truth_path, as_json) -> None:
+    """Run the ball detector on an image, a folder of images (sorted by name) or a video.
+
+    The first frame is searched whole, the next ones in a window around the last
+    detection (a whole-frame search after a miss), as the loop does.  Prints how
+    many frames have the ball and the median detection time; with --json one
+    object {"frames": [{"index", "found", "u", "v", "radius_px", "reason"}, ...],
+    "found_pct", "median_ms"} (u, v in full-image OpenCV pixels: the centre of
+    pixel row i, column j is at u = j, v = i; null when not found), and with
+    --truth also "error": {"n", "missed", "rms_px", "median_px", "max_px",
+    "bias_px"}.  Works without a rig file.
+
+    \b
+    Examples:
+      ballplate detect frame.png
+      ballplate detect runs/lab1/video.avi --rig lab.toml --json
+      ballplate detect shots/ --truth shots/truth.csv
+    """
+    import json
+    from collections import Counter
+
+    from ballplate.rig.cameras import iter_frames
+    from ballplate.vision.sequence import detect_frames, error_stats, load_truth
+
+    truth = load_truth(truth_path) if truth_path else None
+    detector, _ = _rig_detector(rig_path)
+    detector.warm_up()  # compiled kernels loaded before the first frame is timed
+    rep = detect_frames(iter_frames(source), detector)
+    out = rep.to_json()
+    if truth is not None:
+        out["error"] = error_stats(rep, truth)
+    if as_json:
+        click.echo(json.dumps(out, allow_nan=False))
+        return
+    n = len(rep.frames)
+    click.echo(f"{source}: ball found in {sum(f['found'] for f in rep.frames)} of {n} frames "
+               f"({rep.found_pct:.1f} %), median {rep.median_ms:.3f} ms per frame")
+    for reason, k in Counter(f["reason"] for f in rep.frames if not f["found"]).most_common(3):
+        click.echo(f"  not found in {k} frame(s): {reason}")
+    if truth is not None:
+        e = out["error"]
+        if e["n"]:
+            click.echo(f"  centre error over {e['n']} frames: RMS {e['rms_px']:.3f} px, median "
+                       f"{e['median_px']:.3f} px, max {e['max_px']:.3f} px, bias "
+                       f"({e['bias_px'][0]:+.3f}, {e['bias_px'][1]:+.3f}) px")
+        else:
+            click.echo("  centre error: no frame with both a detection and a true centre")
+
+
+@main.group("vision", short_help="The ball's colour and size: learn them from frames.")
+def vision_group() -> None:
+    """The vision: learn the ball's colour and size from frames (`ballplate vision setup`)."""
+
+
+@vision_group.command("setup", short_help="Learn the ball's colour and size; write [detector].")
+@click.argument("source")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default="rig.toml",
+              show_default=True, help="Rig file to write the [detector] section into "
+              "(created with defaults if missing; its camera model sets the expected size).")
+@click.option("--background", type=click.Path(dir_okay=False),
+              help="An image of the empty plate: the ball is then what differs from it.")
+@click.option("--frames", "n_frames", type=click.IntRange(min=1), default=50, show_default=True,
+              help="Frames to use from a video, folder or camera.")
+def vision_setup_cmd(source, rig_path, background, n_frames) -> None:
+    """Learn the ball's colour model and image radius from frames; write [detector].
+
+    SOURCE is an image, a folder of images, a video or a camera index.  With
+    --background (a frame of the empty plate) the ball is the round blob that
+    differs from it; otherwise the most ball-like round blob the detector finds
+    (a ball of any colour, lighter or darker than the plate).  The ball's mean
+    colour (Lab) and its size relative to the camera model's prediction for the
+    configured ball are written to the rig file's [detector] section (the rest
+    of the file is written back with its values).  A ball more than 15 % larger
+    or smaller than configured is said (check ball.radius in the parameters).
+
+    \b
+    Examples:
+      ballplate vision setup 0 --rig lab.toml --frames 30
+      ballplate vision setup shots/ --rig lab.toml --background empty.png
+    """
+    from dataclasses import replace
+    from pathlib import Path
+
+    from ballplate.errors import UserError
+    from ballplate.rig.cameras import _read_image, iter_frames
+    from ballplate.rig.rigfile import RigConfig, load_rig, save_rig
+    from ballplate.vision.ballmodel import learn_ball_model
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.detect import BallDetector
+
+    path = Path(rig_path)
+    rig = load_rig(path) if path.exists() else replace(RigConfig(), source=str(path))
+    params = rig.params()
+    scene = rig.scene.scene()
+    camera = scene.camera(params) if scene is not None else Camera.from_params(params)
+    detector = BallDetector(camera, params, polarity=rig.detector.polarity)
+    bg = _read_image(Path(background)) if background else None
+    try:
+        model, rep = learn_ball_model((img for _, img in iter_frames(source, n_frames)),
+                                      detector, background=bg)
+    except ValueError as exc:
+        raise UserError(f"{source}: {exc}") from None
+    lab = model.lab or (0.0, 0.0, 0.0)
+    det = replace(rig.detector, ball_lab=tuple(float(c) for c in lab),
+                  radius_scale=model.radius_scale, radius_px=model.radius_px)
+    save_rig(replace(rig, detector=det), path, params)
+    colour = (f"Lab ({lab[0]:.0f}, {lab[1]:.0f}, {lab[2]:.0f})" if model.lab is not None
+              else "none (grey frames)")
+    click.echo(f"ball found in {rep['used']} of {rep['frames']} frames: radius "
+               f"{model.radius_px:.1f} px ({100 * (model.radius_scale - 1):+.0f} % of the "
+               f"camera model's), colour {colour}; wrote [detector] to {path}")
+    if abs(model.radius_scale - 1) > 0.15:
+        click.echo(f"ballplate: warning: the ball looks {100 * (model.radius_scale - 1):+.0f} % "
+                   "the size the parameters give (ball.radius, camera): check them; the "
+                   "detector's size gate now follows the measured size", err=True)

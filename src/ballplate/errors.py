@@ -115,6 +115,10 @@ class FrameSizeError(UserError):
 
 
 # ---- runtime failures --------------------------------------------------------------------
+class FrameSourceError(UserError):
+    """An image, folder of images or video that cannot be read (``ballplate detect``)."""
+
+
 class HardwareError(RuntimeFailure):
     """A device failed at run time (port gone, timeouts, garbage); one-line message."""
 

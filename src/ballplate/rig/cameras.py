@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ballplate.errors import CameraError, FrameSizeError
+from ballplate.errors import CameraError, FrameSizeError, FrameSourceError
 from ballplate.interfaces import CAP_EOF, CAP_ROI, Frame
 
 
@@ -49,6 +49,10 @@ class OpenCVCamera:
 
     Notes
     -----
+    Frames come as the device gives them: BGR (H, W, 3) from a colour camera or
+    video; grey (H, W) from a grey one, and from a source whose first frame has
+    three equal channels (a grey video, which OpenCV decodes to BGR), so that a
+    grey source keeps its grey frames.  :attr:`colour` says which.
     At the end of a file :attr:`eof` is True and :meth:`read` returns None.
     Capabilities: ``roi`` (cut out after capture); a file also ``eof``.
     """
@@ -99,9 +103,10 @@ class OpenCVCamera:
         self.expected_size = None if expected_size is None else (
             int(expected_size[0]), int(expected_size[1]))
         self.size_from = size_from
+        self.colour: bool | None = None  # known at the first frame
 
     def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Next frame as grey uint8 (the ROI is cut out after capture), or None."""
+        """Next frame, uint8 BGR or grey (the ROI is cut out after capture), or None."""
         if self.eof:
             return None
         ok, img = self.cap.read()
@@ -111,7 +116,11 @@ class OpenCVCamera:
             return None
         t_now = self.clock()
         self.index += 1
-        if img.ndim == 3:
+        if self.colour is None:
+            self.colour = img.ndim == 3 and not (
+                np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 0],
+                                                                          img[..., 2]))
+        if img.ndim == 3 and not self.colour:
             img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
         if self.index == 1 and self.expected_size is not None:
             self._check_size(img.shape[1], img.shape[0])
@@ -140,7 +149,7 @@ class OpenCVCamera:
         origin = (0, 0)
         if roi is not None:
             u0, v0, w, h = (int(v) for v in roi)
-            H, W = img.shape
+            H, W = img.shape[:2]
             u0, v0 = max(0, min(u0, W - 1)), max(0, min(v0, H - 1))
             img = np.ascontiguousarray(img[v0 : v0 + h, u0 : u0 + w])
             origin = (u0, v0)
@@ -171,3 +180,79 @@ class OpenCVCamera:
         self.cap.release()
 
 
+
+
+# ==== frames from files ===================================================================
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
+"""File name endings read as images (case-insensitive)."""
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FrameSourceError(f"{path}: cannot read as an image (OpenCV cannot decode it)")
+    if img.dtype != np.uint8:
+        raise FrameSourceError(f"{path}: {img.dtype} pixels; give 8-bit images")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    return img
+
+
+def iter_frames(source: str | int, limit: int | None = None):
+    """Frames of an image, a folder of images (sorted by name), a video file or a
+    camera device (an int, or a string of digits): yields ``(index, image)``, the
+    image uint8 BGR or grey as the source gives it.
+
+    Raises
+    ------
+    FrameSourceError
+        A missing path, a folder without images, an image or video that cannot be read.
+    CameraError
+        A camera device that cannot be opened.
+    """
+    if isinstance(source, int) or str(source).isdigit():
+        cam = OpenCVCamera(int(source))
+        try:
+            for k in range(limit if limit is not None else 10**9):
+                f = cam.read()
+                if f is None:
+                    break
+                yield k, f.image
+        finally:
+            cam.close()
+        return
+    path = Path(str(source))
+    if not path.exists():
+        raise FrameSourceError(f"{path}: no such file or folder")
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise FrameSourceError(f"{path}: no images in this folder (looked for "
+                                   f"{', '.join(IMAGE_SUFFIXES)})")
+        for k, p in enumerate(files[:limit]):
+            yield k, _read_image(p)
+        return
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        yield 0, _read_image(path)
+        return
+    try:
+        cam = OpenCVCamera(str(path))
+    except CameraError:
+        raise FrameSourceError(f"{path}: cannot open as an image or a video") from None
+    try:
+        k = 0
+        while limit is None or k < limit:
+            f = cam.read()
+            if f is None:
+                break
+            yield k, f.image
+            k += 1
+        if k == 0:
+            raise FrameSourceError(f"{path}: no frame could be read (not a video OpenCV "
+                                   "can decode?)")
+    finally:
+        cam.close()

@@ -248,7 +248,7 @@ class RunRecorder:
         Parameters
         ----------
         image : numpy.ndarray
-            uint8 grey image, the full sensor or a patch at ``origin``.
+            uint8 grey or BGR image, the full sensor or a patch at ``origin``.
         origin : tuple of int
             Pixel offset (u0, v0) of a patch in the full sensor.
         detection_uv, target_uv : tuple of float, optional
@@ -264,10 +264,10 @@ class RunRecorder:
 
         h, w = image.shape[:2]
         W, H = size if size is not None else (w + origin[0], h + origin[1])
-        canvas = np.zeros((H, W), np.uint8)
+        canvas = np.zeros((H, W, *image.shape[2:]), np.uint8)
         u0, v0 = origin
         canvas[v0 : v0 + h, u0 : u0 + w] = image[: H - v0, : W - u0]
-        bgr = cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
+        bgr = canvas if canvas.ndim == 3 else cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
         if detection_uv is not None and all(math.isfinite(c) for c in detection_uv):
             c = (int(round(detection_uv[0])), int(round(detection_uv[1])))
             cv2.circle(bgr, c, 12, (0, 255, 0), 1, cv2.LINE_AA)

@@ -242,6 +242,12 @@ class BallDetector:
         side = int(2 * math.ceil(r) + 24)
         img = np.full((side, side), 40, np.uint8)
         cv2.circle(img, (side // 2, side // 2), int(round(r)), 220, -1, cv2.LINE_AA)
+        # the colour and either-polarity paths have kernels of their own
+        bgr = np.full((side, side, 3), (185, 185, 185), np.uint8)
+        cv2.circle(bgr, (side // 2, side // 2), int(round(r)), (40, 120, 235), -1, cv2.LINE_AA)
+        self.detect(bgr, sensor_shape=(side, side))
+        self.detect(bgr, predicted_uv=(side / 2, side / 2), sensor_shape=(side, side))
+        self.detect(255 - img, sensor_shape=(side, side))
         return self.detect(img, sensor_shape=(side, side))
 
     def detect(
