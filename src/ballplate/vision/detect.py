@@ -207,6 +207,7 @@ class BallDetector:
         self._kernel = np.ones((3, 3), np.uint8)
         self._camera = camera if (camera is not None and params is not None) else None
         self._rb = float(params.ball.radius) if params is not None else 0.0
+        self._radius_grid = None
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -520,7 +521,7 @@ class BallDetector:
                 return _not_found("blob is degenerate (a line)")
             r_eq = 2.0 * det**0.25 + 0.5  # the outline runs ~0.5 px inside the edge
             spread = _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy)
-            if spread <= self.max_roundness:
+            if spread <= (self.max_roundness * 0.6 if core else self.max_roundness):
                 if not self.amin <= r_eq <= self.amax:
                     return _not_found(
                         f"blob radius {r_eq:.1f} px outside the expected "
@@ -541,14 +542,31 @@ class BallDetector:
         return self._partial(pts, usable, gx0, gy0, patch)
 
     def _sized(self, det: Detection) -> Detection:
-        """``det`` with its size ratio to the ball the camera model expects there."""
+        """``det`` with its size ratio to the ball the camera model expects there
+        (the area-equivalent radius of the expected outline ellipse, interpolated in
+        a 33 x 25 grid over the sensor computed on first use)."""
         if not det.found or self._camera is None:
             return det
-        S = self._expected_shape((det.u, det.v))
-        if S is None:
+        if self._radius_grid is None:
+            cam = self._camera
+            gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
+            grid = np.full((25, 33), np.nan)
+            for i, v in enumerate(gv):
+                for j, u in enumerate(gu):
+                    S = self._expected_shape((u, v))
+                    if S is not None:
+                        grid[i, j] = float(np.linalg.det(S)) ** 0.25
+            self._radius_grid = (gu, gv, grid)
+        gu, gv, grid = self._radius_grid
+        x = min(max(det.u / gu[-1] * 32, 0.0), 32.0)
+        y = min(max(det.v / gv[-1] * 24, 0.0), 24.0)
+        j, i = min(int(x), 31), min(int(y), 23)
+        fx, fy = x - j, y - i
+        r_exp = ((1 - fy) * ((1 - fx) * grid[i, j] + fx * grid[i, j + 1])
+                 + fy * ((1 - fx) * grid[i + 1, j] + fx * grid[i + 1, j + 1]))
+        if not math.isfinite(r_exp):
             return det
-        r_exp = float(np.linalg.det(S)) ** 0.25 * self._radius_scale
-        return replace(det, size_ratio=float(det.radius_px / r_exp))
+        return replace(det, size_ratio=float(det.radius_px / (r_exp * self._radius_scale)))
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
@@ -564,7 +582,15 @@ class BallDetector:
             cv2.drawContours(filled, [cnt], -1, 255, -1)
             mask = cv2.dilate(filled, self._kernel, iterations=2)
             inner = cv2.erode(filled, self._kernel, iterations=2)
-            a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d)
+            a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d, 0.0, 0.0, -1.0)
+            # something of the ball's colour touching it (a marker of a grey between the
+            # ball's and the plate's) is cut off by a disc 2 px beyond the ball's radius
+            for _ in range(2):
+                if a <= 0:
+                    break
+                rd = math.sqrt(a / math.pi) + 2.0
+                a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d, su / a, sv / a,
+                                               rd * rd)
         else:
             mask = cv2.dilate(binary, self._kernel, iterations=2)
             a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
@@ -676,16 +702,17 @@ def _soft_moments(patch, mask, bg, inv_d):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _soft_moments_core(patch, mask, inner, bg, inv_d):  # pragma: no cover - compiled
+def _soft_moments_core(patch, mask, inner, bg, inv_d, cx, cy, r2):  # pragma: no cover
     """:func:`_soft_moments`, with weight 1 wherever ``inner`` != 0 (inside the outline:
-    a highlight or a shading that crosses the plate's colour leaves no hole)."""
+    a highlight or a shading that crosses the plate's colour leaves no hole), only
+    within ``sqrt(r2)`` of (cx, cy) when ``r2`` > 0."""
     h, w = patch.shape
     a = 0.0
     su = 0.0
     sv = 0.0
     for i in range(h):
         for j in range(w):
-            if mask[i, j] != 0:
+            if mask[i, j] != 0 and (r2 <= 0.0 or (j - cx) ** 2 + (i - cy) ** 2 <= r2):
                 if inner[i, j] != 0:
                     x = 1.0
                 else:

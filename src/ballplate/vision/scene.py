@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SCENES", "Scene"]
+__all__ = ["SCENES", "Scene", "scene_cases", "silhouette_centre"]
 
 BGR = tuple[float, float, float]
 
@@ -169,3 +169,56 @@ SCENES: dict[str, Scene] = {
     "uneven_flicker": Scene(uneven=0.35, flicker=0.2),
 }
 """The scene matrix (the bench and the tests set the ball's speed and place per scene)."""
+
+
+def silhouette_centre(camera, params, tilt, pos) -> np.ndarray:
+    """Where a detector should put the ball: the centre of its outline ellipse, px
+    (:meth:`Camera.sphere_image_centre`), moved by the camera's lens distortion."""
+    from ballplate.vision.localize import ball_centre_world
+
+    e = camera.sphere_image_centre(ball_centre_world(params, np.asarray(tilt, float),
+                                                     np.asarray(pos, float)),
+                                   float(params.ball.radius))
+    return camera._distort(e) if camera.dist is not None else e
+
+
+def scene_cases(name: str, camera, params, n: int, seed: int = 0):
+    """``n`` ball placements for scene ``name`` of :data:`SCENES`: tilts (n, 2), rad,
+    positions (n, 2), m, velocities (n, 2), m/s.
+
+    Tilts within +-0.1 rad and positions within +-100 mm with the ball wholly in
+    view; ``"motion_blur"`` moves at 0.5 m/s in a random direction; ``"border"``
+    puts the ball's centre within 10 px of the image's right or bottom edge, the
+    plate level (the ball cut by the border by up to ~70 % of its radius).
+    """
+    from ballplate.vision.localize import ball_centre_world
+
+    rng = np.random.default_rng(seed)
+    W, H = camera.width, camera.height
+    tilts, poss, vels = [], [], []
+    c0 = ball_centre_world(params, np.zeros(2), np.zeros(2))
+    lim = float(params.plate.half_width) - float(params.ball.radius)
+    while len(tilts) < n:
+        vel = np.zeros(2)
+        if name == "border":
+            tilt = np.zeros(2)
+            d = rng.uniform(-10, 10)
+            uv = (W - 1 + d, rng.uniform(150, 330)) if rng.random() < 0.5 else (
+                rng.uniform(350, 550), H - 1 + d)
+            C, ray = camera.ray(np.array(uv, float))
+            pos = (C + (c0[2] - C[2]) / ray[2] * ray)[:2]
+            if np.abs(pos).max() > lim:
+                continue
+        else:
+            tilt = rng.uniform(-0.1, 0.1, 2)
+            pos = rng.uniform(-0.1, 0.1, 2)
+            if name == "motion_blur":
+                a = rng.uniform(0, 2 * np.pi)
+                vel = 0.5 * np.array([np.cos(a), np.sin(a)])
+            u, v = silhouette_centre(camera, params, tilt, pos)
+            if not (30 <= u <= W - 31 and 30 <= v <= H - 31):
+                continue
+        tilts.append(tilt)
+        poss.append(pos)
+        vels.append(vel)
+    return np.array(tilts), np.array(poss), np.array(vels)

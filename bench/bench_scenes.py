@@ -1,0 +1,128 @@
+"""Scene-matrix benchmark (issue 9): the detector on real scenes, with no setup.
+
+For every scene of ``ballplate.vision.scene.SCENES`` (640x480, noise sigma 4
+unless the scene sets its own): frames found and centre error RMS in full-frame
+and window mode, the median detection time per call (colour conversion
+included) on one core, and Table 2 with the default controller, camera in the
+loop, that scene drawn (worst final error per axis over the three runs).  The
+peers' figures quoted in the issue (their own frames) stand beside each row.
+
+Run: ``python bench/bench_scenes.py [--frames N] [--no-table2] [SCENE ...]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _table import pin_one_core, print_table  # noqa: E402
+
+from ballplate.experiments import table2  # noqa: E402
+from ballplate.model.params import RigParams  # noqa: E402
+from ballplate.vision.detect import BallDetector  # noqa: E402
+from ballplate.vision.render import Renderer  # noqa: E402
+from ballplate.vision.scene import SCENES, scene_cases, silhouette_centre  # noqa: E402
+
+PEERS = {  # the issue's figures on its own frames: Moab (orange only), a white-ball peer, Hough
+    "orange": "Moab 7.6 ms / 0.087 px; Hough 1.9 ms / 0.5 px",
+    "white": "white-ball peer 1.1 ms / 0.12 px; Hough 1.9 ms / 0.5 px",
+    "other": "Hough 1.9 ms / 0.5 px",
+}
+GLARE = {"shadow", "specular"}  # centre target 0.2 px (shadow or glare), else 0.1 px
+
+
+def _peer(name: str) -> str:
+    sc = SCENES[name]
+    b, g, r = sc.ball_bgr
+    if r > 200 and b < 80:
+        return PEERS["orange"]
+    return PEERS["white"] if min(sc.ball_bgr) > 200 else PEERS["other"]
+
+
+def _per_call(fn, items, repeats: int = 5) -> float:
+    """Median over ``repeats`` passes of the mean time per call over ``items``, s."""
+    fn(items[0])
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for it in items:
+            fn(it)
+        out.append((time.perf_counter() - t0) / len(items))
+    return float(np.median(out))
+
+
+def scene_row(name: str, n: int, params: RigParams) -> dict:
+    sc = SCENES[name]
+    cam = sc.camera(params)
+    ren = Renderer(cam, params, seed=1, scene=sc)
+    det = BallDetector(cam, params)
+    det.warm_up()
+    T, P, V = scene_cases(name, cam, params, n, seed=3)
+    rng = np.random.default_rng(0)
+    frames = []
+    for i, (t, q, v) in enumerate(zip(T, P, V, strict=True)):
+        e = silhouette_centre(cam, params, t, q)
+        frames.append((ren.render(t, q, ball_vel=v, t=0.02 * i), e, e + rng.uniform(-3, 3, 2)))
+    out = {}
+    for mode in ("full", "window"):
+        err, found = [], 0
+        for img, e, guess in frames:
+            d = det.detect(img) if mode == "full" else det.detect(img, predicted_uv=guess)
+            if d.found:
+                found += 1
+                err.append(d.uv - e)
+        rms = float(np.sqrt(np.mean(np.sum(np.square(err), axis=1)))) if err else float("nan")
+        if mode == "full":
+            t = _per_call(lambda f: det.detect(f[0]), frames)
+        else:
+            t = _per_call(lambda f: det.detect(f[0], predicted_uv=f[2]), frames * 10)
+        out[mode] = (100.0 * found / n, rms, t)
+    return out
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", nargs="*", default=list(SCENES))
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--no-table2", action="store_true")
+    a = ap.parse_args(argv)
+    pin_one_core()
+    cv2.setNumThreads(1)
+    p = RigParams()
+    p4 = replace(p, camera=replace(p.camera, noise_sigma=4.0))
+    rows = []
+    for name in a.scenes:
+        r = scene_row(name, a.frames, p4)
+        lim = 0.2 if name in GLARE else 0.1
+        peer = _peer(name)
+        for mode, tmax in (("full", 0.5e-3), ("window", 0.05e-3)):
+            pct, rms, t = r[mode]
+            rows.append((f"{name}, {mode}: found", f"{pct:.1f} %", ">= 99.5 %", pct >= 99.5))
+            rows.append((f"{name}, {mode}: centre RMS", f"{rms:.3f} px", f"<= {lim} px",
+                         rms <= lim))
+            rows.append((f"{name}, {mode}: time [{peer}]", f"{t * 1e3:.4f} ms",
+                         f"<= {tmax * 1e3:g} ms", t <= tmax))
+        if not a.no_table2:
+            res = table2("default", seed=0, scene=SCENES[name])
+            worst = max(max(row["error_mm"]) for row in res.rows)
+            rows.append((f"{name}: Table 2 ({res.controller}, camera in the loop), worst",
+                         f"{worst:.3f} mm", "<= 0.2 mm", worst <= 0.2))
+        print(f"... {name} done", file=sys.stderr, flush=True)
+    print_table(rows)
+
+
+if __name__ == "__main__":
+    main()
