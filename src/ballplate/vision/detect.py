@@ -423,10 +423,11 @@ class BallDetector:
         lab = self._lab(small)
         ball = self._model_lab(lab.shape[2])
         dist = np.empty(lab.shape[:2], np.uint8)
-        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist)
-        if dmax < 2 * self.min_contrast:
+        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist,
+                             (1.5 * self.model.tolerance) ** 2)
+        if dmax < self.min_contrast:
             return _not_found(f"no blob of another colour than the plate (colour contrast "
-                              f"{dmax:.0f} < {2 * self.min_contrast:.0f})")
+                              f"{dmax:.0f} < {self.min_contrast:.0f})")
         _, binary = cv2.threshold(dist, self.min_contrast, 255, cv2.THRESH_BINARY)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
         if n <= 1:
@@ -449,7 +450,7 @@ class BallDetector:
             cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
             cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
             r_c = math.sqrt(areas[k] / math.pi) * s
-            win = self.window if r_c <= self.rmax else int(2 * math.ceil(1.2 * r_c) + 12)
+            win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
             det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
             if det.found:
                 return det
@@ -847,11 +848,10 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _distance_map(lab, ball, has_model, out):  # pragma: no cover - compiled
+def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compiled
     """Lab distance of every pixel to the plate's colour (the median of a 1-in-16
     subsample of the frame), clipped to 255; returns the largest.  With a ball
-    colour, a pixel nearer to it than to the plate counts in full, so that a ball
-    of lightness near the plate's stands out."""
+    colour, only pixels within ``sqrt(tol2)`` of it count (the others are 0)."""
     h, w, nch = lab.shape
     m = ((h + 3) // 4) * ((w + 3) // 4)
     bg = np.empty(nch)
@@ -876,8 +876,8 @@ def _distance_map(lab, ball, has_model, out):  # pragma: no cover - compiled
                 for ch in range(nch):
                     e = lab[i, j, ch] - ball[ch]
                     b2 += e * e
-                if b2 > d2:  # nearer to the plate than to the ball: halved
-                    d *= 0.5
+                if b2 > tol2:  # not of the ball's colour: not a candidate
+                    d = 0.0
             d = min(d, 255.0)
             dmax = max(dmax, d)
             out[i, j] = np.uint8(d)

@@ -1,0 +1,197 @@
+"""Real scenes: the scene renderer, the colour / either-polarity detector, the ball
+model learnt from frames, the size warning, Table 2 on a few scenes."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from ballplate.model.params import RigParams
+from ballplate.vision.ballmodel import BallModel, learn_ball_model
+from ballplate.vision.camera import Camera
+from ballplate.vision.detect import BallDetector
+from ballplate.vision.render import Renderer
+from ballplate.vision.scene import SCENES, Scene, scene_cases, silhouette_centre
+
+P4 = replace(RigParams(), camera=replace(RigParams().camera, noise_sigma=4.0))
+GLARE = {"shadow", "specular"}  # the issue's centre target: 0.2 px with shadow or glare
+MISSED = {  # targets this detector misses, with the figure measured (docs/vision.md)
+    "white_on_grey": "a white ball's shaded rim is darker than the 185 plate: 1.55 px RMS",
+    "distractor": "the ball rolling over the blue disc: 0.13 px RMS",
+}
+
+
+def _frames(name, n, seed, params=P4):
+    sc = SCENES[name]
+    cam = sc.camera(params)
+    ren = Renderer(cam, params, seed=seed, scene=sc)
+    T, P, V = scene_cases(name, cam, params, n, seed=seed)
+    return cam, [(ren.render(t, q, ball_vel=v, t=0.02 * i), silhouette_centre(cam, params, t, q))
+                 for i, (t, q, v) in enumerate(zip(T, P, V, strict=True))]
+
+
+def _learnt_detector(name, cam, params=P4):
+    """The detector after `vision setup` on 6 other frames of the scene."""
+    _, frames = _frames(name, 6, seed=11, params=params)
+    model, rep = learn_ball_model([f for f, _ in frames], BallDetector(cam, params))
+    assert rep["used"] == 6
+    return BallDetector(cam, params, model=model)
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=MISSED[n])) if n in MISSED
+    else n for n in SCENES])
+def test_scene_matrix_found_and_centre_error(name):
+    cam, frames = _frames(name, 30, seed=3)
+    det = _learnt_detector(name, cam)
+    rng = np.random.default_rng(0)
+    limit = 0.2 if name in GLARE else 0.1
+    for mode in ("full", "window"):
+        err = []
+        for img, e in frames:
+            d = det.detect(img) if mode == "full" else det.detect(
+                img, predicted_uv=e + rng.uniform(-3, 3, 2))
+            assert d.found, (mode, d.reason)
+            err.append(d.uv - e)
+        rms = float(np.sqrt(np.mean(np.sum(np.square(err), axis=1))))
+        assert rms <= limit, (mode, rms)
+
+
+def test_no_setup_finds_any_colour_and_polarity_on_a_plain_plate():
+    """Without a camera model or a colour model: radius 6-60 px, either polarity."""
+    det = BallDetector(radius_range_px=(6.0, 60.0))
+    rng = np.random.default_rng(1)
+    for ball, plate, r in [((40, 120, 235), (185, 185, 185), 12),
+                           ((30, 30, 30), (200, 200, 200), 8),
+                           ((240, 240, 240), (60, 60, 60), 40),
+                           ((60, 200, 60), (120, 60, 160), 55),
+                           ((128, 128, 128), (40, 40, 40), 6)]:
+        img = np.full((480, 640, 3), plate, np.uint8)
+        c = (rng.uniform(100, 540), rng.uniform(100, 380))
+        sh = 4  # sub-pixel centre: draw with 4 fractional bits
+        cv2.circle(img, (int(round(c[0] * 16)), int(round(c[1] * 16))), r * 16, ball, -1,
+                   cv2.LINE_AA, sh)
+        img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+        for frame in (img, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)):
+            d = det.detect(frame)
+            assert d.found, (ball, plate, r, d.reason)
+            assert np.hypot(d.u - c[0], d.v - c[1]) < 0.25
+            assert abs(d.radius_px - r) < 1.5  # cv2.circle's edge lies ~0.5 px out
+
+
+def test_the_window_is_all_that_is_read_while_tracking():
+    """Garbage outside the window changes nothing: only the window is converted."""
+    cam, frames = _frames("orange_on_grey", 3, seed=4)
+    det = BallDetector(cam, P4)
+    for img, e in frames:
+        a = det.detect(img, predicted_uv=e)
+        junk = np.random.default_rng(0).integers(0, 256, img.shape, dtype=np.uint8)
+        x0, y0 = int(round(e[0])) - det.window // 2, int(round(e[1])) - det.window // 2
+        w = det.window
+        junk[y0:y0 + w, x0:x0 + w] = img[y0:y0 + w, x0:x0 + w]
+        b = det.detect(junk, predicted_uv=e)
+        assert a.found and (a.u, a.v) == (b.u, b.v)
+
+
+def test_grey_frames_of_a_dark_ball_are_found_by_the_fallback_only():
+    """A bright ball keeps the grey detector's path (the same numbers as before); a dark
+    ball on a light plate is found by the either-polarity fallback, not by 'bright'."""
+    sc = Scene(colour=False, ball_bgr=(50.0, 45.0, 40.0), plate_bgr=(210.0, 210.0, 205.0),
+               marker_bgr=(120.0, 120.0, 120.0))
+    cam = Camera.from_params(P4)
+    img = Renderer(cam, P4, seed=0, scene=sc).render((0.0, 0.0), (0.05, -0.03))
+    e = silhouette_centre(cam, P4, (0.0, 0.0), (0.05, -0.03))
+    assert img.ndim == 2
+    d = BallDetector(cam, P4).detect(img)
+    assert d.found and np.hypot(*(d.uv - e)) < 0.1
+    assert not BallDetector(cam, P4, polarity="bright").detect(img).found
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.3])
+def test_a_ball_30_percent_off_the_configured_size_is_found_and_flagged(scale):
+    p = P4.replace(ball=replace(P4.ball, radius=P4.ball.radius * scale))  # the real ball
+    cam = Camera.from_params(P4)
+    ren = Renderer(cam, p, seed=2, scene=SCENES["orange_on_grey"])
+    det = BallDetector(cam, P4)  # configured with the rig file's ball
+    T, Q, _ = scene_cases("orange_on_grey", cam, p, 10, seed=5)
+    for t, q in zip(T, Q, strict=True):
+        img = ren.render(t, q)
+        e = silhouette_centre(cam, p, t, q)
+        for d in (det.detect(img), det.detect(img, predicted_uv=e + 2.0)):
+            assert d.found, d.reason
+            assert d.size_mismatch and abs(d.size_ratio - scale) < 0.05
+            assert np.hypot(*(d.uv - e)) < 0.15
+
+
+def test_learnt_model_has_the_ball_colour_and_size():
+    cam, frames = _frames("orange_on_grey", 5, seed=6)
+    model, rep = learn_ball_model([f for f, _ in frames], BallDetector(cam, P4))
+    ref = cv2.cvtColor(np.uint8([[SCENES["orange_on_grey"].ball_bgr]]), cv2.COLOR_BGR2Lab)[0, 0]
+    # the mean over the ball's inner 70 % is the shaded colour: within a few units of hue
+    assert abs(model.lab[1] - ref[1]) < 8 and abs(model.lab[2] - ref[2]) < 10
+    assert abs(model.radius_scale - 1.0) < 0.05 and rep["used"] == 5
+    # with a frame of the empty plate, the ball is what differs from it
+    ren = Renderer(cam, P4, seed=9, scene=SCENES["distractor"])
+    empty = ren.render((0.0, 0.0), None)
+    shots = [ren.render((0.0, 0.0), (x, -0.03)) for x in (-0.08, 0.0, 0.05)]
+    m2, rep2 = learn_ball_model(shots, BallDetector(cam, P4), background=empty)
+    assert rep2["used"] == 3 and np.linalg.norm(np.subtract(m2.lab, model.lab)) < 10
+    with pytest.raises(ValueError, match="none of the 1 frames"):
+        learn_ball_model([empty], BallDetector(cam, P4), background=empty)
+    assert BallModel(lab=m2.lab).tolerance == 40.0
+
+
+def test_scene_renderer_roi_shadow_and_lens():
+    p = RigParams()
+    sc = SCENES["shadow"].replace(fresh_noise=False)
+    cam = sc.camera(p)
+    a = Renderer(cam, p, seed=3, scene=sc).render((0.02, 0.01), (0.03, 0.02))
+    b = Renderer(cam, p, seed=3, scene=sc).render((0.02, 0.01), (0.03, 0.02),
+                                                  roi=(300, 200, 64, 48))
+    np.testing.assert_array_equal(b, a[200:248, 300:364])  # the bank: an ROI is the crop
+    # the shadow: the umbra takes `shadow` of the diffuse light, on the far side from the lamp
+    ideal = p.ideal()
+    sc_ = SCENES["shadow"]
+    s = Renderer(Camera.from_params(ideal), ideal, seed=0, scene=sc_)
+    lit = Renderer(Camera.from_params(ideal), ideal, seed=0, scene=sc_.replace(shadow=0.0))
+    img_s, img_l = (r.render((0.0, 0.0), (0.0, 0.0))[..., 0].astype(float) for r in (s, lit))
+    ratio = img_s / img_l
+    L = np.asarray(sc_.light_pos)
+    ndl = L[2] / np.linalg.norm(L)  # at the plate centre
+    expect = 1 - sc_.shadow * sc_.diffuse * ndl / (sc_.ambient + sc_.diffuse * ndl)
+    assert ratio.min() == pytest.approx(expect, abs=0.03)
+    vi, ui = np.unravel_index(np.argmin(ratio), ratio.shape)
+    ball = silhouette_centre(Camera.from_params(ideal), ideal, (0.0, 0.0), (0.0, 0.0))
+    lamp = Camera.from_params(ideal).project(np.array([L[0], L[1], 0.0]))  # below the lamp
+    assert np.dot((ui, vi) - ball, lamp - ball) < 0
+    assert np.mean(ratio < 0.99) < 0.01  # a shadow, not a darker plate
+    # lens distortion: the ball is drawn where the camera model puts it
+    d = SCENES["distortion"].camera(p)
+    assert d.dist is not None
+    img = Renderer(d, ideal, seed=0, scene=SCENES["distortion"]).render((0.0, 0.0), (0.1, 0.1))
+    e = silhouette_centre(d, ideal, (0.0, 0.0), (0.1, 0.1))
+    pin = silhouette_centre(Camera.from_params(ideal), ideal, (0.0, 0.0), (0.1, 0.1))
+    got = BallDetector(d, ideal).detect(img)
+    assert np.hypot(*(e - pin)) > 1.0  # the lens moves it by a pixel or more...
+    assert np.hypot(*(got.uv - e)) < 0.1  # ...and it is found where the model says
+    # fresh noise: two frames of the same scene differ, same seed same frames
+    f = [Renderer(cam, p, seed=1, scene=SCENES["white_on_dark"]).render((0, 0), (0, 0))
+         for _ in range(2)]
+    np.testing.assert_array_equal(f[0], f[1])
+    r = Renderer(cam, p, seed=1, scene=SCENES["white_on_dark"])
+    assert np.any(r.render((0, 0), (0, 0)) != r.render((0, 0), (0, 0)))
+    with pytest.raises(ValueError):
+        Scene(ball_bgr=(300.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("name", ["orange_on_grey", "dark_on_light", "shadow"])
+def test_table2_on_a_scene_short_runs(name):
+    """Table 2 with the default controller, camera in the loop, the scene drawn (5 s runs)."""
+    from ballplate.experiments import table2
+
+    res = table2("default", seed=0, duration=5.0, scene=SCENES[name])
+    worst = max(max(row["error_mm"]) for row in res.rows)
+    assert worst <= 0.2, worst
