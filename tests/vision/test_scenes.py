@@ -19,8 +19,7 @@ from ballplate.vision.scene import SCENES, Scene, scene_cases, silhouette_centre
 P4 = replace(RigParams(), camera=replace(RigParams().camera, noise_sigma=4.0))
 GLARE = {"shadow", "specular"}  # the centre target: 0.2 px with shadow or glare
 MISSED = {  # targets this detector misses, with the figure measured (docs/vision.md)
-    "white_on_grey": "a white ball's shaded rim is darker than the 185 plate: 1.55 px RMS",
-    "distractor": "the ball rolling over the blue disc: 0.13 px RMS",
+    "white_on_grey": "a white ball's shaded rim is darker than the 185 plate: 2.3 px RMS",
 }
 
 

@@ -102,7 +102,7 @@ def test_vision_setup_writes_the_detector_section(tmp_path):
     r = CliRunner().invoke(main, ["vision", "setup", str(shots), "--rig", str(rig),
                                   "--background", str(tmp_path / "empty.png")])
     assert r.exit_code == 0, r.output
-    assert "ball found in 3 of 3 frames" in r.stdout and "looks -29 %" in r.stderr
+    assert "ball found in 3 of 3 frames" in r.stdout and "looks -30 %" in r.stderr
     cfg = load_rig(rig)
     assert cfg.detector.radius_scale == pytest.approx(0.7, abs=0.04)
     assert cfg.detector.ball_lab[2] > 170  # orange: b* well above neutral (128)

@@ -51,8 +51,9 @@ class OpenCVCamera:
     -----
     Frames come as the device gives them: BGR (H, W, 3) from a colour camera or
     video; grey (H, W) from a grey one, and from a source whose first frame has
-    three equal channels (a grey video, which OpenCV decodes to BGR), so that a
-    grey source keeps its grey frames.  :attr:`colour` says which.
+    three equal channels, within 4 grey levels of codec noise (a grey video,
+    which OpenCV decodes to BGR), so that a grey source keeps its grey frames.
+    :attr:`colour` says which.
     At the end of a file :attr:`eof` is True and :meth:`read` returns None.
     Capabilities: ``roi`` (cut out after capture); a file also ``eof``.
     """
@@ -116,10 +117,12 @@ class OpenCVCamera:
             return None
         t_now = self.clock()
         self.index += 1
-        if self.colour is None:
-            self.colour = img.ndim == 3 and not (
-                np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 0],
-                                                                          img[..., 2]))
+        if self.colour is None:  # a grey source (its channels equal but for codec noise)
+            if img.ndim == 3:
+                c = img.astype(np.int16)
+                spread = max(int(np.abs(c[..., 0] - c[..., 1]).max()),
+                             int(np.abs(c[..., 0] - c[..., 2]).max()))
+            self.colour = img.ndim == 3 and spread > 4
         if img.ndim == 3 and not self.colour:
             img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
         if self.index == 1 and self.expected_size is not None:

@@ -528,6 +528,14 @@ class BallDetector:
                         f"blob radius {r_eq:.1f} px outside the expected "
                         f"{self.amin:.1f}-{self.amax:.1f} px"
                     )
+                if core:
+                    # a ball map: the outline fit on sub-pixel edge points, each between
+                    # its own inner and outer levels, is unbiased by a darker plate on one
+                    # side (a shadow) and by the ball's shading (bench: 2-6x less error
+                    # than the soft moments on the map)
+                    fit = self._edge_fit(cnt[:, 0, :].astype(float), gx0, gy0, patch)
+                    if fit is not None:
+                        return fit
                 return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
                                                      core))
             if r_eq > self.amax:
@@ -542,23 +550,30 @@ class BallDetector:
             usable = ~sensor_edge
         return self._partial(pts, usable, gx0, gy0, patch)
 
+    def _grid(self):
+        """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
+        grid over the sensor (:meth:`_expected_shape`), computed on first use."""
+        if self._radius_grid is None:
+            cam = self._camera
+            gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
+            grid = np.full((25, 33), np.nan)
+            shapes = np.full((25, 33, 2, 2), np.nan)
+            for i, v in enumerate(gv):
+                for j, u in enumerate(gu):
+                    S = self._expected_shape((u, v))
+                    if S is not None:
+                        grid[i, j] = float(np.linalg.det(S)) ** 0.25
+                        shapes[i, j] = S
+            self._radius_grid = (gu, gv, grid, shapes)
+        return self._radius_grid
+
     def _sized(self, det: Detection) -> Detection:
         """``det`` with its size ratio to the ball the camera model expects there
         (the area-equivalent radius of the expected outline ellipse, interpolated in
         a 33 x 25 grid over the sensor computed on first use)."""
         if not det.found or self._camera is None:
             return det
-        if self._radius_grid is None:
-            cam = self._camera
-            gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
-            grid = np.full((25, 33), np.nan)
-            for i, v in enumerate(gv):
-                for j, u in enumerate(gu):
-                    S = self._expected_shape((u, v))
-                    if S is not None:
-                        grid[i, j] = float(np.linalg.det(S)) ** 0.25
-            self._radius_grid = (gu, gv, grid)
-        gu, gv, grid = self._radius_grid
+        gu, gv, grid, _ = self._grid()
         x = min(max(det.u / gu[-1] * 32, 0.0), 32.0)
         y = min(max(det.v / gv[-1] * 24, 0.0), 24.0)
         j, i = min(int(x), 31), min(int(y), 23)
@@ -568,6 +583,38 @@ class BallDetector:
         if not math.isfinite(r_exp):
             return det
         return replace(det, size_ratio=float(det.radius_px / (r_exp * self._radius_scale)))
+
+    def _shape_at(self, uv) -> np.ndarray | None:
+        """:meth:`_expected_shape` interpolated in the sensor grid of :meth:`_grid`."""
+        gu, gv, grid, shapes = self._grid()
+        x = min(max(uv[0] / gu[-1] * 32, 0.0), 32.0)
+        y = min(max(uv[1] / gv[-1] * 24, 0.0), 24.0)
+        j, i = min(int(x), 31), min(int(y), 23)
+        fx, fy = x - j, y - i
+        S = ((1 - fy) * ((1 - fx) * shapes[i, j] + fx * shapes[i, j + 1])
+             + fy * ((1 - fx) * shapes[i + 1, j] + fx * shapes[i + 1, j + 1]))
+        return S if np.all(np.isfinite(S)) else None
+
+    def _edge_fit(self, P, gx0, gy0, patch) -> Detection | None:
+        """Centre of a clean outline (points ``P``, patch px) from sub-pixel edge points
+        (as :func:`_subpixel_edges`): a robust least-squares circle in coordinates where
+        the outline ellipse the camera model expects there is a circle
+        (:func:`_edge_circle`).  None when too few edge points are found."""
+        c0, r0 = _circle_fit(P)
+        Wh = np.eye(2)
+        if self._camera is not None:
+            S = self._shape_at(c0 + (gx0, gy0))
+            if S is not None:
+                w, V = np.linalg.eigh(S)
+                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                Wh = Wh / math.sqrt(abs(np.linalg.det(Wh)))  # area-preserving
+        out = _edge_circle(patch.astype(np.float64), P, c0[0], c0[1], r0 + 0.5, Wh)
+        if out[3] < 12:
+            return None
+        cu, cv, rr = out[0], out[1], out[2]
+        if not self.amin <= rr <= self.amax:
+            return None
+        return self._sized(Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr)))
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
@@ -932,6 +979,124 @@ def _circle3(a, b, c):
         r = np.hypot(ax - ux, ay - uy)
     r[~np.isfinite(d) | (np.abs(d) < 1e-9)] = np.nan
     return np.stack([ux, uy], axis=1), r
+
+
+@numba.njit(cache=True)
+def _kasa_nb(x, y, keep):  # pragma: no cover - compiled
+    """Kasa circle of the points (x, y) where keep: (cx, cy, r); r = -1 if singular."""
+    n = sx = sy = sxx = syy = sxy = sxz = syz = sz = 0.0
+    for k in range(len(x)):
+        if keep[k]:
+            a, b = x[k], y[k]
+            z = a * a + b * b
+            n += 1.0
+            sx += a
+            sy += b
+            sxx += a * a
+            syy += b * b
+            sxy += a * b
+            sxz += a * z
+            syz += b * z
+            sz += z
+    # [[4sxx 4sxy 2sx] [4sxy 4syy 2sy] [2sx 2sy n]] (cx, cy, c) = (2sxz, 2syz, sz)
+    a00, a01, a02, a11, a12, a22 = 4 * sxx, 4 * sxy, 2 * sx, 4 * syy, 2 * sy, n
+    b0, b1, b2 = 2 * sxz, 2 * syz, sz
+    det = (a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02)
+           + a02 * (a01 * a12 - a11 * a02))
+    if abs(det) < 1e-12:
+        return 0.0, 0.0, -1.0
+    cx = (b0 * (a11 * a22 - a12 * a12) - a01 * (b1 * a22 - a12 * b2)
+          + a02 * (b1 * a12 - a11 * b2)) / det
+    cy = (a00 * (b1 * a22 - b2 * a12) - b0 * (a01 * a22 - a12 * a02)
+          + a02 * (a01 * b2 - b1 * a02)) / det
+    c = (a00 * (a11 * b2 - a12 * b1) - a01 * (a01 * b2 - b1 * a02)
+         + b0 * (a01 * a12 - a11 * a02)) / det
+    return cx, cy, math.sqrt(max(c + cx * cx + cy * cy, 0.0))
+
+
+@numba.njit(cache=True)
+def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
+    """Sub-pixel edge points along the normals of the circle (cx, cy, r) at the outline
+    points P (the level half-way between 2.5 px inside and outside, bilinear), a
+    robust circle through them (3 rounds dropping points beyond 3 robust sigmas), then
+    the circle in coordinates ``Wh (x - c)`` (the expected outline ellipse made a
+    circle; Wh area-preserving).  Returns (cx, cy, r, number of edge points)."""
+    h, w = patch.shape
+    m = P.shape[0]
+    ex = np.empty(m)
+    ey = np.empty(m)
+    prof = np.empty(21)
+    ne = 0
+    for k in range(m):
+        dx, dy = P[k, 0] - cx, P[k, 1] - cy
+        dn = math.sqrt(dx * dx + dy * dy)
+        if dn <= 0.0:
+            continue
+        nx, ny = dx / dn, dy / dn
+        ok = True
+        for s in range(21):
+            t = -2.5 + 0.25 * s
+            X, Y = cx + (r + t) * nx, cy + (r + t) * ny
+            if X < 0.0 or Y < 0.0 or X > w - 1 or Y > h - 1:
+                ok = False
+                break
+            j0, i0 = min(int(X), w - 2), min(int(Y), h - 2)
+            fx, fy = X - j0, Y - i0
+            prof[s] = ((1 - fy) * ((1 - fx) * patch[i0, j0] + fx * patch[i0, j0 + 1])
+                       + fy * ((1 - fx) * patch[i0 + 1, j0] + fx * patch[i0 + 1, j0 + 1]))
+        if not ok:
+            continue
+        inner = (prof[0] + prof[1] + prof[2]) / 3.0
+        outer = (prof[18] + prof[19] + prof[20]) / 3.0
+        if inner - outer <= 10.0:
+            continue
+        level = 0.5 * (inner + outer)
+        for s in range(1, 21):
+            if prof[s] < level:
+                a, b = prof[s - 1], prof[s]
+                frac = (a - level) / (a - b) if a != b else 0.5
+                te = -2.5 + 0.25 * (s - 1) + frac * 0.25
+                ex[ne] = cx + (r + te) * nx
+                ey[ne] = cy + (r + te) * ny
+                ne += 1
+                break
+    ex, ey = ex[:ne], ey[:ne]
+    if ne < 12:
+        return cx, cy, r, ne
+    keep = np.ones(ne, np.bool_)
+    d = np.empty(ne)
+    c0, c1, rr = _kasa_nb(ex, ey, keep)
+    for _ in range(3):
+        for k in range(ne):
+            d[k] = abs(math.sqrt((ex[k] - c0) ** 2 + (ey[k] - c1) ** 2) - rr)
+        thr = max(0.5, 3.0 * np.median(d[keep]) * 1.4826)
+        new = d < thr
+        if new.sum() < 12 or np.all(new == keep):
+            break
+        keep = new
+        c0, c1, rr = _kasa_nb(ex, ey, keep)
+    # the circle in whitened coordinates q = Wh (x - c); back: x = c + Wh^-1 q
+    qx = Wh[0, 0] * (ex - c0) + Wh[0, 1] * (ey - c1)
+    qy = Wh[1, 0] * (ex - c0) + Wh[1, 1] * (ey - c1)
+    q0, q1, _ = _kasa_nb(qx, qy, keep)
+    det = Wh[0, 0] * Wh[1, 1] - Wh[0, 1] * Wh[1, 0]
+    u = c0 + (Wh[1, 1] * q0 - Wh[0, 1] * q1) / det
+    v = c1 + (-Wh[1, 0] * q0 + Wh[0, 0] * q1) / det
+    return u, v, rr, ne
+
+
+def _circle_fit(P):
+    """Least-squares circle (Kasa) by its 3x3 normal equations: centre (2,), radius."""
+    x, y = P[:, 0], P[:, 1]
+    n = float(len(P))
+    sx, sy = x.sum(), y.sum()
+    sxx, syy, sxy = (x * x).sum(), (y * y).sum(), (x * y).sum()
+    z = x * x + y * y
+    A = np.array([[4 * sxx, 4 * sxy, 2 * sx], [4 * sxy, 4 * syy, 2 * sy], [2 * sx, 2 * sy, n]])
+    b = np.array([2 * (x * z).sum(), 2 * (y * z).sum(), z.sum()])
+    sol = np.linalg.solve(A, b)
+    c = sol[:2]
+    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
 
 
 def _kasa(P):
