@@ -17,7 +17,7 @@ Examples
 >>> frames = []
 >>> for k in range(3):   # a dark ball moving right on a light plate
 ...     img = np.full((120, 160), 200, np.uint8)
-...     cv2.circle(img, (60 + 5 * k, 50), 12, 40, -1, cv2.LINE_AA)
+...     _ = cv2.circle(img, (60 + 5 * k, 50), 12, 40, -1, cv2.LINE_AA)
 ...     frames.append(img)
 >>> rep = detect_frames(enumerate(frames), BallDetector(radius_range_px=(6, 60)))
 >>> rep.found_pct, [round(f["u"]) for f in rep.frames]
