@@ -104,6 +104,19 @@ def main(argv=None) -> None:
     p = RigParams()
     p4 = replace(p, camera=replace(p.camera, noise_sigma=4.0))
     rows = []
+    # the grey default detector on grey frames, timed in the same run (a load reference)
+    cam = SCENES["white_on_dark"].camera(p4)
+    ren = Renderer(cam, p4, seed=1)
+    det = BallDetector(cam, p4)
+    det.warm_up()
+    T, P, _ = scene_cases("white_on_dark", cam, p4, 50, seed=3)
+    grey = [(ren.render(t, q), silhouette_centre(cam, p4, t, q) + 2.0)
+            for t, q in zip(T, P, strict=True)]
+    tf = _per_call(lambda f: det.detect(f[0]), grey)
+    tw = _per_call(lambda f: det.detect(f[0], predicted_uv=f[1]), grey * 10)
+    rows.append(("reference: grey default detector (issue 3), full / window, same machine",
+                 f"{tf * 1e3:.3f} / {tw * 1e3:.4f} ms", "<= 0.5 / 0.05 ms",
+                 tf <= 0.5e-3 and tw <= 0.05e-3))
     for name in a.scenes:
         r = scene_row(name, a.frames, p4)
         lim = 0.2 if name in GLARE else 0.1
