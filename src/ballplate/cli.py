@@ -1206,7 +1206,13 @@ def detect_cmd(source, rig_path, truth_path, as_json) -> None:
 
 @main.group("vision", short_help="The ball's colour and size: learn them from frames.")
 def vision_group() -> None:
-    """The vision: learn the ball's colour and size from frames (`ballplate vision setup`)."""
+    """The vision: learn the ball's colour and size from frames (`ballplate vision setup`).
+
+    \b
+    Examples:
+      ballplate vision setup 0 --rig lab.toml --frames 30
+      ballplate detect runs/lab1/video.avi --rig lab.toml
+    """
 
 
 @vision_group.command("setup", short_help="Learn the ball's colour and size; write [detector].")
