@@ -1,7 +1,8 @@
 """Scene-matrix benchmark (issue 9): the detector on real scenes, with no setup.
 
 For every scene of ``ballplate.vision.scene.SCENES`` (640x480, noise sigma 4
-unless the scene sets its own): frames found and centre error RMS in full-frame
+unless the scene sets its own), with the detector after ``ballplate vision
+setup`` on 6 other frames of the scene: frames found and centre error RMS in full-frame
 and window mode, the median detection time per call (colour conversion
 included) on one core, and Table 2 with the default controller, camera in the
 loop, that scene drawn (worst final error per axis over the three runs).  The
@@ -32,6 +33,7 @@ from _table import pin_one_core, print_table  # noqa: E402
 
 from ballplate.experiments import table2  # noqa: E402
 from ballplate.model.params import RigParams  # noqa: E402
+from ballplate.vision.ballmodel import learn_ball_model  # noqa: E402
 from ballplate.vision.detect import BallDetector  # noqa: E402
 from ballplate.vision.render import Renderer  # noqa: E402
 from ballplate.vision.scene import SCENES, scene_cases, silhouette_centre  # noqa: E402
@@ -68,7 +70,13 @@ def scene_row(name: str, n: int, params: RigParams) -> dict:
     sc = SCENES[name]
     cam = sc.camera(params)
     ren = Renderer(cam, params, seed=1, scene=sc)
-    det = BallDetector(cam, params)
+    # the detector after `ballplate vision setup` on 6 other frames of the scene
+    T0, P0, V0 = scene_cases(name, cam, params, 6, seed=11)
+    shots = Renderer(cam, params, seed=5, scene=sc)
+    model, _ = learn_ball_model([shots.render(t, q, ball_vel=v)
+                                 for t, q, v in zip(T0, P0, V0, strict=True)],
+                                BallDetector(cam, params))
+    det = BallDetector(cam, params, model=model)
     det.warm_up()
     T, P, V = scene_cases(name, cam, params, n, seed=3)
     rng = np.random.default_rng(0)

@@ -107,9 +107,7 @@ class VisionLocator:
             return Sighting(False, reason=det.reason)
         if 2 * det.radius_px + 14 > self.window:  # a ball larger than configured
             self.window = int(2 * math.ceil(1.15 * det.radius_px) + 14)
-        uv = np.array([det.u, det.v])
-        if self.camera.dist is not None:  # a lens with distortion: the ideal (pinhole) pixel
-            uv = self.camera.undistort(uv)
+        uv = np.array([det.u, det.v])  # locate_ball removes a lens distortion itself
         # two fixed-point iterations of the silhouette-bias correction leave < 1e-6 px
         # (each shrinks the error ~1e3 times, see locate_ball)
         pos = locate_ball(self.camera, uv, tilt, self.params, iterations=2)

@@ -186,7 +186,7 @@ def test_scene_renderer_roi_shadow_and_lens():
         Scene(ball_bgr=(300.0, 0.0, 0.0))
 
 
-@pytest.mark.parametrize("name", ["orange_on_grey", "dark_on_light", "shadow"])
+@pytest.mark.parametrize("name", ["orange_on_grey", "dark_on_light", "shadow", "distortion"])
 def test_table2_on_a_scene_short_runs(name):
     """Table 2 with the default controller, camera in the loop, the scene drawn (5 s runs)."""
     from ballplate.experiments import table2
