@@ -45,7 +45,8 @@ class BallModel:
         grey frames.
     tolerance : float
         Largest Lab distance of a candidate blob's mean colour from ``lab`` in a
-        full-frame search.  Assumption: 40 (shading spreads a ball's colour by
+        full-frame search, the lightness difference counting half (it follows
+        the light; chroma follows the ball).  Assumption: 40 (shading spreads a ball's colour by
         ~20-30 units; another hue is > 60 away).
     radius_scale : float
         Measured image radius over the radius the camera model predicts for the

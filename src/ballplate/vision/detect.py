@@ -442,9 +442,10 @@ class BallDetector:
                 break
             if ball is not _NO_COLOUR:  # a blob of another colour than the model's: not it
                 c = np.array(cv2.mean(lab, (labels == k + 1).astype(np.uint8))[:3])
-                if np.linalg.norm(c - ball) > self.model.tolerance:
+                off = float(np.linalg.norm((c - ball) * _LAB_WEIGHT))
+                if off > self.model.tolerance:
                     best = best or _not_found(
-                        f"no blob of the ball's colour (nearest {np.linalg.norm(c - ball):.0f} "
+                        f"no blob of the ball's colour (nearest {off:.0f} "
                         f"Lab units off, tolerance {self.model.tolerance:.0f})")
                     continue
             cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
@@ -775,6 +776,7 @@ def _soft_moments_core(patch, mask, inner, bg, inv_d, cx, cy, r2):  # pragma: no
 
 
 _NO_COLOUR = np.zeros(3)
+_LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
 
 
 @numba.njit(cache=True)
@@ -898,7 +900,8 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
 def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compiled
     """Lab distance of every pixel to the plate's colour (the median of a 1-in-16
     subsample of the frame), clipped to 255; returns the largest.  With a ball
-    colour, only pixels within ``sqrt(tol2)`` of it count (the others are 0)."""
+    colour, only pixels within ``sqrt(tol2)`` of it count (the others are 0), the
+    lightness difference counting half."""
     h, w, nch = lab.shape
     m = ((h + 3) // 4) * ((w + 3) // 4)
     bg = np.empty(nch)
@@ -919,8 +922,11 @@ def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compil
                 d2 += e * e
             d = math.sqrt(d2)
             if has_model:
-                b2 = 0.0
-                for ch in range(nch):
+                # lightness counts half: it follows the light (flicker, uneven light),
+                # chroma follows the ball
+                e = 0.5 * (lab[i, j, 0] - ball[0])
+                b2 = e * e
+                for ch in range(1, nch):
                     e = lab[i, j, ch] - ball[ch]
                     b2 += e * e
                 if b2 > tol2:  # not of the ball's colour: not a candidate
