@@ -32,7 +32,7 @@ ALLOWED = {
 IO_LIBS = {"cv2", "matplotlib", "serial"}
 # modules of the pure layers that are image work on top of the geometry: OpenCV allowed
 IMAGE_WORK = {"ballplate.vision.detect", "ballplate.vision.drift", "ballplate.vision.targets",
-              "ballplate.vision.pinhole"}
+              "ballplate.vision.pinhole", "ballplate.vision.ballmodel"}
 
 
 def _modules(layer: str) -> list[tuple[str, Path]]:

@@ -31,7 +31,7 @@ centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numba
@@ -58,6 +58,11 @@ class Detection:
     partial : bool
         The centre comes from a robust outline fit (ball occluded or cut by the
         image border); expect a few tenths of a pixel of error.
+    size_ratio : float
+        Measured radius over the radius the camera model and the configured
+        ball give at that place in the image (NaN when the detector knows no
+        camera).  Outside ``BallDetector.size_tolerance`` of 1 the ball's size
+        disagrees with the rig file: :attr:`size_mismatch`.
     """
 
     found: bool
@@ -66,11 +71,17 @@ class Detection:
     radius_px: float = math.nan
     reason: str = ""
     partial: bool = False
+    size_ratio: float = math.nan
 
     @property
     def uv(self) -> np.ndarray:
         """(u, v) as an array, px."""
         return np.array([self.u, self.v])
+
+    @property
+    def size_mismatch(self) -> bool:
+        """Found, but more than 15 % larger or smaller than the configured ball."""
+        return self.found and math.isfinite(self.size_ratio) and abs(self.size_ratio - 1) > 0.15
 
 
 def _not_found(reason: str) -> Detection:
@@ -163,15 +174,30 @@ class BallDetector:
         max_roundness: float = 0.05,
         min_inlier_fraction: float = 0.5,
         soft_level: float = 0.3,
+        model=None,
+        polarity: str = "any",
     ) -> None:
-        if radius_range_px is None:
+        from ballplate.vision.ballmodel import BallModel
+
+        self.model = model if model is not None else BallModel()
+        scale = float(self.model.radius_scale)
+        from_camera = radius_range_px is None
+        if from_camera:
             if camera is None or params is None:
                 raise ValueError("give camera and params, or radius_range_px")
             radius_range_px = expected_radius_range(camera, params)
+            radius_range_px = (radius_range_px[0] * scale, radius_range_px[1] * scale)
         rmin, rmax = (float(r) for r in radius_range_px)
         if not 0 < rmin < rmax:
             raise ValueError(f"radius_range_px must be 0 < min < max, got {radius_range_px}")
+        if polarity not in ("bright", "any"):
+            raise ValueError(f"polarity must be 'bright' or 'any', got {polarity!r}")
+        self.polarity = polarity
         self.rmin, self.rmax = rmin, rmax
+        # accepted sizes: from the camera model, a ball up to ~40 % smaller or larger than
+        # configured is found (and flagged, Detection.size_ratio); an explicit range is strict
+        self.amin, self.amax = (rmin * 0.7, rmax * 1.4) if from_camera else (rmin, rmax)
+        self._radius_scale = scale
         # default window: the largest nominal ball (range without its margin) plus ~5 px
         self.window = int(window) if window is not None else int(2 * math.ceil(rmax / 1.2 + 5))
         self.min_contrast = float(min_contrast)
@@ -181,6 +207,7 @@ class BallDetector:
         self._kernel = np.ones((3, 3), np.uint8)
         self._camera = camera if (camera is not None and params is not None) else None
         self._rb = float(params.ball.radius) if params is not None else 0.0
+        self._radius_grid = None
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -216,6 +243,12 @@ class BallDetector:
         side = int(2 * math.ceil(r) + 24)
         img = np.full((side, side), 40, np.uint8)
         cv2.circle(img, (side // 2, side // 2), int(round(r)), 220, -1, cv2.LINE_AA)
+        # the colour and either-polarity paths have kernels of their own
+        bgr = np.full((side, side, 3), (185, 185, 185), np.uint8)
+        cv2.circle(bgr, (side // 2, side // 2), int(round(r)), (40, 120, 235), -1, cv2.LINE_AA)
+        self.detect(bgr, sensor_shape=(side, side))
+        self.detect(bgr, predicted_uv=(side / 2, side / 2), sensor_shape=(side, side))
+        self.detect(255 - img, sensor_shape=(side, side))
         return self.detect(img, sensor_shape=(side, side))
 
     def detect(
@@ -250,10 +283,12 @@ class BallDetector:
             Never raises for a bad frame; ``found`` False and a ``reason``.
         """
         img = np.asarray(image)
-        if img.ndim != 2 or img.dtype != np.uint8:
-            return _not_found(f"expected a 2-D uint8 image, got {img.dtype} {img.shape}")
+        colour = img.ndim == 3 and img.shape[2] == 3
+        if img.dtype != np.uint8 or not (img.ndim == 2 or colour):
+            return _not_found("expected a 2-D uint8 image or a (H, W, 3) uint8 BGR one, got "
+                              f"{img.dtype} {img.shape}")
         ou, ov = int(origin[0]), int(origin[1])
-        H, W = img.shape
+        H, W = img.shape[:2]
         if sensor_shape is None and self._camera is not None:
             sensor = (0, 0, self._camera.width, self._camera.height)
         elif sensor_shape is None:
@@ -265,9 +300,18 @@ class BallDetector:
             if not (math.isfinite(pu) and math.isfinite(pv)):
                 return _not_found("predicted position is not finite")
             win = int(window) if window is not None else self.window
-            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor)
+            det = self._window_recentred(img, pu, pv, win, ou, ov, sensor, colour)
+            if not det.found and not colour and self.polarity == "any":
+                other = self._window_recentred(img, pu, pv, win, ou, ov, sensor, True)
+                det = other if other.found else det
             return det if det.found else _not_found(det.reason)
-        return self._full(img, ou, ov, sensor)
+        if colour:
+            return self._full_mapped(img, ou, ov, sensor)
+        det = self._full(img, ou, ov, sensor)
+        if not det.found and self.polarity == "any":  # a dark ball, a ball of any grey
+            other = self._full_mapped(img, ou, ov, sensor)
+            det = other if other.found else det
+        return det
 
     # ---- full frame ----------------------------------------------------------
     def _full(self, img, ou, ov, sensor) -> Detection:
@@ -311,16 +355,21 @@ class BallDetector:
         return _not_found(f"no ball in the frame ({best.reason})")
 
     # ---- window ------------------------------------------------------------------
-    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
+    def _window_recentred(self, img, pu, pv, win, ou, ov, sensor, mapped=False) -> Detection:
         """:meth:`_window` at (pu, pv); if the blob is cut by the window's edge (the
-        guess was off), once more centred on what was seen."""
-        det = self._window(img, pu, pv, win, ou, ov, sensor)
+        guess was off), once more centred on what was seen; if it is still cut (a
+        ball larger than configured), once more in a window for the largest
+        accepted ball."""
+        det = self._window(img, pu, pv, win, ou, ov, sensor, mapped)
         if not det.found and det.reason.startswith("blob cut by the window"):
-            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor)
+            det = self._window(img, det.u - ou, det.v - ov, win, ou, ov, sensor, mapped)
+            big = int(2 * math.ceil(self.amax) + 12)
+            if not det.found and det.reason.startswith("blob cut by the window") and big > win:
+                det = self._window(img, det.u - ou, det.v - ov, big, ou, ov, sensor, mapped)
         return det
 
-    def _window(self, img, pu, pv, win, ou, ov, sensor) -> Detection:
-        H, W = img.shape
+    def _window(self, img, pu, pv, win, ou, ov, sensor, mapped=False) -> Detection:
+        H, W = img.shape[:2]
         half = win // 2
         x0 = int(round(pu)) - half
         y0 = int(round(pv)) - half
@@ -331,9 +380,93 @@ class BallDetector:
         patch = img[y0c:y1c, x0c:x1c]
         if not patch.flags.c_contiguous:
             patch = np.ascontiguousarray(patch)
+        if mapped:  # colour (or a grey ball of either polarity): the window's ball map
+            ball_map, contrast = self._ball_map(patch)
+            return self._blob(ball_map, x0c, y0c, ou, ov, sensor, contrast=contrast)
         return self._blob(patch, x0c, y0c, ou, ov, sensor)
 
-    def _blob(self, patch, x0, y0, ou, ov, sensor) -> Detection:
+    # ---- colour, either polarity ---------------------------------------------------
+    def _lab(self, patch: np.ndarray) -> np.ndarray:
+        """CIE Lab (OpenCV's 8-bit scaling) of a BGR patch; a grey patch as one channel."""
+        if patch.ndim == 3:
+            return cv2.cvtColor(patch, cv2.COLOR_BGR2Lab)
+        return patch[:, :, None]
+
+    def _ball_map(self, patch: np.ndarray) -> tuple[np.ndarray, float]:
+        """A bright-on-dark map of the ball in a window (uint8) and the ball-to-plate
+        colour distance (grey levels).  The plate's colour is the median of the window's
+        border, the ball's the median of the window's centre (where the prediction puts
+        it; else the mean of the pixels farthest from the plate's colour).  The map is
+        ``100 + 100 p``, p the projection of each pixel's BGR colour on the
+        plate-to-ball direction (0 at the plate, 1 at the ball): linear in a pixel's
+        coverage, so the anti-aliased edge keeps its sub-pixel information, whatever
+        the ball's colour or polarity.  (A rim darker than the plate, a light ball's
+        shading on a light plate, maps below 100 and does not weigh: its centre is
+        biased away from that side.)"""
+        px = patch if patch.ndim == 3 else patch[:, :, None]
+        out = np.empty(px.shape[:2], np.uint8)
+        contrast = _ball_map(px, out, self.min_contrast**2)
+        return out, contrast
+
+    def _model_lab(self, nch: int) -> np.ndarray:
+        lab = self.model.lab
+        return np.asarray(lab, float) if (lab is not None and nch == 3) else _NO_COLOUR
+
+    def _full_mapped(self, img, ou, ov, sensor) -> Detection:
+        """Full-frame search by colour distance to the plate (4x sub-sampled, then
+        :meth:`_window` on the ball map at full resolution)."""
+        s = 4
+        H, W = img.shape[:2]
+        if H < 2 * s or W < 2 * s:
+            return _not_found("image too small")
+        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
+        lab = self._lab(small)
+        ball = self._model_lab(lab.shape[2])
+        dist = np.empty(lab.shape[:2], np.uint8)
+        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist,
+                             (1.5 * self.model.tolerance) ** 2)
+        if dmax < self.min_contrast:
+            return _not_found(f"no blob of another colour than the plate (colour contrast "
+                              f"{dmax:.0f} < {self.min_contrast:.0f})")
+        _, binary = cv2.threshold(dist, self.min_contrast, 255, cv2.THRESH_BINARY)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        if n <= 1:
+            return _not_found("no blob of another colour than the plate")
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
+        r0 = math.sqrt(self.rmin * self.rmax) / s
+        score = np.abs(np.log(np.maximum(areas, 0.5) / (math.pi * r0 * r0)))
+        order = np.argsort(score)[:5]
+        best = None
+        for k in order:
+            if score[k] > 2.5:
+                break
+            if ball is not _NO_COLOUR:  # a blob of another colour than the model's: not it
+                c = np.array(cv2.mean(lab, (labels == k + 1).astype(np.uint8))[:3])
+                off = float(np.linalg.norm((c - ball) * _LAB_WEIGHT))
+                if off > self.model.tolerance:
+                    best = best or _not_found(
+                        f"no blob of the ball's colour (nearest {off:.0f} "
+                        f"Lab units off, tolerance {self.model.tolerance:.0f})")
+                    continue
+            cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
+            cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
+            r_c = math.sqrt(areas[k] / math.pi) * s
+            win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
+            det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
+            if det.found:
+                return det
+            best = best or _not_found(det.reason)
+        if best is None:
+            big = float(np.sqrt(areas.max() / math.pi) * s)
+            return _not_found(
+                f"no blob of the ball's size (largest radius ~{big:.1f} px, "
+                f"expected {self.rmin:.1f}-{self.rmax:.1f} px)"
+            )
+        return _not_found(f"no ball in the frame ({best.reason})")
+
+    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None) -> Detection:
+        """The ball in a bright-on-dark ``patch`` (grey, or a colour map with
+        ``contrast``, the ball-to-plate colour distance, given)."""
         T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
         contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not contours:
@@ -344,6 +477,12 @@ class BallDetector:
         fg = cv2.mean(patch, binary)[0]
         total = cv2.mean(patch)[0]
         bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
+        core = contrast is not None
+        if core:  # the map is 100 at the plate's colour (the window border's median)
+            bg = 100.0
+        if core and contrast < self.min_contrast:
+            return _not_found(f"no ball-coloured blob (colour contrast {contrast:.0f} < "
+                              f"{self.min_contrast:.0f})")
         if fg - bg < self.min_contrast:
             return _not_found(f"no bright blob (contrast {fg - bg:.0f} < {self.min_contrast:.0f})")
         gx0, gy0 = ou + x0, ov + y0
@@ -384,17 +523,26 @@ class BallDetector:
                 return _not_found("blob is degenerate (a line)")
             r_eq = 2.0 * det**0.25 + 0.5  # the outline runs ~0.5 px inside the edge
             spread = _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy)
-            if spread <= self.max_roundness:
-                if not self.rmin <= r_eq <= self.rmax:
+            if spread <= (self.max_roundness * 0.6 if core else self.max_roundness):
+                if not self.amin <= r_eq <= self.amax:
                     return _not_found(
                         f"blob radius {r_eq:.1f} px outside the expected "
-                        f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                        f"{self.amin:.1f}-{self.amax:.1f} px"
                     )
-                return self._soft_centre(patch, binary, bg, fg, gx0, gy0)
-            if r_eq > self.rmax:
+                if core:
+                    # a ball map: the outline fit on sub-pixel edge points, each between
+                    # its own inner and outer levels, is unbiased by a darker plate on one
+                    # side (a shadow) and by the ball's shading (bench: 2-6x less error
+                    # than the soft moments on the map)
+                    fit = self._edge_fit(cnt[:, 0, :].astype(float), gx0, gy0, patch)
+                    if fit is not None:
+                        return fit
+                return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
+                                                     core))
+            if r_eq > self.amax:
                 return _not_found(
                     f"blob radius {r_eq:.1f} px outside the expected "
-                    f"{self.rmin:.1f}-{self.rmax:.1f} px"
+                    f"{self.amin:.1f}-{self.amax:.1f} px"
                 )
             pts = cnt[:, 0, :].astype(float)
             usable = np.ones(len(pts), bool)
@@ -403,15 +551,98 @@ class BallDetector:
             usable = ~sensor_edge
         return self._partial(pts, usable, gx0, gy0, patch)
 
-    def _soft_centre(self, patch, binary, bg, fg, gx0, gy0) -> Detection:
+    def _grid(self):
+        """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
+        grid over the sensor (:meth:`_expected_shape`), computed on first use."""
+        if self._radius_grid is None:
+            cam = self._camera
+            gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
+            grid = np.full((25, 33), np.nan)
+            shapes = np.full((25, 33, 2, 2), np.nan)
+            for i, v in enumerate(gv):
+                for j, u in enumerate(gu):
+                    S = self._expected_shape((u, v))
+                    if S is not None:
+                        grid[i, j] = float(np.linalg.det(S)) ** 0.25
+                        shapes[i, j] = S
+            self._radius_grid = (gu, gv, grid, shapes)
+        return self._radius_grid
+
+    def _sized(self, det: Detection) -> Detection:
+        """``det`` with its size ratio to the ball the camera model expects there
+        (the area-equivalent radius of the expected outline ellipse, interpolated in
+        a 33 x 25 grid over the sensor computed on first use)."""
+        if not det.found or self._camera is None:
+            return det
+        gu, gv, grid, _ = self._grid()
+        x = min(max(det.u / gu[-1] * 32, 0.0), 32.0)
+        y = min(max(det.v / gv[-1] * 24, 0.0), 24.0)
+        j, i = min(int(x), 31), min(int(y), 23)
+        fx, fy = x - j, y - i
+        r_exp = ((1 - fy) * ((1 - fx) * grid[i, j] + fx * grid[i, j + 1])
+                 + fy * ((1 - fx) * grid[i + 1, j] + fx * grid[i + 1, j + 1]))
+        if not math.isfinite(r_exp):
+            return det
+        return replace(det, size_ratio=float(det.radius_px / (r_exp * self._radius_scale)))
+
+    def _shape_at(self, uv) -> np.ndarray | None:
+        """:meth:`_expected_shape` interpolated in the sensor grid of :meth:`_grid`."""
+        gu, gv, grid, shapes = self._grid()
+        x = min(max(uv[0] / gu[-1] * 32, 0.0), 32.0)
+        y = min(max(uv[1] / gv[-1] * 24, 0.0), 24.0)
+        j, i = min(int(x), 31), min(int(y), 23)
+        fx, fy = x - j, y - i
+        S = ((1 - fy) * ((1 - fx) * shapes[i, j] + fx * shapes[i, j + 1])
+             + fy * ((1 - fx) * shapes[i + 1, j] + fx * shapes[i + 1, j + 1]))
+        return S if np.all(np.isfinite(S)) else None
+
+    def _edge_fit(self, P, gx0, gy0, patch) -> Detection | None:
+        """Centre of a clean outline (points ``P``, patch px) from sub-pixel edge points
+        (as :func:`_subpixel_edges`): a robust least-squares circle in coordinates where
+        the outline ellipse the camera model expects there is a circle
+        (:func:`_edge_circle`).  None when too few edge points are found."""
+        c0, r0 = _circle_fit(P)
+        Wh = np.eye(2)
+        if self._camera is not None:
+            S = self._shape_at(c0 + (gx0, gy0))
+            if S is not None:
+                w, V = np.linalg.eigh(S)
+                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                Wh = Wh / math.sqrt(abs(np.linalg.det(Wh)))  # area-preserving
+        out = _edge_circle(patch.astype(np.float64), P, c0[0], c0[1], r0 + 0.5, Wh)
+        if out[3] < 12:
+            return None
+        cu, cv, rr = out[0], out[1], out[2]
+        if not self.amin <= rr <= self.amax:
+            return None
+        return self._sized(Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr)))
+
+    def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
         # inside a 2-px ring around the Otsu blob (so far-away background noise does
         # not weigh in).  d well below the limb's contrast makes w saturate inside
         # the ball whatever its shading; the shading still tilts the weights of the
         # edge pixels a little (bench: ~0.03 px bias).
-        mask = cv2.dilate(binary, self._kernel, iterations=2)
         d = self.soft_level * (fg - bg)
-        a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
+        if core:
+            # a colour map may have holes inside the ball (a highlight, a shading that
+            # passes through the plate's colour): the outline's inside weighs 1
+            filled = np.zeros_like(binary)
+            cv2.drawContours(filled, [cnt], -1, 255, -1)
+            mask = cv2.dilate(filled, self._kernel, iterations=2)
+            inner = cv2.erode(filled, self._kernel, iterations=2)
+            a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d, 0.0, 0.0, -1.0)
+            # something of the ball's colour touching it (a marker of a grey between the
+            # ball's and the plate's) is cut off by a disc 2 px beyond the ball's radius
+            for _ in range(2):
+                if a <= 0:
+                    break
+                rd = math.sqrt(a / math.pi) + 2.0
+                a, su, sv = _soft_moments_core(patch, mask, inner, bg, 1.0 / d, su / a, sv / a,
+                                               rd * rd)
+        else:
+            mask = cv2.dilate(binary, self._kernel, iterations=2)
+            a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
         if a <= 0:
             return _not_found("no bright blob in the window")
         return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
@@ -427,7 +658,7 @@ class BallDetector:
         trials = 64
         idx = rng.integers(0, n, size=(trials, 3))
         c, r = _circle3(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
-        ok = np.isfinite(r) & (r >= self.rmin - 0.5) & (r <= self.rmax)
+        ok = np.isfinite(r) & (r >= self.amin - 0.5) & (r <= self.amax)
         if not np.any(ok):
             return _not_found("blob is not round (no circle of the ball's size fits its outline)")
         c, r = c[ok], r[ok]
@@ -473,11 +704,12 @@ class BallDetector:
                     Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
                     cw, _ = _kasa((E[keep] - cc) @ Wh.T)
                     cc = cc + np.linalg.solve(Wh, cw)
-        if not self.rmin <= rr <= self.rmax:
+        if not self.amin <= rr <= self.amax:
             return _not_found(
-                f"blob radius {rr:.1f} px outside the expected {self.rmin:.1f}-{self.rmax:.1f} px"
+                f"blob radius {rr:.1f} px outside the expected {self.amin:.1f}-{self.amax:.1f} px"
             )
-        return Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr), partial=True)
+        return self._sized(Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr),
+                                     partial=True))
 
 
 @numba.njit(cache=True)
@@ -516,6 +748,193 @@ def _soft_moments(patch, mask, bg, inv_d):  # pragma: no cover - compiled
                     su += x * j
                     sv += x * i
     return a, su, sv
+
+
+@numba.njit(cache=True)
+def _soft_moments_core(patch, mask, inner, bg, inv_d, cx, cy, r2):  # pragma: no cover
+    """:func:`_soft_moments`, with weight 1 wherever ``inner`` != 0 (inside the outline:
+    a highlight or a shading that crosses the plate's colour leaves no hole), only
+    within ``sqrt(r2)`` of (cx, cy) when ``r2`` > 0."""
+    h, w = patch.shape
+    a = 0.0
+    su = 0.0
+    sv = 0.0
+    for i in range(h):
+        for j in range(w):
+            if mask[i, j] != 0 and (r2 <= 0.0 or (j - cx) ** 2 + (i - cy) ** 2 <= r2):
+                if inner[i, j] != 0:
+                    x = 1.0
+                else:
+                    x = (patch[i, j] - bg) * inv_d
+                    if x > 1.0:
+                        x = 1.0
+                if x > 0.0:
+                    a += x
+                    su += x * j
+                    sv += x * i
+    return a, su, sv
+
+
+_NO_COLOUR = np.zeros(3)
+_LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
+
+
+@numba.njit(cache=True)
+def _border_median(lab):  # pragma: no cover - compiled
+    """Per-channel median of the outermost ring of pixels of ``lab`` (h, w, c)."""
+    h, w, nch = lab.shape
+    n = 2 * (h + w) - 4
+    bg = np.empty(nch)
+    buf = np.empty(n)
+    for ch in range(nch):
+        k = 0
+        for j in range(w):
+            buf[k] = lab[0, j, ch]
+            buf[k + 1] = lab[h - 1, j, ch]
+            k += 2
+        for i in range(1, h - 1):
+            buf[k] = lab[i, 0, ch]
+            buf[k + 1] = lab[i, w - 1, ch]
+            k += 2
+        bg[ch] = np.median(buf)
+    return bg
+
+
+@numba.njit(cache=True)
+def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
+    """``out = clip(100 + 100 (x - bg) . d / |d|^2)``, d = ball - bg (see
+    ``BallDetector._ball_map``); returns |d|."""
+    h, w, nch = px.shape
+    bg = _border_median(px)
+    col = np.empty(nch)
+    rc = max(min(h, w) // 8, 1)
+    ci, cj = h // 2, w // 2
+    cbuf = np.empty((2 * rc + 1) ** 2)
+    dc = 0.0
+    for ch in range(nch):
+        k = 0
+        for i in range(max(ci - rc, 0), min(ci + rc + 1, h)):
+            for j in range(max(cj - rc, 0), min(cj + rc + 1, w)):
+                cbuf[k] = px[i, j, ch]
+                k += 1
+        col[ch] = np.median(cbuf[:k])
+        dc += (col[ch] - bg[ch]) ** 2
+    if dc < min_d2:  # the centre looks like the plate: the pixels farthest from it
+        d2max = 0.0
+        for i in range(h):
+            for j in range(w):
+                d2 = 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    d2 += e * e
+                d2max = max(d2max, d2)
+        cnt = 0
+        for ch in range(nch):
+            col[ch] = 0.0
+        for i in range(h):
+            for j in range(w):
+                d2 = 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    d2 += e * e
+                if d2 >= 0.25 * d2max:
+                    cnt += 1
+                    for ch in range(nch):
+                        col[ch] += px[i, j, ch]
+        for ch in range(nch):
+            col[ch] /= max(cnt, 1)
+    # chromatic ball and plate: x - bg = alpha (s ball - bg), solved per pixel for
+    # (a, b) = (alpha s, alpha) by least squares; alpha is the ball's coverage whatever its
+    # shading s, and a pixel with s out of [0.5, 1.6] or off that plane (a dark marker, a
+    # shadow, another colour) is not the ball
+    n00, n01, n11 = 0.0, 0.0, 0.0
+    for ch in range(nch):
+        n00 += col[ch] * col[ch]
+        n01 -= col[ch] * bg[ch]
+        n11 += bg[ch] * bg[ch]
+    det = n00 * n11 - n01 * n01
+    dd = 0.0
+    for ch in range(nch):
+        dd += (col[ch] - bg[ch]) ** 2
+    if dd < 1.0:
+        out[:, :] = 100
+        return 0.0
+    if nch == 3 and det > 0.03 * n00 * n11:
+        i00, i01, i11 = n11 / det, -n01 / det, n00 / det
+        for i in range(h):
+            for j in range(w):
+                r0, r1, e2 = 0.0, 0.0, 0.0
+                for ch in range(nch):
+                    e = px[i, j, ch] - bg[ch]
+                    r0 += col[ch] * e
+                    r1 -= bg[ch] * e
+                    e2 += e * e
+                a = i00 * r0 + i01 * r1
+                b = i01 * r0 + i11 * r1
+                x = b
+                if b > 0.15:
+                    res2 = 0.0
+                    for ch in range(nch):
+                        e = px[i, j, ch] - bg[ch] - a * col[ch] + b * bg[ch]
+                        res2 += e * e
+                    sh = a / b
+                    if sh < 0.5 or sh > 1.6 or res2 > 400.0 + 0.02 * e2:
+                        x = 0.0
+                x = math.floor(100.0 + 100.0 * x + 0.5)
+                out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+        return math.sqrt(dd)
+    for ch in range(nch):
+        col[ch] -= bg[ch]
+    k = 100.0 / dd
+    for i in range(h):
+        for j in range(w):
+            x = 0.0
+            for ch in range(nch):
+                x += (px[i, j, ch] - bg[ch]) * col[ch]
+            x = math.floor(100.0 + x * k + 0.5)
+            out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+    return math.sqrt(dd)
+
+
+@numba.njit(cache=True)
+def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compiled
+    """Lab distance of every pixel to the plate's colour (the median of a 1-in-16
+    subsample of the frame), clipped to 255; returns the largest.  With a ball
+    colour, only pixels within ``sqrt(tol2)`` of it count (the others are 0), the
+    lightness difference counting half."""
+    h, w, nch = lab.shape
+    m = ((h + 3) // 4) * ((w + 3) // 4)
+    bg = np.empty(nch)
+    buf = np.empty(m)
+    for ch in range(nch):
+        k = 0
+        for i in range(0, h, 4):
+            for j in range(0, w, 4):
+                buf[k] = lab[i, j, ch]
+                k += 1
+        bg[ch] = np.median(buf[:k])
+    dmax = 0.0
+    for i in range(h):
+        for j in range(w):
+            d2 = 0.0
+            for ch in range(nch):
+                e = lab[i, j, ch] - bg[ch]
+                d2 += e * e
+            d = math.sqrt(d2)
+            if has_model:
+                # lightness counts half: it follows the light (flicker, uneven light),
+                # chroma follows the ball
+                e = 0.5 * (lab[i, j, 0] - ball[0])
+                b2 = e * e
+                for ch in range(1, nch):
+                    e = lab[i, j, ch] - ball[ch]
+                    b2 += e * e
+                if b2 > tol2:  # not of the ball's colour: not a candidate
+                    d = 0.0
+            d = min(d, 255.0)
+            dmax = max(dmax, d)
+            out[i, j] = np.uint8(d)
+    return dmax
 
 
 def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
@@ -566,6 +985,124 @@ def _circle3(a, b, c):
         r = np.hypot(ax - ux, ay - uy)
     r[~np.isfinite(d) | (np.abs(d) < 1e-9)] = np.nan
     return np.stack([ux, uy], axis=1), r
+
+
+@numba.njit(cache=True)
+def _kasa_nb(x, y, keep):  # pragma: no cover - compiled
+    """Kasa circle of the points (x, y) where keep: (cx, cy, r); r = -1 if singular."""
+    n = sx = sy = sxx = syy = sxy = sxz = syz = sz = 0.0
+    for k in range(len(x)):
+        if keep[k]:
+            a, b = x[k], y[k]
+            z = a * a + b * b
+            n += 1.0
+            sx += a
+            sy += b
+            sxx += a * a
+            syy += b * b
+            sxy += a * b
+            sxz += a * z
+            syz += b * z
+            sz += z
+    # [[4sxx 4sxy 2sx] [4sxy 4syy 2sy] [2sx 2sy n]] (cx, cy, c) = (2sxz, 2syz, sz)
+    a00, a01, a02, a11, a12, a22 = 4 * sxx, 4 * sxy, 2 * sx, 4 * syy, 2 * sy, n
+    b0, b1, b2 = 2 * sxz, 2 * syz, sz
+    det = (a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02)
+           + a02 * (a01 * a12 - a11 * a02))
+    if abs(det) < 1e-12:
+        return 0.0, 0.0, -1.0
+    cx = (b0 * (a11 * a22 - a12 * a12) - a01 * (b1 * a22 - a12 * b2)
+          + a02 * (b1 * a12 - a11 * b2)) / det
+    cy = (a00 * (b1 * a22 - b2 * a12) - b0 * (a01 * a22 - a12 * a02)
+          + a02 * (a01 * b2 - b1 * a02)) / det
+    c = (a00 * (a11 * b2 - a12 * b1) - a01 * (a01 * b2 - b1 * a02)
+         + b0 * (a01 * a12 - a11 * a02)) / det
+    return cx, cy, math.sqrt(max(c + cx * cx + cy * cy, 0.0))
+
+
+@numba.njit(cache=True)
+def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
+    """Sub-pixel edge points along the normals of the circle (cx, cy, r) at the outline
+    points P (the level half-way between 2.5 px inside and outside, bilinear), a
+    robust circle through them (3 rounds dropping points beyond 3 robust sigmas), then
+    the circle in coordinates ``Wh (x - c)`` (the expected outline ellipse made a
+    circle; Wh area-preserving).  Returns (cx, cy, r, number of edge points)."""
+    h, w = patch.shape
+    m = P.shape[0]
+    ex = np.empty(m)
+    ey = np.empty(m)
+    prof = np.empty(21)
+    ne = 0
+    for k in range(m):
+        dx, dy = P[k, 0] - cx, P[k, 1] - cy
+        dn = math.sqrt(dx * dx + dy * dy)
+        if dn <= 0.0:
+            continue
+        nx, ny = dx / dn, dy / dn
+        ok = True
+        for s in range(21):
+            t = -2.5 + 0.25 * s
+            X, Y = cx + (r + t) * nx, cy + (r + t) * ny
+            if X < 0.0 or Y < 0.0 or X > w - 1 or Y > h - 1:
+                ok = False
+                break
+            j0, i0 = min(int(X), w - 2), min(int(Y), h - 2)
+            fx, fy = X - j0, Y - i0
+            prof[s] = ((1 - fy) * ((1 - fx) * patch[i0, j0] + fx * patch[i0, j0 + 1])
+                       + fy * ((1 - fx) * patch[i0 + 1, j0] + fx * patch[i0 + 1, j0 + 1]))
+        if not ok:
+            continue
+        inner = (prof[0] + prof[1] + prof[2]) / 3.0
+        outer = (prof[18] + prof[19] + prof[20]) / 3.0
+        if inner - outer <= 10.0:
+            continue
+        level = 0.5 * (inner + outer)
+        for s in range(1, 21):
+            if prof[s] < level:
+                a, b = prof[s - 1], prof[s]
+                frac = (a - level) / (a - b) if a != b else 0.5
+                te = -2.5 + 0.25 * (s - 1) + frac * 0.25
+                ex[ne] = cx + (r + te) * nx
+                ey[ne] = cy + (r + te) * ny
+                ne += 1
+                break
+    ex, ey = ex[:ne], ey[:ne]
+    if ne < 12:
+        return cx, cy, r, ne
+    keep = np.ones(ne, np.bool_)
+    d = np.empty(ne)
+    c0, c1, rr = _kasa_nb(ex, ey, keep)
+    for _ in range(3):
+        for k in range(ne):
+            d[k] = abs(math.sqrt((ex[k] - c0) ** 2 + (ey[k] - c1) ** 2) - rr)
+        thr = max(0.5, 3.0 * np.median(d[keep]) * 1.4826)
+        new = d < thr
+        if new.sum() < 12 or np.all(new == keep):
+            break
+        keep = new
+        c0, c1, rr = _kasa_nb(ex, ey, keep)
+    # the circle in whitened coordinates q = Wh (x - c); back: x = c + Wh^-1 q
+    qx = Wh[0, 0] * (ex - c0) + Wh[0, 1] * (ey - c1)
+    qy = Wh[1, 0] * (ex - c0) + Wh[1, 1] * (ey - c1)
+    q0, q1, _ = _kasa_nb(qx, qy, keep)
+    det = Wh[0, 0] * Wh[1, 1] - Wh[0, 1] * Wh[1, 0]
+    u = c0 + (Wh[1, 1] * q0 - Wh[0, 1] * q1) / det
+    v = c1 + (-Wh[1, 0] * q0 + Wh[0, 0] * q1) / det
+    return u, v, rr, ne
+
+
+def _circle_fit(P):
+    """Least-squares circle (Kasa) by its 3x3 normal equations: centre (2,), radius."""
+    x, y = P[:, 0], P[:, 1]
+    n = float(len(P))
+    sx, sy = x.sum(), y.sum()
+    sxx, syy, sxy = (x * x).sum(), (y * y).sum(), (x * y).sum()
+    z = x * x + y * y
+    A = np.array([[4 * sxx, 4 * sxy, 2 * sx], [4 * sxy, 4 * syy, 2 * sy], [2 * sx, 2 * sy, n]])
+    b = np.array([2 * (x * z).sum(), 2 * (y * z).sum(), z.sum()])
+    sol = np.linalg.solve(A, b)
+    c = sol[:2]
+    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
 
 
 def _kasa(P):
