@@ -130,13 +130,19 @@ def soak(minutes: float, render: bool, out: Path, seed: int = 0) -> dict:
 
     rig.observe = observe  # type: ignore[method-assign]
     est = BallEstimator(p)
-    locator = (VisionLocator(rig.camera, p) if render
-               else TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1))
+    watch = None
+    if render:  # a calibrated camera and the drift watch, as `simulate` runs (camera bumps)
+        from ballplate.experiments import calibrated_camera, drift_watch
+
+        locator = VisionLocator(calibrated_camera(p, seed)[0], p)
+        watch = drift_watch(p)
+    else:
+        locator = TruthLocator(sigma=est.config.meas_sigma, seed=seed + 1)
     ctl = make_controller("default", p)
     rec = RunRecorder(out, plots=False, config={"soak": {
         "minutes": minutes, "render": render, "seed": seed,
         "faults": [s.text() for s in specs]}})
-    loop = Loop(rig, rig, ctl, locator, p, estimator=est, recorder=rec)
+    loop = Loop(rig, rig, ctl, locator, p, estimator=est, recorder=rec, watch=watch)
     if render:
         locator.warm_up()
     t0 = time.perf_counter()

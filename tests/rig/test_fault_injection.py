@@ -44,6 +44,8 @@ CASES = {
     "serial-loss": ("serial-loss@4+0.5", {"board"}, False),
     "garbage": ("garbage:bytes=24,corrupt=0.5@4+1", {"board"}, False),
     "stall": ("stall:motor=2@1+1", {"motor"}, False),
+    # camera in the loop with the drift watch: the knock seen and the pose re-estimated
+    "camera-bump": ("camera-bump:pitch=1@4", {"camera_moved", "camera_corrected"}, "watch"),
 }
 
 
@@ -51,13 +53,19 @@ def _run(specs, tmp_path=None, render=False, seed=0, plant_params=None, duration
          start=(0.0, 0.0), target=TARGET):
     """A loop run with faults; returns (result, rig, injector, recorder)."""
     belief = RigParams()
-    rig = SimulatedRig(plant_params or belief, seed=seed, ball_pos=start, render=render)
+    rig = SimulatedRig(plant_params or belief, seed=seed, ball_pos=start, render=bool(render))
     inj = rig.inject_faults(specs)
     ctl = make_controller("default", belief)
     locator = (VisionLocator(rig.camera, belief) if render
                else TruthLocator(sigma=2.5e-4, seed=seed + 1))
+    watch = None
+    if render == "watch":  # the drift watch on, the locator with a calibrated camera
+        from ballplate.experiments import calibrated_camera, drift_watch
+
+        locator = VisionLocator(calibrated_camera(belief, 0)[0], belief)
+        watch = drift_watch(belief)
     rec = RunRecorder(tmp_path / "run", plots=False) if tmp_path is not None else None
-    loop = Loop(rig, rig, ctl, locator, belief, recorder=rec)
+    loop = Loop(rig, rig, ctl, locator, belief, recorder=rec, watch=watch)
     res = loop.run(Step(start, target, smooth_time=ctl.step_smooth_time), duration,
                    log=rec.path if rec is not None else None)
     return res, rig, inj, rec
@@ -268,3 +276,26 @@ def test_garbage_on_the_emulator_goes_through_the_real_decoder(tmp_path):
     assert board and "garbage on the serial line" in board[0]
     (record,) = summary["faults"]
     assert record["kind"] == "garbage" and record["recover_s"] is not None
+
+
+@pytest.mark.parametrize(("deg", "code"), [(1, 0), (5, 1)])
+def test_cli_camera_bump_is_caught_by_the_drift_watch(deg, code, tmp_path):
+    """`simulate --fault camera-bump:pitch=DEG@2`: 1 deg is seen within 1 s and corrected
+    (exit 0); 5 deg stops the run safely with the plate levelled (exit 1, status safe_stop)."""
+    from click.testing import CliRunner
+
+    from ballplate.cli import main
+
+    out = tmp_path / "run"
+    r = CliRunner().invoke(main, ["simulate", "--target", "20,0", "--duration", "4", "--quiet",
+                                  "--fault", f"camera-bump:pitch={deg}@2", "--out", str(out)])
+    assert r.exit_code == code, r.output
+    summary = load_summary(out)
+    alarms = [(a["kind"], a["t_s"]) for a in summary["alarms"]]
+    moved = [t for k, t in alarms if k == "camera_moved"]
+    assert moved and 2.0 < moved[0] <= 3.0
+    if code == 0:
+        assert "camera_corrected" in [k for k, _ in alarms]
+        assert summary["faults"][0]["recover_s"] is not None
+    else:
+        assert summary["status"] == "safe_stop" and "plate levelled" in summary["reason"]

@@ -443,6 +443,23 @@ class Push(_Fault):
         return f"ball pushed by ({units.m_to_mm(dv[0]):.0f}, {units.m_to_mm(dv[1]):.0f}) mm/s"
 
 
+class CameraBump(_Fault):
+    """The camera is knocked at ``T``: it turns by (roll, pitch, yaw) about the world's X, Y,
+    Z through its centre and shifts by (dx, dy, dz) (``SimulatedRig.move_camera``).  Only the
+    camera the simulator draws with moves; the calibrated one the loop localises with does
+    not: the drift watch (``ballplate.vision.drift``) must notice and correct it."""
+
+    def begin(self, rig: Any) -> str:
+        a = self.args
+        rig.move_camera(roll=a["roll"], pitch=a["pitch"], yaw=a["yaw"],
+                        shift=(a["dx"], a["dy"], a["dz"]))
+        turns = ", ".join(f"{k} {units.rad_to_deg(a[k]):g} deg" for k in ("roll", "pitch", "yaw")
+                          if a[k])
+        shift = ", ".join(f"d{k[-1]} {units.m_to_mm(a[k]):g} mm" for k in ("dx", "dy", "dz")
+                          if a[k])
+        return "camera knocked: " + ("; ".join(x for x in (turns, shift) if x) or "no move")
+
+
 class Latency(_Fault):
     """Frames captured during the fault are delivered ``ms`` later than usual."""
 
@@ -596,6 +613,16 @@ register_fault("push", f"{_MOD}:Push", duration=DURATION_NONE,
                description="an impulse on the ball: its velocity jumps by (vx, vy)",
                args=(FaultArg("vx", "mm/s", 0.0, "velocity added along x", -2000, 2000),
                      FaultArg("vy", "mm/s", 0.0, "velocity added along y", -2000, 2000)))
+register_fault("camera-bump", f"{_MOD}:CameraBump", duration=DURATION_NONE, render=True,
+               example="camera-bump:pitch=1@{t}",
+               description="the camera is knocked: it turns (roll, pitch, yaw about the world's "
+                           "X, Y, Z) and shifts (dx, dy, dz)",
+               args=(FaultArg("roll", "deg", 0.0, "turn about X", -20, 20),
+                     FaultArg("pitch", "deg", 0.0, "turn about Y", -20, 20),
+                     FaultArg("yaw", "deg", 0.0, "turn about Z", -20, 20),
+                     FaultArg("dx", "mm", 0.0, "shift along x", -100, 100),
+                     FaultArg("dy", "mm", 0.0, "shift along y", -100, 100),
+                     FaultArg("dz", "mm", 0.0, "shift along z", -100, 100)))
 register_fault("latency", f"{_MOD}:Latency", example="latency:ms=150@{t}+2",
                description="frames captured during the fault arrive late by ms",
                args=(FaultArg("ms", "ms", 100.0, "extra capture-to-delivery delay", 1, 400),))
