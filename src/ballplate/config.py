@@ -248,10 +248,12 @@ class FieldSpec:
         return "" if u in (None, "1") else u
 
     def allowed(self) -> tuple[Any, ...] | None:
-        """The choices, calling a choices function."""
+        """The choices, calling a choices function (a tuple it returns is kept as it is:
+        its own ``in`` may accept patterns, e.g. the ``policy:PATH`` controllers)."""
         if self.choices is None:
             return None
-        return tuple(self.choices() if callable(self.choices) else self.choices)
+        c = self.choices() if callable(self.choices) else self.choices
+        return c if isinstance(c, tuple) else tuple(c)
 
     def to_si(self, value: float) -> float:
         """A file value in SI."""

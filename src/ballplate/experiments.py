@@ -987,18 +987,19 @@ class CompareResult:
     def text(self) -> str:
         """The comparison table: one row per figure, one column per controller (medians)."""
         w = max(len(label) + len(unit) + 3 for _, label, unit in COMPARE_METRICS)
+        cw = [max(10, len(c) + 2) for c in self.controllers]  # column widths
         head = f"{'median over seeds ' + ','.join(map(str, self.seeds)):<{w}}"
-        lines = [head + "".join(f"{c:>10}" for c in self.controllers)]
+        lines = [head + "".join(f"{c:>{n}}" for c, n in zip(self.controllers, cw, strict=True))]
         for key, label, unit in COMPARE_METRICS:
             cells = []
-            for c in self.controllers:
+            for c, n in zip(self.controllers, cw, strict=True):
                 v = self.median(c, key)
                 if v is None:
-                    cells.append(f"{'-':>10}")
-                elif unit == "s" and key.endswith("lag_s"):
-                    cells.append(f"{units.s_to_ms(v):>8.0f}ms")
+                    cells.append(f"{'-':>{n}}")
+                elif key.endswith("lag_s"):
+                    cells.append(f"{units.s_to_ms(v):>{n - 2}.0f}ms")
                 else:
-                    cells.append(f"{v:>10.3f}")
+                    cells.append(f"{v:>{n}.3f}")
             lines.append(f"{label + ' (' + unit + ')':<{w}}" + "".join(cells))
         return "\n".join(lines)
 

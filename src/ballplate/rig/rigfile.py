@@ -289,11 +289,25 @@ class CalibrationConfig:
         return Camera(self.matrix, width, height)
 
 
-def _controller_names() -> list[str]:
-    """The registered controller names (``controller.name`` choices)."""
-    from ballplate.control.registry import controller_names
+class _ControllerChoices(tuple):
+    """The registered names, and the parameterised families (``policy:PATH``): a name
+    ``prefix:VALUE`` of a family is in it for any non-empty VALUE."""
 
-    return controller_names()
+    def __contains__(self, value: object) -> bool:
+        if tuple.__contains__(self, value):
+            return True
+        if not isinstance(value, str):
+            return False
+        return any(":" in f and value.startswith(f.split(":", 1)[0] + ":")
+                   and len(value) > len(f.split(":", 1)[0]) + 1 for f in self)
+
+
+def _controller_names() -> tuple[str, ...]:
+    """The registered controller names and families (``controller.name`` choices)."""
+    from ballplate.control.registry import controller_names
+    from ballplate.registry import controllers
+
+    return _ControllerChoices((*controller_names(), *controllers.families()))
 
 
 def _backend_lines(kind: str) -> list[str]:
