@@ -258,9 +258,9 @@ controller runs (:meth:`GainOverrides.inner_design`)."""
 
 DEFAULT_CONTROLLER = "lqr"
 """The default: LQR + Kalman latency compensation + feedforward, proven on the emulated and
-simulated rigs.  The MPC (``mpc``) does better in simulation on every figure of
-``ballplate experiment compare`` and on mismatched plants, at ~0.6 ms a frame; it becomes
-the default once it has run on a real rig."""
+simulated rigs.  The MPC (``mpc``) settles faster and tracks 3-4 times closer in
+simulation (``ballplate experiment compare``), also on mismatched plants, with Table 2 errors
+as small, at ~0.6 ms a frame; it becomes the default once it has run on a real rig."""
 
 
 def _pid_defaults(params: RigParams) -> dict[str, tuple[float, float]]:
