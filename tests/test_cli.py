@@ -91,7 +91,7 @@ def test_run_positions_off_the_plate_are_bad_input(args, words, tmp_path, monkey
     ('[camera]\nsource = "0"\n[board]\nbackend = "replay"\n',
      "board backend 'replay' ('board.backend' = 'replay'), which takes camera backend 'video'"),
     ('[controller]\nname = "smc"\n', "'controller.name' must be one of 'pid', 'lqr', 'mpc', "
-                                     "'default', got 'smc'"),
+                                     "'default', 'policy:PATH', got 'smc'"),
 ])
 def test_rig_file_mistakes_name_the_file_and_key(body, words, tmp_path, monkeypatch):
     """The camera cases used to hang: the in-process emulator's clock is lock-step."""
