@@ -153,7 +153,12 @@ def test_level_levels_and_start_resumes(page, server):
     t_level = live.latest.row["t_s"]
     wait_for(lambda: live.latest.row["t_s"] > t_level + 1.5)
     row = live.latest.row
-    assert max(abs(row["alpha_true_rad"]), abs(row["beta_true_rad"])) < math.radians(0.1)
+    # level: the encoders read zero; the true plate is then off by the rig's level offset
+    # (params.imperfections.level_offset, 1.5 and -1.0 mrad), plus backlash and quantisation
+    assert max(abs(row["alpha_rad"]), abs(row["beta_rad"])) < math.radians(0.1)
+    offset = live.params.imperfections.level_offset
+    assert abs(row["alpha_true_rad"] - offset[0]) < math.radians(0.1)
+    assert abs(row["beta_true_rad"] - offset[1]) < math.radians(0.1)
     wait_for(lambda: page.inner_text("#mode") == "level")
     page.click("#btn-start")
     wait_for(lambda: live.mode == "running")
