@@ -18,7 +18,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import math  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -45,12 +44,10 @@ MISPRINTED = {"x+ @1", "x-y- @2", "x+y+ @3"}
 
 
 def _mismatched(p: RigParams) -> RigParams:
-    im = p.imperfections
-    return p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0),
-                     camera=replace(p.camera, latency=0.045),
-                     motor=replace(p.motor, resistance=p.motor.resistance * 1.1),
-                     imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
-                                           static_tilt=2 * im.static_tilt))
+    """Every mismatch at once (``ballplate.testing.mismatched_plant``)."""
+    from ballplate.testing import mismatched_plant
+
+    return mismatched_plant(p, "all")
 
 
 def table1_rows() -> list:

@@ -624,10 +624,50 @@ def check_recorder(recorder: Recorder, *,
                                             f"{got.tolist()}")
 
 
+MISMATCHES = ("hollow", "latency", "motor", "friction", "all")
+"""The plants :func:`mismatched_plant` makes, ``"all"`` being every mismatch at once."""
+
+
+def mismatched_plant(params: Any, kind: str = "all") -> Any:
+    """A plant the controller was not designed from: ``params`` with one mismatch (or all).
+
+    ``"hollow"``: a hollow ball (I/(m r^2) = 2/3 instead of 2/5); ``"latency"``: 45 ms
+    camera latency instead of 30 ms; ``"motor"``: motor resistance +10 %;
+    ``"friction"``: rolling resistance and static friction doubled; ``"all"``: every
+    one of them.  The controller, estimator and localisation keep believing ``params``.
+
+    Examples
+    --------
+    >>> from ballplate import RigParams
+    >>> p = RigParams()
+    >>> truth = mismatched_plant(p, "latency")
+    >>> truth.camera.latency, truth.ball == p.ball   # s
+    (0.045, True)
+    """
+    from dataclasses import replace
+
+    if kind not in MISMATCHES:
+        raise ValueError(f"mismatch {kind!r}: one of {', '.join(MISMATCHES)}")
+    p = params
+    if kind in ("hollow", "all"):
+        p = p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0))
+    if kind in ("latency", "all"):
+        p = p.replace(camera=replace(p.camera, latency=0.045))
+    if kind in ("motor", "all"):
+        p = p.replace(motor=replace(p.motor, resistance=p.motor.resistance * 1.1))
+    if kind in ("friction", "all"):
+        im = p.imperfections
+        p = p.replace(imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
+                                            static_tilt=2 * im.static_tilt))
+    return p
+
+
 __all__ = [
+    "MISMATCHES",
     "check_actuator",
     "check_controller",
     "check_estimator",
     "check_frame_source",
     "check_recorder",
+    "mismatched_plant",
 ]

@@ -24,8 +24,6 @@ measured, with a margin, so a regression shows.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 
 from ballplate.control.estimate import BallEstimator
@@ -35,6 +33,7 @@ from ballplate.loop import Loop, TruthLocator
 from ballplate.model.params import RigParams
 from ballplate.registry import controllers
 from ballplate.rig.simulated import SimulatedRig
+from ballplate.testing import mismatched_plant
 
 BELIEF = RigParams()
 MOVES = ((0.05, 0.05), (0.04, -0.02), (-0.02, 0.03))  # paper Table 2 targets, m
@@ -42,18 +41,7 @@ BOUND_M = {"pid": 1.4e-3, "lqr": 0.6e-3, "mpc": 0.6e-3}
 
 
 def _truth(kind: str) -> RigParams:
-    p = BELIEF
-    if kind in ("hollow", "all"):
-        p = p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0))
-    if kind in ("latency", "all"):
-        p = p.replace(camera=replace(p.camera, latency=0.045))
-    if kind in ("motor", "all"):
-        p = p.replace(motor=replace(p.motor, resistance=p.motor.resistance * 1.1))
-    if kind in ("friction", "all"):
-        im = p.imperfections
-        p = p.replace(imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
-                                            static_tilt=2 * im.static_tilt))
-    return p
+    return mismatched_plant(BELIEF, kind)
 
 
 @pytest.mark.parametrize("kind", ["hollow", "latency", "motor", "friction", "all"])

@@ -136,20 +136,16 @@ def test_mpc_tracks_on_a_plant_it_was_not_designed_from():
     motor +10 %, friction x2; tests/control/test_mismatch.py), fast path: the MPC believes
     RigParams() and still tracks within 1 mm, better than the LQR (measured 0.76 and
     1.14 mm)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_mismatch import BELIEF, _truth
-
     from ballplate.control.estimate import BallEstimator
     from ballplate.loop import Loop, TruthLocator
     from ballplate.rig.simulated import SimulatedRig
+    from ballplate.testing import mismatched_plant
 
+    BELIEF = RigParams()
     ref = parse_trajectory("circle:50,8", (0.0, 0.0))
     rms = {}
     for name in ("mpc", "lqr"):
-        rig = SimulatedRig(_truth("all"), seed=1, render=False)
+        rig = SimulatedRig(mismatched_plant(BELIEF, "all"), seed=1, render=False)
         loop = Loop(rig, rig, make_controller(name, BELIEF), TruthLocator(seed=1), BELIEF,
                     estimator=BallEstimator(BELIEF))
         res = loop.run(ref, 17.0)

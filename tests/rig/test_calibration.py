@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,15 +32,10 @@ P = RigParams()
 
 
 def _mismatched(p: RigParams) -> RigParams:
-    """tests/control/test_mismatch.py's "all": every mismatch at once (the procedure runs
-    the board's inner loop on this plant)."""
-    im = p.imperfections
-    return p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0),
-                     camera=replace(p.camera, latency=0.045),
-                     motor=replace(p.motor, resistance=p.motor.resistance * 1.1),
-                     imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
-                                           static_tilt=2 * im.static_tilt,
-                                           level_offset=(-2.0e-3, 2.5e-3)))
+    """Every mismatch at once (``ballplate.testing.mismatched_plant``)."""
+    from ballplate.testing import mismatched_plant
+
+    return mismatched_plant(p, "all")
 
 
 @pytest.mark.parametrize(("plant", "seed"), [("nominal", 0), ("nominal", 1), ("mismatched", 2)])

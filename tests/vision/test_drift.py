@@ -9,7 +9,6 @@ hollow ball, +15 ms latency, motor +10 %, friction x2, all at once).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -52,13 +51,10 @@ def _run(truth: RigParams, knock: dict | None, config: DriftConfig | None = WATC
 
 
 def _mismatched(p: RigParams) -> RigParams:
-    """tests/control/test_mismatch.py's "all": every mismatch at once."""
-    im = p.imperfections
-    return p.replace(ball=replace(p.ball, inertia_ratio=2.0 / 3.0),
-                     camera=replace(p.camera, latency=0.045),
-                     motor=replace(p.motor, resistance=p.motor.resistance * 1.1),
-                     imperfections=replace(im, rolling_resistance=2 * im.rolling_resistance,
-                                           static_tilt=2 * im.static_tilt))
+    """Every mismatch at once (``ballplate.testing.mismatched_plant``)."""
+    from ballplate.testing import mismatched_plant
+
+    return mismatched_plant(p, "all")
 
 
 PLANTS = {"nominal": BELIEF, "mismatched": _mismatched(BELIEF)}
