@@ -146,7 +146,7 @@ def test_negative_values_pass_only_where_the_bounds_allow_them():
     assert rig_from_dict({"axes": {"offset_deg": [-1.5, 0.0]}}).axes.offset == (
         math.radians(-1.5), 0.0)
     lax = {sp.name for sp in field_specs(ImperfectionParams) if sp.may_be_negative}
-    assert lax == {"level_offset"}
+    assert lax == {"level_offset", "motor_gain_error"}
 
 
 def test_byte_order_mark_and_empty_files_are_accepted(tmp_path):

@@ -255,6 +255,12 @@ class CameraParams:
                            source="assumption: 30 ms, typical of USB webcams (readout, "
                            "transfer, driver queue); measure your own with ``ballplate run`` "
                            "on the rig")
+    latency_jitter: float = param(
+        0.0, unit="s", bounds=NONNEGATIVE,
+        doc="Standard deviation of the latency from frame to frame (a frame is never "
+        "delivered before it is captured, nor before the frame before it)",
+        source="assumption: 0 (a steady pipeline); USB webcams show 1-5 ms, measure yours "
+        "with ``ballplate identify``")
     noise_sigma: float = param(2.0, unit="grey levels", bounds=NONNEGATIVE,
                                doc="Sensor noise, Gaussian, on the 0-255 grey scale",
                                source="assumption: 2.0 grey levels (not measured)")
@@ -365,6 +371,18 @@ class ImperfectionParams:
         doc="Total play in the gearbox at the crank shaft; the encoder is on the crank shaft, "
         "so it sees the play",
         source="assumption: 2 mrad (0.11 deg)")
+    motor_gain_error: tuple[float, float] = param(
+        (0.0, 0.0), unit="1", bounds=Bounds(-1.0, lo_open=True), axes=("X motor", "Y motor"),
+        doc="Relative error of each axis's amplifier gain: the motor sees (1 + error) volts "
+        "per volt commanded, before the amplifier's saturation at motor.voltage_limit",
+        source="assumption: 0 (the datasheet motor); drivers and motors of one type "
+        "spread by about +-10 %")
+    command_delay: float = param(
+        0.0, unit="s", bounds=NONNEGATIVE,
+        doc="Delay from a frame's delivery to its tilt command reaching the board "
+        "(computation and serial transfer)",
+        source="assumption: 0 in the simulator (the loop's compute time is not simulated); "
+        "a USB serial link adds 1-4 ms")
     encoder_quantisation: bool = param(
         True, doc="Quantise the encoder readings to whole counts",
         source="assumption, default on: a real incremental encoder reports whole counts only "
@@ -380,6 +398,8 @@ class ImperfectionParams:
             motor_dead_zone=0.0,
             backlash=0.0,
             encoder_quantisation=False,
+            motor_gain_error=(0.0, 0.0),
+            command_delay=0.0,
         )
 
 
@@ -435,6 +455,43 @@ class RigParams:
         """Copy with sections replaced, e.g. ``p.replace(ball=BallParams(radius=0.02))``."""
         return replace(self, **changes)
 
+    def with_values(self, values: dict[str, Any], source: str = "<values>") -> RigParams:
+        """Copy with parameters set by their dotted keys, in the parameter file's units (SI).
+
+        ``values`` maps dotted keys (``"camera.latency"``, ``"ball.inertia_ratio"``,
+        ``"imperfections.motor_gain"``) to values, or nests them
+        (``{"camera": {"latency": 0.06}}``); both forms may be mixed.  Per-axis
+        values are two-element lists.  Keys not given keep this copy's values.
+
+        Raises
+        ------
+        ParamsError
+            Naming ``source`` and the key: an unknown key (with a suggestion), a
+            value of the wrong type, not finite or out of bounds.
+
+        Examples
+        --------
+        >>> p = RigParams().with_values({"camera.latency": 0.06, "ball": {"inertia_ratio": 2 / 3}})
+        >>> p.camera.latency, round(p.ball.inertia_ratio, 3), p.camera.fps
+        (0.06, 0.667, 50.0)
+        >>> RigParams().with_values({"camera.latncy": 0.06}, source="rig.toml [sim.truth]")
+        Traceback (most recent call last):
+        ...
+        ballplate.errors.ParamsError: rig.toml [sim.truth]: unknown key 'camera.latncy' ...
+        """
+        data = self.to_dict()
+        for key, value in _flatten(values):
+            node = data
+            parts = key.split(".")
+            for part in parts[:-1]:
+                nxt = node.get(part)
+                if not isinstance(nxt, dict):
+                    nxt = {}
+                    node[part] = nxt
+                node = nxt
+            node[parts[-1]] = value
+        return RigParams.from_dict(data, source=source)
+
     @property
     def physics_dt(self) -> float:
         """Physics step, s."""
@@ -484,6 +541,18 @@ class RigParams:
             the message names the file and the key.
         """
         return config.load(cls, path, error=ParamsError)
+
+
+def _flatten(values: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """``(dotted key, value)`` pairs of a nested or dotted mapping."""
+    out: list[tuple[str, Any]] = []
+    for key, value in values.items():
+        full = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.extend(_flatten(value, full + "."))
+        else:
+            out.append((full, value))
+    return out
 
 
 _FILE_HEADER = "ballplate rig parameters, SI units (m, rad, s, kg, V)."
