@@ -331,13 +331,15 @@ def motor_torque(params: RigParams, voltage: np.ndarray, crank_rate: np.ndarray)
     """Torque at the gearbox output (crank) shaft, N m.
 
     ``eta_g eta_m K_g k_t (V - K_g k_m omega) / R_m - B_eq omega`` (Quanser SRV02
-    model, quasi-static current), with ``V`` saturated at ``motor.voltage_limit``
-    and reduced by the motor dead zone.
+    model, quasi-static current), with ``V`` the commanded voltage times the
+    amplifier's gain ``1 + imperfections.motor_gain_error``, saturated at
+    ``motor.voltage_limit`` and reduced by the motor dead zone.
 
     Parameters
     ----------
     voltage : array_like
-        Commanded motor voltage, V.
+        Commanded motor voltage, V: per axis ``(..., 2)`` (X motor, Y motor),
+        each scaled by its amplifier's gain; a scalar is one motor at gain 1.
     crank_rate : array_like
         Output shaft speed, rad/s.
 
@@ -350,7 +352,10 @@ def motor_torque(params: RigParams, voltage: np.ndarray, crank_rate: np.ndarray)
     0.0
     """
     p = packed_params(params)
-    v = np.clip(np.asarray(voltage, float), -p[P_VLIM], p[P_VLIM])
+    v = np.asarray(voltage, float)
+    if v.ndim and v.shape[-1] == 2:  # per axis: each amplifier's gain, before saturation
+        v = v * (1.0 + np.asarray(params.imperfections.motor_gain_error))
+    v = np.clip(v, -p[P_VLIM], p[P_VLIM])
     dz = p[P_VDZ]
     v = np.sign(v) * np.maximum(np.abs(v) - dz, 0.0)
     return p[P_KT] * v - p[P_KB] * np.asarray(crank_rate, float)

@@ -84,7 +84,9 @@ P_TMIN0 = 34
 P_TMIN1 = 35
 P_TINVH = 36
 P_TNCELL = 37
-N_PACKED = 38
+P_GAIN0 = 38  # amplifier gain per axis, 1 + imperfections.motor_gain_error
+P_GAIN1 = 39
+N_PACKED = 40
 
 TABLE_STEP = 1.0 / 64.0
 """Crank-angle cell width of the simulator's linkage table, rad (see :func:`linkage_table`)."""
@@ -183,6 +185,8 @@ def packed_params(params: RigParams) -> np.ndarray:
     p[P_TINVH] = 1.0 / TABLE_STEP
     span = max(p[P_CHI0] - p[P_CLO0], p[P_CHI1] - p[P_CLO1]) + 2.0 * TABLE_MARGIN
     p[P_TNCELL] = math.ceil(span / TABLE_STEP)
+    p[P_GAIN0] = 1.0 + imp.motor_gain_error[0]
+    p[P_GAIN1] = 1.0 + imp.motor_gain_error[1]
     return p
 
 
@@ -602,6 +606,8 @@ def plant_steps(p, tab, s, v0, v1, n, dt):  # pragma: no cover
     the ball's state stays where it left (the ball is gone; nothing is NaN).
     """
     bp = (p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU], p[P_STATIC], p[P_HALF])
+    v0 = v0 * p[P_GAIN0]  # the amplifier's gain, before its saturation
+    v1 = v1 * p[P_GAIN1]
     jm = p[P_JM]
     jp = p[P_JP]
     kt = p[P_KT]
@@ -745,7 +751,7 @@ def plant_derivative(p, tab, s, v0, v1, out):  # pragma: no cover
     bl = p[P_BACKLASH]
     st = np.empty(8)
     for a in range(2):
-        v = motor_voltage_core(p[P_VLIM], p[P_VDZ], v0 if a == 0 else v1)
+        v = motor_voltage_core(p[P_VLIM], p[P_VDZ], (v0 if a == 0 else v1) * p[P_GAIN0 + a])
         i, u, u2, u4 = table_cell(s[S_TC + a], p[P_TMIN0 + a], p[P_TINVH], int(p[P_TNCELL]))
         f1 = _row(tab, a, i, T_F1, u, u2, u4)
         f2 = _row(tab, a, i, T_F2, u, u2, u4)

@@ -53,12 +53,21 @@ class FrameClock:
     predicts over it exactly.  With the default 50 fps, 30 ms, 500 Hz and
     1 kHz every capture and delivery falls on a tick and nothing is rounded.
 
+    Jitter: with ``camera.latency_jitter`` (s) above zero, frame ``k``'s latency
+    is ``latency + jitter * z_k``, ``z_k`` standard normal truncated at +-3 and
+    drawn in frame order from ``seed`` (same seed, same schedule), never below
+    zero; a frame is never delivered before the frame before it (a camera
+    queue is first in, first out).
+
     Parameters
     ----------
     params : RigParams
-        ``camera.fps``, ``camera.latency``, ``rates.physics_hz`` and the inner rate.
+        ``camera.fps``, ``camera.latency``, ``camera.latency_jitter``,
+        ``rates.physics_hz`` and the inner rate.
     start_tick : int
         Physics tick of frame 0's capture; it must be an inner-loop tick.
+    seed : int
+        Seeds the latency jitter.
 
     Examples
     --------
@@ -73,7 +82,7 @@ class FrameClock:
     [30, 64, 98, 130]
     """
 
-    def __init__(self, params: Any, start_tick: int = 0) -> None:
+    def __init__(self, params: Any, start_tick: int = 0, seed: int = 0) -> None:
         self.start = int(start_tick)
         self.fps = float(params.camera.fps)
         self.physics_hz = float(params.rates.physics_hz)
@@ -84,6 +93,13 @@ class FrameClock:
         self.latency_ticks: float = float(round(lat)) if abs(lat - round(lat)) < 1e-6 else lat
         self.delay: Any = None
         """Fault hook: ``delay(capture_tick) -> extra physics ticks`` (a latency spike), or None."""
+        self.jitter_ticks = float(params.camera.latency_jitter) * self.physics_hz
+        self._z: list[float] = []  # the jitter's draws, frame by frame
+        self._rng = (np.random.default_rng([int(seed), 0x6A17]) if self.jitter_ticks > 0.0
+                     else None)  # a stream of its own, apart from the plant's and the noise's
+        # frames before k whose jittered delivery may come after frame k's
+        self._overlap = (int(math.ceil(6.0 * self.jitter_ticks * self.fps / self.physics_hz)) + 1
+                         if self._rng is not None else 0)
 
     def capture_tick(self, k: int) -> int:
         """Physics tick nearest frame ``k``'s exposure time ``t0 + k / fps``."""
@@ -91,12 +107,28 @@ class FrameClock:
 
     def delivery_tick(self, k: int) -> int:
         """First inner-loop tick at or after frame ``k``'s capture plus the latency."""
+        if self._rng is None:
+            return self._own_delivery(k)
+        return max(self._own_delivery(j) for j in range(max(0, k - self._overlap), k + 1))
+
+    def _own_delivery(self, k: int) -> int:
+        """Frame ``k``'s delivery tick from its own latency (jitter and fault delay included)."""
         n = self.steps_per_inner
         c = self.capture_tick(k)
-        arrive = c - self.start + self.latency_ticks
+        lat = self.latency_ticks
+        if self._rng is not None:
+            lat = max(0.0, lat + self.jitter_ticks * self._draw(k))
+        arrive = c - self.start + lat
         if self.delay is not None:
             arrive += self.delay(c)
         return self.start + n * int(math.ceil(arrive / n))
+
+    def _draw(self, k: int) -> float:
+        """Frame ``k``'s standard-normal jitter draw, truncated at +-3 (drawn in frame order)."""
+        z = self._z
+        while len(z) <= k:
+            z.append(min(3.0, max(-3.0, float(self._rng.standard_normal()))))
+        return z[k]
 
     def newest(self, tick: int) -> int:
         """Index of the newest frame delivered by ``tick`` (-1 if none yet)."""
@@ -133,8 +165,9 @@ class SimulatedBoard:
     firmware : ballplate.rig.firmware.Firmware
     """
 
-    def __init__(self, params: Any, plant: Any, firmware: Any) -> None:
+    def __init__(self, params: Any, plant: Any, firmware: Any, seed: int = 0) -> None:
         self.params = params
+        self.seed = int(seed)
         self.plant = plant
         self.firmware = firmware
         self.physics_dt = params.physics_dt
@@ -151,6 +184,24 @@ class SimulatedBoard:
         self.faults: Any = None
         """Fault hook (``ballplate.rig.faults.FaultInjector``): ``on_step(board, volts) -> volts``
         at every inner tick, or None."""
+        n = self.steps_per_inner
+        self.command_delay_ticks = n * int(math.ceil(
+            round(params.imperfections.command_delay * params.rates.physics_hz, 6) / n))
+        """``imperfections.command_delay`` in physics ticks, rounded up to inner ticks."""
+        self.pending: deque[tuple[int, float, float]] = deque()
+        """Tilt commands on their way to the board: ``(tick due, alpha, beta)``."""
+
+    def tilt(self, alpha: float, beta: float) -> None:
+        """A tilt reference (rad) sent now; it reaches the firmware ``command_delay`` later."""
+        if self.command_delay_ticks <= 0:
+            self.firmware.tilt(alpha, beta)
+        else:
+            self.pending.append((self.tick + self.command_delay_ticks, alpha, beta))
+
+    def level(self) -> None:
+        """LEVEL sent now: it overtakes nothing; commands still on their way are dropped."""
+        self.pending.clear()
+        self.firmware.level()
 
     @property
     def t(self) -> float:
@@ -176,7 +227,7 @@ class SimulatedBoard:
         latency, s (a reader that falls behind takes the newest).  One camera per board: attaching
         again restarts the schedule.
         """
-        self.frames = FrameClock(self.params, self.tick)
+        self.frames = FrameClock(self.params, self.tick, seed=self.seed)
         keep = int(math.ceil((history + self.params.camera.latency) * self.frames.fps)) + 2
         self.captures = deque(maxlen=keep)
         self._next_frame = 0
@@ -195,6 +246,10 @@ class SimulatedBoard:
 
     def step(self) -> None:
         """One inner period: firmware tick on the encoders, then the plant under its volts."""
+        pending = self.pending
+        while pending and pending[0][0] <= self.tick:
+            _, a, b = pending.popleft()
+            self.firmware.tilt(a, b)
         volts = self.firmware.tick(self._reading)
         if self.faults is not None:
             volts = self.faults.on_step(self, volts)
@@ -299,7 +354,7 @@ class SimulatedRig:
         self.seed = int(seed)
         self.plant = Plant(params, seed=seed, ball_pos=ball_pos, ball_vel=ball_vel)
         self.firmware = Firmware(params, design=inner_design)
-        self.board = SimulatedBoard(params, self.plant, self.firmware)
+        self.board = SimulatedBoard(params, self.plant, self.firmware, seed=seed)
         self.frames = self.board.attach_camera()
         # roi only when frames are rendered (the fast path's frames have no image)
         self.capabilities = frozenset({CAP_TRUTH, CAP_STATUS, CAP_SETTLE_LEVEL}
@@ -388,7 +443,7 @@ class SimulatedRig:
             tilt_ref = self.faults.command(tilt_ref)
             if tilt_ref is None:
                 return
-        self.firmware.tilt(float(tilt_ref[0]), float(tilt_ref[1]))
+        self.board.tilt(float(tilt_ref[0]), float(tilt_ref[1]))
 
     def measured_tilt(self) -> np.ndarray:
         if self.faults is not None:  # a lost reply leaves the last one the host had
@@ -398,7 +453,7 @@ class SimulatedRig:
     def level(self) -> None:
         if self.faults is not None and self.faults.command(np.zeros(2)) is None:
             return
-        self.firmware.level()
+        self.board.level()
 
     def close(self) -> None:
         self._closed = True
