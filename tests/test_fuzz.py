@@ -352,6 +352,8 @@ def _read_and_fit(raw: bytes) -> None:
 
 @fuzz(300)
 @given(raw=csv_files())
+@example(raw=b'\n",\n\n# \n\n# \n\n"0')  # a quoted header field with line breaks in it
+@example(raw=b'#,u\n",,\n# \n0.0\n# ')
 def test_calibration_csv_reader(raw: bytes) -> None:
     _read_and_fit(raw)
 

@@ -37,9 +37,21 @@ class BallplateError(Exception):
     ... except BallplateError as exc:
     ...     print(f"ballplate: {exc} (exit {exc.exit_code})")
     ballplate: rig.toml: 'ball.radius' must be > 0 m, got 0.0 (exit 2)
+
+    The message is always one line: line breaks that came in with the user's
+    input (a quoted CSV field, a file name) are shown as ``\\n``:
+
+    >>> str(BallplateError('points.csv: header lacks u, got "a\\nb"'))
+    'points.csv: header lacks u, got "a\\\\nb"'
     """
 
     exit_code = 1
+
+    def __str__(self) -> str:
+        text = super().__str__()
+        if "\n" in text or "\r" in text:
+            text = text.replace("\r\n", "\\n").replace("\n", "\\n").replace("\r", "\\n")
+        return text
 
 
 class UserError(BallplateError, ValueError):
