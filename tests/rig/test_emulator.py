@@ -426,3 +426,23 @@ def test_rig_file_inner_gains_reach_the_emulated_board_over_the_wire(tmp_path, p
     # and they change the inner loop: a quarter of kp, no integral -> a slower rise
     assert soft[3] < 0.8 * base[3]
     assert np.all(np.isfinite(soft)) and abs(base[-1] - 0.02) < 3e-3
+
+
+def test_a_write_timeout_is_retried_not_a_lost_port(params):
+    import serial
+
+    with BoardEmulator(params) as em:
+        board = SerialBoard(em.port)
+        write, calls = board.ser.write, []
+
+        def slow_once(data):
+            calls.append(len(data))
+            if len(calls) == 1:
+                raise serial.SerialTimeoutException("Write timeout")
+            return write(data)
+
+        board.ser.write = slow_once
+        retried = board.retried
+        assert board.heartbeat().board_time >= 0.0
+        assert board.retried == retried + 1 and not board.broken
+        board.close()

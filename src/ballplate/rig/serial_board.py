@@ -167,6 +167,10 @@ class SerialBoard:
             try:
                 self.ser.write(make_frame(seq))
                 reply = self._await(seq)
+            except serial.SerialTimeoutException:
+                # the OS would not take the bytes in time (nobody reading, or a busy
+                # machine): like a lost reply, the try is retried, not the port given up
+                reply = None
             except (serial.SerialException, OSError) as exc:
                 raise self._fail(f"port gone ({_short(exc)})") from None
             if reply is None:
