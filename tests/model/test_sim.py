@@ -208,6 +208,44 @@ def test_batch_equals_single_rollouts():
     np.testing.assert_allclose(batch.t, 0.3)
 
 
+def test_parallel_batch_is_the_serial_batch_bit_for_bit():
+    p = RigParams()  # every imperfection on, backlash included
+    rng = np.random.default_rng(4)
+    starts = rng.uniform(-0.05, 0.05, (37, 2))
+    serial = sim.BatchPlant(p, 37, seed=2, ball_pos=starts)
+    threaded = sim.BatchPlant(p, 37, seed=2, ball_pos=starts, parallel=True)
+    for k in range(5):
+        volts = rng.uniform(-3.0, 3.0, (37, 2))
+        serial.step(volts, 20 + k)
+        threaded.step(volts, 20 + k)
+    np.testing.assert_array_equal(threaded.state, serial.state)
+    assert not np.array_equal(serial.state[0], serial.state[1])  # the rollouts differ
+
+
+def test_step_read_is_step_then_the_readings():
+    p = RigParams()
+    fused = sim.Plant(p, seed=3, ball_pos=(0.03, -0.02), ball_vel=(0.1, 0.05))
+    plain = sim.Plant(p, seed=3, ball_pos=(0.03, -0.02), ball_vel=(0.1, 0.05))
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        v = rng.uniform(-4.0, 4.0, 2)
+        out = fused.step_read(v if k % 2 else tuple(v), k % 3 + 1).copy()
+        plain.step(v, k % 3 + 1)
+        np.testing.assert_array_equal(fused.state, plain.state)
+        want = np.concatenate([plain.ball_position(), plain.ball_velocity(), plain.tilt(),
+                               plain.tilt_rate(), plain.measured_tilt(),
+                               plain.encoder_counts().astype(float)])
+        np.testing.assert_array_equal(out, want)
+        np.testing.assert_array_equal(fused.tilt(), plain.tilt())  # the getters agree too
+    assert fused.t == plain.t
+    with pytest.raises(ValueError, match="voltage"):
+        fused.step_read((1.0, math.nan))
+    with pytest.raises(ValueError, match="voltage"):
+        fused.step_read((1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="n_steps"):
+        fused.step_read((1.0, 2.0), 1.5)
+
+
 # ---- imperfections, one at a time ---------------------------------------------------------
 def _still(beta):
     return lambda t: ((0.0, beta), (0.0, 0.0), (0.0, 0.0))

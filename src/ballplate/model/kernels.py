@@ -793,8 +793,41 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
 
 @_jit
 def batch_steps(p, tab, states, volts, n, dt):  # pragma: no cover
+    """``n`` steps of every rollout (rows of ``states``) at its voltages ``volts[r]``."""
     for r in range(states.shape[0]):
         plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=FASTMATH, parallel=True)
+def batch_steps_parallel(p, tab, states, volts, n, dt):  # pragma: no cover
+    """:func:`batch_steps` with the rollouts shared among numba's threads (``prange``).
+
+    Each rollout is stepped by exactly the same code as in :func:`batch_steps`, so the
+    result is the same bit for bit, whatever the thread count (``NUMBA_NUM_THREADS``)."""
+    for r in numba.prange(states.shape[0]):
+        plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
+
+
+R_BALL = 0
+"""Index in :func:`step_read`'s output of the ball's (x, y), m, then (vx, vy) at 2, m/s."""
+R_READINGS = 4
+"""Index in :func:`step_read`'s output where :func:`readings`' eight values start."""
+N_READ = 12
+"""Length of :func:`step_read`'s output."""
+
+
+@_jit
+def step_read(p, tab, s, v0, v1, n, dt, out):  # pragma: no cover
+    """:func:`plant_steps`, then the readings a controller needs, in one call (numba).
+
+    ``out`` (``N_READ``,): ball position and velocity (``R_BALL``: x, y, vx, vy), then
+    :func:`readings` (``R_READINGS``: tilt, tilt rate, encoder tilt, encoder counts)."""
+    plant_steps(p, tab, s, v0, v1, n, dt)
+    out[0] = s[S_X]
+    out[1] = s[S_Y]
+    out[2] = s[S_VX]
+    out[3] = s[S_VY]
+    readings(p, s, out[R_READINGS:])
 
 
 @_jit
@@ -844,6 +877,9 @@ __all__ = [
     "FASTMATH",
     "N_CONTINUOUS",
     "N_PACKED",
+    "N_READ",
+    "R_BALL",
+    "R_READINGS",
     "ROLL_EPS",
     "STATE_LEN",
     "TABLE_DEGREE",
@@ -854,6 +890,7 @@ __all__ = [
     "ball_params",
     "ball_rollout",
     "batch_steps",
+    "batch_steps_parallel",
     "crank_core",
     "crank_many",
     "geometry",
@@ -867,6 +904,7 @@ __all__ = [
     "plant_steps",
     "poly7",
     "readings",
+    "step_read",
     "table_cell",
     "table_core",
 ]

@@ -35,6 +35,7 @@ import numpy as np
 
 from ballplate.model import dynamics as dyn
 from ballplate.model.kernels import (
+    N_READ,
     P_BACKLASH,
     P_CHI0,
     P_CLO0,
@@ -56,11 +57,13 @@ from ballplate.model.kernels import (
     ball_params,
     ball_rollout,
     batch_steps,
+    batch_steps_parallel,
     linkage_table,
     packed_params,
     plant_record,
     plant_steps,
     readings,
+    step_read,
 )
 from ballplate.results import RunResult
 
@@ -81,6 +84,19 @@ def _vec2(value: Any, name: str) -> np.ndarray:
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be two finite numbers, got {value!r}")
     return arr
+
+
+def _volts(voltage: Any) -> tuple[float, float]:
+    """Two finite voltages as floats, V (a ValueError naming the value otherwise)."""
+    try:
+        v0, v1 = voltage.tolist() if type(voltage) is np.ndarray else voltage
+        v0 = float(v0)
+        v1 = float(v1)
+    except (TypeError, ValueError):
+        raise ValueError(f"voltage must be two finite numbers, got {voltage!r}") from None
+    if not (math.isfinite(v0) and math.isfinite(v1)):
+        raise ValueError(f"voltage must be two finite numbers, got {voltage!r}")
+    return v0, v1
 
 
 def _whole_steps(n_steps: Any) -> int:
@@ -195,7 +211,10 @@ class Plant:
         rng = np.random.default_rng(self.seed)
         self._s = _initial_state(self.params, self._p, rng, ball_pos, ball_vel, crank, spin)
         self._steps = 0
-        self._read = np.empty(8)
+        # the kernel writes the readings here: step_read's (N_READ,) output, whose tail is
+        # the readings() block the getters below use
+        self._out = np.zeros(N_READ)
+        self._read = self._out[4:]
         self._read_at = -1
 
     def _readout(self) -> np.ndarray:
@@ -218,19 +237,42 @@ class Plant:
             the motors keep integrating (so a controller can still level the
             plate); the ball's readings stay where it left, finite.
         """
-        try:
-            if len(voltage) != 2:
-                raise TypeError
-            v0 = float(voltage[0])
-            v1 = float(voltage[1])
-        except (TypeError, ValueError):
-            raise ValueError(f"voltage must be two finite numbers, got {voltage!r}") from None
-        if not (math.isfinite(v0) and math.isfinite(v1)):
-            raise ValueError(f"voltage must be two finite numbers, got {voltage!r}")
+        v0, v1 = _volts(voltage)
         n = n_steps if type(n_steps) is int and n_steps >= 0 else _whole_steps(n_steps)
         if n == 0:
             return
         self._steps += plant_steps(self._p, self._tab, self._s, v0, v1, n, self._dt)
+
+    def step_read(self, voltage, n_steps: int = 1) -> np.ndarray:
+        """:meth:`step`, then every reading a controller needs, in one compiled call.
+
+        The fast way to read a rollout every physics step (no per-reading copies).
+
+        Returns
+        -------
+        numpy.ndarray, (12,)
+            Ball x, y (m), vx, vy (m/s); true tilt alpha, beta (rad), tilt rate (rad/s),
+            encoder tilt (rad), encoder counts (whole numbers, as floats): the values of
+            :meth:`ball_position`, :meth:`ball_velocity`, :meth:`tilt`, :meth:`tilt_rate`,
+            :meth:`measured_tilt`, :meth:`encoder_counts`.  The plant's own array,
+            overwritten by the next call: copy what you keep.
+
+        Examples
+        --------
+        >>> from ballplate.model.params import RigParams
+        >>> plant = Plant(RigParams().ideal(), ball_pos=(0.05, 0.0))
+        >>> out = plant.step_read((1.0, 0.0), 100)   # 0.1 s at 1 V on the X motor
+        >>> out[:2].tolist(), out[4:6].round(4).tolist()   # ball (m), tilt (rad)
+        ([0.05, 0.0], [0.0252, 0.0])
+        >>> bool((out[4:6] == plant.tilt()).all())
+        True
+        """
+        v0, v1 = _volts(voltage)
+        n = n_steps if type(n_steps) is int and n_steps >= 0 else _whole_steps(n_steps)
+        step_read(self._p, self._tab, self._s, v0, v1, n, self._dt, self._out)
+        self._steps += n
+        self._read_at = self._steps
+        return self._out
 
     def advance(self, voltage, duration: float) -> None:
         """Advance ``duration`` s (a whole number of physics steps, checked)."""
@@ -336,6 +378,10 @@ class BatchPlant:
         Initial ball positions and velocities, m and m/s.
     crank : (2,) or (n, 2)
         Initial crank angles, rad.
+    parallel : bool
+        Share the rollouts among numba's threads (``NUMBA_NUM_THREADS``, default one per
+        core); the same result bit for bit as one thread (each rollout is stepped by
+        the same code).  Default False: one core.
 
     Examples
     --------
@@ -355,7 +401,7 @@ class BatchPlant:
     """
 
     def __init__(self, params: RigParams, n: int, seed: int = 0, ball_pos=(0.0, 0.0),
-                 ball_vel=(0.0, 0.0), crank=(0.0, 0.0)) -> None:
+                 ball_vel=(0.0, 0.0), crank=(0.0, 0.0), parallel: bool = False) -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n must be a positive whole number of rollouts, got {n!r}")
         self.params = params
@@ -370,6 +416,7 @@ class BatchPlant:
         self._s = np.stack([_initial_state(params, self._p, rng, bp[i], bv[i], cr[i], 0.0)
                             for i in range(self.n)])
         self._steps = 0
+        self._kernel = batch_steps_parallel if parallel else batch_steps
 
     def step(self, voltage, n_steps: int = 1) -> None:
         """Advance every rollout ``n_steps`` physics steps at voltages (2,) or (n, 2), V."""
@@ -377,7 +424,7 @@ class BatchPlant:
         if not np.all(np.isfinite(v)):
             raise ValueError("voltage must be finite")
         n = _whole_steps(n_steps)
-        batch_steps(self._p, self._tab, self._s, v, n, self._dt)
+        self._kernel(self._p, self._tab, self._s, v, n, self._dt)
         self._steps += n
 
     @property

@@ -163,11 +163,11 @@ class SimulatedBoard:
         The same reading as ``Plant.encoder_counts() * resolution`` (whole
         counts), done on the crank angle directly because it runs at the inner rate.
         """
-        c = self.plant.crank_angle()
+        c0, c1 = self.plant.crank_angle().tolist()  # Python floats: cheap arithmetic
         if self._quantise:
             r = self._res
-            return round(c[0] / r) * r, round(c[1] / r) * r
-        return float(c[0]), float(c[1])
+            return round(c0 / r) * r, round(c1 / r) * r
+        return c0, c1
 
     def attach_camera(self, history: float = 0.5) -> FrameClock:
         """Start a camera now: frame 0 is captured at this tick; returns its clock.

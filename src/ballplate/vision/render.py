@@ -111,8 +111,15 @@ def _kernel(
     h, w = out.shape
     nk = conics.shape[0]
     nmk = mk_xy.shape[0]
+    act = np.empty(nmk, np.int64)  # the markers whose box spans this row, in order
     for i in range(h):
         v = y0 + i
+        na = 0
+        for k in range(nmk):
+            if mk_box[k, 1] <= v <= mk_box[k, 3]:
+                act[na] = k
+                na += 1
+        ball_row = nk > 0 and ball_box[1] <= v <= ball_box[3]
         for j in range(w):
             u = x0 + j
             # plate plane coordinates of this pixel (image -> plate homography)
@@ -124,14 +131,15 @@ def _kernel(
             sd = max(abs(x), abs(y)) - half_width
             c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
             val = floor_val + (plate_val - floor_val) * c
-            for k in range(nmk):
-                if mk_box[k, 0] <= u <= mk_box[k, 2] and mk_box[k, 1] <= v <= mk_box[k, 3]:
+            for kk in range(na):
+                k = act[kk]
+                if mk_box[k, 0] <= u <= mk_box[k, 2]:
                     dx = x - mk_xy[k, 0]
                     dy = y - mk_xy[k, 1]
                     dist = math.sqrt(dx * dx + dy * dy) - mk_r
                     c = min(max(0.5 - dist * edge_scale, 0.0), 1.0)
                     val = val + (mk_val - val) * c
-            if nk > 0 and ball_box[0] <= u <= ball_box[2] and ball_box[1] <= v <= ball_box[3]:
+            if ball_row and ball_box[0] <= u <= ball_box[2]:
                 acc = 0.0
                 dxr = ainv[0, 0] * u + ainv[0, 1] * v + ainv[0, 2]
                 dyr = ainv[1, 0] * u + ainv[1, 1] * v + ainv[1, 2]
