@@ -299,8 +299,11 @@ class Loop:
     def _limit(self, tilt: np.ndarray, dt: float, t_now: float) -> np.ndarray:
         lim = self.params.limits
         step = (lim.tilt_rate_max if t_now >= self._ramp_until else RAMP_RATE) * dt
-        tilt = np.clip(tilt, self.tilt_cmd - step, self.tilt_cmd + step)
-        return np.clip(tilt, -lim.tilt_command_max, lim.tilt_command_max)
+        m = lim.tilt_command_max
+        (a, b), (ca, cb) = tilt.tolist(), self.tilt_cmd.tolist()  # scalars: no temporaries
+        a = min(max(min(max(a, ca - step), ca + step), -m), m)
+        b = min(max(min(max(b, cb - step), cb + step), -m), m)
+        return np.array((a, b))
 
     def step(self, reference, t0: float = 0.0) -> dict[str, float] | None:
         """Run one frame; returns the logged row, or None when the source has no frame."""

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,9 +198,10 @@ def _unknown(name: str) -> Column:
 class SignalBuffer:
     """Rows of a run appended into preallocated numpy column chunks.
 
-    Each chunk is a float64 array ``(len(names), chunk_rows)``; a full chunk is
-    kept and a new one started, so appending costs no Python object per row and
-    the memory is 8 bytes per value (plus at most one partly filled chunk).
+    Each chunk is a float64 array ``(chunk_rows, len(names))`` (a row is written in
+    one contiguous store); a full chunk is kept and a new one started, so
+    appending costs no Python object per row and the memory is 8 bytes per value
+    (plus at most one partly filled chunk).
 
     Parameters
     ----------
@@ -219,16 +221,22 @@ class SignalBuffer:
         self.names = tuple(names)
         self.chunk_rows = int(chunk_rows)
         self._full: list[np.ndarray] = []
-        self._cur = np.empty((len(self.names), self.chunk_rows))
+        self._cur = np.empty((self.chunk_rows, len(self.names)))
         self._i = 0
+        self._get = operator.itemgetter(*self.names) if len(self.names) > 1 else (
+            lambda row: [row[self.names[0]]])
 
     def append(self, row: Mapping[str, float]) -> None:
         """Store one row (values converted to float)."""
         if self._i == self.chunk_rows:
             self._full.append(self._cur)
-            self._cur = np.empty((len(self.names), self.chunk_rows))
+            self._cur = np.empty((self.chunk_rows, len(self.names)))
             self._i = 0
-        self._cur[:, self._i] = [row.get(n, math.nan) for n in self.names]
+        try:
+            values = self._get(row)  # every column there: one C call
+        except KeyError:
+            values = [row.get(n, math.nan) for n in self.names]
+        self._cur[self._i] = values
         self._i += 1
 
     def __len__(self) -> int:
@@ -236,8 +244,8 @@ class SignalBuffer:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """One contiguous array per column, the rows in order."""
-        parts = [*self._full, self._cur[:, : self._i]]
-        return {n: np.concatenate([p[j] for p in parts]) for j, n in enumerate(self.names)}
+        rows = np.concatenate([*self._full, self._cur[: self._i]])
+        return {n: np.ascontiguousarray(rows[:, j]) for j, n in enumerate(self.names)}
 
 
 # ---- stores: where a result's signals live ------------------------------------------------

@@ -1,0 +1,203 @@
+"""Simulation throughput (issue 13, "Speed"), each figure beside its target and MuJoCo's.
+
+Rows: the camera in the loop (50 fps rendered and detected, 500 Hz inner loop,
+1 kHz physics), the fast path (``SimulatedRig(render=False)`` and
+:class:`~ballplate.loop.TruthLocator` through the same :class:`~ballplate.loop.Loop`),
+one rollout read every millisecond (:meth:`ballplate.model.sim.Plant.step_read`),
+1000 rollouts stepped together (:class:`~ballplate.model.sim.BatchPlant`, one
+core, and ``parallel=True`` on every core), and the wall time of a 600 s
+``ballplate simulate`` in a fresh process.  MuJoCo's figure of the comparable
+run (``bench/bench_mujoco.py``) stands beside ours where there is one.
+
+Each figure is the median of 3 (after a warm-up run; the 600 s run once),
+simulated s per wall s with simulated s per CPU s (``time.process_time``) in
+brackets: on a shared machine the CPU figure is the steadier one.  The load
+average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
+``python bench/bench_speed.py``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", str(os.cpu_count() or 1))
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import bench_mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from _table import pin_one_core  # noqa: E402
+
+REPEATS = 3
+
+
+def _median(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+
+
+def _timed(fn) -> tuple[float, float]:
+    """(wall s, CPU s) of ``fn()``."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def loop_speed(vision: bool, duration: float = 8.0) -> tuple[float, float]:
+    """(sim s per wall s, per CPU s) of Loop.run, a 50 mm step, camera in the loop or not."""
+    from ballplate.control.estimate import BallEstimator
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.experiments import calibrated_camera
+    from ballplate.loop import Loop, TruthLocator, VisionLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    params = RigParams()
+    camera = calibrated_camera(params, 0)[0] if vision else None
+    runs = []
+    for rep in range(REPEATS + 1):
+        rig = SimulatedRig(params, seed=rep, render=vision)
+        locator = VisionLocator(camera, params) if vision else TruthLocator(seed=rep)
+        loop = Loop(rig, rig, make_controller("default", params), locator, params,
+                    estimator=BallEstimator(params))
+        wall, cpu = _timed(lambda loop=loop: loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0),
+                                                      duration))
+        if rep:  # the first run warms the JIT and the caches
+            runs.append((duration / wall, duration / cpu))
+    return _median(runs)
+
+
+def _pd(out: np.ndarray) -> tuple[float, float]:
+    """Volts from a cascaded PD on ``Plant.step_read``'s output (bench/bench_plant.py's law)."""
+    x, y, vx, vy, ta, tb, ra, rb = out[:8].tolist()
+    beta_ref = -0.5 * x - 0.6 * vx
+    alpha_ref = 0.5 * y + 0.6 * vy
+    return (min(max(50.0 * (alpha_ref - ta) - 2.0 * ra, -10.0), 10.0),
+            min(max(50.0 * (beta_ref - tb) - 2.0 * rb, -10.0), 10.0))
+
+
+def rollout_speed(seconds: float = 5.0) -> tuple[float, float]:
+    """(sim s per wall s of the plant's calls, per CPU s of the whole loop, the PD law
+    included) of one rollout stepped and read every physics step (1 ms)."""
+    from ballplate.model.params import RigParams
+    from ballplate.model.sim import Plant
+
+    params = RigParams()
+    runs = []
+    for rep in range(REPEATS + 1):
+        plant = Plant(params, seed=1, ball_pos=(0.04, -0.03))
+        n = int(round(seconds * params.rates.physics_hz)) if rep else 100
+        clock = time.perf_counter
+        t_plant = 0.0
+        v = (0.0, 0.0)
+        c0 = time.process_time()
+        for _ in range(n):
+            w0 = clock()
+            out = plant.step_read(v, 1)
+            t_plant += clock() - w0
+            v = _pd(out)
+        cpu = time.process_time() - c0
+        if plant.status != "ok":
+            raise RuntimeError(f"benchmark rollout ended early: {plant.status}")
+        if rep:
+            runs.append((plant.t / t_plant, plant.t / cpu))
+    return _median(runs)
+
+
+def batch_speed(parallel: bool, n: int = 1000, seconds: float = 2.0) -> tuple[float, float]:
+    """(total sim s per wall s, per CPU s) of ``n`` rollouts, ``step(v, 10)`` at 100 Hz."""
+    from ballplate.model.params import RigParams
+    from ballplate.model.sim import BatchPlant
+
+    params = RigParams()
+    rng = np.random.default_rng(0)
+    start = rng.uniform(-0.05, 0.05, (n, 2))
+    volts = rng.uniform(-0.5, 0.5, (n, 2))
+    runs = []
+    for rep in range(REPEATS + 1):
+        batch = BatchPlant(params, n, seed=0, ball_pos=start, parallel=parallel)
+        calls = int(round(seconds * params.rates.physics_hz / 10)) if rep else 2
+        wall, cpu = _timed(lambda b=batch, c=calls: [b.step(volts * (-1) ** k, 10)
+                                                     for k in range(c)])
+        if rep:
+            total = float(np.sum(batch.t))
+            runs.append((total / wall, total / cpu))
+    return _median(runs)
+
+
+def simulate_wall(duration: float = 600.0) -> tuple[float, float]:
+    """(wall s, CPU s of the child) of ``ballplate simulate`` for ``duration`` s, a fresh
+    process (imports, calibration, the run, its folder and plots)."""
+    import resource
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("ballplate")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ballplate"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([*cmd, "simulate", "--target", "50,50", "--duration", str(duration),
+                        "--out", str(Path(tmp) / "run")], check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
+def _load() -> str:
+    return f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "-"
+
+
+def _x(fig: tuple[float, float] | None, unit: str = "x") -> str:
+    return "not installed" if fig is None else f"{fig[0]:,.0f}{unit} ({fig[1]:,.0f}{unit})"
+
+
+def main() -> None:
+    rows: list[tuple[str, str, str, str, str, bool]] = []
+    # the threaded batch first, on every core; then one core for everything else
+    par = batch_speed(parallel=True)
+    rows.append((f"1000 rollouts, BatchPlant(parallel=True), "
+                 f"{os.environ['NUMBA_NUM_THREADS']} threads on {len(os.sched_getaffinity(0))}"
+                 " cores: total sim s / wall s", _x(par, ""), ">= 20,000", "-", _load(),
+                 par[0] >= 20000))
+    pin_one_core()
+    mj_one = bench_mujoco.single()
+    mj_batch = bench_mujoco.batch()
+    load_mj = _load()
+    cam = loop_speed(vision=True)
+    rows.append(("camera in the loop (50 fps rendered + detected, 500 Hz inner, 1 kHz physics)",
+                 _x(cam), ">= 100x", "-", _load(), cam[0] >= 100))
+    fast = loop_speed(vision=False)
+    rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop)",
+                 _x(fast), ">= 1,000x", "-", _load(), fast[0] >= 1000))
+    one = rollout_speed()
+    rows.append(("one rollout read every 1 ms (Plant.step_read(v, 1); 1 kHz RK4)", _x(one),
+                 ">= 500x", _x(mj_one), _load(), one[0] >= 500))
+    ser = batch_speed(parallel=False)
+    rows.append(("1000 rollouts stepped together, BatchPlant, one core: total sim s / wall s",
+                 _x(ser, ""), ">= 20,000", _x(mj_batch, ""), _load(), ser[0] >= 20000))
+    wall, cpu = simulate_wall()
+    rows.append(("`ballplate simulate --duration 600` (camera in the loop, drift watch), "
+                 "fresh process: wall s (CPU s), one run", f"{wall:.1f} s ({cpu:.1f} s)",
+                 "< 10 s", "-", _load(), wall < 10.0))
+    print("(simulated s per wall s, per CPU s in brackets; median of 3; MuJoCo: "
+          f"bench/bench_mujoco.py, semi-implicit Euler, one thread, load {load_mj} when "
+          "it ran)")
+    head = ("what was measured", "figure (median)", "target", "MuJoCo", "load", "met")
+    table = [head] + [(*r[:5], "yes" if r[5] else "NO") for r in rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
+    for k, r in enumerate(table):
+        print(" | ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+        if k == 0:
+            print("-" * (sum(widths) + 3 * (len(head) - 1)))
+
+
+if __name__ == "__main__":
+    main()
