@@ -162,10 +162,10 @@ def main() -> None:
     rows: list[tuple[str, str, str, str, str, bool]] = []
     # the threaded batch first, on every core; then one core for everything else
     par = batch_speed(parallel=True)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     rows.append((f"1000 rollouts, BatchPlant(parallel=True), "
-                 f"{os.environ['NUMBA_NUM_THREADS']} threads on {len(os.sched_getaffinity(0))}"
-                 " cores: total sim s / wall s", _x(par, ""), ">= 20,000", "-", _load(),
-                 par[0] >= 20000))
+                 f"{os.environ['NUMBA_NUM_THREADS']} threads on {cores} cores: total sim s / "
+                 "wall s", _x(par, ""), ">= 20,000", "-", _load(), par[0] >= 20000))
     pin_one_core()
     mj_one = bench_mujoco.single()
     mj_batch = bench_mujoco.batch()
