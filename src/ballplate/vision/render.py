@@ -150,7 +150,10 @@ def _kernel(
                     q1 = C[1, 0] * u + C[1, 1] * v + C[1, 2]
                     q2 = C[2, 0] * u + C[2, 1] * v + C[2, 2]
                     f = u * q0 + v * q1 + q2
-                    g = 2.0 * math.sqrt(q0 * q0 + q1 * q1)
+                    g2 = q0 * q0 + q1 * q1
+                    if f > 0.0 and f * f > 1.000001 * g2:
+                        continue  # f / g > 0.5 with margin: c = 0 below (no sqrt needed)
+                    g = 2.0 * math.sqrt(g2)
                     if g > 0.0:
                         c = min(max(0.5 - f / g, 0.0), 1.0)
                     else:
