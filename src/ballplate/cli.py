@@ -1606,3 +1606,74 @@ def vision_setup_cmd(source, rig_path, background, n_frames) -> None:
         click.echo(f"ballplate: warning: the ball looks {100 * (model.radius_scale - 1):+.0f} % "
                    "the size the parameters give (ball.radius, camera): check them; the "
                    "detector's size gate now follows the measured size", err=True)
+
+
+# ---- Monte Carlo sweeps and robust tuning (docs/robust.md) ------------------------------------
+def _rig_belief(rig_path):
+    """The belief (RigParams) and gain overrides of a rig file; defaults without one."""
+    from ballplate.model.params import RigParams
+
+    if not rig_path:
+        return RigParams(), None
+    from ballplate.rig.rigfile import load_rig
+
+    rig = load_rig(rig_path)
+    return rig.params(), rig.controller.gains
+
+
+@main.command("sweep", short_help="Monte Carlo over parameters and faults: a table and plots.")
+@click.argument("spec_path", type=click.Path(dir_okay=False))
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Samples run at once (processes).")
+@click.option("--engine", type=RegisteredName("sweep_engines"), default="local",
+              show_default=True, help="local (process pool) or dask (a cluster).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Sweep folder (default runs/<timestamp>-sweep); an unfinished one resumes.")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="Rig file: what the controller believes (parameters, gains).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def sweep_cmd(spec_path, workers, engine, out_dir, rig_path, quiet) -> None:
+    """Monte Carlo sweep: each sample a plant drawn from SPEC_PATH's distributions, run closed
+    loop with a controller designed from the rig's belief.
+
+    Writes results.csv (a row per sample, appended as samples finish; also results.parquet
+    with pyarrow), histograms.png, worst.png, sensitivity.png and summary.json into the
+    folder; prints the worst and median figures.  Re-running with the same --out skips the
+    samples already in results.csv.  The spec format is in docs/robust.md.
+
+    \b
+    Examples:
+      ballplate sweep mismatch.toml --workers 2 --out runs/mismatch
+      ballplate sweep mismatch.toml --engine dask --workers 4
+    """
+    from pathlib import Path
+
+    from ballplate.rig.record import run_dir_name
+    from ballplate.sweep import (
+        load_spec,
+        run_sweep,
+        sensitivities,
+        write_parquet,
+        write_plots,
+    )
+
+    belief, gains = _rig_belief(rig_path)
+    spec = load_spec(spec_path, belief)
+    folder = Path(out_dir) if out_dir else Path("runs") / run_dir_name("sweep")
+    if quiet:
+        res = run_sweep(spec, folder, belief, workers=workers, engine=engine, gains=gains)
+    else:
+        with click.progressbar(length=spec.samples, label=f"sweep {spec.samples} samples",
+                               show_pos=True, show_eta=True) as bar:
+            res = run_sweep(spec, folder, belief, workers=workers, engine=engine, gains=gains,
+                            progress=bar.update)
+    write_parquet(res)
+    write_plots(res)
+    summary = {**res.summary(), "resumed": res.skipped, "sensitivity": sensitivities(res.rows),
+               "worst": res.worst("final_error_mm", 5)}
+    _write_json(folder / "summary.json", summary)
+    click.echo(f"{len(res.rows)} samples ({res.skipped} from an earlier run) in {folder}")
+    for m in ("final_error_mm", "settling_s", "overshoot_pct"):
+        click.echo(f"  {m:16s} worst {summary[m]['worst']:.4g}  median "
+                   f"{summary[m]['median']:.4g}")
+    click.echo(f"  ball lost in {summary['ball_lost']}, failed: {summary['failures']}")

@@ -342,6 +342,12 @@ Metadata: ``port`` (what ``board.port`` names: ``"device"`` or None),
 ``realtime`` (its clock is the wall clock)."""
 
 
+sweep_engines = Registry("sweep engine", builtins=("ballplate.sweep",))
+"""Where a Monte Carlo sweep's samples run (``ballplate sweep --engine``):
+``entry(job, indices, workers) -> iterator of rows`` in the order they finish, ``job(i)``
+a picklable callable giving sample ``i``'s row (:mod:`ballplate.sweep`)."""
+
+
 faults = Registry("fault", builtins=("ballplate.rig.faults",))
 """Fault kinds for simulated rigs (``--fault KIND[:ARGS]@T[+D]``, :mod:`ballplate.faults`):
 ``entry(spec: FaultSpec, seed: int) -> fault`` with ``begin(rig) -> str`` and
