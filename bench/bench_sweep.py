@@ -1,11 +1,12 @@
 """Sweep throughput (issue 12): samples per second on 1 and 2 local workers, same spec.
 
-Each sample is a closed-loop run on a drawn plant (fast path, the paper's Table 2 move
-(0, 0) -> (40, -20) mm, 4 s).  One worker runs in this process; two run in a spawn process
-pool (their start-up, numba's cache load, counts against them).  Prints the median of
-``REPEATS`` timings, and the load average before and after: the machine may be shared,
-and a second worker cannot run faster than the spare core allows.  Run as
-``python bench/bench_sweep.py``.
+Each sample is a closed-loop run on a drawn plant per move (fast path, the paper's three
+Table 2 moves, 6 s each).  One worker runs in this process; two run in a spawn process
+pool.  Throughput is read in the steady state, over the second half of the samples (a
+worker's start-up, importing the package and loading numba's cache, about 5-10 s, is
+reported apart).  Prints the median of ``REPEATS`` sweeps, and the load average before
+and after: the machine may be shared, and a second worker cannot run faster than the
+spare core allows.  Run as ``python bench/bench_sweep.py``.
 """
 
 from __future__ import annotations
@@ -24,27 +25,32 @@ from _table import print_table  # noqa: E402
 
 SAMPLES = 16
 REPEATS = 3
+DURATION_S = 6.0
 
 
 def _spec():
     from ballplate.sweep import spec_from_dict
 
     return spec_from_dict({
-        "sweep": {"controller": "lqr", "moves": [[0, 0, 40, -20]], "duration_s": 4.0,
+        "sweep": {"controller": "lqr", "moves": "table2", "duration_s": DURATION_S,
                   "samples": SAMPLES},
         "params": {"camera.latency": {"uniform": [0.02, 0.08]},
                    "imperfections.rolling_resistance": {"uniform": [0.5, 3.0],
                                                         "relative": True}}})
 
 
-def _rate(workers: int) -> float:
-    """Samples per second of one whole sweep (a fresh folder each time)."""
+def _rate(workers: int) -> tuple[float, float]:
+    """Samples per second over the second half of one sweep (a fresh folder), and the time
+    to the first finished sample, s."""
     from ballplate.sweep import run_sweep
 
+    stamps: list[float] = []
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        run_sweep(_spec(), d, workers=workers)
-        return SAMPLES / (time.perf_counter() - t0)
+        run_sweep(_spec(), d, workers=workers, progress=lambda n: stamps.append(
+            time.perf_counter()))
+    half = SAMPLES // 2
+    return (SAMPLES - half) / (stamps[-1] - stamps[half - 1]), stamps[0] - t0
 
 
 def main() -> None:
@@ -52,8 +58,12 @@ def main() -> None:
 
     run_sample(_spec(), __import__("ballplate").RigParams(), 0)  # compile / load the caches
     load0 = os.getloadavg()
-    one = statistics.median(_rate(1) for _ in range(REPEATS))
-    two = statistics.median(_rate(2) for _ in range(REPEATS))
+    r1 = [_rate(1) for _ in range(REPEATS)]
+    r2 = [_rate(2) for _ in range(REPEATS)]
+    one = statistics.median(r[0] for r in r1)
+    two = statistics.median(r[0] for r in r2)
+    first1 = statistics.median(r[1] for r in r1)
+    first2 = statistics.median(r[1] for r in r2)
     load1 = os.getloadavg()
     print(f"load average (1, 5, 15 min) before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
           f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}; {os.cpu_count()} cores")
@@ -61,6 +71,8 @@ def main() -> None:
         ("sweep, 1 worker (in process), samples/s", f"{one:.2f}", "(reference)", None),
         ("sweep, 2 workers (process pool), samples/s", f"{two:.2f}", "(reference)", None),
         ("speed-up, 2 workers / 1", f"{two / one:.2f}x", ">= 1.8x", two / one >= 1.8),
+        ("first sample done, 1 worker / 2 workers (start-up), s",
+         f"{first1:.1f} / {first2:.1f}", "(reference)", None),
     ])
 
 

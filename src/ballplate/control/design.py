@@ -200,6 +200,47 @@ def loop_delay(params: RigParams) -> float:
     return params.camera.latency + 0.5 * params.camera.period + inner_time_constant(params)
 
 
+REFERENCE_LATENCY = 0.03
+"""Camera latency the outer PID's phase-margin target is set at, s (the parameter file's
+default, the rig the 35 degree target was chosen on; :func:`design_outer_pid`)."""
+
+MIN_PHASE_MARGIN_DEG = 15.0
+"""Phase margin, deg, that more camera latency than :data:`REFERENCE_LATENCY` may erode the
+outer PID's margin down to before its bandwidth is lowered (:func:`design_outer_pid`).
+Measured (Table 2, seeds 0-2, fast path): the 30 ms gains at 120 ms of latency, 13 deg in
+this model, still reach 0.28 mm (2.4 s, 4.1 %), better than lower-bandwidth gains that keep
+21 deg (0.99 mm, 3.2 s)."""
+
+
+def _pid_at(w: float, k: float, zeta: float, alpha: float, filter_n: float):
+    kd = (2 * zeta + alpha) * w / k
+    kp = (1 + 2 * zeta * alpha) * w * w / k
+    ki = alpha * w**3 / k
+    return kp, ki, kd, kd / kp / filter_n
+
+
+def _outer_margin(w: float, k: float, delay: float, zeta: float, alpha: float,
+                  filter_n: float) -> float | None:
+    kp, ki, kd, tf = _pid_at(w, k, zeta, alpha, filter_n)
+    return _phase_margin(lambda s: (kp + ki / s + kd * s / (tf * s + 1)) * k / s**2
+                         * np.exp(-s * delay))
+
+
+def _bandwidth(k: float, delay: float, margin: float, zeta: float, alpha: float,
+               filter_n: float) -> float | None:
+    """The largest w on the grid whose loop keeps ``margin`` deg of phase with ``delay``:
+    the end of the first run of such w from below (past it the margin falls through
+    -180 deg and wraps, which is no margin)."""
+    best = None
+    for w in np.linspace(0.2, 15.0, 297):
+        pm = _outer_margin(float(w), k, delay, zeta, alpha, filter_n)
+        if pm is not None and pm >= margin:
+            best = float(w)
+        elif best is not None:
+            break
+    return best
+
+
 @functools.lru_cache(maxsize=16)
 def design_outer_pid(
     params: RigParams,
@@ -207,6 +248,7 @@ def design_outer_pid(
     zeta: float = 0.7,
     alpha: float = 0.3,
     filter_n: float = 10.0,
+    min_phase_margin_deg: float = MIN_PHASE_MARGIN_DEG,
 ) -> OuterPIDDesign:
     """Outer PID by pole placement on the ball axis ``k / s^2`` (eq. 4, small angle).
 
@@ -225,24 +267,44 @@ def design_outer_pid(
     (1.5 % overshoot at zeta = 0.8) while load disturbances (friction, level
     offset) still meet the integral action.  Eq. 16 as printed is b = 1, whose
     zeros overshoot by tens of percent: a stated departure.
+
+    Latency: the margin is asked at ``min(latency, REFERENCE_LATENCY)``.  More
+    latency than :data:`REFERENCE_LATENCY` keeps that bandwidth while its margin
+    with the true delay stays at or above ``min_phase_margin_deg``, and lowers it
+    only as far as that floor needs.  Keeping the margin at any latency lowered the
+    bandwidth (2.25 -> 1.6 rad/s at 60 ms) and with it the stiffness and the
+    integral action that beat static friction: 1.12 mm and 4.6 s on Table 2 at
+    60 ms instead of the 0.55 mm and 2.2 s of the 30 ms gains (issue 12).  More
+    latency therefore never changes the gains while the floor holds
+    (``tests/control/test_tune.py`` runs 30-80 ms).
+
+    Examples
+    --------
+    >>> from ballplate import RigParams
+    >>> p = RigParams()
+    >>> d30 = design_outer_pid(p)
+    >>> round(d30.omega, 2), round(d30.phase_margin_deg, 1)   # rad/s, deg
+    (2.25, 35.2)
+    >>> d60 = design_outer_pid(p.with_values({"camera.latency": 0.06}))
+    >>> d60.gains == d30.gains, round(d60.phase_margin_deg, 1)   # the margin the delay leaves
+    (True, 27.9)
+    >>> design_outer_pid(p.with_values({"camera.latency": 0.15})).omega < d30.omega
+    True
     """
     k = ball_gain(params)
     delay = loop_delay(params)
-    best = None
-    for w in np.linspace(0.2, 15.0, 297):
-        kd = (2 * zeta + alpha) * w / k
-        kp = (1 + 2 * zeta * alpha) * w * w / k
-        ki = alpha * w**3 / k
-        tf = kd / kp / filter_n
-        pm = _phase_margin(lambda s, kp=kp, ki=ki, kd=kd, tf=tf: (
-            (kp + ki / s + kd * s / (tf * s + 1)) * k / s**2 * np.exp(-s * delay)))
-        if pm is not None and pm >= phase_margin_deg:
-            best = (w, pm, kp, ki, kd, tf)
-    if best is None:
+    ref = delay - max(0.0, params.camera.latency - REFERENCE_LATENCY)
+    w = _bandwidth(k, ref, phase_margin_deg, zeta, alpha, filter_n)
+    if w is not None and delay > ref:
+        pm = _outer_margin(w, k, delay, zeta, alpha, filter_n)
+        if pm is None or pm < min_phase_margin_deg:
+            w = _bandwidth(k, delay, min_phase_margin_deg, zeta, alpha, filter_n)
+    if w is None:
         raise ControlError("design_outer_pid: no bandwidth meets the phase margin; "
                            "reduce camera latency or the asked margin")
-    w, pm, kp, ki, kd, tf = best
-    return OuterPIDDesign(float(w), float(pm),
+    kp, ki, kd, tf = _pid_at(w, k, zeta, alpha, filter_n)
+    pm = _outer_margin(w, k, delay, zeta, alpha, filter_n)
+    return OuterPIDDesign(float(w), float(pm if pm is not None else math.nan),
                           PIDGains(kp=float(kp), ki=float(ki), kd=float(kd), tf=float(tf),
                                    b=1.0 / (1.0 + 2.0 * zeta * alpha)))
 
