@@ -1677,3 +1677,72 @@ def sweep_cmd(spec_path, workers, engine, out_dir, rig_path, quiet) -> None:
         click.echo(f"  {m:16s} worst {summary[m]['worst']:.4g}  median "
                    f"{summary[m]['median']:.4g}")
     click.echo(f"  ball lost in {summary['ball_lost']}, failed: {summary['failures']}")
+
+
+@main.command("tune", short_help="Gains that hold across the rig's uncertainty, with margins.")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="Rig file: the belief (parameters, gains); --write stores the gains there.")
+@click.option("--identified", "identified_path", type=click.Path(dir_okay=False),
+              help="`ballplate identify --json` output: values and 95 % intervals (default: "
+                   "latency 20-80 ms, friction x0.5-3, solid or hollow ball, motor gain "
+                   "+-10 %, 1 px calibration noise).")
+@click.option("--samples", type=click.IntRange(min=1), default=12, show_default=True,
+              help="Plants drawn from the uncertainty (the same for every candidate).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--controllers", default="pid,lqr", show_default=True,
+              help="Which to tune: pid (the paper's), lqr (the default).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Folder for tune.json (default runs/<timestamp>-tune).")
+@click.option("--write", is_flag=True, help="Store the chosen gains in the --rig file.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
+def tune_cmd(rig_path, identified_path, samples, seed, controllers, workers, out_dir, write,
+             as_json) -> None:
+    """Design PID and LQR gains by a small search over each design's knobs, scoring every
+    candidate by its worst Table 2 figures over plants drawn from the rig's uncertainty;
+    print the gain, phase and delay margins and the predicted figures (docs/robust.md).
+
+    \b
+    Examples:
+      ballplate tune --samples 8
+      ballplate tune --rig lab.toml --identified identified.json --write
+    """
+    import json
+
+    from ballplate.rig.record import json_safe
+    from ballplate.tune import load_identified, merged_gains, tune, write_gains
+
+    names = [c.strip() for c in controllers.split(",") if c.strip()]
+    bad = [n for n in names if n not in ("pid", "lqr")]
+    if bad or not names:
+        raise UserError(f"--controllers: '{bad[0] if bad else controllers}' is not one of "
+                        "pid, lqr")
+    if write and not rig_path:
+        raise UserError("--write needs --rig PATH (the rig file to store the gains in)")
+    belief, base = _rig_belief(rig_path)
+    dists = None
+    if identified_path:
+        belief, dists = load_identified(identified_path, belief)
+    folder = _out_folder(out_dir, "tune")
+    res = tune(belief, dists, samples=samples, seed=seed, controllers=names, workers=workers)
+    out = {"uncertainty": "identified" if dists else "default", "samples": samples,
+           "seed": seed, "controllers": [t.to_json() for t in res]}
+    _write_json(folder / "tune.json", out)
+    if write:
+        write_gains(rig_path, merged_gains(res, base))
+    if as_json:
+        click.echo(json.dumps(json_safe(out), allow_nan=False))
+        return
+    for t in res:
+        p = t.figures
+        click.echo(f"{t.controller}: {t.chosen.label()}  score {t.score:.3f} (design's gains "
+                   f"{t.default_score:.3f}; <= 1 meets the targets)")
+        click.echo(f"  predicted over {p['samples']} plants: worst error {p['worst_error_mm']} mm, "
+                   f"settling {p['worst_settling_s']} s, overshoot {p['worst_overshoot_pct']} %; "
+                   f"ball lost {p['ball_lost']}, failed {p['failures']}")
+        n = t.nominal
+        click.echo(f"  Table 2 on the belief: error {n['worst_error_mm']} mm, settling "
+                   f"{n['worst_settling_s']} s, overshoot {n['worst_overshoot_pct']} %")
+        click.echo(f"  margins: {t.margins.text()}")
+    click.echo(f"wrote {folder / 'tune.json'}" + (f"; gains stored in {rig_path}" if write
+                                                   else ""))

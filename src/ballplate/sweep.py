@@ -100,6 +100,11 @@ class Distribution:
         The draw is a factor on the belief's value (per axis for a per-axis key).
     told : bool
         The belief is given the drawn value too (e.g. a ball radius the vision is told).
+    axes_args : tuple
+        Per axis ``(mean, std, lo, hi)`` of a clipped normal (identified intervals that
+        differ per axis, ``ballplate.tune``); empty: ``args`` for every axis.
+    clip : tuple of float, optional
+        ``(lo, hi)``: draws are clipped to it.
     """
 
     key: str
@@ -107,14 +112,21 @@ class Distribution:
     args: tuple[float, ...]
     relative: bool = False
     told: bool = False
+    axes_args: tuple[tuple[float, float, float, float], ...] = ()
+    clip: tuple[float, float] | None = None
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``n`` independent draws (one per axis for a per-axis key)."""
+        if self.axes_args:
+            return np.array([min(max(rng.normal(m, sd), lo), hi)
+                             for m, sd, lo, hi in self.axes_args[:n]])
         if self.kind == "uniform":
-            return rng.uniform(self.args[0], self.args[1], n)
-        if self.kind == "normal":
-            return rng.normal(self.args[0], self.args[1], n)
-        return np.asarray(self.args, float)[rng.integers(0, len(self.args), n)]
+            v = rng.uniform(self.args[0], self.args[1], n)
+        elif self.kind == "normal":
+            v = rng.normal(self.args[0], self.args[1], n)
+        else:
+            v = np.asarray(self.args, float)[rng.integers(0, len(self.args), n)]
+        return v if self.clip is None else np.clip(v, *self.clip)
 
 
 @dataclass(frozen=True)

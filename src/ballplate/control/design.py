@@ -212,6 +212,23 @@ this model, still reach 0.28 mm (2.4 s, 4.1 %), better than lower-bandwidth gain
 21 deg (0.99 mm, 3.2 s)."""
 
 
+def outer_pid_gains(params: RigParams, omega: float, zeta: float = 0.7, alpha: float = 0.3,
+                    filter_n: float = 10.0) -> PIDGains:
+    """The outer PID of :func:`design_outer_pid`'s pole placement at bandwidth ``omega``, rad/s.
+
+    Examples
+    --------
+    >>> from ballplate import RigParams
+    >>> p = RigParams()
+    >>> d = design_outer_pid(p)
+    >>> outer_pid_gains(p, d.omega) == d.gains
+    True
+    """
+    kp, ki, kd, tf = _pid_at(float(omega), ball_gain(params), zeta, alpha, filter_n)
+    return PIDGains(kp=float(kp), ki=float(ki), kd=float(kd), tf=float(tf),
+                    b=1.0 / (1.0 + 2.0 * zeta * alpha))
+
+
 def _pid_at(w: float, k: float, zeta: float, alpha: float, filter_n: float):
     kd = (2 * zeta + alpha) * w / k
     kp = (1 + 2 * zeta * alpha) * w * w / k
