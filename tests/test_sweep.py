@@ -222,3 +222,16 @@ def test_cli_sweep_writes_the_table_and_plots_and_resumes(tmp_path, reference):
     assert r.exit_code == 2 and "camera.latncy" in r.output
     r = CliRunner().invoke(main, ["sweep", str(spec), "--engine", "spark"])
     assert r.exit_code == 2 and "unknown sweep engine 'spark'" in r.output
+
+
+def test_camera_in_the_loop_and_faults():
+    """vision = true: rendered frames, the detector and the localisation camera (the DLT fit
+    with calibration noise); a drawn fault reaches the rig and its row."""
+    s = spec_from_dict({"sweep": {"samples": 1, "moves": [[0, 0, 30, 30]], "duration_s": 2.0,
+                                  "vision": True, "controller": "lqr"},
+                        "params": {"camera.latency": {"uniform": [0.02, 0.05]},
+                                   "calibration.noise_px": {"choice": [1.0]}},
+                        "faults": [{"spec": "push:vx=100@0.5"}]})
+    row = run_sample(s, RigParams(), 0)
+    assert row["faults"] == "push:vx=100@0.5"
+    assert row["failure"] == "" and row["final_error_mm"] < 3.0 and not row["ball_lost"]
