@@ -138,6 +138,8 @@ class TableCodec(Protocol):
 
     The rig file's ``[controller.pid]``, ``[controller.inner]`` and
     ``[controller.lqr]`` tables are one :class:`ballplate.control.GainOverrides`.
+    A codec with ``closed = True`` gets only the subtables it :meth:`names`; any
+    other is an unknown table, reported by the reader.
     """
 
     def names(self) -> Sequence[str]:
@@ -393,8 +395,11 @@ _LATER_SECTION = re.compile(r"^(Methods|See Also|Notes|References|Examples)\n-{3
 
 # ---- reading -----------------------------------------------------------------------------
 def from_dict(cls: type, data: Mapping[str, Any], source: str = "<dict>", *,
-              error: type[UserError] = ParamsError) -> Any:
+              error: type[UserError] = ParamsError, prefix: str = "") -> Any:
     """Build the dataclass ``cls`` from a nested dict in file form; missing keys keep defaults.
+
+    ``prefix`` (e.g. ``"sim.truth."``) is put before every key the messages name, for a
+    table that holds ``cls`` inside another file.
 
     Raises
     ------
@@ -403,7 +408,7 @@ def from_dict(cls: type, data: Mapping[str, Any], source: str = "<dict>", *,
         an unknown key (with a suggestion), a value of the wrong type, out of
         bounds or not finite, a section that is not a table.
     """
-    return _Reader(source, error).section(cls, data, "")
+    return _Reader(source, error).section(cls, data, prefix)
 
 
 def loads(cls: type, text: str, source: str = "<string>", *,
@@ -474,8 +479,11 @@ class _Reader:
             if key in by_key:
                 sp = by_key[key]
                 kwargs[sp.name] = self.value(sp, value, prefix + key)
-            elif codec is not None and isinstance(value, Mapping):
+            elif codec is not None and isinstance(value, Mapping) and (
+                    not getattr(codec.tables, "closed", False) or key in codec.tables.names()):
                 subtables[key] = value
+            elif codec is not None and key in codec.tables.names():
+                raise self.fail(f"'{prefix}{key}' must be a table [{prefix}{key}], got {value!r}")
             else:
                 raise self.unknown(key, value, prefix, specs)
         if codec is not None:

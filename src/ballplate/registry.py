@@ -339,7 +339,8 @@ camera opens) and ``connect(ctx, source) -> Actuator`` (after).
 
 Metadata: ``port`` (what ``board.port`` names: ``"device"`` or None),
 ``cameras`` (camera backends it works with; None: any that accept it),
-``realtime`` (its clock is the wall clock)."""
+``realtime`` (its clock is the wall clock), ``plant`` (True: it simulates the plant, whose
+truth a rig file's ``[sim.truth]`` may set)."""
 
 
 faults = Registry("fault", builtins=("ballplate.rig.faults",))

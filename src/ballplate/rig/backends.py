@@ -13,9 +13,11 @@ opens the two a rig file names (``camera.backend``, ``board.backend``):
 ``ctx`` is a :class:`BackendContext`.  Metadata declares which partners each
 backend works with (``boards`` of a camera, ``cameras`` of a board; None: any
 that accept it), what ``camera.source`` / ``board.port`` name (``"device"``,
-``"file"`` or None) and whether the board runs on the wall clock
-(``realtime``).  This module imports nothing heavy: OpenCV, pyserial and the
-simulator load when a backend is opened.
+``"file"`` or None), whether the board runs on the wall clock
+(``realtime``) and whether it simulates the plant (``plant``: the rig file's
+``[sim.truth]`` sets it, :meth:`ballplate.rig.rigfile.RigConfig.true_params`).
+This module imports nothing heavy: OpenCV, pyserial and the simulator load
+when a backend is opened.
 
 Examples
 --------
@@ -219,13 +221,14 @@ cameras.register("simulated", f"{_MOD}:open_simulated", source=None, boards=("si
 boards.register("serial", f"{_MOD}:SerialBackend", port="device", cameras=None, realtime=True,
                 description="a motor board on a serial port (port = the device)")
 boards.register("emulator", f"{_MOD}:EmulatorBackend", port=None, cameras=("emulated",),
-                realtime=False,
+                realtime=False, plant=True,
                 description="the built-in board emulator on a pty, lock-step with the "
                             "emulated camera",
                 hint="for a device or a video run `ballplate emulate-board` and set "
                      "board.port to the device it prints")
 boards.register("simulated", f"{_MOD}:SimulatedBackend", port=None, cameras=("simulated",),
-                realtime=False, description="the simulated rig: plant, inner loop and camera")
+                realtime=False, plant=True,
+                description="the simulated rig: plant, inner loop and camera")
 boards.register("replay", f"{_MOD}:ReplayBackend", port=None, cameras=("video",),
                 realtime=False,
                 description="replay of a recorded video: tilts from its log, nothing moves")

@@ -421,6 +421,127 @@ class ControllerConfig:
         return self.gains.inner_design(params) if "inner" in self.gains else None
 
 
+def _flat(values: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """``(dotted key, value)`` of a nested or dotted mapping; ``{"value": v, ...}`` (as
+    ``ballplate identify --json`` prints) counts as ``v``."""
+    out: list[tuple[str, Any]] = []
+    for key, value in values.items():
+        if isinstance(value, Mapping) and "value" in value:
+            value = value["value"]
+        if isinstance(value, Mapping):
+            out.extend(_flat(value, f"{prefix}{key}."))
+        else:
+            out.append((f"{prefix}{key}", value))
+    return out
+
+
+def _frozen(v: Any) -> Any:
+    """Lists (and arrays) as tuples, numpy scalars as Python numbers: hashable, comparable."""
+    if isinstance(v, list | tuple | np.ndarray):
+        return tuple(_frozen(x) for x in v)
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def _plain(v: Any) -> Any:
+    """Tuples as lists: the parameter reader's per-axis values."""
+    return [_plain(x) for x in v] if isinstance(v, tuple) else v
+
+
+def _apply(params: RigParams, values: Mapping[str, Any], source: str, prefix: str) -> RigParams:
+    """``params`` with ``values`` (dotted keys, SI) set; errors name ``prefix + key``."""
+    data = params.to_dict()
+    for key, value in _flat(values):
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            nxt = node.get(part)
+            node[part] = nxt = nxt if isinstance(nxt, dict) else {}
+            node = nxt
+        node[leaf] = _plain(_frozen(value))
+    return config.from_dict(RigParams, data, source, error=RigFileError, prefix=prefix)
+
+
+def _param_values(table: Any, source: str, name: str) -> tuple[tuple[str, Any], ...]:
+    """A ``[model]`` or ``[sim.truth]`` table checked against the parameters' declarations
+    (one-line RigFileError naming ``name.KEY``), as sorted ``(dotted key, value)`` pairs."""
+    if not isinstance(table, Mapping):
+        raise RigFileError(f"{source}: '{name}' must be a table [{name}], got {table!r}")
+    pairs = _flat(table)
+    _apply(RigParams(), dict(pairs), source, name + ".")
+    return tuple(sorted((k, _frozen(v)) for k, v in dict(pairs).items()))
+
+
+@dataclass(frozen=True)
+class ParamTables:
+    """``[model]`` and ``[sim.truth]``: parameters by the parameter file's dotted keys (SI).
+
+    Attributes
+    ----------
+    model : tuple of (str, value)
+        What the controller, estimator and localisation believe, applied last in
+        :meth:`RigConfig.params` (over ``controller.params`` and ``[camera]``).
+    truth : tuple of (str, value)
+        The true plant of a simulated rig (:meth:`RigConfig.true_params`), over the
+        belief; what the loop is not told.
+
+    Sorted ``(dotted key, value)`` pairs (per-axis values as tuples): frozen, hashable.
+    """
+
+    model: tuple[tuple[str, Any], ...] = ()
+    truth: tuple[tuple[str, Any], ...] = ()
+
+    def values(self, which: str) -> dict[str, Any]:
+        """``{dotted key: value}`` of ``"model"`` or ``"truth"`` (per-axis values as lists)."""
+        return {k: _plain(v) for k, v in getattr(self, which)}
+
+
+_PARAM_TABLES_NOTE = (
+    "[model]: what the controller, estimator and localisation believe, by the parameter "
+    "file's dotted keys in SI (docs/model.md), applied last over controller.params and "
+    "[camera]; `ballplate identify` writes it.  [sim.truth]: the true plant of a simulated "
+    'rig (board backend "simulated" or "emulator"), the same keys over the belief, which '
+    "the loop is not told.  e.g. camera.latency = 0.060, ball.inertia_ratio = 0.6667, "
+    "imperfections.motor_gain_error = [0.05, -0.05]"
+)
+
+
+class _ParamTablesCodec:
+    """The top-level tables ``[model]`` and ``[sim.truth]`` <-> :class:`ParamTables`."""
+
+    closed = True  # only these two: any other table is an unknown section
+
+    def names(self) -> tuple[str, ...]:
+        return ("model", "sim")
+
+    def read(self, tables: dict[str, Any], source: str, prefix: str) -> ParamTables:
+        sim = tables.get("sim", {})
+        for key, value in sim.items():
+            if key != "truth":
+                what = "table" if isinstance(value, Mapping) else "key"
+                close = "did you mean 'sim.truth'? " if key.startswith("tr") else ""
+                raise RigFileError(f"{source}: unknown {what} 'sim.{key}' ({close}known: "
+                                   "[sim.truth])")
+        return ParamTables(model=_param_values(tables.get("model", {}), source, "model"),
+                           truth=_param_values(sim.get("truth", {}), source, "sim.truth"))
+
+    def to_dict(self, value: ParamTables) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        if value.model:
+            out["model"] = value.values("model")
+        if value.truth:
+            out["sim"] = {"truth": value.values("truth")}
+        return out
+
+    def emit(self, value: ParamTables, prefix: str, comments: bool,
+             context: Mapping[str, Any]) -> list[str]:
+        lines = ["", *comment_lines(_PARAM_TABLES_NOTE)] if comments else []
+        for header, pairs in (("model", value.model), ("sim.truth", value.truth)):
+            if pairs:
+                lines += ["", f"[{header}]", *(f"{k} = {toml_value(_plain(v))}"
+                                               for k, v in pairs)]
+        return lines
+
+
 @documented
 @dataclass(frozen=True)
 class RigConfig:
@@ -445,13 +566,26 @@ class RigConfig:
         CalibrationConfig, doc="the camera calibration stored by `ballplate calibrate --rig`")
     detector: DetectorConfig = section(DetectorConfig, doc="the ball's colour and size model")
     scene: SceneConfig = section(SceneConfig, doc="what the simulated camera draws")
+    param_tables: ParamTables = tables(
+        _ParamTablesCodec(), factory=ParamTables,
+        doc="the tables [model] (what the loop believes) and [sim.truth] (the true plant of "
+        "a simulated rig), by the parameter file's dotted keys (SI)")
     source: str = param("<defaults>", in_file=False, doc="where it was read from")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (SI units), for the run's ``config.toml``."""
+        """Plain nested dict (SI units), for the run's ``config.toml``: ``model`` and
+        ``sim.truth`` as ``{dotted key: value}``."""
         d = asdict(self)
         d["controller"]["gains"] = self.controller.gains.to_dict()
+        del d["param_tables"]
+        d["model"] = self.param_tables.values("model")
+        d["sim"] = {"truth": self.param_tables.values("truth")}
         return d
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether ``[sim.truth]`` gives a plant apart from the belief."""
+        return bool(self.param_tables.truth)
 
     def backends(self) -> tuple[str, str]:
         """The camera and board backends it names, checked (RigFileError if not)."""
@@ -471,7 +605,15 @@ class RigConfig:
         return Path(self.source).parent if self.source != "<defaults>" else Path(".")
 
     def params(self) -> RigParams:
-        """RigParams of the rig: the ``controller.params`` file, then camera overrides."""
+        """What the controller, estimator and localisation believe: the ``controller.params``
+        file, then the ``[camera]`` overrides and the stored calibration, then ``[model]``.
+
+        Examples
+        --------
+        >>> rig = rig_from_dict({"camera": {"latency_ms": 30}, "model": {"camera.latency": 0.042}})
+        >>> rig.params().camera.latency   # s: [model] comes last
+        0.042
+        """
         base = RigParams()
         if self.controller.params:
             base = RigParams.load_toml(self.base_dir() / self.controller.params)
@@ -483,9 +625,29 @@ class RigConfig:
         if self.calibration.stored and not self.simulated_camera():
             cam = replace(cam, projection=tuple(map(tuple, self.calibration.matrix.tolist())))
         try:
-            return base.replace(camera=cam)
+            believed = base.replace(camera=cam)
         except ParamsError as exc:
             raise RigFileError(f"{self.source}: {exc}") from None
+        if self.param_tables.model:
+            believed = _apply(believed, self.param_tables.values("model"), self.source, "model.")
+        return believed
+
+    def true_params(self, params: RigParams | None = None) -> RigParams:
+        """The true plant of a simulated rig: ``params`` (default :meth:`params`, the belief)
+        with ``[sim.truth]`` over it; the belief itself without ``[sim.truth]``.
+
+        Examples
+        --------
+        >>> rig = rig_from_dict({"board": {"backend": "simulated"},
+        ...                      "camera": {"backend": "simulated"},
+        ...                      "sim": {"truth": {"camera": {"latency": 0.06}}}})
+        >>> rig.params().camera.latency, rig.true_params().camera.latency   # s
+        (0.03, 0.06)
+        """
+        believed = self.params() if params is None else params
+        if not self.param_tables.truth:
+            return believed
+        return _apply(believed, self.param_tables.values("truth"), self.source, "sim.truth.")
 
 
 def rig_from_dict(data: dict[str, Any], source: str = "<dict>") -> RigConfig:
@@ -540,7 +702,14 @@ def _check_rig(rig: RigConfig) -> RigConfig:
     from ballplate.errors import FaultSpecError
     from ballplate.faults import parse_faults
 
-    rig.backends()
+    _, board = rig.backends()
+    if rig.has_truth:
+        from ballplate.registry import boards
+
+        if not boards.metadata(board).get("plant", False):
+            raise RigFileError(f"{rig.source}: [sim.truth] gives the true plant of a simulated "
+                               f"rig, but board backend '{board}' drives a real one: put what "
+                               "you know of it in [model], or remove [sim.truth]")
     if rig.faults:
         try:
             parse_faults(rig.faults)
@@ -570,6 +739,34 @@ def save_rig(rig: RigConfig, path: str | Path, params: RigParams | None = None) 
     Path(path).write_text(dump_rig(rig, params), encoding="utf-8")
 
 
+def _replace_table(path: str | Path, root: str, block: str, what: str) -> RigConfig:
+    """Write ``block`` (TOML text) in place of the table ``[root]`` and its subtables
+    ``[root.*]`` of the rig file at ``path``, at its end; the rest of the file, comments
+    included, is kept.  Returns the rig file read back (RigFileError naming ``what``
+    when it cannot be read or written)."""
+    import re
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise RigFileError(f"{p}: cannot read ({exc.strerror})") from None
+    header = re.compile(r"^\s*\[\s*([A-Za-z_][\w.\-]*)\s*\]\s*(#.*)?$")  # [table] only
+    kept, skipping = [], False
+    for ln in text.splitlines():
+        m = header.match(ln)
+        if m is not None:
+            skipping = m.group(1).split(".")[0] == root
+        if not skipping:
+            kept.append(ln)
+    out = "\n".join(kept).rstrip() + "\n\n" + block.rstrip() + "\n"
+    try:
+        p.write_text(out, encoding="utf-8")
+    except OSError as exc:
+        raise RigFileError(f"{p}: cannot write {what} ({exc.strerror})") from None
+    return load_rig(p)
+
+
 def save_calibration(path: str | Path, calibration: CalibrationConfig) -> RigConfig:
     """Write ``calibration`` as the ``[calibration]`` section of the rig file at ``path``,
     replacing the one there (the rest of the file, comments included, is kept); returns
@@ -580,36 +777,51 @@ def save_calibration(path: str | Path, calibration: CalibrationConfig) -> RigCon
     RigFileError
         The file cannot be read or written, or does not read back.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise RigFileError(f"{p}: cannot read ({exc.strerror})") from None
-    import re
-
-    header = re.compile(r"^\s*\[\s*([A-Za-z_][\w.\-]*)\s*\]\s*(#.*)?$")  # [table] only
-
-    def ours(ln: str) -> bool | None:
-        m = header.match(ln)
-        return None if m is None else m.group(1).split(".")[0] == "calibration"
-
     full = dump_rig(replace(RigConfig(), calibration=calibration)).splitlines()
     start = full.index("[calibration]")
-    end = next((i for i in range(start + 1, len(full)) if ours(full[i]) is False), len(full))
-    block = "\n".join(full[start:end])
-    kept, skipping = [], False
-    for ln in text.splitlines():
-        mine = ours(ln)
-        if mine is not None:
-            skipping = mine
-        if not skipping:
-            kept.append(ln)
-    out = "\n".join(kept).rstrip() + "\n\n" + block.rstrip() + "\n"
-    try:
-        p.write_text(out, encoding="utf-8")
-    except OSError as exc:
-        raise RigFileError(f"{p}: cannot write the calibration ({exc.strerror})") from None
-    return load_rig(p)
+    end = next((i for i in range(start + 1, len(full)) if full[i].startswith("[")
+                and not full[i].startswith("[calibration")), len(full))
+    return _replace_table(path, "calibration", "\n".join(full[start:end]), "the calibration")
+
+
+def save_model(path: str | Path, values: Mapping[str, Any]) -> RigConfig:
+    r"""Write ``values`` as the ``[model]`` table of the rig file at ``path`` (what the
+    controller, estimator and localisation believe), replacing the one there; the rest
+    of the file, comments included, is kept.  Returns the rig file read back.
+
+    ``values``: the parameter file's dotted keys (SI), or nested; per-axis values as
+    pairs; an entry ``{"value": v, "ci95": [lo, hi]}`` (``ballplate identify --json``)
+    counts as ``v``.
+
+    Raises
+    ------
+    RigFileError
+        A key or value the parameters do not accept (``model.KEY`` named, nothing
+        written), or the file cannot be read or written.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> path = Path(tmp.name) / "lab.toml"
+    >>> _ = path.write_text('name = "lab"   # my rig\n[model]\ncamera.latency = 0.03\n')
+    >>> rig = save_model(path, {"camera.latency": {"value": 0.042, "ci95": [0.04, 0.044]},
+    ...                         "imperfections.motor_gain_error": [0.05, -0.05]})
+    >>> rig.params().camera.latency, rig.params().imperfections.motor_gain_error
+    (0.042, (0.05, -0.05))
+    >>> print(path.read_text())
+    name = "lab"   # my rig
+    <BLANKLINE>
+    [model]
+    camera.latency = 0.042
+    imperfections.motor_gain_error = [0.05, -0.05]
+    <BLANKLINE>
+    >>> tmp.cleanup()
+    """
+    pairs = _param_values(values, str(path), "model")
+    block = "\n".join(["[model]", *(f"{k} = {toml_value(_plain(v))}" for k, v in pairs)])
+    return _replace_table(path, "model", block, "the model")
 
 
 def rig_template(params: RigParams | None = None) -> str:
