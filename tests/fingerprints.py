@@ -70,8 +70,10 @@ def fingerprints() -> dict[str, str]:
             loc = VisionLocator(rig.camera, P) if render else TruthLocator(seed=4)
             res = Loop(rig, rig, make_controller(ctrl, P), loc, P).run(
                 Step((0.0, 0.0), (0.05, 0.05)), 1.0)
+            # t_capture_true_s came later; without a believed latency it is t_capture_s
+            assert np.array_equal(res["t_capture_true_s"], res["t_capture_s"])
             out[f"loop_{ctrl}_{'vision' if render else 'truth'}"] = _h(
-                *[res[k] for k in sorted(res.names)])
+                *[res[k] for k in sorted(res.names) if k != "t_capture_true_s"])
     return out
 
 

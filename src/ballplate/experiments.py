@@ -186,6 +186,7 @@ def run_closed_loop(
     drift: Any = True,
     scene=None,
     detector=None,
+    truth: RigParams | None = None,
 ) -> tuple[RunResult, SimulatedRig]:
     """Run the loop on a fresh :class:`SimulatedRig` and return its result and the rig.
 
@@ -203,12 +204,15 @@ def run_closed_loop(
     with vision: True for its defaults, a ``DriftConfig``, or False for none.
     ``scene``: what the simulated camera draws (``ballplate.vision.scene.Scene``;
     None: the grey default); ``detector``: the locator's ``BallDetector`` (default
-    one from the camera model).
+    one from the camera model).  ``truth``: the true plant when it differs from
+    ``params``, what the controller, estimator and localisation believe
+    (:meth:`SimulatedRig.mismatched`: frames stamped with the believed latency).
     """
     from ballplate.control.estimate import BallEstimator
     from ballplate.rig.record import RunRecorder
 
-    rig = SimulatedRig(params, seed=seed, ball_pos=tuple(start), render=vision, scene=scene)
+    rig = SimulatedRig.mismatched(params, truth, seed=seed, ball_pos=tuple(start),
+                                  render=vision, scene=scene)
     if faults:
         rig.inject_faults(faults)
     est = BallEstimator(params)
@@ -239,13 +243,17 @@ fit at either end of the range is no lag at all (the path is not a delayed refer
 def _capture_times(c: dict[str, np.ndarray]) -> np.ndarray:
     """The instant the true position ``x_m``/``y_m`` of each row holds at, s.
 
-    Loop logs carry it in ``t_capture_s`` (the frame's capture time); a result
-    without it (a plant rollout, a synthetic result) samples truth at ``t_s``.
+    Loop logs carry it in ``t_capture_true_s`` (the true capture instant), else in
+    ``t_capture_s`` (the camera's stamp: the same unless a simulated rig's truth
+    differs from the belief, or a log written before the true one was logged); a
+    result without either (a plant rollout, a synthetic result) samples truth at ``t_s``.
     """
     tc = c.get("t_capture_s")
     if tc is None:
-        return c["t_s"]
-    return np.where(np.isfinite(tc), tc, c["t_s"])
+        tc = c["t_s"]
+    tc = np.where(np.isfinite(tc), tc, c["t_s"])
+    true = c.get("t_capture_true_s")
+    return tc if true is None else np.where(np.isfinite(true), true, tc)
 
 
 class _RefAt:
@@ -302,7 +310,8 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
     """The JSON row (mm, s, %) of a run, as defined in the module docstring.
 
     Every figure compares values at the same instant: the true position holds at
-    the frame's capture (``t_capture_s``; ``ballplate.results`` column registry),
+    the frame's true capture (``t_capture_true_s``, else ``t_capture_s``;
+    ``ballplate.results`` column registry; :func:`_capture_times`),
     so the settling time is read at capture times and the tracking error
     compares it with the reference at that same capture time (``reference(t)``
     when given, else the logged ``x_ref_m``, which holds at delivery ``t_s``,
@@ -334,8 +343,7 @@ def step_metrics(result: RunResult, start, target, settle_band: float = SETTLE_B
     d = target - start
     length = float(np.linalg.norm(d))
     names = ["t_s", "x_m", "y_m", "x_meas_m", "y_meas_m"]
-    if "t_capture_s" in result:
-        names.append("t_capture_s")
+    names += [n for n in ("t_capture_s", "t_capture_true_s") if n in result]
     if period is not None and reference is None:
         names += ["x_ref_m", "y_ref_m"]
     ref_at = _RefAt(reference)
@@ -704,6 +712,7 @@ def simulate(
     drift: Any = True,
     scene=None,
     detector=None,
+    truth: RigParams | None = None,
 ) -> RunOutcome:
     """One closed-loop run on the simulated rig.
 
@@ -741,6 +750,9 @@ def simulate(
         The camera drift watch (:func:`run_closed_loop`).
     scene, detector
         As for :func:`run_closed_loop`.
+    truth : RigParams, optional
+        The true plant, when it differs from ``params`` (the belief; the rig file's
+        ``[sim.truth]``); the calibration is then made on the true rig, as on a real one.
 
     Raises
     ------
@@ -753,11 +765,11 @@ def simulate(
     period, duration = plan.period, plan.duration
     source = "given camera" if camera is not None else "fast path (no rendering)"
     if vision and camera is None:
-        camera, source = calibrated_camera(params, seed)
+        camera, source = calibrated_camera(truth or params, seed)
     result, rig = run_closed_loop(params, name, ref, start_a, duration, seed=seed,
                                   vision=vision, camera=camera, recorder=recorder,
                                   progress=progress, faults=faults, drift=drift, scene=scene,
-                                  detector=detector)
+                                  detector=detector, truth=truth)
     row = step_metrics(result, start_a, target_a, period=period, reference=ref)
     report = rig.faults.report() if rig.faults is not None else []
     return RunOutcome(result, row, start_a, target_a, name, rig.status, period, source,
@@ -862,6 +874,7 @@ def table2(
     progress=None,
     scene=None,
     detector=None,
+    truth: RigParams | None = None,
 ) -> Table2Result:
     """Run the paper's three positioning experiments (Table 2) camera in the loop.
 
@@ -873,7 +886,8 @@ def table2(
     (their figure written first when ``out_dir`` is given).  ``scene`` and
     ``detector``: as for :func:`run_closed_loop` (with a scene's lens distortion,
     localisation uses the scene's camera, as a calibration that models the lens
-    would give).
+    would give).  ``truth``: the true plant when it differs from ``params`` (the
+    belief), as for :func:`simulate`.
 
     Examples
     --------
@@ -893,7 +907,7 @@ def table2(
     """
     params = params or RigParams()
     paper = load_table2()
-    camera, source = calibrated_camera(params, seed) if vision else (None, "fast path")
+    camera, source = calibrated_camera(truth or params, seed) if vision else (None, "fast path")
     if vision and scene is not None and scene.distortion:
         camera, source = scene.camera(params), "the scene's camera (lens distortion)"
     name = resolve_name(controller)
@@ -912,7 +926,7 @@ def table2(
                                units.mm_to_m(np.array(pr.target)),
                                duration=duration, controller=name, seed=seed, params=params,
                                vision=vision, camera=camera, recorder=recorder,
-                               scene=scene, detector=detector,
+                               scene=scene, detector=detector, truth=truth,
                                progress=None if progress is None else (
                                    lambda t, _d, off=(i - 1) * duration: progress(
                                        off + t, len(paper) * duration)))

@@ -455,6 +455,8 @@ class Loop:
             "alpha_true_rad": float(tt[0]), "beta_true_rad": float(tt[1]),
             "alpha_cmd_rad": float(self.tilt_cmd[0]), "beta_cmd_rad": float(self.tilt_cmd[1]),
             "u_px": seen.uv[0], "v_px": seen.uv[1],
+            "t_capture_true_s": (float(truth.get("t_capture", frame.t_capture)) - t0
+                                 if frame.truth is not None else math.nan),
         }
 
     def run(self, reference, duration: float, t0: float = 0.0, progress=None,

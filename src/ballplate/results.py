@@ -62,7 +62,10 @@ CHUNK_ROWS = 65536
 
 INSTANTS: dict[str, str] = {
     "sample": "the plant state at the sample time t (plant rollouts: every physics step)",
-    "capture": "when the camera exposed the frame (t_capture_s): what the frame shows",
+    "capture": "when the camera exposed the frame: what the frame shows.  The true instant "
+               "is t_capture_true_s (simulation); t_capture_s is the camera's timestamp of it "
+               "(delivery - the believed latency on a real camera, and on a simulated one "
+               "whose truth differs from the belief), which the estimator uses",
     "delivery": "when the frame reached the loop (t_s): the estimate is predicted to it, "
                 "the reference and the encoders are read at it",
     "command": "when the command left for the actuator: t_s in the simulator (no processing "
@@ -137,8 +140,11 @@ PLANT_COLUMNS: dict[str, Column] = _table(
 
 LOOP_COLUMNS: dict[str, Column] = _table(
     Column("t_s", "s", "delivery", "run time when the frame reached the loop"),
-    Column("t_capture_s", "s", "capture", "run time when the frame was captured"),
-    Column("latency_s", "s", "delivery", "t_s - t_capture_s: camera latency of the frame"),
+    Column("t_capture_s", "s", "capture",
+           "run time when the frame was captured, as the camera stamps it (the loop's belief)"),
+    Column("latency_s", "s", "delivery",
+           "t_s - t_capture_s: camera latency of the frame, as the loop sees it (the true one: "
+           "t_s - t_capture_true_s)"),
     Column("found", "1", "capture", "1 if the ball was located in the frame, else 0"),
     Column("status", "code", "delivery",
            "estimator status after the frame: 0 init, 1 tracking, 2 coasting, 3 lost"),
@@ -158,10 +164,15 @@ LOOP_COLUMNS: dict[str, Column] = _table(
     Column("beta_cmd_rad", "rad", "command", "commanded tilt beta sent to the actuator"),
     Column("u_px", "px", "capture", "detected ball centre, full-sensor column (NaN if none)"),
     Column("v_px", "px", "capture", "detected ball centre, full-sensor row (NaN if none)"),
+    Column("t_capture_true_s", "s", "capture",
+           "true run time of the capture, the instant the truth columns and the image hold at "
+           "(simulation; NaN on a rig)"),
 )
 """Per-frame columns of the closed loop (``ballplate.loop``), in the log's order.
 
-The truth columns and the detection hold at the frame's capture; the estimate,
+The truth columns and the detection hold at the frame's capture (its true instant
+``t_capture_true_s``; the loop knows it as ``t_capture_s``, equal unless a simulated
+rig's truth differs from the belief, docs/develop.md); the estimate,
 the reference and the encoder tilt at its delivery (when the command computed
 from the frame acts); the command at the command time.  The values are as the
 loop computes them: the registry only says which instant each one holds at.

@@ -105,3 +105,29 @@ def test_save_model_replaces_the_table_and_keeps_the_rest(tmp_path):
     with pytest.raises(RigFileError, match="'model.camera.latency' must be >= 0"):
         save_model(p, {"camera.latency": -1.0})
     assert p.read_text() == before  # nothing written
+
+
+@pytest.mark.parametrize("board", ["simulated", "emulator"])
+def test_opened_rig_runs_the_truth_and_stamps_frames_with_the_belief(tmp_path, board):
+    from ballplate.control.design import design_inner_pid
+    from ballplate.rig.session import open_rig
+
+    head = SIM if board == "simulated" else ""  # the template's default: the emulated board
+    rig = _rig(tmp_path, head + "[sim.truth]\ncamera.latency = 0.06\nmotor.resistance = 3.0\n")
+    opened = open_rig(rig, seed=0)
+    try:
+        frames = [opened.source.read() for _ in range(3)]
+        plant = (opened.source.params if board == "simulated"
+                 else opened.emulator.params)
+        assert plant == rig.true_params() and opened.params == rig.params()
+        firmware = (opened.source.firmware if board == "simulated"
+                    else opened.emulator.core.firmware)
+        # the board's inner loop is tuned for the motors the rig file believes in
+        belief_gains = design_inner_pid(rig.params()).gains
+        assert belief_gains != design_inner_pid(rig.true_params()).gains
+        assert firmware._gains == type(firmware)(rig.params())._gains
+        for f in frames:
+            assert f.t_delivery - f.t_capture == pytest.approx(0.03, abs=1e-9)
+            assert f.truth["latency"] == pytest.approx(0.06, abs=2.1e-3)  # + inner tick
+    finally:
+        opened.close()

@@ -81,6 +81,11 @@ class BackendContext:
         The in-process board emulator (board backend ``emulator``).
     simulated : SimulatedRig or None
         The simulated rig (board backend ``simulated``), also its camera.
+    truth : RigParams or None
+        The true plant of a simulated board (the rig file's ``[sim.truth]``,
+        ``RigConfig.true_params``); None: the plant is ``params``.  Given, the plant
+        and the camera that draws are the truth, the board's inner-loop design and
+        the frames' capture stamps (delivery - believed latency) the belief.
     cleanups : list of callable
         Called when the rig is closed, after its devices.
     """
@@ -96,6 +101,7 @@ class BackendContext:
     port: str = ""
     emulator: Any = None
     simulated: Any = None
+    truth: Any = None
     cleanups: list[Callable[[], None]] = field(default_factory=list)
 
 
@@ -124,7 +130,9 @@ def open_emulated(ctx: BackendContext) -> FrameSource:
     """The simulated camera rendering the emulated board's plant."""
     from ballplate.rig.emulator import EmulatedCamera
 
-    return EmulatedCamera(ctx.emulator, seed=ctx.seed, scene=ctx.rig.scene.scene())
+    believed = None if ctx.truth is None else ctx.params.camera.latency
+    return EmulatedCamera(ctx.emulator, seed=ctx.seed, scene=ctx.rig.scene.scene(),
+                          believed_latency=believed)
 
 
 def open_simulated(ctx: BackendContext) -> FrameSource:
@@ -168,10 +176,16 @@ class EmulatorBackend:
     def start(self, ctx: BackendContext) -> None:
         from ballplate.rig.emulator import BoardEmulator
 
-        # the emulated board starts with its designed gains; [controller.inner] reaches
-        # it over the wire (GAINS), as it reaches a real board
-        em = BoardEmulator(ctx.params, clock="lockstep", seed=ctx.seed,
-                           ball_pos=ctx.rig.controller.start).start()
+        # the emulated board starts with its designed gains (designed from the belief, for
+        # a true plant apart); [controller.inner] reaches it over the wire (GAINS), as it
+        # reaches a real board
+        design = None
+        if ctx.truth is not None:
+            from ballplate.control.design import design_inner_pid
+
+            design = design_inner_pid(ctx.params)
+        em = BoardEmulator(ctx.truth or ctx.params, clock="lockstep", seed=ctx.seed,
+                           ball_pos=ctx.rig.controller.start, inner_design=design).start()
         ctx.emulator, ctx.port = em, em.port
         ctx.clock, ctx.wait = (lambda: em.t), em.advance
 
@@ -185,8 +199,9 @@ class SimulatedBackend:
     def start(self, ctx: BackendContext) -> None:
         from ballplate.rig.simulated import SimulatedRig
 
-        rig = SimulatedRig(ctx.params, seed=ctx.seed, ball_pos=ctx.rig.controller.start,
-                           inner_design=ctx.inner_design, scene=ctx.rig.scene.scene())
+        rig = SimulatedRig.mismatched(ctx.params, ctx.truth, seed=ctx.seed,
+                                      ball_pos=ctx.rig.controller.start,
+                                      inner_design=ctx.inner_design, scene=ctx.rig.scene.scene())
         ctx.simulated = rig
         ctx.clock, ctx.wait = (lambda: rig.plant.t), None
 

@@ -465,13 +465,17 @@ class EmulatedCamera:
         The board whose plant the camera sees (one camera per board).
     seed : int
         Seed of the renderer's noise.
+    believed_latency : float, optional
+        Stamp frames ``t_delivery - believed_latency`` (s), as a real camera, the
+        true capture instant in ``truth["t_capture"]``; None: the true instant.
 
     Capabilities: ``roi``, ``truth``, ``status``.
     """
 
     capabilities = frozenset({CAP_ROI, CAP_TRUTH, CAP_STATUS})
 
-    def __init__(self, emulator: BoardEmulator, seed: int = 0, scene=None) -> None:
+    def __init__(self, emulator: BoardEmulator, seed: int = 0, scene=None,
+                 believed_latency: float | None = None) -> None:
         from ballplate.vision.camera import Camera
         from ballplate.vision.render import Renderer
 
@@ -487,6 +491,9 @@ class EmulatedCamera:
         self.t0 = self.frames.time(self.frames.start)
         self.index = -1
         self.ball_on_plate = True
+        self.believed_latency = believed_latency
+        """Given, frames are stamped delivery - this (s), the true capture in their truth
+        (as ``ballplate.rig.simulated.SimulatedRig``'s ``believed_latency``)."""
 
     def remove_ball(self) -> None:
         """Take the ball off the plate (camera calibration): frames show the plate and its
@@ -522,7 +529,11 @@ class EmulatedCamera:
                                      truth["ball_pos"] if self.ball_on_plate else None,
                                      ball_vel=truth["ball_vel"], roi=roi, t=t_capture)
         origin = (roi[0], roi[1]) if roi is not None else (0, 0)
-        return Frame(image, t_capture, k, origin, t_delivery, dict(truth))
+        truth = dict(truth)
+        if self.believed_latency is not None:  # stamped as a real camera: delivery - latency
+            truth.update(t_capture=t_capture, latency=t_delivery - t_capture)
+            t_capture = t_delivery - self.believed_latency
+        return Frame(image, t_capture, k, origin, t_delivery, truth)
 
     @property
     def status(self) -> str:

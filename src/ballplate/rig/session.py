@@ -130,7 +130,8 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
     seed : int
         Seed of simulated plants and renderers.
     params : RigParams, optional
-        Default ``rig.params()``.
+        What the loop believes; default ``rig.params()``.  A simulated board's plant is
+        ``rig.true_params(params)`` when the rig file gives ``[sim.truth]``.
     paced : bool
         A video-file camera delivers at its frame times (False for replay).
     tilts : TiltLog, optional
@@ -170,7 +171,8 @@ def open_rig(rig: RigConfig, seed: int = 0, params: RigParams | None = None, *,
     if inner_design is None:
         inner_design = rig.controller.inner_design(params)
     ctx = BackendContext(rig, params, seed=seed, paced=paced, tilts=tilts,
-                         inner_design=inner_design)
+                         inner_design=inner_design,
+                         truth=rig.true_params(params) if rig.has_truth else None)
     board = boards.make(board_name)
     source: Any = None
     actuator: Any = None

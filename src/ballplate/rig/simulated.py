@@ -315,6 +315,12 @@ class SimulatedRig:
     scene : ballplate.vision.scene.Scene, optional
         What the camera draws (colour, light, lens distortion...); None: the grey
         default renderer.
+    believed_latency : float, optional
+        The latency the loop believes, s.  Given, frames are stamped as a real
+        camera's: ``t_capture = t_delivery - believed_latency``, the true capture
+        instant and latency kept in ``frame.truth["t_capture"]`` and
+        ``["latency"]``.  None (default): ``t_capture`` is the true instant.
+        :meth:`mismatched` sets it.
 
     Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
     ``settle_level``, ``roi`` when it renders, and ``alarms`` once faults are
@@ -346,6 +352,7 @@ class SimulatedRig:
         render: bool = True,
         inner_design: Any = None,
         scene: Any = None,
+        believed_latency: float | None = None,
     ) -> None:
         from ballplate.model.sim import Plant
         from ballplate.rig.firmware import Firmware
@@ -371,6 +378,33 @@ class SimulatedRig:
         self._closed = False
         self.faults: Any = None  # the fault injector (inject_faults), or None
         self.ball_on_plate = True
+        self.believed_latency = None if believed_latency is None else float(believed_latency)
+
+    @classmethod
+    def mismatched(cls, belief: Any, truth: Any, **kwargs: Any) -> SimulatedRig:
+        """A rig whose plant is ``truth`` while the loop believes ``belief`` (RigParams).
+
+        The plant, the motors and the camera that draws are the truth; the board's
+        inner loop is designed from ``belief`` (unless ``inner_design`` is given) and
+        frames are stamped with the believed latency (``believed_latency``).  With
+        ``truth`` None or equal to ``belief``: ``SimulatedRig(belief, **kwargs)``.
+
+        Examples
+        --------
+        >>> from ballplate.model.params import RigParams
+        >>> belief = RigParams()
+        >>> rig = SimulatedRig.mismatched(belief, belief.with_values({"camera.latency": 0.06}))
+        >>> frame = rig.read()
+        >>> frame.t_delivery, frame.t_capture, frame.truth["t_capture"]   # s
+        (0.06, 0.03, 0.0)
+        """
+        if truth is None or truth == belief:
+            return cls(belief, **kwargs)
+        if kwargs.get("inner_design") is None:
+            from ballplate.control.design import design_inner_pid
+
+            kwargs["inner_design"] = design_inner_pid(belief)
+        return cls(truth, believed_latency=belief.camera.latency, **kwargs)
 
     # -- faults --
     def inject_faults(self, specs: Any, seed: int | None = None) -> Any:
@@ -511,5 +545,9 @@ class SimulatedRig:
                                          truth["ball_pos"] if self.ball_on_plate else None,
                                          ball_vel=truth["ball_vel"], roi=roi, t=t_cap, **opts)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
-        return Frame(image=image, t_capture=t_cap, index=k, origin=origin,
+        t_seen = t_cap
+        if self.believed_latency is not None:  # stamped as a real camera: delivery - latency
+            truth = {**truth, "t_capture": t_cap, "latency": board.t - t_cap}
+            t_seen = board.t - self.believed_latency
+        return Frame(image=image, t_capture=t_seen, index=k, origin=origin,
                      t_delivery=board.t, truth=truth)
