@@ -750,6 +750,7 @@ def run_cmd(rig_path, out_dir, name, controller, target, start, trajectory, dura
                 "trajectory": traj, "duration_s": dur if math.isfinite(dur) else 0.0,
                 "seed": seed, "faults": [f.text() for f in fault_list]},
         "params": params.to_dict(),
+        **_truth_config(rig.true_params(params) if rig.has_truth else None),
     }
     recorder = RunRecorder(out_dir, name=run_name, config=config, video=video,
                            fps=params.camera.fps)
@@ -820,6 +821,28 @@ def _with_start(rig, start):
     from dataclasses import replace
 
     return replace(rig, controller=replace(rig.controller, start=tuple(start)))
+
+
+_SIM_RIG_HELP = ("Rig file whose model the run believes ([model], controller.params, "
+                 "[camera]) and whose [sim.truth], if any, is the simulated plant it runs on.")
+
+
+def _sim_models(rig_path):
+    """``--rig`` of the simulator commands: (belief, truth or None, config.toml entries)."""
+    from ballplate.model.params import RigParams
+    from ballplate.rig.rigfile import load_rig
+
+    if not rig_path:
+        return RigParams(), None, {}
+    rig = load_rig(rig_path)
+    belief = rig.params()
+    truth = rig.true_params(belief) if rig.has_truth else None
+    return belief, truth, {"rig": rig.to_dict(), **_truth_config(truth)}
+
+
+def _truth_config(truth) -> dict:
+    """The run's config.toml entry for the true plant (none when it is the belief)."""
+    return {} if truth is None else {"true_params": truth.to_dict()}
 
 
 @main.command("emulate-board", short_help="Motor-board emulator on a pty (protocol 1.1).")
@@ -1115,8 +1138,10 @@ def experiment_group() -> None:
                    "(default runs/<timestamp>-table2-<controller>).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the rig, camera noise and calibration.")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help=_SIM_RIG_HELP)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
+def experiment_table2(controller, as_json, out_dir, seed, rig_path, quiet) -> None:
     """Table 2: (0,0) -> (50,50), (40,-20), (-20,30) mm, beside the paper's numbers.
 
     Runs each positioning experiment on RigParams() (with its imperfections),
@@ -1131,6 +1156,7 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
       ballplate experiment table2
       ballplate experiment table2 --controller pid --json
       ballplate experiment table2 --out runs/t2
+      ballplate experiment table2 --rig lab.toml   # its [model] on its [sim.truth]
     """
     import json
     import sys
@@ -1140,10 +1166,13 @@ def experiment_table2(controller, as_json, out_dir, seed, quiet) -> None:
     from ballplate.rig.record import json_safe
 
     name = controller
+    params, truth, rig_config = _sim_models(rig_path)
     folder = _out_folder(out_dir, f"table2-{name}")
     progress = _LazyProgress(not quiet, f"table2 {resolve_name(name)}")
     try:
-        res = table2(name, seed=seed, out_dir=folder, progress=progress)
+        res = table2(name, seed=seed, params=params, truth=truth, out_dir=folder,
+                     progress=progress, config={"params": params.to_dict(), **rig_config}
+                     if rig_config else None)
     except KeyboardInterrupt as exc:  # Ctrl-C, as `run`: the rows completed kept, exit 0
         _ignore_sigint()
         progress.close()
@@ -1257,9 +1286,11 @@ def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> Non
               help="When the drift watch sees the camera moved: re-estimate its pose from the "
                    "plate markers and go on, or only raise the alarm (beyond its limit the "
                    "plate is levelled and the run stops, exit 1, either way).")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help=_SIM_RIG_HELP)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json, out_dir,
-                 fault_specs, auto_correct, quiet) -> None:
+                 fault_specs, auto_correct, rig_path, quiet) -> None:
     """One closed-loop run on the simulated rig, camera in the loop.
 
     Prints (or with --json, one JSON object on stdout) the final position (true,
@@ -1280,6 +1311,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
       ballplate simulate --start 20,-10 --target -30,40 --controller pid --json
       ballplate simulate --target 0,0 --trajectory circle:50,8 --out runs/circle
       ballplate simulate --target 50,50 --fault push:vx=300@2 --fault occlusion@5+1
+      ballplate simulate --target 50,50 --rig lab.toml   # its [model] on its [sim.truth]
     """
     import json
     import sys
@@ -1295,7 +1327,6 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         run_failure,
         simulate,
     )
-    from ballplate.model.params import RigParams
     from ballplate.rig.record import json_safe
 
     name = controller
@@ -1305,7 +1336,7 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
     tg = _mm_pair(target, "--target")
     # bad input (off the plate or the camera's view, a trajectory beyond the tilt limit):
     # one line, no folder left behind
-    params = RigParams()
+    params, truth, rig_config = _sim_models(rig_path)
     for p, what in ((st, "--start"), (tg, "--target")):
         _on_plate(p, params, what)
     for p, what in ((st, "--start"), (tg, "--target")):
@@ -1317,14 +1348,15 @@ def simulate_cmd(start, target, duration, controller, trajectory, seed, as_json,
         "run": {"command": "simulate", "controller": plan.controller, "start_m": list(st),
                 "target_m": list(tg), "trajectory": trajectory, "duration_s": plan.duration,
                 "seed": seed, "faults": [f.text() for f in fault_list]},
-        "params": params.to_dict()})
+        "params": params.to_dict(), **rig_config})
     progress = _LazyProgress(not quiet, f"simulate {resolve_name(name)}")
     try:
         with closed_on_error(recorder):
             from ballplate.vision.drift import DriftConfig
 
             run = simulate(st, tg, duration=duration, controller=name, trajectory=trajectory,
-                           seed=seed, recorder=recorder, progress=progress, faults=fault_list,
+                           seed=seed, params=params, truth=truth, recorder=recorder,
+                           progress=progress, faults=fault_list,
                            drift=DriftConfig(auto_correct=auto_correct))
     except KeyboardInterrupt:  # Ctrl-C, as `run`: the log so far kept, exit 0
         _ignore_sigint()

@@ -875,6 +875,7 @@ def table2(
     scene=None,
     detector=None,
     truth: RigParams | None = None,
+    config: dict[str, Any] | None = None,
 ) -> Table2Result:
     """Run the paper's three positioning experiments (Table 2) camera in the loop.
 
@@ -887,7 +888,7 @@ def table2(
     ``detector``: as for :func:`run_closed_loop` (with a scene's lens distortion,
     localisation uses the scene's camera, as a calibration that models the lens
     would give).  ``truth``: the true plant when it differs from ``params`` (the
-    belief), as for :func:`simulate`.
+    belief), as for :func:`simulate`; ``config``: each run folder's ``config.toml``.
 
     Examples
     --------
@@ -920,7 +921,8 @@ def table2(
         for i, pr in enumerate(paper, start=1):
             recorder = None
             if out_dir is not None:
-                recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}")
+                recorder = make_recorder(Path(out_dir) / f"run{i}", name=f"table2-{i}",
+                                         config=config)
             with closed_on_error(recorder):
                 run = simulate(units.mm_to_m(np.array(pr.start)),
                                units.mm_to_m(np.array(pr.target)),
