@@ -59,7 +59,8 @@ def test_experiment_refuses_a_hidden_truth_on_a_real_board(tmp_path, monkeypatch
     rig = tmp_path / "lab.toml"
     rig.write_text('[camera]\nsource = "0"\n[board]\nport = "/dev/ttyUSB0"\n'
                    "[sim.truth]\ncamera.latency = 0.06\n")
-    for args in (["experiment", "table2"], ["simulate", "--target", "10,10"]):
+    for args in (["experiment", "table2"], ["experiment", "compare"],
+                 ["simulate", "--target", "10,10"]):
         r = CliRunner().invoke(main, [*args, "--rig", str(rig), "--quiet"])
         assert r.exit_code == 2, r.output
         line = r.output.strip()

@@ -1204,8 +1204,10 @@ def experiment_table2(controller, as_json, out_dir, seed, rig_path, quiet) -> No
 @click.option("--out", "out_dir", type=click.Path(file_okay=False),
               help="Folder for the runs, summary.json and compare.png "
                    "(default runs/<timestamp>-compare).")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help=_SIM_RIG_HELP)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> None:
+def experiment_compare(controllers, seeds, fast, as_json, out_dir, rig_path, quiet) -> None:
     """PID, LQR and MPC on the same rig, seeds and moves, in one table.
 
     Every controller runs Table 2 and a circle (50 mm, 8 s), a figure-8 and a
@@ -1237,11 +1239,12 @@ def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> Non
                         "numbers, e.g. 0,1,2") from None
     if not seed_list or min(seed_list) < 0:
         raise UserError(f"--seeds: '{seeds}': give one or more seeds >= 0, e.g. 0,1,2")
+    params, truth, rig_config = _sim_models(rig_path)
     folder = _out_folder(out_dir, "compare")
     bar = _LazyProgress(not quiet, "compare")
     try:
-        res = compare(names, seed_list, vision=not fast, out_dir=folder,
-                      progress=lambda done, total: bar(done, total))
+        res = compare(names, seed_list, params=params, truth=truth, vision=not fast,
+                      out_dir=folder, progress=lambda done, total: bar(done, total))
     except KeyboardInterrupt:
         _ignore_sigint()
         bar.close()
@@ -1251,7 +1254,8 @@ def experiment_compare(controllers, seeds, fast, as_json, out_dir, quiet) -> Non
         bar.close()
     out = json_safe(res.to_json())
     code = 1 if res.failures else 0
-    _write_json(folder / "summary.json", {**out, "exit_code": code})
+    _write_json(folder / "summary.json", {**out, "exit_code": code, **(
+        {"params": params.to_dict(), **rig_config} if rig_config else {})})
     if as_json:
         click.echo(json.dumps(out, allow_nan=False))
     else:

@@ -1027,6 +1027,7 @@ def compare(
     vision: bool = True,
     out_dir: str | Path | None = None,
     progress=None,
+    truth: RigParams | None = None,
 ) -> CompareResult:
     """Run every controller on the same rig, seeds and moves: Table 2 and the trajectories.
 
@@ -1036,7 +1037,8 @@ def compare(
     the same seeds; the figures are time-aligned (:func:`step_metrics`).  With
     ``out_dir`` every run is recorded (``<controller>/seed<k>/...``) and
     ``compare.png`` draws the trajectories' paths and the figures side by side.
-    ``progress(done, total)`` after every run.
+    ``progress(done, total)`` after every run.  ``truth``: the true plant when it
+    differs from ``params`` (the belief), as for :func:`simulate`.
 
     Examples
     --------
@@ -1057,7 +1059,7 @@ def compare(
     for name in names:
         for seed in seeds:
             base = None if out is None else out / name / f"seed{seed}"
-            t2 = table2(name, seed=seed, params=params, vision=vision,
+            t2 = table2(name, seed=seed, params=params, vision=vision, truth=truth,
                         out_dir=None if base is None else base / "table2")
             fig: dict[str, Any] = {
                 "table2_error_mm": max(max(r["error_mm"]) for r in t2.rows),
@@ -1077,7 +1079,8 @@ def compare(
                 rec = None if base is None else make_recorder(base / key, name=key)
                 with closed_on_error(rec):
                     run = simulate((0.0, 0.0), (0.0, 0.0), controller=name, trajectory=spec,
-                                   seed=seed, params=params, vision=vision, recorder=rec)
+                                   seed=seed, params=params, vision=vision, recorder=rec,
+                                   truth=truth)
                 if rec is not None:
                     close_recorder(rec, {"controller": name, "rows": [run.row]})
                 fig[f"{key}_rms_mm"] = run.row["tracking_rms_mm"]
