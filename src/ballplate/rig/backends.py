@@ -13,9 +13,11 @@ opens the two a rig file names (``camera.backend``, ``board.backend``):
 ``ctx`` is a :class:`BackendContext`.  Metadata declares which partners each
 backend works with (``boards`` of a camera, ``cameras`` of a board; None: any
 that accept it), what ``camera.source`` / ``board.port`` name (``"device"``,
-``"file"`` or None) and whether the board runs on the wall clock
-(``realtime``).  This module imports nothing heavy: OpenCV, pyserial and the
-simulator load when a backend is opened.
+``"file"`` or None), whether the board runs on the wall clock
+(``realtime``) and whether it simulates the plant (``plant``: the rig file's
+``[sim.truth]`` sets it, :meth:`ballplate.rig.rigfile.RigConfig.true_params`).
+This module imports nothing heavy: OpenCV, pyserial and the simulator load
+when a backend is opened.
 
 Examples
 --------
@@ -79,6 +81,11 @@ class BackendContext:
         The in-process board emulator (board backend ``emulator``).
     simulated : SimulatedRig or None
         The simulated rig (board backend ``simulated``), also its camera.
+    truth : RigParams or None
+        The true plant of a simulated board (the rig file's ``[sim.truth]``,
+        ``RigConfig.true_params``); None: the plant is ``params``.  Given, the plant
+        and the camera that draws are the truth, the board's inner-loop design and
+        the frames' capture stamps (delivery - believed latency) the belief.
     cleanups : list of callable
         Called when the rig is closed, after its devices.
     """
@@ -94,6 +101,7 @@ class BackendContext:
     port: str = ""
     emulator: Any = None
     simulated: Any = None
+    truth: Any = None
     cleanups: list[Callable[[], None]] = field(default_factory=list)
 
 
@@ -122,7 +130,9 @@ def open_emulated(ctx: BackendContext) -> FrameSource:
     """The simulated camera rendering the emulated board's plant."""
     from ballplate.rig.emulator import EmulatedCamera
 
-    return EmulatedCamera(ctx.emulator, seed=ctx.seed, scene=ctx.rig.scene.scene())
+    believed = None if ctx.truth is None else ctx.params.camera.latency
+    return EmulatedCamera(ctx.emulator, seed=ctx.seed, scene=ctx.rig.scene.scene(),
+                          believed_latency=believed)
 
 
 def open_simulated(ctx: BackendContext) -> FrameSource:
@@ -166,10 +176,16 @@ class EmulatorBackend:
     def start(self, ctx: BackendContext) -> None:
         from ballplate.rig.emulator import BoardEmulator
 
-        # the emulated board starts with its designed gains; [controller.inner] reaches
-        # it over the wire (GAINS), as it reaches a real board
-        em = BoardEmulator(ctx.params, clock="lockstep", seed=ctx.seed,
-                           ball_pos=ctx.rig.controller.start).start()
+        # the emulated board starts with its designed gains (designed from the belief, for
+        # a true plant apart); [controller.inner] reaches it over the wire (GAINS), as it
+        # reaches a real board
+        design = None
+        if ctx.truth is not None:
+            from ballplate.control.design import design_inner_pid
+
+            design = design_inner_pid(ctx.params)
+        em = BoardEmulator(ctx.truth or ctx.params, clock="lockstep", seed=ctx.seed,
+                           ball_pos=ctx.rig.controller.start, inner_design=design).start()
         ctx.emulator, ctx.port = em, em.port
         ctx.clock, ctx.wait = (lambda: em.t), em.advance
 
@@ -183,8 +199,9 @@ class SimulatedBackend:
     def start(self, ctx: BackendContext) -> None:
         from ballplate.rig.simulated import SimulatedRig
 
-        rig = SimulatedRig(ctx.params, seed=ctx.seed, ball_pos=ctx.rig.controller.start,
-                           inner_design=ctx.inner_design, scene=ctx.rig.scene.scene())
+        rig = SimulatedRig.mismatched(ctx.params, ctx.truth, seed=ctx.seed,
+                                      ball_pos=ctx.rig.controller.start,
+                                      inner_design=ctx.inner_design, scene=ctx.rig.scene.scene())
         ctx.simulated = rig
         ctx.clock, ctx.wait = (lambda: rig.plant.t), None
 
@@ -219,13 +236,14 @@ cameras.register("simulated", f"{_MOD}:open_simulated", source=None, boards=("si
 boards.register("serial", f"{_MOD}:SerialBackend", port="device", cameras=None, realtime=True,
                 description="a motor board on a serial port (port = the device)")
 boards.register("emulator", f"{_MOD}:EmulatorBackend", port=None, cameras=("emulated",),
-                realtime=False,
+                realtime=False, plant=True,
                 description="the built-in board emulator on a pty, lock-step with the "
                             "emulated camera",
                 hint="for a device or a video run `ballplate emulate-board` and set "
                      "board.port to the device it prints")
 boards.register("simulated", f"{_MOD}:SimulatedBackend", port=None, cameras=("simulated",),
-                realtime=False, description="the simulated rig: plant, inner loop and camera")
+                realtime=False, plant=True,
+                description="the simulated rig: plant, inner loop and camera")
 boards.register("replay", f"{_MOD}:ReplayBackend", port=None, cameras=("video",),
                 realtime=False,
                 description="replay of a recorded video: tilts from its log, nothing moves")
