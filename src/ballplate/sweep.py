@@ -402,9 +402,11 @@ def run_case(truth: RigParams, belief: RigParams, controller: str, start, target
 
     The controller, the estimator, the localisation and the board's inner loop are
     built from ``belief`` (with ``gains``, a ``GainOverrides``); the simulated rig is
-    ``truth``.  ``camera``: the localisation camera (default: with vision, the
-    calibration of the simulated truth rig; on the fast path, none: the true
-    position plus the estimator's assumed noise).
+    ``truth``, its frames stamped with the believed latency
+    (:meth:`~ballplate.rig.simulated.SimulatedRig.mismatched`).  ``camera``: the
+    localisation camera (default: with vision, the calibration of the simulated
+    truth rig; on the fast path, none: the true position plus the estimator's
+    assumed noise).
 
     Returns
     -------
@@ -428,8 +430,9 @@ def run_case(truth: RigParams, belief: RigParams, controller: str, start, target
     from ballplate.vision.camera import Camera
 
     gains = gains or GainOverrides()
-    rig = SimulatedRig(truth, seed=seed, ball_pos=tuple(start), render=vision,
-                       inner_design=gains.inner_design(belief))
+    # frames stamped with the believed latency, as a real camera's are
+    rig = SimulatedRig.mismatched(belief, truth, seed=seed, ball_pos=tuple(start),
+                                  render=vision, inner_design=gains.inner_design(belief))
     if faults:
         rig.inject_faults(list(faults))
     est = BallEstimator(belief)

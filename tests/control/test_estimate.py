@@ -168,3 +168,19 @@ def test_position_nees_on_the_simulated_rig_is_consistent():
             nees.append(e**2 / est.P[:, 0, 0])
     mean = np.mean(nees, axis=0)
     assert np.all((mean > 0.7) & (mean < 1.3)), mean
+
+
+@pytest.mark.parametrize(("latency_sigma", "accepted"), [(0.015, True), (0.0, False)])
+def test_the_gate_allows_for_an_error_of_the_believed_latency(latency_sigma, accepted):
+    # a ball rolling at 0.3 m/s, its frames stamped 30 ms later than they were captured
+    # (true latency 60 ms, believed 30): each position lags the prediction by 9 mm
+    est = BallEstimator(P, EstimatorConfig(latency_sigma=latency_sigma))
+    v, late, dt = 0.3, 0.030, 0.02
+    for k in range(40):
+        t = k * dt
+        est.record_tilt(t, (0.0, 0.0))
+        ok = est.update(t, np.array([v * (t - late * (k >= 20)), 0.0]))
+        if k == 20:
+            assert ok is accepted, est.last_nis
+    # along the motion only: the same 9 mm across it is still an outlier
+    assert not est.update(40 * dt, np.array([v * 40 * dt, 0.009]))

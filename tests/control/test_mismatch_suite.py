@@ -26,16 +26,18 @@ second; settling in the 2 mm band; overshoot):
 | controller | latency                 | hollow      | combined     | jitter_delay |
 |------------|-------------------------|-------------|--------------|--------------|
 | pid        | 0.55 mm                 | 0.35 mm     | 1.55 mm      | 0.43 mm      |
-| lqr        | ball lost (seeds 1, 2)  | 0.48 mm     | 0.48 mm      | 0.44 mm      |
+| lqr        | 0.34 mm, overshoot 6.1 %| 0.48 mm     | 0.48 mm      | 0.44 mm      |
 | mpc        | 4.8 mm, never settles   | 0.20 mm     | 0.33 mm      | 0.14 mm      |
 | ppo_reach  | 0.45 mm, overshoot 81 % | 0.40 mm     | 0.59 mm      | 0.37 mm      |
 
-Two fail badly and are marked strict xfail (a fix shows as XPASS, which fails:
-then move the case into the bounds): the default LQR loses the ball on the
-70 mm move (lift-off: the plate jerks when the estimator, fed 60 ms old positions
-stamped 30 ms old, rejects and re-accepts measurements), and the MPC never settles
-(a limit cycle of 2-5 mm, overshoot 17-83 %).  A slower plant (the hollow ball,
-more friction) makes the same latency harmless: ``combined`` passes for both.
+One fails badly and is marked strict xfail (a fix shows as XPASS, which fails:
+then move the case into the bounds): the MPC never settles (a limit cycle of
+2-5 mm, overshoot 17-83 %).  The default LQR lost the ball on the 70 mm move
+until the estimator's gate allowed for an error of the believed latency
+(``EstimatorConfig.latency_sigma``): it had rejected the 60 ms old positions
+stamped 30 ms old, then restarted on them, and the plate's jerk lifted the
+ball off.  A slower plant (the hollow ball, more friction) makes the same
+latency harmless: ``combined`` passes for both.
 """
 
 from __future__ import annotations
@@ -78,7 +80,6 @@ BOUND_M = {"pid": 0.8e-3, "lqr": 0.7e-3, "mpc": 0.5e-3, "policy": 0.8e-3}
 COMBINED_M = {"pid": 2.0e-3, "lqr": 0.7e-3, "mpc": 0.5e-3, "policy": 0.9e-3}
 """The same for ``combined`` (the paper's PID is over its 1 mm there, as issue 12 says)."""
 FAILS = {
-    ("lqr", "latency"): "the default LQR loses the ball on the 70 mm move (seeds 1, 2)",
     ("mpc", "latency"): "the MPC never settles: a limit cycle of 2-5 mm",
 }
 

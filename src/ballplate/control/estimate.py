@@ -81,6 +81,15 @@ class EstimatorConfig:
         shift, not the ball's jump: no restart, m/s.  Assumption: 30 mm/s, about 3
         standard deviations of a velocity from 3 measurements 40 ms apart at
         ``meas_sigma``; a push that gets gated out changes the velocity by far more.
+    latency_sigma : float
+        How far the camera's true latency may be from the one believed, s (1 sigma).
+        The gate (not the update) widens along the ball's motion by
+        ``(latency_sigma * v)^2``: a frame stamped 30 ms after capture but really
+        60 ms old shows a moving ball ``v * 30 ms`` behind the prediction, which is the
+        filter's model error, not an outlier to drop (dropping it, then restarting on
+        the dropped frames, jerks the plate).  Assumption: 15 ms, a latency taken from
+        a datasheet or a guess rather than measured (``ballplate identify`` measures
+        it to a few ms).
     """
 
     meas_sigma: float = 2.5e-4
@@ -91,6 +100,7 @@ class EstimatorConfig:
     reacquire: int = 3
     reacquire_tol: float = 1e-3
     reacquire_vel_tol: float = 0.03
+    latency_sigma: float = 0.015
 
 
 @dataclass
@@ -300,7 +310,9 @@ class BallEstimator:
         P = self._propagate_cov(self.P, t_capture - self.t_meas)
         nu = zs - x[:, 0]
         S = P[:, 0, 0] + r
-        nis = float(np.sum(nu * nu / S))
+        # the gate allows for an error of the believed latency along the motion
+        gate_s = S + (cfg.latency_sigma * x[:, 1]) ** 2
+        nis = float(np.sum(nu * nu / gate_s))
         self.last_nis = nis
         self.x, self.P, self.t_meas = x, P, float(t_capture)
         if nis > cfg.gate_chi2:
