@@ -6,6 +6,8 @@ STAMP := $(VENV)/.installed
 
 # the browser tests drive Debian's Chromium (tests/dashboard); installed when missing
 CHROMIUM := /usr/bin/chromium
+# the Gymnasium window test (render_mode="human") runs on a virtual display
+XVFB := /usr/bin/xvfb-run
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test bench soak lint clean
@@ -25,7 +27,11 @@ $(CHROMIUM):
 	$(SUDO) apt-get update -qq
 	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium
 
-test: $(STAMP) $(CHROMIUM)
+$(XVFB):
+	$(SUDO) apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq xvfb
+
+test: $(STAMP) $(CHROMIUM) $(XVFB)
 	MPLBACKEND=Agg $(BIN)/python -m pytest
 	$(BIN)/ruff check src tests bench
 

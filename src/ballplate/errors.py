@@ -124,6 +124,11 @@ class FrameSourceError(UserError):
     """An image, folder of images or video that cannot be read (``ballplate detect``)."""
 
 
+class DisplayError(UserError):
+    """A window was asked for (a Gymnasium env's ``render_mode="human"``) where none can be
+    opened (no display, no GUI toolkit): the message names the fixes."""
+
+
 class HardwareError(RuntimeFailure):
     """A device failed at run time (port gone, timeouts, garbage); one-line message."""
 
@@ -158,6 +163,7 @@ __all__ = [
     "CameraModelError",
     "ConformanceError",
     "ControlError",
+    "DisplayError",
     "ExperimentError",
     "FaultSpecError",
     "FrameSizeError",

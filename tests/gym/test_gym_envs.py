@@ -17,12 +17,14 @@ from ballplate.gym.env import BallPlateEnv  # noqa: E402
 from ballplate.gym.vector import BallPlateVectorEnv  # noqa: E402
 
 VARIANTS = ({}, {"action": "voltage"}, {"observation": "pixels", "render_mode": "rgb_array"},
-            {"randomize": False})
+            {"randomize": False}, {"observation": "pixels", "render_mode": "human"})
 
 
 @pytest.mark.parametrize("kwargs", VARIANTS, ids=lambda k: ",".join(map(str, k.values())) or "-")
 @pytest.mark.parametrize("env_id", ballplate.gym.ENV_IDS)
-def test_every_registered_env_passes_the_checker_without_warnings(env_id, kwargs):
+def test_every_registered_env_passes_the_checker_without_warnings(env_id, kwargs, offscreen):
+    """The checker also makes and renders the env in every declared render mode, "human"
+    included (drawn off-screen here: the ``offscreen`` fixture)."""
     env = gymnasium.make(env_id, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

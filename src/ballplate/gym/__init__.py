@@ -9,7 +9,8 @@ Importing this package registers (``gymnasium.make`` / ``gymnasium.make_vec``):
 ================================  ==============================================
 
 Each takes ``action="tilt"|"voltage"``, ``observation="state"|"pixels"``,
-``render_mode="rgb_array"``, ``randomize=True|False`` and the other
+``render_mode="rgb_array"|"human"`` (a window: :mod:`ballplate.gym.viewer`),
+``randomize=True|False`` and the other
 :class:`~ballplate.gym.core.EnvConfig` fields as keyword arguments; episodes last
 8 s (400 steps at 50 Hz).  ``gymnasium.make_vec(id, num_envs=N,
 vectorization_mode="vector_entry_point")`` gives

@@ -5,7 +5,9 @@ vector environment, so a vector environment's rig ``i`` seeded ``s + i`` and thi
 environment seeded ``s + i`` step the same numbers.  Observations are the
 estimator's view (``observation="state"``, docs/gym.md) or the camera's
 (``observation="pixels"``: the rendered full frame, downscaled); ``render_mode``
-``"rgb_array"`` gives the simulated camera frame with the target drawn on it.
+``"rgb_array"`` gives the simulated camera frame with the target drawn on it, and
+``"human"`` shows that frame in a window at ``metadata["render_fps"]``
+(:class:`ballplate.gym.viewer.FrameViewer`) on every ``reset`` and ``step``.
 """
 
 from __future__ import annotations
@@ -45,9 +47,14 @@ class BallPlateEnv(gym.Env):
     task : {"hold", "reach", "track"}
     action : {"tilt", "voltage"}
     observation : {"state", "pixels"}
-    render_mode : {None, "rgb_array"}
+    render_mode : {None, "rgb_array", "human"}
         ``"rgb_array"``: :meth:`render` gives the simulated camera frame (480, 640, 3)
-        uint8 with the target (red) drawn on it.  No window is ever opened.
+        uint8 with the target (red) drawn on it.  ``"human"``: that frame, with the time
+        and the distance to the target, is shown in a matplotlib window on every
+        :meth:`reset` and :meth:`step`, at most ``metadata["render_fps"]`` frames per
+        second (:class:`~ballplate.gym.viewer.FrameViewer`; raises
+        :class:`~ballplate.errors.DisplayError` where no window can be opened, and draws
+        off-screen with ``MPLBACKEND=Agg``).  None (the default): nothing is drawn.
     params : RigParams, optional
         The nominal rig (default ``RigParams()``).
     randomize : bool
@@ -66,7 +73,7 @@ class BallPlateEnv(gym.Env):
     (0.0707, False, False)
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
 
     def __init__(self, task: str = "reach", action: str = "tilt", observation: str = "state",
                  render_mode: str | None = None, params: RigParams | None = None,
@@ -75,7 +82,8 @@ class BallPlateEnv(gym.Env):
             raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, "
                              f"got {observation!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise ValueError(f"render_mode must be None, 'rgb_array' or 'human', "
+                             f"got {render_mode!r}")
         self.params = params or RigParams()
         if not randomize:
             config["randomize"] = None
@@ -89,6 +97,12 @@ class BallPlateEnv(gym.Env):
                                   spaces.Box(0, 255, PIXEL_SHAPE, np.uint8))
         self._renderer: Any = None
         self._camera: Any = None
+        self.viewer: Any = None
+        if render_mode == "human":
+            from ballplate.gym.viewer import FrameViewer
+
+            self.viewer = FrameViewer(self.metadata["render_fps"],
+                                      title=f"ballplate {self.config.task}")
 
     # ---- Gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None,
@@ -97,18 +111,39 @@ class BallPlateEnv(gym.Env):
         super().reset(seed=seed)
         opts = options or {}
         self.rigs.reset(0, self.np_random, opts.get("start"), opts.get("target"))
-        return self._obs(self.rigs.observe(0)), self._info()
+        obs, info = self._obs(self.rigs.observe(0)), self._info()
+        if self.render_mode == "human":
+            self._show(info)
+        return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control period (``1 / control_hz`` s) under ``action``."""
         a = np.asarray(action, np.float64).reshape(1, 2)
         obs, rew, term = self.rigs.step(a)
-        return self._obs(obs[0]), float(rew[0]), bool(term[0]), False, self._info()
+        info = self._info()
+        if self.render_mode == "human":
+            self._show(info)
+        return self._obs(obs[0]), float(rew[0]), bool(term[0]), False, info
 
     def render(self) -> np.ndarray | None:
-        """The simulated camera's frame with the target drawn (``rgb_array``), else None."""
+        """The simulated camera's frame with the target drawn (``rgb_array``), else None
+        (``"human"`` draws its window in ``reset`` and ``step``, as Gymnasium asks)."""
         if self.render_mode != "rgb_array":
             return None
+        return self._overlay()
+
+    def close(self) -> None:
+        """Close the ``human`` window, if any."""
+        if self.viewer is not None:
+            self.viewer.close()
+        super().close()
+
+    # ---- helpers -----------------------------------------------------------------------
+    def _show(self, info: dict[str, Any]) -> None:
+        self.viewer.show(self._overlay(), f"t = {info['t_s']:5.2f} s   "
+                         f"distance = {1e3 * info['distance_m']:6.1f} mm")
+
+    def _overlay(self) -> np.ndarray:
         grey = self._frame()
         rgb = np.repeat(grey[:, :, None], 3, axis=2)
         u, v = self._camera.project(self._world(self.rigs.target(0)))
@@ -120,7 +155,6 @@ class BallPlateEnv(gym.Env):
                     rgb[vv, uu] = (255, 0, 0)
         return rgb
 
-    # ---- helpers -----------------------------------------------------------------------
     def _info(self) -> dict[str, Any]:
         r = self.rigs
         return {"distance_m": r.distance(0), "t_s": float(r.k[0]) * r.control_dt}
