@@ -119,6 +119,11 @@ def test_record_toggle(client, live, tmp_path):
     wait_for(lambda: live.seq > seq + 10)
     assert client.post("/api/gains", json={"gains": {"lqr": {"vel": 0.05}}}).status_code == 200
     r = client.post("/api/stop", json={})  # stop closes the recording
+    assert r.status_code == 200, r.text  # at once: the plots are made off the loop thread
+    seq = live.seq
+    wait_for(lambda: live.seq > seq + 10)  # the loop runs on while they are
+    assert live.join_recordings(60.0)
+    assert (tmp_path / folder.rsplit("/", 1)[1] / "summary.json").exists()
     assert r.json()["recorded"] == folder and r.json()["mode"] == "stopped"
     assert client.get("/api/state").json()["recording"] is None
     events = [json.loads(x) for x in (tmp_path / folder.rsplit("/", 1)[1] / "gains.jsonl")

@@ -178,6 +178,7 @@ def test_record_toggle_writes_a_run_folder_with_the_gain_changes(live, tmp_path)
     live.step_once()
     assert done.result(0)["recorded"] == str(folder)
     assert live.state()["recording"] is None
+    assert live.join_recordings(60.0)  # the summary and the plots: written off the loop thread
     assert {"log.csv", "summary.json", "config.toml", "gains.jsonl"} <= {
         p.name for p in folder.iterdir()}
     lines = (folder / "log.csv").read_text().splitlines()

@@ -290,8 +290,13 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
         await ws.accept()
         enc.viewers += 1
         closed = asyncio.Event()
+        wake = asyncio.Event()  # a loop frame was published, the page answered, or it closed
+        aloop = asyncio.get_running_loop()
         acked = {"f": 0, "s": 0}  # messages the page has answered, by kind
         sent = {"f": 0, "s": 0}
+
+        def on_frame() -> None:  # the encoder thread, after each loop frame
+            aloop.call_soon_threadsafe(wake.set)
 
         async def reader() -> None:  # the page's answers; notices a closed page at once
             try:
@@ -302,17 +307,27 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
                     text = msg.get("text") or ""
                     for kind in ("f", "s"):
                         acked[kind] += text.count(kind)
+                    wake.set()  # a frame held back for the in-flight limit may go now
             except (WebSocketDisconnect, RuntimeError):
                 pass
             closed.set()
+            wake.set()
 
         task = asyncio.create_task(reader())
+        enc.listen(on_frame)
         last_view = -1
         last_row = max(0, live.seq - int(10 * params.camera.fps))
         next_state = 0.0
-        clock = asyncio.get_running_loop().time
+        clock = aloop.time
         try:
             while not closed.is_set():
+                # woken after a loop frame (the encoder thread): the work falls in the loop's
+                # wait for its next frame; no polling while nothing happens
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(wake.wait(), STATE_PERIOD)
+                wake.clear()
+                if closed.is_set():
+                    break
                 view = enc.view
                 if (view is not None and view[0] != last_view
                         and sent["f"] - acked["f"] < FRAMES_IN_FLIGHT):
@@ -320,7 +335,8 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
                     sent["f"] += 1
                     await asyncio.wait_for(ws.send_bytes(view[1]), SEND_TIMEOUT)
                 if clock() >= next_state and sent["s"] - acked["s"] < STATES_IN_FLIGHT:
-                    next_state = clock() + STATE_PERIOD
+                    # on the grid of STATE_PERIOD (a late frame does not shift it)
+                    next_state = max(next_state + STATE_PERIOD, clock() - STATE_PERIOD / 2)
                     rows = live.rows_since(last_row)
                     if rows:
                         last_row = rows[-1][0]
@@ -330,15 +346,12 @@ def create_app(live: LiveLoop, encoder: ViewEncoder | None = None, token: str | 
                     sent["s"] += 1
                     await asyncio.wait_for(ws.send_text(json.dumps(json_safe(msg))),
                                            SEND_TIMEOUT)
-                try:
-                    await asyncio.wait_for(closed.wait(), 0.005)
-                except TimeoutError:
-                    pass
         except (WebSocketDisconnect, TimeoutError, RuntimeError, OSError):
             pass
         except Exception:  # noqa: BLE001, S110 - a viewer's failure is its own; the loop goes on
             pass
         finally:
+            enc.unlisten(on_frame)
             enc.viewers -= 1
             task.cancel()
 

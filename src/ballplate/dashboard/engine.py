@@ -4,8 +4,11 @@ The loop thread owns the rig, the :class:`ballplate.loop.Loop` and everything
 it touches.  Per frame it applies the commands queued since the last frame
 (target, trajectory, gains, level / stop / start, record), runs
 ``Loop.step``, appends the row to a ring buffer and publishes the frame it
-read as :attr:`LiveLoop.latest`; the simulator is then paced to real time
-(times ``speed``).  The web side only reads (:meth:`LiveLoop.state`,
+read as :attr:`LiveLoop.latest`, sets :attr:`LiveLoop.frame_ready`; the simulator
+is then paced to real time (times ``speed``).  The web side waits on that event
+and does its work (the view, the state messages) right after a frame, while the
+loop thread waits for the next one, so the two seldom run at once (they share the
+interpreter's lock).  The web side only reads (:meth:`LiveLoop.state`,
 :meth:`LiveLoop.rows_since`, :attr:`LiveLoop.latest`) and posts commands
 (:meth:`LiveLoop.post`): nothing it does can delay a frame, and nothing it sends
 reaches the loop's objects except through the queue, between frames.
@@ -65,6 +68,14 @@ issue's 100 ms budget for the live view; the default rig has 30 ms)."""
 
 HISTORY_S = 30.0
 """How much of the past the ring buffer of rows keeps, s of run time."""
+
+SWITCH_INTERVAL = 0.0005
+"""The interpreter's thread switch interval while a live loop runs, s
+(``sys.setswitchinterval``; Python's default is 0.005).  When the loop thread
+releases the interpreter's lock inside a frame (OpenCV's detector calls, a
+serial write) and a web thread takes it, the loop waits until that thread
+blocks or has run this long: 5 ms by default, which made frames late by
+several ms with viewers connected (bench/bench_dashboard.py)."""
 
 LEVEL_TAU = 0.3
 """Time constant of the levelling in ``level`` and ``stop`` modes, s (as the loop's
@@ -349,6 +360,9 @@ class LiveLoop:
         The calibrated camera (pixel <-> plate).
     latest : Latest or None
         What the loop read last.
+    frame_ready : threading.Event
+        Set by the loop thread once a frame is published (and when the loop ends);
+        the view encoder waits on it and clears it.
     """
 
     def __init__(self, opened: Any, controller: str = "default", gains: Any = None, *,
@@ -412,6 +426,9 @@ class LiveLoop:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.view_wanted = False  # a viewer waits for a new full image
+        self.frame_ready = threading.Event()  # set after each frame is published
+        self._switch0: float | None = None  # the switch interval before start()
+        self._closing: list[threading.Thread] = []  # recordings being written
         self._log_gains("start")
 
     # ---- the web side: commands and reads ------------------------------------------------------
@@ -505,7 +522,13 @@ class LiveLoop:
 
     # ---- the loop thread -----------------------------------------------------------------------
     def start(self) -> None:
-        """Run the loop in its own thread until :meth:`close`."""
+        """Run the loop in its own thread until :meth:`close` (the interpreter's switch
+        interval set to :data:`SWITCH_INTERVAL` meanwhile; :meth:`close` restores it)."""
+        import sys
+
+        if self._switch0 is None:
+            self._switch0 = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch0, SWITCH_INTERVAL))
         self._thread = threading.Thread(target=self._run, name="ballplate-loop", daemon=True)
         self._thread.start()
 
@@ -520,6 +543,7 @@ class LiveLoop:
             self.status = "ended" if isinstance(exc, StopRun) else "error"
             self.message = f"{type(exc).__name__}: {exc}"
         self._fail_pending()
+        self.frame_ready.set()  # the web side sees the end at once
 
     def step_once(self) -> dict[str, float] | None:
         """Apply the queued commands, run one frame, publish it, pace; returns its row.
@@ -551,6 +575,7 @@ class LiveLoop:
         self._check_latency(row)
         self.step_times.append(time.perf_counter() - t_start)
         self.step_cpu.append(time.thread_time() - c_start)
+        self.frame_ready.set()  # the web side's turn: the loop now waits for its next frame
         if self.paced and self.simulated:
             due = self._wall0 + (row["t_s"] + self.params.camera.period) / self.speed
             delay = due - time.time()
@@ -711,8 +736,21 @@ class LiveLoop:
                    "controller": self.controller_name, "gain_changes": changes,
                    "lost_events": self.loop.lost_events}
         self.recorder, self.recording = None, None
-        rec.close(summary)
+        # the summary and the plots are written off the loop thread (plotting takes seconds,
+        # a frame must not wait for it); close() and join_recordings() wait for them
+        th = threading.Thread(target=rec.close, args=(summary,), name="ballplate-record-close",
+                              daemon=True)
+        th.start()
+        self._closing.append(th)
         return str(rec.path)
+
+    def join_recordings(self, timeout: float | None = None) -> bool:
+        """Wait until the recordings stopped so far are written (summary, plots); True if
+        they all are."""
+        for th in list(self._closing):
+            th.join(timeout)
+        self._closing = [th for th in self._closing if th.is_alive()]
+        return not self._closing
 
     def _log_gains(self, why: str) -> None:
         """Every gain change (and the gains at the start of a recording), for the run folder."""
@@ -734,14 +772,20 @@ class LiveLoop:
     # ---- shutting down -------------------------------------------------------------------------
     def close(self) -> None:
         """Stop the thread, close any recording, level the plate and close the rig."""
+        import sys
+
         from ballplate.rig.session import settle_level
 
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        if self._switch0 is not None:
+            sys.setswitchinterval(self._switch0)
+            self._switch0 = None
         self._fail_pending()
         if self.recorder is not None:
             self._stop_recording()
+        self.join_recordings(30.0)
         try:
             self.pacer.end_warmup()
             settle_level(self.opened)
@@ -766,5 +810,5 @@ def _status_codes() -> dict[str, int]:
     return STATUS_CODES
 
 
-__all__ = ["BUMPLESS_TAU", "ControlSwitch", "DashboardError", "LeadIn", "LiveLoop",
-           "make_trajectory"]
+__all__ = ["BUMPLESS_TAU", "SWITCH_INTERVAL", "ControlSwitch", "DashboardError", "LeadIn",
+           "LiveLoop", "make_trajectory"]

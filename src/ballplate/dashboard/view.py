@@ -1,14 +1,17 @@
 """The camera view for the dashboard: JPEG frames with their overlay, made off the loop thread.
 
 :class:`ViewEncoder` runs in its own thread while at least one viewer is
-connected.  At most ``fps`` times a second it takes the loop's latest frame
-(:attr:`ballplate.dashboard.engine.LiveLoop.latest`), makes the JPEG and the
-overlay geometry of *that* frame (so the drawing matches the picture) and
-publishes one message, :attr:`ViewEncoder.view`.  A real camera's full frame
-is encoded with OpenCV (which releases the GIL); the simulator's frame is
-rendered from the frame's true state at capture by a renderer in a child
-process (:mod:`ballplate.dashboard._render`), so neither the render nor the
-encoding competes with the loop.
+connected.  It wakes when the loop has published a frame
+(:attr:`ballplate.dashboard.engine.LiveLoop.frame_ready`), so its work falls in the
+loop's wait for the next frame; on the frames of a fixed ``fps`` grid of capture
+times it takes that frame (:attr:`ballplate.dashboard.engine.LiveLoop.latest`),
+makes the JPEG and the overlay geometry of *that* frame (so the drawing matches the
+picture) and publishes one message, :attr:`ViewEncoder.view`; then it calls the
+listeners (:meth:`ViewEncoder.listen`: the WebSocket handlers, which send then).
+A real camera's full frame is encoded with OpenCV (which releases the GIL); the
+simulator's frame is rendered from the frame's true state at capture by a renderer
+in a child process (:mod:`ballplate.dashboard._render`), so neither the render nor
+the encoding competes with the loop.
 
 A message is ``4-byte big-endian length n | n bytes of JSON | JPEG``; the JSON
 holds the overlay in sensor pixels (:func:`overlay`) and the capture time on
@@ -23,7 +26,6 @@ import math
 import struct
 import subprocess
 import threading
-import time
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,9 @@ plenty for a local link and sharp enough to see the ball)."""
 
 TRAIL_S = 2.0
 """How much of the estimate's past the trail shows, s."""
+
+IDLE_WAKE = 0.1
+"""Listeners are called this often while the loop publishes no frame, s."""
 
 
 def pixel_to_plate(camera: Any, params: Any, uv: Any, tilt: Any) -> np.ndarray:
@@ -181,6 +186,7 @@ class ViewEncoder:
         self._thread: threading.Thread | None = None
         self._proc: Any = None
         self._lock = threading.Lock()
+        self._listeners: tuple[Any, ...] = ()
 
     def start(self) -> None:
         """Start the encoder thread (and, for the simulator, its renderer process)."""
@@ -204,58 +210,109 @@ class ViewEncoder:
         self._thread = threading.Thread(target=self._run, name="ballplate-view", daemon=True)
         self._thread.start()
 
+    def listen(self, callback: Any) -> None:
+        """Call ``callback()`` (from the encoder thread; it must be quick and thread-safe)
+        after each loop frame, once any view message of that frame is published, and every
+        :data:`IDLE_WAKE` s while the loop publishes nothing."""
+        with self._lock:
+            self._listeners = (*self._listeners, callback)
+
+    def unlisten(self, callback: Any) -> None:
+        """Stop calling ``callback``."""
+        with self._lock:
+            self._listeners = tuple(c for c in self._listeners if c is not callback)
+
+    def _notify(self) -> None:
+        for cb in self._listeners:
+            try:
+                cb()
+            except Exception:  # noqa: BLE001, S112 - a closed viewer's callback; others go on
+                continue
+
     def _run(self) -> None:
         if self._proc is not None and self._proc.stdout.read(5) != b"ready":
             self.error = "view renderer failed to start"
             return
-        last_seq, due = -1, 0.0  # due: when the next view frame is, on a fixed schedule
-        period = 1.0 / self.fps
+        last_seq, last_slot, w0 = -1, None, None
+        ready = self.live.frame_ready
         while not self._stop.is_set():
             live = self.live
+            if not ready.wait(IDLE_WAKE):
+                self._notify()  # the loop has stopped or stalled: the states still go out
+                continue
+            ready.clear()
             if self.viewers <= 0:
                 live.view_wanted = False
-                self._stop.wait(0.05)
                 continue
             live.view_wanted = True
             latest = live.latest
-            now = time.monotonic()
-            wait = due - now
-            if latest is None or latest.seq == last_seq or wait > 0:
-                self._stop.wait(max(wait, 0.004))
-                continue
-            jpeg = self._jpeg(latest)
-            if jpeg is None:
-                self._stop.wait(0.004)
-                continue
-            last_seq = latest.seq
-            due = max(due + period, now - period)  # a late frame does not shift the schedule
-            try:
-                self.view = (latest.seq, pack(self._meta(latest), jpeg))
-                self.encoded += 1
-            except Exception as exc:  # noqa: BLE001 - a bad frame is skipped, said once
-                self.error = f"view: {type(exc).__name__}: {exc}"
+            asked = False
+            if latest is not None and latest.seq != last_seq:
+                # frames on a fixed grid of capture times, fps a second of wall time
+                w0 = latest.capture_wall if w0 is None else w0
+                slot = math.floor((latest.capture_wall - w0) * self.fps + 0.25)
+                asked = (last_slot is None or slot > last_slot) and self._ask(latest)
+            # the state messages go out now, at the start of the loop's wait for its next
+            # frame (while the renderer child draws this one)
+            self._notify()
+            if asked and self._finish(latest):
+                last_seq, last_slot = latest.seq, slot  # (no image: the next frame tries)
+                self._notify()  # the view message goes out
 
-    def _jpeg(self, latest: Any) -> bytes | None:
+    def _ask(self, latest: Any) -> bool:
+        """Start the frame's image: the simulator's renderer child is sent its true state
+        (it renders while this thread does the overlay); False when there is no image."""
+        if self._proc is None:
+            return latest.full is not None
+        truth = latest.frame.truth or {}
+        if "ball_pos" not in truth:
+            return False
+        state = np.concatenate([truth["tilt"], truth["ball_pos"], truth["ball_vel"]])
+        try:
+            self._proc.stdin.write(struct.pack("<6d", *map(float, state)))
+            self._proc.stdin.flush()
+        except (struct.error, OSError) as exc:
+            self.error = f"view renderer failed: {exc}"
+            self._stop.set()
+            return False
+        return True
+
+    def _collect(self, latest: Any) -> bytes | None:
+        """The JPEG of the frame :meth:`_ask` started (the child's, or OpenCV's of a real
+        camera's full frame, which releases the GIL while it encodes)."""
         if self._proc is not None:
-            truth = latest.frame.truth or {}
-            if "ball_pos" not in truth:
-                return None
-            state = np.concatenate([truth["tilt"], truth["ball_pos"], truth["ball_vel"]])
             try:
-                self._proc.stdin.write(struct.pack("<6d", *map(float, state)))
-                self._proc.stdin.flush()
                 n = struct.unpack(">I", self._proc.stdout.read(4))[0]
                 return self._proc.stdout.read(n) or None
             except (struct.error, OSError) as exc:
                 self.error = f"view renderer failed: {exc}"
                 self._stop.set()
                 return None
-        if latest.full is None:
-            return None
         import cv2
 
         ok, buf = cv2.imencode(".jpg", latest.full, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         return buf.tobytes() if ok else None
+
+    def _finish(self, latest: Any) -> bool:
+        """The overlay, the JPEG, the message published; False when there was no image."""
+        try:
+            meta = self._meta(latest)
+        except Exception as exc:  # noqa: BLE001 - a bad frame is skipped, said once
+            meta, self.error = None, f"view: {type(exc).__name__}: {exc}"
+        jpeg = self._collect(latest)  # always read: the child's answer must not stay queued
+        if jpeg is None:
+            return False
+        if meta is not None:
+            try:
+                self.view = (latest.seq, pack(meta, jpeg))
+                self.encoded += 1
+            except Exception as exc:  # noqa: BLE001 - a bad frame is skipped, said once
+                self.error = f"view: {type(exc).__name__}: {exc}"
+        return True
+
+    def _jpeg(self, latest: Any) -> bytes | None:
+        """The frame's JPEG (:meth:`_ask` then :meth:`_collect`), None without an image."""
+        return self._collect(latest) if self._ask(latest) else None
 
     def _meta(self, latest: Any) -> dict:
         from ballplate.rig.record import json_safe
