@@ -42,8 +42,8 @@ SEND_TIMEOUT = 5.0
 COMMAND_TIMEOUT = 2.0
 """Longest wait for the loop to take a command, s."""
 FRAMES_IN_FLIGHT = 2
-"""View messages a viewer may have unanswered (the page answers ``"f"`` once it has drawn
-one): a slow page gets fewer frames, never older ones."""
+"""View messages a viewer may have unanswered (the page answers ``"f"`` as each arrives and
+decodes only the newest): a slow page or link gets fewer frames, never older ones."""
 STATES_IN_FLIGHT = 3
 """State messages a viewer may have unanswered (answered ``"s"``)."""
 

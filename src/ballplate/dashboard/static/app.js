@@ -96,7 +96,14 @@ function drawView() {
 let socket = null;
 const answer = (kind) => { if (socket && socket.readyState === 1) socket.send(kind); };
 
-async function onFrame(buf) {
+// Frames are answered ("f") as they arrive, so the server's limit on frames in flight
+// bounds what waits in the network, not the decoding; one frame is decoded at a time and
+// a frame that arrives meanwhile replaces any older one still waiting (the newest wins).
+let decoding = false;
+let waiting = null;
+window.__view.skipped = 0; // frames received but replaced before decoding
+
+async function decode(buf) {
   const n = new DataView(buf).getUint32(0);
   const m = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
   const img = await createImageBitmap(new Blob([new Uint8Array(buf, 4 + n)], { type: "image/jpeg" }));
@@ -106,11 +113,30 @@ async function onFrame(buf) {
   meta = m;
   window.__lastMeta = m;
   drawView();
-  answer("f"); // drawn: the server may send the next frame
   const v = window.__view;
   v.frames++;
   v.latency.push(Date.now() - m.capture_wall_ms);
   if (v.latency.length > 1000) v.latency.shift();
+}
+
+async function onFrame(buf) {
+  answer("f");
+  if (decoding) {
+    if (waiting) window.__view.skipped++;
+    waiting = buf;
+    return;
+  }
+  decoding = true;
+  try {
+    let next = buf;
+    while (next) {
+      waiting = null;
+      try { await decode(next); } catch (e) { /* a bad frame: the next one */ }
+      next = waiting;
+    }
+  } finally {
+    decoding = false;
+  }
 }
 
 view.addEventListener("click", (e) => {
@@ -323,7 +349,7 @@ function connect() {
         requestAnimationFrame(() => { plotPending = false; drawPlots(); });
       }
     } else {
-      onFrame(ev.data).catch(() => answer("f"));
+      onFrame(ev.data);
     }
   };
 }
