@@ -88,7 +88,8 @@ def _phase(live, enc, seconds: float) -> dict:
     own = (c1.user - c0.user) + (c1.system - c0.system)
     return {"times": np.array(times), "cpu": np.array(cpu), "cpu_server": own / wall,
             "cpu_render": (k1 - k0) / wall, "made": (enc.encoded - e0) / wall,
-            "wait": np.array(times) - np.array(cpu), "load": (load0 + os.getloadavg()[0]) / 2}
+            "wait": np.array(times) - np.array(cpu), "load": (load0 + os.getloadavg()[0]) / 2,
+            "behind": time.time() - live.latest.capture_wall}
 
 
 def _viewers(b, url: str, n: int = 2) -> list:
@@ -193,9 +194,12 @@ def main() -> None:
         ("load average during the phases (no viewer / two / closed / two at default)",
          f"{none['load']:.1f} / {two['load']:.1f} / {after['load']:.1f} / {dflt['load']:.1f}",
          "", None),
-        ("frames run (no viewer / two / closed)",
-         f"{len(none['times'])} / {len(two['times'])} / {len(after['times'])}",
-         f"{int(PHASE_S * 50)} each", None),
+        ("frames run (no viewer / two / closed / two at default)",
+         f"{len(none['times'])} / {len(two['times'])} / {len(after['times'])} / "
+         f"{len(dflt['times'])}", f"{int(PHASE_S * 50)} each", None),
+        ("last capture behind the wall clock at the phase's end (no viewer / two / closed / "
+         "two at default)", " / ".join(f"{1e3 * ph['behind']:.0f}" for ph in
+                                       (none, two, after, dflt)) + " ms", "", None),
         ("camera-to-browser latency (median / p90)",
          f"{np.median(lat):.1f} / {np.percentile(lat, 90):.1f} ms", "<= 100 ms median",
          bool(np.median(lat) <= 100.0)),

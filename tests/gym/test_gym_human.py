@@ -56,6 +56,10 @@ def test_human_window_shows_the_rgb_array_frame_on_every_step(offscreen):
     assert np.array_equal(shown[40:], frame[40:])
     # the text line differs from the frame (the time and the distance are written there)
     assert not np.array_equal(shown[:40], frame[:40])
+    other = BallPlateEnv(task="reach", render_mode="human", randomize=False)
+    other.reset(seed=1)
+    assert other.viewer.figure is not viewer.figure  # each env its own window
+    other.close()
     human.close()
     assert viewer.figure is None and viewer.closed
     human.step(zero)  # after close: nothing drawn, no error

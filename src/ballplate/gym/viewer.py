@@ -123,7 +123,11 @@ class FrameViewer:
 
         h, w = frame.shape[:2]
         try:
-            fig = plt.figure(self.title, figsize=(w / 100.0, h / 100.0), dpi=100)
+            # a figure of its own (a title as the figure's number would be shared by two
+            # viewers of the same name)
+            fig = plt.figure(figsize=(w / 100.0, h / 100.0), dpi=100)
+            if fig.canvas.manager is not None:
+                fig.canvas.manager.set_window_title(self.title)
             # figimage: the frame's pixels 1:1 on the canvas, not in axes; RGBA uint8 is the
             # image format matplotlib draws without converting (about half the time of RGB)
             self._image = fig.figimage(self._rgba(frame), origin="upper", resize=True)
