@@ -31,6 +31,7 @@ Run: ``PYTHONPATH=src python bench/bench_dashboard.py`` (``make bench``).
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import sys
@@ -89,7 +90,7 @@ def _phase(live, enc, seconds: float) -> dict:
     return {"times": np.array(times), "cpu": np.array(cpu), "cpu_server": own / wall,
             "cpu_render": (k1 - k0) / wall, "made": (enc.encoded - e0) / wall,
             "wait": np.array(times) - np.array(cpu), "load": (load0 + os.getloadavg()[0]) / 2,
-            "behind": time.time() - live.latest.capture_wall}
+            "behind": time.time() - live.latest.capture_wall if live.latest else math.nan}
 
 
 def _viewers(b, url: str, n: int = 2) -> list:
@@ -148,6 +149,8 @@ def main() -> None:
         url = f"http://127.0.0.1:{port}/"
         try:
             live.post("trajectory", reference=_circle(), spec={"kind": "circle"}, path=None)
+            while live.seq < 10:  # the loop's first frames (compiled code; slow when loaded)
+                time.sleep(0.1)
             time.sleep(2.0)  # warm-up: compiled code, the renderer child
             none = _phase(live, enc, PHASE_S)
             pages = _viewers(b, url)
