@@ -123,12 +123,15 @@ def test_a_rig_file_with_the_emulated_camera_and_the_emulator_board(tmp_path):
     base = f"http://127.0.0.1:{port}/api"
     try:
         def state():
+            assert proc.poll() is None, proc.communicate()[1]  # the server has not died
             try:
                 return get(f"{base}/state")
             except (urllib.error.URLError, ConnectionError, TimeoutError):
                 return None
 
-        s = wait_for(lambda: (st := state()) and st["frames"] > 25 and st, timeout=90)
+        # (the first frames compile the emulator's and the renderer's kernels: slow when
+        # the machine is loaded)
+        s = wait_for(lambda: (st := state()) and st["frames"] > 25 and st, timeout=240)
         assert s["loop"] == "live" and s["status"] == "tracking" and s["ball_mm"] is not None
         board = s["board"]
         assert board["backend"] == "emulator" and board["port"].startswith("/dev/")
@@ -140,7 +143,7 @@ def test_a_rig_file_with_the_emulated_camera_and_the_emulator_board(tmp_path):
             return st and st["ball_mm"] and np.hypot(st["ball_mm"][0] - 30.0,
                                                      st["ball_mm"][1] + 20.0) < 1.0 and st
 
-        s = wait_for(there, timeout=60)
+        s = wait_for(there, timeout=120)
         assert np.hypot(s["true_mm"][0] - 30.0, s["true_mm"][1] + 20.0) < 2.0  # the plant too
     finally:
         proc.send_signal(signal.SIGINT)
