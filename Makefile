@@ -35,7 +35,12 @@ test: $(STAMP) $(CHROMIUM) $(XVFB)
 	MPLBACKEND=Agg $(BIN)/python -m pytest
 	$(BIN)/ruff check src tests bench
 
-bench: $(STAMP) $(CHROMIUM)
+# the benchmarks also need the MuJoCo anchor of the speed table (extra "bench")
+$(VENV)/.bench: pyproject.toml $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	touch $(VENV)/.bench
+
+bench: $(VENV)/.bench $(CHROMIUM)
 	MPLBACKEND=Agg $(BIN)/python bench/run_all.py
 
 # a simulated hour with a fault every minute (fast path) and 10 camera-in-the-loop
