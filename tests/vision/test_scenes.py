@@ -18,9 +18,6 @@ from ballplate.vision.scene import SCENES, Scene, scene_cases, silhouette_centre
 
 P4 = replace(RigParams(), camera=replace(RigParams().camera, noise_sigma=4.0))
 GLARE = {"shadow", "specular"}  # the issue's centre target: 0.2 px with shadow or glare
-MISSED = {  # targets this detector misses, with the figure measured (docs/vision.md)
-    "white_on_grey": "a white ball's shaded rim is darker than the 185 plate: 2.3 px RMS",
-}
 
 
 def _frames(name, n, seed, params=P4):
@@ -40,9 +37,7 @@ def _learnt_detector(name, cam, params=P4):
     return BallDetector(cam, params, model=model)
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=MISSED[n])) if n in MISSED
-    else n for n in SCENES])
+@pytest.mark.parametrize("name", list(SCENES))
 def test_scene_matrix_found_and_centre_error(name):
     cam, frames = _frames(name, 30, seed=3)
     det = _learnt_detector(name, cam)
@@ -186,7 +181,8 @@ def test_scene_renderer_roi_shadow_and_lens():
         Scene(ball_bgr=(300.0, 0.0, 0.0))
 
 
-@pytest.mark.parametrize("name", ["orange_on_grey", "dark_on_light", "shadow", "distortion"])
+@pytest.mark.parametrize("name", ["orange_on_grey", "white_on_grey", "dark_on_light", "shadow",
+                                  "distortion"])
 def test_table2_on_a_scene_short_runs(name):
     """Table 2 with the default controller, camera in the loop, the scene drawn (5 s runs)."""
     from ballplate.experiments import table2

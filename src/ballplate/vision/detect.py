@@ -536,7 +536,7 @@ class BallDetector:
                     # than the soft moments on the map)
                     fit = self._edge_fit(cnt[:, 0, :].astype(float), gx0, gy0, patch)
                     if fit is not None:
-                        return fit
+                        return self._shaded(fit, patch, gx0, gy0)
                 return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
                                                      core))
             if r_eq > self.amax:
@@ -616,6 +616,43 @@ class BallDetector:
         if not self.amin <= rr <= self.amax:
             return None
         return self._sized(Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr)))
+
+    def _whitener(self, uv) -> np.ndarray:
+        """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px):
+        it maps that ellipse to a circle (identity when the camera is unknown)."""
+        if self._camera is not None:
+            S = self._shape_at(uv)
+            if S is not None:
+                w, V = np.linalg.eigh(S)
+                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T
+                return Wh / math.sqrt(abs(np.linalg.det(Wh)))
+        return np.eye(2)
+
+    def _shaded(self, fit: Detection, patch, gx0, gy0) -> Detection:
+        """``fit`` (the outline of the part of a ball map brighter than the plate), or,
+        when the ball's shaded rim is darker than the plate (a white ball on a light-grey
+        plate: the rim reads as plate or shadow and the bright part is smaller than the
+        ball and off its centre), the disc of a Lambert-shaded sphere fitted to the
+        window (:func:`_shaded_disc`).
+
+        A cheap test first: the outline found is more than 5 % smaller than the camera
+        model expects, or the least 3x3 mean of the map in a ring just outside it is
+        below the plate by more than 3 sigmas of its noise (a dark rim, a shadow or a
+        marker).  The model is then fitted and used only when its
+        ambient shading (the rim's brightness) is darker than the plate: for a
+        shadow or a marker the fitted ball is the outline already found."""
+        cx, cy, r = fit.u - gx0, fit.v - gy0, fit.radius_px
+        dip, sigma = _rim_dip(patch, cx, cy, r - 0.5, r + 4.0)
+        small = math.isfinite(fit.size_ratio) and fit.size_ratio < 0.95
+        if dip > -max(sigma, 3.0) and not small:
+            return fit
+        Wh = self._whitener((fit.u, fit.v))
+        th, ok = _shaded_disc(patch, cx, cy, r + 1.0, Wh, 3.0)
+        u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
+        if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
+                or math.hypot(u - cx, v - cy) > 0.5 * r):
+            return fit
+        return self._sized(Detection(True, u=u + gx0, v=v + gy0, radius_px=float(rr)))
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
@@ -773,6 +810,152 @@ def _soft_moments_core(patch, mask, inner, bg, inv_d, cx, cy, r2):  # pragma: no
                     su += x * j
                     sv += x * i
     return a, su, sv
+
+
+@numba.njit(cache=True)
+def _rim_dip(patch, cx, cy, r0, r1):  # pragma: no cover - compiled
+    """Least 3x3 mean of ``patch - 100`` over the ring ``r0 <= |x - c| <= r1`` (a ball
+    map: 100 is the plate) and the plate's noise, 1.4826 times the median absolute
+    difference of the window's border from 100."""
+    h, w = patch.shape
+    n = 2 * (h + w) - 4
+    buf = np.empty(n)
+    k = 0
+    for j in range(w):
+        buf[k] = abs(patch[0, j] - 100.0)
+        buf[k + 1] = abs(patch[h - 1, j] - 100.0)
+        k += 2
+    for i in range(1, h - 1):
+        buf[k] = abs(patch[i, 0] - 100.0)
+        buf[k + 1] = abs(patch[i, w - 1] - 100.0)
+        k += 2
+    sigma = 1.4826 * np.median(buf)
+    lo = 1e9
+    for i in range(max(int(cy - r1), 1), min(int(cy + r1) + 2, h - 1)):
+        for j in range(max(int(cx - r1), 1), min(int(cx + r1) + 2, w - 1)):
+            d2 = (j - cx) ** 2 + (i - cy) ** 2
+            if d2 < r0 * r0 or d2 > r1 * r1:
+                continue
+            s = 0.0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    s += patch[i + a, j + b]
+            lo = min(lo, s / 9.0 - 100.0)
+    return lo, sigma
+
+
+@numba.njit(cache=True)
+def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
+    """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
+    ``patch`` within ``r + reach`` of the centre (Gauss-Newton, Tukey-weighted so
+    that a marker or a highlight does not weigh).
+
+    The model at pixel x, with ``q = Wh (x - c)`` (the expected outline ellipse made
+    a circle) and ``rho = |q|``: ``I = bg + alpha (s - bg)``, alpha the edge
+    coverage ``clip(r + 0.5 - rho, 0, 1)`` (as the renderer's anti-aliasing), s the
+    shading ``amb + max(0, g . n)`` of the sphere's normal
+    ``n = (q / r, sqrt(1 - rho^2 / r^2))`` (orthographic: the ball subtends a few
+    degrees), g the light's direction times its diffuse strength.  Returns
+    ``(theta, converged)``, theta = (cx, cy, r, bg, amb, gx, gy, gz), patch px.
+    """
+    h, w = patch.shape
+    th = np.zeros(8)
+    th[0], th[1], th[2] = cx, cy, r
+    sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
+    for i in range(h):
+        for j in range(w):
+            rho = math.hypot(j - cx, i - cy)
+            if r + 1.5 < rho < r + reach:
+                sb += patch[i, j]
+                nb += 1.0
+            elif rho < r - 1.5:
+                si += patch[i, j]
+                ni += 1.0
+    th[3] = sb / max(nb, 1.0)
+    th[4] = si / max(ni, 1.0)
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
+    JTJ = np.zeros((8, 8))
+    JTr = np.zeros(8)
+    J = np.zeros(8)
+    res_abs = np.empty((i1 - i0) * (j1 - j0))
+    sig = 1e9
+    converged = False
+    for it in range(24):
+        JTJ[:, :] = 0.0
+        JTr[:] = 0.0
+        cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
+        n = 0
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                dx, dy = j - cx, i - cy
+                qx = Wh[0, 0] * dx + Wh[0, 1] * dy
+                qy = Wh[1, 0] * dx + Wh[1, 1] * dy
+                rho = math.sqrt(qx * qx + qy * qy)
+                if rho >= r + reach:
+                    continue
+                al = r + 0.5 - rho
+                ramp = 1.0
+                if al <= 0.0:
+                    al, ramp = 0.0, 0.0
+                elif al >= 1.0:
+                    al, ramp = 1.0, 0.0
+                ux, uy = (qx / rho, qy / rho) if rho > 0.0 else (0.0, 0.0)
+                if rho < r:
+                    nx, ny = qx / r, qy / r
+                    nz = math.sqrt(1.0 - rho * rho / (r * r))
+                else:
+                    nx, ny, nz = ux, uy, 0.0
+                lam = gx * nx + gy * ny + gz * nz
+                act = 1.0 if lam >= 0.0 else 0.0
+                s = amb + act * lam
+                res = patch[i, j] - (bg + al * (s - bg))
+                res_abs[n] = abs(res)
+                n += 1
+                z = res / (4.685 * sig)
+                if z * z >= 1.0:
+                    continue
+                wt = (1.0 - z * z) ** 2
+                # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
+                drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
+                dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
+                dlx, dly, dlr = 0.0, 0.0, 0.0
+                if act > 0.0 and rho < r:
+                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
+                    k = gz * rho / (r * r) * inz
+                    dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
+                    dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
+                    dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
+                J[0] = -(s - bg) * ramp * drx + al * dlx
+                J[1] = -(s - bg) * ramp * dry + al * dly
+                J[2] = (s - bg) * ramp + al * dlr
+                J[3] = 1.0 - al
+                J[4] = al
+                J[5] = al * act * nx
+                J[6] = al * act * ny
+                J[7] = al * act * nz
+                for a in range(8):
+                    JTr[a] += wt * J[a] * res
+                    for b in range(a, 8):
+                        JTJ[a, b] += wt * J[a] * J[b]
+        if n < 50:
+            return th, False
+        for a in range(8):
+            for b in range(a):
+                JTJ[a, b] = JTJ[b, a]
+            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
+        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        step = np.linalg.solve(JTJ, JTr)
+        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
+        if big > 1.0:  # at most 1 px per step in the geometry
+            step *= 1.0 / big
+        th += step
+        if it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
+            converged = True
+            break
+    return th, converged
 
 
 _NO_COLOUR = np.zeros(3)
