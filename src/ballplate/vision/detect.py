@@ -208,6 +208,7 @@ class BallDetector:
         self._camera = camera if (camera is not None and params is not None) else None
         self._rb = float(params.ball.radius) if params is not None else 0.0
         self._radius_grid = None
+        self._whiten_grid = None
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -413,9 +414,10 @@ class BallDetector:
         return np.asarray(lab, float) if (lab is not None and nch == 3) else _NO_COLOUR
 
     def _full_mapped(self, img, ou, ov, sensor) -> Detection:
-        """Full-frame search by colour distance to the plate (4x sub-sampled, then
+        """Full-frame search by colour distance to the plate (8x sub-sampled when the
+        smallest accepted ball keeps a radius of 1.5 px or more there, else 4x; then
         :meth:`_window` on the ball map at full resolution)."""
-        s = 4
+        s = 8 if self.amin >= 12.0 else 4
         H, W = img.shape[:2]
         if H < 2 * s or W < 2 * s:
             return _not_found("image too small")
@@ -448,8 +450,8 @@ class BallDetector:
                         f"no blob of the ball's colour (nearest {off:.0f} "
                         f"Lab units off, tolerance {self.model.tolerance:.0f})")
                     continue
-            cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
-            cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
+            cu = cents[k + 1, 0] * (W / (W // s)) + 0.5 * (s - 1)
+            cv = cents[k + 1, 1] * (H / (H // s)) + 0.5 * (s - 1)
             r_c = math.sqrt(areas[k] / math.pi) * s
             win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
             det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
@@ -534,7 +536,7 @@ class BallDetector:
                     # its own inner and outer levels, is unbiased by a darker plate on one
                     # side (a shadow) and by the ball's shading (bench: 2-6x less error
                     # than the soft moments on the map)
-                    fit = self._edge_fit(cnt[:, 0, :].astype(float), gx0, gy0, patch)
+                    fit = self._edge_fit(cnt, gx0, gy0, patch)
                     if fit is not None:
                         return self._shaded(fit, patch, gx0, gy0)
                 return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
@@ -559,13 +561,18 @@ class BallDetector:
             gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
             grid = np.full((25, 33), np.nan)
             shapes = np.full((25, 33, 2, 2), np.nan)
+            whiten = np.full((25, 33, 2, 2), np.nan)
             for i, v in enumerate(gv):
                 for j, u in enumerate(gu):
                     S = self._expected_shape((u, v))
                     if S is not None:
                         grid[i, j] = float(np.linalg.det(S)) ** 0.25
                         shapes[i, j] = S
+                        w, V = np.linalg.eigh(S)
+                        Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                        whiten[i, j] = Wh / math.sqrt(abs(np.linalg.det(Wh)))
             self._radius_grid = (gu, gv, grid, shapes)
+            self._whiten_grid = (np.ascontiguousarray(grid[:, :, None]), whiten)
         return self._radius_grid
 
     def _sized(self, det: Detection) -> Detection:
@@ -596,26 +603,23 @@ class BallDetector:
              + fy * ((1 - fx) * shapes[i + 1, j] + fx * shapes[i + 1, j + 1]))
         return S if np.all(np.isfinite(S)) else None
 
-    def _edge_fit(self, P, gx0, gy0, patch) -> Detection | None:
-        """Centre of a clean outline (points ``P``, patch px) from sub-pixel edge points
-        (as :func:`_subpixel_edges`): a robust least-squares circle in coordinates where
+    def _edge_fit(self, cnt, gx0, gy0, patch) -> Detection | None:
+        """Centre of a clean outline (``cnt``, a contour of ``cv2.findContours``, patch px)
+        from sub-pixel edge points: a robust least-squares circle in coordinates where
         the outline ellipse the camera model expects there is a circle
-        (:func:`_edge_circle`).  None when too few edge points are found."""
-        c0, r0 = _circle_fit(P)
-        Wh = np.eye(2)
+        (:func:`_edge_fit_nb`, one compiled call).  None when too few edge points are
+        found or the radius is out of range."""
         if self._camera is not None:
-            S = self._shape_at(c0 + (gx0, gy0))
-            if S is not None:
-                w, V = np.linalg.eigh(S)
-                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
-                Wh = Wh / math.sqrt(abs(np.linalg.det(Wh)))  # area-preserving
-        out = _edge_circle(patch.astype(np.float64), P, c0[0], c0[1], r0 + 0.5, Wh)
-        if out[3] < 12:
+            gu, gv, _, _ = self._grid()
+            (grid, wg), scale = self._whiten_grid, self._radius_scale
+        else:
+            grid, wg, gu, gv, scale = _NO_GRID, _NO_WHITEN, _NO_AXIS, _NO_AXIS, 0.0
+        cu, cv, rr, ne, r_exp = _edge_fit_nb(patch, cnt, float(gx0), float(gy0), grid, wg,
+                                             float(gu[-1]), float(gv[-1]))
+        if ne < 12 or not self.amin <= rr <= self.amax:
             return None
-        cu, cv, rr = out[0], out[1], out[2]
-        if not self.amin <= rr <= self.amax:
-            return None
-        return self._sized(Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr)))
+        ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else math.nan
+        return Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr), size_ratio=ratio)
 
     def _whitener(self, uv) -> np.ndarray:
         """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px):
@@ -636,16 +640,21 @@ class BallDetector:
         window (:func:`_shaded_disc`).
 
         A cheap test first: the outline found is more than 5 % smaller than the camera
-        model expects, or the least 3x3 mean of the map in a ring just outside it is
-        below the plate by more than 3 sigmas of its noise (a dark rim, a shadow or a
-        marker).  The model is then fitted and used only when its
-        ambient shading (the rim's brightness) is darker than the plate: for a
-        shadow or a marker the fitted ball is the outline already found."""
+        model expects (the ball's bright part only), or, with no camera, the least 3x3
+        mean of the map in a ring just outside it is below the plate by more than 3
+        sigmas of its noise (a dark rim, a shadow or a marker).  The model is then
+        fitted and used only when its ambient shading (the rim's brightness) is darker
+        than the plate: for a shadow or a marker the fitted ball is the outline already
+        found."""
         cx, cy, r = fit.u - gx0, fit.v - gy0, fit.radius_px
-        dip, sigma = _rim_dip(patch, cx, cy, r - 0.5, r + 4.0)
-        small = math.isfinite(fit.size_ratio) and fit.size_ratio < 0.95
-        if dip > -max(sigma, 3.0) and not small:
-            return fit
+        if math.isfinite(fit.size_ratio):  # the camera is known: the size tells
+            if fit.size_ratio >= 0.95:
+                return fit
+            sigma = 0.0
+        else:
+            dip, sigma = _rim_dip(patch, cx, cy, r - 0.5, r + 4.0)
+            if dip > -max(sigma, 3.0):
+                return fit
         Wh = self._whitener((fit.u, fit.v))
         th, ok = _shaded_disc(patch, cx, cy, r + 1.0, Wh, 3.0)
         u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
@@ -958,6 +967,53 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     return th, converged
 
 
+@numba.njit(cache=True)
+def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
+    """Bilinear interpolation of the 33 x 25 sensor grid ``grid`` (25, 33, ...) at
+    pixel (u, v), flattened to 1-D."""
+    x = min(max(u / gu_last * 32.0, 0.0), 32.0)
+    y = min(max(v / gv_last * 24.0, 0.0), 24.0)
+    j, i = min(int(x), 31), min(int(y), 23)
+    fx, fy = x - j, y - i
+    a = grid[i, j].ravel()
+    b = grid[i, j + 1].ravel()
+    c = grid[i + 1, j].ravel()
+    d = grid[i + 1, j + 1].ravel()
+    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+
+
+@numba.njit(cache=True)
+def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragma: no cover
+    """``BallDetector._edge_fit`` in one call: a Kasa circle through the contour
+    points ``cnt`` (n, 1, 2), the whitener expected there (interpolated in
+    ``wgrid``; the identity when it is empty or undefined), :func:`_edge_circle`, and
+    the expected radius there (``rgrid``; NaN when empty).  Returns
+    (cx, cy, r, number of edge points, expected radius), patch px."""
+    n = cnt.shape[0]
+    x = np.empty(n)
+    y = np.empty(n)
+    for k in range(n):
+        x[k] = cnt[k, 0, 0]
+        y[k] = cnt[k, 0, 1]
+    P = np.empty((n, 2))
+    P[:, 0] = x
+    P[:, 1] = y
+    c0, c1, r0 = _kasa_nb(x, y, np.ones(n, np.bool_))
+    Wh = np.eye(2)
+    if wgrid.shape[0] > 1:
+        wv = _grid_at(wgrid, gu_last, gv_last, c0 + gx0, c1 + gy0)
+        if np.all(np.isfinite(wv)):
+            Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1] = wv[0], wv[1], wv[2], wv[3]
+    u, v, rr, ne = _edge_circle(patch, P, c0, c1, r0 + 0.5, Wh)
+    r_exp = np.nan
+    if rgrid.shape[0] > 1:
+        r_exp = _grid_at(rgrid, gu_last, gv_last, u + gx0, v + gy0)[0]
+    return u, v, rr, ne, r_exp
+
+
+_NO_GRID = np.full((1, 1, 1), np.nan)
+_NO_WHITEN = np.full((1, 1, 2, 2), np.nan)
+_NO_AXIS = np.ones(1)
 _NO_COLOUR = np.zeros(3)
 _LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
 
@@ -1272,20 +1328,6 @@ def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
     u = c0 + (Wh[1, 1] * q0 - Wh[0, 1] * q1) / det
     v = c1 + (-Wh[1, 0] * q0 + Wh[0, 0] * q1) / det
     return u, v, rr, ne
-
-
-def _circle_fit(P):
-    """Least-squares circle (Kasa) by its 3x3 normal equations: centre (2,), radius."""
-    x, y = P[:, 0], P[:, 1]
-    n = float(len(P))
-    sx, sy = x.sum(), y.sum()
-    sxx, syy, sxy = (x * x).sum(), (y * y).sum(), (x * y).sum()
-    z = x * x + y * y
-    A = np.array([[4 * sxx, 4 * sxy, 2 * sx], [4 * sxy, 4 * syy, 2 * sy], [2 * sx, 2 * sy, n]])
-    b = np.array([2 * (x * z).sum(), 2 * (y * z).sum(), z.sum()])
-    sol = np.linalg.solve(A, b)
-    c = sol[:2]
-    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
 
 
 def _kasa(P):
