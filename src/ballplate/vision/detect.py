@@ -622,14 +622,15 @@ class BallDetector:
         return Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr), size_ratio=ratio)
 
     def _whitener(self, uv) -> np.ndarray:
-        """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px):
-        it maps that ellipse to a circle (identity when the camera is unknown)."""
+        """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px),
+        interpolated in the sensor grid: it maps that ellipse to a circle (identity when
+        the camera is unknown)."""
         if self._camera is not None:
-            S = self._shape_at(uv)
-            if S is not None:
-                w, V = np.linalg.eigh(S)
-                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T
-                return Wh / math.sqrt(abs(np.linalg.det(Wh)))
+            gu, gv, _, _ = self._grid()
+            w = _grid_at(self._whiten_grid[1], float(gu[-1]), float(gv[-1]),
+                         float(uv[0]), float(uv[1]))
+            if np.all(np.isfinite(w)):
+                return w.reshape(2, 2)
         return np.eye(2)
 
     def _shaded(self, fit: Detection, patch, gx0, gy0) -> Detection:
@@ -892,13 +893,14 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     res_abs = np.empty((i1 - i0) * (j1 - j0))
     sig = 1e9
     converged = False
-    for it in range(24):
+    stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
+    for it in range(30):
         JTJ[:, :] = 0.0
         JTr[:] = 0.0
         cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
         n = 0
-        for i in range(i0, i1):
-            for j in range(j0, j1):
+        for i in range(i0, i1, stride):
+            for j in range(j0, j1, stride):
                 dx, dy = j - cx, i - cy
                 qx = Wh[0, 0] * dx + Wh[0, 1] * dy
                 qy = Wh[1, 0] * dx + Wh[1, 1] * dy
@@ -926,7 +928,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 z = res / (4.685 * sig)
                 if z * z >= 1.0:
                     continue
-                wt = (1.0 - z * z) ** 2
+                wt = (1.0 - z * z) ** 2 * stride * stride
                 # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
                 drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
                 dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
@@ -949,7 +951,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     JTr[a] += wt * J[a] * res
                     for b in range(a, 8):
                         JTJ[a, b] += wt * J[a] * J[b]
-        if n < 50:
+        if n < 30:
             return th, False
         for a in range(8):
             for b in range(a):
@@ -961,7 +963,9 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         if big > 1.0:  # at most 1 px per step in the geometry
             step *= 1.0 / big
         th += step
-        if it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
+        if stride == 2 and big < 0.05:
+            stride = 1
+        elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
             converged = True
             break
     return th, converged
