@@ -190,3 +190,25 @@ def test_table2_on_a_scene_short_runs(name):
     res = table2("default", seed=0, duration=5.0, scene=SCENES[name])
     worst = max(max(row["error_mm"]) for row in res.rows)
     assert worst <= 0.2, worst
+
+
+def test_a_white_ball_whose_rim_is_darker_than_the_plate_without_a_camera():
+    """White ball (250) on a 185 plate: its shaded rim (0.7 x 250 = 175) is darker than the
+    plate, so the part brighter than the plate is smaller than the ball and off its centre
+    by ~2 px.  With no camera model (no size to compare with) the dark ring just outside
+    that part sends the window to the shaded-disc fit, which finds the whole ball; a
+    shadow (white on dark) leaves the outline as it was."""
+    for name, limit in (("white_on_grey", 0.25), ("shadow", 0.1)):
+        sc = SCENES[name]
+        cam = sc.camera(P4)
+        ren = Renderer(cam, P4, seed=3, scene=sc)
+        det = BallDetector(radius_range_px=(6.0, 60.0))
+        T, Q, _ = scene_cases(name, cam, P4, 10, seed=7)
+        err = []
+        for t, q in zip(T, Q, strict=True):
+            img = ren.render(t, q)
+            e = silhouette_centre(cam, P4, t, q)
+            for d in (det.detect(img), det.detect(img, predicted_uv=e + 2.0)):
+                assert d.found, d.reason
+                err.append(np.hypot(*(d.uv - e)))
+        assert max(err) < limit, (name, max(err))
