@@ -142,6 +142,9 @@ def main(argv=None) -> None:
             rows.append((f"{name}: Table 2 ({res.controller}, camera in the loop), worst",
                          f"{worst:.3f} mm", "<= 0.2 mm", worst <= 0.2))
         print(f"... {name} done", file=sys.stderr, flush=True)
+    if hasattr(os, "getloadavg"):  # the machine may be shared: timings scale with its load
+        rows.append(("load average (1, 5, 15 min) at the end of the run",
+                     " / ".join(f"{x:.2f}" for x in os.getloadavg()), "-", None))
     print_table(rows)
 
 

@@ -83,6 +83,31 @@ def main() -> None:
                  "<= 0.5 ms"))
     rows.append(("detection, 64x64 window around a prediction",
                  f"{_per_call(window, 2000) * 1e3:.4f} ms", "<= 0.05 ms"))
+    # colour (BGR) frames, orange ball on a grey plate: colour conversion included
+    from ballplate.vision.scene import SCENES, scene_cases, silhouette_centre
+
+    sc = SCENES["orange_on_grey"]
+    cren = Renderer(cam, p, seed=1, scene=sc)
+    T, Q, _ = scene_cases("orange_on_grey", cam, p, 20, seed=3)
+    cframes = [(cren.render(t, q), silhouette_centre(cam, p, t, q) + 2.0)
+               for t, q in zip(T, Q, strict=True)]
+    cdet = BallDetector(cam, p)
+    cdet.warm_up()
+
+    def cfull():
+        f = cframes[k[0] % len(cframes)]
+        k[0] += 1
+        cdet.detect(f[0])
+
+    def cwindow():
+        f = cframes[k[0] % len(cframes)]
+        k[0] += 1
+        cdet.detect(f[0], predicted_uv=f[1])
+
+    rows.append(("detection, colour (BGR) full frame, orange on grey",
+                 f"{_per_call(cfull, 200) * 1e3:.3f} ms", "<= 0.5 ms"))
+    rows.append((f"detection, colour window ({cdet.window} px) around a prediction",
+                 f"{_per_call(cwindow, 2000) * 1e3:.4f} ms", "<= 0.05 ms"))
     ren = Renderer(cam, p, seed=0)
     t_full = _per_call(lambda: ren.render((0.05, -0.03), (0.03, 0.02)), 50)
     t_roi = _per_call(lambda: ren.render((0.05, -0.03), (0.03, 0.02), roi=(290, 250, 64, 64)),
@@ -135,6 +160,9 @@ def main() -> None:
     rows.append(("  paper's method (eq. 12-14: surface plane, no bias), RMS / max",
                  f"{r:.2f} / {m:.2f} mm", "- (reference)"))
 
+    if hasattr(os, "getloadavg"):  # the machine may be shared: timings scale with its load
+        rows.append(("load average (1, 5, 15 min) at the end of the run",
+                     " / ".join(f"{x:.2f}" for x in os.getloadavg()), "-"))
     w = max(len(a) for a, _, _ in rows)
     print(f"{'what was measured':<{w}} | {'figure (median)':>18} | target")
     print("-" * (w + 36))

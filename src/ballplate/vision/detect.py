@@ -24,6 +24,12 @@ circle's centre by up to 1 px).  Blobs of the wrong size or shape are
 rejected.  Nothing raises on a bad frame: ``Detection.found`` is False and
 ``Detection.reason`` says why.
 
+Colour frames (and grey frames of a ball of either polarity) are turned into a
+ball map of the window first; a ball whose shaded rim is darker than the plate
+(a white ball on a light-grey plate) is then found by fitting the image of a
+Lambert-shaded sphere to the window (:func:`_shaded_disc`), since the part
+brighter than the plate is smaller than the ball and off its centre.
+
 The measured centre is the centre of the silhouette, not the image of the ball
 centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
 """
