@@ -562,7 +562,9 @@ class BallDetector:
 
     def _grid(self):
         """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
-        grid over the sensor (:meth:`_expected_shape`), computed on first use."""
+        grid over the sensor (:meth:`_expected_shape`), computed on first use; with
+        them, in ``self._whiten_grid``, the radius grid as (25, 33, 1) and the
+        area-preserving whitener ``S^-1/2`` on the same grid (for the compiled fits)."""
         if self._radius_grid is None:
             cam = self._camera
             gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
@@ -598,17 +600,6 @@ class BallDetector:
         if not math.isfinite(r_exp):
             return det
         return replace(det, size_ratio=float(det.radius_px / (r_exp * self._radius_scale)))
-
-    def _shape_at(self, uv) -> np.ndarray | None:
-        """:meth:`_expected_shape` interpolated in the sensor grid of :meth:`_grid`."""
-        gu, gv, grid, shapes = self._grid()
-        x = min(max(uv[0] / gu[-1] * 32, 0.0), 32.0)
-        y = min(max(uv[1] / gv[-1] * 24, 0.0), 24.0)
-        j, i = min(int(x), 31), min(int(y), 23)
-        fx, fy = x - j, y - i
-        S = ((1 - fy) * ((1 - fx) * shapes[i, j] + fx * shapes[i, j + 1])
-             + fy * ((1 - fx) * shapes[i + 1, j] + fx * shapes[i + 1, j + 1]))
-        return S if np.all(np.isfinite(S)) else None
 
     def _edge_fit(self, cnt, gx0, gy0, patch) -> Detection | None:
         """Centre of a clean outline (``cnt``, a contour of ``cv2.findContours``, patch px)
