@@ -558,7 +558,9 @@ class BallDetector:
         else:
             pts = cnt[:, 0, :].astype(float)
             usable = ~sensor_edge
-        return self._partial(pts, usable, gx0, gy0, patch)
+        if core:
+            return self._partial(pts, usable, gx0, gy0, patch)
+        return self._partial_grey(pts, usable, gx0, gy0, patch)
 
     def _grid(self):
         """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
@@ -691,6 +693,71 @@ class BallDetector:
         if a <= 0:
             return _not_found("no bright blob in the window")
         return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
+
+    def _partial_grey(self, pts, usable, gx0, gy0, patch) -> Detection:
+        """The grey path's robust circle fit to the outline points off the sensor edge,
+        refined on sub-pixel edge points (:func:`_subpixel_edges`): issue 3's numerics,
+        kept bit for bit (:meth:`_partial` is its compiled counterpart for ball maps)."""
+        P = pts[usable]
+        n = len(P)
+        if n < 12:
+            return _not_found("blob outline too short for a fit")
+        rng = np.random.default_rng(0)  # fixed: the same frame gives the same answer
+        trials = 64
+        idx = rng.integers(0, n, size=(trials, 3))
+        c, r = _circle3(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
+        ok = np.isfinite(r) & (r >= self.amin - 0.5) & (r <= self.amax)
+        if not np.any(ok):
+            return _not_found("blob is not round (no circle of the ball's size fits its outline)")
+        c, r = c[ok], r[ok]
+        resid = np.abs(np.linalg.norm(P[None, :, :] - c[:, None, :], axis=2) - r[:, None])
+        counts = (resid < 1.0).sum(axis=1)
+        k = int(np.argmax(counts))
+        inl = resid[k] < 1.0
+        # refine: algebraic (Kasa) least squares on the inliers, twice
+        for _ in range(2):
+            if inl.sum() < 6:
+                break
+            cc, rr = _kasa(P[inl])
+            inl = np.abs(np.linalg.norm(P - cc, axis=1) - rr) < 1.0
+        frac = inl.sum() / n  # of the outline off the sensor edge
+        if inl.sum() < 6 or frac < self.min_inlier_fraction:
+            return _not_found(
+                f"blob is not round (only {100 * frac:.0f} % of its outline on a circle)"
+            )
+        cc, rr = _kasa(P[inl])
+        rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
+        E = _subpixel_edges(patch, P[inl], cc, rr)
+        if len(E) >= 12:
+            keep = np.ones(len(E), bool)
+            for _ in range(3):
+                c2, r2 = _kasa(E[keep])
+                d = np.abs(np.linalg.norm(E - c2, axis=1) - r2)
+                new = d < max(0.5, 3.0 * float(np.median(d[keep])) * 1.4826)
+                if new.sum() < 12 or np.array_equal(new, keep):
+                    break
+                keep = new
+            cc, rr = _kasa(E[keep])
+            # Near the image border the outline is measurably elliptical (a/b up to
+            # ~1.05, the major axis pointing away from the principal point), which
+            # moves a circle's centre by up to ~1 px on a partial arc.  With the camera
+            # known, the expected shape there is known: fit a circle in coordinates
+            # where that ellipse is a circle.
+            if self._camera is not None:
+                for _ in range(2):
+                    S = self._expected_shape(cc + (gx0, gy0))
+                    if S is None:
+                        break
+                    w, V = np.linalg.eigh(S)
+                    Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                    cw, _ = _kasa((E[keep] - cc) @ Wh.T)
+                    cc = cc + np.linalg.solve(Wh, cw)
+        if not self.amin <= rr <= self.amax:
+            return _not_found(
+                f"blob radius {rr:.1f} px outside the expected {self.amin:.1f}-{self.amax:.1f} px"
+            )
+        return self._sized(Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr),
+                                     partial=True))
 
     def _partial(self, pts, usable, gx0, gy0, patch) -> Detection:
         """Robust circle fit to the outline points off the sensor edge
@@ -1205,6 +1272,56 @@ def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compil
     return dmax
 
 
+def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
+    """Sub-pixel outline points: along the normal of the circle (c, r) at each outline
+    pixel P, the crossing of the level half-way between the ball just inside
+    (``-half`` px) and the background just outside (``+half`` px), by bilinear
+    sampling.  Profiles that leave the patch are dropped."""
+    d = P - c
+    nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.arange(-half, half + step / 2, step)
+    q = c + r * nrm
+    X = (q[:, None, 0] + t[None, :] * nrm[:, None, 0]).astype(np.float32)
+    Y = (q[:, None, 1] + t[None, :] * nrm[:, None, 1]).astype(np.float32)
+    h, w = patch.shape
+    ok = (X.min(axis=1) >= 0) & (Y.min(axis=1) >= 0) & (X.max(axis=1) <= w - 1) & (
+        Y.max(axis=1) <= h - 1
+    )
+    if not np.any(ok):
+        return np.zeros((0, 2))
+    prof = cv2.remap(patch, X[ok], Y[ok], cv2.INTER_LINEAR).astype(float)
+    inner = prof[:, :3].mean(axis=1)
+    outer = prof[:, -3:].mean(axis=1)
+    level = 0.5 * (inner + outer)
+    good = inner - outer > 10.0
+    below = prof < level[:, None]
+    # first sample below the level, scanning outward; interpolate with the one before
+    k = np.argmax(below, axis=1)
+    good &= (k > 0) & below[np.arange(len(k)), k]
+    idx = np.arange(len(k))
+    k = np.where(good, k, 1)
+    a, b = prof[idx, k - 1], prof[idx, k]
+    frac = np.where(a != b, (a - level) / np.where(a != b, a - b, 1.0), 0.5)
+    te = t[k - 1] + frac * step
+    qq = q[ok] + te[:, None] * nrm[ok]
+    return qq[good]
+
+
+def _circle3(a, b, c):
+    """Circles through point triples (n, 2) each: centres (n, 2), radii (n,)."""
+    ax, ay = a[:, 0], a[:, 1]
+    bx, by = b[:, 0], b[:, 1]
+    cx, cy = c[:, 0], c[:, 1]
+    d = 2 * (ax * (by - cy) + bx * (cy - ay) + cx * (ay - by))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a2, b2, c2 = ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy
+        ux = (a2 * (by - cy) + b2 * (cy - ay) + c2 * (ay - by)) / d
+        uy = (a2 * (cx - bx) + b2 * (ax - cx) + c2 * (bx - ax)) / d
+        r = np.hypot(ax - ux, ay - uy)
+    r[~np.isfinite(d) | (np.abs(d) < 1e-9)] = np.nan
+    return np.stack([ux, uy], axis=1), r
+
+
 @numba.njit(cache=True)
 def _kasa_nb(x, y, keep):  # pragma: no cover - compiled
     """Kasa circle of the points (x, y) where keep: (cx, cy, r); r = -1 if singular."""
@@ -1307,6 +1424,15 @@ def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
     u = c0 + (Wh[1, 1] * q0 - Wh[0, 1] * q1) / det
     v = c1 + (-Wh[1, 0] * q0 + Wh[0, 0] * q1) / det
     return u, v, rr, ne
+
+
+def _kasa(P):
+    """Least-squares circle (Kasa): centre (2,), radius."""
+    A = np.column_stack([2 * P, np.ones(len(P))])
+    b = (P * P).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:2]
+    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
 
 
 def detect_markers(
