@@ -24,12 +24,19 @@ circle's centre by up to 1 px).  Blobs of the wrong size or shape are
 rejected.  Nothing raises on a bad frame: ``Detection.found`` is False and
 ``Detection.reason`` says why.
 
+Colour frames (and grey frames of a ball of either polarity) are turned into a
+ball map of the window first; a ball whose shaded rim is darker than the plate
+(a white ball on a light-grey plate) is then found by fitting the image of a
+Lambert-shaded sphere to the window (:func:`_shaded_disc`), since the part
+brighter than the plate is smaller than the ball and off its centre.
+
 The measured centre is the centre of the silhouette, not the image of the ball
 centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -208,6 +215,7 @@ class BallDetector:
         self._camera = camera if (camera is not None and params is not None) else None
         self._rb = float(params.ball.radius) if params is not None else 0.0
         self._radius_grid = None
+        self._whiten_grid = None
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -413,9 +421,10 @@ class BallDetector:
         return np.asarray(lab, float) if (lab is not None and nch == 3) else _NO_COLOUR
 
     def _full_mapped(self, img, ou, ov, sensor) -> Detection:
-        """Full-frame search by colour distance to the plate (4x sub-sampled, then
+        """Full-frame search by colour distance to the plate (8x sub-sampled when the
+        smallest accepted ball keeps a radius of 1.5 px or more there, else 4x; then
         :meth:`_window` on the ball map at full resolution)."""
-        s = 4
+        s = 8 if self.amin >= 12.0 else 4
         H, W = img.shape[:2]
         if H < 2 * s or W < 2 * s:
             return _not_found("image too small")
@@ -448,8 +457,8 @@ class BallDetector:
                         f"no blob of the ball's colour (nearest {off:.0f} "
                         f"Lab units off, tolerance {self.model.tolerance:.0f})")
                     continue
-            cu = cents[k + 1, 0] * (W / (W // s)) + 1.5
-            cv = cents[k + 1, 1] * (H / (H // s)) + 1.5
+            cu = cents[k + 1, 0] * (W / (W // s)) + 0.5 * (s - 1)
+            cv = cents[k + 1, 1] * (H / (H // s)) + 0.5 * (s - 1)
             r_c = math.sqrt(areas[k] / math.pi) * s
             win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
             det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
@@ -534,9 +543,9 @@ class BallDetector:
                     # its own inner and outer levels, is unbiased by a darker plate on one
                     # side (a shadow) and by the ball's shading (bench: 2-6x less error
                     # than the soft moments on the map)
-                    fit = self._edge_fit(cnt[:, 0, :].astype(float), gx0, gy0, patch)
+                    fit = self._edge_fit(cnt, gx0, gy0, patch)
                     if fit is not None:
-                        return fit
+                        return self._shaded(fit, patch, gx0, gy0)
                 return self._sized(self._soft_centre(patch, binary, bg, fg, gx0, gy0, cnt,
                                                      core))
             if r_eq > self.amax:
@@ -549,23 +558,32 @@ class BallDetector:
         else:
             pts = cnt[:, 0, :].astype(float)
             usable = ~sensor_edge
-        return self._partial(pts, usable, gx0, gy0, patch)
+        if core:
+            return self._partial(pts, usable, gx0, gy0, patch)
+        return self._partial_grey(pts, usable, gx0, gy0, patch)
 
     def _grid(self):
         """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
-        grid over the sensor (:meth:`_expected_shape`), computed on first use."""
+        grid over the sensor (:meth:`_expected_shape`), computed on first use; with
+        them, in ``self._whiten_grid``, the radius grid as (25, 33, 1) and the
+        area-preserving whitener ``S^-1/2`` on the same grid (for the compiled fits)."""
         if self._radius_grid is None:
             cam = self._camera
             gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
             grid = np.full((25, 33), np.nan)
             shapes = np.full((25, 33, 2, 2), np.nan)
+            whiten = np.full((25, 33, 2, 2), np.nan)
             for i, v in enumerate(gv):
                 for j, u in enumerate(gu):
                     S = self._expected_shape((u, v))
                     if S is not None:
                         grid[i, j] = float(np.linalg.det(S)) ** 0.25
                         shapes[i, j] = S
+                        w, V = np.linalg.eigh(S)
+                        Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                        whiten[i, j] = Wh / math.sqrt(abs(np.linalg.det(Wh)))
             self._radius_grid = (gu, gv, grid, shapes)
+            self._whiten_grid = (np.ascontiguousarray(grid[:, :, None]), whiten)
         return self._radius_grid
 
     def _sized(self, det: Detection) -> Detection:
@@ -585,37 +603,66 @@ class BallDetector:
             return det
         return replace(det, size_ratio=float(det.radius_px / (r_exp * self._radius_scale)))
 
-    def _shape_at(self, uv) -> np.ndarray | None:
-        """:meth:`_expected_shape` interpolated in the sensor grid of :meth:`_grid`."""
-        gu, gv, grid, shapes = self._grid()
-        x = min(max(uv[0] / gu[-1] * 32, 0.0), 32.0)
-        y = min(max(uv[1] / gv[-1] * 24, 0.0), 24.0)
-        j, i = min(int(x), 31), min(int(y), 23)
-        fx, fy = x - j, y - i
-        S = ((1 - fy) * ((1 - fx) * shapes[i, j] + fx * shapes[i, j + 1])
-             + fy * ((1 - fx) * shapes[i + 1, j] + fx * shapes[i + 1, j + 1]))
-        return S if np.all(np.isfinite(S)) else None
-
-    def _edge_fit(self, P, gx0, gy0, patch) -> Detection | None:
-        """Centre of a clean outline (points ``P``, patch px) from sub-pixel edge points
-        (as :func:`_subpixel_edges`): a robust least-squares circle in coordinates where
+    def _edge_fit(self, cnt, gx0, gy0, patch) -> Detection | None:
+        """Centre of a clean outline (``cnt``, a contour of ``cv2.findContours``, patch px)
+        from sub-pixel edge points: a robust least-squares circle in coordinates where
         the outline ellipse the camera model expects there is a circle
-        (:func:`_edge_circle`).  None when too few edge points are found."""
-        c0, r0 = _circle_fit(P)
-        Wh = np.eye(2)
+        (:func:`_edge_fit_nb`, one compiled call).  None when too few edge points are
+        found or the radius is out of range."""
         if self._camera is not None:
-            S = self._shape_at(c0 + (gx0, gy0))
-            if S is not None:
-                w, V = np.linalg.eigh(S)
-                Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
-                Wh = Wh / math.sqrt(abs(np.linalg.det(Wh)))  # area-preserving
-        out = _edge_circle(patch.astype(np.float64), P, c0[0], c0[1], r0 + 0.5, Wh)
-        if out[3] < 12:
+            gu, gv, _, _ = self._grid()
+            (grid, wg), scale = self._whiten_grid, self._radius_scale
+        else:
+            grid, wg, gu, gv, scale = _NO_GRID, _NO_WHITEN, _NO_AXIS, _NO_AXIS, 0.0
+        cu, cv, rr, ne, r_exp = _edge_fit_nb(patch, cnt, float(gx0), float(gy0), grid, wg,
+                                             float(gu[-1]), float(gv[-1]))
+        if ne < 12 or not self.amin <= rr <= self.amax:
             return None
-        cu, cv, rr = out[0], out[1], out[2]
-        if not self.amin <= rr <= self.amax:
-            return None
-        return self._sized(Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr)))
+        ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else math.nan
+        return Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr), size_ratio=ratio)
+
+    def _whitener(self, uv) -> np.ndarray:
+        """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px),
+        interpolated in the sensor grid: it maps that ellipse to a circle (identity when
+        the camera is unknown)."""
+        if self._camera is not None:
+            gu, gv, _, _ = self._grid()
+            w = _grid_at(self._whiten_grid[1], float(gu[-1]), float(gv[-1]),
+                         float(uv[0]), float(uv[1]))
+            if np.all(np.isfinite(w)):
+                return w.reshape(2, 2)
+        return np.eye(2)
+
+    def _shaded(self, fit: Detection, patch, gx0, gy0) -> Detection:
+        """``fit`` (the outline of the part of a ball map brighter than the plate), or,
+        when the ball's shaded rim is darker than the plate (a white ball on a light-grey
+        plate: the rim reads as plate or shadow and the bright part is smaller than the
+        ball and off its centre), the disc of a Lambert-shaded sphere fitted to the
+        window (:func:`_shaded_disc`).
+
+        A cheap test first: the outline found is more than 5 % smaller than the camera
+        model expects (the ball's bright part only), or, with no camera, the least 3x3
+        mean of the map in a ring just outside it is below the plate by more than 3
+        sigmas of its noise (a dark rim, a shadow or a marker).  The model is then
+        fitted and used only when its ambient shading (the rim's brightness) is darker
+        than the plate: for a shadow or a marker the fitted ball is the outline already
+        found."""
+        cx, cy, r = fit.u - gx0, fit.v - gy0, fit.radius_px
+        if math.isfinite(fit.size_ratio):  # the camera is known: the size tells
+            if fit.size_ratio >= 0.95:
+                return fit
+            sigma = 0.0
+        else:
+            dip, sigma = _rim_dip(patch, cx, cy, r - 0.5, r + 4.0)
+            if dip > -max(sigma, 3.0):
+                return fit
+        Wh = self._whitener((fit.u, fit.v))
+        th, ok = _shaded_disc(patch, cx, cy, r + 1.0, Wh, 3.0)
+        u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
+        if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
+                or math.hypot(u - cx, v - cy) > 0.5 * r):
+            return fit
+        return self._sized(Detection(True, u=u + gx0, v=v + gy0, radius_px=float(rr)))
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
         # Edge pixels weigh by their (anti-aliased) coverage, w = clip((I - bg) / d, 0, 1),
@@ -647,9 +694,10 @@ class BallDetector:
             return _not_found("no bright blob in the window")
         return Detection(True, u=su / a + gx0, v=sv / a + gy0, radius_px=math.sqrt(a / math.pi))
 
-    def _partial(self, pts, usable, gx0, gy0, patch) -> Detection:
-        """Robust circle fit to the outline points off the sensor edge, refined on
-        sub-pixel edge points (:func:`_subpixel_edges`)."""
+    def _partial_grey(self, pts, usable, gx0, gy0, patch) -> Detection:
+        """The grey path's robust circle fit to the outline points off the sensor edge,
+        refined on sub-pixel edge points (:func:`_subpixel_edges`): issue 3's numerics,
+        kept bit for bit (:meth:`_partial` is its compiled counterpart for ball maps)."""
         P = pts[usable]
         n = len(P)
         if n < 12:
@@ -710,6 +758,97 @@ class BallDetector:
             )
         return self._sized(Detection(True, u=cc[0] + gx0, v=cc[1] + gy0, radius_px=float(rr),
                                      partial=True))
+
+    def _partial(self, pts, usable, gx0, gy0, patch) -> Detection:
+        """Robust circle fit to the outline points off the sensor edge
+        (:func:`_ransac_circle`), refined on sub-pixel edge points along its normals in
+        coordinates where the outline ellipse the camera model expects there is a
+        circle (:func:`_edge_circle`): near the image border the outline is
+        measurably elliptical (a/b up to ~1.05, the major axis pointing away from the
+        principal point), which would move a plain circle's centre by up to ~1 px on
+        a partial arc."""
+        P = pts[usable]
+        n = len(P)
+        if n < 12:
+            return _not_found("blob outline too short for a fit")
+        status, cx, cy, rr, frac, inl = _ransac_circle(P, _ransac_idx(n), self.amin, self.amax)
+        if status == 1:
+            return _not_found("blob is not round (no circle of the ball's size fits its outline)")
+        if status == 2 or frac < self.min_inlier_fraction:
+            return _not_found(
+                f"blob is not round (only {100 * frac:.0f} % of its outline on a circle)"
+            )
+        rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
+        Wh = self._whitener((cx + gx0, cy + gy0))
+        u, v, r2, ne = _edge_circle(patch, P[inl], cx, cy, rr, Wh)
+        if ne >= 12:
+            cx, cy, rr = u, v, r2
+        if not self.amin <= rr <= self.amax:
+            return _not_found(
+                f"blob radius {rr:.1f} px outside the expected {self.amin:.1f}-{self.amax:.1f} px"
+            )
+        return self._sized(Detection(True, u=cx + gx0, v=cy + gy0, radius_px=float(rr),
+                                     partial=True))
+
+
+@numba.njit(cache=True)
+def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
+    """RANSAC circle on outline points P (n, 2): the circle through each point triple
+    of ``idx`` with a radius in ``[amin - 0.5, amax]`` that has the most points within
+    1 px, refined twice by least squares (Kasa) on its inliers.  Returns (status,
+    cx, cy, r, inlier fraction, inlier mask); status 0 ok, 1 no circle of the ball's
+    size, 2 fewer than 6 inliers."""
+    n = P.shape[0]
+    x = P[:, 0].copy()
+    y = P[:, 1].copy()
+    inl = np.zeros(n, np.bool_)
+    best, bx, by, br = -1, 0.0, 0.0, 0.0
+    for t in range(idx.shape[0]):
+        ax, ay = x[idx[t, 0]], y[idx[t, 0]]
+        qx, qy = x[idx[t, 1]], y[idx[t, 1]]
+        cx_, cy_ = x[idx[t, 2]], y[idx[t, 2]]
+        d = 2.0 * (ax * (qy - cy_) + qx * (cy_ - ay) + cx_ * (ay - qy))
+        if abs(d) < 1e-9:
+            continue
+        a2, b2, c2 = ax * ax + ay * ay, qx * qx + qy * qy, cx_ * cx_ + cy_ * cy_
+        ux = (a2 * (qy - cy_) + b2 * (cy_ - ay) + c2 * (ay - qy)) / d
+        uy = (a2 * (cx_ - qx) + b2 * (ax - cx_) + c2 * (qx - ax)) / d
+        r = math.hypot(ax - ux, ay - uy)
+        if not (r >= amin - 0.5 and r <= amax):
+            continue
+        cnt = 0
+        for k in range(n):
+            if abs(math.hypot(x[k] - ux, y[k] - uy) - r) < 1.0:
+                cnt += 1
+        if cnt > best:
+            best, bx, by, br = cnt, ux, uy, r
+    if best < 0:
+        return 1, 0.0, 0.0, 0.0, 0.0, inl
+    for k in range(n):
+        inl[k] = abs(math.hypot(x[k] - bx, y[k] - by) - br) < 1.0
+    for _ in range(2):
+        if inl.sum() < 6:
+            break
+        c0, c1, rr = _kasa_nb(x, y, inl)
+        if rr < 0:
+            break
+        for k in range(n):
+            inl[k] = abs(math.hypot(x[k] - c0, y[k] - c1) - rr) < 1.0
+    m = inl.sum()
+    frac = m / n
+    if m < 6:
+        return 2, 0.0, 0.0, 0.0, frac, inl
+    c0, c1, rr = _kasa_nb(x, y, inl)
+    if rr < 0:
+        return 2, 0.0, 0.0, 0.0, frac, inl
+    return 0, c0, c1, rr, frac, inl
+
+
+@functools.lru_cache(maxsize=512)
+def _ransac_idx(n: int) -> np.ndarray:
+    """The 64 RANSAC point triples for an outline of ``n`` points, drawn from
+    ``default_rng(0)`` (fixed: the same frame gives the same answer)."""
+    return np.random.default_rng(0).integers(0, n, size=(64, 3))
 
 
 @numba.njit(cache=True)
@@ -775,6 +914,202 @@ def _soft_moments_core(patch, mask, inner, bg, inv_d, cx, cy, r2):  # pragma: no
     return a, su, sv
 
 
+@numba.njit(cache=True)
+def _rim_dip(patch, cx, cy, r0, r1):  # pragma: no cover - compiled
+    """Least 3x3 mean of ``patch - 100`` over the ring ``r0 <= |x - c| <= r1`` (a ball
+    map: 100 is the plate) and the plate's noise, 1.4826 times the median absolute
+    difference of the window's border from 100."""
+    h, w = patch.shape
+    n = 2 * (h + w) - 4
+    buf = np.empty(n)
+    k = 0
+    for j in range(w):
+        buf[k] = abs(patch[0, j] - 100.0)
+        buf[k + 1] = abs(patch[h - 1, j] - 100.0)
+        k += 2
+    for i in range(1, h - 1):
+        buf[k] = abs(patch[i, 0] - 100.0)
+        buf[k + 1] = abs(patch[i, w - 1] - 100.0)
+        k += 2
+    sigma = 1.4826 * np.median(buf)
+    lo = 1e9
+    for i in range(max(int(cy - r1), 1), min(int(cy + r1) + 2, h - 1)):
+        for j in range(max(int(cx - r1), 1), min(int(cx + r1) + 2, w - 1)):
+            d2 = (j - cx) ** 2 + (i - cy) ** 2
+            if d2 < r0 * r0 or d2 > r1 * r1:
+                continue
+            s = 0.0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    s += patch[i + a, j + b]
+            lo = min(lo, s / 9.0 - 100.0)
+    return lo, sigma
+
+
+@numba.njit(cache=True)
+def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
+    """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
+    ``patch`` within ``r + reach`` of the centre (Gauss-Newton, Tukey-weighted so
+    that a marker or a highlight does not weigh).
+
+    The model at pixel x, with ``q = Wh (x - c)`` (the expected outline ellipse made
+    a circle) and ``rho = |q|``: ``I = bg + alpha (s - bg)``, alpha the edge
+    coverage ``clip(r + 0.5 - rho, 0, 1)`` (as the renderer's anti-aliasing), s the
+    shading ``amb + max(0, g . n)`` of the sphere's normal
+    ``n = (q / r, sqrt(1 - rho^2 / r^2))`` (orthographic: the ball subtends a few
+    degrees), g the light's direction times its diffuse strength.  Returns
+    ``(theta, converged)``, theta = (cx, cy, r, bg, amb, gx, gy, gz), patch px.
+    """
+    h, w = patch.shape
+    th = np.zeros(8)
+    th[0], th[1], th[2] = cx, cy, r
+    sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
+    for i in range(h):
+        for j in range(w):
+            rho = math.hypot(j - cx, i - cy)
+            if r + 1.5 < rho < r + reach:
+                sb += patch[i, j]
+                nb += 1.0
+            elif rho < r - 1.5:
+                si += patch[i, j]
+                ni += 1.0
+    th[3] = sb / max(nb, 1.0)
+    th[4] = si / max(ni, 1.0)
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
+    JTJ = np.zeros((8, 8))
+    JTr = np.zeros(8)
+    J = np.zeros(8)
+    res_abs = np.empty((i1 - i0) * (j1 - j0))
+    sig = 1e9
+    converged = False
+    stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
+    for it in range(30):
+        JTJ[:, :] = 0.0
+        JTr[:] = 0.0
+        cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
+        n = 0
+        for i in range(i0, i1, stride):
+            for j in range(j0, j1, stride):
+                dx, dy = j - cx, i - cy
+                qx = Wh[0, 0] * dx + Wh[0, 1] * dy
+                qy = Wh[1, 0] * dx + Wh[1, 1] * dy
+                rho = math.sqrt(qx * qx + qy * qy)
+                if rho >= r + reach:
+                    continue
+                al = r + 0.5 - rho
+                ramp = 1.0
+                if al <= 0.0:
+                    al, ramp = 0.0, 0.0
+                elif al >= 1.0:
+                    al, ramp = 1.0, 0.0
+                ux, uy = (qx / rho, qy / rho) if rho > 0.0 else (0.0, 0.0)
+                if rho < r:
+                    nx, ny = qx / r, qy / r
+                    nz = math.sqrt(1.0 - rho * rho / (r * r))
+                else:
+                    nx, ny, nz = ux, uy, 0.0
+                lam = gx * nx + gy * ny + gz * nz
+                act = 1.0 if lam >= 0.0 else 0.0
+                s = amb + act * lam
+                res = patch[i, j] - (bg + al * (s - bg))
+                res_abs[n] = abs(res)
+                n += 1
+                z = res / (4.685 * sig)
+                if z * z >= 1.0:
+                    continue
+                wt = (1.0 - z * z) ** 2 * stride * stride
+                # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
+                drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
+                dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
+                dlx, dly, dlr = 0.0, 0.0, 0.0
+                if act > 0.0 and rho < r:
+                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
+                    k = gz * rho / (r * r) * inz
+                    dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
+                    dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
+                    dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
+                J[0] = -(s - bg) * ramp * drx + al * dlx
+                J[1] = -(s - bg) * ramp * dry + al * dly
+                J[2] = (s - bg) * ramp + al * dlr
+                J[3] = 1.0 - al
+                J[4] = al
+                J[5] = al * act * nx
+                J[6] = al * act * ny
+                J[7] = al * act * nz
+                for a in range(8):
+                    JTr[a] += wt * J[a] * res
+                    for b in range(a, 8):
+                        JTJ[a, b] += wt * J[a] * J[b]
+        if n < 30:
+            return th, False
+        for a in range(8):
+            for b in range(a):
+                JTJ[a, b] = JTJ[b, a]
+            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
+        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        step = np.linalg.solve(JTJ, JTr)
+        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
+        if big > 1.0:  # at most 1 px per step in the geometry
+            step *= 1.0 / big
+        th += step
+        if stride == 2 and big < 0.05:
+            stride = 1
+        elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
+            converged = True
+            break
+    return th, converged
+
+
+@numba.njit(cache=True)
+def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
+    """Bilinear interpolation of the 33 x 25 sensor grid ``grid`` (25, 33, ...) at
+    pixel (u, v), flattened to 1-D."""
+    x = min(max(u / gu_last * 32.0, 0.0), 32.0)
+    y = min(max(v / gv_last * 24.0, 0.0), 24.0)
+    j, i = min(int(x), 31), min(int(y), 23)
+    fx, fy = x - j, y - i
+    a = grid[i, j].ravel()
+    b = grid[i, j + 1].ravel()
+    c = grid[i + 1, j].ravel()
+    d = grid[i + 1, j + 1].ravel()
+    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+
+
+@numba.njit(cache=True)
+def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragma: no cover
+    """``BallDetector._edge_fit`` in one call: a Kasa circle through the contour
+    points ``cnt`` (n, 1, 2), the whitener expected there (interpolated in
+    ``wgrid``; the identity when it is empty or undefined), :func:`_edge_circle`, and
+    the expected radius there (``rgrid``; NaN when empty).  Returns
+    (cx, cy, r, number of edge points, expected radius), patch px."""
+    n = cnt.shape[0]
+    x = np.empty(n)
+    y = np.empty(n)
+    for k in range(n):
+        x[k] = cnt[k, 0, 0]
+        y[k] = cnt[k, 0, 1]
+    P = np.empty((n, 2))
+    P[:, 0] = x
+    P[:, 1] = y
+    c0, c1, r0 = _kasa_nb(x, y, np.ones(n, np.bool_))
+    Wh = np.eye(2)
+    if wgrid.shape[0] > 1:
+        wv = _grid_at(wgrid, gu_last, gv_last, c0 + gx0, c1 + gy0)
+        if np.all(np.isfinite(wv)):
+            Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1] = wv[0], wv[1], wv[2], wv[3]
+    u, v, rr, ne = _edge_circle(patch, P, c0, c1, r0 + 0.5, Wh)
+    r_exp = np.nan
+    if rgrid.shape[0] > 1:
+        r_exp = _grid_at(rgrid, gu_last, gv_last, u + gx0, v + gy0)[0]
+    return u, v, rr, ne, r_exp
+
+
+_NO_GRID = np.full((1, 1, 1), np.nan)
+_NO_WHITEN = np.full((1, 1, 2, 2), np.nan)
+_NO_AXIS = np.ones(1)
 _NO_COLOUR = np.zeros(3)
 _LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
 
@@ -1089,20 +1424,6 @@ def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
     u = c0 + (Wh[1, 1] * q0 - Wh[0, 1] * q1) / det
     v = c1 + (-Wh[1, 0] * q0 + Wh[0, 0] * q1) / det
     return u, v, rr, ne
-
-
-def _circle_fit(P):
-    """Least-squares circle (Kasa) by its 3x3 normal equations: centre (2,), radius."""
-    x, y = P[:, 0], P[:, 1]
-    n = float(len(P))
-    sx, sy = x.sum(), y.sum()
-    sxx, syy, sxy = (x * x).sum(), (y * y).sum(), (x * y).sum()
-    z = x * x + y * y
-    A = np.array([[4 * sxx, 4 * sxy, 2 * sx], [4 * sxy, 4 * syy, 2 * sy], [2 * sx, 2 * sy, n]])
-    b = np.array([2 * (x * z).sum(), 2 * (y * z).sum(), z.sum()])
-    sol = np.linalg.solve(A, b)
-    c = sol[:2]
-    return c, float(math.sqrt(max(sol[2] + c @ c, 0.0)))
 
 
 def _kasa(P):
