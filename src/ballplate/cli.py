@@ -1095,6 +1095,72 @@ def _out_folder(out_dir: str | None, name: str):
     return p
 
 
+# ---- identify ----------------------------------------------------------------------------
+@main.command("identify", short_help="Identify the rig: latency, motors, ball, level offset.")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False), default=None,
+              help="Rig file (default: the built-in simulator with a hidden truth).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Run folder (default runs/<time>-identify).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout (SI).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of a simulated rig.")
+def identify_cmd(rig_path, out_dir, as_json, seed) -> None:
+    """Run an identification experiment on the rig and fit what it is (docs/identify.md).
+
+    Inner-loop steps and a chirp per axis (motor time constant and gain, dead zone,
+    backlash), the camera latency and its jitter from the plate's markers against the
+    encoders, and roll tests under closed-loop supervision (ball inertia ratio, level
+    offset, rolling resistance).  Writes identify.json, model.toml (a [model] section
+    to adopt into the rig file) and fit plots to the run folder.  A ball lost or off
+    the plate stops it: exit 1, the reason in summary.json.
+
+    \b
+    Examples:
+      ballplate identify                  # the simulator, with a hidden truth
+      ballplate identify --rig lab.toml --out runs/ident1 --json
+    """
+    import json
+
+    from ballplate.identify import IdentifyFailure, identify, open_for_identify, write_model_toml
+    from ballplate.plots import plot_identification
+
+    folder = _out_folder(out_dir, "identify")
+    opened = open_for_identify(rig_path, seed=seed)
+    try:
+        ident = identify(opened.source, opened.actuator, opened.belief, clock=opened.clock,
+                         inner_design=opened.inner_design)
+    except IdentifyFailure as exc:
+        _write_json(folder / "summary.json", {"status": "failed", "reason": str(exc),
+                                              "exit_code": 1, "rig": opened.what})
+        raise RuntimeFailure(str(exc)) from None
+    finally:
+        opened.close()
+    _write_json(folder / "identify.json", ident.to_json())
+    write_model_toml(folder / "model.toml", ident)
+    plot_identification(ident, folder)
+    _write_json(folder / "summary.json", {"status": "ok", "exit_code": 0, "rig": opened.what,
+                                          "not_fitted": ident.not_fitted})
+    if as_json:
+        click.echo(json.dumps(ident.to_json(), indent=2))
+        return
+    bel = opened.belief.to_dict()
+
+    def g4(v):  # four significant digits, nested lists kept
+        return [g4(x) for x in v] if isinstance(v, list | tuple) else float(f"{v:.4g}")
+
+    click.echo(f"identified {opened.what} (SI units, 95 % intervals):")
+    for key, e in ident.to_json().items():
+        node = bel
+        for part in key.split("."):
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        was = "" if node == {} else f"   (rig file: {g4(node)})"
+        click.echo(f"  {key:34s} {g4(e['value'])}  ci95 {g4(e['ci95'])}{was}")
+    for key, why in ident.not_fitted.items():
+        click.echo(f"  {key:34s} {why}")
+    click.echo(f"run folder {folder}; to adopt, copy the [model] table of {folder / 'model.toml'}"
+               " into the rig file")
+
+
 @main.group("experiment", short_help="The paper's experiments (Table 2), camera in the loop.")
 def experiment_group() -> None:
     """The paper's experiments, camera in the loop on the simulated rig.

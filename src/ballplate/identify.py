@@ -108,7 +108,7 @@ class IdentifyConfig:
     Attributes
     ----------
     step_tilt : float
-        Tilt steps of the inner-loop test, rad (assumption: 15 mrad, a few mm of ball drift).
+        Tilt steps of the inner-loop test, rad (assumption: 30 mrad: the volts well above the dead zone, 2 cm of ball drift).
     step_time : float
         Duration of each step, s.
     chirp_amplitude : float
@@ -134,9 +134,9 @@ class IdentifyConfig:
         experiment stopped, m (assumption: 110 mm of the 150 mm half plate).
     """
 
-    step_tilt: float = 0.015
+    step_tilt: float = 0.03
     step_time: float = 0.3
-    chirp_amplitude: float = 0.012
+    chirp_amplitude: float = 0.025
     chirp_f0: float = 1.5
     chirp_f1: float = 9.0
     chirp_time: float = 2.0
@@ -305,6 +305,19 @@ class _Experiment:
         self.progress = progress
         self.t0 = float(clock())
 
+    def retune(self, params: Any) -> None:
+        """A supervisor, estimator and loop designed for ``params`` (the identified
+        latency) from the next frame on, with the same devices and limits."""
+        from ballplate.control.estimate import BallEstimator
+        from ballplate.control.registry import make_controller
+        from ballplate.loop import Loop
+
+        old = self.loop
+        self.sup = _Supervisor(make_controller("default", params))
+        self.loop = Loop(old.source, old.actuator, self.sup, old.locator, self.p,
+                         estimator=BallEstimator(params), not_found_timeout=None)
+        self.loop.tilt_cmd = old.tilt_cmd.copy()
+
     def reference(self, t: float):
         from ballplate.control.reference import RefPoint
 
@@ -372,6 +385,7 @@ class _Experiment:
                     break
         finally:
             self.sup.script = None
+            self.sup.reset()  # its integrators and filters did not see the scripted part
         return start, end
 
 
@@ -392,7 +406,9 @@ def _excitation(cfg: IdentifyConfig, axis: int, base: np.ndarray) -> Callable:
             out[axis] += steps[min(int(t / ts), len(steps) - 1)]
         elif t < t_chirp + cfg.chirp_time:
             tc = t - t_chirp
-            out[axis] += cfg.chirp_amplitude * math.sin(
+            # a cosine: the ball's velocity under it averages zero (a sine would push the
+            # ball by A K / omega at once and it would drift away)
+            out[axis] += cfg.chirp_amplitude * math.cos(
                 2 * math.pi * (cfg.chirp_f0 * tc + 0.5 * k * tc * tc))
         return out
 
@@ -462,8 +478,10 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     Unknowns: ``motor.inertia``, that axis's ``motor_gain_error``,
     ``motor_dead_zone`` and ``backlash``.  The model's encoders are not
     quantised (a smooth model output for the fit; the data's quantisation is
-    noise of 1/sqrt(12) count; ``bias_check`` measures and removes the error this
-    makes by fitting the smooth model to a quantised replay of the fitted rig).
+    noise of 1/sqrt(12) count).  ``bias_check``: the error this model and the fit make
+    is measured on a quantised replay of the fitted rig, fitted from the same start
+    as the data; that error (known there) widens the intervals (added to the
+    half-width, as 1.96 standard deviations, in quadrature).
     Samples in the first ``skip`` s are replayed but not fitted (the rig's state
     before the excitation is not known).
 
@@ -509,11 +527,11 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
                                  "imperfections.motor_dead_zone": float(fit.x[2]),
                                  "imperfections.backlash": 1e-3 * float(fit.x[3])})
         synth = replay_inner(pq, design, commands, t_all)[used, axis]
-        again = fit_least_squares(lambda x: model(x) - synth, fit.x, lower, upper,
-                                  diff_step=1e-2, max_nfev=20)
-        bias = again.x - fit.x
-        x = np.clip(fit.x - bias, lower, upper)
-        half = np.hypot(0.5 * (fit.ci95[:, 1] - fit.ci95[:, 0]), 1.96 * bias)
+        again = fit_least_squares(lambda x: model(x) - synth, x0, lower, upper,
+                                  diff_step=1e-2, max_nfev=40)
+        err = again.x - fit.x
+        x = fit.x
+        half = np.hypot(0.5 * (fit.ci95[:, 1] - fit.ci95[:, 0]), 1.96 * err)
         fit = LeastSquaresFit(x, np.column_stack([np.maximum(x - half, lower),
                                                   np.minimum(x + half, upper)]),
                               fit.cov, fit.residuals)
@@ -633,6 +651,7 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     est["camera.latency_jitter"] = delay.jitter
     data["delay"] = delay
     latency = delay.delay.value
+    ex.retune(belief.with_values({"camera.latency": latency}, source="identified latency"))
 
     # 4: roll tests under supervision
     rolls = {"tilt": [], "dir": [], "accel": [], "sd": [], "axis": [], "traces": []}
@@ -716,6 +735,49 @@ def _roll_data(ex: _Experiment, samples_from, t_a: float, t_b: float, axis: int,
     return {"t": t, "pos": pos, "u": u, "axis": axis}
 
 
+def random_truth(seed: int, belief: Any = None) -> dict[str, Any]:
+    """A random hidden truth (dotted keys) around ``belief``, seeded, for studies.
+
+    Latency 20-70 ms, jitter 0-3 ms, motor inertia x0.75-1.35 (time constant about
+    x0.8-1.3), amplifier gain error +-10 % per axis, level offset +-3 mrad per axis,
+    inertia ratio 0.35-2/3 (solid to hollow), rolling resistance 0.5-4e-3, dead zone
+    0.1-0.35 V, backlash 1-3 mrad (static tilt kept above the rolling resistance).
+
+    Examples
+    --------
+    >>> t = random_truth(3)
+    >>> 0.02 <= t["camera.latency"] <= 0.07, random_truth(3) == t
+    (True, True)
+    """
+    from ballplate.model.params import RigParams
+
+    belief = belief or RigParams()
+    rng = np.random.default_rng([int(seed), 0x1D])
+    mu = float(rng.uniform(0.5e-3, 4e-3))
+    return {
+        "camera.latency": float(rng.uniform(0.02, 0.07)),
+        "camera.latency_jitter": float(rng.uniform(0.0, 0.003)),
+        "motor.inertia": float(belief.motor.inertia * rng.uniform(0.75, 1.35)),
+        "imperfections.motor_gain_error": [float(v) for v in rng.uniform(-0.1, 0.1, 2)],
+        "imperfections.level_offset": [float(v) for v in rng.uniform(-3e-3, 3e-3, 2)],
+        "ball.inertia_ratio": float(rng.uniform(0.35, 2.0 / 3.0)),
+        "imperfections.rolling_resistance": mu,
+        "imperfections.static_tilt": max(belief.imperfections.static_tilt, mu + 5e-4),
+        "imperfections.motor_dead_zone": float(rng.uniform(0.1, 0.35)),
+        "imperfections.backlash": float(rng.uniform(1e-3, 3e-3)),
+    }
+
+
+def seen_latency(rig: Any, frames: int = 2000) -> float:
+    """A simulated rig's true mean capture-to-delivery delay over its first frames, s:
+    the camera's latency plus the wait for the board's next inner tick
+    (``ballplate.rig.simulated.FrameClock``), which is what the loop sees and what
+    :func:`identify` measures."""
+    fc = rig.frames
+    d = [fc.delivery_tick(k) - fc.capture_tick(k) for k in range(frames)]
+    return float(np.mean(d)) * fc.physics_dt
+
+
 # ==== opening the rig ========================================================================
 @dataclass
 class Opened:
@@ -772,6 +834,8 @@ __all__ = [
     "fit_inner_axis",
     "identify",
     "open_for_identify",
+    "random_truth",
     "replay_inner",
+    "seen_latency",
     "write_model_toml",
 ]

@@ -333,3 +333,50 @@ def plot_uncertainty(umap, path: str | Path, title: str = "") -> Path:
                  + f"worst {umap.worst_mm:.3f} mm, RMS {umap.rms_mm:.3f} mm "
                  f"(tilts up to {units.rad_to_deg(umap.tilt_max):.0f} deg)", fontsize=9)
     return _save(fig, Path(path))
+
+
+# ---- system identification (ballplate identify) -------------------------------------------
+def plot_identification(ident, out_dir: str | Path) -> list[Path]:
+    """The fits of ``ballplate.identify.identify``: identify_inner.png (encoder tilt and
+    the fitted model per axis), identify_latency.png (the delay profile),
+    identify_rolls.png (ball acceleration against tilt, with the fitted eq. 4 line)."""
+    import matplotlib.pyplot as plt
+
+    out, paths, d = Path(out_dir), [], ident.data
+    if d.get("inner"):
+        fig, axes = plt.subplots(len(d["inner"]), 1, figsize=(7, 5), sharex=False)
+        for ax, r in zip(np.atleast_1d(axes), d["inner"], strict=True):
+            t = r["t"] - r["t"][0]
+            ax.plot(t, units.rad_to_deg(r["measured"]), ".", ms=3, label="encoder")
+            ax.plot(t, units.rad_to_deg(r["model"]), "-", lw=1, label="fitted model")
+            ax.set_ylabel(f"{'alpha beta'.split()[r['axis']]} (deg)")
+            ax.grid(True, alpha=0.3)
+        np.atleast_1d(axes)[0].legend(fontsize=8)
+        np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+        paths.append(_save(fig, out / "identify_inner.png"))
+    if d.get("delay") is not None:
+        dl = d["delay"]
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(units.s_to_ms(dl.grid), dl.rss / np.min(dl.rss), "-")
+        ax.axvline(units.s_to_ms(dl.delay.value), color="k", lw=0.8)
+        ax.set_xlabel("delay (ms)")
+        ax.set_ylabel("residual / minimum")
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, out / "identify_latency.png"))
+    rolls = d.get("rolls")
+    if rolls and rolls["accel"] and d.get("roll_fit") is not None:
+        rf = d["roll_fit"]
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        u = np.array(rolls["tilt"])
+        ax.errorbar(units.rad_to_deg(u), rolls["accel"], yerr=1.96 * np.array(rolls["sd"]),
+                    fmt="o", label="roll tests")
+        uu = np.linspace(u.min(), u.max(), 2)
+        ax.plot(units.rad_to_deg(uu), rf.gain.value * uu, "-",
+                label=f"K = {rf.gain.value:.3f} m/s^2/rad")
+        ax.set_xlabel("tilt (deg)")
+        ax.set_ylabel("acceleration (m/s^2)")
+        ax.legend(fontsize=8)
+        ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, out / "identify_rolls.png"))
+    return paths

@@ -1,0 +1,125 @@
+"""`ballplate identify` on simulated rigs with hidden truths the identification is not told.
+
+The rig is ``SimulatedRig(belief.with_values(truth))`` (camera in the loop); the
+identification knows only the belief.  Issue 12's targets: latency within 3 ms,
+motor time constant within 10 %, inertia ratio within 5 %, level offset within
+0.3 mrad, and the 95 % intervals holding the truth (20 rigs: bench/bench_identify.py).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import ballplate.identify as ident_mod
+from ballplate.cli import main
+from ballplate.control.design import design_inner_pid
+from ballplate.identify import (
+    DEFAULT_TRUTH,
+    IdentifyConfig,
+    IdentifyFailure,
+    identify,
+    random_truth,
+    seen_latency,
+)
+from ballplate.model.linear import servo_model
+from ballplate.model.params import RigParams
+from ballplate.rig.simulated import SimulatedRig
+
+PER_AXIS = ("imperfections.motor_gain_error", "imperfections.level_offset",
+            "motor.time_constant")
+
+
+def _check_targets(est, truth, rig) -> None:
+    lat = seen_latency(rig)  # the camera's latency plus the wait for the next inner tick
+    assert abs(est["camera.latency"].value - lat) < 3e-3
+    assert abs(est["camera.latency"].value - truth.camera.latency) < 3e-3
+    assert est["camera.latency"].covers(lat)
+    tau = [servo_model(truth, a).tau for a in (0, 1)]
+    assert np.allclose(est["motor.time_constant"].value, tau, rtol=0.10)
+    k = truth.ball.inertia_ratio
+    assert est["ball.inertia_ratio"].value == pytest.approx(k, rel=0.05)
+    assert est["ball.inertia_ratio"].covers(k)
+    off = truth.imperfections.level_offset
+    assert np.allclose(est["imperfections.level_offset"].value, off, atol=3e-4)
+    assert est["imperfections.level_offset"].covers(off)
+
+
+def test_identify_a_random_hidden_truth():
+    belief = RigParams()
+    truth = belief.with_values(random_truth(2), source="random_truth(2)")
+    design = design_inner_pid(belief)
+    rig = SimulatedRig(truth, seed=2, inner_design=design)
+    result = identify(rig, rig, belief, inner_design=design)
+    _check_targets(result.estimates, truth, rig)
+    adopted = result.params()  # the belief with the identified values
+    assert adopted.ball.inertia_ratio == pytest.approx(result.estimates[
+        "ball.inertia_ratio"].value)
+    assert "motor.time_constant" not in result.model_values()  # derived, not adoptable
+
+
+def test_cli_identify_json_model_and_plots(tmp_path):
+    out = tmp_path / "ident"
+    r = CliRunner().invoke(main, ["identify", "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    obj = json.loads(r.stdout)
+    for key in ("camera.latency", "camera.latency_jitter", "imperfections.motor_gain_error",
+                "imperfections.motor_dead_zone", "imperfections.backlash",
+                "imperfections.level_offset", "ball.inertia_ratio",
+                "imperfections.rolling_resistance", "motor.time_constant", "motor.inertia"):
+        v = obj[key]
+        if key in PER_AXIS:
+            assert len(v["value"]) == 2 and all(len(c) == 2 for c in v["ci95"])
+        else:
+            lo, hi = v["ci95"]
+            assert lo <= v["value"] <= hi
+    truth = RigParams().with_values(DEFAULT_TRUTH)
+    assert abs(obj["camera.latency"]["value"] - truth.camera.latency) < 3e-3
+    assert obj["ball.inertia_ratio"]["value"] == pytest.approx(truth.ball.inertia_ratio,
+                                                                rel=0.05)
+    model = tomllib.loads((out / "model.toml").read_text())["model"]
+    assert "motor.time_constant" not in model
+    RigParams().with_values(model, source="model.toml")  # adoptable as it is
+    for name in ("identify_inner.png", "identify_latency.png", "identify_rolls.png",
+                 "identify.json", "summary.json"):
+        assert (out / name).exists(), name
+
+
+def test_ball_off_the_plate_stops_it_with_one_line():
+    rig = SimulatedRig(RigParams(), seed=0, ball_pos=(0.13, 0.0), ball_vel=(0.8, 0.0))
+    with pytest.raises(IdentifyFailure, match="left the plate"):
+        identify(rig, rig, RigParams())
+
+
+def test_ball_never_held_stops_it():
+    rig = SimulatedRig(RigParams(), seed=0)
+    rig.remove_ball()
+    with pytest.raises(IdentifyFailure, match="not held"):
+        identify(rig, rig, RigParams(), config=IdentifyConfig(hold_timeout=0.5))
+
+
+def test_cli_failure_exit_1_and_summary(tmp_path, monkeypatch):
+    def off_plate(rig_path, seed=0):
+        sim = SimulatedRig(RigParams(), seed=0, ball_pos=(0.13, 0.0), ball_vel=(0.8, 0.0))
+        return ident_mod.Opened(sim, sim, RigParams(), lambda: sim.plant.t,
+                                design_inner_pid(RigParams()), sim.close, what="test")
+
+    monkeypatch.setattr(ident_mod, "open_for_identify", off_plate)
+    out = tmp_path / "f"
+    r = CliRunner().invoke(main, ["identify", "--out", str(out)])
+    assert r.exit_code == 1
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "left the plate" in lines[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit_code"] == 1 and "left the plate" in summary["reason"]
+
+
+def test_cli_bad_input_exit_2(tmp_path):
+    r = CliRunner().invoke(main, ["identify", "--rig", str(tmp_path / "nope.toml")])
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(main, ["identify", "--seed", "-1"])
+    assert r.exit_code == 2
