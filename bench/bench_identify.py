@@ -7,7 +7,7 @@ and the target.  The latency is compared with the delay the loop really sees
 (``seen_latency``: the camera's latency plus the wait for the board's next inner tick,
 0-2 ms); its error against the camera's parameter is printed too.
 
-    PYTHONPATH=src python bench/bench_identify.py [N_RIGS]
+    PYTHONPATH=src python bench/bench_identify.py [N_RIGS [FIRST_SEED]]
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import sys
 import time
 
 import numpy as np
-
 from _table import pin_one_core, print_table
+
 from ballplate.control.design import design_inner_pid
 from ballplate.identify import identify, random_truth, seen_latency
 from ballplate.model.linear import servo_model
@@ -52,12 +52,14 @@ def one(seed: int, belief: RigParams) -> dict:
 def main() -> None:
     pin_one_core()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
+    first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     belief = RigParams()
     res, t0 = [], time.perf_counter()
-    for seed in range(n):
+    for seed in range(first, first + n):
         res.append(one(seed, belief))
-        print(f"rig {seed}: " + ", ".join(f"{k} {v[0]:.4g}" for k, v in res[-1].items()),
-              flush=True)
+        print(f"rig {seed}: " + ", ".join(f"{k} {v[0]:.4g}" + ("" if v[1] is None else
+                                                              f" ({'in' if v[1] else 'OUT'})")
+                                          for k, v in res[-1].items()), flush=True)
     wall = (time.perf_counter() - t0) / n
 
     def worst(key):

@@ -108,11 +108,12 @@ class IdentifyConfig:
     Attributes
     ----------
     step_tilt : float
-        Tilt steps of the inner-loop test, rad (assumption: 30 mrad: the volts well above the dead zone, 2 cm of ball drift).
+        Tilt steps of the inner-loop test, rad (assumption: 30 mrad: the volts well
+        above the dead zone, 2 cm of ball drift).
     step_time : float
         Duration of each step, s.
     chirp_amplitude : float
-        Chirp amplitude, rad.
+        Chirp amplitude (a cosine chirp), rad.
     chirp_f0, chirp_f1 : float
         Chirp start and end frequencies, Hz (the end below the 25 Hz of a 50 fps camera).
     chirp_time : float

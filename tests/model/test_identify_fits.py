@@ -98,7 +98,7 @@ def test_least_squares_first_order_step_and_coverage():
     hits = 0
     for _ in range(20):
         data = 1.5 * (1 - np.exp(-t / 0.037)) + 0.01 * rng.standard_normal(t.size)
-        fit = fit_least_squares(lambda x: x[0] * (1 - np.exp(-t / x[1])) - data,
+        fit = fit_least_squares(lambda x, d=data: x[0] * (1 - np.exp(-t / x[1])) - d,
                                 np.array([1.0, 0.1]), np.array([0.0, 1e-3]),
                                 np.array([5.0, 1.0]))
         assert abs(fit.x[1] - 0.037) < 3e-3

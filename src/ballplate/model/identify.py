@@ -109,6 +109,32 @@ def ar1_inflation(residuals: np.ndarray) -> float:
     return (1.0 + rho) / (1.0 - rho)
 
 
+def hac_covariance(J: np.ndarray, r: np.ndarray, lags: int = 5) -> np.ndarray:
+    """Sandwich covariance of least-squares parameters, robust to residuals whose size
+    varies and that are correlated over ``lags`` samples (Newey-West, Bartlett weights).
+
+    ``J`` (n, p) is d residual / d parameter, ``r`` (n,) the residuals; the result is
+    ``(J^T J)^-1 S (J^T J)^-1`` with ``S = sum_l w_l sum_k (J_k r_k)(J_{k-l} r_{k-l})^T``.
+    With independent residuals of one size it is the usual ``s^2 (J^T J)^-1``.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> J = np.ones((4000, 1)); r = rng.standard_normal(4000)
+    >>> round(float(hac_covariance(J, r, lags=0)[0, 0]) * 4000, 1)   # s^2 / n, s = 1
+    1.0
+    """
+    J = np.asarray(J, float).reshape(len(r), -1)
+    sc = J * np.asarray(r, float)[:, None]
+    S = sc.T @ sc
+    for lag in range(1, int(lags) + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        c = sc[lag:].T @ sc[:-lag]
+        S += w * (c + c.T)
+    inv = np.linalg.pinv(J.T @ J)
+    return inv @ S @ inv
+
+
 # ---- constant acceleration ------------------------------------------------------------------
 def fit_quadratic(t: np.ndarray, x: np.ndarray) -> tuple[float, float]:
     """Acceleration of ``x(t) = x0 + v0 t + a t^2 / 2`` by least squares, and its std.
@@ -284,7 +310,9 @@ def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.nda
     residual sum of squares is minimised and refined by a parabola through its
     three lowest points, so ``L`` is resolved far below the sampling period.
     The interval is from the profile's curvature (``var L = 2 s^2 / RSS''``),
-    inflated for correlated residuals.
+    inflated for correlated residuals, or from the sandwich on each observation's
+    score (:func:`hac_covariance`: jitter makes the residuals largest where the
+    signal moves fastest) where that is wider.
 
     Jitter: with the fit's ``G``, each observation's own delay is the shift
     ``d_k`` along ``g_k = G ref'(t_k - L)`` that best explains its residual;
@@ -332,12 +360,18 @@ def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.nda
     s2 = total / dof
     infl = ar1_inflation(r[:, int(np.argmax(np.abs(coef[1:]).sum(axis=0)))]) if r.ndim == 2 else 1.0
     sd_L = math.sqrt(max(2.0 * s2 * infl / curv, 0.0)) if curv > 0 else math.inf
+    G = coef[1:]  # (m, q)
+    gk = -(deriv(t_obs - L) @ G)  # d obs / d delay, (N, q)
+    # robust to jitter (residuals largest where the plate moves fast) and to correlation
+    # from frame to frame: the sandwich on each frame's score g_k . r_k
+    score = np.sum(gk * r, axis=1)
+    info = float(np.sum(gk * gk))
+    hac = float(hac_covariance(np.ones((len(score), 1)), score, lags=5)[0, 0]) * len(score)**2
+    sd_L = max(sd_L, math.sqrt(max(hac, 0.0)) / info) if info > 0 else sd_L
     half = 1.96 * sd_L
     delay = Estimate(L, (L - half, L + half))
 
     # per-observation delays along the local direction of motion
-    G = coef[1:]  # (m, q)
-    gk = -(deriv(t_obs - L) @ G)  # d obs / d delay, (N, q)
     g2 = np.sum(gk * gk, axis=1)
     dk = np.sum(gk * r, axis=1) / np.where(g2 > 0, g2, np.inf)
     across = r - dk[:, None] * gk
@@ -393,8 +427,9 @@ def fit_least_squares(residuals: Callable[[np.ndarray], np.ndarray], x0: np.ndar
 
     ``residuals(x)`` returns model minus data; the covariance is
     ``s^2 (J^T J)^-1`` at the fit, ``s^2`` the residual variance times
-    :func:`ar1_inflation` of the residuals, the interval Student's t of it,
-    clipped to the bounds.
+    :func:`ar1_inflation` of the residuals, or the sandwich :func:`hac_covariance`
+    where that is larger (per parameter); the interval Student's t of it, clipped to
+    the bounds.
 
     Examples
     --------
@@ -415,7 +450,8 @@ def fit_least_squares(residuals: Callable[[np.ndarray], np.ndarray], x0: np.ndar
     dof = max(r.size - x0.size, 1)
     s2 = float(r @ r) / dof * ar1_inflation(r)
     cov = s2 * np.linalg.pinv(J.T @ J)
-    half = t95(dof) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    var = np.maximum(np.diag(cov), np.diag(hac_covariance(J, r, lags=10)))
+    half = t95(dof) * np.sqrt(np.maximum(var, 0.0))
     ci = np.column_stack([np.maximum(res.x - half, lower), np.minimum(res.x + half, upper)])
     return LeastSquaresFit(res.x, ci, cov, r)
 
@@ -430,6 +466,7 @@ __all__ = [
     "fit_least_squares",
     "fit_quadratic",
     "fit_rolls",
+    "hac_covariance",
     "inertia_ratio",
     "t95",
 ]
