@@ -32,7 +32,7 @@ The experiment, in order (docs/identify.md):
    are used (a camera's capture stamps are not trusted).
 4. **Roll tests, each axis**: under closed-loop supervision the ball is held
    at ``-roll_start`` on the axis, the plate is tilted by ``u`` and the ball
-   rolls freely across; past ``+roll_start`` the controller catches it and
+   rolls freely across; past ``0.3 roll_start`` the controller catches it and
    holds it there, and the next roll goes back.  Two tilts, both directions.
    The ball's measured positions give each roll's acceleration; with the
    encoder tilts they give eq. 4's gain ``g / (1 + I/(m r^2))`` (hence
@@ -266,6 +266,11 @@ class _Actuator:
         self.w.actuator.close()
 
 
+HOLD_MOVE = 1.0
+"""Time a hold takes to move its reference from the ball to the hold point, s
+(assumption: 1 s, the default controller's smooth step)."""
+
+
 class _Supervisor:
     """The loop's controller: the real one while holding, a script while testing."""
 
@@ -320,6 +325,9 @@ class _Experiment:
         self.loop.tilt_cmd = old.tilt_cmd.copy()
 
     def reference(self, t: float):
+        return self._ref(t)
+
+    def _ref(self, t: float):
         from ballplate.control.reference import RefPoint
 
         z = np.zeros(2)
@@ -349,8 +357,15 @@ class _Experiment:
 
     def hold(self, point, what: str) -> None:
         """Bring the ball to ``point`` under the controller and wait until it stays there."""
+        from ballplate.control.reference import Step
+
         self.sup.script = None
         self.hold_point = np.asarray(point, float)
+        if self.rows:  # a smooth move from where the ball is (min-jerk, HOLD_MOVE s)
+            r = self.rows[-1]
+            here = (float(r["x_est_m"]), float(r["y_est_m"]))
+            self._ref = Step(here, tuple(self.hold_point), smooth_time=HOLD_MOVE,
+                             t0=r["t_s"])
         cfg = self.cfg
         need = max(1, int(round(cfg.hold_time * self.p.camera.fps)))
         good, n_max = 0, int(round(cfg.hold_timeout * self.p.camera.fps))
@@ -388,6 +403,11 @@ class _Experiment:
             self.sup.script = None
             self.sup.reset()  # its integrators and filters did not see the scripted part
         return start, end
+
+
+ROLL_END = 0.3
+"""A roll ends when the ball passes ``ROLL_END * roll_start`` (30 % of the way to the
+far hold point): the rest of the way is the supervisor's to stop the ball."""
 
 
 def _excitation(cfg: IdentifyConfig, axis: int, base: np.ndarray) -> Callable:
@@ -674,7 +694,8 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
                 cmd[tilt_idx] = s * u if axis == 0 else -s * u
                 t_a, t_b = ex.scripted(
                     lambda t, c=cmd: c, 3.0, f"a roll test along {'xy'[axis]}",
-                    stop=lambda row, s=s, a=axis: s * row[("x_est_m", "y_est_m")[a]] > d)
+                    stop=lambda row, s=s, a=axis: s * row[("x_est_m", "y_est_m")[a]]
+                    > ROLL_END * d)
                 target = np.zeros(2)
                 target[axis] = s * d
                 ex.hold(target, f"catching the ball after a roll along {'xy'[axis]}")
