@@ -223,7 +223,8 @@ class _Watched:
 class _Source:
     def __init__(self, w: _Watched) -> None:
         self.w = w
-        self.capabilities = frozenset(c for c in w.source.capabilities if c != "alarms")
+        # what this wrapper passes on (roi to read, truth in the frames, status)
+        self.capabilities = frozenset(w.source.capabilities) & {"roi", "truth", "status"}
 
     def read(self, roi=None):
         w = self.w
@@ -281,9 +282,12 @@ class _Supervisor:
         self.script: Callable[[float], np.ndarray] | None = None
 
     def update(self, t, estimate, reference):
-        if self.script is not None:
-            return self.script(t)
-        return self.inner.update(t, estimate, reference)
+        if self.script is None:
+            return self.inner.update(t, estimate, reference)
+        out = np.asarray(self.script(t), float)
+        if np.any(np.isnan(out)):  # NaN: that axis stays the controller's
+            out = np.where(np.isnan(out), self.inner.update(t, estimate, reference), out)
+        return out
 
     def reset(self) -> None:
         self.inner.reset()
@@ -379,10 +383,18 @@ class _Experiment:
                               f"{1e3 * cfg.hold_tol:.0f} mm of ({1e3 * point[0]:.0f}, "
                               f"{1e3 * point[1]:.0f}) mm in {cfg.hold_timeout:.0f} s")
 
+    def level_tilt(self) -> np.ndarray:
+        """The mean command of the last hold: the tilt that keeps the ball still, rad."""
+        n = max(1, int(round(self.cfg.hold_time * self.p.camera.fps)))
+        rows = self.rows[-n:]
+        return np.array([np.mean([r["alpha_cmd_rad"] for r in rows]),
+                         np.mean([r["beta_cmd_rad"] for r in rows])])
+
     def scripted(self, script: Callable[[float], np.ndarray], duration: float, what: str,
                  stop: Callable[[dict], bool] | None = None) -> tuple[float, float]:
-        """Command ``script(t - start)`` (absolute tilt, rad) for ``duration`` s or until
-        ``stop(row)``; the loop's limits apply.  Returns (start, end) rig times (run time)."""
+        """Command ``script(t - start)`` (absolute tilt, rad; NaN leaves an axis to the
+        controller) for ``duration`` s or until ``stop(row)``; the loop's limits apply.
+        Returns (start, end) rig times (run time)."""
         start = self.rows[-1]["t_s"] if self.rows else 0.0
         self.sup.script = lambda t: script(t - self.t0 - start)
         end = start
@@ -412,14 +424,15 @@ far hold point): the rest of the way is the supervisor's to stop the ball."""
 
 def _excitation(cfg: IdentifyConfig, axis: int, base: np.ndarray) -> Callable:
     """``LEAD_IN`` s at ``base``, steps +u, -u, -u, +u (ball velocity back to zero), then a
-    linear chirp, on ``axis``."""
+    linear chirp, on ``axis``; the other axis stays under the controller (NaN)."""
     u, ts = cfg.step_tilt, cfg.step_time
     steps = (u, -u, -u, u)
     t_chirp = len(steps) * ts
     k = (cfg.chirp_f1 - cfg.chirp_f0) / cfg.chirp_time
 
     def script(t: float) -> np.ndarray:
-        out = base.copy()
+        out = np.full(2, np.nan)  # the other axis keeps the ball under control
+        out[axis] = base[axis]
         t -= LEAD_IN
         if t < 0.0:
             pass
@@ -625,7 +638,7 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     ex.hold((0.0, 0.0), "the first hold at the centre")
     inner = []
     for axis in (0, 1):
-        base = ex.loop.tilt_cmd.copy()
+        base = ex.level_tilt()
         n_s, n_c = len(ex.w.samples), len(ex.w.commands)
         ex.w.full = True
         try:
@@ -688,9 +701,8 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
         ex.hold(start, f"the hold before the {'xy'[axis]} rolls")
         for u in cfg.roll_tilts:
             for s in (1.0, -1.0):
-                base = ex.loop.tilt_cmd.copy()
                 tilt_idx = 1 if axis == 0 else 0
-                cmd = base.copy()
+                cmd = np.full(2, np.nan)  # the other axis keeps the ball on its line
                 cmd[tilt_idx] = s * u if axis == 0 else -s * u
                 t_a, t_b = ex.scripted(
                     lambda t, c=cmd: c, 3.0, f"a roll test along {'xy'[axis]}",
