@@ -62,11 +62,41 @@ def test_identify_a_random_hidden_truth():
     assert "motor.time_constant" not in result.model_values()  # derived, not adoptable
 
 
+def test_the_built_in_rig_hides_its_truth_and_stamps_frames_as_a_camera_does():
+    opened = ident_mod.open_for_identify(None)
+    frame = opened.source.read()
+    truth = RigParams().with_values(DEFAULT_TRUTH)
+    assert frame.t_delivery - frame.t_capture == pytest.approx(RigParams().camera.latency)
+    assert frame.truth["latency"] >= truth.camera.latency - 3 * truth.camera.latency_jitter
+    assert opened.belief == RigParams()
+    opened.close()
+
+
+def _rig_text(values: dict) -> str:
+    """A rig file of the simulator with ``values`` (dotted keys, SI) as its hidden truth."""
+    import tomli_w
+
+    return ('[camera]\nbackend = "simulated"\n[board]\nbackend = "simulated"\n\n'
+            + tomli_w.dumps({"sim": {"truth": values}}))
+
+
 def test_cli_identify_json_model_and_plots(tmp_path):
+    from ballplate.rig.rigfile import load_rig
+
     out = tmp_path / "ident"
-    r = CliRunner().invoke(main, ["identify", "--out", str(out), "--json"])
+    rig = tmp_path / "lab.toml"
+    rig.write_text(_rig_text(DEFAULT_TRUTH))
+    r = CliRunner().invoke(main, ["identify", "--rig", str(rig), "--out", str(out), "--json",
+                                  "--write"])
     assert r.exit_code == 0, r.output
     obj = json.loads(r.stdout)
+    # adopted: the rig file's belief is now the identified rig, its truth untouched
+    adopted = load_rig(rig)
+    assert adopted.params().ball.inertia_ratio == pytest.approx(
+        obj["ball.inertia_ratio"]["value"])
+    assert adopted.params().camera.latency == pytest.approx(obj["camera.latency"]["value"])
+    assert adopted.true_params().ball.inertia_ratio == pytest.approx(
+        RigParams().with_values(DEFAULT_TRUTH).ball.inertia_ratio)
     for key in ("camera.latency", "camera.latency_jitter", "imperfections.motor_gain_error",
                 "imperfections.motor_dead_zone", "imperfections.backlash",
                 "imperfections.level_offset", "ball.inertia_ratio",
@@ -121,5 +151,7 @@ def test_cli_failure_exit_1_and_summary(tmp_path, monkeypatch):
 def test_cli_bad_input_exit_2(tmp_path):
     r = CliRunner().invoke(main, ["identify", "--rig", str(tmp_path / "nope.toml")])
     assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(main, ["identify", "--write"])  # nowhere to write
+    assert r.exit_code == 2 and "--write needs --rig" in r.output
     r = CliRunner().invoke(main, ["identify", "--seed", "-1"])
     assert r.exit_code == 2

@@ -1127,7 +1127,9 @@ def _out_folder(out_dir: str | None, name: str):
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout (SI).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of a simulated rig.")
-def identify_cmd(rig_path, out_dir, as_json, seed) -> None:
+@click.option("--write", is_flag=True,
+              help="Adopt the result: write it as the [model] table of the --rig file.")
+def identify_cmd(rig_path, out_dir, as_json, seed, write) -> None:
     """Run an identification experiment on the rig and fit what it is (docs/identify.md).
 
     Inner-loop steps and a chirp per axis (motor time constant and gain, dead zone,
@@ -1141,12 +1143,15 @@ def identify_cmd(rig_path, out_dir, as_json, seed) -> None:
     Examples:
       ballplate identify                  # the simulator, with a hidden truth
       ballplate identify --rig lab.toml --out runs/ident1 --json
+      ballplate identify --rig lab.toml --write   # then: ballplate tune --rig lab.toml
     """
     import json
 
     from ballplate.identify import IdentifyFailure, identify, open_for_identify, write_model_toml
     from ballplate.plots import plot_identification
 
+    if write and not rig_path:
+        raise click.UsageError("--write needs --rig: the rig file to write [model] into")
     folder = _out_folder(out_dir, "identify")
     opened = open_for_identify(rig_path, seed=seed)
     try:
@@ -1163,6 +1168,10 @@ def identify_cmd(rig_path, out_dir, as_json, seed) -> None:
     plot_identification(ident, folder)
     _write_json(folder / "summary.json", {"status": "ok", "exit_code": 0, "rig": opened.what,
                                           "not_fitted": ident.not_fitted})
+    if write:
+        from ballplate.rig.rigfile import save_model
+
+        save_model(rig_path, ident.model_values())
     if as_json:
         click.echo(json.dumps(ident.to_json(), indent=2))
         return
@@ -1180,8 +1189,11 @@ def identify_cmd(rig_path, out_dir, as_json, seed) -> None:
         click.echo(f"  {key:34s} {g4(e['value'])}  ci95 {g4(e['ci95'])}{was}")
     for key, why in ident.not_fitted.items():
         click.echo(f"  {key:34s} {why}")
-    click.echo(f"run folder {folder}; to adopt, copy the [model] table of {folder / 'model.toml'}"
-               " into the rig file")
+    if write:
+        click.echo(f"run folder {folder}; adopted: [model] written into {rig_path}")
+    else:
+        click.echo(f"run folder {folder}; to adopt, copy the [model] table of "
+                   f"{folder / 'model.toml'} into the rig file (or run again with --write)")
 
 
 @main.group("experiment", short_help="The paper's experiments (Table 2), camera in the loop.")

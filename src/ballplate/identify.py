@@ -851,7 +851,8 @@ def open_for_identify(rig_path: str | None, seed: int = 0) -> Opened:
     belief = RigParams()
     design = design_inner_pid(belief)
     truth = belief.with_values(DEFAULT_TRUTH, source="ballplate.identify.DEFAULT_TRUTH")
-    sim = SimulatedRig(truth, seed=seed, inner_design=design)
+    # frames stamped with the believed latency, as a real camera's are
+    sim = SimulatedRig.mismatched(belief, truth, seed=seed, inner_design=design)
     return Opened(sim, sim, belief, lambda: sim.plant.t, design, sim.close,
                   what="the built-in simulator (hidden truth: ballplate.identify.DEFAULT_TRUTH)")
 

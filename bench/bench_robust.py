@@ -1,0 +1,106 @@
+"""Issue 12's acceptance: identify an unknown rig, tune for it, then a 200-sample mismatch sweep.
+
+1. A simulated rig with a hidden truth (``random_truth(SEED)``), its frames stamped
+   with the believed latency as a real camera's are (``SimulatedRig.mismatched``), is
+   identified knowing only ``RigParams()`` (``ballplate.identify.identify``).
+2. The identified values become the belief; ``ballplate.tune.tune`` chooses PID and
+   LQR gains over the sweep's own ranges (``DEFAULT_UNCERTAINTY``: the issue's list).
+3. ``ballplate.sweep.run_sweep``: 200 plants drawn around the identified belief —
+   latency 20-80 ms, friction x0.5-3, ball radius +-20 % (the vision told), a hollow or
+   a solid ball, motor gain +-10 % per axis, 1 px calibration noise — the three
+   Table 2 moves each, fast path, for the default controller and the paper's PID
+   with the tuned gains.
+
+Prints the worst final error, settling and overshoot and the lost balls beside the
+issue's targets (default controller: 0.3 mm, 1.5 s, 5 %, none lost; PID: < 1 mm).
+
+    PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import time
+
+from _table import print_table
+
+from ballplate.control.design import design_inner_pid
+from ballplate.identify import identify, random_truth
+from ballplate.model.params import RigParams
+from ballplate.rig.simulated import SimulatedRig
+from ballplate.sweep import run_sweep, spec_from_dict
+from ballplate.tune import identified_uncertainty, merged_gains, tune
+
+SEED = 7
+SWEEP = {
+    "camera.latency": {"uniform": [0.02, 0.08]},
+    "imperfections.rolling_resistance": {"uniform": [0.5, 3.0], "relative": True},
+    "imperfections.static_tilt": {"uniform": [0.5, 3.0], "relative": True},
+    "ball.radius": {"uniform": [0.8, 1.2], "relative": True, "told": True},
+    "ball.inertia_ratio": {"choice": [0.4, 0.6666666]},
+    "imperfections.motor_gain_error": {"uniform": [-0.1, 0.1]},
+    "calibration.noise_px": {"choice": [1.0]},
+}
+TARGETS = {"default": (0.3, 1.5, 5.0), "pid": (1.0, None, None)}
+
+
+def _worst(rows, key):
+    vals = [r[key] for r in rows]
+    if key == "settling_s":
+        return math.inf if any(not math.isfinite(v) for v in vals) else max(vals)
+    return max(vals)
+
+
+def main() -> None:
+    samples = int(sys.argv[1]) if len(sys.argv) > 1 else 200
+    workers = int(sys.argv[2]) if len(sys.argv) > 2 else min(2, os.cpu_count() or 1)
+    belief = RigParams()
+    truth = belief.with_values(random_truth(SEED), source=f"random_truth({SEED})")
+    t0 = time.perf_counter()
+    design = design_inner_pid(belief)
+    rig = SimulatedRig.mismatched(belief, truth, seed=SEED, inner_design=design)
+    ident = identify(rig, rig, belief, inner_design=design)
+    known, _ = identified_uncertainty(ident.to_json(), belief, "identify")
+    t_id = time.perf_counter() - t0
+    print(f"identified in {t_id:.0f} s: latency {known.camera.latency * 1e3:.1f} ms "
+          f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
+          f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
+    t0 = time.perf_counter()
+    tuned = tune(known, samples=12, workers=workers)
+    gains = merged_gains(tuned)
+    print(f"tuned in {time.perf_counter() - t0:.0f} s: "
+          + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"
+                      for t in tuned), flush=True)
+    rows_out = []
+    for controller in ("default", "pid"):
+        spec = spec_from_dict({"sweep": {"controller": controller, "samples": samples,
+                                         "moves": "table2", "duration_s": 8.0, "seed": 0},
+                               "params": SWEEP}, "bench_robust")
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as d:
+            res = run_sweep(spec, d, belief=known, workers=workers, gains=gains)
+        rows = res.rows
+        wall = time.perf_counter() - t0
+        err, settle, over = (_worst(rows, k) for k in ("final_error_mm", "settling_s",
+                                                       "overshoot_pct"))
+        lost = sum(bool(r["ball_lost"]) or bool(r["off_plate"]) or bool(r["failure"])
+                   for r in rows)
+        te, ts, to = TARGETS[controller]
+        rows_out += [
+            (f"{controller}: worst final error, {len(rows)} plants ({wall:.0f} s)",
+             f"{err:.3f} mm", f"<= {te} mm", err <= te),
+            (f"{controller}: worst settling (2 mm band)", f"{settle:.2f} s",
+             "-" if ts is None else f"<= {ts} s", None if ts is None else settle <= ts),
+            (f"{controller}: worst overshoot", f"{over:.1f} %",
+             "-" if to is None else f"<= {to} %", None if to is None else over <= to),
+            (f"{controller}: balls lost / runs failed", f"{lost}", "0", lost == 0),
+        ]
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
+    print_table(rows_out, "figure (worst)")
+
+
+if __name__ == "__main__":
+    main()
