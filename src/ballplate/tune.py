@@ -98,13 +98,19 @@ def identified_uncertainty(data: Any, belief: RigParams, source: str = "<identif
     ...                               RigParams())
     >>> b.camera.latency, d[0].kind, round(d[0].args[1], 4)   # s; a normal of std 2 ms
     (0.05, 'normal', 0.002)
+
+    Derived keys of ``ballplate identify --json`` (``motor.time_constant``) are skipped:
+    their parameter (``motor.inertia``) is in the file beside them.
     """
     from ballplate.errors import ParamsError
+    from ballplate.identify import DERIVED
 
     if not isinstance(data, dict) or not data:
         raise IdentifiedError(f"{source}: expected an object keyed by dotted parameter keys")
     values, dists = {}, []
     for key, entry in data.items():
+        if key in DERIVED:  # reported beside its parameter (motor.time_constant: motor.inertia)
+            continue
         if not (isinstance(entry, dict) and "value" in entry and "ci95" in entry):
             raise IdentifiedError(f"{source}: '{key}' needs {{\"value\": ..., \"ci95\": "
                                   "[lo, hi]}")

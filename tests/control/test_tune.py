@@ -101,6 +101,18 @@ def test_identified_values_become_the_belief_and_their_intervals_the_draws():
     assert np.all((e[:, 0] >= 0.02) & (e[:, 0] <= 0.06) & (e[:, 1] >= -0.05) & (e[:, 1] <= -0.01))
 
 
+def test_identify_output_is_read_as_it_comes_derived_keys_skipped():
+    # `ballplate identify --json` also reports the motor time constant (derived from
+    # motor.inertia, reported beside it): tune takes the parameters and skips it
+    data = {**IDENTIFIED,
+            "motor.time_constant": {"value": [0.03, 0.031], "ci95": [[0.029, 0.031],
+                                                                     [0.03, 0.032]]},
+            "motor.inertia": {"value": 2.5e-3, "ci95": [2.4e-3, 2.6e-3]}}
+    belief, dists = identified_uncertainty(data, BELIEF)
+    assert belief.motor.inertia == 2.5e-3
+    assert "motor.time_constant" not in {d.key for d in dists}
+
+
 @pytest.mark.parametrize("data, match", [
     ({"camera.latency": {"value": 0.05}}, "'camera.latency' needs"),
     ({"camera.latency": {"value": 0.09, "ci95": [0.04, 0.06]}}, "must lie in ci95"),
