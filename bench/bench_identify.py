@@ -1,6 +1,7 @@
 """`identify` on 20 simulated rigs with random hidden truths (issue 12's proof).
 
-Each rig is ``SimulatedRig(belief.with_values(random_truth(seed)))`` (camera in the
+Each rig is ``SimulatedRig.mismatched(belief, belief.with_values(random_truth(seed)))``
+(frames stamped with the believed latency, as a real camera stamps them; camera in the
 loop), identified knowing only the belief (the default parameters).  Prints, per
 parameter, the worst error over the rigs, how often the 95 % interval held the truth,
 and the target.  The latency is compared with the delay the loop really sees
@@ -28,7 +29,7 @@ from ballplate.rig.simulated import SimulatedRig
 def one(seed: int, belief: RigParams) -> dict:
     truth = belief.with_values(random_truth(seed), source=f"random_truth({seed})")
     design = design_inner_pid(belief)
-    rig = SimulatedRig(truth, seed=seed, inner_design=design)
+    rig = SimulatedRig.mismatched(belief, truth, seed=seed, inner_design=design)  # real stamps
     est = identify(rig, rig, belief, inner_design=design).estimates
     tau = tuple(servo_model(truth, a).tau for a in (0, 1))
     lat = seen_latency(rig)
