@@ -212,3 +212,15 @@ def test_a_white_ball_whose_rim_is_darker_than_the_plate_without_a_camera():
                 assert d.found, d.reason
                 err.append(np.hypot(*(d.uv - e)))
         assert max(err) < limit, (name, max(err))
+
+
+def test_the_counting_median_is_numpys_median():
+    from ballplate.vision.detect import _median_small
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 10, 251, 252, 4800):
+        grey = rng.integers(0, 256, n).astype(float)  # whole grey levels: counted
+        assert _median_small(grey, n) == np.median(grey)
+        assert _median_small(np.r_[grey, 99.0], n) == np.median(grey)  # only the first n
+        frac = grey + 0.5  # not whole levels: numpy's median
+        assert _median_small(frac, n) == np.median(frac)

@@ -1115,6 +1115,30 @@ _LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightne
 
 
 @numba.njit(cache=True)
+def _median_small(buf, n):  # pragma: no cover - compiled
+    """``np.median(buf[:n])``, by counting when the values are whole grey levels 0-255 (an
+    image's), exactly the same value (the mean of the two middle ones for even ``n``)."""
+    counts = np.zeros(256, np.int64)
+    for i in range(n):
+        v = buf[i]
+        iv = int(v)
+        if iv != v or iv < 0 or iv > 255:
+            return np.median(buf[:n])
+        counts[iv] += 1
+    lo_rank = (n - 1) // 2
+    hi_rank = n // 2
+    c = 0
+    lo = -1
+    for b in range(256):
+        c += counts[b]
+        if lo < 0 and c > lo_rank:
+            lo = b
+        if c > hi_rank:
+            return 0.5 * (lo + b)
+    return np.median(buf[:n])
+
+
+@numba.njit(cache=True)
 def _border_median(lab):  # pragma: no cover - compiled
     """Per-channel median of the outermost ring of pixels of ``lab`` (h, w, c)."""
     h, w, nch = lab.shape
@@ -1131,7 +1155,7 @@ def _border_median(lab):  # pragma: no cover - compiled
             buf[k] = lab[i, 0, ch]
             buf[k + 1] = lab[i, w - 1, ch]
             k += 2
-        bg[ch] = np.median(buf)
+        bg[ch] = _median_small(buf, n)
     return bg
 
 
@@ -1152,7 +1176,7 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
             for j in range(max(cj - rc, 0), min(cj + rc + 1, w)):
                 cbuf[k] = px[i, j, ch]
                 k += 1
-        col[ch] = np.median(cbuf[:k])
+        col[ch] = _median_small(cbuf, k)
         dc += (col[ch] - bg[ch]) ** 2
     if dc < min_d2:  # the centre looks like the plate: the pixels farthest from it
         d2max = 0.0
@@ -1247,7 +1271,7 @@ def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compil
             for j in range(0, w, 4):
                 buf[k] = lab[i, j, ch]
                 k += 1
-        bg[ch] = np.median(buf[:k])
+        bg[ch] = _median_small(buf, k)
     dmax = 0.0
     for i in range(h):
         for j in range(w):
