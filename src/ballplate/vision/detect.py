@@ -354,13 +354,7 @@ class BallDetector:
             if det.found:
                 return det
             best = best or _not_found(det.reason)
-        if best is None:
-            big = float(np.sqrt(areas.max() / math.pi) * s)
-            return _not_found(
-                f"no blob of the ball's size (largest radius ~{big:.1f} px, "
-                f"expected {self.rmin:.1f}-{self.rmax:.1f} px)"
-            )
-        return _not_found(f"no ball in the frame ({best.reason})")
+        return self._search_failed(best, areas, s)
 
     # ---- window ------------------------------------------------------------------
     def _window_recentred(self, img, pu, pv, win, ou, ov, sensor, mapped=False) -> Detection:
@@ -465,6 +459,11 @@ class BallDetector:
             if det.found:
                 return det
             best = best or _not_found(det.reason)
+        return self._search_failed(best, areas, s)
+
+    def _search_failed(self, best: Detection | None, areas: np.ndarray, s: int) -> Detection:
+        """The full-frame search found no ball: why, from the first candidate window's
+        reason, or (no candidate of the ball's size) the largest blob's radius."""
         if best is None:
             big = float(np.sqrt(areas.max() / math.pi) * s)
             return _not_found(
