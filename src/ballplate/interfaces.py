@@ -11,6 +11,8 @@ signatures).  The pacer and the session read the declarations;
 name                    role       what it promises
 ======================  =========  =================================================
 ``CAP_ROI``             source     ``read(roi)`` returns just that patch, with its origin
+``CAP_WINDOWS``         source     ``read(roi, windows=[...])`` also returns those patches of
+                                   the same frame in ``Frame.windows`` (the drift watch)
 ``CAP_TRUTH``           source     frames carry ``truth`` (simulators: ball_pos, tilt)
 ``CAP_EOF``             source     ``eof`` turns True when the source has ended (a file)
 ``CAP_STATUS``          both       ``status``: ``"ok"`` or why it ended
@@ -60,8 +62,10 @@ CAP_SETTLE_LEVEL = "settle_level"
 CAP_STATS = "stats"
 CAP_WARNINGS = "warnings"
 CAP_ALARMS = "alarms"
+CAP_WINDOWS = "windows"
 
-SOURCE_CAPABILITIES = frozenset({CAP_ROI, CAP_TRUTH, CAP_EOF, CAP_STATUS, CAP_ALARMS})
+SOURCE_CAPABILITIES = frozenset({CAP_ROI, CAP_TRUTH, CAP_EOF, CAP_STATUS, CAP_ALARMS,
+                                 CAP_WINDOWS})
 """Capabilities a frame source may declare."""
 ACTUATOR_CAPABILITIES = frozenset({CAP_HEARTBEAT, CAP_KEEPALIVE, CAP_SETTLE_LEVEL, CAP_STATS,
                                    CAP_STATUS, CAP_WARNINGS, CAP_ALARMS})
@@ -89,6 +93,9 @@ class Frame:
         Time the frame reached the program, rig clock, s.
     truth : dict or None
         Simulator only: true signals at capture (``ball_pos``, ``tilt``, ...).
+    windows : tuple
+        Further patches of the same frame asked for with ``read(roi, windows=...)``
+        (:data:`CAP_WINDOWS`): ``((u0, v0), image)`` each; empty otherwise.
     """
 
     image: np.ndarray
@@ -97,6 +104,7 @@ class Frame:
     origin: tuple[int, int] = (0, 0)
     t_delivery: float = float("nan")
     truth: dict[str, Any] | None = field(default=None)
+    windows: tuple = ()
 
 
 @runtime_checkable

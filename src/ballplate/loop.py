@@ -12,7 +12,14 @@ import numpy as np
 
 from ballplate import results, units
 from ballplate.alarms import AlarmLog
-from ballplate.interfaces import CAP_ALARMS, Actuator, Frame, FrameSource, Recorder
+from ballplate.interfaces import (
+    CAP_ALARMS,
+    CAP_WINDOWS,
+    Actuator,
+    Frame,
+    FrameSource,
+    Recorder,
+)
 from ballplate.results import RunResult, SignalBuffer
 
 LOOP_COLUMNS = tuple(results.LOOP_COLUMNS)
@@ -219,7 +226,9 @@ class Loop:
         each read ``watch.due()`` says whether to read the whole frame, and
         after the ball is located ``watch.check(loop, frame, tilt, ball_uv)``
         looks at it (it may raise alarms, swap ``locator.camera`` or call
-        :meth:`stop`).
+        :meth:`stop`).  From a source with ``CAP_WINDOWS`` and a ball window, a
+        watch with ``windows(camera, tilt)`` gets those patches of the frame
+        (``frame.windows``) beside the ball's window instead of the whole frame.
     not_found_timeout : float or None
         The ball not found once within this long from the start of the run, s:
         the run ends with status ``"ball_not_found"`` (alarm ``ball_not_found``,
@@ -271,6 +280,10 @@ class Loop:
             alarms = AlarmLog(sink=getattr(recorder, "write_alarm", None))
         self.alarms = alarms
         self.watch = watch
+        # a source that renders windows: a watched frame is the ball's window and the
+        # watch's (DriftWatch.windows), not the whole frame
+        self._windows = (watch is not None and hasattr(watch, "windows")
+                         and CAP_WINDOWS in getattr(source, "capabilities", ()))
         self.stop_reason: str | None = None
         self.not_found_timeout = None if not_found_timeout is None else float(not_found_timeout)
         self._ever_found = False
@@ -308,7 +321,12 @@ class Loop:
     def step(self, reference, t0: float = 0.0) -> dict[str, float] | None:
         """Run one frame; returns the logged row, or None when the source has no frame."""
         watched = self.watch is not None and self.watch.due()
-        frame = self.source.read(None if watched else self._roi)
+        if watched and self._windows and self._roi is not None:
+            # where the watch looks, from the latest encoder tilt (held past the last sample)
+            wins = self.watch.windows(self.locator.camera, self.estimator.tilt_at(math.inf))
+            frame = self.source.read(self._roi, windows=wins)
+        else:
+            frame = self.source.read(None if watched else self._roi)
         if frame is None:
             return None
         est = self.estimator

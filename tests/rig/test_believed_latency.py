@@ -60,6 +60,7 @@ def _run(reference, duration: float, name: str = "pid"):
         series[round(rig.board.t * 1000)] = rig.plant.ball_position()
 
     rig.board.step = recording_step
+    rig.board.compiled = False  # every inner tick through step (the compiled board skips it)
     loop = Loop(rig, rig, make_controller(name, BELIEF), TruthLocator(seed=2), BELIEF,
                 estimator=BallEstimator(BELIEF))
     res = loop.run(reference, duration)

@@ -180,3 +180,56 @@ def test_cli_simulate_takes_the_auto_correct_switch(tmp_path):
         assert r.exit_code == 0, r.output
         summary = json.loads((tmp_path / flag / "summary.json").read_text())
         assert summary["alarm_count"] == 0
+
+
+# ---- the watch reads marker windows, not the whole frame (CAP_WINDOWS) ----------------------
+def test_marker_windows_give_the_whole_frame_measurement():
+    p = BELIEF
+    whole, windowed = SimulatedRig(p, seed=3, ball_pos=(0.03, -0.02)), SimulatedRig(
+        p, seed=3, ball_pos=(0.03, -0.02))
+    watch = DriftWatch(p)
+    cam = whole.camera
+    for rig in (whole, windowed):
+        rig.move_camera(pitch=math.radians(0.5))  # the markers are off where cam puts them
+    tilt = np.array([0.01, -0.02])
+    for rig in (whole, windowed):
+        rig.command_tilt(tilt)
+    for _ in range(15):
+        full = whole.read()
+        wins = watch.windows(cam, tilt)
+        part = windowed.read((300, 200, 64, 64), windows=wins)
+    assert len(wins) == 9 and part.image.shape == (64, 64)
+    # each window is that crop of the same frame (one noise draw per frame)
+    assert np.array_equal(part.image, full.image[200:264, 300:364])
+    for (u0, v0), patch in part.windows:
+        h, w = patch.shape
+        assert np.array_equal(patch, full.image[v0:v0 + h, u0:u0 + w])
+    t_meas = part.truth["measured_tilt"]
+    img = watch._from_windows(cam, part, t_meas)
+    assert img is not None
+    got = watch.measure(cam, img, t_meas)[2]
+    want = watch.measure(cam, full.image, t_meas)[2]
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.isfinite(got).all() and np.hypot(*(got - watch.measure(cam, img, t_meas)[1]).T
+                                               ).min() > WATCH.threshold_px
+    # windows that do not hold every search square (one missing): no check from them
+    short = windowed.read((300, 200, 64, 64), windows=watch.windows(cam, tilt)[1:])
+    assert watch._from_windows(cam, short, short.truth["measured_tilt"]) is None
+
+
+def test_the_loop_reads_windows_on_watched_frames_and_still_corrects_a_knock():
+    reads = []
+    rig = SimulatedRig(BELIEF, seed=1)
+    read = rig.read
+    rig.read = lambda roi=None, windows=None: (reads.append((roi, windows)),
+                                               read(roi, windows=windows))[1]
+    watch = DriftWatch(BELIEF)
+    loop = Loop(rig, rig, make_controller("default", BELIEF),
+                VisionLocator(calibrated_camera(BELIEF, 0)[0], BELIEF), BELIEF, watch=watch)
+    loop.run(Step((0.0, 0.0), (0.0, 0.0)), 0.5)
+    watched = [r for r in reads if r[1]]
+    assert len(watched) >= 3 and all(r[0] is not None for r in watched)
+    assert not any(r[0] is None for r in reads[2:])  # no whole frame once tracking
+    rig.move_camera(pitch=math.radians(1.0))
+    loop.run(Step((0.0, 0.0), (0.0, 0.0)), 0.8)
+    assert loop.alarms.kinds() == ["camera_moved", "camera_corrected"]

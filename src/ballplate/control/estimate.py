@@ -245,25 +245,48 @@ class BallEstimator:
         return (b[0] - a[0]) / (t1 - t0), (b[1] - a[1]) / (t1 - t0)
 
     # ---- propagation --------------------------------------------------------
+    def _knot_tilt(self, j: int) -> tuple[float, float]:
+        """``_axis_tilt_at(self._tt[j])`` without the search (the samples strictly increase):
+        the same interpolation at weight ``0 / (t_{j+1} - t_j)``, the same bits."""
+        tt, ua = self._tt, self._ua
+        if j + 1 == len(tt):
+            return ua[j]
+        t0 = tt[j]
+        w = (t0 - t0) / (tt[j + 1] - t0)
+        a, b = ua[j], ua[j + 1]
+        return a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])
+
     def _propagate_mean(self, x: np.ndarray, t0: float, t1: float) -> np.ndarray:
         """Exact integration of p_dd = k u(t) for the piecewise-linear u between samples."""
         if t1 <= t0:
             return x.copy()
+        return np.array(self._propagate_mean_list(x.tolist(), t0, t1))
+
+    def _propagate_mean_list(self, x: list, t0: float, t1: float) -> list:
+        """:meth:`_propagate_mean` on ``[[p_x, v_x], [p_y, v_y]]`` floats (``t1 > t0``)."""
         tt = self._tt  # sorted: the samples strictly between t0 and t1 are one slice
-        knots = [t0] + tt[bisect.bisect_right(tt, t0):bisect.bisect_left(tt, t1)] + [t1]
-        p = [float(x[0, 0]), float(x[1, 0])]
-        v = [float(x[0, 1]), float(x[1, 1])]
+        (p0, v0), (p1, v1) = x
         k = self.k
-        u0 = self._axis_tilt_at(knots[0])
-        for j in range(1, len(knots)):
-            dt = knots[j] - knots[j - 1]
-            u1 = self._axis_tilt_at(knots[j])
-            for i in (0, 1):
-                a0, a1 = k * u0[i], k * u1[i]
-                p[i] += v[i] * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
-                v[i] += dt * 0.5 * (a0 + a1)
-            u0 = u1
-        return np.array([[p[0], v[0]], [p[1], v[1]]])
+        ua0, ub0 = self._axis_tilt_at(t0)
+        t_prev = t0
+        for j in range(bisect.bisect_right(tt, t0), bisect.bisect_left(tt, t1) + 1):
+            t_next = tt[j] if j < len(tt) and tt[j] < t1 else t1
+            if t_next == t1:
+                ua1, ub1 = self._axis_tilt_at(t1)
+            else:
+                ua1, ub1 = self._knot_tilt(j)
+            dt = t_next - t_prev
+            a0, a1 = k * ua0, k * ua1
+            p0 += v0 * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
+            v0 += dt * 0.5 * (a0 + a1)
+            a0, a1 = k * ub0, k * ub1
+            p1 += v1 * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
+            v1 += dt * 0.5 * (a0 + a1)
+            ua0, ub0 = ua1, ub1
+            t_prev = t_next
+            if t_next == t1:
+                break
+        return [[p0, v0], [p1, v1]]
 
     def _propagate_cov(self, P: np.ndarray, dt: float) -> np.ndarray:
         """P <- F P F' + Q for the double integrator with white acceleration noise.
@@ -273,13 +296,18 @@ class BallEstimator:
         """
         if dt <= 0:
             return P.copy()
+        return np.array(self._propagate_cov_list(P.tolist(), dt))
+
+    def _propagate_cov_list(self, P: list, dt: float) -> list:
+        """:meth:`_propagate_cov` on nested lists of floats (``dt > 0``)."""
         q = self.config.accel_psd
-        out = np.empty_like(P)
-        for i in (0, 1):
-            a, b, c = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
-            out[i, 0, 0] = a + dt * (2.0 * b + dt * c) + q * dt**3 / 3.0
-            out[i, 0, 1] = out[i, 1, 0] = b + dt * c + q * dt * dt / 2.0
-            out[i, 1, 1] = c + q * dt
+        q3 = q * dt**3 / 3.0
+        q2 = q * dt * dt / 2.0
+        q1 = q * dt
+        out = []
+        for (a, b), (_, c) in P:
+            b1 = b + dt * c + q2
+            out.append([[a + dt * (2.0 * b + dt * c) + q3, b1], [b1, c + q1]])
         return out
 
     # ---- measurement --------------------------------------------------------
@@ -294,11 +322,13 @@ class BallEstimator:
             return False
         z = np.asarray(position, float)
         # filter state is the shifted position p + c u (see class docstring)
-        u = self._axis_tilt_at(t_capture)
-        zs = z + self.c * np.array(u)
+        ux, uy = self._axis_tilt_at(t_capture)
+        zx, zy = z.tolist()
+        c = self.c
+        zs0, zs1 = zx + c * ux, zy + c * uy
         r = cfg.meas_sigma**2
         if not self.initialised or self.status_at(t_capture) == "lost":
-            self.x = np.array([[zs[0], 0.0], [zs[1], 0.0]])
+            self.x = np.array([[zs0, 0.0], [zs1, 0.0]])
             p0 = np.diag([r, cfg.init_vel_sigma**2])
             self.P = np.stack([p0, p0])
             self.t_meas = float(t_capture)
@@ -306,29 +336,36 @@ class BallEstimator:
             self._rejected.clear()
             self._accept(t_capture, z)
             return True
-        x = self._propagate_mean(self.x, self.t_meas, t_capture)
-        P = self._propagate_cov(self.P, t_capture - self.t_meas)
-        nu = zs - x[:, 0]
-        S = P[:, 0, 0] + r
+        # scalar arithmetic on floats, in the order of the 2x2 numpy forms it replaces
+        if t_capture > self.t_meas:
+            x = self._propagate_mean_list(self.x.tolist(), self.t_meas, t_capture)
+        else:
+            x = self.x.tolist()
+        dt = t_capture - self.t_meas
+        P = self._propagate_cov_list(self.P.tolist(), dt) if dt > 0 else self.P.tolist()
+        nu0, nu1 = zs0 - x[0][0], zs1 - x[1][0]
+        S0, S1 = P[0][0][0] + r, P[1][0][0] + r
         # the gate allows for an error of the believed latency along the motion
-        gate_s = S + (cfg.latency_sigma * x[:, 1]) ** 2
-        nis = float(np.sum(nu * nu / gate_s))
+        ls = cfg.latency_sigma
+        e0, e1 = ls * x[0][1], ls * x[1][1]
+        g0, g1 = S0 + e0 * e0, S1 + e1 * e1  # numpy's ** 2 is the square x * x
+        nis = 0.0 + nu0 * nu0 / g0 + nu1 * nu1 / g1  # as np.sum over the two axes
         self.last_nis = nis
-        self.x, self.P, self.t_meas = x, P, float(t_capture)
+        self.t_meas = float(t_capture)
         if nis > cfg.gate_chi2:
+            self.x, self.P = np.array(x), np.array(P)
             self.n_rejected += 1
             return self._reacquire(float(t_capture), z)
         self._rejected.clear()
-        Kg = P[:, :, 0] / S[:, None]  # (axis, 2) gains
-        self.x = x + Kg * nu[:, None]
-        # P+ = (I - K H) P with H = [1, 0], written out (symmetric by construction)
-        Pn = np.empty_like(P)
-        for i in (0, 1):
-            a, b, c, si = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1], S[i]
-            Pn[i, 0, 0] = a * r / si
-            Pn[i, 0, 1] = Pn[i, 1, 0] = b * r / si
-            Pn[i, 1, 1] = c - b * b / si
-        self.P = Pn
+        xn, Pn = [], []
+        for (xp, xv), ((a, b), (_, cc)), si, nu in zip(x, P, (S0, S1), (nu0, nu1),
+                                                       strict=True):
+            # gain K = P[:, 0] / S; P+ = (I - K H) P with H = [1, 0], written out
+            xn.append([xp + a / si * nu, xv + b / si * nu])
+            b1 = b * r / si
+            Pn.append([[a * r / si, b1], [b1, cc - b * b / si]])
+        self.x = np.array(xn)
+        self.P = np.array(Pn)
         self._accept(t_capture, z)
         return True
 
@@ -380,36 +417,53 @@ class BallEstimator:
 
     # ---- outputs ------------------------------------------------------------
     def _predict_states(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        x = self._propagate_mean(self.x, self.t_meas, t)
-        P = self._propagate_cov(self.P, t - self.t_meas)
+        x, P = self._states_at(t)
+        return np.array(x), np.array(P)
+
+    def _states_at(self, t: float) -> tuple[list, list]:
+        """The filter's mean and covariance predicted to ``t``, as nested lists of floats."""
+        x = self.x.tolist()
+        if t > self.t_meas:
+            x = self._propagate_mean_list(x, self.t_meas, t)
+        dt = t - self.t_meas
+        P = self.P.tolist()
+        if dt > 0:
+            P = self._propagate_cov_list(P, dt)
         return x, P
 
     def predict(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Predicted position (2,), velocity (2,) and position std (2,) at ``t``, no update."""
         if not self.initialised:
             return np.zeros(2), np.zeros(2), np.full(2, np.inf)
-        x, P = self._predict_states(t)
-        return self._unshift(x, t) + (np.sqrt(P[:, 0, 0]),)
+        x, P = self._states_at(t)
+        return (*self._unshift_list(x, t)[:2],
+                np.sqrt(np.array([P[0][0][0], P[1][0][0]])))
 
     def _unshift(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        u = self._axis_tilt_at(t)
-        du = self._axis_tilt_rate_at(t)
-        pos = np.array([x[0, 0] - self.c * u[0], x[1, 0] - self.c * u[1]])
-        vel = np.array([x[0, 1] - self.c * du[0], x[1, 1] - self.c * du[1]])
-        return pos, vel
+        return self._unshift_list(x.tolist(), t)[:2]
+
+    def _unshift_list(self, x: list, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position and velocity (unshifted) and the encoder tilt (alpha, beta) at ``t``."""
+        ux, uy = self._axis_tilt_at(t)
+        dux, duy = self._axis_tilt_rate_at(t)
+        c = self.c
+        (p0, v0), (p1, v1) = x
+        return (np.array([p0 - c * ux, p1 - c * uy]), np.array([v0 - c * dux, v1 - c * duy]),
+                np.array([-uy, ux]))
 
     def estimate(self, t: float) -> Estimate:
         """The estimate predicted to ``t`` (the time the next command acts)."""
         if not self.initialised:
-            x, std = np.zeros((2, 2)), np.full(2, np.inf)
+            x, std = [[0.0, 0.0], [0.0, 0.0]], np.full(2, np.inf)
         else:
-            x, P = self._predict_states(t)
-            std = np.sqrt(P[:, 0, 0])
-        pos, vel = self._unshift(x, t)
+            x, P = self._states_at(t)
+            std = np.sqrt(np.array([P[0][0][0], P[1][0][0]]))
+        pos, vel, tilt = self._unshift_list(x, t)
         return Estimate(
-            t=float(t), position=pos, velocity=vel, std=std, tilt=self.tilt_at(t),
+            t=float(t), position=pos, velocity=vel, std=std, tilt=tilt,
             measured=self.measured.copy(), fresh=self.fresh, status=self.status_at(t),
-            model_position=x[:, 0].copy(), model_velocity=x[:, 1].copy(),
+            model_position=np.array([x[0][0], x[1][0]]),
+            model_velocity=np.array([x[0][1], x[1][1]]),
         )
 
     def covariance(self) -> np.ndarray:

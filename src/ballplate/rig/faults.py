@@ -39,6 +39,7 @@ Examples
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Iterable
 from typing import Any
 
@@ -217,6 +218,18 @@ class FaultInjector:
         for f in self._volts:
             volts = f.on_volts(volts)
         return volts
+
+    def quiet_until(self, tick: int) -> int:
+        """The first physics tick from ``tick`` on at which :meth:`on_step` acts (a fault
+        begins or ends), or ``tick`` while a fault changes the voltages: until then the
+        board may skip the call (``SimulatedBoard.fast_periods``)."""
+        if self._volts:
+            return tick
+        nxt = self._pending[0].begin_tick if self._pending else sys.maxsize
+        for e in self._active:
+            if e.end_tick is not None:
+                nxt = min(nxt, e.end_tick)
+        return nxt
 
     def _hooks(self) -> None:
         self._volts = [e.fault for e in self._active if hasattr(e.fault, "on_volts")]

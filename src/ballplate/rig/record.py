@@ -63,6 +63,8 @@ def _plain(value: Any) -> Any:
 
 
 def _fmt(v: Any) -> str:
+    if type(v) is float:  # the common case first (a row is mostly Python floats)
+        return repr(v) if v == v else "nan"
     if v is None:
         return ""
     if isinstance(v, bool | np.bool_):

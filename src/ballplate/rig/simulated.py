@@ -24,6 +24,7 @@ from ballplate.interfaces import (
     CAP_SETTLE_LEVEL,
     CAP_STATUS,
     CAP_TRUTH,
+    CAP_WINDOWS,
     Frame,
 )
 
@@ -190,6 +191,10 @@ class SimulatedBoard:
         """``imperfections.command_delay`` in physics ticks, rounded up to inner ticks."""
         self.pending: deque[tuple[int, float, float]] = deque()
         """Tilt commands on their way to the board: ``(tick due, alpha, beta)``."""
+        self._w = np.zeros(18)  # the compiled kernel's firmware state (board_kernel.W_*)
+        self._volts = np.zeros(2)
+        self._cfg: Any = None
+        self._cfg_key: Any = None
 
     def tilt(self, alpha: float, beta: float) -> None:
         """A tilt reference (rad) sent now; it reaches the firmware ``command_delay`` later."""
@@ -246,10 +251,7 @@ class SimulatedBoard:
 
     def step(self) -> None:
         """One inner period: firmware tick on the encoders, then the plant under its volts."""
-        pending = self.pending
-        while pending and pending[0][0] <= self.tick:
-            _, a, b = pending.popleft()
-            self.firmware.tilt(a, b)
+        self._deliver_due()
         volts = self.firmware.tick(self._reading)
         if self.faults is not None:
             volts = self.faults.on_step(self, volts)
@@ -267,10 +269,144 @@ class SimulatedBoard:
         self._reading = self.encoder_reading()
         self.firmware.sense(self._reading)
 
-    def run_to(self, tick: int) -> None:
-        """Step until the board's tick reaches ``tick`` (whole inner periods)."""
+    def run_to(self, tick: int, stop_on_exit: bool = False) -> None:
+        """Step until the board's tick reaches ``tick`` (whole inner periods).
+
+        The inner periods :meth:`fast_periods` allows run in one compiled call
+        (:func:`ballplate.rig.board_kernel.board_run`, the same run bit for bit);
+        the others in Python (:meth:`step`).  ``stop_on_exit``: stop after the inner
+        period in which the ball left the plate.
+        """
         while self.tick < tick:
-            self.step()
+            if stop_on_exit and self.plant.status != "ok":
+                return
+            self._deliver_due()
+            n = self.fast_periods(tick)
+            if n > 0:
+                self._run_compiled(n, stop_on_exit)
+            else:
+                self.step()
+
+    compiled = True
+    """Run :meth:`run_to`'s quiet inner periods in the compiled kernel (False: always
+    :meth:`step`, the Python reference)."""
+
+    def fast_periods(self, tick: int) -> int:
+        """How many inner periods from now the compiled kernel may run towards ``tick``.
+
+        Zero while a feature it does not cover is on: motor mode, an armed watchdog
+        about to trip, a fault that changes the voltages (or one that begins or ends
+        in the next period), a PID with a rate limit or conditional anti-windup.
+        Otherwise every period up to ``tick`` that starts before the next command
+        arrives, the next fault event and the watchdog's deadline.
+        """
+        if not self.compiled:
+            return 0
+        fw = self.firmware
+        if fw.motor_mode or self._kernel_config() is None:
+            return 0
+        n_per = self.steps_per_inner
+        now = self.tick
+        limit = tick
+        if self.pending:
+            limit = min(limit, self.pending[0][0])
+        if self.faults is not None:
+            limit = min(limit, self.faults.quiet_until(now))
+        n = -((now - limit) // n_per)  # periods starting before `limit`
+        if fw.armed and not fw.watchdog_tripped:
+            n = min(n, fw._last_heard + math.floor(fw._watchdog_ticks) - fw.ticks + 1)
+        return max(0, n)
+
+    def _deliver_due(self) -> None:
+        """Commands whose delay ran out reach the firmware now."""
+        pending = self.pending
+        while pending and pending[0][0] <= self.tick:
+            _, a, b = pending.popleft()
+            self.firmware.tilt(a, b)
+
+    def _kernel_config(self) -> Any:
+        """The kernel's configuration array for the firmware as it is, or None if the
+        kernel cannot run it (a PID with a rate limit or conditional anti-windup)."""
+        fw = self.firmware
+        pa, pb = fw.pids
+        key = self._cfg_key
+        if (key is not None and key[0] is pa and key[1] is pb and key[2] is pa.gains
+                and key[3] is pb.gains and key[4] == fw._step):
+            return self._cfg
+        from ballplate.rig import board_kernel as bk
+
+        for pid in (pa, pb):
+            if (pid.antiwindup != "back_calculation" or math.isfinite(pid.rate_max)
+                    or pid.dt != fw.inner_dt):
+                return None
+        cfg = np.zeros(bk.CFG_LEN)
+        for a, pid in enumerate((pa, pb)):
+            g = pid.gains
+            cfg[bk.G_GAINS + 6 * a:bk.G_GAINS + 6 * a + 6] = (g.kp, g.ki, g.kd, g.tf, g.b,
+                                                                pid.tt)
+        cfg[bk.G_STEP] = fw._step
+        cfg[bk.G_UMIN] = pa.u_min
+        cfg[bk.G_UMAX] = pa.u_max
+        if (pb.u_min, pb.u_max) != (pa.u_min, pa.u_max):
+            return None
+        cfg[bk.G_DT] = fw.inner_dt
+        cfg[bk.G_SPI] = self.steps_per_inner
+        cfg[bk.G_PHYS_DT] = self.physics_dt
+        self._cfg = cfg
+        self._cfg_key = (pa, pb, pa.gains, pb.gains, fw._step)
+        return cfg
+
+    def _run_compiled(self, n: int, stop_on_exit: bool) -> None:
+        """``n`` inner periods in :func:`~ballplate.rig.board_kernel.board_run`: the
+        firmware's state packed into its array and written back, captures snapshot."""
+        from ballplate.model.kernels import STATE_LEN, readings
+        from ballplate.rig import board_kernel as bk
+
+        fw, plant = self.firmware, self.plant
+        pa, pb = fw.pids
+        w = self._w
+        w[0:bk.W_READ + 2] = (
+            *fw._ref, *fw._target, *fw._crank_ref, pa.integral, pb.integral,
+            pa.dterm, pb.dterm, pa.u, pb.u,
+            math.nan if pa._y_prev is None else pa._y_prev,
+            math.nan if pb._y_prev is None else pb._y_prev,
+            1.0 if pa._fresh else 0.0, 1.0 if pb._fresh else 0.0, *self._reading)
+        caps: list[int] = []
+        if self.frames is not None:
+            last = self.tick + n * self.steps_per_inner
+            k, c = self._next_frame, self._next_capture
+            while c <= last:
+                caps.append(c)
+                k += 1
+                c = self.frames.capture_tick(k)
+        cap = np.array(caps, dtype=np.int64)
+        snaps = np.empty((len(caps), STATE_LEN))
+        start = self.tick
+        done, taken = bk.board_run(plant._p, plant._tab, plant._s, w, self._cfg, start, n, cap,
+                                   snaps, stop_on_exit, self._volts)
+        self.tick = start + done * self.steps_per_inner
+        plant._steps += self.tick - start
+        (r0, r1, _, _, c0, c1, i0, i1, d0, d1, u0, u1, y0, y1, _, _,
+         e0, e1) = w.tolist()
+        fw._ref = [r0, r1]
+        fw._crank_ref = [c0, c1]
+        for pid, i, d, u, y, c in ((pa, i0, d0, u0, y0, c0), (pb, i1, d1, u1, y1, c1)):
+            pid.integral, pid.dterm, pid.u, pid._y_prev, pid._r_prev = i, d, u, y, c
+            pid._fresh = False
+        fw.ticks += done
+        v0, v1 = self._volts.tolist()
+        fw.volts = (v0, v1)
+        for j in range(taken):
+            buf = np.empty(8)
+            row = snaps[j]
+            readings(plant._p, row, buf)
+            self.captures.append((self._next_frame, caps[j] * self.physics_dt, {
+                "ball_pos": row[0:2].copy(), "ball_vel": row[2:4].copy(),
+                "tilt": buf[0:2].copy(), "measured_tilt": buf[4:6].copy()}))
+            self._next_frame += 1
+            self._next_capture = self.frames.capture_tick(self._next_frame)
+        self._reading = (e0, e1)
+        fw.sense(self._reading)
 
     def _snapshot_due(self) -> None:
         """Snapshot every frame whose capture tick is now."""
@@ -323,7 +459,7 @@ class SimulatedRig:
         :meth:`mismatched` sets it.
 
     Capabilities (``ballplate.interfaces``): ``truth``, ``status``,
-    ``settle_level``, ``roi`` when it renders, and ``alarms`` once faults are
+    ``settle_level``, ``roi`` and ``windows`` when it renders, and ``alarms`` once faults are
     injected (:meth:`inject_faults`, ``docs/faults.md``).
 
     Examples
@@ -365,7 +501,7 @@ class SimulatedRig:
         self.frames = self.board.attach_camera()
         # roi only when frames are rendered (the fast path's frames have no image)
         self.capabilities = frozenset({CAP_TRUTH, CAP_STATUS, CAP_SETTLE_LEVEL}
-                                      | ({CAP_ROI} if render else set()))
+                                      | ({CAP_ROI, CAP_WINDOWS} if render else set()))
         self.renderer = None
         if render:
             from ballplate.vision.camera import Camera
@@ -520,34 +656,46 @@ class SimulatedRig:
         return False
 
     # -- FrameSource --
-    def read(self, roi: tuple[int, int, int, int] | None = None) -> Frame | None:
-        """Advance to the next frame's delivery and return it (None once the ball left)."""
+    def read(self, roi: tuple[int, int, int, int] | None = None,
+             windows: Any = None) -> Frame | None:
+        """Advance to the next frame's delivery and return it (None once the ball left).
+
+        ``roi`` ``(u0, v0, w, h)``: render only that patch.  ``windows``: further
+        patches of the same frame, in ``frame.windows`` (with a ``roi`` only: without
+        one the whole frame is rendered, which holds them all).
+        """
         if self._closed or (self.ball_on_plate and self.plant.status != "ok"):
             return None
         board, k, faults = self.board, self._next, self.faults
         if faults is not None:  # frames that never arrive
             k = faults.next_frame(k)
-        due = self.frames.delivery_tick(k)
-        while board.tick < due:
-            board.step()
-            if self.ball_on_plate and self.plant.status != "ok":
-                return None
+        board.run_to(self.frames.delivery_tick(k), stop_on_exit=self.ball_on_plate)
+        if self.ball_on_plate and self.plant.status != "ok":
+            return None
         _, t_cap, truth = board.capture(k)
         self._next = k + 1
         if faults is not None:  # what the scene shows (an occluded ball is not visible)
             truth = faults.frame_truth(t_cap, truth)
+        wins: tuple = ()
         if self.renderer is None:
             image = np.zeros((0, 0), np.uint8)
             origin = (0, 0)
         else:
             opts = _NO_OPTIONS if faults is None else faults.frame_options(t_cap, truth)
-            image = self.renderer.render(truth["tilt"],
-                                         truth["ball_pos"] if self.ball_on_plate else None,
-                                         ball_vel=truth["ball_vel"], roi=roi, t=t_cap, **opts)
+            ball = truth["ball_pos"] if self.ball_on_plate else None
+            if windows and roi is not None:  # one frame's patches, one noise draw
+                image, *patches = self.renderer.render_windows(
+                    truth["tilt"], ball, rois=[roi, *windows], ball_vel=truth["ball_vel"],
+                    t=t_cap, **opts)
+                wins = tuple(((int(w[0]), int(w[1])), p)
+                             for w, p in zip(windows, patches, strict=True))
+            else:
+                image = self.renderer.render(truth["tilt"], ball, ball_vel=truth["ball_vel"],
+                                             roi=roi, t=t_cap, **opts)
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
         t_seen = t_cap
         if self.believed_latency is not None:  # stamped as a real camera: delivery - latency
             truth = {**truth, "t_capture": t_cap, "latency": board.t - t_cap}
             t_seen = board.t - self.believed_latency
         return Frame(image=image, t_capture=t_seen, index=k, origin=origin,
-                     t_delivery=board.t, truth=truth)
+                     t_delivery=board.t, truth=truth, windows=wins)

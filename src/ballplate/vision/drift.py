@@ -34,7 +34,13 @@ from ballplate.config import POSITIVE, Bounds, param
 from ballplate.model.dynamics import plate_to_world
 from ballplate.vision.camera import Camera
 
-__all__ = ["DriftConfig", "DriftWatch", "correct_pose", "marker_world"]
+__all__ = ["WINDOW_MARGIN_PX", "DriftConfig", "DriftWatch", "correct_pose", "marker_world"]
+
+WINDOW_MARGIN_PX = 8
+"""How much wider than a marker's search square :meth:`DriftWatch.windows` asks for, px.
+Assumption: the window is placed from the latest encoder tilt, up to one frame and the
+latency before the capture; at the 3 rad/s slew limit that is 0.12 rad, which moves the
+eq. 10 camera's markers by 3.5 px (1.7 px per 0.06 rad, measured); 8 px covers it twice."""
 
 
 @dataclass(frozen=True)
@@ -201,11 +207,55 @@ class DriftWatch:
             found[near] = np.nan
         return W, exp, found
 
+    def windows(self, cam: Camera, tilt: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """The patches of a frame a check reads, ``(u0, v0, w, h)`` px, for a frame source
+        that renders windows (``CAP_WINDOWS``): each marker's search square around where
+        ``cam`` puts it at ``tilt`` (rad, a guess of the capture's: the latest encoder
+        tilt), widened by :data:`WINDOW_MARGIN_PX` for the tilt's change until the capture.
+        :meth:`check` uses them only where they hold the squares it searches."""
+        h, w = cam.shape[:2]
+        s = int(math.ceil(self.config.search_px)) + WINDOW_MARGIN_PX
+        out = []
+        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+            if not (math.isfinite(eu) and math.isfinite(ev)):
+                continue
+            x0, y0 = max(round(eu) - s, 0), max(round(ev) - s, 0)
+            x1, y1 = min(round(eu) + s + 1, w), min(round(ev) + s + 1, h)
+            if x1 > x0 and y1 > y0:
+                out.append((x0, y0, x1 - x0, y1 - y0))
+        return out
+
+    def _from_windows(self, cam: Camera, frame, tilt: np.ndarray) -> np.ndarray | None:
+        """The frame's windows pasted on a blank sensor, or None unless they hold every
+        square :func:`~ballplate.vision.detect.detect_markers` searches (the same squares
+        of the same frame: the same result as on the whole frame)."""
+        h, w = cam.shape[:2]
+        img = np.zeros((h, w), np.uint8)
+        have = np.zeros((h, w), bool)
+        for (u0, v0), patch in frame.windows:
+            ph, pw = patch.shape[:2]
+            img[v0:v0 + ph, u0:u0 + pw] = patch
+            have[v0:v0 + ph, u0:u0 + pw] = True
+        s = int(math.ceil(self.config.search_px))
+        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+            if not (math.isfinite(eu) and math.isfinite(ev)):
+                continue
+            x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
+            x1, y1 = min(int(round(eu)) + s + 1, w), min(int(round(ev)) + s + 1, h)
+            if x1 > x0 and y1 > y0 and not have[y0:y1, x0:x1].all():
+                return None
+        return img
+
     def check(self, loop, frame, tilt: np.ndarray, ball_uv=None) -> None:
-        """Check one whole frame; alarms, corrections and stops go through ``loop``."""
+        """Check one whole frame (or its marker windows, ``frame.windows``); alarms,
+        corrections and stops go through ``loop``."""
         cam = loop.locator.camera
         img = np.asarray(frame.image)
-        if img.shape != cam.shape or tuple(frame.origin) != (0, 0):
+        if frame.windows and img.ndim == 2:
+            img = self._from_windows(cam, frame, tilt)
+            if img is None:
+                return  # the tilt moved more than the margin: no check on this frame
+        elif img.shape != cam.shape or tuple(frame.origin) != (0, 0):
             return  # not a whole frame (a camera that cannot give one is not watched)
         cfg = self.config
         W, exp, found = self.measure(cam, img, tilt, ball_uv)

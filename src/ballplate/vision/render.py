@@ -476,17 +476,56 @@ class Renderer:
         """
         if self.scene is not None:
             return self._render_scene(tilt, ball_pos, ball_vel, lighting, occluder, roi, t)
+        return self._render_grey(tilt, ball_pos, ball_vel, lighting, occluder, [roi])[0]
+
+    def render_windows(self, tilt, ball_pos=None, *, rois, ball_vel=(0.0, 0.0),
+                       lighting: float = 1.0, occluder=None, t: float | None = None,
+                       ) -> list[np.ndarray]:
+        """Several patches of one frame: each the same pixels as that crop of :meth:`render`'s
+        full frame (one noise draw for them all, as one frame).
+
+        ``rois``: ``(x0, y0, w, h)`` px each, inside the sensor; the other arguments as
+        :meth:`render`'s.  With a :class:`~ballplate.vision.scene.Scene` the full frame is
+        rendered and cropped.
+
+        Examples
+        --------
+        >>> from ballplate.model.params import RigParams
+        >>> from ballplate.vision.camera import Camera
+        >>> p = RigParams()
+        >>> a = Renderer(Camera.from_params(p), p, seed=1)
+        >>> b = Renderer(Camera.from_params(p), p, seed=1)
+        >>> full = a.render((0.01, 0.0), (0.02, 0.0))
+        >>> ball, corner = b.render_windows((0.01, 0.0), (0.02, 0.0),
+        ...                                 rois=[(330, 220, 64, 64), (0, 0, 40, 30)])
+        >>> bool((ball == full[220:284, 330:394]).all()), bool((corner == full[:30, :40]).all())
+        (True, True)
+        """
+        if self.scene is not None:
+            full = self._render_scene(tilt, ball_pos, ball_vel, lighting, occluder, None, t)
+            out = []
+            for r in rois:
+                x0, y0, w, h = (int(v) for v in r)
+                out.append(full[y0:y0 + h, x0:x0 + w].copy())
+            return out
+        return self._render_grey(tilt, ball_pos, ball_vel, lighting, occluder, list(rois))
+
+    def _render_grey(self, tilt, ball_pos, ball_vel, lighting, occluder, rois) -> list:
+        """The grey renderer: one scene set-up and noise draw, one kernel call per roi."""
         cam = self.camera
         offs = self.rng.integers(0, _NOISE_PAD, size=2)
         oy, ox = int(offs[0]), int(offs[1])
-        if roi is None:
-            x0, y0, w, h = 0, 0, cam.width, cam.height
-        else:
+        boxes = []
+        for roi in rois:
+            if roi is None:
+                boxes.append((0, 0, cam.width, cam.height))
+                continue
             x0, y0, w, h = (int(r) for r in roi)
             if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > cam.width or y0 + h > cam.height:
                 raise ValueError(
                     f"roi {tuple(roi)} must lie inside the {cam.width}x{cam.height} sensor"
                 )
+            boxes.append((x0, y0, w, h))
         tilt = np.asarray(tilt, dtype=float).reshape(2)
         st = self.style
         R = plate_rotation(tilt)  # eq. 11
@@ -504,16 +543,19 @@ class Renderer:
             st.ambient + st.diffuse * self._light[2]
         )
         occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
-        out = np.empty((h, w), dtype=np.uint8)
-        _kernel(
-            out, x0, y0, Hinv, float(self.params.plate.half_width),
-            st.plate_grey * ls, st.floor_grey, edge_scale,
-            np.ascontiguousarray(MARKERS_PLATE), st.marker_radius, st.marker_grey * ls, mk_box,
-            conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv, self._light,
-            st.ball_grey, st.ambient, st.diffuse, ball_box,
-            occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
-        )
-        return out
+        outs = []
+        for x0, y0, w, h in boxes:
+            out = np.empty((h, w), dtype=np.uint8)
+            _kernel(
+                out, x0, y0, Hinv, float(self.params.plate.half_width),
+                st.plate_grey * ls, st.floor_grey, edge_scale,
+                np.ascontiguousarray(MARKERS_PLATE), st.marker_radius, st.marker_grey * ls,
+                mk_box, conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv,
+                self._light, st.ball_grey, st.ambient, st.diffuse, ball_box,
+                occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
+            )
+            outs.append(out)
+        return outs
 
     def _render_scene(self, tilt, ball_pos, ball_vel, lighting, occluder, roi, t):
         """:meth:`Renderer.render` with a :class:`~ballplate.vision.scene.Scene`."""
