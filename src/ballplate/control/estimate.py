@@ -318,12 +318,14 @@ class BallEstimator:
         """
         cfg = self.config
         self.fresh = False
-        if position is None or not np.all(np.isfinite(position)):
+        if position is None:
             return False
         z = np.asarray(position, float)
+        zx, zy = z.tolist()
+        if not (math.isfinite(zx) and math.isfinite(zy)):
+            return False
         # filter state is the shifted position p + c u (see class docstring)
         ux, uy = self._axis_tilt_at(t_capture)
-        zx, zy = z.tolist()
         c = self.c
         zs0, zs1 = zx + c * ux, zy + c * uy
         r = cfg.meas_sigma**2

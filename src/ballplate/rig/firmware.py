@@ -178,6 +178,7 @@ class Firmware:
         self.volts = (0.0, 0.0)
         self._reading = (0.0, 0.0)
         self._tilt_read: tuple[float, float] | None = None
+        self._linkage: Any = None  # the compiled linkage and its arrays (_linkage_tilt)
 
     # ---- clock ----------------------------------------------------------------------
     @property
@@ -412,10 +413,17 @@ class Firmware:
         self._crank_ref = [float(c[0]), float(c[1])]
 
     def _linkage_tilt(self) -> tuple[float, float]:
-        from ballplate.model.dynamics import tilt_from_crank
+        """``tilt_from_crank`` of the reading, float32: its compiled call, on arrays kept."""
+        if self._linkage is None:
+            from ballplate.model.kernels import geometry, linkage_many
 
-        m = tilt_from_crank(self.params, np.array(self._reading))
-        return f32(m[0]), f32(m[1])
+            self._linkage = (linkage_many, geometry(self.params), np.empty((1, 2)),
+                             np.empty((1, 2, 3)))
+        many, geo, flat, out = self._linkage
+        flat[0] = self._reading
+        many(*geo, flat, out)
+        a, b = out[0, :, 0].tolist()
+        return f32(a), f32(b)
 
     @staticmethod
     def _crank_gains(g: Any, ratio: float) -> Any:

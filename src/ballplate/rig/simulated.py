@@ -193,6 +193,9 @@ class SimulatedBoard:
         """Tilt commands on their way to the board: ``(tick due, alpha, beta)``."""
         self._w = np.zeros(18)  # the compiled kernel's firmware state (board_kernel.W_*)
         self._volts = np.zeros(2)
+        self._caps = np.zeros(4, np.int64)  # capture ticks one kernel call snapshots
+        self._snaps = np.zeros((4, 17))  # their plant states (kernels.STATE_LEN)
+        self._rbuf = np.zeros(8)  # readings of a snapshot (kernels.readings)
         self._cfg: Any = None
         self._cfg_key: Any = None
 
@@ -371,19 +374,26 @@ class SimulatedBoard:
             math.nan if pa._y_prev is None else pa._y_prev,
             math.nan if pb._y_prev is None else pb._y_prev,
             1.0 if pa._fresh else 0.0, 1.0 if pb._fresh else 0.0, *self._reading)
-        caps: list[int] = []
+        caps = self._caps
+        nc = 0
+        after = -1  # the capture tick after the last one asked for
         if self.frames is not None:
             last = self.tick + n * self.steps_per_inner
             k, c = self._next_frame, self._next_capture
             while c <= last:
-                caps.append(c)
+                if nc == len(caps):
+                    caps = self._caps = np.concatenate([caps, caps])
+                caps[nc] = c
+                nc += 1
                 k += 1
                 c = self.frames.capture_tick(k)
-        cap = np.array(caps, dtype=np.int64)
-        snaps = np.empty((len(caps), STATE_LEN))
+            after = c
+        if len(self._snaps) < nc:
+            self._snaps = np.empty((len(caps), STATE_LEN))
+        snaps = self._snaps
         start = self.tick
-        done, taken = bk.board_run(plant._p, plant._tab, plant._s, w, self._cfg, start, n, cap,
-                                   snaps, stop_on_exit, self._volts)
+        done, taken = bk.board_run(plant._p, plant._tab, plant._s, w, self._cfg, start, n,
+                                   caps[:nc], snaps, stop_on_exit, self._volts)
         self.tick = start + done * self.steps_per_inner
         plant._steps += self.tick - start
         (r0, r1, _, _, c0, c1, i0, i1, d0, d1, u0, u1, y0, y1, _, _,
@@ -396,15 +406,16 @@ class SimulatedBoard:
         fw.ticks += done
         v0, v1 = self._volts.tolist()
         fw.volts = (v0, v1)
+        buf = self._rbuf
         for j in range(taken):
-            buf = np.empty(8)
             row = snaps[j]
-            readings(plant._p, row, buf)
-            self.captures.append((self._next_frame, caps[j] * self.physics_dt, {
+            readings(plant._p, row, buf)  # the plant's own readings of that state
+            self.captures.append((self._next_frame, int(caps[j]) * self.physics_dt, {
                 "ball_pos": row[0:2].copy(), "ball_vel": row[2:4].copy(),
                 "tilt": buf[0:2].copy(), "measured_tilt": buf[4:6].copy()}))
             self._next_frame += 1
-            self._next_capture = self.frames.capture_tick(self._next_frame)
+            self._next_capture = (after if j == nc - 1
+                                  else self.frames.capture_tick(self._next_frame))
         self._reading = (e0, e1)
         fw.sense(self._reading)
 

@@ -1516,10 +1516,10 @@ def detect_markers(
             continue  # cut by the search square: not a whole dot
         blob = (labels == k).astype(np.uint8) * 255
         fg = cv2.mean(patch, blob)[0]
-        bg = cv2.mean(patch, cv2.bitwise_not(cv2.dilate(blob, kernel, iterations=2)))[0]
+        mask = cv2.dilate(blob, kernel, iterations=2)  # the dot and a 2 px ring
+        bg = cv2.mean(patch, cv2.bitwise_not(mask))[0]
         if fg - bg < min_contrast:
             continue
-        mask = cv2.dilate(blob, kernel, iterations=2)
         wts = (patch.astype(np.float32) - np.float32(bg)) / np.float32(0.6 * (fg - bg))
         np.clip(wts, 0.0, 1.0, out=wts)
         wts[mask == 0] = 0.0
