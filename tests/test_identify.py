@@ -155,3 +155,31 @@ def test_cli_bad_input_exit_2(tmp_path):
     assert r.exit_code == 2 and "--write needs --rig" in r.output
     r = CliRunner().invoke(main, ["identify", "--seed", "-1"])
     assert r.exit_code == 2
+
+
+def test_dense_reference_follows_the_model_between_encoder_readings():
+    from types import SimpleNamespace
+
+    from scipy.interpolate import CubicSpline
+
+    belief = RigParams()
+    design = design_inner_pid(belief)
+    cfg = IdentifyConfig()
+    script = ident_mod._excitation(cfg, 0, np.zeros(2))
+    t_cmd = np.arange(0.0, ident_mod.excitation_duration(cfg), 0.02)  # one a frame
+    cmds = np.column_stack([t_cmd, [np.nan_to_num(script(t)) for t in t_cmd]])
+    x = np.array([1.1, 0.03, 0.25, 1.5])
+    p = ident_mod.fitted_params(belief, 0, x)
+    grid = np.arange(0.0, t_cmd[-1], 0.002)  # every inner tick
+    truth = ident_mod.replay_inner(p, design, cmds, grid)
+    smp = np.column_stack([t_cmd, ident_mod.replay_inner(p, design, cmds, t_cmd)])
+    skip = ident_mod.LEAD_IN + cfg.step_time
+    inner = [{"samples": smp, "t": t_cmd[t_cmd >= skip], "axis": 0,
+              "fit": SimpleNamespace(x=x), "commands": cmds}]
+    t_ref, ref = ident_mod.dense_reference(belief, design, inner, smp)
+    sel = (grid >= skip) & (grid <= t_cmd[-1] - 0.04)
+    dense = CubicSpline(t_ref, ref, axis=0)(grid[sel])[:, 0]
+    plain = CubicSpline(t_cmd, smp[:, 1:], axis=0)(grid[sel])[:, 0]
+    err_plain = np.max(np.abs(plain - truth[sel, 0]))
+    assert err_plain > 2e-4  # rad: a 9 Hz chirp read at 50 Hz is missed between readings
+    assert np.max(np.abs(dense - truth[sel, 0])) < 1e-3 * err_plain

@@ -67,7 +67,7 @@ from ballplate.model.identify import (
     fit_delay,
     fit_least_squares,
     fit_quadratic,
-    fit_rolls,
+    fit_roll_traces,
     inertia_ratio,
 )
 
@@ -550,6 +550,7 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     lower, upper = np.array([0.25, -0.5, 0.0, 0.0]), np.array([4.0, 0.5, 2.0, 10.0])
     fit = fit_least_squares(lambda x: model(x) - meas, x0, lower, upper,
                             diff_step=1e-2, max_nfev=40)
+    bias = np.zeros(4)
     if bias_check and belief.imperfections.encoder_quantisation:
         # the model's error: replay the fitted rig with quantised encoders (as the data
         # are), fit the smooth model to that, and remove the difference; its size adds to
@@ -564,13 +565,77 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
         again = fit_least_squares(lambda x: model(x) - synth, x0, lower, upper,
                                   diff_step=1e-2, max_nfev=40)
         err = again.x - fit.x
-        x = fit.x
+        bias = err
+        # the inertia's error there is removed from it (a parametric bootstrap's bias
+        # correction, bench_identify: it takes the time constant's worst error from 3 %
+        # to ...); the dead zone, backlash and gain trade against each other along a
+        # flat valley of the cost, so their one-replicate error is not a correction,
+        # only a width
+        x = fit.x.copy()
+        x[0] = min(max(x[0] - err[0], lower[0]), upper[0])
         half = np.hypot(0.5 * (fit.ci95[:, 1] - fit.ci95[:, 0]), 1.96 * err)
         fit = LeastSquaresFit(x, np.column_stack([np.maximum(x - half, lower),
                                                   np.minimum(x + half, upper)]),
                               fit.cov, fit.residuals)
     return {"fit": fit, "model": model(fit.x), "t": t_s, "measured": meas, "commands": commands,
-            "samples": samples, "axis": axis}
+            "samples": samples, "axis": axis, "bias": bias}
+
+
+def fitted_params(belief: Any, axis: int, x: np.ndarray, smooth: bool = True) -> Any:
+    """The belief with one axis's inner-loop fit (:func:`fit_inner_axis`'s ``x``) adopted;
+    ``smooth``: encoders not quantised."""
+    from dataclasses import replace
+
+    e = list(belief.imperfections.motor_gain_error)
+    e[axis] = float(x[1])
+    p = belief.with_values({"motor.inertia": belief.motor.inertia * float(x[0]),
+                            "imperfections.motor_gain_error": e,
+                            "imperfections.motor_dead_zone": float(x[2]),
+                            "imperfections.backlash": 1e-3 * float(x[3])})
+    if smooth:
+        p = p.replace(imperfections=replace(p.imperfections, encoder_quantisation=False))
+    return p
+
+
+def dense_reference(belief: Any, design: Any, inner: list[dict], samples: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The plate tilt at every inner-loop tick through the inner-loop excitations, for the
+    latency fit: the encoders are read once a frame (50 Hz) and a cubic spline through
+    them misses a 9 Hz chirp's shape between readings by up to 0.5 ms of delay.  Within
+    each fitted excitation the spline of the readings is corrected by the fitted model's
+    own shape between them (:func:`replay_inner` of the fit at every inner tick, where
+    the board reads its encoders, less the spline of the same replay at the reading
+    times); elsewhere the readings as they are.  A 2 ms tick against a 9 Hz chirp leaves
+    a spline error of about 1e-6 of the amplitude.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Times (s, rig clock) and tilts (n, 2), rad.
+    """
+    from scipy.interpolate import CubicSpline
+
+    step = 1.0 / float(belief.rates.inner_hz)
+    t_all, tilt_all = samples[:, 0], samples[:, 1:]
+    keep = np.ones(len(t_all), bool)
+    parts_t, parts_x = [], []
+    for r in inner:
+        smp = r["samples"]
+        ts = smp[:, 0]
+        used = ts >= r["t"][0]
+        ts_u = ts[used]
+        grid = ts_u[0] + step * np.arange(int((ts_u[-1] - ts_u[0]) / step - 0.5))
+        p = fitted_params(belief, r["axis"], r["fit"].x)
+        both = replay_inner(p, design, r["commands"], np.concatenate([ts, grid]))
+        at_s, dense = both[:len(ts)][used], both[len(ts):]
+        corr = dense - CubicSpline(ts_u, at_s, axis=0)(grid)
+        parts_t.append(grid)
+        parts_x.append(CubicSpline(ts_u, smp[used, 1:], axis=0)(grid) + corr)
+        keep &= ~((t_all >= grid[0]) & (t_all <= grid[-1]))
+    t_ref = np.concatenate([t_all[keep]] + parts_t)
+    x_ref = np.concatenate([tilt_all[keep]] + parts_x)
+    order = np.argsort(t_ref, kind="stable")
+    return t_ref[order], x_ref[order]
 
 
 def _combine(values: list[float], cis: list[tuple[float, float]]) -> Estimate:
@@ -679,11 +744,13 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     uv = np.array([m[1] for m in ex.w.markers]).reshape(len(t_obs), -1)
     cols = np.mean(np.isfinite(uv), axis=0) > 0.95
     rows_ok = np.all(np.isfinite(uv[:, cols]), axis=1)
-    delay = fit_delay(samples[:, 0], samples[:, 1:], t_obs[rows_ok], uv[rows_ok][:, cols],
-                      max_delay=0.25)
+    t_ref, ref = dense_reference(belief, design, inner, samples)
+    delay = fit_delay(t_ref, ref, t_obs[rows_ok], uv[rows_ok][:, cols], max_delay=0.25)
     est["camera.latency"] = delay.delay
     est["camera.latency_jitter"] = delay.jitter
     data["delay"] = delay
+    data["latency_data"] = {"t_ref": t_ref, "ref": ref, "t_obs": t_obs[rows_ok],
+                            "obs": uv[rows_ok][:, cols]}
     latency = delay.delay.value
     ex.retune(belief.with_values({"camera.latency": latency}, source="identified latency"))
 
@@ -726,9 +793,10 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
                 rolls["traces"].append(roll)
     data["rolls"] = rolls
     if len(rolls["accel"]) >= 5:
-        rf = fit_rolls(np.array(rolls["tilt"]), np.array(rolls["dir"]),
-                       np.array(rolls["accel"]), np.array(rolls["sd"]),
-                       np.array(rolls["axis"]))
+        # a held tilt is known to a count of the encoder (uniform): q / sqrt(12) per roll
+        rf = fit_roll_traces([dict(tr, dir=s) for tr, s in zip(rolls["traces"], rolls["dir"],
+                                                                strict=True)],
+                             tilt_sd=q_tilt / math.sqrt(12.0))
         data["roll_fit"] = rf
         est["ball.inertia_ratio"] = inertia_ratio(rf.gain, belief.g)
         ox, oy = rf.offsets  # beta's offset drives x, -alpha's drives y
@@ -763,10 +831,13 @@ def _roll_data(ex: _Experiment, samples_from, t_a: float, t_b: float, axis: int,
     t = np.array([r["t_s"] - latency for r in rows])
     pos = np.array([r[key] for r in rows])
     smp = np.array(samples_from)
+    sign = 1.0 if axis == 0 else -1.0
     sel = (smp[:, 0] - t0 >= t[0]) & (smp[:, 0] - t0 <= t[-1])
-    tilt = smp[sel, 1 + tilt_idx]
-    u = float(np.mean(tilt)) * (1.0 if axis == 0 else -1.0)
-    return {"t": t, "pos": pos, "u": u, "axis": axis}
+    u = float(np.mean(smp[sel, 1 + tilt_idx])) * sign
+    # the encoder tilt over the window and a frame either side, for the double integral
+    wide = (smp[:, 0] - t0 >= t[0] - 0.05) & (smp[:, 0] - t0 <= t[-1] + 0.05)
+    return {"t": t, "pos": pos, "u": u, "axis": axis, "t_tilt": smp[wide, 0] - t0,
+            "tilt": sign * smp[wide, 1 + tilt_idx]}
 
 
 def random_truth(seed: int, belief: Any = None) -> dict[str, Any]:

@@ -9,9 +9,11 @@ import pytest
 from ballplate.model.identify import (
     Estimate,
     ar1_inflation,
+    double_integral,
     fit_delay,
     fit_least_squares,
     fit_quadratic,
+    fit_roll_traces,
     fit_rolls,
     inertia_ratio,
 )
@@ -90,6 +92,62 @@ def test_fit_rolls_recovers_eq4_gain_offsets_and_resistance():
     exact = fit_rolls(u, s, K * (u + o - 2e-3 * s), np.full(8, 1e-6), ax)
     assert inertia_ratio(exact.gain, g).value == pytest.approx(k_true, abs=1e-9)
     assert exact.offsets[0].value == pytest.approx(1.2e-3, abs=1e-12)
+
+
+def test_double_integral_of_a_ramp():
+    t = np.linspace(0.3, 1.3, 51)
+    # int int (s - 0.3) = (t - 0.3)^3 / 6 from the window's start
+    assert np.allclose(double_integral(t, t - 0.3, t), (t - 0.3) ** 3 / 6, rtol=1e-5, atol=1e-8)
+
+
+def _settling_rolls(rng, K, offsets, mu, tilt_sd=0.0, noise=2e-5):
+    """Roll trajectories on a plate whose tilt still settles (a decaying overshoot of
+    20 % with 0.15 s time constant) and whose held tilt is off by ``tilt_sd`` per roll,
+    integrated exactly (eq. 4 with offsets and rolling resistance)."""
+    traces = []
+    for ax in (0, 1):
+        for u in (0.015, -0.015, 0.03, -0.03):
+            s = np.sign(u)
+            t = 0.12 + np.arange(0.0, 1.1 - 10 * abs(u), 0.02)
+            tau = t - t[0]
+            c = 0.2 * u * np.exp(-t[0] / 0.15)  # the overshoot left at the window's start
+            du = rng.normal(0.0, tilt_sd) if tilt_sd else 0.0
+            # x'' = K (u + du + c exp(-tau / T) + o - mu s), integrated twice in closed form
+            T = 0.15
+            pos = (-0.07 * s + 0.02 * s * tau
+                   + 0.5 * K * (u + du + offsets[ax] - mu * s) * tau**2
+                   + K * c * T * T * (np.exp(-tau / T) - 1 + tau / T))
+            tilt = u + c * np.exp(-tau / T)  # the encoder (without du: it does not see it)
+            traces.append({"t": t, "pos": pos + noise * rng.standard_normal(t.size),
+                           "t_tilt": t, "tilt": tilt, "axis": ax, "dir": s})
+    return traces
+
+
+def test_fit_roll_traces_follows_a_settling_plate_and_covers():
+    g, k_true = 9.81, 0.55
+    K = g / (1 + k_true)
+    offsets, mu = (1.1e-3, -2.3e-3), 2.5e-3
+    exact = fit_roll_traces(_settling_rolls(np.random.default_rng(0), K, offsets, mu,
+                                            noise=0.0))
+    assert exact.gain.value == pytest.approx(K, rel=1e-4)  # linear interpolation of u
+    assert exact.offsets[1].value == pytest.approx(-2.3e-3, abs=1e-6)
+    assert exact.rolling_resistance.value == pytest.approx(mu, abs=1e-6)
+    # the plate's mean tilt over each window instead (the earlier per-roll fit) is biased
+    tr = _settling_rolls(np.random.default_rng(0), K, offsets, mu, noise=0.0)
+    acc = [fit_quadratic(r["t"], r["pos"])[0] for r in tr]
+    mean_fit = fit_rolls(np.array([np.mean(r["tilt"]) for r in tr]),
+                         np.array([r["dir"] for r in tr]), np.array(acc), np.full(8, 1e-4),
+                         np.array([r["axis"] for r in tr]))
+    assert abs(mean_fit.gain.value / K - 1) > 10 * abs(exact.gain.value / K - 1)
+    # intervals with per-roll tilt errors of an encoder count (1.1e-4 rad sd)
+    rng = np.random.default_rng(1)
+    hits = np.zeros(3)
+    for _ in range(40):
+        fit = fit_roll_traces(_settling_rolls(rng, K, offsets, mu, tilt_sd=1.1e-4),
+                              tilt_sd=1.1e-4)
+        hits += [inertia_ratio(fit.gain, g).covers(k_true), fit.offsets[0].covers(1.1e-3),
+                 fit.rolling_resistance.covers(mu)]
+    assert np.all(hits >= 34), hits
 
 
 def test_least_squares_first_order_step_and_coverage():

@@ -255,6 +255,118 @@ def fit_rolls(tilt: np.ndarray, direction: np.ndarray, accel: np.ndarray,
                    a - A @ coef)
 
 
+def double_integral(t_u: np.ndarray, u: np.ndarray, t: np.ndarray, step: float = 1e-3
+                    ) -> np.ndarray:
+    """``U(t) = int_t0^t int_t0^tau u(s) ds dtau`` at times ``t`` (``t0 = t[0]``), ``u``
+    sampled at ``t_u`` and interpolated linearly (trapezoids on a ``step`` grid).
+
+    Examples
+    --------
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> round(float(double_integral(t, np.full(11, 2.0), t)[-1]), 9)   # 2 t^2 / 2 at 1 s
+    1.0
+    """
+    from scipy.integrate import cumulative_trapezoid
+
+    t = np.asarray(t, float)
+    n = max(int(math.ceil((t[-1] - t[0]) / step)), 1)
+    grid = np.linspace(t[0], t[-1], n + 1)
+    ug = np.interp(grid, np.asarray(t_u, float), np.asarray(u, float))
+    v = cumulative_trapezoid(ug, grid, initial=0.0)
+    x = cumulative_trapezoid(v, grid, initial=0.0)
+    return np.interp(t, grid, x)
+
+
+def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> RollFit:
+    """Ball gain, level offsets and rolling resistance from whole roll trajectories.
+
+    Each roll ``j`` (a dict) gives the ball's located positions ``pos`` (m) at
+    capture times ``t`` (s), the encoder tilt of the roll's axis ``tilt`` (rad,
+    signed so that positive tilt accelerates the ball towards +``pos``) at times
+    ``t_tilt`` (s, same clock), its ``axis`` (0 or 1) and direction ``dir``
+    (+-1).  Eq. 4, small angles, with the level offset ``o`` and rolling
+    resistance ``mu`` (as :func:`fit_rolls`), integrated twice from the
+    window's start ``t_j0``::
+
+        pos_j(t) = x_j + v_j (t - t_j0) + K U_j(t) + K (o_axis - mu s_j) (t - t_j0)^2 / 2
+
+    with ``U_j`` the double integral of the measured tilt
+    (:func:`double_integral`): a plate that still moves during the roll (the
+    inner loop settling, its limit cycle on the encoder counts, the supervisor
+    on the other axis) is followed as measured instead of taken as its mean.
+    Linear in ``(K, K o_0, K o_1, K mu)`` and each roll's ``(x_j, v_j)``:
+    least squares; covariance the larger (per parameter) of the residual
+    variance inflated for serial correlation (:func:`ar1_inflation`) and the
+    sandwich :func:`hac_covariance` (``lags`` samples), plus the effect of an error
+    of each roll's tilt that stays through the roll (standard deviation ``tilt_sd``,
+    rad: a tilt known to an encoder count), propagated exactly through the least
+    squares; ratios by the delta method.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> traces = []
+    >>> for j, (u, ax) in enumerate([(0.015, 0), (-0.015, 0), (0.03, 1), (-0.03, 1),
+    ...                              (0.02, 0), (-0.02, 1)]):
+    ...     t = np.arange(0.0, 1.0, 0.02); s = np.sign(u); o = (1e-3, -2e-3)[ax]
+    ...     pos = -0.07 * s + 0.5 * 7.0 * (u + o - 1.5e-3 * s) * t**2
+    ...     traces.append({"t": t, "pos": pos + 1e-5 * rng.standard_normal(t.size),
+    ...                    "t_tilt": t, "tilt": np.full(t.size, u), "axis": ax, "dir": s})
+    >>> fit = fit_roll_traces(traces)
+    >>> round(fit.gain.value, 2), round(1e3 * fit.offsets[1].value, 2)
+    (7.0, -2.0)
+    """
+    n_r = len(traces)
+    axes = np.array([int(tr["axis"]) for tr in traces])
+    have = [i for i in (0, 1) if np.any(axes == i)]
+    n_g = 2 + len(have)
+    cols, ys, blocks = [], [], []
+    for j, tr in enumerate(traces):
+        t = np.asarray(tr["t"], float)
+        tau = t - t[0]
+        U = double_integral(tr["t_tilt"], tr["tilt"], t)
+        A = np.zeros((t.size, n_g + 2 * n_r))
+        A[:, 0] = U
+        A[:, 1 + have.index(int(tr["axis"]))] = 0.5 * tau**2
+        A[:, n_g - 1] = -float(tr["dir"]) * 0.5 * tau**2
+        A[:, n_g + 2 * j] = 1.0
+        A[:, n_g + 2 * j + 1] = tau
+        cols.append(A)
+        ys.append(np.asarray(tr["pos"], float))
+        blocks.append(t.size)
+    A = np.vstack(cols)
+    y = np.concatenate(ys)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    r = y - A @ coef
+    dof = max(y.size - coef.size, 1)
+    infl = max(ar1_inflation(b) for b in np.split(r, np.cumsum(blocks)[:-1]))
+    cov = float(r @ r) / dof * infl * np.linalg.pinv(A.T @ A)
+    hac = hac_covariance(A, r, lags=lags)
+    if tilt_sd > 0.0:  # coef moves by pinv(A) C delta for per-roll tilt errors delta
+        C = 0.5 * A[:, n_g + 1::2] ** 2  # each roll's (t - t_j0)^2 / 2, zero elsewhere
+        B = np.linalg.pinv(A) @ C * (float(coef[0]) * tilt_sd)
+        cov = cov + B @ B.T
+        hac = hac + B @ B.T
+    tf = t95(dof)
+    K = float(coef[0])
+
+    def sd(g: np.ndarray) -> float:  # the larger of the two covariances' variances
+        return math.sqrt(max(float(g @ cov @ g), float(g @ hac @ g), 0.0))
+
+    def ratio(i: int) -> Estimate:  # coef[i] / K by the delta method
+        v = float(coef[i]) / K
+        g = np.zeros(len(coef))
+        g[0], g[i] = -float(coef[i]) / K**2, 1.0 / K
+        half = tf * sd(g)
+        return Estimate(v, (v - half, v + half))
+
+    e0 = np.zeros(len(coef))
+    e0[0] = 1.0
+    half_k = tf * sd(e0)
+    return RollFit(Estimate(K, (K - half_k, K + half_k)),
+                   tuple(ratio(1 + j) for j in range(len(have))), ratio(n_g - 1), r)
+
+
 def inertia_ratio(gain: Estimate, g: float) -> Estimate:
     """``I / (m r^2) = g / K - 1`` from the ball gain (eq. 4), interval mapped through it.
 
@@ -462,9 +574,11 @@ __all__ = [
     "LeastSquaresFit",
     "RollFit",
     "ar1_inflation",
+    "double_integral",
     "fit_delay",
     "fit_least_squares",
     "fit_quadratic",
+    "fit_roll_traces",
     "fit_rolls",
     "hac_covariance",
     "inertia_ratio",
