@@ -8,11 +8,15 @@ and the target.  The latency is compared with the delay the loop really sees
 (``seen_latency``: the camera's latency plus the wait for the board's next inner tick,
 0-2 ms); its error against the camera's parameter is printed too.
 
-    PYTHONPATH=src python bench/bench_identify.py [N_RIGS [FIRST_SEED]]
+    PYTHONPATH=src python bench/bench_identify.py [N_RIGS [FIRST_SEED [SAVE.json]]]
+    PYTHONPATH=src python bench/bench_identify.py merge A.json B.json ...
+
+(the second form prints the table of rigs run in separate processes and saved).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -47,10 +51,34 @@ def one(seed: int, belief: RigParams) -> dict:
         "offset": (max(abs(v - t) for v, t in zip(e["imperfections.level_offset"].value, off,
                                                   strict=True)),
                    e["imperfections.level_offset"].covers(off)),
+        "gain": (max(abs(v - t) for v, t in zip(est["imperfections.motor_gain_error"].value,
+                                                truth.imperfections.motor_gain_error,
+                                                strict=True)),
+                 est["imperfections.motor_gain_error"].covers(
+                     truth.imperfections.motor_gain_error)),
+        "dead_zone": (abs(est["imperfections.motor_dead_zone"].value
+                          - truth.imperfections.motor_dead_zone),
+                      est["imperfections.motor_dead_zone"].covers(
+                          truth.imperfections.motor_dead_zone)),
+        "backlash": (abs(est["imperfections.backlash"].value - truth.imperfections.backlash),
+                     est["imperfections.backlash"].covers(truth.imperfections.backlash)),
+        "mu": (abs(est["imperfections.rolling_resistance"].value
+                   - truth.imperfections.rolling_resistance),
+               est["imperfections.rolling_resistance"].covers(
+                   truth.imperfections.rolling_resistance)),
     }
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "merge":
+        res, walls = [], []
+        for path in sys.argv[2:]:
+            with open(path, encoding="utf-8") as fh:
+                saved = json.load(fh)
+            res += saved["rigs"]
+            walls += [saved["wall"]] * len(saved["rigs"])
+        report(res, float(np.mean(walls)))
+        return
     pin_one_core()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -62,6 +90,14 @@ def main() -> None:
                                                               f" ({'in' if v[1] else 'OUT'})")
                                           for k, v in res[-1].items()), flush=True)
     wall = (time.perf_counter() - t0) / n
+    if len(sys.argv) > 3:
+        with open(sys.argv[3], "w", encoding="utf-8") as fh:
+            json.dump({"rigs": res, "wall": wall}, fh, default=lambda o: o.item())
+    report(res, wall)
+
+
+def report(res: list[dict], wall: float) -> None:
+    n = len(res)
 
     def worst(key):
         return max(r[key][0] for r in res)
@@ -84,6 +120,16 @@ def main() -> None:
               cover(key) >= 0.9)
              for name, key in (("latency", "latency"), ("time constant", "tau"),
                                ("inertia ratio", "k"), ("level offset", "offset"))]
+    rows += [
+        ("motor gain error: worst error / coverage", f"{100 * worst('gain'):.1f} % / "
+         f"{100 * cover('gain'):.0f} %", "- / >= 90 %", cover("gain") >= 0.9),
+        ("dead zone: worst error / coverage", f"{worst('dead_zone'):.3f} V / "
+         f"{100 * cover('dead_zone'):.0f} %", "- / >= 90 %", cover("dead_zone") >= 0.9),
+        ("backlash: worst error / coverage", f"{1e3 * worst('backlash'):.2f} mrad / "
+         f"{100 * cover('backlash'):.0f} %", "- / >= 90 %", cover("backlash") >= 0.9),
+        ("rolling resistance: worst error / coverage", f"{1e3 * worst('mu'):.2f}e-3 / "
+         f"{100 * cover('mu'):.0f} %", "- / >= 90 %", cover("mu") >= 0.9),
+    ]
     rows.append(("wall time per rig (one core), s", f"{wall:.1f}", "-", None))
     print_table(rows, figure=f"worst of {n} rigs")
 

@@ -553,8 +553,8 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     bias = np.zeros(4)
     if bias_check and belief.imperfections.encoder_quantisation:
         # the model's error: replay the fitted rig with quantised encoders (as the data
-        # are), fit the smooth model to that, and remove the difference; its size adds to
-        # the interval
+        # are), fit the smooth model to that from the same start; the difference's size
+        # adds to the interval
         e = list(e0)
         e[axis] = float(fit.x[1])
         pq = belief.with_values({"motor.inertia": J0 * float(fit.x[0]),
@@ -566,13 +566,9 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
                                   diff_step=1e-2, max_nfev=40)
         err = again.x - fit.x
         bias = err
-        # the inertia's error there is removed from it (a parametric bootstrap's bias
-        # correction, bench_identify: it takes the time constant's worst error from 3 %
-        # to ...); the dead zone, backlash and gain trade against each other along a
-        # flat valley of the cost, so their one-replicate error is not a correction,
-        # only a width
-        x = fit.x.copy()
-        x[0] = min(max(x[0] - err[0], lower[0]), upper[0])
+        # one replicate's error is not a correction (subtracting it made a rig's time
+        # constant worse, 2 % -> 9 %, in bench_identify), only a width
+        x = fit.x
         half = np.hypot(0.5 * (fit.ci95[:, 1] - fit.ci95[:, 0]), 1.96 * err)
         fit = LeastSquaresFit(x, np.column_stack([np.maximum(x - half, lower),
                                                   np.minimum(x + half, upper)]),
