@@ -28,16 +28,18 @@ The experiment, in order (docs/identify.md):
    (:func:`ballplate.vision.targets.find_targets`); their image positions are
    a linear image of the plate tilt at capture, the encoders give the tilt
    at delivery: the delay between the two is the latency, its spread the
-   jitter (:func:`ballplate.model.identify.fit_delay`).  Only delivery times
-   are used (a camera's capture stamps are not trusted).
+   jitter (:func:`ballplate.model.identify.fit_delay`), against the encoder
+   readings corrected between them by the fitted inner-loop model
+   (:func:`dense_reference`).  Only delivery times are used (a camera's
+   capture stamps are not trusted).
 4. **Roll tests, each axis**: under closed-loop supervision the ball is held
    at ``-roll_start`` on the axis, the plate is tilted by ``u`` and the ball
    rolls freely across; past ``0.3 roll_start`` the controller catches it and
    holds it there, and the next roll goes back.  Two tilts, both directions.
-   The ball's measured positions give each roll's acceleration; with the
-   encoder tilts they give eq. 4's gain ``g / (1 + I/(m r^2))`` (hence
+   The ball's measured positions against the double integral of the
+   measured encoder tilt give eq. 4's gain ``g / (1 + I/(m r^2))`` (hence
    ``ball.inertia_ratio``), the level offset of each axis and the rolling
-   resistance (:func:`ballplate.model.identify.fit_rolls`).
+   resistance (:func:`ballplate.model.identify.fit_roll_traces`).
 
 A ball that is lost, leaves the plate or cannot be held stops the
 experiment with :class:`IdentifyFailure` (one line).
@@ -462,20 +464,21 @@ def excitation_duration(cfg: IdentifyConfig) -> float:
 
 # ==== fits ===================================================================================
 def replay_inner(params: Any, design: Any, commands: np.ndarray, times: np.ndarray,
-                 preroll: float = 0.4) -> np.ndarray:
+                 preroll: float = 0.4, seed: int = 0) -> np.ndarray:
     """The encoder tilt the plant model would show under ``commands``, at ``times``.
 
     ``commands`` (n, 3): ``(t, alpha, beta)`` sent to the board, ``times`` (m,):
     when the encoders are read (s, same clock; a reading at a command's time is
     taken before it, as the loop does).  The model (``Plant`` under
     ``Firmware`` with ``design``, the board's gains) first holds the first
-    command for ``preroll`` s.  Returns (m, 2) tilts, rad.
+    command for ``preroll`` s; ``seed`` places the gears within their play at
+    the start (``Plant``).  Returns (m, 2) tilts, rad.
     """
     from ballplate.model.sim import Plant
     from ballplate.rig.firmware import Firmware
     from ballplate.rig.simulated import SimulatedBoard
 
-    plant = Plant(params, seed=0)
+    plant = Plant(params, seed=seed)
     board = SimulatedBoard(params, plant, Firmware(params, design=design))
     board.tilt(float(commands[0, 1]), float(commands[0, 2]))
     hz = params.rates.physics_hz
@@ -514,7 +517,8 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     quantised (a smooth model output for the fit; the data's quantisation is
     noise of 1/sqrt(12) count).  ``bias_check``: the error this model and the fit make
     is measured on a quantised replay of the fitted rig, fitted from the same start
-    as the data; that error (known there) widens the intervals (added to the
+    as the data, the gears started elsewhere in their play; that error (known there)
+    widens the intervals (added to the
     half-width, as 1.96 standard deviations, in quadrature).
     Samples in the first ``skip`` s are replayed but not fitted (the rig's state
     before the excitation is not known).
@@ -561,7 +565,8 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
                                  "imperfections.motor_gain_error": e,
                                  "imperfections.motor_dead_zone": float(fit.x[2]),
                                  "imperfections.backlash": 1e-3 * float(fit.x[3])})
-        synth = replay_inner(pq, design, commands, t_all)[used, axis]
+        # the gears start elsewhere in their play (the rig's start is not known either)
+        synth = replay_inner(pq, design, commands, t_all, seed=1)[used, axis]
         again = fit_least_squares(lambda x: model(x) - synth, x0, lower, upper,
                                   diff_step=1e-2, max_nfev=40)
         err = again.x - fit.x
@@ -933,7 +938,9 @@ __all__ = [
     "IdentifyFailure",
     "Opened",
     "excitation_duration",
+    "dense_reference",
     "fit_inner_axis",
+    "fitted_params",
     "identify",
     "open_for_identify",
     "random_truth",
