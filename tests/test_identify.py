@@ -183,3 +183,11 @@ def test_dense_reference_follows_the_model_between_encoder_readings():
     err_plain = np.max(np.abs(plain - truth[sel, 0]))
     assert err_plain > 2e-4  # rad: a 9 Hz chirp read at 50 Hz is missed between readings
     assert np.max(np.abs(dense - truth[sel, 0])) < 1e-3 * err_plain
+
+
+def test_model_error_widens_in_quadrature_and_names_parameters():
+    assert ident_mod._widen(1.0, (0.9, 1.2), 0.0) == pytest.approx((0.9, 1.2))
+    lo, hi = ident_mod._widen(1.0, (0.9, 1.2), 0.1 / 1.96)
+    assert (1.0 - lo, hi - 1.0) == pytest.approx((np.hypot(0.1, 0.1), np.hypot(0.2, 0.1)))
+    assert set(ident_mod.MODEL_ERROR) <= set(ident_mod.ADOPTABLE)
+    assert all(v >= 0.0 for v in ident_mod.MODEL_ERROR.values())

@@ -99,6 +99,21 @@ DERIVED = {"motor.time_constant": "servo time constant per axis, s: J / k_b of "
 """Derived keys the identification reports, and what they are."""
 
 
+MODEL_ERROR: dict[str, float] = {
+    "motor.inertia": 0.011,  # 1.1 % of each axis's inertia (fits' coverage 80 % -> 93 %)
+    "imperfections.motor_gain_error": 0.026,  # coverage 62 % -> 93 %
+    "imperfections.motor_dead_zone": 0.054,  # V, coverage 50 % -> 95 %
+    "imperfections.backlash": 5.7e-4,  # rad, coverage 45 % -> 100 %
+    "camera.latency": 0.0,  # s: the fits' intervals held all 20 (mean (e/s)^2 = 0.92)
+}
+"""Model errors the fits' own intervals leave out, as standard deviations added in
+quadrature to their half-widths (inertia relative per axis, gain 1 per axis, dead zone V,
+backlash rad, latency s).  Calibrated by ``bench/calibrate_identify.py`` on 20 rigs of
+:func:`random_truth` seeds 100-119 (identified with ``model_error={}``; each size the one
+that makes the squared errors over the fits' variances plus it average one), and checked on
+the other rigs of ``bench/bench_identify.py`` (seeds 0-19): docs/identify.md."""
+
+
 class IdentifyFailure(RuntimeFailure):
     """The experiment stopped: ball lost, off the plate, not held (one line)."""
 
@@ -639,6 +654,14 @@ def dense_reference(belief: Any, design: Any, inner: list[dict], samples: np.nda
     return t_ref[order], x_ref[order]
 
 
+def _widen(value: float, ci: tuple[float, float], sd: float) -> tuple[float, float]:
+    """A 95 % interval with a model error of standard deviation ``sd`` added in
+    quadrature to each side's half-width."""
+    lo, hi = float(ci[0]), float(ci[1])
+    m = 1.96 * float(sd)
+    return (value - math.hypot(value - lo, m), value + math.hypot(hi - value, m))
+
+
 def _combine(values: list[float], cis: list[tuple[float, float]]) -> Estimate:
     """Inverse-variance mean of estimates with 95 % intervals (the intervals as +-1.96 sd)."""
     sd = np.array([max((hi - lo) / 3.92, 1e-15) for lo, hi in cis])
@@ -652,7 +675,8 @@ def _combine(values: list[float], cis: list[tuple[float, float]]) -> Estimate:
 
 def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], float] | None = None,
              config: IdentifyConfig | None = None, camera: Any = None, inner_design: Any = None,
-             progress: Callable[[str, float], Any] | None = None) -> Identification:
+             progress: Callable[[str, float], Any] | None = None,
+             model_error: dict[str, float] | None = None) -> Identification:
     """Run the identification experiment on a rig and fit what it measured.
 
     Parameters
@@ -673,6 +697,9 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
         inner_design=...)`` sends them).
     progress : callable, optional
         ``progress(phase, t)`` after every frame.
+    model_error : dict, optional
+        Model-error standard deviations added to the fits' intervals (default
+        :data:`MODEL_ERROR`; ``{}``: the fits' own intervals, as its calibration needs).
 
     Returns
     -------
@@ -718,9 +745,11 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
         inner.append(fit_inner_axis(belief, design, commands, samples, axis,
                                     skip=LEAD_IN + cfg.step_time))
         ex.hold((0.0, 0.0), "a hold at the centre")
+    me = MODEL_ERROR if model_error is None else model_error
     J0 = belief.motor.inertia
     Js = [J0 * r["fit"].x[0] for r in inner]
-    Jci = [tuple(J0 * r["fit"].ci95[0]) for r in inner]
+    Jci = [_widen(J, tuple(J0 * r["fit"].ci95[0]), me.get("motor.inertia", 0.0) * J)
+           for J, r in zip(Js, inner, strict=True)]
     taus, tau_ci = [], []
     for axis, (J, ci) in enumerate(zip(Js, Jci, strict=True)):
         taus.append(servo_model(belief.with_values({"motor.inertia": J}), axis).tau)
@@ -730,13 +759,15 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     est["motor.inertia"] = _combine(Js, Jci)
     est["imperfections.motor_gain_error"] = Estimate(
         tuple(float(r["fit"].x[1]) for r in inner),
-        tuple(tuple(float(v) for v in r["fit"].ci95[1]) for r in inner))
-    est["imperfections.motor_dead_zone"] = _combine(
-        [float(r["fit"].x[2]) for r in inner], [tuple(r["fit"].ci95[2]) for r in inner])
+        tuple(_widen(float(r["fit"].x[1]), tuple(float(v) for v in r["fit"].ci95[1]),
+                     me.get("imperfections.motor_gain_error", 0.0)) for r in inner))
+    dz = _combine([float(r["fit"].x[2]) for r in inner], [tuple(r["fit"].ci95[2]) for r in inner])
+    est["imperfections.motor_dead_zone"] = Estimate(dz.value, _widen(
+        dz.value, dz.ci95, me.get("imperfections.motor_dead_zone", 0.0)))
     bl = _combine([1e-3 * float(r["fit"].x[3]) for r in inner],
                   [tuple(1e-3 * r["fit"].ci95[3]) for r in inner])
-    est["imperfections.backlash"] = Estimate(max(bl.value, 0.0),
-                                             (max(bl.ci95[0], 0.0), max(bl.ci95[1], 0.0)))
+    lo, hi = _widen(bl.value, bl.ci95, me.get("imperfections.backlash", 0.0))
+    est["imperfections.backlash"] = Estimate(max(bl.value, 0.0), (max(lo, 0.0), max(hi, 0.0)))
     data["inner"] = inner
 
     # 3: latency from markers against encoders
@@ -747,7 +778,8 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     rows_ok = np.all(np.isfinite(uv[:, cols]), axis=1)
     t_ref, ref = dense_reference(belief, design, inner, samples)
     delay = fit_delay(t_ref, ref, t_obs[rows_ok], uv[rows_ok][:, cols], max_delay=0.25)
-    est["camera.latency"] = delay.delay
+    est["camera.latency"] = Estimate(delay.delay.value, _widen(
+        delay.delay.value, delay.delay.ci95, me.get("camera.latency", 0.0)))
     est["camera.latency_jitter"] = delay.jitter
     data["delay"] = delay
     data["latency_data"] = {"t_ref": t_ref, "ref": ref, "t_obs": t_obs[rows_ok],
@@ -936,6 +968,7 @@ __all__ = [
     "Identification",
     "IdentifyConfig",
     "IdentifyFailure",
+    "MODEL_ERROR",
     "Opened",
     "excitation_duration",
     "dense_reference",
