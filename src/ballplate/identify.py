@@ -543,7 +543,9 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     dict
         ``fit`` (LeastSquaresFit, parameters in the order above, inertia
         relative to the belief's, backlash in mrad), ``model`` (the fitted
-        model's tilt on the axis at the sample times), ``t``, ``measured``.
+        model's tilt on the axis at the sample times), ``t``, ``measured``,
+        ``commands``, ``samples``, ``axis`` and ``bias`` (the quantised replay's
+        refit less the fit, in the parameters' order; zeros without ``bias_check``).
     """
     from dataclasses import replace
 
