@@ -28,16 +28,18 @@ The experiment, in order (docs/identify.md):
    (:func:`ballplate.vision.targets.find_targets`); their image positions are
    a linear image of the plate tilt at capture, the encoders give the tilt
    at delivery: the delay between the two is the latency, its spread the
-   jitter (:func:`ballplate.model.identify.fit_delay`).  Only delivery times
-   are used (a camera's capture stamps are not trusted).
+   jitter (:func:`ballplate.model.identify.fit_delay`), against the encoder
+   readings corrected between them by the fitted inner-loop model
+   (:func:`dense_reference`).  Only delivery times are used (a camera's
+   capture stamps are not trusted).
 4. **Roll tests, each axis**: under closed-loop supervision the ball is held
    at ``-roll_start`` on the axis, the plate is tilted by ``u`` and the ball
    rolls freely across; past ``0.3 roll_start`` the controller catches it and
    holds it there, and the next roll goes back.  Two tilts, both directions.
-   The ball's measured positions give each roll's acceleration; with the
-   encoder tilts they give eq. 4's gain ``g / (1 + I/(m r^2))`` (hence
+   The ball's measured positions against the double integral of the
+   measured encoder tilt give eq. 4's gain ``g / (1 + I/(m r^2))`` (hence
    ``ball.inertia_ratio``), the level offset of each axis and the rolling
-   resistance (:func:`ballplate.model.identify.fit_rolls`).
+   resistance (:func:`ballplate.model.identify.fit_roll_traces`).
 
 A ball that is lost, leaves the plate or cannot be held stops the
 experiment with :class:`IdentifyFailure` (one line).
@@ -67,7 +69,7 @@ from ballplate.model.identify import (
     fit_delay,
     fit_least_squares,
     fit_quadratic,
-    fit_rolls,
+    fit_roll_traces,
     inertia_ratio,
 )
 
@@ -95,6 +97,21 @@ DERIVED = {"motor.time_constant": "servo time constant per axis, s: J / k_b of "
                                   "ballplate.model.linear.servo_model (derived from "
                                   "motor.inertia; not a parameter, not adoptable)"}
 """Derived keys the identification reports, and what they are."""
+
+
+MODEL_ERROR: dict[str, float] = {
+    "motor.inertia": 0.011,  # 1.1 % of each axis's inertia (fits' coverage 80 % -> 93 %)
+    "imperfections.motor_gain_error": 0.026,  # coverage 62 % -> 93 %
+    "imperfections.motor_dead_zone": 0.054,  # V, coverage 50 % -> 95 %
+    "imperfections.backlash": 5.7e-4,  # rad, coverage 45 % -> 100 %
+    "camera.latency": 0.0,  # s: the fits' intervals held all 20 (mean (e/s)^2 = 0.92)
+}
+"""Model errors the fits' own intervals leave out, as standard deviations added in
+quadrature to their half-widths (inertia relative per axis, gain 1 per axis, dead zone V,
+backlash rad, latency s).  Calibrated by ``bench/calibrate_identify.py`` on 20 rigs of
+:func:`random_truth` seeds 100-119 (identified with ``model_error={}``; each size the one
+that makes the squared errors over the fits' variances plus it average one), and checked on
+the other rigs of ``bench/bench_identify.py`` (seeds 0-19): docs/identify.md."""
 
 
 class IdentifyFailure(RuntimeFailure):
@@ -462,20 +479,21 @@ def excitation_duration(cfg: IdentifyConfig) -> float:
 
 # ==== fits ===================================================================================
 def replay_inner(params: Any, design: Any, commands: np.ndarray, times: np.ndarray,
-                 preroll: float = 0.4) -> np.ndarray:
+                 preroll: float = 0.4, seed: int = 0) -> np.ndarray:
     """The encoder tilt the plant model would show under ``commands``, at ``times``.
 
     ``commands`` (n, 3): ``(t, alpha, beta)`` sent to the board, ``times`` (m,):
     when the encoders are read (s, same clock; a reading at a command's time is
     taken before it, as the loop does).  The model (``Plant`` under
     ``Firmware`` with ``design``, the board's gains) first holds the first
-    command for ``preroll`` s.  Returns (m, 2) tilts, rad.
+    command for ``preroll`` s; ``seed`` places the gears within their play at
+    the start (``Plant``).  Returns (m, 2) tilts, rad.
     """
     from ballplate.model.sim import Plant
     from ballplate.rig.firmware import Firmware
     from ballplate.rig.simulated import SimulatedBoard
 
-    plant = Plant(params, seed=0)
+    plant = Plant(params, seed=seed)
     board = SimulatedBoard(params, plant, Firmware(params, design=design))
     board.tilt(float(commands[0, 1]), float(commands[0, 2]))
     hz = params.rates.physics_hz
@@ -514,7 +532,8 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     quantised (a smooth model output for the fit; the data's quantisation is
     noise of 1/sqrt(12) count).  ``bias_check``: the error this model and the fit make
     is measured on a quantised replay of the fitted rig, fitted from the same start
-    as the data; that error (known there) widens the intervals (added to the
+    as the data, the gears started elsewhere in their play; that error (known there)
+    widens the intervals (added to the
     half-width, as 1.96 standard deviations, in quadrature).
     Samples in the first ``skip`` s are replayed but not fitted (the rig's state
     before the excitation is not known).
@@ -524,7 +543,9 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     dict
         ``fit`` (LeastSquaresFit, parameters in the order above, inertia
         relative to the belief's, backlash in mrad), ``model`` (the fitted
-        model's tilt on the axis at the sample times), ``t``, ``measured``.
+        model's tilt on the axis at the sample times), ``t``, ``measured``,
+        ``commands``, ``samples``, ``axis`` and ``bias`` (the quantised replay's
+        refit less the fit, in the parameters' order; zeros without ``bias_check``).
     """
     from dataclasses import replace
 
@@ -550,27 +571,97 @@ def fit_inner_axis(belief: Any, design: Any, commands: np.ndarray, samples: np.n
     lower, upper = np.array([0.25, -0.5, 0.0, 0.0]), np.array([4.0, 0.5, 2.0, 10.0])
     fit = fit_least_squares(lambda x: model(x) - meas, x0, lower, upper,
                             diff_step=1e-2, max_nfev=40)
+    bias = np.zeros(4)
     if bias_check and belief.imperfections.encoder_quantisation:
         # the model's error: replay the fitted rig with quantised encoders (as the data
-        # are), fit the smooth model to that, and remove the difference; its size adds to
-        # the interval
+        # are), fit the smooth model to that from the same start; the difference's size
+        # adds to the interval
         e = list(e0)
         e[axis] = float(fit.x[1])
         pq = belief.with_values({"motor.inertia": J0 * float(fit.x[0]),
                                  "imperfections.motor_gain_error": e,
                                  "imperfections.motor_dead_zone": float(fit.x[2]),
                                  "imperfections.backlash": 1e-3 * float(fit.x[3])})
-        synth = replay_inner(pq, design, commands, t_all)[used, axis]
+        # the gears start elsewhere in their play (the rig's start is not known either)
+        synth = replay_inner(pq, design, commands, t_all, seed=1)[used, axis]
         again = fit_least_squares(lambda x: model(x) - synth, x0, lower, upper,
                                   diff_step=1e-2, max_nfev=40)
         err = again.x - fit.x
+        bias = err
+        # one replicate's error is not a correction (subtracting it made a rig's time
+        # constant worse, 2 % -> 9 %, in bench_identify), only a width
         x = fit.x
         half = np.hypot(0.5 * (fit.ci95[:, 1] - fit.ci95[:, 0]), 1.96 * err)
         fit = LeastSquaresFit(x, np.column_stack([np.maximum(x - half, lower),
                                                   np.minimum(x + half, upper)]),
                               fit.cov, fit.residuals)
     return {"fit": fit, "model": model(fit.x), "t": t_s, "measured": meas, "commands": commands,
-            "samples": samples, "axis": axis}
+            "samples": samples, "axis": axis, "bias": bias}
+
+
+def fitted_params(belief: Any, axis: int, x: np.ndarray, smooth: bool = True) -> Any:
+    """The belief with one axis's inner-loop fit (:func:`fit_inner_axis`'s ``x``) adopted;
+    ``smooth``: encoders not quantised."""
+    from dataclasses import replace
+
+    e = list(belief.imperfections.motor_gain_error)
+    e[axis] = float(x[1])
+    p = belief.with_values({"motor.inertia": belief.motor.inertia * float(x[0]),
+                            "imperfections.motor_gain_error": e,
+                            "imperfections.motor_dead_zone": float(x[2]),
+                            "imperfections.backlash": 1e-3 * float(x[3])})
+    if smooth:
+        p = p.replace(imperfections=replace(p.imperfections, encoder_quantisation=False))
+    return p
+
+
+def dense_reference(belief: Any, design: Any, inner: list[dict], samples: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The plate tilt at every inner-loop tick through the inner-loop excitations, for the
+    latency fit: the encoders are read once a frame (50 Hz) and a cubic spline through
+    them misses a 9 Hz chirp's shape between readings by up to 0.5 ms of delay.  Within
+    each fitted excitation the spline of the readings is corrected by the fitted model's
+    own shape between them (:func:`replay_inner` of the fit at every inner tick, where
+    the board reads its encoders, less the spline of the same replay at the reading
+    times); elsewhere the readings as they are.  A 2 ms tick against a 9 Hz chirp leaves
+    a spline error of about 1e-6 of the amplitude.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Times (s, rig clock) and tilts (n, 2), rad.
+    """
+    from scipy.interpolate import CubicSpline
+
+    step = 1.0 / float(belief.rates.inner_hz)
+    t_all, tilt_all = samples[:, 0], samples[:, 1:]
+    keep = np.ones(len(t_all), bool)
+    parts_t, parts_x = [], []
+    for r in inner:
+        smp = r["samples"]
+        ts = smp[:, 0]
+        used = ts >= r["t"][0]
+        ts_u = ts[used]
+        grid = ts_u[0] + step * np.arange(int((ts_u[-1] - ts_u[0]) / step - 0.5))
+        p = fitted_params(belief, r["axis"], r["fit"].x)
+        both = replay_inner(p, design, r["commands"], np.concatenate([ts, grid]))
+        at_s, dense = both[:len(ts)][used], both[len(ts):]
+        corr = dense - CubicSpline(ts_u, at_s, axis=0)(grid)
+        parts_t.append(grid)
+        parts_x.append(CubicSpline(ts_u, smp[used, 1:], axis=0)(grid) + corr)
+        keep &= ~((t_all >= grid[0]) & (t_all <= grid[-1]))
+    t_ref = np.concatenate([t_all[keep]] + parts_t)
+    x_ref = np.concatenate([tilt_all[keep]] + parts_x)
+    order = np.argsort(t_ref, kind="stable")
+    return t_ref[order], x_ref[order]
+
+
+def _widen(value: float, ci: tuple[float, float], sd: float) -> tuple[float, float]:
+    """A 95 % interval with a model error of standard deviation ``sd`` added in
+    quadrature to each side's half-width."""
+    lo, hi = float(ci[0]), float(ci[1])
+    m = 1.96 * float(sd)
+    return (value - math.hypot(value - lo, m), value + math.hypot(hi - value, m))
 
 
 def _combine(values: list[float], cis: list[tuple[float, float]]) -> Estimate:
@@ -586,7 +677,8 @@ def _combine(values: list[float], cis: list[tuple[float, float]]) -> Estimate:
 
 def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], float] | None = None,
              config: IdentifyConfig | None = None, camera: Any = None, inner_design: Any = None,
-             progress: Callable[[str, float], Any] | None = None) -> Identification:
+             progress: Callable[[str, float], Any] | None = None,
+             model_error: dict[str, float] | None = None) -> Identification:
     """Run the identification experiment on a rig and fit what it measured.
 
     Parameters
@@ -607,6 +699,9 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
         inner_design=...)`` sends them).
     progress : callable, optional
         ``progress(phase, t)`` after every frame.
+    model_error : dict, optional
+        Model-error standard deviations added to the fits' intervals (default
+        :data:`MODEL_ERROR`; ``{}``: the fits' own intervals, as its calibration needs).
 
     Returns
     -------
@@ -652,9 +747,11 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
         inner.append(fit_inner_axis(belief, design, commands, samples, axis,
                                     skip=LEAD_IN + cfg.step_time))
         ex.hold((0.0, 0.0), "a hold at the centre")
+    me = MODEL_ERROR if model_error is None else model_error
     J0 = belief.motor.inertia
     Js = [J0 * r["fit"].x[0] for r in inner]
-    Jci = [tuple(J0 * r["fit"].ci95[0]) for r in inner]
+    Jci = [_widen(J, tuple(J0 * r["fit"].ci95[0]), me.get("motor.inertia", 0.0) * J)
+           for J, r in zip(Js, inner, strict=True)]
     taus, tau_ci = [], []
     for axis, (J, ci) in enumerate(zip(Js, Jci, strict=True)):
         taus.append(servo_model(belief.with_values({"motor.inertia": J}), axis).tau)
@@ -664,13 +761,15 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     est["motor.inertia"] = _combine(Js, Jci)
     est["imperfections.motor_gain_error"] = Estimate(
         tuple(float(r["fit"].x[1]) for r in inner),
-        tuple(tuple(float(v) for v in r["fit"].ci95[1]) for r in inner))
-    est["imperfections.motor_dead_zone"] = _combine(
-        [float(r["fit"].x[2]) for r in inner], [tuple(r["fit"].ci95[2]) for r in inner])
+        tuple(_widen(float(r["fit"].x[1]), tuple(float(v) for v in r["fit"].ci95[1]),
+                     me.get("imperfections.motor_gain_error", 0.0)) for r in inner))
+    dz = _combine([float(r["fit"].x[2]) for r in inner], [tuple(r["fit"].ci95[2]) for r in inner])
+    est["imperfections.motor_dead_zone"] = Estimate(dz.value, _widen(
+        dz.value, dz.ci95, me.get("imperfections.motor_dead_zone", 0.0)))
     bl = _combine([1e-3 * float(r["fit"].x[3]) for r in inner],
                   [tuple(1e-3 * r["fit"].ci95[3]) for r in inner])
-    est["imperfections.backlash"] = Estimate(max(bl.value, 0.0),
-                                             (max(bl.ci95[0], 0.0), max(bl.ci95[1], 0.0)))
+    lo, hi = _widen(bl.value, bl.ci95, me.get("imperfections.backlash", 0.0))
+    est["imperfections.backlash"] = Estimate(max(bl.value, 0.0), (max(lo, 0.0), max(hi, 0.0)))
     data["inner"] = inner
 
     # 3: latency from markers against encoders
@@ -679,11 +778,14 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     uv = np.array([m[1] for m in ex.w.markers]).reshape(len(t_obs), -1)
     cols = np.mean(np.isfinite(uv), axis=0) > 0.95
     rows_ok = np.all(np.isfinite(uv[:, cols]), axis=1)
-    delay = fit_delay(samples[:, 0], samples[:, 1:], t_obs[rows_ok], uv[rows_ok][:, cols],
-                      max_delay=0.25)
-    est["camera.latency"] = delay.delay
+    t_ref, ref = dense_reference(belief, design, inner, samples)
+    delay = fit_delay(t_ref, ref, t_obs[rows_ok], uv[rows_ok][:, cols], max_delay=0.25)
+    est["camera.latency"] = Estimate(delay.delay.value, _widen(
+        delay.delay.value, delay.delay.ci95, me.get("camera.latency", 0.0)))
     est["camera.latency_jitter"] = delay.jitter
     data["delay"] = delay
+    data["latency_data"] = {"t_ref": t_ref, "ref": ref, "t_obs": t_obs[rows_ok],
+                            "obs": uv[rows_ok][:, cols]}
     latency = delay.delay.value
     ex.retune(belief.with_values({"camera.latency": latency}, source="identified latency"))
 
@@ -726,9 +828,10 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
                 rolls["traces"].append(roll)
     data["rolls"] = rolls
     if len(rolls["accel"]) >= 5:
-        rf = fit_rolls(np.array(rolls["tilt"]), np.array(rolls["dir"]),
-                       np.array(rolls["accel"]), np.array(rolls["sd"]),
-                       np.array(rolls["axis"]))
+        # a held tilt is known to a count of the encoder (uniform): q / sqrt(12) per roll
+        rf = fit_roll_traces([dict(tr, dir=s) for tr, s in zip(rolls["traces"], rolls["dir"],
+                                                                strict=True)],
+                             tilt_sd=q_tilt / math.sqrt(12.0))
         data["roll_fit"] = rf
         est["ball.inertia_ratio"] = inertia_ratio(rf.gain, belief.g)
         ox, oy = rf.offsets  # beta's offset drives x, -alpha's drives y
@@ -763,10 +866,13 @@ def _roll_data(ex: _Experiment, samples_from, t_a: float, t_b: float, axis: int,
     t = np.array([r["t_s"] - latency for r in rows])
     pos = np.array([r[key] for r in rows])
     smp = np.array(samples_from)
+    sign = 1.0 if axis == 0 else -1.0
     sel = (smp[:, 0] - t0 >= t[0]) & (smp[:, 0] - t0 <= t[-1])
-    tilt = smp[sel, 1 + tilt_idx]
-    u = float(np.mean(tilt)) * (1.0 if axis == 0 else -1.0)
-    return {"t": t, "pos": pos, "u": u, "axis": axis}
+    u = float(np.mean(smp[sel, 1 + tilt_idx])) * sign
+    # the encoder tilt over the window and a frame either side, for the double integral
+    wide = (smp[:, 0] - t0 >= t[0] - 0.05) & (smp[:, 0] - t0 <= t[-1] + 0.05)
+    return {"t": t, "pos": pos, "u": u, "axis": axis, "t_tilt": smp[wide, 0] - t0,
+            "tilt": sign * smp[wide, 1 + tilt_idx]}
 
 
 def random_truth(seed: int, belief: Any = None) -> dict[str, Any]:
@@ -864,9 +970,12 @@ __all__ = [
     "Identification",
     "IdentifyConfig",
     "IdentifyFailure",
+    "MODEL_ERROR",
     "Opened",
     "excitation_duration",
+    "dense_reference",
     "fit_inner_axis",
+    "fitted_params",
     "identify",
     "open_for_identify",
     "random_truth",
