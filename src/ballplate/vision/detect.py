@@ -1378,6 +1378,18 @@ def _kasa_nb(x, y, keep):  # pragma: no cover - compiled
     return cx, cy, math.sqrt(max(c + cx * cx + cy * cy, 0.0))
 
 
+@numba.njit(cache=True, inline="always")
+def _profile_at(patch, cx, cy, r, nx, ny, s, w, h):  # pragma: no cover - compiled
+    """Bilinear sample ``s`` (0-20) of :func:`_edge_circle`'s profile: at ``r - 2.5 +
+    0.25 s`` along the unit normal (nx, ny) from (cx, cy)."""
+    t = -2.5 + 0.25 * s
+    X, Y = cx + (r + t) * nx, cy + (r + t) * ny
+    j0, i0 = min(int(X), w - 2), min(int(Y), h - 2)
+    fx, fy = X - j0, Y - i0
+    return ((1 - fy) * ((1 - fx) * patch[i0, j0] + fx * patch[i0, j0 + 1])
+            + fy * ((1 - fx) * patch[i0 + 1, j0] + fx * patch[i0 + 1, j0 + 1]))
+
+
 @numba.njit(cache=True)
 def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
     """Sub-pixel edge points along the normals of the circle (cx, cy, r) at the outline
@@ -1397,25 +1409,26 @@ def _edge_circle(patch, P, cx, cy, r, Wh):  # pragma: no cover - compiled
         if dn <= 0.0:
             continue
         nx, ny = dx / dn, dy / dn
+        # the profile is a straight segment: inside the patch when both its ends are
         ok = True
-        for s in range(21):
+        for s in (0, 20):
             t = -2.5 + 0.25 * s
             X, Y = cx + (r + t) * nx, cy + (r + t) * ny
             if X < 0.0 or Y < 0.0 or X > w - 1 or Y > h - 1:
                 ok = False
-                break
-            j0, i0 = min(int(X), w - 2), min(int(Y), h - 2)
-            fx, fy = X - j0, Y - i0
-            prof[s] = ((1 - fy) * ((1 - fx) * patch[i0, j0] + fx * patch[i0, j0 + 1])
-                       + fy * ((1 - fx) * patch[i0 + 1, j0] + fx * patch[i0 + 1, j0 + 1]))
         if not ok:
             continue
+        # samples read as needed: the three at either end, then outward to the crossing
+        for s in (0, 1, 2, 18, 19, 20):
+            prof[s] = _profile_at(patch, cx, cy, r, nx, ny, s, w, h)
         inner = (prof[0] + prof[1] + prof[2]) / 3.0
         outer = (prof[18] + prof[19] + prof[20]) / 3.0
         if inner - outer <= 10.0:
             continue
         level = 0.5 * (inner + outer)
         for s in range(1, 21):
+            if 2 < s < 18:
+                prof[s] = _profile_at(patch, cx, cy, r, nx, ny, s, w, h)
             if prof[s] < level:
                 a, b = prof[s - 1], prof[s]
                 frac = (a - level) / (a - b) if a != b else 0.5
