@@ -224,3 +224,64 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(np.r_[grey, 99.0], n) == np.median(grey)  # only the first n
         frac = grey + 0.5  # not whole levels: numpy's median
         assert _median_small(frac, n) == np.median(frac)
+
+
+def test_the_compiled_otsu_and_moments_are_opencvs():
+    """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
+    from ballplate.vision.detect import _contour_moments, _otsu
+
+    rng = np.random.default_rng(7)
+    n_contours = 0
+    for k in range(300):
+        h, w = (int(x) for x in rng.integers(8, 80, 2))
+        if k % 3 == 0:  # noise: many ragged contours
+            img = rng.integers(0, 256, (h, w), dtype=np.uint8)
+        else:  # an anti-aliased disc in noise
+            img = np.full((h, w), int(rng.integers(60, 120)), np.uint8)
+            cv2.circle(img, (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                       int(rng.integers(2, 30)), int(rng.integers(130, 255)), -1, cv2.LINE_AA)
+            img = np.clip(img + rng.normal(0, rng.uniform(0, 10), img.shape), 0, 255)
+            img = img.astype(np.uint8)
+        level, binary = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        assert _otsu(np.bincount(img.ravel(), minlength=256), h * w) == level
+        for c in cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)[0]:
+            m = cv2.moments(c)
+            assert _contour_moments(c) == (m["m00"], m["m10"], m["m01"], m["mu20"],
+                                           m["mu11"], m["mu02"])
+            n_contours += 1
+    assert n_contours > 1000
+
+
+@pytest.mark.parametrize("name", ["orange_on_grey", "white_on_dark", "dark_on_light", "shadow"])
+def test_the_compiled_window_path_gives_the_general_paths_answer(name):
+    """A tracked colour window: the compiled path (map, Otsu, outline fit) is taken and
+    gives what the general path (``_blob`` on the ball map) gives, bit for bit."""
+    from ballplate.vision.detect import _ball_map_otsu
+
+    cam, frames = _frames(name, 12, seed=4)
+    det = _learnt_detector(name, cam)
+    general_blob, calls = det._blob, []
+
+    def counted_blob(*a, **k):
+        calls.append(1)
+        return general_blob(*a, **k)
+
+    det._blob = counted_blob
+    taken = 0
+    for img, e in frames:
+        x0, y0 = (int(round(c)) - det.window // 2 for c in e + 1.5)
+        patch = img[y0:y0 + det.window, x0:x0 + det.window]
+        n0 = len(calls)
+        fast = det._mapped(patch, x0, y0, 0, 0, (0, 0, cam.width, cam.height))
+        taken += len(calls) == n0
+        bm = np.empty(patch.shape[:2], np.uint8)
+        binary = np.empty_like(bm)
+        contrast, level, nfg, _ = _ball_map_otsu(patch, bm, binary, det.min_contrast**2)
+        t, ref_binary = cv2.threshold(bm, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        assert level == t and np.array_equal(binary, ref_binary)
+        assert nfg == cv2.countNonZero(ref_binary)
+        general = general_blob(bm, x0, y0, 0, 0, (0, 0, cam.width, cam.height),
+                               contrast=contrast)
+        assert fast == general
+        assert fast.found and np.hypot(*(fast.uv - e)) < 0.3
+    assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it

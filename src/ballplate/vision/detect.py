@@ -216,6 +216,7 @@ class BallDetector:
         self._rb = float(params.ball.radius) if params is not None else 0.0
         self._radius_grid = None
         self._whiten_grid = None
+        self._fit_args = None
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -383,9 +384,52 @@ class BallDetector:
         if not patch.flags.c_contiguous:
             patch = np.ascontiguousarray(patch)
         if mapped:  # colour (or a grey ball of either polarity): the window's ball map
-            ball_map, contrast = self._ball_map(patch)
-            return self._blob(ball_map, x0c, y0c, ou, ov, sensor, contrast=contrast)
+            return self._mapped(patch, x0c, y0c, ou, ov, sensor)
         return self._blob(patch, x0c, y0c, ou, ov, sensor)
+
+    def _mapped(self, patch, x0, y0, ou, ov, sensor) -> Detection:
+        """The ball in a window, colour or grey, of either polarity, from its ball map.
+
+        The ball map is a bright-on-dark image of the ball (uint8), gated by the
+        ball-to-plate colour distance (grey levels).  The plate's colour is the median
+        of the window's border, the ball's the median of the window's centre (where the
+        prediction puts it; else the mean of the pixels farthest from the plate's
+        colour).  The map is
+        ``100 + 100 p``, p the projection of each pixel's BGR colour on the
+        plate-to-ball direction (0 at the plate, 1 at the ball): linear in a pixel's
+        coverage, so the anti-aliased edge keeps its sub-pixel information, whatever
+        the ball's colour or polarity.  (A rim darker than the plate, a light ball's
+        shading on a light plate, maps below 100 and does not weigh: its centre is
+        biased away from that side.)
+
+        The usual case -- one round outline off the window's edge, of an accepted
+        size, with enough edge points -- takes two compiled calls and one OpenCV call
+        (:func:`_ball_map_otsu`, ``cv2.findContours``, :func:`_clean_fit`) and gives
+        :meth:`_blob`'s answer on the map bit for bit; every other case is
+        :meth:`_blob` on the map."""
+        px = patch if patch.ndim == 3 else patch[:, :, None]
+        h, w = px.shape[:2]
+        bm = np.empty((h, w), np.uint8)
+        binary = np.empty((h, w), np.uint8)
+        contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, self.min_contrast**2)
+        # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
+        if (contrast >= self.min_contrast and nfg > 0
+                and sfg * (1.0 / nfg) - 100.0 >= self.min_contrast):
+            contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            if contours:
+                cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
+                grid, wg, gu_last, gv_last, scale = self._fit_grids()
+                gx0, gy0 = ou + x0, ov + y0
+                ok, cu, cv, rr, r_exp = _clean_fit(
+                    bm, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
+                    self.amin, self.amax, self.max_roundness * 0.6)
+                if ok:
+                    ratio = (rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp))
+                             else math.nan)
+                    fit = Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr),
+                                    size_ratio=ratio)
+                    return self._shaded(fit, bm, gx0, gy0)
+        return self._blob(bm, x0, y0, ou, ov, sensor, contrast=contrast)
 
     # ---- colour, either polarity ---------------------------------------------------
     def _lab(self, patch: np.ndarray) -> np.ndarray:
@@ -393,22 +437,6 @@ class BallDetector:
         if patch.ndim == 3:
             return cv2.cvtColor(patch, cv2.COLOR_BGR2Lab)
         return patch[:, :, None]
-
-    def _ball_map(self, patch: np.ndarray) -> tuple[np.ndarray, float]:
-        """A bright-on-dark map of the ball in a window (uint8) and the ball-to-plate
-        colour distance (grey levels).  The plate's colour is the median of the window's
-        border, the ball's the median of the window's centre (where the prediction puts
-        it; else the mean of the pixels farthest from the plate's colour).  The map is
-        ``100 + 100 p``, p the projection of each pixel's BGR colour on the
-        plate-to-ball direction (0 at the plate, 1 at the ball): linear in a pixel's
-        coverage, so the anti-aliased edge keeps its sub-pixel information, whatever
-        the ball's colour or polarity.  (A rim darker than the plate, a light ball's
-        shading on a light plate, maps below 100 and does not weigh: its centre is
-        biased away from that side.)"""
-        px = patch if patch.ndim == 3 else patch[:, :, None]
-        out = np.empty(px.shape[:2], np.uint8)
-        contrast = _ball_map(px, out, self.min_contrast**2)
-        return out, contrast
 
     def _model_lab(self, nch: int) -> np.ndarray:
         lab = self.model.lab
@@ -608,17 +636,26 @@ class BallDetector:
         the outline ellipse the camera model expects there is a circle
         (:func:`_edge_fit_nb`, one compiled call).  None when too few edge points are
         found or the radius is out of range."""
-        if self._camera is not None:
-            gu, gv, _, _ = self._grid()
-            (grid, wg), scale = self._whiten_grid, self._radius_scale
-        else:
-            grid, wg, gu, gv, scale = _NO_GRID, _NO_WHITEN, _NO_AXIS, _NO_AXIS, 0.0
+        grid, wg, gu_last, gv_last, scale = self._fit_grids()
         cu, cv, rr, ne, r_exp = _edge_fit_nb(patch, cnt, float(gx0), float(gy0), grid, wg,
-                                             float(gu[-1]), float(gv[-1]))
+                                             gu_last, gv_last)
         if ne < 12 or not self.amin <= rr <= self.amax:
             return None
         ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else math.nan
         return Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr), size_ratio=ratio)
+
+    def _fit_grids(self) -> tuple:
+        """The compiled outline fits' view of the sensor grids: (radius grid, whitener
+        grid, last grid u, last grid v, radius scale); empty grids and scale 0 when
+        the detector knows no camera."""
+        if self._fit_args is None:
+            if self._camera is not None:
+                gu, gv, _, _ = self._grid()
+                grid, wg = self._whiten_grid
+                self._fit_args = (grid, wg, float(gu[-1]), float(gv[-1]), self._radius_scale)
+            else:
+                self._fit_args = (_NO_GRID, _NO_WHITEN, 1.0, 1.0, 0.0)
+        return self._fit_args
 
     def _whitener(self, uv) -> np.ndarray:
         """Area-preserving ``S^-1/2`` of the outline ellipse expected at ``uv`` (full px),
@@ -1106,11 +1143,148 @@ def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragm
     return u, v, rr, ne, r_exp
 
 
+_FLT_EPSILON = 1.1920928955078125e-07  # C's FLT_EPSILON, as OpenCV's Otsu and moments use it
+
+
+@numba.njit(cache=True, nogil=True)
+def _otsu(hist, total):  # pragma: no cover - compiled
+    """Otsu's threshold of a 256-bin histogram of ``total`` pixels: OpenCV's
+    ``THRESH_OTSU`` for 8-bit images, the same arithmetic in the same order (so the
+    same level)."""
+    scale = 1.0 / total
+    mu = 0.0
+    for i in range(256):
+        mu += i * float(hist[i])
+    mu *= scale
+    mu1, q1, max_sigma, max_val = 0.0, 0.0, 0.0, 0
+    for i in range(256):
+        p_i = hist[i] * scale
+        mu1 *= q1
+        q1 += p_i
+        q2 = 1.0 - q1
+        if min(q1, q2) < _FLT_EPSILON or max(q1, q2) > 1.0 - _FLT_EPSILON:
+            continue
+        mu1 = (mu1 + i * p_i) / q1
+        mu2 = (mu - q1 * mu1) / q2
+        sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+        if sigma > max_sigma:
+            max_sigma, max_val = sigma, i
+    return max_val
+
+
+@numba.njit(cache=True, nogil=True)
+def _ball_map_otsu(px, out, binary, min_d2):  # pragma: no cover - compiled
+    """:func:`_ball_map` of the window ``px`` into ``out``, then its Otsu binary image
+    into ``binary`` (255 above the level, as ``cv2.threshold(..., THRESH_OTSU)``) in
+    the same call.  Returns (colour contrast, level, pixels above it, their sum)."""
+    contrast = _ball_map(px, out, min_d2)
+    h, w = out.shape
+    hist = np.zeros(256, np.int64)
+    for i in range(h):
+        for j in range(w):
+            hist[out[i, j]] += 1
+    level = _otsu(hist, h * w)
+    nfg, sfg = 0, 0
+    for i in range(h):
+        for j in range(w):
+            x = out[i, j]
+            if x > level:
+                binary[i, j] = 255
+                nfg += 1
+                sfg += x
+            else:
+                binary[i, j] = 0
+    return contrast, level, nfg, sfg
+
+
+@numba.njit(cache=True, nogil=True)
+def _contour_moments(cnt):  # pragma: no cover - compiled
+    """Polygon moments of a contour (n, 1, 2) of integer points, as ``cv2.moments``
+    computes them (Green's theorem, the same arithmetic in the same order, so the same
+    bits): (m00, m10, m01, mu20, mu11, mu02), px powers; all 0 for a zero area."""
+    n = cnt.shape[0]
+    a00, a10, a01, a20, a11, a02 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    xi_1, yi_1 = float(cnt[n - 1, 0, 0]), float(cnt[n - 1, 0, 1])
+    for k in range(n):
+        xi, yi = float(cnt[k, 0, 0]), float(cnt[k, 0, 1])
+        xi2, yi2 = xi * xi, yi * yi
+        dxy = xi_1 * yi - xi * yi_1
+        xii_1, yii_1 = xi_1 + xi, yi_1 + yi
+        a00 += dxy
+        a10 += dxy * xii_1
+        a01 += dxy * yii_1
+        a20 += dxy * (xi_1 * xii_1 + xi2)
+        a11 += dxy * (xi_1 * (yii_1 + yi_1) + xi * (yii_1 + yi))
+        a02 += dxy * (yi_1 * yii_1 + yi2)
+        xi_1, yi_1 = xi, yi
+    if abs(a00) <= _FLT_EPSILON:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    sg = 1.0 if a00 > 0 else -1.0
+    m00, m10, m01 = a00 * (sg * 0.5), a10 * (sg / 6.0), a01 * (sg / 6.0)
+    m20, m11, m02 = a20 * (sg / 12.0), a11 * (sg / 24.0), a02 * (sg / 12.0)
+    inv = 1.0 / m00
+    mcx, mcy = m10 * inv, m01 * inv
+    mu20, mu11, mu02 = m20 - m10 * mcx, m11 - m10 * mcy, m02 - m01 * mcy
+    return m00, m10, m01, mu20, mu11, mu02
+
+
+@numba.njit(cache=True, nogil=True)
+def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
+               max_spread):  # pragma: no cover - compiled
+    """``BallDetector._blob``'s clean-outline path on a ball map in one call: the
+    outline ``cnt`` (n, 1, 2) off the window's edge, its polygon moments (OpenCV's
+    ``cv2.moments`` of a contour, the same arithmetic), a round outline
+    (:func:`_ellipse_spread` at most ``max_spread``) of an accepted size, then
+    :func:`_edge_fit_nb`.  Returns (ok, cx, cy, r, expected radius), patch px; ok
+    False when any of it does not hold (the caller takes the general path)."""
+    h, w = patch.shape
+    n = cnt.shape[0]
+    xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
+    for k in range(n):
+        xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
+        ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
+    if xmin <= 0 or ymin <= 0 or xmax + 1 >= w or ymax + 1 >= h:
+        return False, 0.0, 0.0, 0.0, 0.0
+    m00, m10, m01, mu20, mu11, mu02 = _contour_moments(cnt)
+    area = m00
+    if area < 3:
+        return False, 0.0, 0.0, 0.0, 0.0
+    cx, cy = m10 / area, m01 / area
+    cxx, cyy, cxy = mu20 / area, mu02 / area, mu11 / area
+    det = cxx * cyy - cxy * cxy
+    if det <= 0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    r_eq = 2.0 * det**0.25 + 0.5
+    if not (_ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_spread
+            and amin <= r_eq <= amax):
+        return False, 0.0, 0.0, 0.0, 0.0
+    u, v, rr, ne, r_exp = _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last)
+    if ne < 12 or not amin <= rr <= amax:
+        return False, 0.0, 0.0, 0.0, 0.0
+    return True, u, v, rr, r_exp
+
+
 _NO_GRID = np.full((1, 1, 1), np.nan)
 _NO_WHITEN = np.full((1, 1, 2, 2), np.nan)
-_NO_AXIS = np.ones(1)
 _NO_COLOUR = np.zeros(3)
 _LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
+
+
+@numba.njit(cache=True, nogil=True)
+def _median_counts(counts, n):  # pragma: no cover - compiled
+    """The median of ``n`` whole grey levels from their 256-bin ``counts`` (np.median's
+    value: the mean of the two middle ones for even ``n``)."""
+    lo_rank = (n - 1) // 2
+    hi_rank = n // 2
+    c = 0
+    lo = -1
+    for b in range(256):
+        c += counts[b]
+        if lo < 0 and c > lo_rank:
+            lo = b
+        if c > hi_rank:
+            return 0.5 * (lo + b)
+    return np.nan
 
 
 @numba.njit(cache=True)
@@ -1124,58 +1298,47 @@ def _median_small(buf, n):  # pragma: no cover - compiled
         if iv != v or iv < 0 or iv > 255:
             return np.median(buf[:n])
         counts[iv] += 1
-    lo_rank = (n - 1) // 2
-    hi_rank = n // 2
-    c = 0
-    lo = -1
-    for b in range(256):
-        c += counts[b]
-        if lo < 0 and c > lo_rank:
-            lo = b
-        if c > hi_rank:
-            return 0.5 * (lo + b)
-    return np.median(buf[:n])
+    return _median_counts(counts, n)
 
 
-@numba.njit(cache=True)
-def _border_median(lab):  # pragma: no cover - compiled
-    """Per-channel median of the outermost ring of pixels of ``lab`` (h, w, c)."""
-    h, w, nch = lab.shape
-    n = 2 * (h + w) - 4
+@numba.njit(cache=True, nogil=True)
+def _border_median(px):  # pragma: no cover - compiled
+    """Per-channel median of the outermost ring of pixels of the uint8 window ``px``
+    (h, w, c), counted over the 256 grey levels."""
+    h, w, nch = px.shape
     bg = np.empty(nch)
-    buf = np.empty(n)
+    counts = np.zeros(256, np.int64)
     for ch in range(nch):
-        k = 0
+        counts[:] = 0
         for j in range(w):
-            buf[k] = lab[0, j, ch]
-            buf[k + 1] = lab[h - 1, j, ch]
-            k += 2
+            counts[px[0, j, ch]] += 1
+            counts[px[h - 1, j, ch]] += 1
         for i in range(1, h - 1):
-            buf[k] = lab[i, 0, ch]
-            buf[k + 1] = lab[i, w - 1, ch]
-            k += 2
-        bg[ch] = _median_small(buf, n)
+            counts[px[i, 0, ch]] += 1
+            counts[px[i, w - 1, ch]] += 1
+        bg[ch] = _median_counts(counts, 2 * (h + w) - 4)
     return bg
 
 
 @numba.njit(cache=True)
 def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
     """``out = clip(100 + 100 (x - bg) . d / |d|^2)``, d = ball - bg (see
-    ``BallDetector._ball_map``); returns |d|."""
+    ``BallDetector._mapped``); returns |d|."""
     h, w, nch = px.shape
     bg = _border_median(px)
     col = np.empty(nch)
     rc = max(min(h, w) // 8, 1)
     ci, cj = h // 2, w // 2
-    cbuf = np.empty((2 * rc + 1) ** 2)
+    counts = np.zeros(256, np.int64)
     dc = 0.0
     for ch in range(nch):
+        counts[:] = 0
         k = 0
         for i in range(max(ci - rc, 0), min(ci + rc + 1, h)):
             for j in range(max(cj - rc, 0), min(cj + rc + 1, w)):
-                cbuf[k] = px[i, j, ch]
+                counts[px[i, j, ch]] += 1
                 k += 1
-        col[ch] = _median_small(cbuf, k)
+        col[ch] = _median_counts(counts, k)
         dc += (col[ch] - bg[ch]) ** 2
     if dc < min_d2:  # the centre looks like the plate: the pixels farthest from it
         d2max = 0.0
@@ -1219,22 +1382,34 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
         return 0.0
     if nch == 3 and det > 0.03 * n00 * n11:
         i00, i01, i11 = n11 / det, -n01 / det, n00 / det
+        # the colours as scalars (the loop then keeps them in registers); the same
+        # arithmetic, channel by channel in order, as the general loop below
+        b0, b1, b2 = bg[0], bg[1], bg[2]
+        c0, c1, c2 = col[0], col[1], col[2]
         for i in range(h):
             for j in range(w):
-                r0, r1, e2 = 0.0, 0.0, 0.0
-                for ch in range(nch):
-                    e = px[i, j, ch] - bg[ch]
-                    r0 += col[ch] * e
-                    r1 -= bg[ch] * e
-                    e2 += e * e
+                e0 = px[i, j, 0] - b0
+                e1 = px[i, j, 1] - b1
+                e3 = px[i, j, 2] - b2
+                r0 = 0.0 + c0 * e0
+                r0 += c1 * e1
+                r0 += c2 * e3
+                r1 = 0.0 - b0 * e0
+                r1 -= b1 * e1
+                r1 -= b2 * e3
+                e2 = 0.0 + e0 * e0
+                e2 += e1 * e1
+                e2 += e3 * e3
                 a = i00 * r0 + i01 * r1
                 b = i01 * r0 + i11 * r1
                 x = b
                 if b > 0.15:
-                    res2 = 0.0
-                    for ch in range(nch):
-                        e = px[i, j, ch] - bg[ch] - a * col[ch] + b * bg[ch]
-                        res2 += e * e
+                    f0 = px[i, j, 0] - b0 - a * c0 + b * b0
+                    f1 = px[i, j, 1] - b1 - a * c1 + b * b1
+                    f2 = px[i, j, 2] - b2 - a * c2 + b * b2
+                    res2 = 0.0 + f0 * f0
+                    res2 += f1 * f1
+                    res2 += f2 * f2
                     sh = a / b
                     if sh < 0.5 or sh > 1.6 or res2 > 400.0 + 0.02 * e2:
                         x = 0.0
