@@ -276,7 +276,9 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         taken += len(calls) == n0
         bm = np.empty(patch.shape[:2], np.uint8)
         binary = np.empty_like(bm)
-        contrast, level, nfg, _ = _ball_map_otsu(patch, bm, binary, det.min_contrast**2)
+        fmap = np.empty(bm.shape)
+        contrast, level, nfg, _ = _ball_map_otsu(patch, bm, binary, fmap, det.min_contrast**2)
+        assert np.array_equal(fmap, bm)
         t, ref_binary = cv2.threshold(bm, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
         assert level == t and np.array_equal(binary, ref_binary)
         assert nfg == cv2.countNonZero(ref_binary)

@@ -411,7 +411,8 @@ class BallDetector:
         h, w = px.shape[:2]
         bm = np.empty((h, w), np.uint8)
         binary = np.empty((h, w), np.uint8)
-        contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, self.min_contrast**2)
+        fmap = np.empty((h, w))
+        contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, self.min_contrast**2)
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
         if (contrast >= self.min_contrast and nfg > 0
                 and sfg * (1.0 / nfg) - 100.0 >= self.min_contrast):
@@ -421,7 +422,7 @@ class BallDetector:
                 grid, wg, gu_last, gv_last, scale = self._fit_grids()
                 gx0, gy0 = ou + x0, ov + y0
                 ok, cu, cv, rr, r_exp = _clean_fit(
-                    bm, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
+                    fmap, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
                     self.amin, self.amax, self.max_roundness * 0.6)
                 if ok:
                     ratio = (rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp))
@@ -1099,7 +1100,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     return th, converged
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
     """Bilinear interpolation of the 33 x 25 sensor grid ``grid`` (25, 33, ...) at
     pixel (u, v), flattened to 1-D."""
@@ -1111,7 +1112,10 @@ def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
     b = grid[i, j + 1].ravel()
     c = grid[i + 1, j].ravel()
     d = grid[i + 1, j + 1].ravel()
-    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+    out = np.empty(a.size)
+    for k in range(a.size):
+        out[k] = (1 - fy) * ((1 - fx) * a[k] + fx * b[k]) + fy * ((1 - fx) * c[k] + fx * d[k])
+    return out
 
 
 @numba.njit(cache=True)
@@ -1157,7 +1161,14 @@ def _otsu(hist, total):  # pragma: no cover - compiled
         mu += i * float(hist[i])
     mu *= scale
     mu1, q1, max_sigma, max_val = 0.0, 0.0, 0.0, 0
-    for i in range(256):
+    # below the first occupied bin q1 = 0 and above the last q2 ~ 0: both are skipped
+    # by the test below, so only the occupied range is run through
+    first, last = 0, 255
+    while first < 255 and hist[first] == 0:
+        first += 1
+    while last > first and hist[last] == 0:
+        last -= 1
+    for i in range(first, last + 1):
         p_i = hist[i] * scale
         mu1 *= q1
         q1 += p_i
@@ -1173,10 +1184,11 @@ def _otsu(hist, total):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _ball_map_otsu(px, out, binary, min_d2):  # pragma: no cover - compiled
+def _ball_map_otsu(px, out, binary, fmap, min_d2):  # pragma: no cover - compiled
     """:func:`_ball_map` of the window ``px`` into ``out``, then its Otsu binary image
-    into ``binary`` (255 above the level, as ``cv2.threshold(..., THRESH_OTSU)``) in
-    the same call.  Returns (colour contrast, level, pixels above it, their sum)."""
+    into ``binary`` (255 above the level, as ``cv2.threshold(..., THRESH_OTSU)``) and
+    the map as float64 into ``fmap`` (what the edge fit samples) in the same call.
+    Returns (colour contrast, level, pixels above it, their sum)."""
     contrast = _ball_map(px, out, min_d2)
     h, w = out.shape
     hist = np.zeros(256, np.int64)
@@ -1188,6 +1200,7 @@ def _ball_map_otsu(px, out, binary, min_d2):  # pragma: no cover - compiled
     for i in range(h):
         for j in range(w):
             x = out[i, j]
+            fmap[i, j] = x
             if x > level:
                 binary[i, j] = 255
                 nfg += 1
@@ -1235,8 +1248,10 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
     outline ``cnt`` (n, 1, 2) off the window's edge, its polygon moments (OpenCV's
     ``cv2.moments`` of a contour, the same arithmetic), a round outline
     (:func:`_ellipse_spread` at most ``max_spread``) of an accepted size, then
-    :func:`_edge_fit_nb`.  Returns (ok, cx, cy, r, expected radius), patch px; ok
-    False when any of it does not hold (the caller takes the general path)."""
+    :func:`_edge_fit_nb` on ``patch`` (the map, as float64: the same samples as on
+    its uint8 original, read without conversions).  Returns (ok, cx, cy, r, expected
+    radius), patch px; ok False when any of it does not hold (the caller takes the
+    general path)."""
     h, w = patch.shape
     n = cnt.shape[0]
     xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
