@@ -2,8 +2,9 @@
 
 The plant rollouts, rendered frames and detections are the same bits as
 before the package was laid out by role; the closed loops are the bits
-recorded after the one deliberate change (the one board firmware), and the
-calibration after its own (issue 10: the deterministic robust DLT).  The
+recorded after the one deliberate change (the one board firmware), the
+calibration after its own (issue 10: the deterministic robust DLT) and the batch
+after its own (issue 13: vectorised batch kernel, the last bits of each step).  The
 bits depend on the builds of numpy, SciPy, numba and OpenCV: with other
 versions than the recorded ones the comparison is skipped, saying why.
 """
@@ -28,7 +29,7 @@ def now():
 
 def test_unchanged_parts_are_the_same_bits_as_before_the_refactor(now):
     same = [k for k in DATA["before"] if k not in DATA["changed_on_purpose"]]
-    assert len(same) >= 5  # the plant (3), the frames and the detections
+    assert len(same) >= 4  # the single-rollout plant (2), the frames and the detections
     assert {k: now[k] for k in same} == {k: DATA["before"][k] for k in same}
 
 

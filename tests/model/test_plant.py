@@ -159,16 +159,105 @@ def test_kernel_step_is_the_rk4_step_of_plant_rhs(params, contacts):
     assert worst < 1e-12
 
 
+BATCH_TOL = 1e-12
+"""How far the batch kernel's states may be from plant_steps' after the runs below (SI
+units: m, m/s, rad, rad/s).  The vectorised loops do the same arithmetic in the same
+order; what differs is the compiler's use of fused multiply-adds and reassociation
+(kernels.FASTMATH) in vector and scalar code: the last bits, a few 1e-16 per step."""
+
+
 def test_batch_kernel_is_the_same_step():
     p, tab = _kernel(SMOOTH)
     rng = np.random.default_rng(5)
     states = np.stack([_random_state(SMOOTH, rng, (1.0, -1.0)) for _ in range(4)])
     volts = np.stack([_voltages(rng, (1.0, -1.0)) for _ in range(4)])
     one = states.copy()
-    kn.batch_steps(p, tab, states, volts, 3, SMOOTH.physics_dt)
+    kn.batch_steps(p, tab, states, volts, 3, SMOOTH.physics_dt, kn.batch_work(4))
     for i in range(4):
         kn.plant_steps(p, tab, one[i], volts[i, 0], volts[i, 1], 3, SMOOTH.physics_dt)
-    np.testing.assert_array_equal(states, one)
+    np.testing.assert_allclose(states, one, rtol=0, atol=BATCH_TOL)
+    np.testing.assert_array_equal(states[:, kn.N_CONTINUOUS:], one[:, kn.N_CONTINUOUS:])
+
+
+def _mixed_states(params, rng, n):
+    """``n`` kernel states that between them meet every event of a step: balls rolling,
+    at rest (static friction), near and past the plate's edge, cranks at the stops and
+    crossing table cells fast, gearboxes in contact either side and in their play."""
+    lo, hi = dyn.crank_limits(params)
+    half = 0.5 * params.imperfections.backlash
+    out = []
+    for i in range(n):
+        s = _random_state(params, rng, rng.choice([-1.0, 0.0, 1.0], 2))
+        kind = i % 5
+        if kind == 1:  # at rest on a level plate, held where static friction is on
+            s[kn.S_VX:kn.S_SPIN + 1] = 0.0
+            s[kn.S_STUCK] = 1.0
+            s[kn.S_TC:kn.S_TC + 2] = s[kn.S_WC:kn.S_WC + 2] = s[kn.S_WM:kn.S_WM + 2] = 0.0
+            s[kn.S_TM:kn.S_TM + 2] = s[kn.S_MODE:kn.S_MODE + 2] * half
+        elif kind == 2:  # rolling out over the edge
+            s[kn.S_X] = 0.148 * rng.choice([-1.0, 1.0])
+            s[kn.S_VX] = 0.3 * np.sign(s[kn.S_X])
+        elif kind == 3:  # cranks at a stop, fast
+            a = int(rng.integers(2))
+            s[kn.S_TC + a] = hi[a] if rng.random() < 0.5 else lo[a]
+            s[kn.S_TM + a] = s[kn.S_TC + a]
+            s[kn.S_WC + a] = s[kn.S_WM + a] = 8.0 * rng.choice([-1.0, 1.0])
+        elif kind == 4:  # the ball already gone
+            s[kn.S_STATUS] = kn.STATUS_EDGE
+        if half == 0.0:
+            s[kn.S_MODE:kn.S_MODE + 2] = 1.0
+            s[kn.S_TM:kn.S_TM + 2] = s[kn.S_TC:kn.S_TC + 2]
+        out.append(s)
+    return np.stack(out)
+
+
+GAINS = RigParams().with_values({"imperfections.motor_gain_error": [0.1, -0.15],
+                                 "imperfections.level_offset": [-0.001, 0.0012]})
+
+
+@pytest.mark.parametrize("params", [FULL, IDEAL, SMOOTH, GAINS],
+                         ids=["full", "ideal", "smooth", "gain_error"])
+def test_batch_kernel_follows_plant_steps_through_every_event(params):
+    p, tab = _kernel(params)
+    rng = np.random.default_rng(11)
+    n = 2 * kn.LANES + 7  # whole blocks and a part-filled one
+    states = _mixed_states(params, rng, n)
+    one = states.copy()
+    work = kn.batch_work(n)
+    dt = params.physics_dt
+    seen = set()
+    for k in range(30):
+        volts = rng.uniform(-12.0, 12.0, (n, 2)) if k % 3 else rng.uniform(-0.5, 0.5, (n, 2))
+        steps = int(rng.integers(1, 20))
+        kn.batch_steps(p, tab, states, volts, steps, dt, work)
+        for i in range(n):
+            kn.plant_steps(p, tab, one[i], volts[i, 0], volts[i, 1], steps, dt)
+        np.testing.assert_allclose(states[:, :kn.N_CONTINUOUS], one[:, :kn.N_CONTINUOUS],
+                                   rtol=0, atol=BATCH_TOL)
+        # the discrete modes, static friction and status are the same decisions
+        np.testing.assert_array_equal(states[:, kn.N_CONTINUOUS:], one[:, kn.N_CONTINUOUS:])
+        seen |= {f"status {int(c)}" for c in states[:, kn.S_STATUS]}
+        seen |= {"held"} if np.any(states[:, kn.S_STUCK] == 1.0) else set()
+        seen |= {f"mode {int(c)}" for c in states[:, kn.S_MODE:kn.S_MODE + 2].ravel()}
+    assert {"status 0", "status 1", "mode 1"} <= seen
+    if params.imperfections.static_tilt > 0.0:
+        assert "held" in seen
+    if params.imperfections.backlash > 0.0:
+        assert {"mode 0", "mode -1"} <= seen
+
+
+def test_batch_work_keeps_no_state_of_the_rollouts():
+    # a work array reused for other states gives what a fresh one gives
+    p, tab = _kernel(FULL)
+    rng = np.random.default_rng(12)
+    a, b = _mixed_states(FULL, rng, 40), _mixed_states(FULL, rng, 40)
+    volts = rng.uniform(-6.0, 6.0, (40, 2))
+    work = kn.batch_work(40)
+    kn.batch_steps(p, tab, a.copy(), volts, 5, FULL.physics_dt, work)
+    used, fresh = b.copy(), b.copy()
+    kn.batch_steps(p, tab, used, volts, 5, FULL.physics_dt, work)
+    kn.batch_steps(p, tab, fresh, volts, 5, FULL.physics_dt, kn.batch_work(40))
+    np.testing.assert_array_equal(used, fresh)
 
 
 # ---- readings, vectorisation, errors ---------------------------------------------------------

@@ -199,7 +199,9 @@ def test_batch_equals_single_rollouts():
     for i in range(3):
         one = sim.Plant(p, ball_pos=starts[i])
         one.step(volts[i], 300)
-        np.testing.assert_array_equal(batch.state[i], one.state)
+        # the same steps to the last bits (tests/model/test_plant.py, BATCH_TOL)
+        np.testing.assert_allclose(batch.state[i], one.state, rtol=0, atol=1e-12)
+        assert batch.status[i] == one.status
         # the batch's numpy readings agree with the plant's compiled ones
         np.testing.assert_allclose(batch.tilt()[i], one.tilt(), rtol=0, atol=1e-14)
         np.testing.assert_allclose(batch.tilt_rate()[i], one.tilt_rate(), rtol=1e-12, atol=1e-14)
@@ -440,7 +442,7 @@ def test_ball_leaving_the_plate_removes_the_ball_and_the_plate_goes_on():
     batch = sim.BatchPlant(p, 2, seed=0, ball_pos=[(0.2, 0.0), (0.0, 0.0)])
     batch.step([2.0, -3.0], 200)
     assert batch.status == ["ball_left_plate", "ok"]
-    np.testing.assert_array_equal(batch.state[0], empty.state)
+    np.testing.assert_allclose(batch.state[0], empty.state, rtol=0, atol=1e-12)
     np.testing.assert_allclose(batch.t, [0.2, 0.2])
 
 

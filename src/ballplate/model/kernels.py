@@ -16,6 +16,8 @@ Layout
   :data:`ballplate.model.plant.STATE_NAMES`; the rest are the discrete modes the step
   updates at its boundaries (backlash contact side per axis, static friction, status).
 * Linkage table: :func:`linkage_table`, rows ``T_*``.
+* Batch: :func:`batch_steps` steps blocks of ``LANES`` rollouts in vectorised loops over
+  the rollouts (a structure of arrays per block, :func:`batch_work`).
 
 Example
 -------
@@ -31,6 +33,7 @@ import math
 from typing import TYPE_CHECKING
 
 import numba
+import numba.extending
 import numpy as np
 
 if TYPE_CHECKING:
@@ -797,21 +800,418 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
     return n
 
 
+# ---- the batch kernel: rollouts in lanes ------------------------------------------------
+# The batch steps LANES rollouts at a time with the inner loops over the rollouts: a
+# structure of arrays per block in one flat work array (field k of lane l at k * LANES + l,
+# every offset a compile-time constant, so the compiler proves the fields apart and
+# vectorises), one loop per motor axis and one for the ball, plant_steps' arithmetic with
+# its branches as selects.  Profile of plant_steps (1000 rollouts, default rig, ~150 ns a
+# rollout-step): the two motor axes ~80 % (per RK4 stage five table polynomials behind a
+# cell lookup, a chain of dependent loads), the ball ~20 %.  The lanes instead keep the
+# table coefficients of each crank's cell in their fields, copied only when the crank
+# moves to another cell, and evaluate all four RK4 stages on them; a lane whose stages
+# leave that cell is flagged and its step redone by plant_steps itself.  So every lane
+# takes plant_steps' step; only the compiler's placement of fused multiply-adds
+# (FASTMATH "contract") differs between its vector and scalar code, in the last bits.
+# Inlined helpers take scalars and tuples (an array argument would bring reference
+# counting into the loop, which stops the vectoriser).
+LANES = 32
+"""Rollouts per block of :func:`batch_steps` (the length of its vectorised loop)."""
+_F_OLD = STATE_LEN  # a copy of the state at the start of the step, for the redo
+_F_V = 2 * STATE_LEN  # effective voltages (2)
+_F_RAW = 2 * STATE_LEN + 2  # commanded voltages (2)
+_F_FLAG = 2 * STATE_LEN + 4  # 1 when the step must be redone by plant_steps
+_F_CELL = 2 * STATE_LEN + 5  # the table cell whose coefficients are at hand, per axis (2)
+_ROW = TABLE_DEGREE + 1  # coefficients per row of the table
+_CELL = 6 * _ROW  # coefficients per cell
+_F_COEF = 2 * STATE_LEN + 7  # those coefficients: axis a, row r, power c at
+#                              a * _CELL + r * _ROW + c
+_F_STAGE = _F_COEF + 2 * _CELL  # per axis, per RK4 stage: sin phi, cos phi, phi_dot, phi_ddot (32)
+_F_NEXT = _F_STAGE + 32  # the table cell of the crank angle now, per axis (2)
+_N_FIELDS = _F_NEXT + 2
+
+
+@_jit_inline
+def _coefs(buf, f, j):  # pragma: no cover
+    """The eight coefficients of one table row at hand for lane ``j``, from field ``f``."""
+    L = LANES
+    return (buf[f * L + j], buf[(f + 1) * L + j], buf[(f + 2) * L + j], buf[(f + 3) * L + j],
+            buf[(f + 4) * L + j], buf[(f + 5) * L + j], buf[(f + 6) * L + j],
+            buf[(f + 7) * L + j])
+
+
+@_jit_inline
+def _pick(c, d, first):  # pragma: no cover
+    """``c`` if ``first`` else ``d``, for two rows of eight coefficients."""
+    return (c[0] if first else d[0], c[1] if first else d[1], c[2] if first else d[2],
+            c[3] if first else d[3], c[4] if first else d[4], c[5] if first else d[5],
+            c[6] if first else d[6], c[7] if first else d[7])
+
+
+@_jit_inline
+def _poly(c, u, u2, u4):  # pragma: no cover
+    return poly7(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], u, u2, u4)
+
+
+@_jit_inline
+def _lane_cell(theta, tmin, invh, ncell):  # pragma: no cover
+    """:func:`table_cell` with the index as a float (the same cell and ``u``)."""
+    x = (theta - tmin) * invh
+    i = np.floor(x)  # a float: no conversion to an integer, which would not vectorise
+    i = min(max(i, 0.0), ncell - 1.0)
+    u = 2.0 * (x - i) - 1.0
+    u2 = u * u
+    return i, u, u2, u2 * u2
+
+
+@_jit_inline
+def _lane_stage(cf1, cf2, cq, csn, ccs, i0, theta, tmin, invh, ncell, v, wm, wc, engaged,
+                kt, kb, ijm, jp):  # pragma: no cover
+    """One RK4 stage of one axis on the start cell's coefficients (:func:`_axis_stage`).
+
+    Returns ``(omega_m_dot, omega_c_dot, sin phi, cos phi, phi_dot, phi_ddot, off)``,
+    ``off`` True when ``theta`` is not in cell ``i0``."""
+    i, u, u2, u4 = _lane_cell(theta, tmin, invh, ncell)
+    f1 = _poly(cf1, u, u2, u4)
+    f2 = _poly(cf2, u, u2, u4)
+    q = _poly(cq, u, u2, u4)  # 1/(J_eq + J_p phi'^2) engaged, phi''/phi' in the gap
+    tau = kt * v - kb * wm
+    if engaged:
+        dwc = (tau - jp * f1 * f2 * wc * wc) * q
+        dwm = dwc
+    else:
+        dwm = tau * ijm
+        dwc = -q * wc * wc
+    return (dwm, dwc, _poly(csn, u, u2, u4), _poly(ccs, u, u2, u4), f1 * wc,
+            f1 * dwc + f2 * wc * wc, i != i0)
+
+
+@_jit_inline
+def _lane_axis(csn, ccs, cf1, cf2, cg, chh, tmin, invh, ncell, v, tm0, wm0, tc0, wc0, mode, bl,
+               kt, kb, jm, jp, lo, hi, dt):  # pragma: no cover
+    """One step of one motor axis, :func:`plant_steps`' arithmetic without its branches.
+
+    Returns ``(tm, wm, tc, wc, mode, off, stage 1 .. 4)``, each stage
+    ``(sin phi, cos phi, phi_dot, phi_ddot)``; ``off`` True when the step left the start
+    cell (the step is then to be redone)."""
+    hdt = 0.5 * dt
+    h6 = dt / 6.0
+    ijm = 1.0 / jm
+    i0, u, u2, u4 = _lane_cell(tc0, tmin, invh, ncell)
+    f1 = _poly(cf1, u, u2, u4)
+    f2 = _poly(cf2, u, u2, u4)
+    engaged = True
+    if bl > 0.0:
+        jl = jp * f1 * f1
+        gap = tm0 - tc0
+        close = mode == 0.0 and (gap >= 0.5 * bl or gap <= -0.5 * bl)
+        side = 1.0 if gap > 0.0 else -1.0
+        rj = 1.0 / (jm + jl)
+        w = (jm * wm0 + jl * wc0) * rj
+        mode = side if close else mode
+        wm0 = w if close else wm0
+        wc0 = w if close else wc0
+        tm0 = tc0 + mode * 0.5 * bl if close else tm0
+        cent = jp * f1 * f2 * wc0 * wc0
+        contact = jl * (kt * v - kb * wm0 - cent) * rj + cent
+        mode = 0.0 if (mode != 0.0 and mode * contact < 0.0) else mode
+        engaged = mode != 0.0
+    cq = _pick(cg, chh, engaged)
+    d1, e1, s1, c1, r1, a1, o1 = _lane_stage(cf1, cf2, cq, csn, ccs, i0, tc0, tmin, invh,
+                                             ncell, v, wm0, wc0, engaged, kt, kb, ijm, jp)
+    tc = tc0 + hdt * wc0
+    wm = wm0 + hdt * d1
+    wc = wc0 + hdt * e1
+    d2, e2, s2, c2, r2, a2, o2 = _lane_stage(cf1, cf2, cq, csn, ccs, i0, tc, tmin, invh,
+                                             ncell, v, wm, wc, engaged, kt, kb, ijm, jp)
+    sum_tm = 0.0 + 1.0 * wm0 + 2.0 * wm
+    sum_wm = 0.0 + 1.0 * d1 + 2.0 * d2
+    sum_tc = 0.0 + 1.0 * wc0 + 2.0 * wc
+    sum_wc = 0.0 + 1.0 * e1 + 2.0 * e2
+    tc = tc0 + hdt * wc
+    wm = wm0 + hdt * d2
+    wc = wc0 + hdt * e2
+    d3, e3, s3, c3, r3, a3, o3 = _lane_stage(cf1, cf2, cq, csn, ccs, i0, tc, tmin, invh,
+                                             ncell, v, wm, wc, engaged, kt, kb, ijm, jp)
+    sum_tm += 2.0 * wm
+    sum_wm += 2.0 * d3
+    sum_tc += 2.0 * wc
+    sum_wc += 2.0 * e3
+    tc = tc0 + dt * wc
+    wm = wm0 + dt * d3
+    wc = wc0 + dt * e3
+    d4, e4, s4, c4, r4, a4, o4 = _lane_stage(cf1, cf2, cq, csn, ccs, i0, tc, tmin, invh,
+                                             ncell, v, wm, wc, engaged, kt, kb, ijm, jp)
+    sum_tm += 1.0 * wm
+    sum_wm += 1.0 * d4
+    sum_tc += 1.0 * wc
+    sum_wc += 1.0 * e4
+    tm = tm0 + h6 * sum_tm
+    wm = wm0 + h6 * sum_wm
+    tc = tc0 + h6 * sum_tc
+    wc = wc0 + h6 * sum_wc
+    off = o1 or o2 or o3 or o4
+    wm = wc if engaged else wm
+    tm = (tc + mode * 0.5 * bl if bl > 0.0 else tc) if engaged else tm
+    # mechanical tilt stops (inelastic), in crank angle
+    stop = tc > hi or tc < lo
+    tc = (hi if tc > hi else lo) if stop else tc
+    wc = 0.0 if stop else wc
+    tm = (tc + mode * 0.5 * bl if bl > 0.0 else tc) if (stop and engaged) else tm
+    wm = 0.0 if (stop and engaged) else wm
+    # the play closed during the step: impact now
+    impact = not engaged and (tm - tc >= 0.5 * bl or tm - tc <= -0.5 * bl)
+    side = 1.0 if tm > tc else -1.0
+    i, u, u2, u4 = _lane_cell(tc, tmin, invh, ncell)
+    f1 = _poly(cf1, u, u2, u4)
+    jl = jp * f1 * f1
+    w = (jm * wm + jl * wc) / (jm + jl)
+    at_stop = (tc >= hi and w > 0.0) or (tc <= lo and w < 0.0)
+    wi = 0.0 if at_stop else w
+    off = off or (impact and i != i0)
+    wm = wi if impact else wm
+    wc = wi if impact else wc
+    tm = tc + side * 0.5 * bl if impact else tm
+    mode = side if impact else mode
+    return (tm, wm, tc, wc, mode, off, (s1, c1, r1, a1), (s2, c2, r2, a2), (s3, c3, r3, a3),
+            (s4, c4, r4, a4))
+
+
+@_jit_inline
+def _lane_ball(bp, gsin, inv1k, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3,
+               dt):  # pragma: no cover
+    """:func:`_ball_rk4` with its early returns as selects; the same results."""
+    g, r, k, h, mu, static, half = bp
+    ax1, ay1, dw1, nm = _acc(g, r, k, h, mu, x0, y0, vx0, vy0, w0, b0)
+    lift = not nm > 0.0
+    held = False
+    st = stuck
+    vxa = vx0
+    vya = vy0
+    wa = w0
+    if static > 0.0 or mu > 0.0:
+        a_break = max(gsin, mu * nm) * inv1k
+        cand = stuck != 0.0 or vx0 * vx0 + vy0 * vy0 < ROLL_EPS * ROLL_EPS
+        adx, ady, _, _ = _acc(g, r, k, h, mu, x0, y0, 0.0, 0.0, 0.0, b0)
+        held = cand and adx * adx + ady * ady <= a_break * a_break
+        rel = cand and not held and stuck != 0.0
+        st = 0.0 if rel else st
+        vxa = 0.0 if rel else vxa
+        vya = 0.0 if rel else vya
+        wa = 0.0 if rel else wa
+        ax1 = adx if rel else ax1
+        ay1 = ady if rel else ay1
+        dw1 = 0.0 if rel else dw1
+    hd = 0.5 * dt
+    vx2, vy2, ax2, ay2, dw2 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, hd,
+                                          vxa, vya, ax1, ay1, dw1, b1)
+    vx3, vy3, ax3, ay3, dw3 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, hd,
+                                          vx2, vy2, ax2, ay2, dw2, b2)
+    vx4, vy4, ax4, ay4, dw4 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, dt,
+                                          vx3, vy3, ax3, ay3, dw3, b3)
+    h6 = dt / 6.0
+    x = x0 + h6 * (vxa + 2.0 * vx2 + 2.0 * vx3 + vx4)
+    y = y0 + h6 * (vya + 2.0 * vy2 + 2.0 * vy3 + vy4)
+    vx = vxa + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+    vy = vya + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+    w = wa + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
+    bad = not (math.isfinite(x) and math.isfinite(y) and math.isfinite(vx)
+               and math.isfinite(vy) and math.isfinite(w))
+    edge = abs(x) > half or abs(y) > half
+    keep = lift or held or bad  # the position stays
+    x = x0 if keep else x
+    y = y0 if keep else y
+    vx = vx0 if lift else (0.0 if held else (vxa if bad else vx))
+    vy = vy0 if lift else (0.0 if held else (vya if bad else vy))
+    w = w0 if lift else (0.0 if held else (wa if bad else w))
+    st = stuck if lift else (1.0 if held else st)
+    status = (STATUS_LIFTOFF if (lift or (bad and not held)) else
+              (STATUS_EDGE if (edge and not held) else STATUS_OK))
+    return x, y, vx, vy, w, st, float(status)
+
+
+@numba.extending.intrinsic
+def _wide_vectors(typingctx):  # pragma: no cover
+    """Let LLVM vectorise the calling function with the widest registers (AVX-512).
+
+    On CPUs with AVX-512 LLVM prefers 256-bit vectors unless a function says otherwise
+    (``"prefer-vector-width"``, the attribute of clang's ``-mprefer-vector-width``);
+    llvmlite has no name for that attribute, so it is added to the function's set as
+    written in the IR.  Where that fails the function keeps the default width."""
+    def codegen(context, builder, signature, args):
+        try:
+            set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        except (AttributeError, TypeError):
+            pass
+        return context.get_dummy_value()
+    return numba.core.types.none(), codegen
+
+
+@_jit_inline
+def _axis_lanes(buf, a, tmin, invh, ncell, bl, kt, kb, jm, jp, lo, hi, dt):  # pragma: no cover
+    """One step of motor axis ``a`` in every lane; its RK4 stages to the fields ``_F_STAGE``."""
+    L = LANES
+    f = _F_COEF + a * _CELL
+    g = _F_STAGE + 16 * a
+    for j in range(L):
+        tm, wm, tc, wc, mode, off, q1, q2, q3, q4 = _lane_axis(
+            _coefs(buf, f, j), _coefs(buf, f + _ROW, j), _coefs(buf, f + 2 * _ROW, j),
+            _coefs(buf, f + 3 * _ROW, j), _coefs(buf, f + 4 * _ROW, j),
+            _coefs(buf, f + 5 * _ROW, j), tmin, invh, ncell, buf[(_F_V + a) * L + j],
+            buf[(S_TM + a) * L + j], buf[(S_WM + a) * L + j], buf[(S_TC + a) * L + j],
+            buf[(S_WC + a) * L + j], buf[(S_MODE + a) * L + j], bl, kt, kb, jm, jp, lo, hi, dt)
+        buf[(S_TM + a) * L + j] = tm
+        buf[(S_WM + a) * L + j] = wm
+        buf[(S_TC + a) * L + j] = tc
+        buf[(S_WC + a) * L + j] = wc
+        buf[(S_MODE + a) * L + j] = mode
+        buf[(_F_NEXT + a) * L + j] = _lane_cell(tc, tmin, invh, ncell)[0]
+        if a == 0:
+            buf[_F_FLAG * L + j] = 1.0 if off else 0.0
+        else:
+            buf[_F_FLAG * L + j] = 1.0 if (off or buf[_F_FLAG * L + j] != 0.0) else 0.0
+        for k, q in ((0, q1), (4, q2), (8, q3), (12, q4)):
+            buf[(g + k) * L + j] = q[0]
+            buf[(g + k + 1) * L + j] = q[1]
+            buf[(g + k + 2) * L + j] = q[2]
+            buf[(g + k + 3) * L + j] = q[3]
+
+
+@_jit_inline
+def _stage_at(buf, k, j, so0, co0, so1, co1):  # pragma: no cover
+    """Ball stage tuple of RK4 stage ``k`` of lane ``j`` from the fields ``_F_STAGE``."""
+    L = LANES
+    g = _F_STAGE + 4 * k
+    h = g + 16
+    return _stage(buf[g * L + j], buf[(g + 1) * L + j], buf[(g + 2) * L + j],
+                  buf[(g + 3) * L + j], buf[h * L + j], buf[(h + 1) * L + j],
+                  buf[(h + 2) * L + j], buf[(h + 3) * L + j], so0, co0, so1, co1)
+
+
 @_jit
-def batch_steps(p, tab, states, volts, n, dt):  # pragma: no cover
-    """``n`` steps of every rollout (rows of ``states``) at its voltages ``volts[r]``."""
-    for r in range(states.shape[0]):
-        plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
+def _lanes_step(p, buf, dt):  # pragma: no cover
+    """One physics step of the ``LANES`` rollouts in ``buf`` (three vectorised loops)."""
+    _wide_vectors()
+    bp = (p[P_G], p[P_R], p[P_K], p[P_H], p[P_MU], p[P_STATIC], p[P_HALF])
+    gsin = p[P_G] * math.sin(p[P_STATIC])
+    inv1k = p[P_INV1K]
+    bl = p[P_BACKLASH]
+    invh = p[P_TINVH]
+    ncell = p[P_TNCELL]
+    so0 = p[P_SOFF0]
+    co0 = p[P_COFF0]
+    so1 = p[P_SOFF1]
+    co1 = p[P_COFF1]
+    _axis_lanes(buf, 0, p[P_TMIN0], invh, ncell, bl, p[P_KT], p[P_KB], p[P_JM], p[P_JP],
+                p[P_CLO0], p[P_CHI0], dt)
+    _axis_lanes(buf, 1, p[P_TMIN1], invh, ncell, bl, p[P_KT], p[P_KB], p[P_JM], p[P_JP],
+                p[P_CLO1], p[P_CHI1], dt)
+    L = LANES
+    for j in range(L):
+        x, y, vx, vy, w, stuck, status = _lane_ball(
+            bp, gsin, inv1k, buf[S_X * L + j], buf[S_Y * L + j], buf[S_VX * L + j],
+            buf[S_VY * L + j], buf[S_SPIN * L + j], buf[S_STUCK * L + j],
+            _stage_at(buf, 0, j, so0, co0, so1, co1), _stage_at(buf, 1, j, so0, co0, so1, co1),
+            _stage_at(buf, 2, j, so0, co0, so1, co1), _stage_at(buf, 3, j, so0, co0, so1, co1),
+            dt)
+        on = buf[S_STATUS * L + j] == 0.0
+        buf[S_X * L + j] = x if on else buf[S_X * L + j]
+        buf[S_Y * L + j] = y if on else buf[S_Y * L + j]
+        buf[S_VX * L + j] = vx if on else buf[S_VX * L + j]
+        buf[S_VY * L + j] = vy if on else buf[S_VY * L + j]
+        buf[S_SPIN * L + j] = w if on else buf[S_SPIN * L + j]
+        buf[S_STUCK * L + j] = stuck if on else buf[S_STUCK * L + j]
+        buf[S_STATUS * L + j] = status if on else buf[S_STATUS * L + j]
+
+
+@_jit
+def _lanes_block(p, tab, tf, states, volts, n, dt, r0, buf):  # pragma: no cover
+    """``n`` steps of the rollouts ``r0 .. r0 + LANES - 1`` (fewer at the end).
+
+    ``buf`` is the block's work array (``(_N_FIELDS * LANES,)``); it keeps the table
+    coefficients of each lane's cells from call to call (a cell of -1 holds none)."""
+    L = LANES
+    m = min(L, states.shape[0] - r0)
+    for j in range(L):
+        r = r0 + (j if j < m else 0)  # spare lanes step a copy of the first rollout
+        for k in range(STATE_LEN):
+            buf[k * L + j] = states[r, k]
+        for a in range(2):
+            raw = volts[r, a]
+            buf[(_F_RAW + a) * L + j] = raw
+            buf[(_F_V + a) * L + j] = motor_voltage_core(p[P_VLIM], p[P_VDZ],
+                                                         raw * p[P_GAIN0 + a])
+        for a in range(2):
+            buf[(_F_NEXT + a) * L + j] = _lane_cell(states[r, S_TC + a], p[P_TMIN0 + a],
+                                                    p[P_TINVH], p[P_TNCELL])[0]
+    s = np.empty(STATE_LEN)
+    invh = p[P_TINVH]
+    ncell = p[P_TNCELL]
+    for _ in range(n):
+        for k in range(STATE_LEN * L):
+            buf[_F_OLD * L + k] = buf[k]
+        # the coefficients of each crank's cell, where it moved to another
+        for a in range(2):
+            for j in range(L):
+                i = buf[(_F_NEXT + a) * L + j]
+                if i != buf[(_F_CELL + a) * L + j]:
+                    buf[(_F_CELL + a) * L + j] = i
+                    b = (a * int(ncell) + int(i)) * _CELL
+                    f = (_F_COEF + a * _CELL) * L + j
+                    for c in range(_CELL):
+                        buf[f + c * L] = tf[b + c]
+        _lanes_step(p, buf, dt)
+        for j in range(L):
+            if buf[_F_FLAG * L + j] != 0.0:
+                for k in range(STATE_LEN):
+                    s[k] = buf[(_F_OLD + k) * L + j]
+                plant_steps(p, tab, s, buf[_F_RAW * L + j], buf[(_F_RAW + 1) * L + j], 1, dt)
+                for k in range(STATE_LEN):
+                    buf[k * L + j] = s[k]
+                for a in range(2):
+                    buf[(_F_NEXT + a) * L + j] = _lane_cell(s[S_TC + a], p[P_TMIN0 + a], invh,
+                                                            ncell)[0]
+    for j in range(m):
+        for k in range(STATE_LEN):
+            states[r0 + j, k] = buf[k * L + j]
+
+
+def batch_work(n: int) -> np.ndarray:
+    """A work array for :func:`batch_steps` of ``n`` rollouts: ``(blocks, _N_FIELDS * LANES)``.
+
+    It holds no state of the rollouts, only the blocks' scratch fields and the linkage
+    coefficients they last used (for one table: give each table its own work array).
+
+    Examples
+    --------
+    >>> batch_work(100).shape[0] == -(-100 // LANES)
+    True
+    """
+    return np.full((-(-n // LANES), _N_FIELDS * LANES), -1.0)
+
+
+@_jit
+def batch_steps(p, tab, states, volts, n, dt, work):  # pragma: no cover
+    """``n`` steps of every rollout (rows of ``states``) at its voltages ``volts[r]``.
+
+    The same steps as :func:`plant_steps` on each row (to round-off: see the note above
+    :data:`LANES`), ``LANES`` rollouts at a time in vectorised loops; ``work`` from
+    :func:`batch_work` for this table and this many rollouts."""
+    tf = tab.ravel()
+    for b in range(work.shape[0]):
+        _lanes_block(p, tab, tf, states, volts, n, dt, b * LANES, work[b])
 
 
 @numba.njit(cache=True, error_model="numpy", fastmath=FASTMATH, parallel=True)
-def batch_steps_parallel(p, tab, states, volts, n, dt):  # pragma: no cover
-    """:func:`batch_steps` with the rollouts shared among numba's threads (``prange``).
+def batch_steps_parallel(p, tab, states, volts, n, dt, work):  # pragma: no cover
+    """:func:`batch_steps` with the blocks of rollouts shared among numba's threads
+    (``prange``).
 
-    Each rollout is stepped by exactly the same code as in :func:`batch_steps`, so the
+    Each block is stepped by exactly the same code as in :func:`batch_steps`, so the
     result is the same bit for bit, whatever the thread count (``NUMBA_NUM_THREADS``)."""
-    for r in numba.prange(states.shape[0]):
-        plant_steps(p, tab, states[r], volts[r, 0], volts[r, 1], n, dt)
+    tf = tab.ravel()
+    for b in numba.prange(work.shape[0]):
+        _lanes_block(p, tab, tf, states, volts, n, dt, b * LANES, work[b])
 
 
 R_BALL = 0
@@ -897,6 +1297,7 @@ __all__ = [
     "ball_rollout",
     "batch_steps",
     "batch_steps_parallel",
+    "batch_work",
     "crank_core",
     "crank_many",
     "geometry",

@@ -3,8 +3,10 @@
 Fixed-step classical RK4 at ``params.rates.physics_hz`` (1 kHz by default) of the
 right-hand side :func:`ballplate.model.plant.plant_rhs`, in the numba-compiled
 kernels of :mod:`ballplate.model.kernels` (``@njit(cache=True)``): one rollout runs
-a few thousand times faster than real time, a batch of rollouts is a plain loop
-over them.  The inner loop reads the exact linkage from a polynomial table
+a few thousand times faster than real time; a batch steps its rollouts in blocks of
+:data:`ballplate.model.kernels.LANES` through vectorised loops (the same steps to the
+last bits, see :func:`ballplate.model.kernels.batch_steps`).  The inner loop reads
+the exact linkage from a polynomial table
 (:func:`ballplate.model.kernels.linkage_table`, 1e-12 accurate); the readings use the
 exact linkage itself.
 
@@ -58,6 +60,7 @@ from ballplate.model.kernels import (
     ball_rollout,
     batch_steps,
     batch_steps_parallel,
+    batch_work,
     linkage_table,
     packed_params,
     plant_record,
@@ -365,7 +368,12 @@ class Plant:
 
 # ---- BatchPlant ----------------------------------------------------------------------
 class BatchPlant:
-    """``n`` independent rollouts of the same rig stepped together (one numba loop).
+    """``n`` independent rollouts of the same rig stepped together (vectorised numba loops).
+
+    Each rollout takes the steps :class:`Plant` takes, to the last bits: the batch's
+    loops do the same arithmetic in another order of fused multiply-adds (a few 1e-16
+    per step; ``tests/model/test_plant.py`` holds the batch to 1e-12 of the single
+    plant through backlash, stops, static friction and the ball leaving the plate).
 
     Parameters
     ----------
@@ -380,8 +388,8 @@ class BatchPlant:
         Initial crank angles, rad.
     parallel : bool
         Share the rollouts among numba's threads (``NUMBA_NUM_THREADS``, default one per
-        core); the same result bit for bit as one thread (each rollout is stepped by
-        the same code).  Default False: one core.
+        core); the same result bit for bit as one thread (each block of rollouts is
+        stepped by the same code).  Default False: one core.
 
     Examples
     --------
@@ -417,6 +425,7 @@ class BatchPlant:
                             for i in range(self.n)])
         self._steps = 0
         self._kernel = batch_steps_parallel if parallel else batch_steps
+        self._work = batch_work(self.n)
 
     def step(self, voltage, n_steps: int = 1) -> None:
         """Advance every rollout ``n_steps`` physics steps at voltages (2,) or (n, 2), V."""
@@ -424,7 +433,7 @@ class BatchPlant:
         if not np.all(np.isfinite(v)):
             raise ValueError("voltage must be finite")
         n = _whole_steps(n_steps)
-        self._kernel(self._p, self._tab, self._s, v, n, self._dt)
+        self._kernel(self._p, self._tab, self._s, v, n, self._dt, self._work)
         self._steps += n
 
     @property
