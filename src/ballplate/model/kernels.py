@@ -870,8 +870,12 @@ def _lane_stage(cf1, cf2, cq, csn, ccs, i0, theta, tmin, invh, ncell, v, wm, wc,
     """One RK4 stage of one axis on the start cell's coefficients (:func:`_axis_stage`).
 
     Returns ``(omega_m_dot, omega_c_dot, sin phi, cos phi, phi_dot, phi_ddot, off)``,
-    ``off`` True when ``theta`` is not in cell ``i0``."""
-    i, u, u2, u4 = _lane_cell(theta, tmin, invh, ncell)
+    ``off`` True when ``theta`` is not in cell ``i0``; where it is, ``u`` is
+    :func:`table_cell`'s."""
+    x = (theta - tmin) * invh
+    u = 2.0 * (x - i0) - 1.0
+    u2 = u * u
+    u4 = u2 * u2
     f1 = _poly(cf1, u, u2, u4)
     f2 = _poly(cf2, u, u2, u4)
     q = _poly(cq, u, u2, u4)  # 1/(J_eq + J_p phi'^2) engaged, phi''/phi' in the gap
@@ -883,7 +887,7 @@ def _lane_stage(cf1, cf2, cq, csn, ccs, i0, theta, tmin, invh, ncell, v, wm, wc,
         dwm = tau * ijm
         dwc = -q * wc * wc
     return (dwm, dwc, _poly(csn, u, u2, u4), _poly(ccs, u, u2, u4), f1 * wc,
-            f1 * dwc + f2 * wc * wc, i != i0)
+            f1 * dwc + f2 * wc * wc, not (x >= i0 and x < i0 + 1.0))
 
 
 @_jit_inline
