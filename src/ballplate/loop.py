@@ -316,7 +316,9 @@ class Loop:
             frame.t_capture + self.params.camera.latency)
         measured = self.actuator.measured_tilt()
         est.record_tilt(t_now, measured)
-        tilt_c = est.tilt_at(frame.t_capture)
+        # the tilt at the frame's capture, at the latency the estimator uses (it may
+        # have measured one other than the believed latency the stamp is made with)
+        tilt_c = est.tilt_at(est.capture_time(frame.t_capture))
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
         self.t_run = t_now - t0
         if watched:
@@ -433,7 +435,8 @@ class Loop:
     def _next_window(self, tracking: bool, frame: Frame, tilt: np.ndarray) -> None:
         """Where to look next: a window around the prediction while tracking, else everywhere."""
         if tracking:
-            pos_next = self.estimator.predict(frame.t_capture + self.params.camera.period)[0]
+            est = self.estimator
+            pos_next = est.predict(est.capture_time(frame.t_capture + self.params.camera.period))[0]
             self._roi = self.locator.roi(pos_next, tilt)
             self._predicted_uv = None if self._roi is None else (
                 self._roi[0] + self._roi[2] / 2, self._roi[1] + self._roi[3] / 2)

@@ -205,6 +205,21 @@ def test_lqr_feedforward_gives_the_reference_acceleration():
     assert tilt_to_axis(out) == pytest.approx(tuple(ux_uy))
 
 
+@pytest.mark.parametrize(("error", "moving", "integrates"),
+                         [(0.001, True, True), (0.003, True, False), (0.003, False, True)])
+def test_lqr_integral_rests_while_the_reference_moves_away_from_the_ball(error, moving,
+                                                                         integrates):
+    """Integral separation: a ball 3 mm behind a moving reference does not wind the
+    integral (the feedforward's error, carried past the target as overshoot); 1 mm
+    behind, or 3 mm off a reference at rest, it does, by dt times the error."""
+    c = LQRController(P)
+    v = (0.05, 0.0) if moving else (0.0, 0.0)  # the ball as fast as the reference
+    c.update(0.0, _estimate((-error, 0.0), vel=v), RefPoint(np.zeros(2), np.array(v),
+                                                            np.zeros(2)))
+    assert c.z[0] == pytest.approx(-error * c.design.dt if integrates else 0.0, abs=1e-12)
+    assert c.z[1] == 0.0
+
+
 def test_controller_output_respects_tilt_limit():
     c = CascadePID(P)
     ref = RefPoint(np.array([0.1, 0.1]), np.zeros(2), np.zeros(2))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -14,15 +16,17 @@ K = P.g / (1 + P.ball.inertia_ratio)
 C = P.ball.radius + P.plate.surface_offset / (1 + P.ball.inertia_ratio)  # eq. 4 (7/5 r + h)/(7/5)
 
 
-def _truth_run(rng, cfg, n=150, dt=0.02):
+def _truth_run(rng, cfg, n=150, dt=0.02, tilt_fn=None):
     """Exact discrete truth of the filter's model: the shifted position s = p + c u is a
     double integrator driven by k u (eq. 4) plus white accel noise, with a piecewise-linear
-    tilt input; returns times, tilts, axis tilts, true states (n, 2 axes, 2) of s."""
+    tilt input (``tilt_fn(t) -> (n, 2)`` alpha, beta, rad; default slow sines); returns
+    times, tilts, axis tilts, true states (n, 2 axes, 2) of s."""
     q = cfg.accel_psd
     Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     Lq = np.linalg.cholesky(Q)
     t = np.arange(n) * dt
-    tilt = np.stack([0.02 * np.sin(1.3 * t + 0.4), 0.03 * np.cos(0.9 * t)], axis=1)  # alpha,beta
+    tilt = (np.stack([0.02 * np.sin(1.3 * t + 0.4), 0.03 * np.cos(0.9 * t)], axis=1)
+            if tilt_fn is None else tilt_fn(t))  # alpha, beta
     u = np.stack([tilt[:, 1], -tilt[:, 0]], axis=1)  # axis tilts
     x = np.zeros((n, 2, 2))
     x[0] = [[0.01, 0.0], [-0.02, 0.0]]
@@ -184,3 +188,83 @@ def test_the_gate_allows_for_an_error_of_the_believed_latency(latency_sigma, acc
             assert ok is accepted, est.last_nis
     # along the motion only: the same 9 mm across it is still an outlier
     assert not est.update(40 * dt, np.array([v * 40 * dt, 0.009]))
+
+
+def _busy_tilt(t):
+    """Tilts (alpha, beta) of a plate under closed-loop control: +-20 mrad at 1-3 Hz, rad."""
+    return np.stack([0.02 * np.sin(2 * np.pi * 1.1 * t) + 0.01 * np.sin(2 * np.pi * 2.9 * t),
+                     0.02 * np.cos(2 * np.pi * 1.7 * t + 0.3)], axis=1)
+
+
+def _late_frames(est, latency, rng, n=250, dt=0.02):
+    """The exact truth of the filter's model (:func:`_truth_run`) seen through a camera of
+    true latency ``latency`` (s, a whole number of frames) whose frames are stamped with
+    the believed one, as the loop sees them: the encoder tilt recorded at each frame's
+    delivery, then the frame captured ``latency`` earlier."""
+    cfg = EstimatorConfig()
+    t, tilt, u, x = _truth_run(rng, cfg, n, dt, _busy_tilt)
+    lag = int(round(latency / dt))
+    believed = est.params.camera.latency
+    for k in range(n):
+        est.record_tilt(t[k], tilt[k])
+        j = k - lag  # the frame delivered at t[k] was captured at t[j]
+        if j >= 0:
+            z = x[j, :, 0] - C * u[j] + rng.normal(size=2) * cfg.meas_sigma
+            est.update(t[k] - believed, z)  # stamped delivery minus the believed latency
+
+
+@pytest.mark.parametrize("latency", [0.02, 0.04, 0.08])
+def test_the_latency_bank_finds_the_true_latency(latency):
+    """Believed 60 ms: the bank settles within two hypothesis steps (10 ms) of the truth,
+    from the innovations alone (the ball accelerated by a known, varying tilt).  Measured:
+    the best score lies 5 ms above the truth at every latency here (at accel_psd 3e-5 it
+    is the truth), and the bank chooses it or the truth."""
+    p = P.with_values({"camera.latency": 0.06})
+    est = BallEstimator(p)
+    _late_frames(est, latency, np.random.default_rng(3))
+    assert abs(est.latency - latency) <= 2 * est.config.latency_step + 1e-9
+    assert est.capture_time(1.0) == pytest.approx(1.0 - (est.latency - 0.06))
+    lat, score = est.latency_scores()
+    # the hypothesis in use scores within latency_switch of the best (the hysteresis)
+    in_use = int(np.argmin(np.abs(lat - est.latency)))
+    assert score[in_use] - score.min() <= est.config.latency_switch
+
+
+def test_the_latency_bank_keeps_a_true_belief_and_the_plain_filter():
+    """True latency as believed: the bank stays within a step of it; and until it switches
+    the filter's states are the bits of the filter without a bank (``latency_span = 0``)."""
+    p = P.with_values({"camera.latency": 0.04})
+    est = BallEstimator(p)
+    _late_frames(est, 0.04, np.random.default_rng(5))
+    assert abs(est.latency - 0.04) <= est.config.latency_step + 1e-9
+    held = BallEstimator(p, EstimatorConfig(latency_switch=math.inf))
+    plain = BallEstimator(p, EstimatorConfig(latency_span=0.0))
+    _late_frames(held, 0.04, np.random.default_rng(5))
+    _late_frames(plain, 0.04, np.random.default_rng(5))
+    assert held.n_latency_switches == 0 and held.latency == 0.04
+    assert len(plain.latency_scores()[0]) == 1
+    np.testing.assert_array_equal(held.x, plain.x)
+    np.testing.assert_array_equal(held.P, plain.P)
+
+
+def test_each_hypothesis_is_the_filter_that_believes_its_latency():
+    """The bank's vectorised propagation: hypothesis h's mean is that of a filter without
+    a bank believing latency L_h (the same stamps, captures read L_h - belief earlier)."""
+    p = P.with_values({"camera.latency": 0.05})
+    rng = np.random.default_rng(8)
+    cfg = EstimatorConfig(latency_switch=1e9)  # never switch: compare the raw bank
+    est = BallEstimator(p, cfg)
+    lat, _ = est.latency_scores()
+    t, tilt, u, x = _truth_run(rng, cfg, 120)
+    plains = [BallEstimator(p.with_values({"camera.latency": float(L)}),
+                            EstimatorConfig(latency_span=0.0)) for L in lat[::5]]
+    for k in range(120):
+        z = x[k, :, 0] - C * u[k] + rng.normal(size=2) * cfg.meas_sigma
+        stamp = t[k] + 0.005
+        for e in [est, *plains]:
+            e.record_tilt(t[k] + 0.05, tilt[k])
+        est.update(stamp, z)
+        for L, e in zip(lat[::5], plains, strict=True):
+            e.update(stamp - (L - 0.05), z)
+    for h, e in zip(range(0, len(lat), 5), plains, strict=True):
+        np.testing.assert_allclose(est._xb[h], e.x, rtol=0, atol=1e-12)

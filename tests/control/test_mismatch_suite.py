@@ -20,8 +20,9 @@ path's too: a DLT fitted to 81 marker images (9 points x 9 tilts up to 9 deg)
 with 1.5 px of noise, then the true ball centre's image located through it at the
 encoder tilt (``_CalibratedLocator``).
 
-Measured (worst over the seeds and moves: final error per axis, mean of the last
-second; settling in the 2 mm band; overshoot):
+Measured before the estimator measured the latency itself (worst over the seeds and
+moves: final error per axis, mean of the last second; settling in the 2 mm band;
+overshoot):
 
 | controller | latency                 | hollow      | combined     | jitter_delay |
 |------------|-------------------------|-------------|--------------|--------------|
@@ -30,14 +31,16 @@ second; settling in the 2 mm band; overshoot):
 | mpc        | 4.8 mm, never settles   | 0.20 mm     | 0.33 mm      | 0.14 mm      |
 | ppo_reach  | 0.45 mm, overshoot 81 % | 0.40 mm     | 0.59 mm      | 0.37 mm      |
 
-One fails badly and is marked strict xfail (a fix shows as XPASS, which fails:
-then move the case into the bounds): the MPC never settles (a limit cycle of
-2-5 mm, overshoot 17-83 %).  The default LQR lost the ball on the 70 mm move
-until the estimator's gate allowed for an error of the believed latency
-(``EstimatorConfig.latency_sigma``): it had rejected the 60 ms old positions
-stamped 30 ms old, then restarted on them, and the plate's jerk lifted the
-ball off.  A slower plant (the hollow ball, more friction) makes the same
-latency harmless: ``combined`` passes for both.
+One failed badly and was marked strict xfail: the MPC never settled on ``latency`` (a
+limit cycle of 2-5 mm, overshoot 17-83 %). The estimator's latency bank
+(``ballplate.control.estimate``, "Latency") finds the true 60 ms in the first move, and
+the MPC now ends within its 0.5 mm bound there; ``FAILS`` is empty (a case that fails
+again goes back in, strict: a fix shows as XPASS, which fails). The default LQR lost the
+ball on the 70 mm move until the estimator's gate allowed for an error of the believed
+latency (``EstimatorConfig.latency_sigma``): it had rejected the 60 ms old positions
+stamped 30 ms old, then restarted on them, and the plate's jerk lifted the ball off. A
+slower plant (the hollow ball, more friction) makes the same latency harmless:
+``combined`` passes for both.
 """
 
 from __future__ import annotations
@@ -79,9 +82,8 @@ BOUND_M = {"pid": 0.8e-3, "lqr": 0.7e-3, "mpc": 0.5e-3, "policy": 0.8e-3}
 """Largest final error per axis, m: what is measured (table above) with a margin."""
 COMBINED_M = {"pid": 2.0e-3, "lqr": 0.7e-3, "mpc": 0.5e-3, "policy": 0.9e-3}
 """The same for ``combined`` (the paper's PID is over its 1 mm there, as issue 12 says)."""
-FAILS = {
-    ("mpc", "latency"): "the MPC never settles: a limit cycle of 2-5 mm",
-}
+FAILS: dict[tuple[str, str], str] = {}
+"""``(controller family, case) -> reason`` of the cases marked strict xfail (none today)."""
 
 
 def _family(name: str) -> str:

@@ -22,6 +22,20 @@ exactly between measurement times.  :meth:`BallEstimator.estimate` then
 predicts, with the tilts measured since, to the time the command acts (now),
 which compensates the camera latency.
 
+Latency.  The capture time a frame carries is its delivery minus the latency the rig
+file believes (a real camera's timestamps are no better); a wrong belief makes the
+filter fuse each position at the wrong time.  A bank of filters over latency
+hypotheses (the belief plus offsets of ``latency_step`` up to ``latency_span`` either
+side) runs beside the filter on the same measurements: they share the covariance (the
+same frame intervals and updates), their means differ by where each puts the frames
+in time.  Each scores its normalised innovations with a fading memory
+(``latency_memory``), which is minus twice its log-likelihood up to a constant; when one
+beats the hypothesis in use by ``latency_switch`` the filter adopts it (its mean and its
+offset).  The innovations tell latencies apart while the ball accelerates under a known
+tilt (the response follows the encoder-measured tilt by the true latency); at rest or
+in steady motion the scores stay equal and the choice stays.  :meth:`BallEstimator.capture_time`
+turns a frame's stamp into the capture time of the latency in use.
+
 Outliers are gated with the Mahalanobis distance of the innovation
 (chi-square, 2 degrees of freedom over both axes).  With no accepted
 measurement the estimate coasts on the prediction for ``coast_time``; after
@@ -59,9 +73,24 @@ class EstimatorConfig:
         Assumption: 0.25 mm, about 0.4 px at the eq. 10 camera's 1.7 px/mm
         (sub-pixel centroid of a ~40 px disc under noise sigma 2).
     accel_psd : float
-        Spectral density of the white acceleration noise, (m/s^2)^2 / Hz.
-        Assumption: 4e-4, i.e. model errors of ~0.02 m/s^2 over 1 s
+        Spectral density of the white acceleration noise of a rolling ball,
+        (m/s^2)^2 / Hz.  Assumption: 4e-4, i.e. model errors of ~0.02 m/s^2 over 1 s
         (level offset 1.5 mrad -> 0.01 m/s^2, rolling resistance ~0.015 m/s^2).
+    accel_psd_rest : float
+        The same for a ball at rest, (m/s^2)^2 / Hz: the density used is
+        ``accel_psd_rest + (accel_psd - accel_psd_rest) * min(1, |v| / rest_speed)``
+        per axis, ``v`` the filter's velocity.  Rolling resistance and an error of the
+        ball's gain act only while it rolls; at rest what is left is steady (level
+        offset, static friction), the controller's integral's job.  Default 4e-4, the
+        same as rolling (a constant density).  At 4e-4 the velocity estimate of a ball
+        at rest carries ~5 mm/s of noise, which the LQR turns into +-10 mrad of plate
+        jitter that walks the ball +-0.5 mm about its target; 3e-5 halves the final
+        error of issue 12's mismatch sweep but costs the nominal Table 2 (default
+        controller 0.081 -> 0.100 mm, the MPC 0.105 mm over its 0.1 mm), so it is not
+        the default (docs/control.md, "Estimation").
+    rest_speed : float
+        Speed from which the full ``accel_psd`` applies, m/s.  Assumption: 20 mm/s,
+        four times the velocity noise at rest and half a Table 2 circle's speed.
     gate_chi2 : float
         Mahalanobis gate on the 2-D innovation; 13.8 is the chi-square(2)
         99.9 % point.
@@ -90,10 +119,28 @@ class EstimatorConfig:
         the dropped frames, jerks the plate).  Assumption: 15 ms, a latency taken from
         a datasheet or a guess rather than measured (``ballplate identify`` measures
         it to a few ms).
+    latency_span : float
+        How far either side of the believed latency the hypothesis bank searches, s
+        (0: no bank, the believed latency throughout).  Assumption: 50 ms, issue 12's
+        mismatch range (20-80 ms) around a belief within it; hypotheses below zero
+        latency are left out.
+    latency_step : float
+        Spacing of the latency hypotheses, s.  Assumption: 5 ms, a quarter of a frame at
+        50 fps: at most 2.5 ms off, against the 15 ms of ``latency_sigma``.
+    latency_memory : float
+        Time constant of the hypotheses' fading memory, s.  Assumption: 20 s, several
+        moves: the latency of a camera does not change faster.
+    latency_switch : float
+        How much lower (sum of squared normalised innovations, i.e. twice the
+        log-likelihood ratio) another hypothesis must score than the one in use to
+        be adopted.  Assumption: 6, a likelihood ratio of 20 (hysteresis: noise alone
+        does not make the estimate hop between neighbours).
     """
 
     meas_sigma: float = 2.5e-4
     accel_psd: float = 4e-4
+    accel_psd_rest: float = 4e-4
+    rest_speed: float = 0.02
     gate_chi2: float = 13.8
     coast_time: float = 0.5
     init_vel_sigma: float = 0.2
@@ -101,6 +148,10 @@ class EstimatorConfig:
     reacquire_tol: float = 1e-3
     reacquire_vel_tol: float = 0.03
     latency_sigma: float = 0.015
+    latency_span: float = 0.05
+    latency_step: float = 0.005
+    latency_memory: float = 20.0
+    latency_switch: float = 6.0
 
 
 @dataclass
@@ -203,6 +254,40 @@ class BallEstimator:
         self.last_nis = math.nan
         self.n_reacquired = 0
         self._rejected: list[tuple[float, np.ndarray]] = []
+        self._reset_bank()
+
+    def _reset_bank(self) -> None:
+        cfg = self.config
+        lat = self.params.camera.latency
+        n = int(round(cfg.latency_span / cfg.latency_step)) if cfg.latency_span > 0 else 0
+        d = np.arange(-n, n + 1) * cfg.latency_step if n else np.zeros(1)
+        d = d[lat + d >= -1e-12]  # no hypothesis of a negative latency
+        self._offsets = d  # hypothesis latency minus the believed one, s
+        self._sel = int(np.argmin(np.abs(d)))  # the belief's hypothesis
+        self._xb = np.zeros((len(d), 2, 2))  # each hypothesis's mean, at its own time
+        self._score = np.zeros(len(d))
+        self._t_stamp = -math.inf  # stamp of the last measurement (filter time + offset)
+        self.n_latency_switches = 0
+
+    @property
+    def latency_offset(self) -> float:
+        """The latency in use minus the believed one, s (0 until the bank chooses another)."""
+        return float(self._offsets[self._sel])
+
+    @property
+    def latency(self) -> float:
+        """The camera latency the filter uses: the belief plus :attr:`latency_offset`, s."""
+        return self.params.camera.latency + self.latency_offset
+
+    def capture_time(self, t_stamp: float) -> float:
+        """The capture time of a frame stamped ``t_stamp`` (delivery minus the believed
+        latency), at the latency in use, s."""
+        return float(t_stamp) - self.latency_offset
+
+    def latency_scores(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hypotheses' latencies (s) and scores (fading sums of squared normalised
+        innovations: lower is likelier)."""
+        return self.params.camera.latency + self._offsets, self._score.copy()
 
     def record_tilt(self, t: float, tilt: np.ndarray) -> None:
         """Add an encoder tilt sample (alpha, beta), rad, taken at time ``t`` (s)."""
@@ -269,13 +354,17 @@ class BallEstimator:
         """P <- F P F' + Q for the double integrator with white acceleration noise.
 
         ``F = [[1, dt], [0, 1]]``, ``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``,
-        written out per axis (scalars are much faster than 2x2 numpy products).
+        written out per axis (scalars are much faster than 2x2 numpy products);
+        ``q`` per axis from the filter's speed at the start (``accel_psd_rest`` at
+        rest to ``accel_psd`` from ``rest_speed`` on).
         """
         if dt <= 0:
             return P.copy()
-        q = self.config.accel_psd
+        cfg = self.config
         out = np.empty_like(P)
         for i in (0, 1):
+            q = cfg.accel_psd_rest + (cfg.accel_psd - cfg.accel_psd_rest) * min(
+                1.0, abs(float(self.x[i, 1])) / cfg.rest_speed)
             a, b, c = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
             out[i, 0, 0] = a + dt * (2.0 * b + dt * c) + q * dt**3 / 3.0
             out[i, 0, 1] = out[i, 1, 0] = b + dt * c + q * dt * dt / 2.0
@@ -293,6 +382,8 @@ class BallEstimator:
         if position is None or not np.all(np.isfinite(position)):
             return False
         z = np.asarray(position, float)
+        t_stamp = float(t_capture)
+        t_capture = self.capture_time(t_stamp)  # at the latency in use
         # filter state is the shifted position p + c u (see class docstring)
         u = self._axis_tilt_at(t_capture)
         zs = z + self.c * np.array(u)
@@ -304,10 +395,12 @@ class BallEstimator:
             self.t_meas = float(t_capture)
             self.initialised = True
             self._rejected.clear()
+            self._bank_restart(t_stamp, z, np.zeros(2))
             self._accept(t_capture, z)
             return True
         x = self._propagate_mean(self.x, self.t_meas, t_capture)
         P = self._propagate_cov(self.P, t_capture - self.t_meas)
+        xb = self._bank_propagate(t_stamp)
         nu = zs - x[:, 0]
         S = P[:, 0, 0] + r
         # the gate allows for an error of the believed latency along the motion
@@ -317,6 +410,7 @@ class BallEstimator:
         self.x, self.P, self.t_meas = x, P, float(t_capture)
         if nis > cfg.gate_chi2:
             self.n_rejected += 1
+            self._xb = xb
             return self._reacquire(float(t_capture), z)
         self._rejected.clear()
         Kg = P[:, :, 0] / S[:, None]  # (axis, 2) gains
@@ -329,6 +423,7 @@ class BallEstimator:
             Pn[i, 0, 1] = Pn[i, 1, 0] = b * r / si
             Pn[i, 1, 1] = c - b * b / si
         self.P = Pn
+        self._bank_update(xb, z, S, P, t_stamp)
         self._accept(t_capture, z)
         return True
 
@@ -358,10 +453,102 @@ class BallEstimator:
         p0 = np.diag([r, 2.0 * r / (t1 - t0) ** 2])
         self.P = np.stack([p0, p0])
         self.t_meas = t1
+        self._bank_restart(t1 + self.latency_offset, z1, v)
         rej.clear()
         self.n_reacquired += 1
         self._accept(t1, z1)
         return True
+
+    # ---- the latency bank ---------------------------------------------------
+    def _bank_times(self, t_stamp: float) -> np.ndarray:
+        """Each hypothesis's capture time of a frame stamped ``t_stamp``, s."""
+        return t_stamp - self._offsets
+
+    def _bank_restart(self, t_stamp: float, z: np.ndarray, v: np.ndarray) -> None:
+        """(Re)start every hypothesis on position ``z`` and velocity ``v`` (m, m/s)."""
+        self._t_stamp = float(t_stamp)
+        if len(self._offsets) == 1:
+            return
+        tb = self._bank_times(t_stamp)
+        u, ud = self._tilt_and_rate(tb)
+        self._xb[:, :, 0] = z[None, :] + self.c * u
+        self._xb[:, :, 1] = v[None, :] + self.c * ud
+
+    def _bank_propagate(self, t_stamp: float) -> np.ndarray:
+        """The hypotheses' means propagated to the frame stamped ``t_stamp`` (the filter's
+        exact tilt integration, vectorised over the hypotheses)."""
+        if len(self._offsets) == 1:
+            return self._xb
+        t0 = self._bank_times(self._t_stamp)
+        t1 = self._bank_times(t_stamp)
+        i1a, i2a = self._tilt_integrals(t0)
+        i1b, i2b = self._tilt_integrals(t1)
+        dt = (t1 - t0)[:, None]
+        x = self._xb.copy()
+        v = x[:, :, 1]
+        x[:, :, 0] += v * dt + self.k * (i2b - i2a - i1a * dt)
+        x[:, :, 1] += self.k * (i1b - i1a)
+        self._t_stamp = float(t_stamp)
+        return x
+
+    def _bank_update(self, xb: np.ndarray, z: np.ndarray, S: np.ndarray, P: np.ndarray,
+                     t_stamp: float) -> None:
+        """Fuse ``z`` into every hypothesis (the filter's gain), score the innovations, and
+        adopt another hypothesis when it wins by ``latency_switch``."""
+        if len(self._offsets) == 1:
+            return
+        cfg = self.config
+        u, _ = self._tilt_and_rate(self._bank_times(t_stamp))
+        nu = z[None, :] + self.c * u - xb[:, :, 0]  # (hyp, axis)
+        fade = math.exp(-self.params.camera.period / cfg.latency_memory)
+        self._score = fade * self._score + np.sum(nu * nu / S[None, :], axis=1)
+        kg = P[:, :, 0] / S[:, None]  # (axis, 2): the same gain for every hypothesis
+        xb = xb + kg[None, :, :] * nu[:, :, None]
+        self._xb = xb
+        best = int(np.argmin(self._score))
+        if best != self._sel and self._score[self._sel] - self._score[best] > cfg.latency_switch:
+            self._sel = best
+            self.n_latency_switches += 1
+            self.x = xb[best].copy()
+            self.t_meas = self.capture_time(t_stamp)
+
+    def _tilt_and_rate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Axis tilts (n, 2) and their slopes at times ``t`` (n,), as
+        :meth:`_axis_tilt_at` and :meth:`_axis_tilt_rate_at`."""
+        n = len(t)
+        if not self._tt:
+            return np.zeros((n, 2)), np.zeros((n, 2))
+        tt = np.asarray(self._tt)
+        ua = np.asarray(self._ua)
+        u = np.stack([np.interp(t, tt, ua[:, 0]), np.interp(t, tt, ua[:, 1])], axis=1)
+        if len(tt) < 2:
+            return u, np.zeros((n, 2))
+        j = np.clip(np.searchsorted(tt, t, side="left"), 1, len(tt) - 1)
+        ud = (ua[j] - ua[j - 1]) / (tt[j] - tt[j - 1])[:, None]
+        return u, ud
+
+    def _tilt_integrals(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First and second integrals (n, 2) of the piecewise-linear axis tilt (held beyond
+        the samples) from the first sample to each time of ``t`` (n,), rad s and rad s^2."""
+        n = len(t)
+        if not self._tt:
+            return np.zeros((n, 2)), np.zeros((n, 2))
+        tt = np.asarray(self._tt)
+        ua = np.asarray(self._ua)
+        h = np.diff(tt)[:, None]
+        slope = np.zeros_like(ua)
+        slope[:-1] = np.diff(ua, axis=0) / h
+        i1 = np.zeros_like(ua)
+        i2 = np.zeros_like(ua)
+        i1[1:] = np.cumsum(h * 0.5 * (ua[:-1] + ua[1:]), axis=0)
+        i2[1:] = np.cumsum(i1[:-1] * h + h * h * (ua[:-1] / 3.0 + ua[1:] / 6.0), axis=0)
+        j = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)
+        tau = (t - tt[j])[:, None]
+        sl = np.where((t < tt[0])[:, None], 0.0, slope[j])
+        u0 = ua[j]
+        f1 = i1[j] + u0 * tau + sl * tau**2 / 2.0
+        f2 = i2[j] + i1[j] * tau + u0 * tau**2 / 2.0 + sl * tau**3 / 6.0
+        return f1, f2
 
     def _accept(self, t: float, z: np.ndarray) -> None:
         self.t_last_accept = float(t)

@@ -110,18 +110,26 @@ class LQRController:
     ``u = u_ff - K [s - s_r, v - v_r, theta - u_ff, z]`` with
     ``u_ff = a_r / k`` (the tilt that gives the reference's acceleration,
     eq. 4) and ``z`` the integral of ``p - p_r`` (frozen while the output
-    saturates: conditional anti-windup).  ``s = p + c theta`` is the shifted
-    position of eq. 4 (``s_dd = k theta`` exactly, see ``ballplate.control.estimate``),
-    ``s_r = p_r + c u_ff``; feeding back s rather than p keeps eq. 4's
-    right-half-plane zero at ``sqrt(k / c)`` ~ 19 rad/s out of the loop.
-    The state comes from the Kalman
-    estimate predicted to the time the command acts (latency compensated);
+    saturates, and while the reference moves and the error is outside
+    ``integral_band``: conditional anti-windup and integral separation).
+    ``s = p + c theta`` is the shifted position of eq. 4 (``s_dd = k theta``
+    exactly, see ``ballplate.control.estimate``), ``s_r = p_r + c u_ff``; feeding
+    back s rather than p keeps eq. 4's right-half-plane zero at ``sqrt(k / c)``
+    ~ 19 rad/s out of the loop.  The state comes from the Kalman estimate
+    predicted to the time the command acts (latency compensated, at the latency
+    the estimator measures: ``ballplate.control.estimate``, "Latency");
     theta is the encoder-measured tilt.  Steps are smoothed (minimum jerk over
     ``step_smooth_time``) so feedforward can do most of the work.
     """
 
     name = "lqr"
     step_smooth_time = 1.0
+    integral_band = 0.002
+    """Position error (m) beyond which the integral rests while the reference moves.
+    Assumption: 2 mm, the settling band: a ball lagging a moving reference (a ball
+    gain lower than believed) is the feedforward's error, which the integral would
+    carry past the target as overshoot; offsets of friction and level (under 1 mm
+    at these gains) are integrated, and any offset once the reference is at rest."""
 
     def __init__(self, params: RigParams, design: LQRDesign | None = None) -> None:
         self.params = params
@@ -155,7 +163,10 @@ class LQRController:
             v = uff - (K[0] * ep + K[1] * ev + K[2] * (th[i] - uff) + K[3] * self.z[i])
             u = min(max(v, self.u[i] - self.rate), self.u[i] + self.rate)
             u = min(max(u, -self.lim), self.lim)
-            if u == v or (u < v) == (ep > 0):  # conditional integration
+            # conditional integration: not while the output saturates against the error,
+            # nor while the reference moves with the error outside integral_band
+            still = float(reference.velocity[i]) == 0.0
+            if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < self.integral_band):
                 self.z[i] += dt * ep
             self.u[i] = u
             out[i] = u
