@@ -85,9 +85,9 @@ class EstimatorConfig:
         same as rolling (a constant density).  At 4e-4 the velocity estimate of a ball
         at rest carries ~5 mm/s of noise, which the LQR turns into +-10 mrad of plate
         jitter that walks the ball +-0.5 mm about its target; 3e-5 halves the final
-        error of issue 12's mismatch sweep but costs the nominal Table 2 (default
-        controller 0.081 -> 0.100 mm, the MPC 0.105 mm over its 0.1 mm), so it is not
-        the default (docs/control.md, "Estimation").
+        error on the worst plants of issue 12's mismatch ranges but costs the nominal
+        Table 2 (default controller 0.081 -> 0.100 mm, the MPC 0.105 mm over its
+        0.1 mm), so it is not the default (docs/robust.md).
     rest_speed : float
         Speed from which the full ``accel_psd`` applies, m/s.  Assumption: 20 mm/s,
         four times the velocity noise at rest and half a Table 2 circle's speed.
