@@ -268,3 +268,14 @@ def test_each_hypothesis_is_the_filter_that_believes_its_latency():
             e.update(stamp - (L - 0.05), z)
     for h, e in zip(range(0, len(lat), 5), plains, strict=True):
         np.testing.assert_allclose(est._xb[h], e.x, rtol=0, atol=1e-12)
+
+
+def test_acceleration_noise_at_rest_blends_into_the_rolling_density():
+    """``accel_psd_rest`` at rest, ``accel_psd`` from ``rest_speed`` on, linear between:
+    the position variance grows over 1 s by q dt^3 / 3 from a zero covariance."""
+    cfg = EstimatorConfig(accel_psd=4e-4, accel_psd_rest=3e-5, rest_speed=0.02)
+    est = BallEstimator(P, cfg)
+    for v, q in ((0.0, 3e-5), (0.01, 3e-5 + 0.5 * (4e-4 - 3e-5)), (-0.05, 4e-4)):
+        est.x = np.array([[0.0, v], [0.0, v]])
+        grown = est._propagate_cov(np.zeros((2, 2, 2)), 1.0)
+        np.testing.assert_allclose(grown[:, 0, 0], q / 3.0, rtol=1e-12)
