@@ -55,7 +55,10 @@ def fingerprints() -> dict[str, str]:
     b = sim.BatchPlant(P, 8, seed=1)
     for _ in range(50):
         b.step(np.tile([0.5, -0.3], (8, 1)), 2)
-    out["batch"] = _h(b.ball_position(), b.tilt())
+    # the batch kernel's last bits differ between a kernel numba compiled in this process
+    # and the same kernel loaded from numba's cache (its vectorised loops, see
+    # kernels.batch_steps): the batch is hashed at 1e-9 (m, rad), far above that round-off
+    out["batch"] = _h(np.round(b.ball_position(), 9), np.round(b.tilt(), 9))
     cam = Camera.from_params(P)
     ren = Renderer(cam, P, seed=2)
     imgs = [ren.render(np.array([0.01, -0.02]), np.array([0.03 * i, -0.02]),
