@@ -279,3 +279,24 @@ def test_acceleration_noise_at_rest_blends_into_the_rolling_density():
         est.x = np.array([[0.0, v], [0.0, v]])
         grown = est._propagate_cov(np.zeros((2, 2, 2)), 1.0)
         np.testing.assert_allclose(grown[:, 0, 0], q / 3.0, rtol=1e-12)
+
+
+def test_the_compiled_latency_bank_propagation_matches_the_tilt_integrals():
+    """The bank's compiled segment-by-segment integration equals the numpy form from the
+    tilt's first and second integrals (an independent derivation of the same exact
+    double-integrator propagation), for hypotheses before, inside and beyond the samples."""
+    p = RigParams()
+    est = BallEstimator(p)
+    rng = np.random.default_rng(5)
+    t = 0.0
+    for _ in range(40):  # uneven encoder samples at about 50 Hz
+        t += rng.uniform(0.012, 0.028)
+        est.record_tilt(t, rng.uniform(-0.02, 0.02, 2))
+    est._xb = rng.normal(0.0, 0.05, est._xb.shape)
+    for t_prev, t_stamp in ((0.1, 0.12), (0.3, 0.41), (t - 0.01, t + 0.05), (-0.2, -0.15)):
+        est._t_stamp = t_prev
+        ref = est._bank_propagate_reference(t_stamp)
+        got = est._bank_propagate(t_stamp)
+        assert est._t_stamp == t_stamp
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+        assert np.abs(got - est._xb).max() > 1e-6  # the hypotheses did move

@@ -56,6 +56,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ballplate.model.linear import estimator_model
@@ -512,9 +513,22 @@ class BallEstimator:
 
     def _bank_propagate(self, t_stamp: float) -> np.ndarray:
         """The hypotheses' means propagated to the frame stamped ``t_stamp`` (the filter's
-        exact tilt integration, vectorised over the hypotheses)."""
+        exact tilt integration, one compiled pass over the hypotheses; the same result as
+        :meth:`_bank_propagate_reference` to round-off)."""
         if len(self._offsets) == 1:
             return self._xb
+        x = self._xb.copy()
+        if self._tt:
+            _bank_propagate_nb(np.array(self._tt), np.array(self._ua), self._offsets,
+                               float(self._t_stamp), float(t_stamp), x, float(self.k))
+        else:
+            x[:, :, 0] += x[:, :, 1] * (float(t_stamp) - self._t_stamp)
+        self._t_stamp = float(t_stamp)
+        return x
+
+    def _bank_propagate_reference(self, t_stamp: float) -> np.ndarray:
+        """:meth:`_bank_propagate` in numpy, from the tilt's integrals (the reference its
+        test compares with); does not advance the bank's time."""
         t0 = self._bank_times(self._t_stamp)
         t1 = self._bank_times(t_stamp)
         i1a, i2a = self._tilt_integrals(t0)
@@ -524,7 +538,6 @@ class BallEstimator:
         v = x[:, :, 1]
         x[:, :, 0] += v * dt + self.k * (i2b - i2a - i1a * dt)
         x[:, :, 1] += self.k * (i1b - i1a)
-        self._t_stamp = float(t_stamp)
         return x
 
     def _bank_update(self, xb: np.ndarray, z: np.ndarray, S: np.ndarray, P: np.ndarray,
@@ -534,15 +547,15 @@ class BallEstimator:
         if len(self._offsets) == 1:
             return
         cfg = self.config
-        S, P = np.asarray(S, float), np.asarray(P, float)
-        u, _ = self._tilt_and_rate(self._bank_times(t_stamp))
-        nu = z[None, :] + self.c * u - xb[:, :, 0]  # (hyp, axis)
+        (S0, S1), ((a0, _), (b0, _)), ((a1, _), (b1, _)) = S, P[0], P[1]
         fade = math.exp(-self.params.camera.period / cfg.latency_memory)
-        self._score = fade * self._score + np.sum(nu * nu / S[None, :], axis=1)
-        kg = P[:, :, 0] / S[:, None]  # (axis, 2): the same gain for every hypothesis
-        xb = xb + kg[None, :, :] * nu[:, :, None]
+        # the same gain for every hypothesis: K = P[:, 0] / S per axis
+        best = _bank_update_nb(np.array(self._tt) if self._tt else np.zeros(1),
+                               np.array(self._ua) if self._ua else np.zeros((1, 2)),
+                               self._offsets, float(t_stamp), xb, float(z[0]), float(z[1]),
+                               float(self.c), S0, S1, a0 / S0, b0 / S0, a1 / S1, b1 / S1,
+                               fade, self._score)
         self._xb = xb
-        best = int(np.argmin(self._score))
         if best != self._sel and self._score[self._sel] - self._score[best] > cfg.latency_switch:
             self._sel = best
             self.n_latency_switches += 1
@@ -659,3 +672,74 @@ class BallEstimator:
 
 
 __all__ = ["BallEstimator", "Estimate", "EstimatorConfig"]
+
+
+# ---- the latency bank's compiled passes -------------------------------------------------
+@numba.njit(cache=True)
+def _tilt_at_nb(tt, ua, t, a):  # pragma: no cover - compiled
+    """Axis ``a``'s tilt at ``t``: linear between the samples, held beyond (np.interp)."""
+    n = tt.shape[0]
+    if t <= tt[0]:
+        return ua[0, a]
+    if t >= tt[n - 1]:
+        return ua[n - 1, a]
+    j = np.searchsorted(tt, t, side="right")  # tt[j-1] <= t < tt[j]
+    w = (t - tt[j - 1]) / (tt[j] - tt[j - 1])
+    return ua[j - 1, a] + w * (ua[j, a] - ua[j - 1, a])
+
+
+@numba.njit(cache=True)
+def _bank_propagate_nb(tt, ua, off, t_prev, t_stamp, xb, k):  # pragma: no cover - compiled
+    """Every hypothesis ``h``'s mean ``xb[h]`` from its capture time ``t_prev - off[h]`` to
+    ``t_stamp - off[h]``: p_dd = k u(t) integrated exactly over the piecewise-linear tilt
+    (segment by segment at the samples, held beyond them), in place."""
+    n = tt.shape[0]
+    for h in range(off.shape[0]):
+        t0 = t_prev - off[h]
+        t1 = t_stamp - off[h]
+        if not t1 > t0:
+            continue
+        j = np.searchsorted(tt, t0, side="right")  # the first sample after t0
+        ta = t0
+        u0 = _tilt_at_nb(tt, ua, t0, 0)
+        u1 = _tilt_at_nb(tt, ua, t0, 1)
+        p0, v0, p1, v1 = xb[h, 0, 0], xb[h, 0, 1], xb[h, 1, 0], xb[h, 1, 1]
+        while True:
+            if j < n and tt[j] < t1:
+                tb = tt[j]
+                w0, w1 = ua[j, 0], ua[j, 1]
+            else:
+                tb = t1
+                w0 = _tilt_at_nb(tt, ua, t1, 0)
+                w1 = _tilt_at_nb(tt, ua, t1, 1)
+            dt = tb - ta
+            p0 += v0 * dt + k * dt * dt * (u0 / 3.0 + w0 / 6.0)
+            v0 += k * dt * 0.5 * (u0 + w0)
+            p1 += v1 * dt + k * dt * dt * (u1 / 3.0 + w1 / 6.0)
+            v1 += k * dt * 0.5 * (u1 + w1)
+            if tb == t1:
+                break
+            ta, u0, u1 = tb, w0, w1
+            j += 1
+        xb[h, 0, 0], xb[h, 0, 1], xb[h, 1, 0], xb[h, 1, 1] = p0, v0, p1, v1
+
+
+@numba.njit(cache=True)
+def _bank_update_nb(tt, ua, off, t_stamp, xb, z0, z1, c, S0, S1, k0p, k0v, k1p, k1v, fade,
+                    score):  # pragma: no cover - compiled
+    """Fuse the position (z0, z1) into every hypothesis's mean ``xb`` (the gains ``k..``),
+    fade and add its squared normalised innovation to ``score``, in place; the index of the
+    lowest score."""
+    best = 0
+    for h in range(off.shape[0]):
+        t = t_stamp - off[h]
+        nu0 = z0 + c * _tilt_at_nb(tt, ua, t, 0) - xb[h, 0, 0]
+        nu1 = z1 + c * _tilt_at_nb(tt, ua, t, 1) - xb[h, 1, 0]
+        score[h] = fade * score[h] + (nu0 * nu0 / S0 + nu1 * nu1 / S1)
+        xb[h, 0, 0] += k0p * nu0
+        xb[h, 0, 1] += k0v * nu0
+        xb[h, 1, 0] += k1p * nu1
+        xb[h, 1, 1] += k1v * nu1
+        if score[h] < score[best]:
+            best = h
+    return best
