@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -13,6 +14,7 @@ from ballplate.control.registry import controller_names, make_controller
 from ballplate.interfaces import Actuator, FrameSource
 from ballplate.loop import LOOP_COLUMNS, Loop, TruthLocator
 from ballplate.model.params import RigParams
+from ballplate.rig.record import RunRecorder
 from ballplate.rig.simulated import SimulatedRig
 
 P = RigParams()
@@ -236,3 +238,34 @@ def test_vision_loss_and_reacquisition_with_the_detector():
     assert all(r is None for r, f in zip(rois, found[:-1], strict=True) if not f)
     final = res.xy()[t > 4.0].mean(axis=0)
     np.testing.assert_allclose(final, [-0.03, 0.02], atol=1e-3)
+
+
+def test_a_measured_camera_latency_other_than_the_rig_files_is_reported(tmp_path):
+    """True latency 70 ms, rig file 30 ms: the estimator's latency bank finds it, the loop
+    raises a ``camera_latency`` alarm naming it, and the result gives the latency in use;
+    on the true belief no alarm (a bank step of 5 ms is within its resolution)."""
+    belief = RigParams()
+    truth = belief.with_values({"camera.latency": 0.07})
+    for plant, expect in ((truth, True), (belief, False)):
+        for seed in (0, 1):
+            rig = SimulatedRig.mismatched(belief, plant, seed=seed, render=False)
+            rec = RunRecorder(tmp_path / f"{expect}-{seed}", plots=False)
+            loop = Loop(rig, rig, make_controller("default", belief), TruthLocator(seed=seed),
+                        belief, estimator=BallEstimator(belief), recorder=rec)
+            res = loop.run(Step((0.03, -0.02), (-0.03, 0.02), 0.5), 8.0)
+            rec.close()
+            assert res.status == "ok"
+            summary = json.loads((rec.path / "summary.json").read_text())
+            assert summary["camera_latency_ms"] == round(loop.estimator.latency * 1000, 1)
+            assert [a["kind"] for a in summary["alarms"]] == [a["kind"] for a in
+                                                             res.meta["alarms"]]
+            said = [a["message"] for a in res.meta["alarms"] if a["kind"] == "camera_latency"]
+            lat = res.meta["camera_latency_s"]
+            assert lat == loop.estimator.latency
+            if expect:
+                assert said and "(rig file: 30 ms)" in said[-1]
+                assert abs(lat - 0.07) <= 0.0101
+                reported = float(said[-1].split("latency of ")[1].split(" ms")[0]) / 1000
+                assert abs(reported - lat) < 0.01 and abs(reported - 0.07) <= 0.0101
+            else:
+                assert not said and abs(lat - 0.03) <= 0.0051

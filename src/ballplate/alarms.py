@@ -46,6 +46,8 @@ KINDS: dict[str, str] = {
     "fault_cleared": "an injected fault ended",
     "recovered": "the ball was back on target (or the plate level) after a fault",
     "latency": "the capture-to-command latency went beyond its limit",
+    "camera_latency": "the estimator measured a camera latency other than the believed one "
+    "and uses it from now on",
     "frames_dropped": "frames did not arrive in time",
     "board": "the motor board link: lost replies, garbage, reconnection",
     "motor": "a motor did not follow its command (stall)",

@@ -70,6 +70,12 @@ class Sighting:
     size_ratio: float = float("nan")  # measured / configured image radius (Detection)
 
 
+LATENCY_ALARM_STEP = 0.01
+"""A change of the estimator's camera latency (s) from the last one reported (at first the
+rig file's) that raises a ``camera_latency`` alarm.  Assumption: two of the latency bank's
+5 ms steps; a change of one step is within its resolution and happens on a plant whose
+latency is the believed one."""
+
 class VisionLocator:
     """Detector + localisation: frame -> ball position on the plate (paper sec. 3).
 
@@ -297,6 +303,7 @@ class Loop:
         self._predicted_uv = None
         self._was_lost = False
         self.lost_events = 0
+        self._latency_reported = float(params.camera.latency)  # the last latency reported, s
         self.rows = 0
         self._buffer: SignalBuffer | None = None
         self._last_row: dict[str, float] | None = None
@@ -344,6 +351,13 @@ class Loop:
         self._check_sighting(seen, frame.t_delivery - t0 if math.isfinite(frame.t_delivery)
                              else None)
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
+        lat = getattr(est, "latency", None)
+        if lat is not None and abs(lat - self._latency_reported) >= LATENCY_ALARM_STEP:
+            self._latency_reported = float(lat)
+            self.alarm("camera_latency",
+                       f"the ball's motion fits a camera latency of {units.s_to_ms(lat):.0f} "
+                       f"ms (rig file: {units.s_to_ms(self.params.camera.latency):.0f} ms); "
+                       f"the estimator uses it now (measure it: ballplate identify)")
         e = est.estimate(t_now)  # predicted to the time the command acts
         ref = reference(t_now - t0)
         if self._preview:
@@ -546,6 +560,10 @@ class Loop:
         last = self._last_row
         if status == "ok" and last is not None and last["status"] == STATUS_CODES["lost"]:
             status = "lost"
+        facts = getattr(self.recorder, "facts", None)
+        if facts is not None and hasattr(self.estimator, "latency"):
+            # the camera latency the estimator ended with, ms (summary.json)
+            facts["camera_latency_ms"] = round(units.s_to_ms(self.estimator.latency), 1)
         return self.result(status, log)
 
     def result(self, status: str, log: str | Path | None = None) -> RunResult:
@@ -556,6 +574,8 @@ class Loop:
         """
         meta = {"lost_events": self.lost_events, "alarms": self.alarms.to_json(),
                 "alarm_count": len(self.alarms)}
+        if hasattr(self.estimator, "latency"):  # the latency in use at the end, s
+            meta["camera_latency_s"] = float(self.estimator.latency)
         if self.stop_reason is not None:
             meta["stop_reason"] = self.stop_reason
         if log is not None:

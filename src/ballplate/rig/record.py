@@ -168,6 +168,7 @@ class RunRecorder:
         self.plots_missing: list[str] = []  # plot files that could not be written
         self.alarms: list[dict[str, Any]] = []  # the first SUMMARY_LIMIT, for the summary
         self.alarm_count = 0
+        self.facts: dict[str, Any] = {}  # measured during the run, into the summary
         self._alarm_file = None
         self._file = open(out / LOG_NAME, "w", newline="", buffering=1 << 16)  # noqa: SIM115
         if config is not None:
@@ -313,6 +314,8 @@ class RunRecorder:
         out.setdefault("frames_logged", self.rows)
         out.setdefault("alarms", self.alarms)
         out.setdefault("alarm_count", self.alarm_count)
+        for key, value in self.facts.items():
+            out.setdefault(key, value)
         if self.dropped_keys:
             out["dropped_columns"] = sorted(self.dropped_keys)
         self._write_summary(out)
