@@ -59,16 +59,24 @@ def test_loop_raises_lost_and_found_into_the_run_folder(tmp_path):
     res = loop.run(Step((0.0, 0.0), (0.0, 0.0)), duration=3.5, log=rec.path)
     # the file holds each alarm as raised, before the recorder is closed
     lines = [json.loads(x) for x in (rec.path / ALARMS_NAME).read_text().splitlines()]
+    # (a ball at rest from the start can also bring a camera_latency alarm: the latency
+    # bank's start-up choice, see docs/control.md; this test is about lost and found)
+    lines = [a for a in lines if a["kind"] != "camera_latency"]
     assert [a["kind"] for a in lines] == ["ball_lost", "ball_found"]
     t_lost, t_found = lines[0]["t_s"], lines[1]["t_s"]
     assert 1.0 < t_lost < 2.0 and 2.0 <= t_found < 2.2
     # the alarm time is the loop's t_s of the frame that raised it
     t = res["t_s"]
     assert np.any(np.isclose(t, t_lost)) and np.any(np.isclose(t, t_found))
-    assert res.meta["alarms"] == lines and res.meta["alarm_count"] == 2
+    def lost_found(alarms):
+        return [a for a in alarms if a["kind"] != "camera_latency"]
+
+    assert lost_found(res.meta["alarms"]) == lines
+    assert res.meta["alarm_count"] == len(res.meta["alarms"])
     rec.close({"status": res.status})
     summary = load_summary(rec.path)
-    assert summary["alarms"] == lines and summary["alarm_count"] == 2
+    assert lost_found(summary["alarms"]) == lines
+    assert summary["alarm_count"] == len(summary["alarms"]) == res.meta["alarm_count"]
 
 
 def test_no_alarm_file_for_a_quiet_run(tmp_path):

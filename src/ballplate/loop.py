@@ -76,6 +76,13 @@ rig file's) that raises a ``camera_latency`` alarm.  Assumption: two of the late
 5 ms steps; a change of one step is within its resolution and happens on a plant whose
 latency is the believed one."""
 
+LATENCY_ALARM_HOLD = 1.0
+"""How long (s) the estimator's latency must stay :data:`LATENCY_ALARM_STEP` or more from
+the last one reported before the alarm.  Assumption: 1 s; in the first frames of a run the
+latency bank may hop a few steps and come back (measured: to 10 ms and back on a plant
+whose latency was the believed 30 ms)."""
+
+
 class VisionLocator:
     """Detector + localisation: frame -> ball position on the plate (paper sec. 3).
 
@@ -304,6 +311,7 @@ class Loop:
         self._was_lost = False
         self.lost_events = 0
         self._latency_reported = float(params.camera.latency)  # the last latency reported, s
+        self._latency_moved: float | None = None  # since when the latency differs from it, s
         self.rows = 0
         self._buffer: SignalBuffer | None = None
         self._last_row: dict[str, float] | None = None
@@ -352,8 +360,12 @@ class Loop:
                              else None)
         accepted = est.update(frame.t_capture, seen.position if seen.found else None)
         lat = getattr(est, "latency", None)
-        if lat is not None and abs(lat - self._latency_reported) >= LATENCY_ALARM_STEP:
-            self._latency_reported = float(lat)
+        if lat is None or abs(lat - self._latency_reported) < LATENCY_ALARM_STEP:
+            self._latency_moved = None
+        elif self._latency_moved is None:
+            self._latency_moved = t_now
+        elif t_now - self._latency_moved >= LATENCY_ALARM_HOLD:
+            self._latency_reported, self._latency_moved = float(lat), None
             self.alarm("camera_latency",
                        f"the ball's motion fits a camera latency of {units.s_to_ms(lat):.0f} "
                        f"ms (rig file: {units.s_to_ms(self.params.camera.latency):.0f} ms); "
