@@ -502,6 +502,26 @@ def _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, f, vx, vy, ax, ay, dw,
 
 
 @_jit_inline
+def _ball_rk4_rest(g, r, k, h, mu, x0, y0, vx0, vy0, w0, dt, ax1, ay1, dw1, b1, b2, b3):
+    """Stages 2-4 of the ball's RK4 step from the first stage's rates (``ax1``, ``ay1``,
+    ``dw1``) at the start ``(x0, y0, vx0, vy0, w0)``, and the combined step: (x, y, vx, vy,
+    w)."""
+    hd = 0.5 * dt
+    vx2, vy2, ax2, ay2, dw2 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
+                                          vx0, vy0, ax1, ay1, dw1, b1)
+    vx3, vy3, ax3, ay3, dw3 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
+                                          vx2, vy2, ax2, ay2, dw2, b2)
+    vx4, vy4, ax4, ay4, dw4 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, dt,
+                                          vx3, vy3, ax3, ay3, dw3, b3)
+    h6 = dt / 6.0
+    return (x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4),
+            y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4),
+            vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4),
+            vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4),
+            w0 + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4))
+
+
+@_jit_inline
 def _ball_rk4(bp, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3, dt):  # pragma: no cover
     """One RK4 step of the ball on plate stage values ``b0..b3``.
 
@@ -528,19 +548,8 @@ def _ball_rk4(bp, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3, dt):  # pragma: n
                 vy0 = 0.0
                 w0 = 0.0
                 ax1, ay1, dw1 = adx, ady, 0.0
-    hd = 0.5 * dt
-    vx2, vy2, ax2, ay2, dw2 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
-                                          vx0, vy0, ax1, ay1, dw1, b1)
-    vx3, vy3, ax3, ay3, dw3 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, hd,
-                                          vx2, vy2, ax2, ay2, dw2, b2)
-    vx4, vy4, ax4, ay4, dw4 = _ball_stage(g, r, k, h, mu, x0, y0, vx0, vy0, w0, dt,
-                                          vx3, vy3, ax3, ay3, dw3, b3)
-    h6 = dt / 6.0
-    x = x0 + h6 * (vx0 + 2.0 * vx2 + 2.0 * vx3 + vx4)
-    y = y0 + h6 * (vy0 + 2.0 * vy2 + 2.0 * vy3 + vy4)
-    vx = vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
-    vy = vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
-    w = w0 + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
+    x, y, vx, vy, w = _ball_rk4_rest(g, r, k, h, mu, x0, y0, vx0, vy0, w0, dt, ax1, ay1, dw1,
+                                     b1, b2, b3)
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(vx) and math.isfinite(vy)
             and math.isfinite(w)):
         # cannot happen while the ball is on the plate; never hand out NaN
@@ -1006,19 +1015,8 @@ def _lane_ball(bp, gsin, inv1k, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3,
         ax1 = adx if rel else ax1
         ay1 = ady if rel else ay1
         dw1 = 0.0 if rel else dw1
-    hd = 0.5 * dt
-    vx2, vy2, ax2, ay2, dw2 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, hd,
-                                          vxa, vya, ax1, ay1, dw1, b1)
-    vx3, vy3, ax3, ay3, dw3 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, hd,
-                                          vx2, vy2, ax2, ay2, dw2, b2)
-    vx4, vy4, ax4, ay4, dw4 = _ball_stage(g, r, k, h, mu, x0, y0, vxa, vya, wa, dt,
-                                          vx3, vy3, ax3, ay3, dw3, b3)
-    h6 = dt / 6.0
-    x = x0 + h6 * (vxa + 2.0 * vx2 + 2.0 * vx3 + vx4)
-    y = y0 + h6 * (vya + 2.0 * vy2 + 2.0 * vy3 + vy4)
-    vx = vxa + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
-    vy = vya + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
-    w = wa + h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
+    x, y, vx, vy, w = _ball_rk4_rest(g, r, k, h, mu, x0, y0, vxa, vya, wa, dt, ax1, ay1, dw1,
+                                     b1, b2, b3)
     bad = not (math.isfinite(x) and math.isfinite(y) and math.isfinite(vx)
                and math.isfinite(vy) and math.isfinite(w))
     edge = abs(x) > half or abs(y) > half
