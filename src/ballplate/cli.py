@@ -1129,7 +1129,8 @@ def _out_folder(out_dir: str | None, name: str):
               help="Seed of a simulated rig.")
 @click.option("--write", is_flag=True,
               help="Adopt the result: write it as the [model] table of the --rig file.")
-def identify_cmd(rig_path, out_dir, as_json, seed, write) -> None:
+@click.argument("run_dir", required=False, type=click.Path(), default=None)
+def identify_cmd(rig_path, out_dir, as_json, seed, write, run_dir) -> None:
     """Run an identification experiment on the rig and fit what it is (docs/identify.md).
 
     Inner-loop steps and a chirp per axis (motor time constant and gain, dead zone,
@@ -1144,6 +1145,11 @@ def identify_cmd(rig_path, out_dir, as_json, seed, write) -> None:
       ballplate identify                  # the simulator, with a hidden truth
       ballplate identify --rig lab.toml --out runs/ident1 --json
       ballplate identify --rig lab.toml --write   # then: ballplate tune --rig lab.toml
+      ballplate identify runs/circle --json # what an existing run's log allows
+
+    With RUN_DIR (a run folder of simulate, experiment or run), no experiment is run:
+    the ball's moves in its log are fitted (latency, inertia ratio, level offset,
+    rolling resistance when the ball went both ways; docs/identify.md).
     """
     import json
 
@@ -1152,20 +1158,30 @@ def identify_cmd(rig_path, out_dir, as_json, seed, write) -> None:
 
     if write and not rig_path:
         raise click.UsageError("--write needs --rig: the rig file to write [model] into")
-    folder = _out_folder(out_dir, "identify")
-    opened = open_for_identify(rig_path, seed=seed)
-    try:
-        ident = identify(opened.source, opened.actuator, opened.belief, clock=opened.clock,
-                         inner_design=opened.inner_design)
-    except IdentifyFailure as exc:
-        _write_json(folder / "summary.json", {"status": "failed", "reason": str(exc),
-                                              "exit_code": 1, "rig": opened.what})
-        raise RuntimeFailure(str(exc)) from None
-    finally:
-        opened.close()
+    if run_dir is not None:  # fit an existing run's log; --rig only says where to --write
+        from types import SimpleNamespace
+
+        from ballplate.identify_log import fit_run_log
+
+        ident = fit_run_log(run_dir)
+        opened = SimpleNamespace(what=f"the log of {run_dir}", belief=ident.belief)
+        folder = _out_folder(out_dir, "identify")
+    else:
+        folder = _out_folder(out_dir, "identify")
+        opened = open_for_identify(rig_path, seed=seed)
+        try:
+            ident = identify(opened.source, opened.actuator, opened.belief, clock=opened.clock,
+                             inner_design=opened.inner_design)
+        except IdentifyFailure as exc:
+            _write_json(folder / "summary.json", {"status": "failed", "reason": str(exc),
+                                                  "exit_code": 1, "rig": opened.what})
+            raise RuntimeFailure(str(exc)) from None
+        finally:
+            opened.close()
     _write_json(folder / "identify.json", ident.to_json())
     write_model_toml(folder / "model.toml", ident)
-    plot_identification(ident, folder)
+    if run_dir is None:
+        plot_identification(ident, folder)
     _write_json(folder / "summary.json", {"status": "ok", "exit_code": 0, "rig": opened.what,
                                           "not_fitted": ident.not_fitted})
     if write:
