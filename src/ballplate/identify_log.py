@@ -338,10 +338,9 @@ def fit_run_log(run_dir: str | Path, config: LogFitConfig | None = None,
     }
     for key in ("motor.inertia", "imperfections.motor_gain_error",
                 "imperfections.motor_dead_zone", "imperfections.backlash"):
-        reasons[key] = ("not identified: a closed-loop run's commands stay small and smooth "
-                        "and are sent one a frame, so gain, dead zone and backlash trade off "
-                        "(the replay fit of identify on such logs missed the truth: "
-                        "docs/identify.md)")
+        reasons[key] = ("not identified: a closed-loop run's commands are small and smooth, "
+                        "so the motor's gain, dead zone and backlash trade off; identify's "
+                        "replay fit on such a log missed the truth (docs/identify.md)")
     for key in ADOPTABLE:
         if key not in est and key not in not_fitted:
             not_fitted[key] = reasons.get(key, "not identified from a run log")
