@@ -260,9 +260,10 @@ def fit_run_log(run_dir: str | Path, config: LogFitConfig | None = None,
     Returns
     -------
     ballplate.identify.Identification
-        ``ball.inertia_ratio``, ``camera.latency`` and, when the ball moved both ways
-        along an axis, ``imperfections.level_offset`` and
-        ``imperfections.rolling_resistance``; the rest in ``not_fitted`` with the reason.
+        ``camera.latency``; when the ball moved both ways along an axis
+        ``ball.inertia_ratio``, and when also along both axes
+        ``imperfections.level_offset`` and ``imperfections.rolling_resistance``; the rest
+        in ``not_fitted`` with the reason.
 
     Raises
     ------
@@ -303,13 +304,23 @@ def fit_run_log(run_dir: str | Path, config: LogFitConfig | None = None,
     k0 = inertia_ratio(f0.gain, belief.g)
     kw = _widen(k0, inertia_ratio(fl.gain, belief.g).value,
                 inertia_ratio(fh.gain, belief.g).value, me.get("ball.inertia_ratio", 0.0))
-    # a ball's I / (m r^2) lies in (0, 2/3] (a thin shell's is 2/3): what the file accepts
-
-    def clip(v: float) -> float:
-        return min(max(float(v), 1e-6), 2.0 / 3.0)
-
-    est["ball.inertia_ratio"] = Estimate(clip(kw.value), (clip(kw.ci95[0]), clip(kw.ci95[1])))
     not_fitted: dict[str, str] = {}
+    if not with_dir:
+        not_fitted["ball.inertia_ratio"] = (
+            "not identified: the ball moved one way only along each axis (a single move); "
+            "on such runs the ratio came out 9-18 % high, outside its interval "
+            "(docs/identify.md), so it is fitted from runs where the ball goes both ways")
+    elif kw.ci95[0] > 2.0 / 3.0:
+        not_fitted["ball.inertia_ratio"] = (
+            f"not identified: the fit's interval [{kw.ci95[0]:.3f}, {kw.ci95[1]:.3f}] lies "
+            "above 2/3, the largest a ball can have: eq. 4 does not fit this run")
+    else:  # a ball's I / (m r^2) lies in (0, 2/3] (a thin shell's 2/3): the file's bounds
+
+        def clip(v: float) -> float:
+            return min(max(float(v), 1e-6), 2.0 / 3.0)
+
+        est["ball.inertia_ratio"] = Estimate(clip(kw.value), (clip(kw.ci95[0]),
+                                                              clip(kw.ci95[1])))
     axes = sorted({s[0] for s in segs})
     if with_dir and axes == [0, 1]:
         mu = _widen(f0.rolling_resistance, fl.rolling_resistance.value,
