@@ -146,10 +146,10 @@ def moving_segments(t: np.ndarray, x: np.ndarray, y: np.ndarray, found: np.ndarr
     Examples
     --------
     >>> t = np.arange(0.0, 2.0, 0.02)
-    >>> x = 0.05 * np.sin(np.pi * t)   # out and back along x
+    >>> x = 0.05 * np.sin(np.pi * t)   # out, back, and out again along x
     >>> segs = moving_segments(t, x, 0 * t, np.ones_like(t), LogFitConfig())
     >>> [(a, round(h)) for a, _, _, h in segs]
-    [(0, 1), (0, -1)]
+    [(0, 1), (0, -1), (0, 1)]
     """
     ok = found > 0.5
     vx, vy = np.gradient(x, t), np.gradient(y, t)
@@ -269,6 +269,16 @@ def fit_run_log(run_dir: str | Path, config: LogFitConfig | None = None,
     ------
     RunLogError
         Not a run folder, a column missing, too short a run, no motion to fit.
+
+    Examples
+    --------
+    >>> fit_run_log("no/such/run")
+    Traceback (most recent call last):
+    ...
+    ballplate.identify_log.RunLogError: no/such/run: not a run folder (no log.csv); ...
+
+    A run to fit: ``ballplate simulate --target 0,0 --trajectory square:50,4 --out r``,
+    then ``fit_run_log("r").to_json()`` (``tests/test_identify_log.py``).
     """
     from ballplate.identify import ADOPTABLE, Identification
 
