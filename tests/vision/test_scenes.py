@@ -3,9 +3,11 @@ model learnt from frames, the size warning, Table 2 on a few scenes."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import cv2
+import numba
 import numpy as np
 import pytest
 
@@ -287,3 +289,180 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         assert fast == general
         assert fast.found and np.hypot(*(fast.uv - e)) < 0.3
     assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it
+
+
+def test_the_compiled_subsample_and_blobs_are_opencvs():
+    """The full-frame search's sub-sampled copy is cv2.resize's (INTER_LINEAR at an even
+    integer factor), its blobs cv2.connectedComponentsWithStats' (same order, areas and
+    centroids) and their colours cv2.mean's, bit for bit."""
+    from ballplate.vision.detect import _colour_blobs, _distance_map, _subsample
+
+    rng = np.random.default_rng(3)
+    for s in (4, 8):
+        for shape in ((480, 640, 3), (96, 64, 1)):
+            img = rng.integers(0, 256, shape, dtype=np.uint8)
+            out = np.empty((shape[0] // s, shape[1] // s, shape[2]), np.uint8)
+            _subsample(img, s, out)
+            ref = cv2.resize(img, (shape[1] // s, shape[0] // s), interpolation=cv2.INTER_LINEAR)
+            np.testing.assert_array_equal(out, ref.reshape(out.shape))
+    n_blobs = 0
+    for k in range(300):
+        h, w = (int(x) for x in rng.integers(2, 90, 2))
+        lab = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        if k % 2:  # discs of random colours on a plain ground
+            lab[:] = 128
+            for _ in range(int(rng.integers(1, 8))):
+                cv2.circle(lab, (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                           int(rng.integers(0, 12)), [int(x) for x in rng.integers(0, 256, 3)], -1)
+        ball, model = rng.uniform(0, 255, 3), bool(k % 3)
+        dist = np.empty((h, w), np.uint8)
+        dmax = _distance_map(lab, ball, model, dist, 60.0**2)
+        _, binary = cv2.threshold(dist, 25.0, 255, cv2.THRESH_BINARY)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        d2, areas, cc, cols = _colour_blobs(lab, ball, model, 60.0**2, 25)
+        assert d2 == dmax
+        np.testing.assert_array_equal(areas, stats[1:, cv2.CC_STAT_AREA].astype(float))
+        np.testing.assert_array_equal(cc, cents[1:])
+        for i in range(1, n):
+            assert tuple(cols[i - 1]) == cv2.mean(lab, (labels == i).astype(np.uint8))[:3]
+        n_blobs += n - 1
+    assert n_blobs > 2000
+
+
+@numba.njit
+def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
+    """The shaded-disc fit as it was first written (the dense Jacobian accumulation),
+    the reference of ``detect._shaded_disc``."""
+    h, w = patch.shape
+    th = np.zeros(8)
+    th[0], th[1], th[2] = cx, cy, r
+    sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
+    for i in range(h):
+        for j in range(w):
+            rho = math.hypot(j - cx, i - cy)
+            if r + 1.5 < rho < r + reach:
+                sb += patch[i, j]
+                nb += 1.0
+            elif rho < r - 1.5:
+                si += patch[i, j]
+                ni += 1.0
+    th[3] = sb / max(nb, 1.0)
+    th[4] = si / max(ni, 1.0)
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
+    JTJ = np.zeros((8, 8))
+    JTr = np.zeros(8)
+    J = np.zeros(8)
+    res_abs = np.empty((i1 - i0) * (j1 - j0))
+    sig = 1e9
+    converged = False
+    stride = 2
+    for it in range(30):
+        JTJ[:, :] = 0.0
+        JTr[:] = 0.0
+        cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
+        n = 0
+        for i in range(i0, i1, stride):
+            for j in range(j0, j1, stride):
+                dx, dy = j - cx, i - cy
+                qx = Wh[0, 0] * dx + Wh[0, 1] * dy
+                qy = Wh[1, 0] * dx + Wh[1, 1] * dy
+                rho = math.sqrt(qx * qx + qy * qy)
+                if rho >= r + reach:
+                    continue
+                al = r + 0.5 - rho
+                ramp = 1.0
+                if al <= 0.0:
+                    al, ramp = 0.0, 0.0
+                elif al >= 1.0:
+                    al, ramp = 1.0, 0.0
+                ux, uy = (qx / rho, qy / rho) if rho > 0.0 else (0.0, 0.0)
+                if rho < r:
+                    nx, ny = qx / r, qy / r
+                    nz = math.sqrt(1.0 - rho * rho / (r * r))
+                else:
+                    nx, ny, nz = ux, uy, 0.0
+                lam = gx * nx + gy * ny + gz * nz
+                act = 1.0 if lam >= 0.0 else 0.0
+                s = amb + act * lam
+                res = patch[i, j] - (bg + al * (s - bg))
+                res_abs[n] = abs(res)
+                n += 1
+                z = res / (4.685 * sig)
+                if z * z >= 1.0:
+                    continue
+                wt = (1.0 - z * z) ** 2 * stride * stride
+                drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
+                dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
+                dlx, dly, dlr = 0.0, 0.0, 0.0
+                if act > 0.0 and rho < r:
+                    inz = 1.0 / max(nz, 0.15)
+                    k = gz * rho / (r * r) * inz
+                    dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
+                    dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
+                    dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
+                J[0] = -(s - bg) * ramp * drx + al * dlx
+                J[1] = -(s - bg) * ramp * dry + al * dly
+                J[2] = (s - bg) * ramp + al * dlr
+                J[3] = 1.0 - al
+                J[4] = al
+                J[5] = al * act * nx
+                J[6] = al * act * ny
+                J[7] = al * act * nz
+                for a in range(8):
+                    JTr[a] += wt * J[a] * res
+                    for b in range(a, 8):
+                        JTJ[a, b] += wt * J[a] * J[b]
+        if n < 30:
+            return th, False
+        for a in range(8):
+            for b in range(a):
+                JTJ[a, b] = JTJ[b, a]
+            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
+        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        step = np.linalg.solve(JTJ, JTr)
+        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
+        if big > 1.0:
+            step *= 1.0 / big
+        th += step
+        if stride == 2 and big < 0.05:
+            stride = 1
+        elif it > 0 and big < 0.01:
+            converged = True
+            break
+    return th, converged
+
+
+def test_the_shaded_disc_fit_is_its_reference():
+    """The shaded-disc fit with its sparse Jacobian accumulation gives the dense
+    reference's answer bit for bit: on the windows the detector fits (white on grey),
+    from guesses moved by up to 2 px, with and without a whitener."""
+    from ballplate.vision import detect as D
+
+    cam, frames = _frames("white_on_grey", 8, seed=4)
+    det = _learnt_detector("white_on_grey", cam)
+    calls, fit = [], D._shaded_disc
+
+    def recorded(*a):
+        calls.append(a)
+        return fit(*a)
+
+    D._shaded_disc = recorded
+    try:
+        for img, e in frames:
+            assert det.detect(img, predicted_uv=e + 1.0).found
+    finally:
+        D._shaded_disc = fit
+    assert len(calls) == len(frames)
+    rng = np.random.default_rng(2)
+    cases = []
+    for patch, cx, cy, r, Wh, reach in calls:
+        cases.append((patch, cx, cy, r, Wh, reach))
+        du, dv, dr = rng.uniform(-2, 2, 3)
+        cases.append((patch, cx + du, cy + dv, r + dr, np.eye(2), reach))
+    for case in cases:
+        th, ok = D._shaded_disc(*case)
+        th_ref, ok_ref = _shaded_disc_reference(*case)
+        assert ok == ok_ref and np.array_equal(th, th_ref)

@@ -445,26 +445,30 @@ class BallDetector:
 
     def _full_mapped(self, img, ou, ov, sensor) -> Detection:
         """Full-frame search by colour distance to the plate (8x sub-sampled when the
-        smallest accepted ball keeps a radius of 1.5 px or more there, else 4x; then
+        smallest accepted ball keeps a radius of 1 px or more there, else 4x; then
         :meth:`_window` on the ball map at full resolution)."""
-        s = 8 if self.amin >= 12.0 else 4
+        s = 8 if self.amin >= 8.0 else 4
         H, W = img.shape[:2]
         if H < 2 * s or W < 2 * s:
             return _not_found("image too small")
-        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
-        lab = self._lab(small)
+        px = img if img.ndim == 3 else img[:, :, None]
+        if W % s == 0 and H % s == 0:  # cv2.resize's bytes, reading only what it needs
+            small = np.empty((H // s, W // s, px.shape[2]), np.uint8)
+            _subsample(px, s, small)
+        else:
+            small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
+        lab = self._lab(small) if small.ndim == 2 or small.shape[2] == 3 else small
         ball = self._model_lab(lab.shape[2])
-        dist = np.empty(lab.shape[:2], np.uint8)
-        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist,
-                             (1.5 * self.model.tolerance) ** 2)
+        # distance to the plate's colour, its binary image, its blobs and their colours:
+        # one call, cv2.threshold / connectedComponentsWithStats / mean's numbers
+        dmax, areas, cents, cols = _colour_blobs(
+            lab, ball, ball is not _NO_COLOUR, (1.5 * self.model.tolerance) ** 2,
+            math.floor(self.min_contrast))
         if dmax < self.min_contrast:
             return _not_found(f"no blob of another colour than the plate (colour contrast "
                               f"{dmax:.0f} < {self.min_contrast:.0f})")
-        _, binary = cv2.threshold(dist, self.min_contrast, 255, cv2.THRESH_BINARY)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        if n <= 1:
+        if len(areas) == 0:
             return _not_found("no blob of another colour than the plate")
-        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
         r0 = math.sqrt(self.rmin * self.rmax) / s
         score = np.abs(np.log(np.maximum(areas, 0.5) / (math.pi * r0 * r0)))
         order = np.argsort(score)[:5]
@@ -473,15 +477,14 @@ class BallDetector:
             if score[k] > 2.5:
                 break
             if ball is not _NO_COLOUR:  # a blob of another colour than the model's: not it
-                c = np.array(cv2.mean(lab, (labels == k + 1).astype(np.uint8))[:3])
-                off = float(np.linalg.norm((c - ball) * _LAB_WEIGHT))
+                off = float(np.linalg.norm((cols[k, :3] - ball) * _LAB_WEIGHT))
                 if off > self.model.tolerance:
                     best = best or _not_found(
                         f"no blob of the ball's colour (nearest {off:.0f} "
                         f"Lab units off, tolerance {self.model.tolerance:.0f})")
                     continue
-            cu = cents[k + 1, 0] * (W / (W // s)) + 0.5 * (s - 1)
-            cv = cents[k + 1, 1] * (H / (H // s)) + 0.5 * (s - 1)
+            cu = cents[k, 0] * (W / (W // s)) + 0.5 * (s - 1)
+            cv = cents[k, 1] * (H / (H // s)) + 0.5 * (s - 1)
             r_c = math.sqrt(areas[k] / math.pi) * s
             win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
             det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
@@ -1068,6 +1071,17 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
                     dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
                     dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
+                # the Jacobian is sparse off the edge: outside the ball only bg's entry
+                # is not zero (1), inside only amb's (1) and, where lit, the shading's;
+                # the zero products are skipped (the same sums, term by term)
+                if ramp == 0.0 and al == 0.0:
+                    JTr[3] += wt * res
+                    JTJ[3, 3] += wt
+                    continue
+                if ramp == 0.0 and act == 0.0:
+                    JTr[4] += wt * res
+                    JTJ[4, 4] += wt
+                    continue
                 J[0] = -(s - bg) * ramp * drx + al * dlx
                 J[1] = -(s - bg) * ramp * dry + al * dly
                 J[2] = (s - bg) * ramp + al * dlr
@@ -1076,10 +1090,20 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 J[5] = al * act * nx
                 J[6] = al * act * ny
                 J[7] = al * act * nz
+                if ramp == 0.0:  # lit inside: J[3] = 0
+                    for a in range(8):
+                        if a != 3:
+                            wa = wt * J[a]
+                            JTr[a] += wa * res
+                            for b in range(a, 8):
+                                if b != 3:
+                                    JTJ[a, b] += wa * J[b]
+                    continue
                 for a in range(8):
-                    JTr[a] += wt * J[a] * res
+                    wa = wt * J[a]
+                    JTr[a] += wa * res
                     for b in range(a, 8):
-                        JTJ[a, b] += wt * J[a] * J[b]
+                        JTJ[a, b] += wa * J[b]
         if n < 30:
             return th, False
         for a in range(8):
@@ -1483,6 +1507,113 @@ def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compil
             dmax = max(dmax, d)
             out[i, j] = np.uint8(d)
     return dmax
+
+
+
+@numba.njit(cache=True, nogil=True)
+def _subsample(px, s, out):  # pragma: no cover - compiled
+    """``cv2.resize(px, (W // s, H // s), interpolation=cv2.INTER_LINEAR)`` for an
+    even integer factor ``s`` that divides both sides, into ``out`` (H // s, W // s,
+    c): at that ratio each output pixel is the rounded mean of the 2 x 2 source pixels
+    around ``(s i + s/2 - 1/2, s j + s/2 - 1/2)``, OpenCV's fixed-point weights 1/2
+    exactly (the same bytes).  Reads only those pixels of the frame."""
+    h, w, nch = out.shape
+    o = s // 2 - 1
+    for i in range(h):
+        r0 = s * i + o
+        for j in range(w):
+            c0 = s * j + o
+            for ch in range(nch):
+                a = (np.int32(px[r0, c0, ch]) + np.int32(px[r0, c0 + 1, ch])
+                     + np.int32(px[r0 + 1, c0, ch]) + np.int32(px[r0 + 1, c0 + 1, ch]))
+                out[i, j, ch] = np.uint8((a + 2) >> 2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _find_root(parent, x):  # pragma: no cover - compiled
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _colour_blobs(lab, ball, has_model, tol2, level):  # pragma: no cover - compiled
+    """The full-frame colour search on the sub-sampled Lab image in one call:
+    :func:`_distance_map`, its pixels above ``level`` (``cv2.threshold(...,
+    THRESH_BINARY)`` at the whole level ``level``), their 8-connected components (as
+    ``cv2.connectedComponentsWithStats`` labels them: in the raster order of the
+    first 2 x 2 block of the image each touches, OpenCV's block-based labelling),
+    and each component's area, centroid (px) and mean Lab colour (``cv2.mean`` with
+    the component as mask: the sum times 1 / area).  Returns (largest distance,
+    areas (n,), centroids (n, 2), mean colours (n, nch)), components without the
+    background."""
+    h, w, nch = lab.shape
+    dist = np.empty((h, w), np.uint8)
+    dmax = _distance_map(lab, ball, has_model, dist, tol2)
+    labels = np.zeros((h, w), np.int64)
+    parent = np.empty(h * w + 1, np.int64)
+    nl = 0
+    for i in range(h):
+        for j in range(w):
+            if dist[i, j] <= level:
+                continue
+            m = 0
+            for di, dj in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
+                a, b = i + di, j + dj
+                if a < 0 or b < 0 or b >= w or labels[a, b] == 0:
+                    continue
+                r = _find_root(parent, labels[a, b])
+                if m == 0:
+                    m = r
+                elif r != m:  # the smaller label is the root
+                    if r < m:
+                        parent[m] = r
+                        m = r
+                    else:
+                        parent[r] = m
+            if m == 0:
+                nl += 1
+                parent[nl] = nl
+                m = nl
+            labels[i, j] = m
+    area = np.zeros(nl + 1, np.int64)
+    sx = np.zeros(nl + 1, np.int64)
+    sy = np.zeros(nl + 1, np.int64)
+    sc = np.zeros((nl + 1, nch), np.int64)
+    key = np.full(nl + 1, h * w, np.int64)
+    bw = (w + 1) // 2
+    for i in range(h):
+        for j in range(w):
+            if labels[i, j] == 0:
+                continue
+            r = _find_root(parent, labels[i, j])
+            area[r] += 1
+            sx[r] += j
+            sy[r] += i
+            for ch in range(nch):
+                sc[r, ch] += lab[i, j, ch]
+            key[r] = min(key[r], (i // 2) * bw + j // 2)
+    roots = np.empty(nl, np.int64)
+    n = 0
+    for lb in range(1, nl + 1):
+        if parent[lb] == lb:
+            roots[n] = lb
+            n += 1
+    roots = roots[:n][np.argsort(key[roots[:n]])]
+    areas = np.empty(n)
+    cents = np.empty((n, 2))
+    cols = np.empty((n, nch))
+    for k in range(n):
+        r = roots[k]
+        a = float(area[r])
+        areas[k] = a
+        cents[k, 0] = sx[r] / a
+        cents[k, 1] = sy[r] / a
+        inv = 1.0 / a
+        for ch in range(nch):
+            cols[k, ch] = sc[r, ch] * inv
+    return dmax, areas, cents, cols
 
 
 def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
