@@ -331,8 +331,8 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 
 @numba.njit
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
-    """The shaded-disc fit as it was first written (the dense Jacobian accumulation),
-    the reference of ``detect._shaded_disc``."""
+    """The shaded-disc fit as it was first written (divisions, the dense Jacobian
+    accumulation), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
@@ -436,9 +436,10 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
 
 
 def test_the_shaded_disc_fit_is_its_reference():
-    """The shaded-disc fit with its sparse Jacobian accumulation gives the dense
-    reference's answer bit for bit: on the windows the detector fits (white on grey),
-    from guesses moved by up to 2 px, with and without a whitener."""
+    """The shaded-disc fit (sparse Jacobian accumulation, reciprocals instead of
+    divisions) gives the dense reference's answer to 1e-9 (px, map levels): on the
+    windows the detector fits (white on grey), from guesses moved by up to 2 px, with
+    and without a whitener."""
     from ballplate.vision import detect as D
 
     cam, frames = _frames("white_on_grey", 8, seed=4)
@@ -465,4 +466,5 @@ def test_the_shaded_disc_fit_is_its_reference():
     for case in cases:
         th, ok = D._shaded_disc(*case)
         th_ref, ok_ref = _shaded_disc_reference(*case)
-        assert ok == ok_ref and np.array_equal(th, th_ref)
+        assert ok == ok_ref
+        np.testing.assert_allclose(th, th_ref, rtol=0, atol=1e-9)

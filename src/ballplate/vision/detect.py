@@ -697,7 +697,10 @@ class BallDetector:
             if dip > -max(sigma, 3.0):
                 return fit
         Wh = self._whitener((fit.u, fit.v))
-        th, ok = _shaded_disc(patch, cx, cy, r + 1.0, Wh, 3.0)
+        # the fit starts from the radius the camera model expects there (the bright
+        # part's outline is smaller than the ball); with no camera, 1 px beyond it
+        r0 = r / fit.size_ratio if math.isfinite(fit.size_ratio) else r + 1.0
+        th, ok = _shaded_disc(patch, cx, cy, r0, Wh, 3.0)
         u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
         if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
@@ -1003,9 +1006,13 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(h):
-        for j in range(w):
+    for i in range(i0, i1):  # the box holds every pixel within r + reach
+        for j in range(j0, j1):
             rho = math.hypot(j - cx, i - cy)
             if r + 1.5 < rho < r + reach:
                 sb += patch[i, j]
@@ -1015,10 +1022,6 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 ni += 1.0
     th[3] = sb / max(nb, 1.0)
     th[4] = si / max(ni, 1.0)
-    i0 = max(int(cy - r - reach - 2), 0)
-    i1 = min(int(cy + r + reach + 3), h)
-    j0 = max(int(cx - r - reach - 2), 0)
-    j1 = min(int(cx + r + reach + 3), w)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
     J = np.zeros(8)
@@ -1031,24 +1034,41 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         JTr[:] = 0.0
         cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
         n = 0
+        # per pass: the divisions as reciprocals, the whitener as scalars
+        w00, w01, w10, w11 = Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1]
+        inv_r = 1.0 / r
+        inv_r2 = inv_r * inv_r
+        inv_c = 1.0 / (4.685 * sig)
+        sw = float(stride * stride)
+        r_out = r + reach
+        r_edge = r + 0.5
         for i in range(i0, i1, stride):
             for j in range(j0, j1, stride):
                 dx, dy = j - cx, i - cy
-                qx = Wh[0, 0] * dx + Wh[0, 1] * dy
-                qy = Wh[1, 0] * dx + Wh[1, 1] * dy
+                qx = w00 * dx + w01 * dy
+                qy = w10 * dx + w11 * dy
                 rho = math.sqrt(qx * qx + qy * qy)
-                if rho >= r + reach:
+                if rho >= r_out:
                     continue
-                al = r + 0.5 - rho
+                al = r_edge - rho
+                if al <= 0.0:  # off the ball: the plate, only bg's Jacobian entry (1)
+                    res = patch[i, j] - bg
+                    res_abs[n] = abs(res)
+                    n += 1
+                    z = res * inv_c
+                    if z * z < 1.0:
+                        wt = (1.0 - z * z) ** 2 * sw
+                        JTr[3] += wt * res
+                        JTJ[3, 3] += wt
+                    continue
                 ramp = 1.0
-                if al <= 0.0:
-                    al, ramp = 0.0, 0.0
-                elif al >= 1.0:
+                if al >= 1.0:
                     al, ramp = 1.0, 0.0
-                ux, uy = (qx / rho, qy / rho) if rho > 0.0 else (0.0, 0.0)
+                inv_rho = 1.0 / rho if rho > 0.0 else 0.0
+                ux, uy = qx * inv_rho, qy * inv_rho
                 if rho < r:
-                    nx, ny = qx / r, qy / r
-                    nz = math.sqrt(1.0 - rho * rho / (r * r))
+                    nx, ny = qx * inv_r, qy * inv_r
+                    nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
                 else:
                     nx, ny, nz = ux, uy, 0.0
                 lam = gx * nx + gy * ny + gz * nz
@@ -1057,31 +1077,24 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 res = patch[i, j] - (bg + al * (s - bg))
                 res_abs[n] = abs(res)
                 n += 1
-                z = res / (4.685 * sig)
+                z = res * inv_c
                 if z * z >= 1.0:
                     continue
-                wt = (1.0 - z * z) ** 2 * stride * stride
-                # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
-                drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
-                dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
-                dlx, dly, dlr = 0.0, 0.0, 0.0
-                if act > 0.0 and rho < r:
-                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
-                    k = gz * rho / (r * r) * inz
-                    dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
-                    dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
-                    dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
-                # the Jacobian is sparse off the edge: outside the ball only bg's entry
-                # is not zero (1), inside only amb's (1) and, where lit, the shading's;
-                # the zero products are skipped (the same sums, term by term)
-                if ramp == 0.0 and al == 0.0:
-                    JTr[3] += wt * res
-                    JTJ[3, 3] += wt
-                    continue
-                if ramp == 0.0 and act == 0.0:
+                wt = (1.0 - z * z) ** 2 * sw
+                if ramp == 0.0 and act == 0.0:  # inside, unlit: only amb's entry (1)
                     JTr[4] += wt * res
                     JTJ[4, 4] += wt
                     continue
+                # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
+                drx = -(w00 * ux + w10 * uy)
+                dry = -(w01 * ux + w11 * uy)
+                dlx, dly, dlr = 0.0, 0.0, 0.0
+                if act > 0.0 and rho < r:
+                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
+                    k = gz * rho * inv_r2 * inz
+                    dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
+                    dly = -(gx * w01 + gy * w11) * inv_r - k * dry
+                    dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
                 J[0] = -(s - bg) * ramp * drx + al * dlx
                 J[1] = -(s - bg) * ramp * dry + al * dly
                 J[2] = (s - bg) * ramp + al * dlr
