@@ -414,9 +414,11 @@ class BallDetector:
         fmap = np.empty((h, w))
         contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, self.min_contrast**2)
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
+        pre = None
         if (contrast >= self.min_contrast and nfg > 0
                 and sfg * (1.0 / nfg) - 100.0 >= self.min_contrast):
             contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            pre = (binary, contours, nfg)  # what the general path would compute again
             if contours:
                 cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
                 grid, wg, gu_last, gv_last, scale = self._fit_grids()
@@ -430,7 +432,7 @@ class BallDetector:
                     fit = Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr),
                                     size_ratio=ratio)
                     return self._shaded(fit, bm, gx0, gy0)
-        return self._blob(bm, x0, y0, ou, ov, sensor, contrast=contrast)
+        return self._blob(bm, x0, y0, ou, ov, sensor, contrast=contrast, pre=pre)
 
     # ---- colour, either polarity ---------------------------------------------------
     def _lab(self, patch: np.ndarray) -> np.ndarray:
@@ -504,22 +506,30 @@ class BallDetector:
             )
         return _not_found(f"no ball in the frame ({best.reason})")
 
-    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None) -> Detection:
+    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None, pre=None) -> Detection:
         """The ball in a bright-on-dark ``patch`` (grey, or a colour map with
-        ``contrast``, the ball-to-plate colour distance, given)."""
-        T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        ``contrast``, the ball-to-plate colour distance, given).  ``pre``: the Otsu
+        binary image, its external contours and its pixel count when the caller has
+        them (:meth:`_mapped`: the same as computed here)."""
+        if pre is None:
+            T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+            contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            nfg = -1
+        else:
+            binary, contours, nfg = pre
         if not contours:
             return _not_found("no bright blob in the window")
         cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
-        nfg = cv2.countNonZero(binary)
+        if nfg < 0:
+            nfg = cv2.countNonZero(binary)
         h, w = patch.shape
         fg = cv2.mean(patch, binary)[0]
-        total = cv2.mean(patch)[0]
-        bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
         core = contrast is not None
         if core:  # the map is 100 at the plate's colour (the window border's median)
             bg = 100.0
+        else:
+            total = cv2.mean(patch)[0]
+            bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
         if core and contrast < self.min_contrast:
             return _not_found(f"no ball-coloured blob (colour contrast {contrast:.0f} < "
                               f"{self.min_contrast:.0f})")
