@@ -414,9 +414,11 @@ class BallDetector:
         fmap = np.empty((h, w))
         contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, self.min_contrast**2)
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
+        pre = None
         if (contrast >= self.min_contrast and nfg > 0
                 and sfg * (1.0 / nfg) - 100.0 >= self.min_contrast):
             contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            pre = (binary, contours, nfg)  # what the general path would compute again
             if contours:
                 cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
                 grid, wg, gu_last, gv_last, scale = self._fit_grids()
@@ -430,7 +432,7 @@ class BallDetector:
                     fit = Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr),
                                     size_ratio=ratio)
                     return self._shaded(fit, bm, gx0, gy0)
-        return self._blob(bm, x0, y0, ou, ov, sensor, contrast=contrast)
+        return self._blob(bm, x0, y0, ou, ov, sensor, contrast=contrast, pre=pre)
 
     # ---- colour, either polarity ---------------------------------------------------
     def _lab(self, patch: np.ndarray) -> np.ndarray:
@@ -445,26 +447,30 @@ class BallDetector:
 
     def _full_mapped(self, img, ou, ov, sensor) -> Detection:
         """Full-frame search by colour distance to the plate (8x sub-sampled when the
-        smallest accepted ball keeps a radius of 1.5 px or more there, else 4x; then
+        smallest accepted ball keeps a radius of 1 px or more there, else 4x; then
         :meth:`_window` on the ball map at full resolution)."""
-        s = 8 if self.amin >= 12.0 else 4
+        s = 8 if self.amin >= 8.0 else 4
         H, W = img.shape[:2]
         if H < 2 * s or W < 2 * s:
             return _not_found("image too small")
-        small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
-        lab = self._lab(small)
+        px = img if img.ndim == 3 else img[:, :, None]
+        if W % s == 0 and H % s == 0:  # cv2.resize's bytes, reading only what it needs
+            small = np.empty((H // s, W // s, px.shape[2]), np.uint8)
+            _subsample(px, s, small)
+        else:
+            small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_LINEAR)
+        lab = self._lab(small) if small.ndim == 2 or small.shape[2] == 3 else small
         ball = self._model_lab(lab.shape[2])
-        dist = np.empty(lab.shape[:2], np.uint8)
-        dmax = _distance_map(lab, ball, ball is not _NO_COLOUR, dist,
-                             (1.5 * self.model.tolerance) ** 2)
+        # distance to the plate's colour, its binary image, its blobs and their colours:
+        # one call, cv2.threshold / connectedComponentsWithStats / mean's numbers
+        dmax, areas, cents, cols = _colour_blobs(
+            lab, ball, ball is not _NO_COLOUR, (1.5 * self.model.tolerance) ** 2,
+            math.floor(self.min_contrast))
         if dmax < self.min_contrast:
             return _not_found(f"no blob of another colour than the plate (colour contrast "
                               f"{dmax:.0f} < {self.min_contrast:.0f})")
-        _, binary = cv2.threshold(dist, self.min_contrast, 255, cv2.THRESH_BINARY)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        if n <= 1:
+        if len(areas) == 0:
             return _not_found("no blob of another colour than the plate")
-        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
         r0 = math.sqrt(self.rmin * self.rmax) / s
         score = np.abs(np.log(np.maximum(areas, 0.5) / (math.pi * r0 * r0)))
         order = np.argsort(score)[:5]
@@ -473,15 +479,14 @@ class BallDetector:
             if score[k] > 2.5:
                 break
             if ball is not _NO_COLOUR:  # a blob of another colour than the model's: not it
-                c = np.array(cv2.mean(lab, (labels == k + 1).astype(np.uint8))[:3])
-                off = float(np.linalg.norm((c - ball) * _LAB_WEIGHT))
+                off = float(np.linalg.norm((cols[k, :3] - ball) * _LAB_WEIGHT))
                 if off > self.model.tolerance:
                     best = best or _not_found(
                         f"no blob of the ball's colour (nearest {off:.0f} "
                         f"Lab units off, tolerance {self.model.tolerance:.0f})")
                     continue
-            cu = cents[k + 1, 0] * (W / (W // s)) + 0.5 * (s - 1)
-            cv = cents[k + 1, 1] * (H / (H // s)) + 0.5 * (s - 1)
+            cu = cents[k, 0] * (W / (W // s)) + 0.5 * (s - 1)
+            cv = cents[k, 1] * (H / (H // s)) + 0.5 * (s - 1)
             r_c = math.sqrt(areas[k] / math.pi) * s
             win = max(self.window, int(2 * math.ceil(1.2 * r_c) + 12))
             det = self._window_recentred(img, cu, cv, win, ou, ov, sensor, True)
@@ -501,22 +506,30 @@ class BallDetector:
             )
         return _not_found(f"no ball in the frame ({best.reason})")
 
-    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None) -> Detection:
+    def _blob(self, patch, x0, y0, ou, ov, sensor, contrast=None, pre=None) -> Detection:
         """The ball in a bright-on-dark ``patch`` (grey, or a colour map with
-        ``contrast``, the ball-to-plate colour distance, given)."""
-        T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        ``contrast``, the ball-to-plate colour distance, given).  ``pre``: the Otsu
+        binary image, its external contours and its pixel count when the caller has
+        them (:meth:`_mapped`: the same as computed here)."""
+        if pre is None:
+            T, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+            contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            nfg = -1
+        else:
+            binary, contours, nfg = pre
         if not contours:
             return _not_found("no bright blob in the window")
         cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
-        nfg = cv2.countNonZero(binary)
+        if nfg < 0:
+            nfg = cv2.countNonZero(binary)
         h, w = patch.shape
         fg = cv2.mean(patch, binary)[0]
-        total = cv2.mean(patch)[0]
-        bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
         core = contrast is not None
         if core:  # the map is 100 at the plate's colour (the window border's median)
             bg = 100.0
+        else:
+            total = cv2.mean(patch)[0]
+            bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
         if core and contrast < self.min_contrast:
             return _not_found(f"no ball-coloured blob (colour contrast {contrast:.0f} < "
                               f"{self.min_contrast:.0f})")
@@ -694,7 +707,10 @@ class BallDetector:
             if dip > -max(sigma, 3.0):
                 return fit
         Wh = self._whitener((fit.u, fit.v))
-        th, ok = _shaded_disc(patch, cx, cy, r + 1.0, Wh, 3.0)
+        # the fit starts from the radius the camera model expects there (the bright
+        # part's outline is smaller than the ball); with no camera, 1 px beyond it
+        r0 = r / fit.size_ratio if math.isfinite(fit.size_ratio) else r + 1.0
+        th, ok = _shaded_disc(patch, cx, cy, r0, Wh, 3.0)
         u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
         if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
@@ -1000,9 +1016,13 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(h):
-        for j in range(w):
+    for i in range(i0, i1):  # the box holds every pixel within r + reach
+        for j in range(j0, j1):
             rho = math.hypot(j - cx, i - cy)
             if r + 1.5 < rho < r + reach:
                 sb += patch[i, j]
@@ -1012,10 +1032,6 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 ni += 1.0
     th[3] = sb / max(nb, 1.0)
     th[4] = si / max(ni, 1.0)
-    i0 = max(int(cy - r - reach - 2), 0)
-    i1 = min(int(cy + r + reach + 3), h)
-    j0 = max(int(cx - r - reach - 2), 0)
-    j1 = min(int(cx + r + reach + 3), w)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
     J = np.zeros(8)
@@ -1028,24 +1044,41 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         JTr[:] = 0.0
         cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
         n = 0
+        # per pass: the divisions as reciprocals, the whitener as scalars
+        w00, w01, w10, w11 = Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1]
+        inv_r = 1.0 / r
+        inv_r2 = inv_r * inv_r
+        inv_c = 1.0 / (4.685 * sig)
+        sw = float(stride * stride)
+        r_out = r + reach
+        r_edge = r + 0.5
         for i in range(i0, i1, stride):
             for j in range(j0, j1, stride):
                 dx, dy = j - cx, i - cy
-                qx = Wh[0, 0] * dx + Wh[0, 1] * dy
-                qy = Wh[1, 0] * dx + Wh[1, 1] * dy
+                qx = w00 * dx + w01 * dy
+                qy = w10 * dx + w11 * dy
                 rho = math.sqrt(qx * qx + qy * qy)
-                if rho >= r + reach:
+                if rho >= r_out:
                     continue
-                al = r + 0.5 - rho
+                al = r_edge - rho
+                if al <= 0.0:  # off the ball: the plate, only bg's Jacobian entry (1)
+                    res = patch[i, j] - bg
+                    res_abs[n] = abs(res)
+                    n += 1
+                    z = res * inv_c
+                    if z * z < 1.0:
+                        wt = (1.0 - z * z) ** 2 * sw
+                        JTr[3] += wt * res
+                        JTJ[3, 3] += wt
+                    continue
                 ramp = 1.0
-                if al <= 0.0:
-                    al, ramp = 0.0, 0.0
-                elif al >= 1.0:
+                if al >= 1.0:
                     al, ramp = 1.0, 0.0
-                ux, uy = (qx / rho, qy / rho) if rho > 0.0 else (0.0, 0.0)
+                inv_rho = 1.0 / rho if rho > 0.0 else 0.0
+                ux, uy = qx * inv_rho, qy * inv_rho
                 if rho < r:
-                    nx, ny = qx / r, qy / r
-                    nz = math.sqrt(1.0 - rho * rho / (r * r))
+                    nx, ny = qx * inv_r, qy * inv_r
+                    nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
                 else:
                     nx, ny, nz = ux, uy, 0.0
                 lam = gx * nx + gy * ny + gz * nz
@@ -1054,20 +1087,24 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 res = patch[i, j] - (bg + al * (s - bg))
                 res_abs[n] = abs(res)
                 n += 1
-                z = res / (4.685 * sig)
+                z = res * inv_c
                 if z * z >= 1.0:
                     continue
-                wt = (1.0 - z * z) ** 2 * stride * stride
+                wt = (1.0 - z * z) ** 2 * sw
+                if ramp == 0.0 and act == 0.0:  # inside, unlit: only amb's entry (1)
+                    JTr[4] += wt * res
+                    JTJ[4, 4] += wt
+                    continue
                 # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
-                drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
-                dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
+                drx = -(w00 * ux + w10 * uy)
+                dry = -(w01 * ux + w11 * uy)
                 dlx, dly, dlr = 0.0, 0.0, 0.0
                 if act > 0.0 and rho < r:
                     inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
-                    k = gz * rho / (r * r) * inz
-                    dlx = -(gx * Wh[0, 0] + gy * Wh[1, 0]) / r - k * drx
-                    dly = -(gx * Wh[0, 1] + gy * Wh[1, 1]) / r - k * dry
-                    dlr = -(gx * qx + gy * qy) / (r * r) + k * rho / r
+                    k = gz * rho * inv_r2 * inz
+                    dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
+                    dly = -(gx * w01 + gy * w11) * inv_r - k * dry
+                    dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
                 J[0] = -(s - bg) * ramp * drx + al * dlx
                 J[1] = -(s - bg) * ramp * dry + al * dly
                 J[2] = (s - bg) * ramp + al * dlr
@@ -1076,10 +1113,20 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 J[5] = al * act * nx
                 J[6] = al * act * ny
                 J[7] = al * act * nz
+                if ramp == 0.0:  # lit inside: J[3] = 0
+                    for a in range(8):
+                        if a != 3:
+                            wa = wt * J[a]
+                            JTr[a] += wa * res
+                            for b in range(a, 8):
+                                if b != 3:
+                                    JTJ[a, b] += wa * J[b]
+                    continue
                 for a in range(8):
-                    JTr[a] += wt * J[a] * res
+                    wa = wt * J[a]
+                    JTr[a] += wa * res
                     for b in range(a, 8):
-                        JTJ[a, b] += wt * J[a] * J[b]
+                        JTJ[a, b] += wa * J[b]
         if n < 30:
             return th, False
         for a in range(8):
@@ -1483,6 +1530,113 @@ def _distance_map(lab, ball, has_model, out, tol2):  # pragma: no cover - compil
             dmax = max(dmax, d)
             out[i, j] = np.uint8(d)
     return dmax
+
+
+
+@numba.njit(cache=True, nogil=True)
+def _subsample(px, s, out):  # pragma: no cover - compiled
+    """``cv2.resize(px, (W // s, H // s), interpolation=cv2.INTER_LINEAR)`` for an
+    even integer factor ``s`` that divides both sides, into ``out`` (H // s, W // s,
+    c): at that ratio each output pixel is the rounded mean of the 2 x 2 source pixels
+    around ``(s i + s/2 - 1/2, s j + s/2 - 1/2)``, OpenCV's fixed-point weights 1/2
+    exactly (the same bytes).  Reads only those pixels of the frame."""
+    h, w, nch = out.shape
+    o = s // 2 - 1
+    for i in range(h):
+        r0 = s * i + o
+        for j in range(w):
+            c0 = s * j + o
+            for ch in range(nch):
+                a = (np.int32(px[r0, c0, ch]) + np.int32(px[r0, c0 + 1, ch])
+                     + np.int32(px[r0 + 1, c0, ch]) + np.int32(px[r0 + 1, c0 + 1, ch]))
+                out[i, j, ch] = np.uint8((a + 2) >> 2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _find_root(parent, x):  # pragma: no cover - compiled
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _colour_blobs(lab, ball, has_model, tol2, level):  # pragma: no cover - compiled
+    """The full-frame colour search on the sub-sampled Lab image in one call:
+    :func:`_distance_map`, its pixels above ``level`` (``cv2.threshold(...,
+    THRESH_BINARY)`` at the whole level ``level``), their 8-connected components (as
+    ``cv2.connectedComponentsWithStats`` labels them: in the raster order of the
+    first 2 x 2 block of the image each touches, OpenCV's block-based labelling),
+    and each component's area, centroid (px) and mean Lab colour (``cv2.mean`` with
+    the component as mask: the sum times 1 / area).  Returns (largest distance,
+    areas (n,), centroids (n, 2), mean colours (n, nch)), components without the
+    background."""
+    h, w, nch = lab.shape
+    dist = np.empty((h, w), np.uint8)
+    dmax = _distance_map(lab, ball, has_model, dist, tol2)
+    labels = np.zeros((h, w), np.int64)
+    parent = np.empty(h * w + 1, np.int64)
+    nl = 0
+    for i in range(h):
+        for j in range(w):
+            if dist[i, j] <= level:
+                continue
+            m = 0
+            for di, dj in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
+                a, b = i + di, j + dj
+                if a < 0 or b < 0 or b >= w or labels[a, b] == 0:
+                    continue
+                r = _find_root(parent, labels[a, b])
+                if m == 0:
+                    m = r
+                elif r != m:  # the smaller label is the root
+                    if r < m:
+                        parent[m] = r
+                        m = r
+                    else:
+                        parent[r] = m
+            if m == 0:
+                nl += 1
+                parent[nl] = nl
+                m = nl
+            labels[i, j] = m
+    area = np.zeros(nl + 1, np.int64)
+    sx = np.zeros(nl + 1, np.int64)
+    sy = np.zeros(nl + 1, np.int64)
+    sc = np.zeros((nl + 1, nch), np.int64)
+    key = np.full(nl + 1, h * w, np.int64)
+    bw = (w + 1) // 2
+    for i in range(h):
+        for j in range(w):
+            if labels[i, j] == 0:
+                continue
+            r = _find_root(parent, labels[i, j])
+            area[r] += 1
+            sx[r] += j
+            sy[r] += i
+            for ch in range(nch):
+                sc[r, ch] += lab[i, j, ch]
+            key[r] = min(key[r], (i // 2) * bw + j // 2)
+    roots = np.empty(nl, np.int64)
+    n = 0
+    for lb in range(1, nl + 1):
+        if parent[lb] == lb:
+            roots[n] = lb
+            n += 1
+    roots = roots[:n][np.argsort(key[roots[:n]])]
+    areas = np.empty(n)
+    cents = np.empty((n, 2))
+    cols = np.empty((n, nch))
+    for k in range(n):
+        r = roots[k]
+        a = float(area[r])
+        areas[k] = a
+        cents[k, 0] = sx[r] / a
+        cents[k, 1] = sy[r] / a
+        inv = 1.0 / a
+        for ch in range(nch):
+            cols[k, ch] = sc[r, ch] * inv
+    return dmax, areas, cents, cols
 
 
 def _subpixel_edges(patch, P, c, r, half: float = 2.5, step: float = 0.25) -> np.ndarray:
