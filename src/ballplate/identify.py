@@ -70,7 +70,9 @@ from ballplate.model.identify import (
     fit_least_squares,
     fit_quadratic,
     fit_roll_traces,
+    frame_period,
     inertia_ratio,
+    on_frame_clock,
 )
 
 DEFAULT_TRUTH: dict[str, Any] = {
@@ -141,6 +143,18 @@ class IdentifyConfig:
         The rolls go from ``-roll_start`` to ``+roll_start`` on the axis, m.
     roll_settle : float
         Time after the tilt step before the roll is measured, s (the plate settles).
+    roll_dither : float
+        Amplitude of a sine added to a roll's tilt, rad (assumption: 3 mrad, eight
+        encoder counts: a held plate stops within a count of its encoder reading, up to
+        half a count off for a whole roll, 0.6 % of a 30 mrad tilt and about 2 % of the
+        inertia ratio; a plate that keeps moving crosses the counts and its quantisation
+        error averages out, measured 0.14 -> 0.035 mrad worst over 48 holds).
+    roll_dither_hz : float
+        Its frequency, Hz (assumption: 4.3 Hz, three cycles or more in a roll's window,
+        well inside the inner loop's bandwidth, and no small ratio to the 50 fps at
+        which the encoders are read: at 4 Hz the readings repeat every 2 cycles and their
+        quantisation error averages less, 1.2 % against 0.4 % of the inertia ratio on
+        synthetic rolls, tests/model/test_identify_fits.py).
     hold_tol : float
         The ball is held once within this distance of the hold point, m ...
     hold_time : float
@@ -161,6 +175,8 @@ class IdentifyConfig:
     roll_tilts: tuple[float, ...] = (0.015, 0.03)
     roll_start: float = 0.07
     roll_settle: float = 0.12
+    roll_dither: float = 0.003
+    roll_dither_hz: float = 4.3
     hold_tol: float = 0.004
     hold_time: float = 0.4
     hold_timeout: float = 8.0
@@ -791,6 +807,8 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
 
     # 4: roll tests under supervision
     rolls = {"tilt": [], "dir": [], "accel": [], "sd": [], "axis": [], "traces": []}
+    # the camera's frame clock from every frame so far (its stamps carry the jitter)
+    period = frame_period(np.array([r["t_s"] for r in ex.rows]), 1.0 / belief.camera.fps)
     from ballplate.model.linear import ball_gain
 
     k_ball = ball_gain(belief)
@@ -807,14 +825,15 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
                 cmd = np.full(2, np.nan)  # the other axis keeps the ball on its line
                 cmd[tilt_idx] = s * u if axis == 0 else -s * u
                 t_a, t_b = ex.scripted(
-                    lambda t, c=cmd: c, 3.0, f"a roll test along {'xy'[axis]}",
+                    _roll_script(cmd, tilt_idx, cfg), 3.0, f"a roll test along {'xy'[axis]}",
                     stop=lambda row, s=s, a=axis: s * row[("x_est_m", "y_est_m")[a]]
                     > ROLL_END * d)
                 target = np.zeros(2)
                 target[axis] = s * d
                 ex.hold(target, f"catching the ball after a roll along {'xy'[axis]}")
                 roll = _roll_data(ex, samples_from=ex.w.samples, t_a=t_a, t_b=t_b,
-                                  axis=axis, tilt_idx=tilt_idx, latency=latency)
+                                  axis=axis, tilt_idx=tilt_idx, latency=latency,
+                                  period=period)
                 if roll is None:
                     continue
                 a, sd = fit_quadratic(roll["t"], roll["pos"])
@@ -828,10 +847,15 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
                 rolls["traces"].append(roll)
     data["rolls"] = rolls
     if len(rolls["accel"]) >= 5:
-        # a held tilt is known to a count of the encoder (uniform): q / sqrt(12) per roll
-        rf = fit_roll_traces([dict(tr, dir=s) for tr, s in zip(rolls["traces"], rolls["dir"],
-                                                                strict=True)],
-                             tilt_sd=q_tilt / math.sqrt(12.0))
+        # a roll's tilt is known to a count of the encoder (uniform): q / sqrt(12) per roll;
+        # eq. 4's lever of the plate's angular acceleration, r + h / (1 + k), with the
+        # fitted k (it moves the lever by 0.1 mm between solid and hollow: twice is enough)
+        traces = [dict(tr, dir=s) for tr, s in zip(rolls["traces"], rolls["dir"], strict=True)]
+        k_fit = belief.ball.inertia_ratio
+        for _ in range(2):
+            arm = belief.ball.radius + belief.plate.surface_offset / (1.0 + k_fit)
+            rf = fit_roll_traces(traces, tilt_sd=q_tilt / math.sqrt(12.0), arm=arm)
+            k_fit = min(max(belief.g / rf.gain.value - 1.0, 0.0), 1.0)
         data["roll_fit"] = rf
         est["ball.inertia_ratio"] = inertia_ratio(rf.gain, belief.g)
         ox, oy = rf.offsets  # beta's offset drives x, -alpha's drives y
@@ -853,17 +877,34 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     return Identification(est, not_fitted, data, belief)
 
 
+def _roll_script(cmd: np.ndarray, tilt_idx: int, cfg: IdentifyConfig) -> Callable:
+    """A roll's tilt command: ``cmd`` (NaN: that axis stays the controller's) with the
+    dither ``roll_dither sin(2 pi roll_dither_hz t)`` on ``tilt_idx`` (t from the roll's
+    start, s), so the plate crosses encoder counts all through the roll."""
+    w = 2.0 * math.pi * cfg.roll_dither_hz
+
+    def script(t: float) -> np.ndarray:
+        out = cmd.copy()
+        out[tilt_idx] += cfg.roll_dither * math.sin(w * t)
+        return out
+
+    return script
+
+
 def _roll_data(ex: _Experiment, samples_from, t_a: float, t_b: float, axis: int,
-               tilt_idx: int, latency: float) -> dict | None:
-    """One roll's measured positions (capture time = delivery - identified latency) and
-    mean encoder tilt over its measured window; None if too short."""
+               tilt_idx: int, latency: float, period: float) -> dict | None:
+    """One roll's measured positions and mean encoder tilt over its measured window;
+    None if too short.  Capture time = delivery - identified latency, put on the
+    camera's frame clock of ``period`` s (:func:`~ballplate.model.identify.on_frame_clock`:
+    a 2-3 ms jitter on a ball at 0.2 m/s is 0.5 mm of noise, and 4-6 % of the inertia
+    ratio's interval)."""
     t0 = ex.t0
     w0 = t_a + ex.cfg.roll_settle + latency
     rows = [r for r in ex.rows if w0 <= r["t_s"] - latency and r["t_s"] <= t_b and r["found"]]
     if len(rows) < 10:
         return None
     key = ("x_meas_m", "y_meas_m")[axis]
-    t = np.array([r["t_s"] - latency for r in rows])
+    t = on_frame_clock(np.array([r["t_s"] - latency for r in rows]), period)
     pos = np.array([r[key] for r in rows])
     smp = np.array(samples_from)
     sign = 1.0 if axis == 0 else -1.0

@@ -174,3 +174,86 @@ def test_ar1_inflation_and_estimate_json():
     est = Estimate((1.0, 2.0), ((0.5, 1.5), (1.5, 2.5)))
     assert est.to_json() == {"value": [1.0, 2.0], "ci95": [[0.5, 1.5], [1.5, 2.5]]}
     assert est.covers((1.0, 2.4)) and not est.covers((1.0, 2.6))
+
+
+def _jittery_signals(seed: int, jitter: float):
+    """A slow tilt with a short fast burst at the end, observed with per-frame jitter:
+    the plain least squares leans on the burst's few frames."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 6.0, 0.02)
+
+    def tilt(tt):
+        fast = 0.02 * np.sin(2 * np.pi * 6.0 * tt) * (tt > 5.0)
+        return np.column_stack([0.02 * np.sin(2 * np.pi * 0.7 * tt) + fast,
+                                0.01 * np.cos(2 * np.pi * 0.9 * tt)])
+
+    G = rng.normal(0.0, 20.0, (2, 18))
+    c = rng.uniform(100.0, 500.0, 18)
+    lag = 0.04 + jitter * rng.standard_normal(len(t))
+    obs = c + tilt(t - lag) @ G + 0.02 * rng.standard_normal((len(t), 18))
+    return t, tilt(t), obs
+
+
+def test_fit_delay_weighs_frames_by_their_jitter():
+    # the mean delay (0.04 s) against a 2.5 ms jitter: weighting each frame by the inverse
+    # of its variance averages every moving frame instead of the burst's (measured: RMS
+    # error 0.39 -> 0.21 ms, half-width 0.76 -> 0.46 ms over these 30)
+    err = {True: [], False: []}
+    hits = 0
+    for seed in range(30):
+        t, ref, obs = _jittery_signals(200 + seed, 0.0025)
+        for w in (True, False):
+            fit = fit_delay(t, ref, t, obs, weigh_jitter=w)
+            err[w].append(fit.delay.value - 0.04)
+            hits += w and fit.delay.covers(0.04)
+    rms = {w: float(np.sqrt(np.mean(np.square(e)))) for w, e in err.items()}
+    assert rms[True] < 0.7 * rms[False], rms
+    assert hits >= 26
+
+
+def _quantised_rolls(K, offsets, mu, q, dither, held_off, arm=0.019, hz=4.3):
+    """Rolls on a plate whose tilt ``u + dither sin(2 pi hz t)`` is read by an encoder of
+    ``q`` rad counts (rounded), the ball integrated in closed form with eq. 4's plate
+    angular acceleration (lever ``arm``).  ``held_off(u)``: where within its count the
+    held plate really is (true tilt less the encoder reading, rad)."""
+    w = 2 * np.pi * hz
+    traces = []
+    for ax in (0, 1):
+        for u in (0.015, -0.015, 0.03, -0.03):
+            s = np.sign(u)
+            t = 0.12 + np.arange(0.0, 1.1 - 10 * abs(u), 0.02)
+            tau = t - t[0]
+            base = q * np.round(u / q) + held_off(u)  # the true tilt without the dither
+            true = base + dither * np.sin(w * t)
+            # x'' = K (true + o - mu s) - arm true'', from rest-free start, closed form
+            dbl = (-dither / w**2 * (np.sin(w * t) - np.sin(w * t[0]))
+                   + dither / w * np.cos(w * t[0]) * tau)
+            euler = -arm * dither * (np.sin(w * t) - np.sin(w * t[0])
+                                     - w * np.cos(w * t[0]) * tau)
+            pos = (-0.07 * s + 0.5 * K * (base + offsets[ax] - mu * s) * tau**2
+                   + K * dbl + euler)
+            enc = q * np.round(true / q) if dither else np.full(t.size, q * np.round(u / q))
+            traces.append({"t": t, "pos": pos, "t_tilt": t, "tilt": enc, "axis": ax,
+                           "dir": s})
+    return traces
+
+
+def test_fit_roll_traces_held_tilt_within_a_count_biases_and_a_dither_averages_it():
+    g, k_true = 9.81, 0.52
+    K = g / (1 + k_true)
+    q = 3.7e-4  # one encoder count of tilt, rad
+    offsets, mu = (1.1e-3, -2.3e-3), 2.5e-3
+
+    def edge(u):  # a held 30 mrad plate stopped near its count's edge toward level
+        return -np.sign(u) * 0.45 * q if abs(u) > 0.02 else 0.0
+
+    held = fit_roll_traces(_quantised_rolls(K, offsets, mu, q, 0.0, edge), arm=0.019)
+    assert abs(inertia_ratio(held.gain, g).value / k_true - 1) > 0.01  # the bias found
+    dith = fit_roll_traces(_quantised_rolls(K, offsets, mu, q, 0.003, edge), arm=0.019)
+    assert inertia_ratio(dith.gain, g).value == pytest.approx(k_true, rel=3e-3)
+    assert dith.offsets[1].value == pytest.approx(-2.3e-3, abs=3e-5)
+    # eq. 4's plate angular acceleration under the dither: left out, it costs accuracy
+    bare = fit_roll_traces(_quantised_rolls(K, offsets, mu, q, 0.003, lambda u: 0.0))
+    armed = fit_roll_traces(_quantised_rolls(K, offsets, mu, q, 0.003, lambda u: 0.0),
+                            arm=0.019)
+    assert abs(armed.gain.value / K - 1) < abs(bare.gain.value / K - 1)

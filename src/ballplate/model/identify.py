@@ -277,7 +277,8 @@ def double_integral(t_u: np.ndarray, u: np.ndarray, t: np.ndarray, step: float =
     return np.interp(t, grid, x)
 
 
-def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> RollFit:
+def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0,
+                    arm: float = 0.0) -> RollFit:
     """Ball gain, level offsets and rolling resistance from whole roll trajectories.
 
     Each roll ``j`` (a dict) gives the ball's located positions ``pos`` (m) at
@@ -293,7 +294,12 @@ def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> 
     with ``U_j`` the double integral of the measured tilt
     (:func:`double_integral`): a plate that still moves during the roll (the
     inner loop settling, its limit cycle on the encoder counts, the supervisor
-    on the other axis) is followed as measured instead of taken as its mean.
+    on the other axis, a dither the experiment adds) is followed as measured
+    instead of taken as its mean.  Eq. 4 also has the plate's angular
+    acceleration, ``(1 + k) x'' + ((1 + k) r + h) u'' = g u``: integrated twice it
+    is ``-arm (u(t) - u(t_j0) - u'(t_j0) (t - t_j0))`` with the lever
+    ``arm = r + h / (1 + k)`` (m, known from the ball and the plate), so
+    ``pos_j + arm u(t)`` is fitted (the rest goes into ``x_j``, ``v_j``).
     Linear in ``(K, K o_0, K o_1, K mu)`` and each roll's ``(x_j, v_j)``:
     least squares; covariance the larger (per parameter) of the residual
     variance inflated for serial correlation (:func:`ar1_inflation`) and the
@@ -301,6 +307,9 @@ def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> 
     of each roll's tilt that stays through the roll (standard deviation ``tilt_sd``,
     rad: a tilt known to an encoder count), propagated exactly through the least
     squares; ratios by the delta method.
+
+    ``arm`` : the lever of the plate's angular acceleration in eq. 4, m (0: left
+    out); the tilt at the positions' times is interpolated linearly.
 
     Examples
     --------
@@ -332,7 +341,11 @@ def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> 
         A[:, n_g + 2 * j] = 1.0
         A[:, n_g + 2 * j + 1] = tau
         cols.append(A)
-        ys.append(np.asarray(tr["pos"], float))
+        pos = np.asarray(tr["pos"], float)
+        if arm:  # eq. 4's ((1 + k) r + h) u'' term, integrated twice (its known part)
+            pos = pos + arm * np.interp(t, np.asarray(tr["t_tilt"], float),
+                                        np.asarray(tr["tilt"], float))
+        ys.append(pos)
         blocks.append(t.size)
     A = np.vstack(cols)
     y = np.concatenate(ys)
@@ -365,6 +378,53 @@ def fit_roll_traces(traces: list[dict], lags: int = 5, tilt_sd: float = 0.0) -> 
     half_k = tf * sd(e0)
     return RollFit(Estimate(K, (K - half_k, K + half_k)),
                    tuple(ratio(1 + j) for j in range(len(have))), ratio(n_g - 1), r)
+
+
+def frame_period(t: np.ndarray, nominal: float) -> float:
+    """The period of a camera's frame clock from the stamps ``t`` (s) of its frames in
+    order, stamped with a jitter well under half a period: each frame's number counted
+    from the gaps (a gap of about two periods is a frame not delivered) and a line
+    through the stamps against the numbers, s.  ``nominal`` (s) if the line leaves a
+    stamp half a period off (a miscount) or there are fewer than 10 frames.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> t = 0.0199995 * np.arange(3000) + 0.002 * rng.standard_normal(3000)
+    >>> round(frame_period(t, 0.02) * 1e3, 5)   # ms: 0.5 us below 20 ms (to 0.03 us)
+    19.99947
+    """
+    t = np.asarray(t, float)
+    if t.size < 10:
+        return float(nominal)
+    n = np.concatenate([[0.0], np.cumsum(np.round(np.diff(t) / nominal))])
+    A = np.column_stack([np.ones_like(n), n])
+    coef, *_ = np.linalg.lstsq(A, t, rcond=None)
+    if np.max(np.abs(t - A @ coef)) > 0.5 * nominal:
+        return float(nominal)
+    return float(coef[1])
+
+
+def on_frame_clock(t: np.ndarray, period: float) -> np.ndarray:
+    """Capture times on the camera's frame clock for stamps ``t`` (s) that carry a
+    jitter: a camera exposes its frames at a steady rate (``period``, s) and only the
+    delivery jitters, so each frame's number is rounded from the stamps (against their
+    median, robust to a stamp far off) and the times are ``c + period n`` with ``c`` the
+    mean of ``t - period n``: the jitter leaves them, their mean stays.
+
+    Examples
+    --------
+    >>> t = 0.02 * np.arange(6) + np.array([1.0, -2.0, 0.5, 3.0, -1.5, -1.0]) * 1e-3
+    >>> (on_frame_clock(t, 0.02) * 1e3).round(3).tolist()   # ms
+    [0.0, 20.0, 40.0, 60.0, 80.0, 100.0]
+    """
+    t = np.asarray(t, float)
+    c = float(t[0])
+    for _ in range(3):
+        n = np.round((t - c) / period)
+        c = float(np.median(t - period * n))
+    n = np.round((t - c) / period)
+    return float(np.mean(t - period * n)) + period * n
 
 
 def inertia_ratio(gain: Estimate, g: float) -> Estimate:
@@ -411,7 +471,8 @@ def _design(spline: CubicSpline, t: np.ndarray) -> np.ndarray:
 
 
 def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.ndarray,
-              max_delay: float = 0.2, step: float = 1e-3) -> DelayFit:
+              max_delay: float = 0.2, step: float = 1e-3, weigh_jitter: bool = True
+              ) -> DelayFit:
     """Delay ``L`` such that ``obs_k = c + G ref(t_obs_k - L) + noise``, and its jitter.
 
     ``ref`` (n, m) is sampled at ``t_ref`` (s) and interpolated by a cubic
@@ -431,6 +492,11 @@ def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.nda
     the variance of ``d_k`` less the part the observation noise explains
     (``s^2 / |g_k|^2``, ``s^2`` from the residual left across ``g_k``) is the
     jitter's variance.  Its interval is from a bootstrap over observations.
+
+    With jitter (and ``weigh_jitter``), the delay is then refined by weighting each
+    observation by the inverse of its variance along ``g_k``, ``s^2 + |g_k|^2 jitter^2``
+    (:func:`_jitter_weighted`): the plain fit's ``|g_k|^2`` weights make its estimate
+    the mean delay of the few fastest frames, a quarter of them in identify's chirps.
 
     Examples
     --------
@@ -480,8 +546,6 @@ def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.nda
     info = float(np.sum(gk * gk))
     hac = float(hac_covariance(np.ones((len(score), 1)), score, lags=5)[0, 0]) * len(score)**2
     sd_L = max(sd_L, math.sqrt(max(hac, 0.0)) / info) if info > 0 else sd_L
-    half = 1.96 * sd_L
-    delay = Estimate(L, (L - half, L + half))
 
     # per-observation delays along the local direction of motion
     g2 = np.sum(gk * gk, axis=1)
@@ -506,7 +570,44 @@ def fit_delay(t_ref: np.ndarray, ref: np.ndarray, t_obs: np.ndarray, obs: np.nda
     # a jitter below the tick resolution of the data is not told apart from none
     jitter = Estimate(jit, (max(0.0, min(float(lo), jit) - step / 2),
                             max(float(hi), jit) + step / 2))
+    if weigh_jitter and jit > 0.0:
+        L, sd_L = _jitter_weighted(rss_at, deriv, t_obs, L, sd_L, s2_noise, jit**2)
+    half = 1.96 * sd_L
+    delay = Estimate(L, (L - half, L + half))
     return DelayFit(delay, jitter, grid, rss, per)
+
+
+def _jitter_weighted(rss_at: Callable, deriv: Callable, t_obs: np.ndarray, L: float,
+                     sd_L: float, s2_noise: float, s2_jitter: float, steps: int = 3
+                     ) -> tuple[float, float]:
+    """The delay refined for jitter: weighted Gauss-Newton steps from ``L`` (s).
+
+    An observation's residual along its direction of motion ``g_k`` has the variance
+    ``s2_noise + |g_k|^2 s2_jitter`` (the marker noise and the frame's own delay), so
+    the plain least squares, which weighs each observation's delay by ``|g_k|^2``,
+    leans on the few fastest frames: with jitter its estimate is the mean delay of
+    about a quarter of the frames.  Weighting each by the inverse of that variance
+    (generalised least squares along ``g_k``; the linear part stays the plain fit's)
+    averages the delays of every frame that moves well.  Returns the delay and its
+    standard deviation: the sandwich on the weighted scores (:func:`hac_covariance`),
+    or the weights' own ``1 / sqrt(sum w |g|^2)`` where that is larger (s)."""
+    for _ in range(steps):
+        _, coef, r = rss_at(L)
+        gk = -(deriv(t_obs - L) @ coef[1:])
+        g2 = np.sum(gk * gk, axis=1)
+        w = 1.0 / (s2_noise + s2_jitter * g2)
+        info = float(np.sum(w * g2))
+        if info <= 0.0:
+            return L, sd_L
+        L = L + float(np.sum(w * np.sum(gk * r, axis=1))) / info
+    _, coef, r = rss_at(L)
+    gk = -(deriv(t_obs - L) @ coef[1:])
+    g2 = np.sum(gk * gk, axis=1)
+    w = 1.0 / (s2_noise + s2_jitter * g2)
+    info = float(np.sum(w * g2))
+    score = w * np.sum(gk * r, axis=1)
+    hac = float(hac_covariance(np.ones((len(score), 1)), score, lags=5)[0, 0]) * len(score)**2
+    return L, max(math.sqrt(max(hac, 0.0)) / info, 1.0 / math.sqrt(info))
 
 
 # ---- output-error fits ----------------------------------------------------------------------
@@ -580,7 +681,9 @@ __all__ = [
     "fit_quadratic",
     "fit_roll_traces",
     "fit_rolls",
+    "frame_period",
     "hac_covariance",
     "inertia_ratio",
+    "on_frame_clock",
     "t95",
 ]
