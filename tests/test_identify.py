@@ -191,3 +191,50 @@ def test_model_error_widens_in_quadrature_and_names_parameters():
     assert (1.0 - lo, hi - 1.0) == pytest.approx((np.hypot(0.1, 0.1), np.hypot(0.2, 0.1)))
     assert set(ident_mod.MODEL_ERROR) <= set(ident_mod.ADOPTABLE)
     assert all(v >= 0.0 for v in ident_mod.MODEL_ERROR.values())
+
+
+def _window_tilt_error(truth, design, script, seed):
+    """Mean true tilt less mean encoder reading over a roll's window (read once a 20 ms
+    frame, from ``roll_settle`` to 1 s after the step from level), for the command
+    ``script(t)`` on beta, rad: the plant alone (Plant under the board's Firmware)."""
+    from ballplate.model.sim import Plant
+    from ballplate.rig.firmware import Firmware
+    from ballplate.rig.simulated import SimulatedBoard
+
+    plant = Plant(truth, seed=seed)  # the seed places the gears within their play
+    board = SimulatedBoard(truth, plant, Firmware(truth, design=design))
+    board.tilt(0.0, 0.0)
+    board.run_to(200)
+    true, enc = [], []
+    for k in range(200, 1200, 20):
+        t = (k - 200) * 1e-3
+        board.tilt(0.0, float(script(t)[1]))
+        board.run_to(k + 20)
+        if t >= IdentifyConfig().roll_settle:
+            true.append(plant.tilt()[1] - truth.imperfections.level_offset[1])
+            enc.append(board.firmware.measured_tilt[1])
+    return float(np.mean(true) - np.mean(enc))
+
+
+def test_roll_dither_averages_the_encoder_count_a_held_plate_sits_in():
+    # a held plate stops anywhere within its encoder count, for a whole roll: up to half
+    # a count (0.18 mrad, 0.6 % of 30 mrad, ~2 % of the inertia ratio); the roll's
+    # dither keeps it crossing counts, so the readings' mean is the tilt's
+    from ballplate.identify import _roll_script
+
+    belief = RigParams()
+    design = design_inner_pid(belief)
+    q = belief.encoder.resolution * belief.linkage.ratio[0]
+    worst = {}
+    for dither in (0.0, IdentifyConfig().roll_dither):
+        cfg = IdentifyConfig(roll_dither=dither)
+        errs = []
+        for seed in range(200, 206):
+            truth = belief.with_values(random_truth(seed))
+            for u in (0.015, -0.015, 0.03, -0.03):
+                script = _roll_script(np.array([np.nan, u]), 1, cfg)
+                errs.append(abs(_window_tilt_error(truth, design, script, seed)))
+        worst[dither] = max(errs)
+    held, dithered = worst[0.0], worst[IdentifyConfig().roll_dither]
+    assert held > 0.25 * q  # the effect: a quarter of a count or more (0.30 measured)
+    assert dithered < 0.2 * q and dithered < 0.6 * held, (held / q, dithered / q)  # 0.13

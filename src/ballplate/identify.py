@@ -148,7 +148,8 @@ class IdentifyConfig:
         encoder counts: a held plate stops within a count of its encoder reading, up to
         half a count off for a whole roll, 0.6 % of a 30 mrad tilt and about 2 % of the
         inertia ratio; a plate that keeps moving crosses the counts and its quantisation
-        error averages out, measured 0.14 -> 0.035 mrad worst over 48 holds).
+        error averages out: the mean true tilt less the mean reading, worst over 48 holds
+        of 12 rigs, 0.14 -> 0.046 mrad, RMS 0.047 -> 0.016 mrad, on the plant alone).
     roll_dither_hz : float
         Its frequency, Hz (assumption: 4.3 Hz, three cycles or more in a roll's window,
         well inside the inner loop's bandwidth, and no small ratio to the 50 fps at
