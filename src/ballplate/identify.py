@@ -33,7 +33,8 @@ The experiment, in order (docs/identify.md):
    (:func:`dense_reference`).  Only delivery times are used (a camera's
    capture stamps are not trusted).
 4. **Roll tests, each axis**: under closed-loop supervision the ball is held
-   at ``-roll_start`` on the axis, the plate is tilted by ``u`` and the ball
+   at ``-roll_start`` on the axis, the plate is tilted by ``u`` (with a small
+   dither, ``roll_dither``, so that its encoder's quantisation averages out) and the ball
    rolls freely across; past ``0.3 roll_start`` the controller catches it and
    holds it there, and the next roll goes back.  Two tilts, both directions.
    The ball's measured positions against the double integral of the

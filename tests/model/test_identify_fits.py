@@ -201,7 +201,7 @@ def test_fit_delay_weighs_frames_by_their_jitter():
     err = {True: [], False: []}
     hits = 0
     for seed in range(30):
-        t, ref, obs = _jittery_signals(200 + seed, 0.0025)
+        t, ref, obs = _jittery_signals(seed, 0.0025)
         for w in (True, False):
             fit = fit_delay(t, ref, t, obs, weigh_jitter=w)
             err[w].append(fit.delay.value - 0.04)
