@@ -851,7 +851,7 @@ def identify(source: Any, actuator: Any, belief: Any, *, clock: Callable[[], flo
     if len(rolls["accel"]) >= 5:
         # a roll's tilt is known to a count of the encoder (uniform): q / sqrt(12) per roll;
         # eq. 4's lever of the plate's angular acceleration, r + h / (1 + k), with the
-        # fitted k (it moves the lever by 0.1 mm between solid and hollow: twice is enough)
+        # fitted k (1.4 mm of the 19 mm lever between solid and hollow: twice is enough)
         traces = [dict(tr, dir=s) for tr, s in zip(rolls["traces"], rolls["dir"], strict=True)]
         k_fit = belief.ball.inertia_ratio
         for _ in range(2):
@@ -898,8 +898,8 @@ def _roll_data(ex: _Experiment, samples_from, t_a: float, t_b: float, axis: int,
     """One roll's measured positions and mean encoder tilt over its measured window;
     None if too short.  Capture time = delivery - identified latency, put on the
     camera's frame clock of ``period`` s (:func:`~ballplate.model.identify.on_frame_clock`:
-    a 2-3 ms jitter on a ball at 0.2 m/s is 0.5 mm of noise, and 4-6 % of the inertia
-    ratio's interval)."""
+    a 2-3 ms jitter on a ball at 0.2 m/s is 0.5 mm of noise: it had widened the inertia
+    ratio's interval to 5-8 % on such rigs)."""
     t0 = ex.t0
     w0 = t_a + ex.cfg.roll_settle + latency
     rows = [r for r in ex.rows if w0 <= r["t_s"] - latency and r["t_s"] <= t_b and r["found"]]
