@@ -158,3 +158,28 @@ def test_paper_method_is_biased_by_the_ball_radius(params, cam):
     W = locate_paper(cam.M, e, tilt)
     err = np.linalg.norm(world_to_plate(params, tilt, W)[:, :2] - pos, axis=1)
     assert err.max() > 1e-3  # over a millimetre somewhere on the plate
+
+
+def test_one_ball_compiled_path_equals_the_numpy_path(params, cam):
+    """locate_ball for one pixel (the compiled scalar path) against the broadcasting
+    numpy path (a (1, 2) batch of the same pixel) to 1e-12 m, with and without the bias
+    correction, over the plate, tilts and two cameras (eq. 10 and a calibrated one)."""
+    from ballplate.experiments import calibrated_camera
+    from ballplate.vision.localize import _locate_numpy
+
+    rng = np.random.default_rng(11)
+    cams = [cam, calibrated_camera(params, 0)[0]]
+    n = 0
+    for c in cams:
+        for _ in range(200):
+            tilt = rng.uniform(-0.15, 0.15, 2)
+            pos = rng.uniform(-0.13, 0.13, 2)
+            uv = c.sphere_image_centre(ball_centre_world(params, tilt, pos), params.ball.radius)
+            uv = uv + rng.normal(0.0, 0.5, 2)
+            for bias, it in ((True, 2), (True, 4), (False, 4)):
+                one = locate_ball(c, uv, tilt, params, correct_bias=bias, iterations=it)
+                ref = _locate_numpy(c.M, c, uv[None], tilt[None], params, bias, it)[0]
+                assert one.shape == (2,)
+                assert np.abs(one - ref).max() <= 1e-12
+                n += 1
+    assert n == 1200

@@ -19,11 +19,17 @@ Two localisers:
   (what a detector measures) and the image of the ball centre is removed by a
   fixed-point iteration on the exact projected-sphere ellipse centre.
 
-All functions broadcast over leading dimensions.
+All functions broadcast over leading dimensions.  One ball seen in one frame (the
+closed loop's case, ``uv`` and ``tilt`` of shape (2,)) goes through one compiled
+call (:func:`_locate_one`, the same maths in scalars; ``tests/vision/test_localize.py``
+checks it against the broadcasting numpy path to 1e-12 m).
 """
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from ballplate.model.dynamics import (
@@ -186,6 +192,16 @@ def locate_ball(
         uv = camera.undistort(uv)
     M = camera.M
     tilt = np.asarray(tilt, dtype=float)
+    if uv.shape == (2,) and tilt.shape == (2,):  # one ball, one frame: one compiled call
+        x, y = _locate_one(M, float(uv[0]), float(uv[1]), float(tilt[0]), float(tilt[1]),
+                           float(params.ball.radius), _h(params), int(iterations),
+                           bool(correct_bias))
+        return np.array((x, y))
+    return _locate_numpy(M, camera, uv, tilt, params, correct_bias, iterations)
+
+
+def _locate_numpy(M, camera, uv, tilt, params, correct_bias, iterations):
+    """:func:`locate_ball` on broadcast arrays (undistorted ``uv``), numpy."""
     n, d = plane_of_ball_centres(params, tilt)
     B = _intersect(M, uv, n, d)
     if correct_bias:
@@ -202,3 +218,69 @@ def locate_ball(
 def _proj(M: np.ndarray, X: np.ndarray) -> np.ndarray:
     x = X @ M[:, :3].T + M[:, 3]
     return x[..., :2] / x[..., 2:3]
+
+
+@numba.njit(cache=True)
+def _solve_plane(M, u, v, n0, n1, n2, d):  # pragma: no cover - compiled
+    """:func:`_intersect` for one pixel: the two rows of eq. 13 and ``n . W = d``, by
+    Gaussian elimination with partial pivoting (as LAPACK's ``gesv``)."""
+    A = np.empty((3, 4))
+    for j in range(3):
+        A[0, j] = M[0, j] - u * M[2, j]
+        A[1, j] = M[1, j] - v * M[2, j]
+    A[2, 0], A[2, 1], A[2, 2] = n0, n1, n2
+    A[0, 3] = u * M[2, 3] - M[0, 3]
+    A[1, 3] = v * M[2, 3] - M[1, 3]
+    A[2, 3] = d
+    for c in range(3):
+        p = c
+        for r in range(c + 1, 3):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if p != c:
+            for j in range(c, 4):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+        for r in range(c + 1, 3):
+            f = A[r, c] / A[c, c]
+            for j in range(c, 4):
+                A[r, j] -= f * A[c, j]
+    z = A[2, 3] / A[2, 2]
+    y = (A[1, 3] - A[1, 2] * z) / A[1, 1]
+    x = (A[0, 3] - A[0, 1] * y - A[0, 2] * z) / A[0, 0]
+    return x, y, z
+
+
+@numba.njit(cache=True)
+def _locate_one(M, u, v, a, b, rb, h, iterations, correct_bias):  # pragma: no cover
+    """:func:`locate_ball` for one pixel ``(u, v)`` (undistorted) at one tilt ``(a, b)``:
+    plate ``(x, y)``, m.  The plane of ball centres (eq. 12 offset by ``rb``, about the
+    centre ``h`` below the surface), the ray-plane solution (eq. 13-14) and the
+    silhouette-bias fixed point, in scalars."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    # R = Ry(b) Rx(a) (eq. 11): rows (cb, sb sa, sb ca), (0, ca, -sa), (-sb, cb sa, cb ca)
+    n0, n1, n2 = sb * ca, -sa, cb * ca
+    d = (h + rb) - h * n2
+    x, y, z = _solve_plane(M, u, v, n0, n1, n2, d)
+    if correct_bias:
+        r2 = rb * rb
+        for _ in range(iterations):
+            # the outline's centre C* (0, 0, 1)^T, C* = M Q* M^T (Camera.sphere_dual_conic):
+            # its last column is M (Q* m3), m3 the last row of M
+            cm = x * M[2, 0] + y * M[2, 1] + z * M[2, 2] + M[2, 3]
+            w0 = x * cm - r2 * M[2, 0]
+            w1 = y * cm - r2 * M[2, 1]
+            w2 = z * cm - r2 * M[2, 2]
+            w3 = cm
+            e0 = M[0, 0] * w0 + M[0, 1] * w1 + M[0, 2] * w2 + M[0, 3] * w3
+            e1 = M[1, 0] * w0 + M[1, 1] * w1 + M[1, 2] * w2 + M[1, 3] * w3
+            e2 = M[2, 0] * w0 + M[2, 1] * w1 + M[2, 2] * w2 + M[2, 3] * w3
+            # the image of the centre (eq. 6)
+            p0 = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+            p1 = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+            p2 = cm
+            uc = u - (e0 / e2 - p0 / p2)
+            vc = v - (e1 / e2 - p1 / p2)
+            x, y, z = _solve_plane(M, uc, vc, n0, n1, n2, d)
+    # plate coordinates R^T (W + (0, 0, h)) - (0, 0, h), first two
+    zh = z + h
+    return cb * x - sb * zh, sb * sa * x + ca * y + cb * sa * zh
