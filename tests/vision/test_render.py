@@ -148,3 +148,33 @@ def test_distorted_camera_is_refused(ideal):
     K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
     with pytest.raises(CameraError, match="pinhole"):
         Renderer(Camera(M, K=K, dist=[0.1, 0, 0, 0]), ideal)
+
+
+def test_blur_samples_on_their_own_boxes_give_the_pixels_of_the_union_box():
+    """The kernel tests each motion-blur sample's outline only inside that sample's own
+    box (1.5 px wider than its tangent box); the reference tests every sample on the
+    union of the boxes.  The same pixels on full frames over the plate, tilts, fast
+    balls (up to 3 m/s, 16 samples), lighting and occluders, and on ROIs of them."""
+    p = RigParams()
+    cam = Camera.from_params(p)
+    rng = np.random.default_rng(5)
+    fast, ref = Renderer(cam, p, seed=3), Renderer(cam, p, seed=3)
+    ref._sample_boxes = False
+    blurred = 0
+    for k in range(40):
+        tilt = rng.uniform(-0.15, 0.15, 2)
+        pos = rng.uniform(-0.14, 0.14, 2)
+        vel = rng.uniform(-1.0, 1.0, 2) * (0.0, 0.3, 1.0, 3.0)[k % 4]
+        kw = {"ball_vel": vel, "lighting": float(rng.uniform(0.7, 1.3))}
+        if k % 5 == 0:
+            u0, v0 = rng.uniform(100, 400, 2)
+            kw["occluder"] = (u0, v0, u0 + 80.5, v0 + 60.25)
+        a, b = fast.render(tilt, pos, **kw), ref.render(tilt, pos, **kw)
+        assert np.array_equal(a, b)
+        blurred += len(fast._ball_positions(np.eye(3), pos, vel)) > 1
+        uv = cam.project(ball_centre_world(p, tilt, pos))
+        roi = (int(np.clip(uv[0] - 36, 0, 568)), int(np.clip(uv[1] - 36, 0, 408)), 72, 72)
+        patch, whole = Renderer(cam, p, seed=9).render(tilt, pos, roi=roi, **kw), \
+            Renderer(cam, p, seed=9).render(tilt, pos, **kw)
+        assert np.array_equal(patch, whole[roi[1]:roi[1] + 72, roi[0]:roi[0] + 72])
+    assert blurred >= 25  # most frames are blurred

@@ -101,17 +101,49 @@ class RenderStyle:
     light: tuple[float, float, float] = (0.3, -0.2, 1.0)
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
+def _span(lo, hi, x0, w):  # pragma: no cover - compiled
+    """Columns ``j`` (first, last + 1) of a row of ``w`` pixels from ``x0`` with
+    ``lo <= x0 + j <= hi``; empty for NaN bounds."""
+    if not lo <= hi:
+        return 0, 0
+    lo = max(lo, x0 - 1.0)
+    hi = min(hi, x0 + w + 0.0)
+    return max(int(math.ceil(lo)) - x0, 0), min(int(math.floor(hi)) - x0 + 1, w)
+
+
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
 def _kernel(
     out, x0, y0, Hinv, half_width, plate_val, floor_val, edge_scale,
     mk_xy, mk_r, mk_val, mk_box,
-    conics, centres, rb, cc, ainv, light, ball_peak, ambient, diffuse, ball_box,
+    conics, centres, rb, cc, ainv, light, ball_peak, ambient, diffuse, ball_box, sboxes,
     occ, occ_val, noise, oy, ox, sigma, gain,
 ):  # pragma: no cover - compiled
+    """One patch, row by row: the plate and markers of every pixel, then each blur sample
+    of the ball over the row's span of its outline box (a branch-free loop over the
+    pixels, the samples in order: the same sums as pixel by pixel), then occluder,
+    lighting, noise and rounding."""
     h, w = out.shape
     nk = conics.shape[0]
     nmk = mk_xy.shape[0]
     act = np.empty(nmk, np.int64)  # the markers whose box spans this row, in order
+    row = np.empty(w)  # the row's grey values before noise
+    xs = np.empty(w)  # the row's pixels on the plate plane, m
+    ys = np.empty(w)
+    acc = np.empty(w)  # the ball's coverage-weighted shading minus the background, summed
+    rx = np.empty(w)  # the pixel rays (ainv (u, v, 1)) and their squared length
+    ry = np.empty(w)
+    rz = np.empty(w)
+    ra = np.empty(w)
+    # per blur sample: the camera centre from the ball centre and |oc|^2 - r^2 (the ray-sphere
+    # terms that do not depend on the pixel)
+    oc = np.empty((nk, 4))
+    for k in range(nk):
+        oc[k, 0] = cc[0] - centres[k, 0]
+        oc[k, 1] = cc[1] - centres[k, 1]
+        oc[k, 2] = cc[2] - centres[k, 2]
+        oc[k, 3] = oc[k, 0] * oc[k, 0] + oc[k, 1] * oc[k, 1] + oc[k, 2] * oc[k, 2] - rb * rb
+    l0, l1, l2 = light[0], light[1], light[2]
     for i in range(h):
         v = y0 + i
         na = 0
@@ -119,75 +151,95 @@ def _kernel(
             if mk_box[k, 1] <= v <= mk_box[k, 3]:
                 act[na] = k
                 na += 1
-        ball_row = nk > 0 and ball_box[1] <= v <= ball_box[3]
-        for j in range(w):
-            u = x0 + j
+        for jj in range(w):
+            j = np.uintp(jj)  # unsigned: no negative-index wrap, the loops vectorise
+            u = x0 + jj
             # plate plane coordinates of this pixel (image -> plate homography)
             px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
             py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
             pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
             x = px / pw
             y = py / pw
+            xs[j] = x
+            ys[j] = y
             sd = max(abs(x), abs(y)) - half_width
             c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
-            val = floor_val + (plate_val - floor_val) * c
-            for kk in range(na):
-                k = act[kk]
-                if mk_box[k, 0] <= u <= mk_box[k, 2]:
-                    dx = x - mk_xy[k, 0]
-                    dy = y - mk_xy[k, 1]
-                    dist = math.sqrt(dx * dx + dy * dy) - mk_r
-                    c = min(max(0.5 - dist * edge_scale, 0.0), 1.0)
-                    val = val + (mk_val - val) * c
-            if ball_row and ball_box[0] <= u <= ball_box[2]:
-                acc = 0.0
-                dxr = ainv[0, 0] * u + ainv[0, 1] * v + ainv[0, 2]
-                dyr = ainv[1, 0] * u + ainv[1, 1] * v + ainv[1, 2]
-                dzr = ainv[2, 0] * u + ainv[2, 1] * v + ainv[2, 2]
-                for k in range(nk):
-                    C = conics[k]
-                    q0 = C[0, 0] * u + C[0, 1] * v + C[0, 2]
-                    q1 = C[1, 0] * u + C[1, 1] * v + C[1, 2]
-                    q2 = C[2, 0] * u + C[2, 1] * v + C[2, 2]
+            row[j] = floor_val + (plate_val - floor_val) * c
+        for kk in range(na):  # the markers in order, each over its box's span of the row
+            k = act[kk]
+            m0, m1 = _span(mk_box[k, 0], mk_box[k, 2], x0, w)
+            mx, my = mk_xy[k, 0], mk_xy[k, 1]
+            for jj in range(m0, m1):
+                j = np.uintp(jj)
+                dx = xs[j] - mx
+                dy = ys[j] - my
+                dist = math.sqrt(dx * dx + dy * dy) - mk_r
+                c = min(max(0.5 - dist * edge_scale, 0.0), 1.0)
+                val = row[j]
+                row[j] = val + (mk_val - val) * c
+        if nk > 0 and ball_box[1] <= v <= ball_box[3]:
+            b0, b1 = _span(ball_box[0], ball_box[2], x0, w)
+            for jj in range(b0, b1):
+                j = np.uintp(jj)
+                u = x0 + jj
+                acc[j] = 0.0
+                rx[j] = ainv[0, 0] * u + ainv[0, 1] * v + ainv[0, 2]
+                ry[j] = ainv[1, 0] * u + ainv[1, 1] * v + ainv[1, 2]
+                rz[j] = ainv[2, 0] * u + ainv[2, 1] * v + ainv[2, 2]
+                ra[j] = rx[j] * rx[j] + ry[j] * ry[j] + rz[j] * rz[j]
+            for k in range(nk):
+                # beyond a sample's outline box (1.5 px wider) its coverage ramp is 0
+                if not sboxes[k, 1] <= v <= sboxes[k, 3]:
+                    continue
+                s0, s1 = _span(sboxes[k, 0], sboxes[k, 2], x0, w)
+                s0, s1 = max(s0, b0), min(s1, b1)
+                C = conics[k]
+                c00, c01, c02 = C[0, 0], C[0, 1], C[0, 2]
+                c10, c11, c12 = C[1, 0], C[1, 1], C[1, 2]
+                c20, c21, c22 = C[2, 0], C[2, 1], C[2, 2]
+                o0, o1, o2, o3 = oc[k, 0], oc[k, 1], oc[k, 2], oc[k, 3]
+                e0, e1, e2 = centres[k, 0], centres[k, 1], centres[k, 2]
+                for jj in range(s0, s1):
+                    # an unsigned index: no negative-index wrap, so the loop vectorises
+                    j = np.uintp(jj)
+                    u = float(x0 + jj)
+                    q0 = c00 * u + c01 * v + c02
+                    q1 = c10 * u + c11 * v + c12
+                    q2 = c20 * u + c21 * v + c22
                     f = u * q0 + v * q1 + q2
-                    g2 = q0 * q0 + q1 * q1
-                    if f > 0.0 and f * f > 1.000001 * g2:
-                        continue  # f / g > 0.5 with margin: c = 0 below (no sqrt needed)
-                    g = 2.0 * math.sqrt(g2)
-                    if g > 0.0:
-                        c = min(max(0.5 - f / g, 0.0), 1.0)
-                    else:
-                        c = 1.0 if f < 0.0 else 0.0
-                    if c > 0.0:
-                        ocx = cc[0] - centres[k, 0]
-                        ocy = cc[1] - centres[k, 1]
-                        ocz = cc[2] - centres[k, 2]
-                        a = dxr * dxr + dyr * dyr + dzr * dzr
-                        b = dxr * ocx + dyr * ocy + dzr * ocz
-                        cq = ocx * ocx + ocy * ocy + ocz * ocz - rb * rb
-                        disc = b * b - a * cq
-                        if disc < 0.0:
-                            disc = 0.0
-                        s = (-b - math.sqrt(disc)) / a
-                        nx = cc[0] + s * dxr - centres[k, 0]
-                        ny = cc[1] + s * dyr - centres[k, 1]
-                        nz = cc[2] + s * dzr - centres[k, 2]
-                        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-                        ndl = (nx * light[0] + ny * light[1] + nz * light[2]) / nn
-                        shade = ball_peak * (ambient + diffuse * max(ndl, 0.0))
-                        acc += c * (shade - val)
-                val = val + acc / nk
-            if occ[2] > occ[0]:
+                    g = 2.0 * math.sqrt(q0 * q0 + q1 * q1)
+                    # coverage from the signed distance f / g to the outline (negative in)
+                    cr = min(max(0.5 - f / g, 0.0), 1.0)
+                    c = cr if g > 0.0 else (1.0 if f < 0.0 else 0.0)
+                    dxr, dyr, dzr, a = rx[j], ry[j], rz[j], ra[j]
+                    b = dxr * o0 + dyr * o1 + dzr * o2
+                    disc = max(b * b - a * o3, 0.0)
+                    s = (-b - math.sqrt(disc)) / a
+                    nx = cc[0] + s * dxr - e0
+                    ny = cc[1] + s * dyr - e1
+                    nz = cc[2] + s * dzr - e2
+                    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+                    ndl = (nx * l0 + ny * l1 + nz * l2) / nn
+                    shade = ball_peak * (ambient + diffuse * max(ndl, 0.0))
+                    # c = 0 adds 0: the sum is that of the pixels the outline covers
+                    acc[j] += c * (shade - row[j])
+            for jj in range(b0, b1):
+                j = np.uintp(jj)
+                row[j] = row[j] + acc[j] / nk
+        # the occluder's cover of this row (cy below, the same for every pixel of it)
+        occ_row = occ[2] > occ[0] and min(v + 0.5, occ[3]) - max(v - 0.5, occ[1]) > 0.0
+        for jj in range(w):
+            j = np.uintp(jj)
+            u = x0 + jj
+            val = row[j]
+            if occ_row:
                 cx = min(u + 0.5, occ[2]) - max(u - 0.5, occ[0])
                 cy = min(v + 0.5, occ[3]) - max(v - 0.5, occ[1])
                 if cx > 0.0 and cy > 0.0:
                     val = val + (occ_val - val) * min(cx, 1.0) * min(cy, 1.0)
             val = val * gain + sigma * noise[oy + v, ox + u]
             r = math.floor(val + 0.5)
-            if r < 0.0:
-                r = 0.0
-            elif r > 255.0:
-                r = 255.0
+            r = min(max(r, 0.0), 255.0)
             out[i, j] = np.uint8(r)
 
 
@@ -227,7 +279,9 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
     (``sqrt |det J|`` of H at the origin; the anti-aliasing ramp width), marker
     bounding boxes, and for each ball position the outline conic
     ``C = (M Q* M^T)^-1`` (sign: negative inside) with the union of the outlines'
-    exact bounding boxes (from the dual conic's tangent lines u = const, v = const).
+    exact bounding boxes (from the dual conic's tangent lines u = const, v = const), and
+    each outline's own box (``sboxes``, (n, 4): u0, v0, u1, v1, px; 1.5 px wider, as the
+    union: the kernel's coverage ramp is 0 beyond it).
     """
     Hinv = _inv3(H)
     h22 = H[2, 2]
@@ -252,6 +306,7 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
     nk = centres.shape[0]
     conics = np.empty((nk, 3, 3))
     box = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    sboxes = np.empty((nk, 4))
     Q = np.empty((4, 4))
     MQ = np.empty((3, 4))
     D = np.empty((3, 3))
@@ -282,11 +337,15 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
         conics[k] = C
         hu = math.sqrt(max(D[0, 2] ** 2 - D[0, 0], 0.0))
         hv = math.sqrt(max(D[1, 2] ** 2 - D[1, 1], 0.0))
-        box[0] = min(box[0], D[0, 2] - hu - 1.5)
-        box[1] = min(box[1], D[1, 2] - hv - 1.5)
-        box[2] = max(box[2], D[0, 2] + hu + 1.5)
-        box[3] = max(box[3], D[1, 2] + hv + 1.5)
-    return Hinv, edge_scale, mk_box, conics, box
+        sboxes[k, 0] = D[0, 2] - hu - 1.5
+        sboxes[k, 1] = D[1, 2] - hv - 1.5
+        sboxes[k, 2] = D[0, 2] + hu + 1.5
+        sboxes[k, 3] = D[1, 2] + hv + 1.5
+        box[0] = min(box[0], sboxes[k, 0])
+        box[1] = min(box[1], sboxes[k, 1])
+        box[2] = max(box[2], sboxes[k, 2])
+        box[3] = max(box[3], sboxes[k, 3])
+    return Hinv, edge_scale, mk_box, conics, box, sboxes
 
 
 class Renderer:
@@ -340,6 +399,10 @@ class Renderer:
     >>> bgr.shape, bgr[372, 347].tolist(), bgr[100, 300].tolist()   # ball, plate (B, G, R)
     ((480, 640, 3), [...], [...])
     """
+
+    # each blur sample's outline tested on its own box (False: on the union of them, the
+    # reference the tests compare with; the same pixels)
+    _sample_boxes = True
 
     def __init__(
         self,
@@ -535,9 +598,11 @@ class Renderer:
             rb = float(self.params.ball.radius)
         else:
             centres, rb = self._no_centres, 0.0
-        Hinv, edge_scale, mk_box, conics, ball_box = _setup(
+        Hinv, edge_scale, mk_box, conics, ball_box, sboxes = _setup(
             cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
         )
+        if not self._sample_boxes:  # the reference: every sample tested on the union box
+            sboxes = np.tile(ball_box, (len(sboxes), 1))
         # plate shading: Lambert on its normal, relative to level
         ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
             st.ambient + st.diffuse * self._light[2]
@@ -551,7 +616,7 @@ class Renderer:
                 st.plate_grey * ls, st.floor_grey, edge_scale,
                 np.ascontiguousarray(MARKERS_PLATE), st.marker_radius, st.marker_grey * ls,
                 mk_box, conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv,
-                self._light, st.ball_grey, st.ambient, st.diffuse, ball_box,
+                self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
                 occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
             )
             outs.append(out)
@@ -594,7 +659,7 @@ class Renderer:
         else:
             centres, rb = self._no_centres, 0.0
         markers = self._markers_h if sc.markers else self._markers_h[:0]
-        Hinv, edge_scale, mk_box, conics, ball_box = _setup(
+        Hinv, edge_scale, mk_box, conics, ball_box, _ = _setup(
             cam.M, H, markers, self.style.marker_radius, np.ascontiguousarray(centres), rb)
         lpos = np.asarray(sc.light_pos, float)
         # plate_bgr is the level plate's colour at its centre under this light
