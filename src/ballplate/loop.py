@@ -136,12 +136,12 @@ class VisionLocator:
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
         if predicted_pos is None:
             return None
-        from ballplate.vision.localize import ball_centre_world
+        from ballplate.vision.localize import ball_centre_pixel
 
-        uv = self.camera.project(ball_centre_world(self.params, tilt, predicted_pos))
+        u, v = ball_centre_pixel(self.camera, self.params, tilt, predicted_pos)
         w = self.window
-        u0 = int(round(float(uv[0]) - w / 2))
-        v0 = int(round(float(uv[1]) - w / 2))
+        u0 = int(round(u - w / 2))
+        v0 = int(round(v - w / 2))
         u0 = min(max(u0, 0), self.camera.width - w)
         v0 = min(max(v0, 0), self.camera.height - w)
         return (u0, v0, w, w)

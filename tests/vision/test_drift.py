@@ -215,6 +215,21 @@ def test_marker_windows_give_the_whole_frame_measurement():
     # windows that do not hold every search square (one missing): no check from them
     short = windowed.read((300, 200, 64, 64), windows=watch.windows(cam, tilt)[1:])
     assert watch._from_windows(cam, short, short.truth["measured_tilt"]) is None
+    whole.read()  # the frame of `short`: the two rigs in step again
+    # each window cut in two halves: every square is held by the union of two windows
+    halves = []
+    for u0, v0, w, h in watch.windows(cam, tilt):
+        halves += [(u0, v0, w // 2, h), (u0 + w // 2, v0, w - w // 2, h)]
+    split = windowed.read((300, 200, 64, 64), windows=halves)
+    full = whole.read()
+    img = watch._from_windows(cam, split, split.truth["measured_tilt"])
+    assert img is not None
+    assert np.array_equal(watch.measure(cam, img, split.truth["measured_tilt"])[2],
+                          watch.measure(cam, full.image, split.truth["measured_tilt"])[2],
+                          equal_nan=True)
+    # one half missing: not held
+    gap = windowed.read((300, 200, 64, 64), windows=halves[1:])
+    assert watch._from_windows(cam, gap, gap.truth["measured_tilt"]) is None
 
 
 def test_the_loop_reads_windows_on_watched_frames_and_still_corrects_a_knock():

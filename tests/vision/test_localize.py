@@ -183,3 +183,21 @@ def test_one_ball_compiled_path_equals_the_numpy_path(params, cam):
                 assert np.abs(one - ref).max() <= 1e-12
                 n += 1
     assert n == 1200
+
+
+def test_ball_centre_pixel_is_the_projection_of_the_ball_centre(params, cam):
+    """The compiled ball_centre_pixel against Camera.project(ball_centre_world) (numpy) to
+    1e-9 px, and the loop's window placed from it on the same pixels, over the plate and
+    tilts, for eq. 10's camera and a calibrated one."""
+    from ballplate.experiments import calibrated_camera
+    from ballplate.vision.localize import ball_centre_pixel
+
+    rng = np.random.default_rng(12)
+    for c in (cam, calibrated_camera(params, 0)[0]):
+        for _ in range(2000):
+            tilt = rng.uniform(-0.15, 0.15, 2)
+            pos = rng.uniform(-0.15, 0.15, 2)
+            ref = c.project(ball_centre_world(params, tilt, pos))
+            uv = np.array(ball_centre_pixel(c, params, tilt, pos))
+            assert np.abs(uv - ref).max() <= 1e-9
+            assert np.array_equal(np.round(uv - 36.0), np.round(ref - 36.0))

@@ -194,10 +194,14 @@ class DriftWatch:
                 ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Markers found near where ``cam`` puts them: ``(world (9, 3) m, expected (9, 2)
         px, found (9, 2) px with NaN rows for markers not found or near the ball)``."""
+        W = marker_world(self.params, tilt)
+        return self._measure(cam, image, W, cam.project(W), ball_uv)
+
+    def _measure(self, cam: Camera, image: np.ndarray, W: np.ndarray, exp: np.ndarray,
+                 ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`measure` with the markers' world points ``W`` and pixels ``exp`` at hand."""
         from ballplate.vision.detect import detect_markers
 
-        W = marker_world(self.params, tilt)
-        exp = cam.project(W)
         found = detect_markers(image, exp, search_radius=self.config.search_px)
         if ball_uv is not None and np.all(np.isfinite(ball_uv)):
             # a marker under or beside the ball is hidden or pulled: not used
@@ -225,25 +229,37 @@ class DriftWatch:
                 out.append((x0, y0, x1 - x0, y1 - y0))
         return out
 
-    def _from_windows(self, cam: Camera, frame, tilt: np.ndarray) -> np.ndarray | None:
+    def _from_windows(self, cam: Camera, frame, tilt: np.ndarray,
+                      expected: np.ndarray | None = None) -> np.ndarray | None:
         """The frame's windows pasted on a blank sensor, or None unless they hold every
         square :func:`~ballplate.vision.detect.detect_markers` searches (the same squares
-        of the same frame: the same result as on the whole frame)."""
+        of the same frame: the same result as on the whole frame).  ``expected``: the
+        markers' pixels at ``tilt`` when already at hand."""
         h, w = cam.shape[:2]
-        img = np.zeros((h, w), np.uint8)
-        have = np.zeros((h, w), bool)
-        for (u0, v0), patch in frame.windows:
-            ph, pw = patch.shape[:2]
-            img[v0:v0 + ph, u0:u0 + pw] = patch
-            have[v0:v0 + ph, u0:u0 + pw] = True
+        rects = [(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
+                 for (u0, v0), patch in frame.windows]
+        if expected is None:
+            expected = cam.project(marker_world(self.params, tilt))
         s = int(math.ceil(self.config.search_px))
-        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+        have = None
+        for eu, ev in expected.tolist():
             if not (math.isfinite(eu) and math.isfinite(ev)):
                 continue
             x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
             x1, y1 = min(int(round(eu)) + s + 1, w), min(int(round(ev)) + s + 1, h)
-            if x1 > x0 and y1 > y0 and not have[y0:y1, x0:x1].all():
+            if x1 <= x0 or y1 <= y0 or any(a <= x0 and b <= y0 and x1 <= c and y1 <= d
+                                           for a, b, c, d in rects):
+                continue  # empty, or inside one window
+            if have is None:  # the squares the windows' union covers
+                have = np.zeros((h, w), bool)
+                for a, b, c, d in rects:
+                    have[b:d, a:c] = True
+            if not have[y0:y1, x0:x1].all():
                 return None
+        img = np.zeros((h, w), np.uint8)
+        for (u0, v0), patch in frame.windows:
+            ph, pw = patch.shape[:2]
+            img[v0:v0 + ph, u0:u0 + pw] = patch
         return img
 
     def check(self, loop, frame, tilt: np.ndarray, ball_uv=None) -> None:
@@ -251,14 +267,16 @@ class DriftWatch:
         corrections and stops go through ``loop``."""
         cam = loop.locator.camera
         img = np.asarray(frame.image)
+        W = marker_world(self.params, tilt)
+        exp = cam.project(W)
         if frame.windows and img.ndim == 2:
-            img = self._from_windows(cam, frame, tilt)
+            img = self._from_windows(cam, frame, tilt, exp)
             if img is None:
                 return  # the tilt moved more than the margin: no check on this frame
         elif img.shape != cam.shape or tuple(frame.origin) != (0, 0):
             return  # not a whole frame (a camera that cannot give one is not watched)
         cfg = self.config
-        W, exp, found = self.measure(cam, img, tilt, ball_uv)
+        W, exp, found = self._measure(cam, img, W, exp, ball_uv)
         ok = np.all(np.isfinite(found), axis=1)
         n_ok = int(ok.sum())
         d = np.hypot(*(found - exp)[ok].T)

@@ -41,6 +41,7 @@ from ballplate.model.dynamics import (
 from ballplate.vision.camera import Camera
 
 __all__ = [
+    "ball_centre_pixel",
     "ball_centre_world",
     "locate_ball",
     "locate_paper",
@@ -284,3 +285,40 @@ def _locate_one(M, u, v, a, b, rb, h, iterations, correct_bias):  # pragma: no c
     # plate coordinates R^T (W + (0, 0, h)) - (0, 0, h), first two
     zh = z + h
     return cb * x - sb * zh, sb * sa * x + ca * y + cb * sa * zh
+
+
+def ball_centre_pixel(camera: Camera, params, tilt, pos) -> tuple[float, float]:
+    """Pixel ``(u, v)`` of the centre of a ball at plate position ``pos`` (2,), m, at a
+    tilt (2,), rad: the projection (eq. 6) of :func:`ball_centre_world` in one compiled
+    call (lens distortion, if any, applied by :meth:`Camera.project`).
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> p = RigParams()
+    >>> cam = Camera.from_params(p)
+    >>> u, v = ball_centre_pixel(cam, p, (0.0, 0.0), (0.05, -0.03))
+    >>> round(u, 2), round(v, 2)   # px
+    (347.49, 372.5)
+    """
+    a, b = float(tilt[0]), float(tilt[1])
+    x, y = float(pos[0]), float(pos[1])
+    if camera.dist is not None:
+        uv = camera.project(ball_centre_world(params, np.array((a, b)), np.array((x, y))))
+        return float(uv[0]), float(uv[1])
+    return _centre_pixel(camera.M, a, b, x, y, float(params.ball.radius), _h(params))
+
+
+@numba.njit(cache=True)
+def _centre_pixel(M, a, b, x, y, rb, h):  # pragma: no cover - compiled
+    """:func:`ball_centre_pixel` for a pinhole camera, in scalars."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    zh = rb + h
+    # W = R (x, y, rb + h) - (0, 0, h), R = Ry(b) Rx(a) (eq. 11)
+    w0 = cb * x + sb * sa * y + sb * ca * zh
+    w1 = ca * y - sa * zh
+    w2 = -sb * x + cb * sa * y + cb * ca * zh - h
+    p0 = M[0, 0] * w0 + M[0, 1] * w1 + M[0, 2] * w2 + M[0, 3]
+    p1 = M[1, 0] * w0 + M[1, 1] * w1 + M[1, 2] * w2 + M[1, 3]
+    p2 = M[2, 0] * w0 + M[2, 1] * w1 + M[2, 2] * w2 + M[2, 3]
+    return p0 / p2, p1 / p2
