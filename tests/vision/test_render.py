@@ -178,3 +178,41 @@ def test_blur_samples_on_their_own_boxes_give_the_pixels_of_the_union_box():
             Renderer(cam, p, seed=9).render(tilt, pos, **kw)
         assert np.array_equal(patch, whole[roi[1]:roi[1] + 72, roi[0]:roi[0] + 72])
     assert blurred >= 25  # most frames are blurred
+
+
+def test_compiled_frame_geometry_equals_the_numpy_geometry():
+    """_frame_geometry (one compiled call per frame) against the renderer's numpy steps:
+    the plate homography, the blur samples' world centres (their number the same), the
+    plate shading, to round-off; and the same pixels from a renderer using the numpy
+    geometry, blurred and not, with and without a ball."""
+    from ballplate.model.dynamics import plate_rotation
+    from ballplate.vision.render import _frame_geometry
+
+    p = RigParams()
+    cam = Camera.from_params(p)
+    ren = Renderer(cam, p, seed=4)
+    ref = Renderer(cam, p, seed=4)
+    ref._compiled_geometry = False
+    rng = np.random.default_rng(6)
+    st = ren.style
+    for k in range(60):
+        tilt = rng.uniform(-0.15, 0.15, 2)
+        pos = rng.uniform(-0.14, 0.14, 2)
+        vel = rng.uniform(-1.0, 1.0, 2) * (0.0, 0.1, 0.5, 3.0)[k % 4]
+        R = plate_rotation(tilt)
+        Hinv, *_, centres, ls = _frame_geometry(
+            cam.M, tilt[0], tilt[1], True, pos[0], pos[1], vel[0], vel[1],
+            p.camera.exposure, p.ball.radius, p.plate.surface_offset, 16, ren._markers_h,
+            st.marker_radius, ren._light, st.ambient, st.diffuse)
+        want_hinv = np.linalg.inv(ren._homography(R))
+        assert np.abs(Hinv / Hinv[2, 2] - want_hinv / want_hinv[2, 2]).max() <= 1e-12 * np.abs(
+            want_hinv / want_hinv[2, 2]).max()
+        want = ren._ball_positions(R, pos, vel)
+        assert centres.shape == want.shape
+        assert np.abs(centres - want).max() <= 1e-15
+        want_ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ ren._light), 0.0)) / (
+            st.ambient + st.diffuse * ren._light[2])
+        assert abs(ls - want_ls) <= 1e-15
+        ball = None if k % 10 == 9 else pos
+        assert np.array_equal(ren.render(tilt, ball, ball_vel=vel),
+                              ref.render(tilt, ball, ball_vel=vel))

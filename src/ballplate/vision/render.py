@@ -65,6 +65,7 @@ MARKERS_PLATE: np.ndarray = np.array(
 )
 """Plate coordinates (x, y) of the 9 markers, m (paper Table 1, position 1)."""
 MARKERS_PLATE.setflags(write=False)
+_MARKERS_C = np.ascontiguousarray(MARKERS_PLATE)
 
 _NOISE_PAD = 64
 
@@ -348,6 +349,65 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
     return Hinv, edge_scale, mk_box, conics, box, sboxes
 
 
+@numba.njit(cache=True)
+def _frame_geometry(M, a, b, has_ball, bx, by, bvx, bvy, exposure, rb, h, max_samples,
+                    markers_h, marker_radius, light, ambient, diffuse):  # pragma: no cover
+    """One frame's set-up for the grey kernel, in scalars: the plate rotation
+    ``R = Ry(b) Rx(a)`` (eq. 11), the plate-to-image homography
+    (:meth:`Renderer.plate_homography`), the ball's world centres over the exposure
+    (:meth:`Renderer._ball_positions`: ``n`` samples for ~0.5 px steps of the image
+    motion, at most ``max_samples``), :func:`_setup`'s outputs, the centres and the
+    plate's Lambert shading relative to level."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cb, sb * sa, sb * ca
+    R[1, 0], R[1, 1], R[1, 2] = 0.0, ca, -sa
+    R[2, 0], R[2, 1], R[2, 2] = -sb, cb * sa, cb * ca
+    # H: plate (x, y, 1) -> pixels; the surface origin is R (0, 0, h) - (0, 0, h)
+    o0, o1, o2 = R[0, 2] * h, R[1, 2] * h, R[2, 2] * h - h
+    H = np.empty((3, 3))
+    for i in range(3):
+        for j in range(2):
+            H[i, j] = M[i, 0] * R[0, j] + M[i, 1] * R[1, j] + M[i, 2] * R[2, j]
+        H[i, 2] = M[i, 0] * o0 + M[i, 1] * o1 + M[i, 2] * o2 + M[i, 3]
+    if has_ball:
+        # the ball centre at plate (x, y): R (x, y, 0) + off, off = R (0, 0, rb + h) - h e_z
+        f0, f1, f2 = R[0, 2] * (rb + h), R[1, 2] * (rb + h), R[2, 2] * (rb + h) - h
+        n = 1
+        travel = math.sqrt(bvx * bvx + bvy * bvy) * exposure
+        if travel > 0.0:
+            uv = np.empty((2, 2))
+            for e in range(2):
+                sgn = -0.5 if e == 0 else 0.5
+                x = bx + sgn * bvx * exposure
+                y = by + sgn * bvy * exposure
+                w0 = R[0, 0] * x + R[0, 1] * y + f0
+                w1 = R[1, 0] * x + R[1, 1] * y + f1
+                w2 = R[2, 0] * x + R[2, 1] * y + f2
+                q2 = M[2, 0] * w0 + M[2, 1] * w1 + M[2, 2] * w2 + M[2, 3]
+                uv[e, 0] = (M[0, 0] * w0 + M[0, 1] * w1 + M[0, 2] * w2 + M[0, 3]) / q2
+                uv[e, 1] = (M[1, 0] * w0 + M[1, 1] * w1 + M[1, 2] * w2 + M[1, 3]) / q2
+            du, dv = uv[1, 0] - uv[0, 0], uv[1, 1] - uv[0, 1]
+            px = math.sqrt(du * du + dv * dv)
+            n = int(min(max(math.ceil(px / 0.5) + 1, 1), max_samples))
+        centres = np.empty((max(n, 1), 3))
+        for k in range(max(n, 1)):
+            fk = (k + 0.5) / n - 0.5 if n > 1 else 0.0
+            x = bx + fk * bvx * exposure
+            y = by + fk * bvy * exposure
+            centres[k, 0] = R[0, 0] * x + R[0, 1] * y + f0
+            centres[k, 1] = R[1, 0] * x + R[1, 1] * y + f1
+            centres[k, 2] = R[2, 0] * x + R[2, 1] * y + f2
+    else:
+        centres = np.empty((0, 3))
+        rb = 0.0
+    Hinv, edge_scale, mk_box, conics, box, sboxes = _setup(M, H, markers_h, marker_radius,
+                                                          centres, rb)
+    ndl = R[0, 2] * light[0] + R[1, 2] * light[1] + R[2, 2] * light[2]
+    ls = (ambient + diffuse * max(ndl, 0.0)) / (ambient + diffuse * light[2])
+    return Hinv, edge_scale, mk_box, conics, box, sboxes, centres, ls
+
+
 class Renderer:
     """Renders 8-bit grey frames of the plate, markers and ball as ``camera`` sees them.
 
@@ -403,6 +463,9 @@ class Renderer:
     # each blur sample's outline tested on its own box (False: on the union of them, the
     # reference the tests compare with; the same pixels)
     _sample_boxes = True
+    # the frame's geometry (plate pose, homography, blur samples) in one compiled call
+    # (False: in numpy, the reference the tests compare with; the same pixels)
+    _compiled_geometry = True
 
     def __init__(
         self,
@@ -591,22 +654,29 @@ class Renderer:
             boxes.append((x0, y0, w, h))
         tilt = np.asarray(tilt, dtype=float).reshape(2)
         st = self.style
-        R = plate_rotation(tilt)  # eq. 11
-        H = self._homography(R)
-        if ball_pos is not None:
-            centres = self._ball_positions(R, ball_pos, ball_vel)
-            rb = float(self.params.ball.radius)
-        else:
-            centres, rb = self._no_centres, 0.0
-        Hinv, edge_scale, mk_box, conics, ball_box, sboxes = _setup(
-            cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
-        )
+        rb = 0.0 if ball_pos is None else float(self.params.ball.radius)
+        if self._compiled_geometry:  # the frame's geometry in one compiled call
+            bp = (0.0, 0.0) if ball_pos is None else np.asarray(ball_pos, dtype=float).reshape(2)
+            bv = np.asarray(ball_vel, dtype=float).reshape(2)
+            Hinv, edge_scale, mk_box, conics, ball_box, sboxes, centres, ls = _frame_geometry(
+                cam.M, float(tilt[0]), float(tilt[1]), ball_pos is not None, float(bp[0]),
+                float(bp[1]), float(bv[0]), float(bv[1]), float(self.params.camera.exposure),
+                rb, float(self.params.plate.surface_offset), self.max_blur_samples,
+                self._markers_h, st.marker_radius, self._light, st.ambient, st.diffuse)
+        else:  # the reference: numpy geometry (the same up to round-off)
+            R = plate_rotation(tilt)  # eq. 11
+            H = self._homography(R)
+            centres = (self._no_centres if ball_pos is None
+                       else self._ball_positions(R, ball_pos, ball_vel))
+            Hinv, edge_scale, mk_box, conics, ball_box, sboxes = _setup(
+                cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
+            )
+            # plate shading: Lambert on its normal, relative to level
+            ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
+                st.ambient + st.diffuse * self._light[2]
+            )
         if not self._sample_boxes:  # the reference: every sample tested on the union box
             sboxes = np.tile(ball_box, (len(sboxes), 1))
-        # plate shading: Lambert on its normal, relative to level
-        ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
-            st.ambient + st.diffuse * self._light[2]
-        )
         occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
         outs = []
         for x0, y0, w, h in boxes:
@@ -614,7 +684,7 @@ class Renderer:
             _kernel(
                 out, x0, y0, Hinv, float(self.params.plate.half_width),
                 st.plate_grey * ls, st.floor_grey, edge_scale,
-                np.ascontiguousarray(MARKERS_PLATE), st.marker_radius, st.marker_grey * ls,
+                _MARKERS_C, st.marker_radius, st.marker_grey * ls,
                 mk_box, conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv,
                 self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
                 occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
