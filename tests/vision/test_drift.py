@@ -248,3 +248,22 @@ def test_the_loop_reads_windows_on_watched_frames_and_still_corrects_a_knock():
     rig.move_camera(pitch=math.radians(1.0))
     loop.run(Step((0.0, 0.0), (0.0, 0.0)), 0.8)
     assert loop.alarms.kinds() == ["camera_moved", "camera_corrected"]
+
+
+def test_compiled_marker_pixels_are_marker_world_projected():
+    """drift._markers_seen (compiled) against marker_world (numpy, eq. 11) and
+    Camera.project (eq. 6), to round-off, over tilts, for eq. 10's camera and a knocked
+    one; and the search squares placed from them on the same pixels."""
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.drift import _markers_seen, marker_world
+
+    rng = np.random.default_rng(8)
+    cam = Camera.from_params(BELIEF)
+    for c in (cam, cam.moved(np.eye(3), shift=(0.01, -0.02, 0.03))):
+        for _ in range(500):
+            tilt = rng.uniform(-0.2, 0.2, 2)
+            W, uv = _markers_seen(BELIEF, c, tilt)
+            want = marker_world(BELIEF, tilt)
+            assert np.abs(W - want).max() <= 1e-15
+            assert np.abs(uv - c.project(want)).max() <= 1e-9
+            assert np.array_equal(np.round(uv), np.round(c.project(want)))

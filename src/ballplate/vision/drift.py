@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ballplate.config import POSITIVE, Bounds, param
@@ -84,6 +85,38 @@ def marker_world(params, tilt: np.ndarray) -> np.ndarray:
 
     p = np.column_stack([MARKERS_PLATE, np.zeros(len(MARKERS_PLATE))])
     return plate_to_world(params, np.asarray(tilt, float), p)
+
+
+def _markers_seen(params, cam: Camera, tilt) -> tuple[np.ndarray, np.ndarray]:
+    """(world (9, 3) m, pixels (9, 2) px) of the markers at a tilt: :func:`marker_world`
+    and ``cam.project`` of it, in one compiled call for a pinhole camera."""
+    from ballplate.vision.render import MARKERS_PLATE
+
+    a, b = (float(x) for x in np.asarray(tilt, float).reshape(2))
+    if cam.dist is not None:
+        W = marker_world(params, np.array((a, b)))
+        return W, cam.project(W)
+    return _marker_pixels(cam.M, MARKERS_PLATE, a, b, float(params.plate.surface_offset))
+
+
+@numba.njit(cache=True)
+def _marker_pixels(M, mk, a, b, h):  # pragma: no cover - compiled
+    """World points ``R (x, y, h) - (0, 0, h)`` (eq. 11) of plate markers ``mk`` (n, 2)
+    and their pixels under ``M`` (eq. 6)."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    n = mk.shape[0]
+    W = np.empty((n, 3))
+    uv = np.empty((n, 2))
+    for k in range(n):
+        x, y = mk[k, 0], mk[k, 1]
+        w0 = cb * x + sb * sa * y + sb * ca * h
+        w1 = ca * y - sa * h
+        w2 = -sb * x + cb * sa * y + cb * ca * h - h
+        W[k, 0], W[k, 1], W[k, 2] = w0, w1, w2
+        p2 = M[2, 0] * w0 + M[2, 1] * w1 + M[2, 2] * w2 + M[2, 3]
+        uv[k, 0] = (M[0, 0] * w0 + M[0, 1] * w1 + M[0, 2] * w2 + M[0, 3]) / p2
+        uv[k, 1] = (M[1, 0] * w0 + M[1, 1] * w1 + M[1, 2] * w2 + M[1, 3]) / p2
+    return W, uv
 
 
 def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
@@ -194,8 +227,8 @@ class DriftWatch:
                 ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Markers found near where ``cam`` puts them: ``(world (9, 3) m, expected (9, 2)
         px, found (9, 2) px with NaN rows for markers not found or near the ball)``."""
-        W = marker_world(self.params, tilt)
-        return self._measure(cam, image, W, cam.project(W), ball_uv)
+        W, exp = _markers_seen(self.params, cam, tilt)
+        return self._measure(cam, image, W, exp, ball_uv)
 
     def _measure(self, cam: Camera, image: np.ndarray, W: np.ndarray, exp: np.ndarray,
                  ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,7 +253,7 @@ class DriftWatch:
         h, w = cam.shape[:2]
         s = int(math.ceil(self.config.search_px)) + WINDOW_MARGIN_PX
         out = []
-        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+        for eu, ev in _markers_seen(self.params, cam, tilt)[1].tolist():
             if not (math.isfinite(eu) and math.isfinite(ev)):
                 continue
             x0, y0 = max(round(eu) - s, 0), max(round(ev) - s, 0)
@@ -239,7 +272,7 @@ class DriftWatch:
         rects = [(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
                  for (u0, v0), patch in frame.windows]
         if expected is None:
-            expected = cam.project(marker_world(self.params, tilt))
+            expected = _markers_seen(self.params, cam, tilt)[1]
         s = int(math.ceil(self.config.search_px))
         have = None
         for eu, ev in expected.tolist():
@@ -267,8 +300,7 @@ class DriftWatch:
         corrections and stops go through ``loop``."""
         cam = loop.locator.camera
         img = np.asarray(frame.image)
-        W = marker_world(self.params, tilt)
-        exp = cam.project(W)
+        W, exp = _markers_seen(self.params, cam, tilt)
         if frame.windows and img.ndim == 2:
             img = self._from_windows(cam, frame, tilt, exp)
             if img is None:
