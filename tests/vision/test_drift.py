@@ -267,3 +267,31 @@ def test_compiled_marker_pixels_are_marker_world_projected():
             assert np.abs(W - want).max() <= 1e-15
             assert np.abs(uv - c.project(want)).max() <= 1e-9
             assert np.array_equal(np.round(uv), np.round(c.project(want)))
+
+
+def test_markers_expected_near_the_ball_are_not_searched_and_the_rest_unchanged():
+    """A marker expected near the ball is left out of the search; every marker's result is
+    that of searching all nine and discarding the ones near the ball afterwards."""
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.detect import detect_markers
+    from ballplate.vision.drift import _markers_seen
+    from ballplate.vision.localize import ball_centre_world
+    from ballplate.vision.render import Renderer
+
+    p = BELIEF
+    cam = Camera.from_params(p)
+    watch = DriftWatch(p)
+    tilt = np.array([0.01, -0.02])
+    for pos in ((0.055, 0.055), (0.0, 0.0), (-0.1, 0.02), (0.118, 0.0)):
+        img = Renderer(cam, p, seed=2).render(tilt, pos)
+        W, exp = _markers_seen(p, cam, tilt)
+        ball_uv = cam.sphere_image_centre(ball_centre_world(p, tilt, np.array(pos)),
+                                          p.ball.radius)
+        got = watch.measure(cam, img, tilt, ball_uv)[2]
+        every = detect_markers(img, exp, search_radius=watch.config.search_px)
+        r_px = p.ball.radius * 1e3 / watch._scale(cam) + 12.0
+        near = (np.hypot(*(exp - ball_uv).T) < r_px + watch.config.search_px / 2) | (
+            np.hypot(*(every - ball_uv).T) < r_px)
+        every[near] = np.nan
+        assert np.array_equal(got, every, equal_nan=True)
+        assert np.isnan(got).any() == bool(near.any())

@@ -235,13 +235,18 @@ class DriftWatch:
         """:meth:`measure` with the markers' world points ``W`` and pixels ``exp`` at hand."""
         from ballplate.vision.detect import detect_markers
 
-        found = detect_markers(image, exp, search_radius=self.config.search_px)
         if ball_uv is not None and np.all(np.isfinite(ball_uv)):
-            # a marker under or beside the ball is hidden or pulled: not used
+            # a marker under or beside the ball is hidden or pulled: not used (one expected
+            # near the ball is not searched for; its row is NaN either way)
             r_px = float(self.params.ball.radius) * 1e3 / self._scale(cam) + 12.0
-            near = (np.hypot(*(exp - np.asarray(ball_uv, float)).T) < r_px + self.config.search_px
-                    / 2) | (np.hypot(*(found - np.asarray(ball_uv, float)).T) < r_px)
-            found[near] = np.nan
+            ball = np.asarray(ball_uv, float)
+            near = np.hypot(*(exp - ball).T) < r_px + self.config.search_px / 2
+            look = exp.copy()
+            look[near] = np.nan
+            found = detect_markers(image, look, search_radius=self.config.search_px)
+            found[near | (np.hypot(*(found - ball).T) < r_px)] = np.nan
+        else:
+            found = detect_markers(image, exp, search_radius=self.config.search_px)
         return W, exp, found
 
     def windows(self, cam: Camera, tilt: np.ndarray) -> list[tuple[int, int, int, int]]:
