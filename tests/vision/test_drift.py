@@ -215,6 +215,21 @@ def test_marker_windows_give_the_whole_frame_measurement():
     # windows that do not hold every search square (one missing): no check from them
     short = windowed.read((300, 200, 64, 64), windows=watch.windows(cam, tilt)[1:])
     assert watch._from_windows(cam, short, short.truth["measured_tilt"]) is None
+    whole.read()  # the frame of `short`: the two rigs in step again
+    # each window cut in two halves: every square is held by the union of two windows
+    halves = []
+    for u0, v0, w, h in watch.windows(cam, tilt):
+        halves += [(u0, v0, w // 2, h), (u0 + w // 2, v0, w - w // 2, h)]
+    split = windowed.read((300, 200, 64, 64), windows=halves)
+    full = whole.read()
+    img = watch._from_windows(cam, split, split.truth["measured_tilt"])
+    assert img is not None
+    assert np.array_equal(watch.measure(cam, img, split.truth["measured_tilt"])[2],
+                          watch.measure(cam, full.image, split.truth["measured_tilt"])[2],
+                          equal_nan=True)
+    # one half missing: not held
+    gap = windowed.read((300, 200, 64, 64), windows=halves[1:])
+    assert watch._from_windows(cam, gap, gap.truth["measured_tilt"]) is None
 
 
 def test_the_loop_reads_windows_on_watched_frames_and_still_corrects_a_knock():
@@ -233,3 +248,50 @@ def test_the_loop_reads_windows_on_watched_frames_and_still_corrects_a_knock():
     rig.move_camera(pitch=math.radians(1.0))
     loop.run(Step((0.0, 0.0), (0.0, 0.0)), 0.8)
     assert loop.alarms.kinds() == ["camera_moved", "camera_corrected"]
+
+
+def test_compiled_marker_pixels_are_marker_world_projected():
+    """drift._markers_seen (compiled) against marker_world (numpy, eq. 11) and
+    Camera.project (eq. 6), to round-off, over tilts, for eq. 10's camera and a knocked
+    one; and the search squares placed from them on the same pixels."""
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.drift import _markers_seen, marker_world
+
+    rng = np.random.default_rng(8)
+    cam = Camera.from_params(BELIEF)
+    for c in (cam, cam.moved(np.eye(3), shift=(0.01, -0.02, 0.03))):
+        for _ in range(500):
+            tilt = rng.uniform(-0.2, 0.2, 2)
+            W, uv = _markers_seen(BELIEF, c, tilt)
+            want = marker_world(BELIEF, tilt)
+            assert np.abs(W - want).max() <= 1e-15
+            assert np.abs(uv - c.project(want)).max() <= 1e-9
+            assert np.array_equal(np.round(uv), np.round(c.project(want)))
+
+
+def test_markers_expected_near_the_ball_are_not_searched_and_the_rest_unchanged():
+    """A marker expected near the ball is left out of the search; every marker's result is
+    that of searching all nine and discarding the ones near the ball afterwards."""
+    from ballplate.vision.camera import Camera
+    from ballplate.vision.detect import detect_markers
+    from ballplate.vision.drift import _markers_seen
+    from ballplate.vision.localize import ball_centre_world
+    from ballplate.vision.render import Renderer
+
+    p = BELIEF
+    cam = Camera.from_params(p)
+    watch = DriftWatch(p)
+    tilt = np.array([0.01, -0.02])
+    for pos in ((0.055, 0.055), (0.0, 0.0), (-0.1, 0.02), (0.118, 0.0)):
+        img = Renderer(cam, p, seed=2).render(tilt, pos)
+        W, exp = _markers_seen(p, cam, tilt)
+        ball_uv = cam.sphere_image_centre(ball_centre_world(p, tilt, np.array(pos)),
+                                          p.ball.radius)
+        got = watch.measure(cam, img, tilt, ball_uv)[2]
+        every = detect_markers(img, exp, search_radius=watch.config.search_px)
+        r_px = p.ball.radius * 1e3 / watch._scale(cam) + 12.0
+        near = (np.hypot(*(exp - ball_uv).T) < r_px + watch.config.search_px / 2) | (
+            np.hypot(*(every - ball_uv).T) < r_px)
+        every[near] = np.nan
+        assert np.array_equal(got, every, equal_nan=True)
+        assert np.isnan(got).any() == bool(near.any())

@@ -158,3 +158,46 @@ def test_paper_method_is_biased_by_the_ball_radius(params, cam):
     W = locate_paper(cam.M, e, tilt)
     err = np.linalg.norm(world_to_plate(params, tilt, W)[:, :2] - pos, axis=1)
     assert err.max() > 1e-3  # over a millimetre somewhere on the plate
+
+
+def test_one_ball_compiled_path_equals_the_numpy_path(params, cam):
+    """locate_ball for one pixel (the compiled scalar path) against the broadcasting
+    numpy path (a (1, 2) batch of the same pixel) to 1e-12 m, with and without the bias
+    correction, over the plate, tilts and two cameras (eq. 10 and a calibrated one)."""
+    from ballplate.experiments import calibrated_camera
+    from ballplate.vision.localize import _locate_numpy
+
+    rng = np.random.default_rng(11)
+    cams = [cam, calibrated_camera(params, 0)[0]]
+    n = 0
+    for c in cams:
+        for _ in range(200):
+            tilt = rng.uniform(-0.15, 0.15, 2)
+            pos = rng.uniform(-0.13, 0.13, 2)
+            uv = c.sphere_image_centre(ball_centre_world(params, tilt, pos), params.ball.radius)
+            uv = uv + rng.normal(0.0, 0.5, 2)
+            for bias, it in ((True, 2), (True, 4), (False, 4)):
+                one = locate_ball(c, uv, tilt, params, correct_bias=bias, iterations=it)
+                ref = _locate_numpy(c.M, c, uv[None], tilt[None], params, bias, it)[0]
+                assert one.shape == (2,)
+                assert np.abs(one - ref).max() <= 1e-12
+                n += 1
+    assert n == 1200
+
+
+def test_ball_centre_pixel_is_the_projection_of_the_ball_centre(params, cam):
+    """The compiled ball_centre_pixel against Camera.project(ball_centre_world) (numpy) to
+    1e-9 px, and the loop's window placed from it on the same pixels, over the plate and
+    tilts, for eq. 10's camera and a calibrated one."""
+    from ballplate.experiments import calibrated_camera
+    from ballplate.vision.localize import ball_centre_pixel
+
+    rng = np.random.default_rng(12)
+    for c in (cam, calibrated_camera(params, 0)[0]):
+        for _ in range(2000):
+            tilt = rng.uniform(-0.15, 0.15, 2)
+            pos = rng.uniform(-0.15, 0.15, 2)
+            ref = c.project(ball_centre_world(params, tilt, pos))
+            uv = np.array(ball_centre_pixel(c, params, tilt, pos))
+            assert np.abs(uv - ref).max() <= 1e-9
+            assert np.array_equal(np.round(uv - 36.0), np.round(ref - 36.0))

@@ -148,3 +148,71 @@ def test_distorted_camera_is_refused(ideal):
     K = np.array([[1000.0, 0, 320], [0, 1000, 240], [0, 0, 1]])
     with pytest.raises(CameraError, match="pinhole"):
         Renderer(Camera(M, K=K, dist=[0.1, 0, 0, 0]), ideal)
+
+
+def test_blur_samples_on_their_own_boxes_give_the_pixels_of_the_union_box():
+    """The kernel tests each motion-blur sample's outline only inside that sample's own
+    box (1.5 px wider than its tangent box); the reference tests every sample on the
+    union of the boxes.  The same pixels on full frames over the plate, tilts, fast
+    balls (up to 3 m/s, 16 samples), lighting and occluders, and on ROIs of them."""
+    p = RigParams()
+    cam = Camera.from_params(p)
+    rng = np.random.default_rng(5)
+    fast, ref = Renderer(cam, p, seed=3), Renderer(cam, p, seed=3)
+    ref._sample_boxes = False
+    blurred = 0
+    for k in range(40):
+        tilt = rng.uniform(-0.15, 0.15, 2)
+        pos = rng.uniform(-0.14, 0.14, 2)
+        vel = rng.uniform(-1.0, 1.0, 2) * (0.0, 0.3, 1.0, 3.0)[k % 4]
+        kw = {"ball_vel": vel, "lighting": float(rng.uniform(0.7, 1.3))}
+        if k % 5 == 0:
+            u0, v0 = rng.uniform(100, 400, 2)
+            kw["occluder"] = (u0, v0, u0 + 80.5, v0 + 60.25)
+        a, b = fast.render(tilt, pos, **kw), ref.render(tilt, pos, **kw)
+        assert np.array_equal(a, b)
+        blurred += len(fast._ball_positions(np.eye(3), pos, vel)) > 1
+        uv = cam.project(ball_centre_world(p, tilt, pos))
+        roi = (int(np.clip(uv[0] - 36, 0, 568)), int(np.clip(uv[1] - 36, 0, 408)), 72, 72)
+        patch, whole = Renderer(cam, p, seed=9).render(tilt, pos, roi=roi, **kw), \
+            Renderer(cam, p, seed=9).render(tilt, pos, **kw)
+        assert np.array_equal(patch, whole[roi[1]:roi[1] + 72, roi[0]:roi[0] + 72])
+    assert blurred >= 25  # most frames are blurred
+
+
+def test_compiled_frame_geometry_equals_the_numpy_geometry():
+    """_frame_geometry (one compiled call per frame) against the renderer's numpy steps:
+    the plate homography, the blur samples' world centres (their number the same), the
+    plate shading, to round-off; and the same pixels from a renderer using the numpy
+    geometry, blurred and not, with and without a ball."""
+    from ballplate.model.dynamics import plate_rotation
+    from ballplate.vision.render import _frame_geometry
+
+    p = RigParams()
+    cam = Camera.from_params(p)
+    ren = Renderer(cam, p, seed=4)
+    ref = Renderer(cam, p, seed=4)
+    ref._compiled_geometry = False
+    rng = np.random.default_rng(6)
+    st = ren.style
+    for k in range(60):
+        tilt = rng.uniform(-0.15, 0.15, 2)
+        pos = rng.uniform(-0.14, 0.14, 2)
+        vel = rng.uniform(-1.0, 1.0, 2) * (0.0, 0.1, 0.5, 3.0)[k % 4]
+        R = plate_rotation(tilt)
+        Hinv, *_, centres, ls = _frame_geometry(
+            cam.M, tilt[0], tilt[1], True, pos[0], pos[1], vel[0], vel[1],
+            p.camera.exposure, p.ball.radius, p.plate.surface_offset, 16, ren._markers_h,
+            st.marker_radius, ren._light, st.ambient, st.diffuse)
+        want_hinv = np.linalg.inv(ren._homography(R))
+        assert np.abs(Hinv / Hinv[2, 2] - want_hinv / want_hinv[2, 2]).max() <= 1e-12 * np.abs(
+            want_hinv / want_hinv[2, 2]).max()
+        want = ren._ball_positions(R, pos, vel)
+        assert centres.shape == want.shape
+        assert np.abs(centres - want).max() <= 1e-15
+        want_ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ ren._light), 0.0)) / (
+            st.ambient + st.diffuse * ren._light[2])
+        assert abs(ls - want_ls) <= 1e-15
+        ball = None if k % 10 == 9 else pos
+        assert np.array_equal(ren.render(tilt, ball, ball_vel=vel),
+                              ref.render(tilt, ball, ball_vel=vel))

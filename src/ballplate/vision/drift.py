@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ballplate.config import POSITIVE, Bounds, param
@@ -84,6 +85,38 @@ def marker_world(params, tilt: np.ndarray) -> np.ndarray:
 
     p = np.column_stack([MARKERS_PLATE, np.zeros(len(MARKERS_PLATE))])
     return plate_to_world(params, np.asarray(tilt, float), p)
+
+
+def _markers_seen(params, cam: Camera, tilt) -> tuple[np.ndarray, np.ndarray]:
+    """(world (9, 3) m, pixels (9, 2) px) of the markers at a tilt: :func:`marker_world`
+    and ``cam.project`` of it, in one compiled call for a pinhole camera."""
+    from ballplate.vision.render import MARKERS_PLATE
+
+    a, b = (float(x) for x in np.asarray(tilt, float).reshape(2))
+    if cam.dist is not None:
+        W = marker_world(params, np.array((a, b)))
+        return W, cam.project(W)
+    return _marker_pixels(cam.M, MARKERS_PLATE, a, b, float(params.plate.surface_offset))
+
+
+@numba.njit(cache=True)
+def _marker_pixels(M, mk, a, b, h):  # pragma: no cover - compiled
+    """World points ``R (x, y, h) - (0, 0, h)`` (eq. 11) of plate markers ``mk`` (n, 2)
+    and their pixels under ``M`` (eq. 6)."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    n = mk.shape[0]
+    W = np.empty((n, 3))
+    uv = np.empty((n, 2))
+    for k in range(n):
+        x, y = mk[k, 0], mk[k, 1]
+        w0 = cb * x + sb * sa * y + sb * ca * h
+        w1 = ca * y - sa * h
+        w2 = -sb * x + cb * sa * y + cb * ca * h - h
+        W[k, 0], W[k, 1], W[k, 2] = w0, w1, w2
+        p2 = M[2, 0] * w0 + M[2, 1] * w1 + M[2, 2] * w2 + M[2, 3]
+        uv[k, 0] = (M[0, 0] * w0 + M[0, 1] * w1 + M[0, 2] * w2 + M[0, 3]) / p2
+        uv[k, 1] = (M[1, 0] * w0 + M[1, 1] * w1 + M[1, 2] * w2 + M[1, 3]) / p2
+    return W, uv
 
 
 def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
@@ -194,17 +227,26 @@ class DriftWatch:
                 ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Markers found near where ``cam`` puts them: ``(world (9, 3) m, expected (9, 2)
         px, found (9, 2) px with NaN rows for markers not found or near the ball)``."""
+        W, exp = _markers_seen(self.params, cam, tilt)
+        return self._measure(cam, image, W, exp, ball_uv)
+
+    def _measure(self, cam: Camera, image: np.ndarray, W: np.ndarray, exp: np.ndarray,
+                 ball_uv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`measure` with the markers' world points ``W`` and pixels ``exp`` at hand."""
         from ballplate.vision.detect import detect_markers
 
-        W = marker_world(self.params, tilt)
-        exp = cam.project(W)
-        found = detect_markers(image, exp, search_radius=self.config.search_px)
         if ball_uv is not None and np.all(np.isfinite(ball_uv)):
-            # a marker under or beside the ball is hidden or pulled: not used
+            # a marker under or beside the ball is hidden or pulled: not used (one expected
+            # near the ball is not searched for; its row is NaN either way)
             r_px = float(self.params.ball.radius) * 1e3 / self._scale(cam) + 12.0
-            near = (np.hypot(*(exp - np.asarray(ball_uv, float)).T) < r_px + self.config.search_px
-                    / 2) | (np.hypot(*(found - np.asarray(ball_uv, float)).T) < r_px)
-            found[near] = np.nan
+            ball = np.asarray(ball_uv, float)
+            near = np.hypot(*(exp - ball).T) < r_px + self.config.search_px / 2
+            look = exp.copy()
+            look[near] = np.nan
+            found = detect_markers(image, look, search_radius=self.config.search_px)
+            found[near | (np.hypot(*(found - ball).T) < r_px)] = np.nan
+        else:
+            found = detect_markers(image, exp, search_radius=self.config.search_px)
         return W, exp, found
 
     def windows(self, cam: Camera, tilt: np.ndarray) -> list[tuple[int, int, int, int]]:
@@ -216,7 +258,7 @@ class DriftWatch:
         h, w = cam.shape[:2]
         s = int(math.ceil(self.config.search_px)) + WINDOW_MARGIN_PX
         out = []
-        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+        for eu, ev in _markers_seen(self.params, cam, tilt)[1].tolist():
             if not (math.isfinite(eu) and math.isfinite(ev)):
                 continue
             x0, y0 = max(round(eu) - s, 0), max(round(ev) - s, 0)
@@ -225,25 +267,37 @@ class DriftWatch:
                 out.append((x0, y0, x1 - x0, y1 - y0))
         return out
 
-    def _from_windows(self, cam: Camera, frame, tilt: np.ndarray) -> np.ndarray | None:
+    def _from_windows(self, cam: Camera, frame, tilt: np.ndarray,
+                      expected: np.ndarray | None = None) -> np.ndarray | None:
         """The frame's windows pasted on a blank sensor, or None unless they hold every
         square :func:`~ballplate.vision.detect.detect_markers` searches (the same squares
-        of the same frame: the same result as on the whole frame)."""
+        of the same frame: the same result as on the whole frame).  ``expected``: the
+        markers' pixels at ``tilt`` when already at hand."""
         h, w = cam.shape[:2]
-        img = np.zeros((h, w), np.uint8)
-        have = np.zeros((h, w), bool)
-        for (u0, v0), patch in frame.windows:
-            ph, pw = patch.shape[:2]
-            img[v0:v0 + ph, u0:u0 + pw] = patch
-            have[v0:v0 + ph, u0:u0 + pw] = True
+        rects = [(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
+                 for (u0, v0), patch in frame.windows]
+        if expected is None:
+            expected = _markers_seen(self.params, cam, tilt)[1]
         s = int(math.ceil(self.config.search_px))
-        for eu, ev in cam.project(marker_world(self.params, tilt)).tolist():
+        have = None
+        for eu, ev in expected.tolist():
             if not (math.isfinite(eu) and math.isfinite(ev)):
                 continue
             x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
             x1, y1 = min(int(round(eu)) + s + 1, w), min(int(round(ev)) + s + 1, h)
-            if x1 > x0 and y1 > y0 and not have[y0:y1, x0:x1].all():
+            if x1 <= x0 or y1 <= y0 or any(a <= x0 and b <= y0 and x1 <= c and y1 <= d
+                                           for a, b, c, d in rects):
+                continue  # empty, or inside one window
+            if have is None:  # the squares the windows' union covers
+                have = np.zeros((h, w), bool)
+                for a, b, c, d in rects:
+                    have[b:d, a:c] = True
+            if not have[y0:y1, x0:x1].all():
                 return None
+        img = np.zeros((h, w), np.uint8)
+        for (u0, v0), patch in frame.windows:
+            ph, pw = patch.shape[:2]
+            img[v0:v0 + ph, u0:u0 + pw] = patch
         return img
 
     def check(self, loop, frame, tilt: np.ndarray, ball_uv=None) -> None:
@@ -251,14 +305,15 @@ class DriftWatch:
         corrections and stops go through ``loop``."""
         cam = loop.locator.camera
         img = np.asarray(frame.image)
+        W, exp = _markers_seen(self.params, cam, tilt)
         if frame.windows and img.ndim == 2:
-            img = self._from_windows(cam, frame, tilt)
+            img = self._from_windows(cam, frame, tilt, exp)
             if img is None:
                 return  # the tilt moved more than the margin: no check on this frame
         elif img.shape != cam.shape or tuple(frame.origin) != (0, 0):
             return  # not a whole frame (a camera that cannot give one is not watched)
         cfg = self.config
-        W, exp, found = self.measure(cam, img, tilt, ball_uv)
+        W, exp, found = self._measure(cam, img, W, exp, ball_uv)
         ok = np.all(np.isfinite(found), axis=1)
         n_ok = int(ok.sum())
         d = np.hypot(*(found - exp)[ok].T)
