@@ -198,10 +198,9 @@ def _fit_at(data: dict, belief: Any, segs: list, latency: float, cfg: LogFitConf
             if tc[a] < t[lo]:
                 return None
             pos = data[("x_meas_m", "y_meas_m")[axis]][a:b]
-            traces.append({"t": tc[a:b], "pos": pos + push * np.interp(tc[a:b], t, u),
-                           "t_tilt": t[lo:hi], "tilt": u[lo:hi], "axis": axis,
-                           "dir": head if with_dir else 0.0})
-        fit = fit_roll_traces(traces)
+            traces.append({"t": tc[a:b], "pos": pos, "t_tilt": t[lo:hi], "tilt": u[lo:hi],
+                           "axis": axis, "dir": head if with_dir else 0.0})
+        fit = fit_roll_traces(traces, arm=push)
         K = fit.gain.value
         if not (K > 0.0 and math.isfinite(K)):
             return None
