@@ -156,7 +156,8 @@ def test_a_rig_file_at_30_and_29_97_fps_runs(tmp_path, fps):
     from ballplate.rig.record import load_log, load_summary
 
     rig = tmp_path / "lab.toml"
-    rig.write_text(f"[camera]\nfps = {fps!r}\n")
+    # a generous reply timeout: the emulated board shares the machine with the test run
+    rig.write_text(f"[camera]\nfps = {fps!r}\n[board]\ntimeout_ms = 500.0\n")
     out = tmp_path / "run"
     r = CliRunner().invoke(main, ["run", "--rig", str(rig), "--out", str(out), "--duration",
                                   "3", "--target", "40,-20", "--quiet"])

@@ -201,10 +201,13 @@ def test_host_errors_are_one_line(params, tmp_path):
 def test_realtime_clock_runs(params):
     with BoardEmulator(params, clock="realtime", speed=4.0) as em:
         board = SerialBoard(em.port)
-        t0, w0 = em.t, time.monotonic()
+        # the wall interval encloses the board interval: wall read first, board read first
+        w0 = time.monotonic()
+        t0 = em.t
         time.sleep(0.25)
         board.heartbeat()
-        dt_board, dt_wall = em.t - t0, time.monotonic() - w0
+        dt_board = em.t - t0
+        dt_wall = time.monotonic() - w0
         board.close()
     assert 0.0 < dt_board <= 4.0 * dt_wall + 0.01
     assert board.last_state.board_time > 0.0

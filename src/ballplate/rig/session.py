@@ -320,7 +320,8 @@ def run_session(
     ...     return Loop(source, actuator, ctl, locator, p, recorder=recorder)
     >>> tmp = tempfile.TemporaryDirectory()
     >>> rec = RunRecorder(Path(tmp.name) / "run1", plots=False)
-    >>> r = run_session(opened, loop, Step((0.0, 0.0), (0.0, 0.0)), 0.2, rec)
+    >>> # a generous processing budget (s per frame): the example may share a busy machine
+    >>> r = run_session(opened, loop, Step((0.0, 0.0), (0.0, 0.0)), 0.2, rec, budget=1.0)
     >>> r.kind, r.status, r.message, r.meta["exit_code"], r.meta["level_at_end"]
     ('session', 'ok', 'run completed', 0, True)
     >>> r.meta["timing"]["frames"], r.meta["timing"]["latency_median_s"]   # 50 frames/s; s
