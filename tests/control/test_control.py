@@ -336,3 +336,32 @@ def test_inner_time_constant_equals_python_control_step_response(scale):
     y = step_response(*inner_closed_loop(sm.gain, sm.tau, g), t)
     np.testing.assert_allclose(y, y_ct, atol=1e-10)
     assert inner_time_constant(p) == float(t[np.argmax(y_ct >= 1.0 - math.exp(-1.0))])
+
+
+def test_lqr_low_passes_its_command_while_the_reference_rests():
+    """Reference at rest: the command follows the LQR law ``v_k`` through
+    ``u_k = u_(k-1) + dt / (tau + dt) (v_k - u_(k-1))`` (the same law and integral as
+    without the low-pass); reference moving: the law itself."""
+    c = LQRController(P)
+    plain = LQRController(P)
+    plain.rest_smooth_time = 0.0
+    tau, dt = c.rest_smooth_time, c.design.dt
+    assert tau > 0.0
+    a = dt / (tau + dt)
+    rest = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
+    u_prev = np.zeros(2)
+    for k in range(8):
+        est = _estimate((0.001 * (-1) ** k, -0.0005))  # noise-like position, 1 mm
+        v = tilt_to_axis(plain.update(0.0, est, rest))
+        u = tilt_to_axis(c.update(0.0, est, rest))
+        expected = u_prev + a * (np.array(v) - u_prev)
+        np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-15)
+        assert c.z == pytest.approx(plain.z, abs=1e-15)
+        u_prev = np.array(u)
+    moving = RefPoint(np.zeros(2), np.array([0.05, 0.0]), np.zeros(2))
+    c.reset()
+    plain.reset()
+    est = _estimate((0.001, 0.0), vel=(0.05, 0.0))
+    u, v = c.update(0.0, est, moving), plain.update(0.0, est, moving)
+    assert tilt_to_axis(u)[0] == pytest.approx(tilt_to_axis(v)[0], abs=1e-15)
+    assert tilt_to_axis(u)[1] == pytest.approx(a * tilt_to_axis(v)[1], abs=1e-15)

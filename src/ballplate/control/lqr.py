@@ -119,7 +119,9 @@ class LQRController:
     predicted to the time the command acts (latency compensated, at the latency
     the estimator measures: ``ballplate.control.estimate``, "Latency");
     theta is the encoder-measured tilt.  Steps are smoothed (minimum jerk over
-    ``step_smooth_time``) so feedforward can do most of the work.
+    ``step_smooth_time``) so feedforward can do most of the work.  While an axis's
+    reference is at rest its command is low-passed (``rest_smooth_time``): the plate
+    stops jittering with the estimate's noise and the ball stops walking.
     """
 
     name = "lqr"
@@ -130,6 +132,17 @@ class LQRController:
     gain lower than believed) is the feedforward's error, which the integral would
     carry past the target as overshoot; offsets of friction and level (under 1 mm
     at these gains) are integrated, and any offset once the reference is at rest."""
+    rest_smooth_time = 0.07
+    """Time constant (s) of the first-order low-pass on an axis's command while its
+    reference is at rest (zero velocity and acceleration); 0: none.  The estimate of a
+    ball at rest carries the located position's noise (0.25 mm assumed, ~5 mm/s on the
+    velocity), which the LQR law turns into +-10 mrad of plate jitter frame to frame;
+    the jitter's tilt and its angular acceleration (eq. 4's ``c beta_dd``) break the
+    ball's static friction and walk it about the target.  The low-pass keeps what the
+    position and the integral ask for (their changes are slow at rest) and drops the
+    frame-to-frame noise.  Assumption: 70 ms, measured on the fast path (0.25 mm
+    noise) on the believed plant and on issue 12's worst mismatched plants
+    (docs/robust.md): 0.03 s left the walk, 0.1 s let the ball stall longer."""
 
     def __init__(self, params: RigParams, design: LQRDesign | None = None) -> None:
         self.params = params
@@ -168,6 +181,9 @@ class LQRController:
             still = float(reference.velocity[i]) == 0.0
             if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < self.integral_band):
                 self.z[i] += dt * ep
+            if self.rest_smooth_time > 0.0 and still and float(reference.acceleration[i]) == 0.0:
+                # at rest: the law's frame-to-frame noise low-passed (rest_smooth_time)
+                u = self.u[i] + dt / (self.rest_smooth_time + dt) * (u - self.u[i])
             self.u[i] = u
             out[i] = u
         return axis_to_tilt(out[0], out[1])
