@@ -24,9 +24,11 @@ measured, with a margin, so a regression shows.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from ballplate.control.estimate import BallEstimator
+from ballplate.control.lqr import LQRController
 from ballplate.control.reference import Step
 from ballplate.control.registry import make_controller
 from ballplate.loop import Loop, TruthLocator
@@ -60,3 +62,39 @@ def test_controller_reaches_table2_on_a_plant_it_was_not_designed_from(name, kin
         err = max(abs(res["x_m"][last].mean() - target[0]),
                   abs(res["y_m"][last].mean() - target[1]))
         assert err <= BOUND_M.get(name, 1.0e-3), (name, kind, target, err)
+
+
+def _rest_run(truth, seed: int, rest_smooth_time: float) -> tuple[float, float]:
+    """Move (0, 0) -> (50, 50) mm, 8 s, fast path, frames stamped with the believed latency:
+    the std of the command's frame-to-frame change over the last 2 s (rad) and the final
+    error (mean of the last second, largest axis, m)."""
+    target = MOVES[0]
+    rig = SimulatedRig.mismatched(BELIEF, truth, seed=seed, render=False)
+    ctl = make_controller("lqr", BELIEF)
+    ctl.rest_smooth_time = rest_smooth_time
+    loop = Loop(rig, rig, ctl, TruthLocator(seed=seed + 1), BELIEF,
+                estimator=BallEstimator(BELIEF))
+    res = loop.run(Step((0.0, 0.0), target, ctl.step_smooth_time), 8.0)
+    assert res.status == "ok"
+    tail = res.t >= res.t[-1] - 2.0
+    jitter = max(float(np.std(np.diff(res[f"{a}_cmd_rad"][tail]))) for a in ("alpha", "beta"))
+    last = res.t >= res.t[-1] - 1.0
+    err = max(abs(res["x_m"][last].mean() - target[0]), abs(res["y_m"][last].mean() - target[1]))
+    return jitter, err
+
+
+@pytest.mark.parametrize("kind", ["friction", "all"])
+def test_lqr_at_rest_no_longer_jitters_the_plate_and_walks_the_ball(kind):
+    """The estimate of a ball at rest carries the located position's noise (0.25 mm), which
+    the LQR law turned into plate jitter of ~10 mrad frame to frame: its tilt and angular
+    acceleration (eq. 4's c beta_dd) broke the ball's static friction and walked it about
+    the target.  With the command low-passed at rest (``rest_smooth_time``) the jitter is
+    under a third and the final error, over seeds 0-2, lower (measured, std of the
+    frame-to-frame change / mean final error: friction x2 8.2-8.8 -> 1.9-2.5 mrad,
+    0.25 -> 0.08 mm; all mismatches 8.8-9.4 -> 2.3-2.9 mrad, 0.26 -> 0.10 mm)."""
+    truth = _truth(kind)
+    on = [_rest_run(truth, s, LQRController.rest_smooth_time) for s in range(3)]
+    off = [_rest_run(truth, s, 0.0) for s in range(3)]
+    for (j_on, _), (j_off, _) in zip(on, off, strict=True):
+        assert j_on < j_off / 3.0, (kind, j_on, j_off)
+    assert np.mean([e for _, e in on]) < np.mean([e for _, e in off]), (kind, on, off)
