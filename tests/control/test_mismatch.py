@@ -11,15 +11,17 @@ Measured (worst of the three moves, mean over the last second):
 
 | truth       | pid     | lqr     | mpc     |
 |-------------|---------|---------|---------|
-| hollow ball | 0.38 mm | 0.43 mm | 0.23 mm |
-| latency     | 0.42 mm | 0.46 mm | 0.34 mm |
-| motor       | 0.42 mm | 0.38 mm | 0.19 mm |
-| friction x2 | 1.12 mm | 0.35 mm | 0.25 mm |
-| all of them | 1.00 mm | 0.43 mm | 0.46 mm |
+| hollow ball | 0.38 mm | 0.10 mm | 0.23 mm |
+| latency     | 0.42 mm | 0.13 mm | 0.34 mm |
+| motor       | 0.42 mm | 0.06 mm | 0.19 mm |
+| friction x2 | 1.12 mm | 0.15 mm | 0.25 mm |
+| all of them | 1.00 mm | 0.23 mm | 0.46 mm |
 
 The paper's PID exceeds the paper's 1 mm with doubled friction (its integral
 is slow against the static-friction dead zone); the bounds below hold what is
-measured, with a margin, so a regression shows.
+measured, with a margin, so a regression shows.  The LQR's column is with its command
+low-passed at rest (``LQRController.rest_smooth_time``; before it: 0.43, 0.46, 0.38, 0.35,
+0.43 mm, the plate jittering with the estimate's noise).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from ballplate.testing import mismatched_plant
 
 BELIEF = RigParams()
 MOVES = ((0.05, 0.05), (0.04, -0.02), (-0.02, 0.03))  # paper Table 2 targets, m
-BOUND_M = {"pid": 1.4e-3, "lqr": 0.6e-3, "mpc": 0.6e-3}
+BOUND_M = {"pid": 1.4e-3, "lqr": 0.4e-3, "mpc": 0.6e-3}
 
 
 def _truth(kind: str) -> RigParams:
