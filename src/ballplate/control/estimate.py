@@ -88,7 +88,8 @@ class EstimatorConfig:
         jitter that walks the ball +-0.5 mm about its target; 3e-5 halves the final
         error on the worst plants of issue 12's mismatch ranges but costs the nominal
         Table 2 (default controller 0.081 -> 0.100 mm, the MPC 0.105 mm over its
-        0.1 mm), so it is not the default (docs/robust.md).
+        0.1 mm), so it is not the default (docs/robust.md); the LQR low-passes its
+        command at rest instead (``LQRController.rest_smooth_time``).
     rest_speed : float
         Speed from which the full ``accel_psd`` applies, m/s.  Assumption: 20 mm/s,
         four times the velocity noise at rest and half a Table 2 circle's speed.
