@@ -32,6 +32,7 @@ def test_unconstrained_first_move_is_the_lqr_law():
         e = _estimate(rng.normal(0, 2e-4, 2), rng.normal(0, 1e-3, 2), rng.normal(0, 2e-4, 2))
         mpc = MPCController(p)
         lqr = LQRController(p, design_lqr(p, MPCWeights().lqr))  # the same cost
+        lqr.rest_smooth_time = 0.0  # the law itself, not its low-pass at rest
         u_m = mpc.update(0.0, e, ref(0.0))
         u_l = lqr.update(0.0, e, ref(0.0))
         plan = np.vstack([np.zeros((2, 2)), mpc.last_plan])
