@@ -93,7 +93,7 @@ def test_lqr_at_rest_no_longer_jitters_the_plate_and_walks_the_ball(kind):
     the target.  With the command low-passed at rest (``rest_smooth_time``) the jitter is
     under a third and the final error, over seeds 0-2, lower (measured, std of the
     frame-to-frame change / mean final error: friction x2 8.2-8.8 -> 1.9-2.5 mrad,
-    0.25 -> 0.08 mm; all mismatches 8.8-9.4 -> 2.3-2.9 mrad, 0.26 -> 0.10 mm)."""
+    0.25 -> 0.08 mm; all mismatches 8.8-9.4 -> 2.3-2.9 mrad, 0.26 -> 0.11 mm)."""
     truth = _truth(kind)
     on = [_rest_run(truth, s, LQRController.rest_smooth_time) for s in range(3)]
     off = [_rest_run(truth, s, 0.0) for s in range(3)]
