@@ -367,11 +367,11 @@ def test_lqr_low_passes_its_command_while_the_reference_rests():
     assert tilt_to_axis(u)[1] == pytest.approx(a * tilt_to_axis(v)[1], abs=1e-15)
 
 
-def test_lqr_gives_its_law_at_once_to_a_ball_far_from_or_fast_about_a_target_at_rest():
-    """The rest low-pass is for a ball near its target only: 3 mm off, or 50 mm/s about it
-    (a push, an overshoot), the command is the law itself."""
+def test_lqr_gives_its_law_at_once_to_a_ball_far_from_a_target_at_rest():
+    """The rest low-pass is for a ball near its target only: 3 mm off (a push, an
+    overshoot), at rest or rolling, the command is the law itself."""
     rest = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
-    for est in (_estimate((0.003, 0.0)), _estimate((0.0005, 0.0), vel=(0.05, 0.0))):
+    for est in (_estimate((0.003, 0.0)), _estimate((-0.003, 0.0), vel=(0.2, 0.0))):
         c = LQRController(P)
         plain = LQRController(P)
         plain.rest_smooth_time = 0.0

@@ -132,10 +132,6 @@ class LQRController:
     gain lower than believed) is the feedforward's error, which the integral would
     carry past the target as overshoot; offsets of friction and level (under 1 mm
     at these gains) are integrated, and any offset once the reference is at rest."""
-    rest_speed = 0.02
-    """Velocity error (m/s) below which a ball near a reference at rest gets the low-passed
-    command (``rest_smooth_time``).  Assumption: 20 mm/s, four times the velocity
-    estimate's noise at rest (the estimator's ``rest_speed``)."""
     rest_smooth_time = 0.07
     """Time constant (s) of the first-order low-pass on an axis's command while its
     reference is at rest (zero velocity and acceleration); 0: none.  The estimate of a
@@ -147,9 +143,10 @@ class LQRController:
     frame-to-frame noise.  Assumption: 70 ms, measured on the fast path (0.25 mm
     noise) on the believed plant and on issue 12's worst mismatched plants
     (docs/robust.md): 0.03 s left the walk, 0.1 s let the ball stall longer.  Only near
-    the target: within ``integral_band`` and ``rest_speed`` of the reference, so a ball
-    pushed or overshooting gets the law at once (a push of 300 mm/s rolled the ball off
-    the plate behind the low-pass)."""
+    the target: within ``integral_band`` of the reference, so a ball pushed or
+    overshooting gets the law at once (a push of 300 mm/s rolled the ball off the plate
+    behind the low-pass; a gate on the velocity error too, at 20 mm/s, toggled with the
+    velocity's noise and slowed the settling: 3.6 s on a plant of the sweep)."""
 
     def __init__(self, params: RigParams, design: LQRDesign | None = None) -> None:
         self.params = params
@@ -189,7 +186,7 @@ class LQRController:
             if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < self.integral_band):
                 self.z[i] += dt * ep
             if (self.rest_smooth_time > 0.0 and still and float(reference.acceleration[i]) == 0.0
-                    and abs(ep) < self.integral_band and abs(ev) < self.rest_speed):
+                    and abs(ep) < self.integral_band):
                 # at rest near the target: the law's frame-to-frame noise low-passed
                 u = self.u[i] + dt / (self.rest_smooth_time + dt) * (u - self.u[i])
             self.u[i] = u
