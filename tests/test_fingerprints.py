@@ -4,8 +4,10 @@ The plant rollouts, rendered frames and detections are the same bits as
 before the package was laid out by role; the closed loops are the bits
 recorded after the one deliberate change (the one board firmware), the
 calibration after its own (issue 10: the deterministic robust DLT) and the batch
-after its own (issue 13: vectorised batch kernel, the last bits of each step)
-and the LQR's loops after theirs (issue 12: the command low-passed at rest).  The
+after its own (issue 13: vectorised batch kernel, the last bits of each step),
+the loops with the camera after the compiled one-ball localisation (issue 13: the
+last bits of the located positions) and the LQR's loops after theirs (issue 12:
+the command low-passed at rest).  The
 bits depend on the builds of numpy, SciPy, numba and OpenCV: with other
 versions than the recorded ones the comparison is skipped, saying why.
 """
