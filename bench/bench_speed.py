@@ -13,7 +13,8 @@ Each figure is the median of 3 (after a warm-up run; the 600 s run once),
 simulated s per wall s with simulated s per CPU s (``time.process_time``) in
 brackets: on a shared machine the CPU figure is the steadier one.  The load
 average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
-``python bench/bench_speed.py``.
+``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
+``rollout``, ``batch``, ``parallel``, ``simulate``).
 """
 
 from __future__ import annotations
@@ -158,37 +159,49 @@ def _x(fig: tuple[float, float] | None, unit: str = "x") -> str:
     return "not installed" if fig is None else f"{fig[0]:,.0f}{unit} ({fig[1]:,.0f}{unit})"
 
 
-def main() -> None:
+ROWS = ("parallel", "camera", "fast", "rollout", "batch", "simulate")
+"""The rows, in order (``--only NAME`` runs one; MuJoCo's anchor runs with every row)."""
+
+
+def main(only: str | None = None) -> None:
     rows: list[tuple[str, str, str, str, str, bool]] = []
-    # the threaded batch first, on every core; then one core for everything else
-    par = batch_speed(parallel=True)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    rows.append((f"1000 rollouts, BatchPlant(parallel=True), "
-                 f"{os.environ['NUMBA_NUM_THREADS']} threads on {cores} cores: total sim s / "
-                 "wall s", _x(par, ""), ">= 20,000", "-", _load(), par[0] >= 20000))
+    want = set(ROWS) if only is None else {only}
+    if "parallel" in want:  # the threaded batch first, on every core; then one core
+        par = batch_speed(parallel=True)
+        cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                 else os.cpu_count())
+        rows.append((f"1000 rollouts, BatchPlant(parallel=True), "
+                     f"{os.environ['NUMBA_NUM_THREADS']} threads on {cores} cores: total sim s"
+                     " / wall s", _x(par, ""), ">= 20,000", "-", _load(), par[0] >= 20000))
     pin_one_core()
     mj_one = bench_mujoco.single()
     mj_batch = bench_mujoco.batch()
     load_mj = _load()
-    cam = loop_speed(vision=True)
-    rows.append(("camera in the loop (50 fps rendered + detected, 500 Hz inner, 1 kHz physics)",
-                 _x(cam), ">= 100x", "-", _load(), cam[0] >= 100))
-    fast = loop_speed(vision=False)
-    rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop)",
-                 _x(fast), ">= 1,000x", "-", _load(), fast[0] >= 1000))
-    one = rollout_speed()
-    rows.append(("one rollout read every 1 ms (Plant.step_read(v, 1); 1 kHz RK4)", _x(one),
-                 ">= 500x", _x(mj_one), _load(), one[0] >= 500))
-    ser = batch_speed(parallel=False)
-    rows.append(("1000 rollouts stepped together, BatchPlant, one core: total sim s / wall s",
-                 _x(ser, ""), ">= 20,000", _x(mj_batch, ""), _load(), ser[0] >= 20000))
-    wall, cpu = simulate_wall()
-    rows.append(("`ballplate simulate --duration 600` (camera in the loop, drift watch), "
-                 "fresh process: wall s (CPU s), one run", f"{wall:.1f} s ({cpu:.1f} s)",
-                 "< 10 s", "-", _load(), wall < 10.0))
+    if "camera" in want:
+        cam = loop_speed(vision=True)
+        rows.append(("camera in the loop (50 fps rendered + detected, 500 Hz inner, 1 kHz "
+                     "physics)", _x(cam), ">= 100x", "-", _load(), cam[0] >= 100))
+    if "fast" in want:
+        fast = loop_speed(vision=False)
+        rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop)",
+                     _x(fast), ">= 1,000x", "-", _load(), fast[0] >= 1000))
+    if "rollout" in want:
+        one = rollout_speed()
+        rows.append(("one rollout read every 1 ms (Plant.step_read(v, 1); 1 kHz RK4)", _x(one),
+                     ">= 500x", _x(mj_one), _load(), one[0] >= 500))
+    if "batch" in want:
+        ser = batch_speed(parallel=False)
+        rows.append(("1000 rollouts stepped together, BatchPlant, one core: total sim s / "
+                     "wall s", _x(ser, ""), ">= 20,000", _x(mj_batch, ""), _load(),
+                     ser[0] >= 20000))
+    if "simulate" in want:
+        wall, cpu = simulate_wall()
+        rows.append(("`ballplate simulate --duration 600` (camera in the loop, drift watch), "
+                     "fresh process: wall s (CPU s), one run", f"{wall:.1f} s ({cpu:.1f} s)",
+                     "< 10 s", "-", _load(), wall < 10.0))
     print("(simulated s per wall s, per CPU s in brackets; median of 3; MuJoCo: "
           f"bench/bench_mujoco.py, semi-implicit Euler, one thread, load {load_mj} when "
-          "it ran)")
+          f"it ran: one rollout {_x(mj_one)}, 1000 together {_x(mj_batch, '')})")
     head = ("what was measured", "figure (median)", "target", "MuJoCo", "load", "met")
     table = [head] + [(*r[:5], "yes" if r[5] else "NO") for r in rows]
     widths = [max(len(r[i]) for r in table) for i in range(len(head))]
@@ -200,4 +213,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=ROWS, help="run this row alone (and MuJoCo's anchor)")
+    main(ap.parse_args().only)
