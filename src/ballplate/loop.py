@@ -54,6 +54,17 @@ REARM_TIME = 1.0
 this long, s, so a burst of late or missing frames is one alarm."""
 
 
+_NAN2 = (math.nan, math.nan)
+
+
+def _pair(v) -> tuple[float, float]:
+    """``(float, float)`` of a length-2 array, list or tuple (one C call for an array)."""
+    if isinstance(v, np.ndarray):
+        a, b = v.tolist()
+        return float(a), float(b)
+    return float(v[0]), float(v[1])
+
+
 def _mm_text(pos) -> str:
     """``"(x, y) mm"`` of a plate position in m, for messages."""
     return f"({units.m_to_mm(float(pos[0])):.1f}, {units.m_to_mm(float(pos[1])):.1f}) mm"
@@ -186,18 +197,34 @@ class TruthLocator:
     True
     """
 
+    windowed = False
+    """It never asks for a window (:meth:`roi` is None): the loop does not predict where
+    the ball will be next (a locator without this attribute is taken to use the window)."""
+
+    NOISE_BLOCK = 256
+    """Sightings whose noise is drawn in one call (the same values as one draw of 2 per
+    sighting: ``Generator.normal`` draws element by element, in order)."""
+
     def __init__(self, sigma: float = 2.5e-4, seed: int = 0) -> None:
         self.sigma = float(sigma)
         self.rng = np.random.default_rng(seed)
+        self._noise: list[float] = []  # drawn ahead, x and y interleaved, m
+        self._next = 0
 
     def roi(self, predicted_pos, tilt):
         return None
 
     def locate(self, frame: Frame, tilt: np.ndarray, predicted_uv=None) -> Sighting:
-        if frame.truth is None or frame.truth.get("visible", True) is False:
+        truth = frame.truth
+        if truth is None or truth.get("visible", True) is False:
             return Sighting(False, reason="no truth")
-        pos = np.asarray(frame.truth["ball_pos"], float) + self.rng.normal(0.0, self.sigma, 2)
-        return Sighting(True, pos)
+        j = self._next
+        if j == len(self._noise):
+            self._noise = self.rng.normal(0.0, self.sigma, 2 * self.NOISE_BLOCK).tolist()
+            j = 0
+        self._next = j + 2
+        x, y = truth["ball_pos"]
+        return Sighting(True, np.array((float(x) + self._noise[j], float(y) + self._noise[j + 1])))
 
 
 class Loop:
@@ -308,6 +335,11 @@ class Loop:
         self._ramp_until = -math.inf
         self._roi = None
         self._predicted_uv = None
+        # a locator that never asks for a window: no prediction of where to look
+        self._windowed = bool(getattr(locator, "windowed", True))
+        cam = params.camera
+        self._latency, self._period = float(cam.latency), float(cam.period)
+        self._late = self._latency + self._period  # beyond this capture-to-now: late
         self._was_lost = False
         self.lost_events = 0
         self._latency_reported = float(params.camera.latency)  # the last latency reported, s
@@ -345,20 +377,21 @@ class Loop:
         if frame is None:
             return None
         est = self.estimator
-        t_now = frame.t_delivery if math.isfinite(frame.t_delivery) else (
-            frame.t_capture + self.params.camera.latency)
+        t_cap, t_del = frame.t_capture, frame.t_delivery
+        delivered = math.isfinite(t_del)
+        t_now = t_del if delivered else t_cap + self._latency
         measured = self.actuator.measured_tilt()
         est.record_tilt(t_now, measured)
         # the tilt at the frame's capture, at the latency the estimator uses (it may
         # have measured one other than the believed latency the stamp is made with)
-        tilt_c = est.tilt_at(est.capture_time(frame.t_capture))
+        tilt_c = est.tilt_at(est.capture_time(t_cap))
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
         self.t_run = t_now - t0
+        found = seen.found
         if watched:
-            self.watch.check(self, frame, tilt_c, seen.uv if seen.found else None)
-        self._check_sighting(seen, frame.t_delivery - t0 if math.isfinite(frame.t_delivery)
-                             else None)
-        accepted = est.update(frame.t_capture, seen.position if seen.found else None)
+            self.watch.check(self, frame, tilt_c, seen.uv if found else None)
+        self._check_sighting(seen, t_del - t0 if delivered else None)
+        accepted = est.update(t_cap, seen.position if found else None)
         lat = getattr(est, "latency", None)
         if lat is None or abs(lat - self._latency_reported) < LATENCY_ALARM_STEP:
             self._latency_moved = None
@@ -374,14 +407,15 @@ class Loop:
         ref = reference(t_now - t0)
         if self._preview:
             self.controller.set_preview(reference, t0)
-        self._watch(frame, t_now - frame.t_capture, measured)
+        self._watch(frame, t_now - t_cap, measured)
         self.tilt_cmd = self._command(e, ref, t_now)
         if self.stop_reason is None:
             self.actuator.command_tilt(self.tilt_cmd)
         else:  # a safe stop: the plate goes level, nothing else is commanded
             self.tilt_cmd = np.zeros(2)
             self.actuator.level()
-        self._next_window(accepted and e.status == "tracking", frame, tilt_c)
+        if self._windowed:
+            self._next_window(accepted and e.status == "tracking", frame, tilt_c)
         row = self._row(frame, seen, e, ref, t_now, t0)
         if self.recorder is not None:
             self.recorder.write(row)
@@ -394,17 +428,19 @@ class Loop:
         now beyond the camera's latency plus one period), missing frames (a gap in the
         frame indices) and a plate axis that does not follow its command (``motor``:
         beyond :data:`FOLLOW_TOL` for :data:`FOLLOW_TIME`)."""
-        t, cam = self.t_run, self.params.camera
-        if latency > cam.latency + cam.period and self._rearmed("latency", t):
+        t = self.t_run
+        if latency > self._late and self._rearmed("latency", t):
             self.alarm("latency", f"frame {frame.index} arrived {units.s_to_ms(latency):.0f} "
-                       f"ms after capture (nominal {units.s_to_ms(cam.latency):.0f} ms)")
-        last, self._last_index = self._last_index, frame.index
-        if last is not None and frame.index > last + 1 and self._rearmed("frames_dropped", t):
-            self.alarm("frames_dropped", f"{frame.index - last - 1} frame(s) missing before "
-                       f"frame {frame.index}")
-        cmd = self.tilt_cmd
-        off_a = abs(float(measured[0]) - float(cmd[0]))
-        off_b = abs(float(measured[1]) - float(cmd[1]))
+                       f"ms after capture (nominal {units.s_to_ms(self._latency):.0f} ms)")
+        index = frame.index
+        last, self._last_index = self._last_index, index
+        if last is not None and index > last + 1 and self._rearmed("frames_dropped", t):
+            self.alarm("frames_dropped", f"{index - last - 1} frame(s) missing before "
+                       f"frame {index}")
+        m0, m1 = _pair(measured)
+        c0, c1 = _pair(self.tilt_cmd)
+        off_a = abs(m0 - c0)
+        off_b = abs(m1 - c1)
         off = max(off_a, off_b)
         if off <= FOLLOW_TOL:
             self._off_since = None
@@ -489,24 +525,33 @@ class Loop:
             self._predicted_uv = None
 
     def _row(self, frame: Frame, seen: Sighting, e, ref, t_now: float, t0: float) -> dict:
-        truth = frame.truth or {}
-        bp = truth.get("ball_pos", (math.nan, math.nan))
-        tt = truth.get("tilt", (math.nan, math.nan))
-        mp = seen.position if seen.found else (math.nan, math.nan)
+        t_cap, truth = frame.t_capture, frame.truth
+        if truth is None:
+            bx = by = ta = tb = t_true = math.nan
+        else:
+            bx, by = _pair(truth.get("ball_pos", _NAN2))
+            ta, tb = _pair(truth.get("tilt", _NAN2))
+            t_true = float(truth.get("t_capture", t_cap)) - t0
+        found = seen.found
+        mx, my = _pair(seen.position) if found else _NAN2
+        ex, ey = _pair(e.position)
+        ea, eb = _pair(e.tilt)
+        rx, ry = _pair(ref.position)
+        ca, cb = _pair(self.tilt_cmd)
+        u, v = seen.uv
         return {
-            "t_s": t_now - t0, "t_capture_s": frame.t_capture - t0,
-            "latency_s": t_now - frame.t_capture, "found": int(seen.found),
+            "t_s": t_now - t0, "t_capture_s": t_cap - t0,
+            "latency_s": t_now - t_cap, "found": int(found),
             "status": STATUS_CODES[e.status],
-            "x_m": float(bp[0]), "y_m": float(bp[1]),
-            "x_meas_m": float(mp[0]), "y_meas_m": float(mp[1]),
-            "x_est_m": float(e.position[0]), "y_est_m": float(e.position[1]),
-            "x_ref_m": float(ref.position[0]), "y_ref_m": float(ref.position[1]),
-            "alpha_rad": float(e.tilt[0]), "beta_rad": float(e.tilt[1]),
-            "alpha_true_rad": float(tt[0]), "beta_true_rad": float(tt[1]),
-            "alpha_cmd_rad": float(self.tilt_cmd[0]), "beta_cmd_rad": float(self.tilt_cmd[1]),
-            "u_px": seen.uv[0], "v_px": seen.uv[1],
-            "t_capture_true_s": (float(truth.get("t_capture", frame.t_capture)) - t0
-                                 if frame.truth is not None else math.nan),
+            "x_m": bx, "y_m": by,
+            "x_meas_m": mx, "y_meas_m": my,
+            "x_est_m": ex, "y_est_m": ey,
+            "x_ref_m": rx, "y_ref_m": ry,
+            "alpha_rad": ea, "beta_rad": eb,
+            "alpha_true_rad": ta, "beta_true_rad": tb,
+            "alpha_cmd_rad": ca, "beta_cmd_rad": cb,
+            "u_px": u, "v_px": v,
+            "t_capture_true_s": t_true,
         }
 
     def run(self, reference, duration: float, t0: float = 0.0, progress=None,

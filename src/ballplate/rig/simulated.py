@@ -29,6 +29,7 @@ from ballplate.interfaces import (
 )
 
 _NO_OPTIONS: dict[str, Any] = {}
+_NO_IMAGE = np.zeros((0, 0), np.uint8)  # the fast path's frames share it (it holds nothing)
 
 
 class FrameClock:
@@ -195,9 +196,12 @@ class SimulatedBoard:
         self._volts = np.zeros(2)
         self._caps = np.zeros(4, np.int64)  # capture ticks one kernel call snapshots
         self._snaps = np.zeros((4, 17))  # their plant states (kernels.STATE_LEN)
-        self._rbuf = np.zeros(8)  # readings of a snapshot (kernels.readings)
         self._cfg: Any = None
         self._cfg_key: Any = None
+        from ballplate.model.kernels import readings
+        from ballplate.rig import board_kernel
+
+        self._bk, self._readings = board_kernel, readings  # looked up once, not per call
 
     def tilt(self, alpha: float, beta: float) -> None:
         """A tilt reference (rad) sent now; it reaches the firmware ``command_delay`` later."""
@@ -362,9 +366,7 @@ class SimulatedBoard:
     def _run_compiled(self, n: int, stop_on_exit: bool) -> None:
         """``n`` inner periods in :func:`~ballplate.rig.board_kernel.board_run`: the
         firmware's state packed into its array and written back, captures snapshot."""
-        from ballplate.model.kernels import STATE_LEN, readings
-        from ballplate.rig import board_kernel as bk
-
+        bk, readings = self._bk, self._readings
         fw, plant = self.firmware, self.plant
         pa, pb = fw.pids
         w = self._w
@@ -389,7 +391,7 @@ class SimulatedBoard:
                 c = self.frames.capture_tick(k)
             after = c
         if len(self._snaps) < nc:
-            self._snaps = np.empty((len(caps), STATE_LEN))
+            self._snaps = np.empty((len(caps), self._snaps.shape[1]))
         snaps = self._snaps
         start = self.tick
         done, taken = bk.board_run(plant._p, plant._tab, plant._s, w, self._cfg, start, n,
@@ -406,13 +408,13 @@ class SimulatedBoard:
         fw.ticks += done
         v0, v1 = self._volts.tolist()
         fw.volts = (v0, v1)
-        buf = self._rbuf
         for j in range(taken):
-            row = snaps[j]
-            readings(plant._p, row, buf)  # the plant's own readings of that state
+            row = snaps[j, 0:4].copy()  # one copy of the state: ball position and velocity
+            buf = np.empty(8)
+            readings(plant._p, snaps[j], buf)  # the plant's own readings of that state
             self.captures.append((self._next_frame, int(caps[j]) * self.physics_dt, {
-                "ball_pos": row[0:2].copy(), "ball_vel": row[2:4].copy(),
-                "tilt": buf[0:2].copy(), "measured_tilt": buf[4:6].copy()}))
+                "ball_pos": row[0:2], "ball_vel": row[2:4],
+                "tilt": buf[0:2], "measured_tilt": buf[4:6]}))
             self._next_frame += 1
             self._next_capture = (after if j == nc - 1
                                   else self.frames.capture_tick(self._next_frame))
@@ -689,7 +691,7 @@ class SimulatedRig:
             truth = faults.frame_truth(t_cap, truth)
         wins: tuple = ()
         if self.renderer is None:
-            image = np.zeros((0, 0), np.uint8)
+            image = _NO_IMAGE
             origin = (0, 0)
         else:
             opts = _NO_OPTIONS if faults is None else faults.frame_options(t_cap, truth)
