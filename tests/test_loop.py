@@ -269,3 +269,37 @@ def test_a_measured_camera_latency_other_than_the_rig_files_is_reported(tmp_path
                 assert abs(reported - lat) < 0.01 and abs(reported - 0.07) <= 0.0101
             else:
                 assert not said and abs(lat - 0.03) <= 0.0051
+
+
+def test_truth_locator_block_noise_is_one_draw_of_two_per_sighting():
+    """Noise drawn in blocks: the same bits as ``normal(0, sigma, 2)`` per sighting, also
+    across a block boundary."""
+    from ballplate.interfaces import Frame
+
+    loc, ref = TruthLocator(sigma=3e-4, seed=7), np.random.default_rng(7)
+    pos = np.random.default_rng(5).uniform(-0.1, 0.1, (TruthLocator.NOISE_BLOCK + 9, 2))
+    for k, bp in enumerate(pos):
+        f = Frame(image=np.zeros((0, 0), np.uint8), t_capture=0.0, index=k,
+                  truth={"ball_pos": bp})
+        got = loc.locate(f, np.zeros(2)).position
+        assert np.array_equal(got, bp + ref.normal(0.0, 3e-4, 2)), k
+
+
+class _WindowedTruth(TruthLocator):
+    """TruthLocator the loop takes to use a window: it predicts where to look each frame."""
+
+    windowed = True
+
+
+def test_skipping_the_window_prediction_changes_no_row():
+    """A locator that asks for no window (``windowed = False``) gets the same run as one
+    for which the loop predicts the next window every frame (the prediction is unused)."""
+    runs = []
+    for loc in (TruthLocator(seed=2), _WindowedTruth(seed=2)):
+        rig = SimulatedRig(P, seed=4, ball_pos=(0.04, -0.02), render=False)
+        loop = Loop(rig, rig, make_controller("default", P), loc, P)
+        runs.append(loop.run(Step((0.04, -0.02), (0.0, 0.01), 1.0), 2.0))
+    a, b = runs
+    assert len(a) == len(b) == 100
+    for c in LOOP_COLUMNS:
+        assert np.array_equal(a[c], b[c], equal_nan=True), c
