@@ -285,17 +285,23 @@ def test_truth_locator_block_noise_is_one_draw_of_two_per_sighting():
         assert np.array_equal(got, bp + ref.normal(0.0, 3e-4, 2)), k
 
 
-class _WindowedTruth(TruthLocator):
-    """TruthLocator the loop takes to use a window: it predicts where to look each frame."""
+class _GeometricTruth(TruthLocator):
+    """TruthLocator the loop takes to use the geometry: it is given the capture tilt and
+    the loop predicts where to look each frame."""
 
-    windowed = True
+    geometric = True
+
+    def locate(self, frame, tilt, predicted_uv=None):
+        assert tilt.shape == (2,) and np.all(np.isfinite(tilt))
+        return super().locate(frame, tilt, predicted_uv)
 
 
-def test_skipping_the_window_prediction_changes_no_row():
-    """A locator that asks for no window (``windowed = False``) gets the same run as one
-    for which the loop predicts the next window every frame (the prediction is unused)."""
+def test_skipping_the_tilt_and_the_window_prediction_changes_no_row():
+    """A locator without geometry (``geometric = False``) gets the same run as one to
+    which the loop passes the capture tilt and for which it predicts the next window
+    every frame (both unused)."""
     runs = []
-    for loc in (TruthLocator(seed=2), _WindowedTruth(seed=2)):
+    for loc in (TruthLocator(seed=2), _GeometricTruth(seed=2)):
         rig = SimulatedRig(P, seed=4, ball_pos=(0.04, -0.02), render=False)
         loop = Loop(rig, rig, make_controller("default", P), loc, P)
         runs.append(loop.run(Step((0.04, -0.02), (0.0, 0.01), 1.0), 2.0))

@@ -197,9 +197,11 @@ class TruthLocator:
     True
     """
 
-    windowed = False
-    """It never asks for a window (:meth:`roi` is None): the loop does not predict where
-    the ball will be next (a locator without this attribute is taken to use the window)."""
+    geometric = False
+    """It uses no camera geometry: it ignores the tilt it is passed and asks for no window
+    (:meth:`roi` is None), so the loop neither interpolates the tilt at capture for it nor
+    predicts where the ball will be next (a locator without this attribute is taken to
+    use both)."""
 
     NOISE_BLOCK = 256
     """Sightings whose noise is drawn in one call (the same values as one draw of 2 per
@@ -214,7 +216,7 @@ class TruthLocator:
     def roi(self, predicted_pos, tilt):
         return None
 
-    def locate(self, frame: Frame, tilt: np.ndarray, predicted_uv=None) -> Sighting:
+    def locate(self, frame: Frame, tilt: np.ndarray | None, predicted_uv=None) -> Sighting:
         truth = frame.truth
         if truth is None or truth.get("visible", True) is False:
             return Sighting(False, reason="no truth")
@@ -234,7 +236,9 @@ class Loop:
     after a miss) -> detect and
     locate with the encoder tilt at capture -> estimator update -> outer
     controller at the time the command acts -> safety limits (tilt and tilt
-    rate) -> ``actuator.command_tilt`` -> ``recorder.write(row)``.
+    rate) -> ``actuator.command_tilt`` -> ``recorder.write(row)``.  A locator with
+    ``geometric = False`` (:class:`TruthLocator`) is passed no tilt (None) and no
+    window is predicted for it.
 
     Ball lost (estimator status ``"lost"``): the plate is levelled smoothly
     (the reference decays with time constant ``level_tau`` under the rate
@@ -335,8 +339,8 @@ class Loop:
         self._ramp_until = -math.inf
         self._roi = None
         self._predicted_uv = None
-        # a locator that never asks for a window: no prediction of where to look
-        self._windowed = bool(getattr(locator, "windowed", True))
+        # a locator without geometry (TruthLocator): no capture tilt, no window to predict
+        self._geometric = bool(getattr(locator, "geometric", True))
         cam = params.camera
         self._latency, self._period = float(cam.latency), float(cam.period)
         self._late = self._latency + self._period  # beyond this capture-to-now: late
@@ -384,7 +388,8 @@ class Loop:
         est.record_tilt(t_now, measured)
         # the tilt at the frame's capture, at the latency the estimator uses (it may
         # have measured one other than the believed latency the stamp is made with)
-        tilt_c = est.tilt_at(est.capture_time(t_cap))
+        tilt_c = (est.tilt_at(est.capture_time(t_cap)) if self._geometric or watched
+                  else None)
         seen = self.locator.locate(frame, tilt_c, self._predicted_uv)
         self.t_run = t_now - t0
         found = seen.found
@@ -414,7 +419,7 @@ class Loop:
         else:  # a safe stop: the plate goes level, nothing else is commanded
             self.tilt_cmd = np.zeros(2)
             self.actuator.level()
-        if self._windowed:
+        if self._geometric:
             self._next_window(accepted and e.status == "tracking", frame, tilt_c)
         row = self._row(frame, seen, e, ref, t_now, t0)
         if self.recorder is not None:
