@@ -8,13 +8,16 @@
 3. ``ballplate.sweep.run_sweep``: 200 plants drawn around the identified belief —
    latency 20-80 ms, friction x0.5-3, ball radius +-20 % (the vision told), a hollow or
    a solid ball, motor gain +-10 % per axis, 1 px calibration noise — the three
-   Table 2 moves each, fast path, for the default controller and the paper's PID
-   with the tuned gains.
+   Table 2 moves each, fast path (the true position located back through the noisy
+   calibration, plus the estimator's assumed noise, 0.25 mm per axis) or, with
+   ``--vision``, the camera in the loop (rendered frames, the detector, the noisy
+   calibration's camera), for the default controller and the paper's PID with the
+   tuned gains.
 
 Prints the worst final error, settling and overshoot and the lost balls beside the
 issue's targets (default controller: 0.3 mm, 1.5 s, 5 %, none lost; PID: < 1 mm).
 
-    PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]]
+    PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]] [--vision]
 """
 
 from __future__ import annotations
@@ -55,8 +58,10 @@ def _worst(rows, key):
 
 
 def main() -> None:
-    samples = int(sys.argv[1]) if len(sys.argv) > 1 else 200
-    workers = int(sys.argv[2]) if len(sys.argv) > 2 else min(2, os.cpu_count() or 1)
+    args = [a for a in sys.argv[1:] if a != "--vision"]
+    vision = "--vision" in sys.argv[1:]
+    samples = int(args[0]) if len(args) > 0 else 200
+    workers = int(args[1]) if len(args) > 1 else min(2, os.cpu_count() or 1)
     belief = RigParams()
     truth = belief.with_values(random_truth(SEED), source=f"random_truth({SEED})")
     t0 = time.perf_counter()
@@ -77,7 +82,8 @@ def main() -> None:
     rows_out = []
     for controller in ("default", "pid"):
         spec = spec_from_dict({"sweep": {"controller": controller, "samples": samples,
-                                         "moves": "table2", "duration_s": 8.0, "seed": 0},
+                                         "moves": "table2", "duration_s": 8.0, "seed": 0,
+                                         "vision": vision},
                                "params": SWEEP}, "bench_robust")
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as d:
@@ -98,7 +104,8 @@ def main() -> None:
              "-" if to is None else f"<= {to} %", None if to is None else over <= to),
             (f"{controller}: balls lost / runs failed", f"{lost}", "0", lost == 0),
         ]
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
+    print(f"{'camera in the loop' if vision else 'fast path'}; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     print_table(rows_out, "figure (worst)")
 
 
