@@ -264,8 +264,9 @@ def test_garbage_on_the_emulator_goes_through_the_real_decoder(tmp_path):
     """The board emulator behind a pty: garbage before its replies reaches SerialBoard's
     decoder over pyserial; the host sees it in its link statistics."""
     rig = tmp_path / "emu.toml"  # camera "sim" and board "emulator": the defaults
+    # a generous reply timeout: the emulated board shares the machine with the test run
     rig.write_text('faults = "garbage:bytes=30,corrupt=0@1.5+1"\n[controller]\n'
-                   'duration_s = 4\n')
+                   'duration_s = 4\n[board]\ntimeout_ms = 500.0\n')
     out = tmp_path / "run"
     p = subprocess.run([BALLPLATE, "run", "--rig", str(rig), "--out", str(out), "--quiet"],
                        capture_output=True, text=True, timeout=600)
