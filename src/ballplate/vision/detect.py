@@ -1824,6 +1824,14 @@ def detect_markers(
 ) -> np.ndarray:
     """Sub-pixel centres of dark marker dots near their expected positions.
 
+    In each search square (one compiled pass, :func:`_markers_nb`): an Otsu
+    threshold of the inverted patch (OpenCV's ``THRESH_OTSU`` arithmetic), its
+    8-connected components, the one of a dot's size nearest the expected
+    position (not cut by the square), then the centre of the soft-thresholded
+    intensity (weights ``(p - bg) / (0.6 (fg - bg))`` clipped to [0, 1], in
+    float32, over the dot and a 2 px ring); ``fg`` and ``bg`` are the mean
+    levels of the dot and of the square outside that ring.
+
     Parameters
     ----------
     image : numpy.ndarray
@@ -1842,45 +1850,168 @@ def detect_markers(
     -------
     numpy.ndarray
         (n, 2) centres, px; rows of NaN for markers not found.
+
+    Examples
+    --------
+    >>> import cv2
+    >>> img = np.full((120, 160), 200, np.uint8)
+    >>> _ = cv2.circle(img, (60, 50), 8, 30, -1, cv2.LINE_AA)   # a dark dot at (60, 50) px
+    >>> detect_markers(img, [[63.0, 47.0], [140.0, 100.0]]).round(2)   # the 2nd: no dot
+    array([[60., 50.],
+           [nan, nan]])
     """
-    img = np.asarray(image)
+    img = np.ascontiguousarray(image)
+    if img.dtype != np.uint8 or img.ndim != 2:
+        raise ValueError(f"detect_markers needs a 2-D uint8 image, got {img.dtype} "
+                         f"{img.shape}")
     exp = np.asarray(expected_uv, dtype=float).reshape(-1, 2)
     out = np.full_like(exp, np.nan)
     H, W = img.shape
     s = int(math.ceil(search_radius))
-    kernel = np.ones((3, 3), np.uint8)
-    for i, (eu, ev) in enumerate(exp):
-        if not (np.isfinite(eu) and np.isfinite(ev)):
+    ok = np.isfinite(exp).all(axis=1)
+    # Python's round (half to even) is numpy's: the same squares as a per-marker loop
+    c = np.zeros(exp.shape, np.int64)
+    c[ok] = np.round(exp[ok]).astype(np.int64)
+    x0, y0 = np.maximum(c[:, 0] - s, 0), np.maximum(c[:, 1] - s, 0)
+    x1, y1 = np.minimum(c[:, 0] + s + 1, W), np.minimum(c[:, 1] + s + 1, H)
+    ok &= (x1 - x0 >= 5) & (y1 - y0 >= 5)
+    _markers_nb(img, exp, ok, x0, y0, x1, y1, float(radius_range_px[0]),
+                float(radius_range_px[1]), float(min_contrast), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
+                out):  # pragma: no cover - compiled
+    """:func:`detect_markers` over every search square ``[X0, X1) x [Y0, Y1)`` (px) in
+    one call, results into ``out`` (rows left as they are for markers not found)."""
+    hist = np.zeros(256, np.int64)
+    for i in range(exp.shape[0]):
+        if not ok[i]:
             continue
-        x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
-        x1, y1 = min(int(round(eu)) + s + 1, W), min(int(round(ev)) + s + 1, H)
-        if x1 - x0 < 5 or y1 - y0 < 5:
+        eu, ev = exp[i, 0], exp[i, 1]
+        x0, y0, x1, y1 = X0[i], Y0[i], X1[i], Y1[i]
+        h, w = y1 - y0, x1 - x0
+        patch = np.empty((h, w), np.uint8)  # dark dot -> bright blob
+        hist[:] = 0
+        for y in range(h):
+            for x in range(w):
+                q = 255 - img[y0 + y, x0 + x]
+                patch[y, x] = q
+                hist[q] += 1
+        t = _otsu(hist, h * w)
+        # 8-connected components of patch > t: union-find over provisional labels
+        lab = np.zeros((h, w), np.int64)
+        parent = np.empty(h * w + 1, np.int64)
+        nprov = 0
+        for y in range(h):
+            for x in range(w):
+                if patch[y, x] <= t:
+                    continue
+                best = 0
+                for dy, dx in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
+                    yy, xx = y + dy, x + dx
+                    if yy < 0 or xx < 0 or xx >= w:
+                        continue
+                    m = lab[yy, xx]
+                    if m == 0 or m == best:
+                        continue
+                    m = _find_root(parent, m)
+                    if best == 0:
+                        best = m
+                    elif m != best:
+                        if m < best:
+                            parent[best] = m
+                            best = m
+                        else:
+                            parent[m] = best
+                if best == 0:
+                    nprov += 1
+                    parent[nprov] = nprov
+                    best = nprov
+                lab[y, x] = best
+        if nprov == 0:
             continue
-        patch = np.ascontiguousarray(255 - img[y0:y1, x0:x1])  # dark dot -> bright blob
-        _, binary = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        if n <= 1:
-            continue
+        # final labels in raster order of each component's first pixel, with its stats
+        final = np.zeros(nprov + 1, np.int64)
+        area = np.zeros(nprov + 1, np.int64)
+        sx = np.zeros(nprov + 1, np.int64)
+        sy = np.zeros(nprov + 1, np.int64)
+        left = np.full(nprov + 1, w, np.int64)
+        top = np.full(nprov + 1, h, np.int64)
+        right = np.full(nprov + 1, -1, np.int64)
+        bottom = np.full(nprov + 1, -1, np.int64)
+        n = 0
+        for y in range(h):
+            for x in range(w):
+                m = lab[y, x]
+                if m == 0:
+                    continue
+                r = _find_root(parent, m)
+                if final[r] == 0:
+                    n += 1
+                    final[r] = n
+                k = final[r]
+                lab[y, x] = k
+                area[k] += 1
+                sx[k] += x
+                sy[k] += y
+                left[k] = min(left[k], x)
+                right[k] = max(right[k], x)
+                top[k] = min(top[k], y)
+                bottom[k] = max(bottom[k], y)
         # the component nearest to the expected position, of a dot's size
-        rr = np.sqrt(stats[1:, cv2.CC_STAT_AREA] / math.pi)
-        dist = np.hypot(cents[1:, 0] + x0 - eu, cents[1:, 1] + y0 - ev)
-        good = (rr >= radius_range_px[0]) & (rr <= radius_range_px[1])
-        if not np.any(good):
+        kbest, dbest = 0, np.inf
+        for k in range(1, n + 1):
+            rr = math.sqrt(area[k] / math.pi)
+            if not (rr >= rmin and rr <= rmax):
+                continue
+            d = math.hypot(sx[k] / area[k] + x0 - eu, sy[k] / area[k] + y0 - ev)
+            if d < dbest:
+                kbest, dbest = k, d
+        if kbest == 0:
             continue
-        k = int(np.argmin(np.where(good, dist, np.inf))) + 1
-        l, t, w, h = stats[k, :4]
-        if l == 0 or t == 0 or l + w >= patch.shape[1] or t + h >= patch.shape[0]:
+        k = kbest
+        if left[k] == 0 or top[k] == 0 or right[k] + 1 >= w or bottom[k] + 1 >= h:
             continue  # cut by the search square: not a whole dot
-        blob = (labels == k).astype(np.uint8) * 255
-        fg = cv2.mean(patch, blob)[0]
-        mask = cv2.dilate(blob, kernel, iterations=2)  # the dot and a 2 px ring
-        bg = cv2.mean(patch, cv2.bitwise_not(mask))[0]
+        # the dot, and the dot with a 2 px ring (3x3 dilation twice: Chebyshev <= 2)
+        fg_sum, fg_n = 0, 0
+        mask = np.zeros((h, w), np.bool_)
+        for y in range(top[k], bottom[k] + 1):
+            for x in range(left[k], right[k] + 1):
+                if lab[y, x] == k:
+                    fg_sum += patch[y, x]
+                    fg_n += 1
+                    for yy in range(max(y - 2, 0), min(y + 3, h)):
+                        for xx in range(max(x - 2, 0), min(x + 3, w)):
+                            mask[yy, xx] = True
+        # the square outside the ring: all of it (the histogram) less the ring's pixels
+        bg_sum, bg_n = 0, h * w
+        for q in range(256):
+            bg_sum += q * hist[q]
+        for y in range(max(top[k] - 2, 0), min(bottom[k] + 3, h)):
+            for x in range(max(left[k] - 2, 0), min(right[k] + 3, w)):
+                if mask[y, x]:
+                    bg_sum -= patch[y, x]
+                    bg_n -= 1
+        # cv2.mean's arithmetic: the sum times the reciprocal of the count
+        fg = float(fg_sum) * (1.0 / fg_n)
+        bg = float(bg_sum) * (1.0 / bg_n) if bg_n > 0 else 0.0
         if fg - bg < min_contrast:
             continue
-        wts = (patch.astype(np.float32) - np.float32(bg)) / np.float32(0.6 * (fg - bg))
-        np.clip(wts, 0.0, 1.0, out=wts)
-        wts[mask == 0] = 0.0
-        m = cv2.moments(wts)
-        if m["m00"] > 0:
-            out[i] = (m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0)
-    return out
+        bg32 = np.float32(bg)
+        den32 = np.float32(0.6 * (fg - bg))
+        one32, zero32 = np.float32(1.0), np.float32(0.0)
+        m00, m10, m01 = 0.0, 0.0, 0.0
+        for y in range(max(top[k] - 2, 0), min(bottom[k] + 3, h)):
+            for x in range(max(left[k] - 2, 0), min(right[k] + 3, w)):
+                if not mask[y, x]:
+                    continue
+                wt = (np.float32(patch[y, x]) - bg32) / den32
+                wt = min(max(wt, zero32), one32)
+                m00 += wt
+                m10 += x * float(wt)
+                m01 += y * float(wt)
+        if m00 > 0:
+            out[i, 0] = m10 / m00 + x0
+            out[i, 1] = m01 / m00 + y0
