@@ -190,3 +190,29 @@ def test_markers_are_found_to_a_few_hundredths_of_a_pixel(cam):
     # far-off guesses find nothing rather than something wrong
     got = detect_markers(ren.render_markers((0.0, 0.0)), np.array([[20.0, 20.0]]))
     assert np.all(np.isnan(got))
+
+
+def test_sensor_grids_are_shared_per_camera_model_with_the_same_values():
+    import ballplate.vision.detect as detect_mod
+
+    p = RigParams()
+    cam = Camera.from_params(p)
+    detect_mod._GRIDS.clear()
+    first = BallDetector(cam, p)
+    gu, gv, grid, shapes = first._grid()
+    # a new detector of an equal camera (a new object, the same numbers) reuses them
+    again = BallDetector(Camera(cam.M.copy(), cam.width, cam.height), p)
+    assert again._grid()[2] is grid and again._whiten_grid is first._whiten_grid
+    # ... and they are what a detector computes with no grids at hand
+    detect_mod._GRIDS.clear()
+    fresh = BallDetector(Camera(cam.M.copy(), cam.width, cam.height), p)
+    for a, b in zip(fresh._grid(), (gu, gv, grid, shapes), strict=True):
+        assert a is not b and np.array_equal(a, b, equal_nan=True)
+    for a, b in zip(fresh._whiten_grid, first._whiten_grid, strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
+    # another camera, or another ball, has grids of its own
+    moved = BallDetector(cam.moved(np.eye(3), shift=(0.0, 0.0, 0.05)), p)
+    assert not np.allclose(moved._grid()[2], grid, equal_nan=True)
+    big = replace(p, ball=replace(p.ball, radius=p.ball.radius * 1.5))
+    assert np.nanmin(BallDetector(cam, big)._grid()[2] / grid) > 1.4
+    assert len(detect_mod._GRIDS) == 3

@@ -119,6 +119,24 @@ def expected_radius_range(camera, params, margin: float = 0.2, n: int = 5) -> tu
     return (min(radii) * (1 - margin), max(radii) * (1 + margin))
 
 
+_GRIDS: dict = {}
+"""The sensor grids of :meth:`BallDetector._grid` by camera model (:func:`_grid_key`): they
+take 40-75 ms to compute and every new detector of the same camera needs the same ones.
+The detectors only read them."""
+_GRIDS_MAX = 64
+
+
+def _grid_key(camera, ball_radius: float) -> tuple:
+    """What the sensor grids depend on: the camera's projection matrix, sensor size,
+    intrinsics and distortion (every input of ``ray`` and ``sphere_dual_conic``), and
+    the ball's radius, m.  Taken from the values, so a camera changed in place (or a
+    new camera with the same numbers) finds the grids of its values."""
+    def b(a):
+        return None if a is None else np.asarray(a, float).tobytes()
+    return (b(camera.M), int(camera.width), int(camera.height), b(camera.K), b(camera.dist),
+            float(ball_radius))
+
+
 class BallDetector:
     """Finds the ball in a grey frame (full frame, or a window around a prediction).
 
@@ -609,6 +627,11 @@ class BallDetector:
         them, in ``self._whiten_grid``, the radius grid as (25, 33, 1) and the
         area-preserving whitener ``S^-1/2`` on the same grid (for the compiled fits)."""
         if self._radius_grid is None:
+            key = _grid_key(self._camera, self._rb)
+            cached = _GRIDS.get(key)
+            if cached is not None:
+                self._radius_grid, self._whiten_grid = cached
+                return self._radius_grid
             cam = self._camera
             gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
             grid = np.full((25, 33), np.nan)
@@ -625,6 +648,9 @@ class BallDetector:
                         whiten[i, j] = Wh / math.sqrt(abs(np.linalg.det(Wh)))
             self._radius_grid = (gu, gv, grid, shapes)
             self._whiten_grid = (np.ascontiguousarray(grid[:, :, None]), whiten)
+            if len(_GRIDS) >= _GRIDS_MAX:
+                _GRIDS.pop(next(iter(_GRIDS)))  # the oldest camera model first
+            _GRIDS[key] = (self._radius_grid, self._whiten_grid)
         return self._radius_grid
 
     def _sized(self, det: Detection) -> Detection:
