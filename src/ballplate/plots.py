@@ -53,10 +53,9 @@ def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000,
     from every k-th row (bounded memory: a 10 s run at 50 frames/s has 500).
     Nothing is drawn for a run without rows.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    # Figures of their own (not pyplot's: importing pyplot costs ~0.5 s of a run's
+    # start-up); saving draws them with Agg, as pyplot's Agg backend would
+    from matplotlib.figure import Figure
 
     run_dir = Path(out_dir)
     n = len(result)
@@ -81,7 +80,8 @@ def plot_loop_result(result, out_dir: str | Path, max_points: int = 5000,
     est = (series("x_est_m"), series("y_est_m"))
     ref = (series("x_ref_m"), series("y_ref_m"))
 
-    fig, ax = plt.subplots(figsize=(5.2, 5.0))
+    fig = Figure(figsize=(5.2, 5.0))
+    ax = fig.subplots()
     for (xs, ys), label in ((meas, "measured"), (true, "true"), (ref, "reference")):
         if xs is not None and ys is not None:
             ax.plot(xs * mm, ys * mm, label=label, **_STYLE[label])
@@ -135,9 +135,10 @@ def _time_figure(t: np.ndarray, panels, path: Path) -> Path:
 
     A signal whose values are None (not in the log) is left out.
     """
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 5), sharex=True)
+    fig = Figure(figsize=(7, 5))
+    axes = fig.subplots(len(panels), 1, sharex=True)
     for ax, (ylabel, lines) in zip(axes, panels, strict=True):
         for label, v, style in lines:
             if v is not None:
@@ -150,11 +151,12 @@ def _time_figure(t: np.ndarray, panels, path: Path) -> Path:
 
 
 def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if fig.canvas.manager is not None:  # a pyplot figure: let pyplot forget it
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
     return path
 
 

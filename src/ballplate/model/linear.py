@@ -408,7 +408,9 @@ def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[n
     shifted position, exact; the LQR feeds back the shifted position), the
     closed inner loop as a first-order lag ``theta_d = (u - theta) / tau_inner``
     from the tilt reference u, and ``z_d = s`` the integral of the position
-    error.  Discretised exactly with ``scipy.signal.cont2discrete``.
+    error.  Discretised exactly (zero-order hold): the upper rows of
+    ``expm(dt [[Ac, Bc], [0, 0]])``, what ``scipy.signal.cont2discrete(...,
+    method="zoh")`` computes (scipy.linalg only: scipy.signal takes ~1 s to import).
 
     Parameters
     ----------
@@ -430,7 +432,7 @@ def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[n
     >>> round(float(A[2, 2]), 4), round(float(B[2, 0]), 4)  # exp(-dt/tau), 1 - exp(-dt/tau)
     (0.6703, 0.3297)
     """
-    from scipy.signal import cont2discrete
+    from scipy.linalg import expm
 
     m = estimator_model(params)
     Ac = np.zeros((4, 4))
@@ -439,8 +441,9 @@ def axis_design_model(params: RigParams, dt: float, tau_inner: float) -> tuple[n
     Ac[2, 2] = -1.0 / tau_inner
     Ac[3, 0] = 1.0
     Bc = np.array([[0.0], [0.0], [1.0 / tau_inner], [0.0]])
-    Ad, Bd, *_ = cont2discrete((Ac, Bc, np.eye(4), np.zeros((4, 1))), dt, method="zoh")
-    return Ad, Bd
+    em = np.vstack((np.hstack((Ac, Bc)), np.zeros((1, 5))))
+    ms = expm(dt * em)[:4, :]
+    return ms[:, :4], ms[:, 4:]
 
 
 __all__ = [
