@@ -309,3 +309,69 @@ def test_skipping_the_tilt_and_the_window_prediction_changes_no_row():
     assert len(a) == len(b) == 100
     for c in LOOP_COLUMNS:
         assert np.array_equal(a[c], b[c], equal_nan=True), c
+
+
+class _SigintAt(TruthLocator):
+    """Sends this process SIGINT from inside ``locate`` at the given frames (mid-frame)."""
+
+    def __init__(self, frames, seed=1):
+        super().__init__(seed=seed)
+        self.frames, self.calls = set(frames), 0
+
+    def locate(self, frame, tilt, predicted_uv=None):
+        import os
+        import signal
+
+        if self.calls in self.frames:
+            os.kill(os.getpid(), signal.SIGINT)
+        self.calls += 1
+        return super().locate(frame, tilt, predicted_uv)
+
+
+def _sigint_loop(frames, recorder):
+    rig = SimulatedRig(P, seed=0, render=False)
+    return Loop(rig, rig, make_controller("default", P), _SigintAt(frames), P,
+                estimator=BallEstimator(P), recorder=recorder)
+
+
+def test_ctrl_c_mid_frame_is_taken_after_the_frame_is_logged_and_counted():
+    """SIGINT in the middle of frame 5 (inside the locator): the frame is finished,
+    logged and counted, then KeyboardInterrupt; the default handler is back after."""
+    import signal
+
+    rec = ListRecorder()
+    loop = _sigint_loop({5}, rec)
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(Step((0, 0), (0.02, 0.01), 1.0), 2.0)
+    assert loop.rows == 6 == len(rec.rows)  # frames 0-5, each whole
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_second_ctrl_c_before_the_frame_ends_raises_at_once():
+    rec = ListRecorder()
+    loop = _sigint_loop({5}, rec)
+    first = loop.locator.locate
+
+    def twice(frame, tilt, predicted_uv=None):
+        import os
+        import signal
+
+        out = first(frame, tilt, predicted_uv)
+        if loop.locator.calls == 6:  # frame 5 again: the second Ctrl-C
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    loop.locator.locate = twice
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(Step((0, 0), (0.02, 0.01), 1.0), 2.0)
+    assert loop.rows == 5 == len(rec.rows)  # frame 5 cut short, not logged
+
+
+def test_ctrl_c_in_the_last_frame_is_not_lost():
+    whole = _sigint_loop(set(), ListRecorder())
+    whole.run(Step((0, 0), (0.02, 0.01), 1.0), 0.2)
+    n = whole.rows  # frames 0 .. n - 1, the last one ends the run
+    loop = _sigint_loop({n - 1}, ListRecorder())
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(Step((0, 0), (0.02, 0.01), 1.0), 0.2)
+    assert loop.rows == n

@@ -4,7 +4,10 @@ outer controller -> plate-angle references -> inner loop -> plant (paper Fig. 5)
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -228,6 +231,47 @@ class TruthLocator:
         x, y = truth["ball_pos"]
         return Sighting(True, np.array((float(x) + self._noise[j], float(y) + self._noise[j + 1])))
 
+
+
+class _DeferredInterrupt:
+    """Ctrl-C during :meth:`Loop.run` taken at the next frame boundary.
+
+    Python raises ``KeyboardInterrupt`` wherever the main thread is when SIGINT
+    arrives: inside a compiled (numba) call it surfaces as a ``SystemError``, and
+    between writing a log row and counting it the summary disagrees with the log.
+    While a loop runs with Python's default SIGINT handler in place, the handler
+    only notes the request; :meth:`checkpoint` raises ``KeyboardInterrupt`` after a
+    whole frame (row written and counted).  A second Ctrl-C before that raises at
+    once, as usual.  Other handlers (a rig session's, which stops the pacer
+    itself) are left alone.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+
+    def _on_sigint(self, signum, frame) -> None:
+        if self.pending:  # asked twice: now
+            raise KeyboardInterrupt
+        self.pending = True
+
+    @contextlib.contextmanager
+    def installed(self):
+        if (threading.current_thread() is not threading.main_thread()
+                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+            yield self
+            return
+        self.pending = False
+        signal.signal(signal.SIGINT, self._on_sigint)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        self.checkpoint()  # a Ctrl-C during the last frame is not lost
+
+    def checkpoint(self) -> None:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
 
 class Loop:
     """The closed loop of Fig. 5, the same few lines for the simulator and a real rig.
@@ -590,12 +634,23 @@ class Loop:
             ``"safe_stop"`` (:meth:`stop`: ``meta["stop_reason"]``);
             ``"ball_not_found"`` (never found within ``not_found_timeout``);
             ``meta["lost_events"]``, how many times the ball was declared lost.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            Ctrl-C, at the frame boundary after it (the frame under way is
+            finished and logged first; a second Ctrl-C raises at once).
         """
+        with _DeferredInterrupt().installed() as interrupt:
+            return self._run(reference, duration, t0, progress, log, interrupt)
+
+    def _run(self, reference, duration, t0, progress, log, interrupt) -> RunResult:
         self._buffer = None if log is not None else SignalBuffer(LOOP_COLUMNS)
         self._last_row = None
         self.rows = 0
         status = "ok"
         while True:
+            interrupt.checkpoint()  # a Ctrl-C of the last frame, now that it is logged
             row = self.step(reference, t0)
             if row is None:
                 status = "source_ended"
