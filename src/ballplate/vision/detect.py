@@ -1586,26 +1586,16 @@ def _find_root(parent, x):  # pragma: no cover - compiled
     return x
 
 
-@numba.njit(cache=True)
-def _colour_blobs(lab, ball, has_model, tol2, level):  # pragma: no cover - compiled
-    """The full-frame colour search on the sub-sampled Lab image in one call:
-    :func:`_distance_map`, its pixels above ``level`` (``cv2.threshold(...,
-    THRESH_BINARY)`` at the whole level ``level``), their 8-connected components (as
-    ``cv2.connectedComponentsWithStats`` labels them: in the raster order of the
-    first 2 x 2 block of the image each touches, OpenCV's block-based labelling),
-    and each component's area, centroid (px) and mean Lab colour (``cv2.mean`` with
-    the component as mask: the sum times 1 / area).  Returns (largest distance,
-    areas (n,), centroids (n, 2), mean colours (n, nch)), components without the
-    background."""
-    h, w, nch = lab.shape
-    dist = np.empty((h, w), np.uint8)
-    dmax = _distance_map(lab, ball, has_model, dist, tol2)
-    labels = np.zeros((h, w), np.int64)
-    parent = np.empty(h * w + 1, np.int64)
-    nl = 0
+@numba.njit(cache=True, nogil=True)
+def _label8(img, level, labels, parent):  # pragma: no cover - compiled
+    """First pass of the 8-connected components of ``img > level``: provisional labels
+    into ``labels`` (zeros in, same shape) and their union-find ``parent`` (h * w + 1;
+    the smaller label is the root), in raster order; returns how many were used."""
+    h, w = img.shape
+    n = 0
     for i in range(h):
         for j in range(w):
-            if dist[i, j] <= level:
+            if img[i, j] <= level:
                 continue
             m = 0
             for di, dj in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
@@ -1622,10 +1612,30 @@ def _colour_blobs(lab, ball, has_model, tol2, level):  # pragma: no cover - comp
                     else:
                         parent[r] = m
             if m == 0:
-                nl += 1
-                parent[nl] = nl
-                m = nl
+                n += 1
+                parent[n] = n
+                m = n
             labels[i, j] = m
+    return n
+
+
+@numba.njit(cache=True)
+def _colour_blobs(lab, ball, has_model, tol2, level):  # pragma: no cover - compiled
+    """The full-frame colour search on the sub-sampled Lab image in one call:
+    :func:`_distance_map`, its pixels above ``level`` (``cv2.threshold(...,
+    THRESH_BINARY)`` at the whole level ``level``), their 8-connected components (as
+    ``cv2.connectedComponentsWithStats`` labels them: in the raster order of the
+    first 2 x 2 block of the image each touches, OpenCV's block-based labelling),
+    and each component's area, centroid (px) and mean Lab colour (``cv2.mean`` with
+    the component as mask: the sum times 1 / area).  Returns (largest distance,
+    areas (n,), centroids (n, 2), mean colours (n, nch)), components without the
+    background."""
+    h, w, nch = lab.shape
+    dist = np.empty((h, w), np.uint8)
+    dmax = _distance_map(lab, ball, has_model, dist, tol2)
+    labels = np.zeros((h, w), np.int64)
+    parent = np.empty(h * w + 1, np.int64)
+    nl = _label8(dist, level, labels, parent)
     area = np.zeros(nl + 1, np.int64)
     sx = np.zeros(nl + 1, np.int64)
     sy = np.zeros(nl + 1, np.int64)
@@ -1929,33 +1939,7 @@ def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
         # 8-connected components of patch > t: union-find over provisional labels
         lab = np.zeros((h, w), np.int64)
         parent = np.empty(h * w + 1, np.int64)
-        nprov = 0
-        for y in range(h):
-            for x in range(w):
-                if patch[y, x] <= t:
-                    continue
-                best = 0
-                for dy, dx in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
-                    yy, xx = y + dy, x + dx
-                    if yy < 0 or xx < 0 or xx >= w:
-                        continue
-                    m = lab[yy, xx]
-                    if m == 0 or m == best:
-                        continue
-                    m = _find_root(parent, m)
-                    if best == 0:
-                        best = m
-                    elif m != best:
-                        if m < best:
-                            parent[best] = m
-                            best = m
-                        else:
-                            parent[m] = best
-                if best == 0:
-                    nprov += 1
-                    parent[nprov] = nprov
-                    best = nprov
-                lab[y, x] = best
+        nprov = _label8(patch, t, lab, parent)
         if nprov == 0:
             continue
         # final labels in raster order of each component's first pixel, with its stats
