@@ -131,3 +131,67 @@ def test_a_poor_calibration_is_warned_about(tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
     assert "too poor for the rig's accuracy target" in r.output
     assert load_rig(path).calibration.accuracy == pytest.approx(1e-5)
+
+
+class _Frames:
+    """A frame source whose frames carry only their capture time (50 fps)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def read(self, roi=None):
+        from types import SimpleNamespace
+
+        self.t += 0.02
+        return SimpleNamespace(t_capture=self.t)
+
+
+class _Plate:
+    """An actuator whose encoders read ``readings(k)`` at the k-th frame, rad."""
+
+    def __init__(self, readings):
+        self.readings, self.k = readings, -1
+
+    def command_tilt(self, tilt):
+        self.k += 1
+
+    def measured_tilt(self):
+        return self.readings(self.k)
+
+
+COUNT = 2.87e-4  # rad of plate tilt per encoder count near 9 deg on the default rig
+
+
+def test_a_pose_held_in_a_limit_cycle_of_counts_is_settled():
+    """A dead zone with backlash makes the inner loop hunt one or two counts about the pose
+    (seen on ``random_truth(5)``): the plate holds the pose, so it is settled."""
+    from ballplate.rig.calibration import _settle
+
+    pose = np.radians([-9.0, -9.0])
+    cycle = [0, -1, -1, 0, 2]  # counts, period 5 frames, as the hunting rig reads
+    plate = _Plate(lambda k: pose + COUNT * (0.23 + np.array([0, cycle[k % 5]])))
+    frame = _settle(_Frames(), plate, pose, 3.0, None)
+    assert frame.t_capture < 0.2
+
+
+def test_a_plate_creeping_through_the_band_is_not_settled():
+    """A plate moving through the pose at 4 mrad/s (0.28 counts a frame) stays within the
+    band for 25 frames, yet it is moving: not settled, so the calibration says so."""
+    from ballplate.rig.calibration import CalibrationError, _settle
+
+    pose = np.radians([9.0, 0.0])
+    plate = _Plate(lambda k: pose + 8e-5 * (k - 40) * np.array([1.0, 0.0]))
+    with pytest.raises(CalibrationError, match="did not settle"):
+        _settle(_Frames(), plate, pose, 3.0, None)
+
+
+def test_a_hunting_rig_calibrates():
+    """``random_truth(5)``: motor dead zone 0.12 V, backlash 2.9 mrad; its plate hunts a count
+    or two about each pose and the calibration failed before the settle test took net change."""
+    from ballplate.identify import random_truth
+
+    truth = P.with_values(random_truth(5), source="random_truth(5)")
+    rig = SimulatedRig.mismatched(P, truth, seed=5)
+    cal = calibrate_rig(rig, rig, P, Camera.from_params(P))
+    rms, worst = localisation_error(cal.camera, truth, Camera.from_params(truth))
+    assert rms <= 0.1 and worst <= 0.3  # mm, issue 10
