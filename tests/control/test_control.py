@@ -377,3 +377,31 @@ def test_lqr_gives_its_law_at_once_to_a_ball_far_from_a_target_at_rest():
         plain.rest_smooth_time = 0.0
         u, v = tilt_to_axis(c.update(0.0, est, rest)), tilt_to_axis(plain.update(0.0, est, rest))
         assert u[0] == pytest.approx(v[0], abs=1e-15) and u[0] != 0.0
+
+
+def test_the_compiled_lqr_step_is_the_python_step_bit_for_bit():
+    """``LQRController.compiled`` gives the same commands, integrals and last outputs as
+    the Python law over random estimates and references: moving, at rest (the low-pass),
+    saturating (rate and tilt limits), with and without the filter's shifted states."""
+    rng = np.random.default_rng(0)
+    fast, ref = LQRController(P), LQRController(P)
+    ref.compiled = False
+    for k in range(4000):
+        if k % 400 == 0:
+            fast.reset()
+            ref.reset()
+        s = 10.0 ** rng.uniform(-4, -1)
+        pos, vel = rng.normal(0.0, s, 2), rng.normal(0.0, s, 2)
+        shifted = k % 3 != 0
+        est = Estimate(t=0.0, position=pos, velocity=vel, std=np.zeros(2),
+                       tilt=rng.normal(0.0, 0.02, 2), measured=pos, fresh=True,
+                       status="tracking",
+                       model_position=pos + rng.normal(0.0, 1e-4, 2) if shifted else None,
+                       model_velocity=vel if shifted else None)
+        still = rng.random() < 0.5
+        point = RefPoint(rng.normal(0.0, s, 2),
+                         np.zeros(2) if still else rng.normal(0.0, 0.05, 2),
+                         np.zeros(2) if still and rng.random() < 0.7 else rng.normal(0, 0.3, 2))
+        a, b = fast.update(0.0, est, point), ref.update(0.0, est, point)
+        assert a.tobytes() == b.tobytes()
+        assert fast.z == ref.z and fast.u == ref.u

@@ -300,3 +300,55 @@ def test_the_compiled_latency_bank_propagation_matches_the_tilt_integrals():
         assert est._t_stamp == t_stamp
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
         assert np.abs(got - est._xb).max() > 1e-6  # the hypotheses did move
+
+
+def _drive(compiled: bool, seed: int, config: EstimatorConfig | None = None) -> list:
+    """A 12 s run of the estimator on a ball under a random-walk tilt, located 20 ms later
+    than the filter believes, with outliers, a 0.8 s gap (lost, then re-initialised), a
+    jump (reacquired) and repeated encoder stamps; everything it outputs and holds, frame
+    by frame."""
+    est = BallEstimator(P, config)
+    est.compiled = compiled
+    rng = np.random.default_rng(seed)
+    pos, vel, tilt = np.array([0.02, -0.01]), np.zeros(2), np.zeros(2)
+    out = []
+    for f in range(600):
+        t = 0.02 * f
+        tilt = np.clip(tilt + rng.normal(0.0, 0.003, 2), -0.1, 0.1)
+        vel = vel + 0.02 * K * np.array([tilt[1], -tilt[0]])
+        pos = pos + 0.02 * vel
+        est.record_tilt(t + 0.05, tilt)
+        if rng.random() < 0.1:
+            est.record_tilt(t + 0.05, 0.5 * tilt)  # the same stamp again
+        if 200 <= f < 240:
+            z = None
+        elif 400 <= f < 404:
+            z = pos + [0.01 + 0.001 * (f - 400), 0.0]  # jumped, on a straight path
+        elif rng.random() < 0.03:
+            z = pos + 0.05  # an outlier
+        else:
+            z = pos + rng.normal(0.0, 2.5e-4, 2)
+        accepted = est.update(t, z)  # stamped 30 ms before delivery; really 50 ms
+        e = est.estimate(t + 0.05)
+        out.append((accepted, e.status, e.fresh, *(np.array(v).tobytes() for v in (
+            e.position, e.velocity, e.std, e.tilt, e.measured, e.model_position,
+            e.model_velocity, *est.predict(t + 0.07), est.x, est.P, est._xb, est._score)),
+            est._sel, est.t_meas, est.n_rejected, est.n_reacquired, est.n_latency_switches))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("span", [0.05, 0.0])
+def test_the_compiled_filter_is_the_python_filter_bit_for_bit(seed, span):
+    """``BallEstimator.compiled`` (one compiled call per update, estimate and predict on
+    the arrays it owns) gives the same bits as the Python methods, frame by frame, through
+    gated outliers, a restart on a jumped path, a loss and re-initialisation, latency
+    switches of the bank, repeated tilt stamps and the history's trimming."""
+    cfg = EstimatorConfig(latency_span=span)
+    fast, ref = _drive(True, seed, cfg), _drive(False, seed, cfg)
+    assert fast == ref
+    last = ref[-1]
+    assert last[-3] > 0 and last[-2] > 0  # outliers were gated out, a path reacquired
+    assert {row[1] for row in ref} >= {"tracking", "coasting", "lost"}
+    if span:
+        assert last[-1] > 0  # the bank did switch

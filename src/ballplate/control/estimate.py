@@ -240,11 +240,21 @@ class BallEstimator:
         self.history = float(history)
         self.reset()
 
+    compiled = True
+    """Run :meth:`update`, :meth:`estimate` and :meth:`predict` as one compiled call each
+    on the arrays the estimator owns (the same bits as the Python methods, which stay the
+    reference: False forces them; a (re)initialisation and a restart on a gated-out path
+    always run in Python)."""
+
     # ---- state --------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything: the next measurement initialises the filter."""
         self._tt: list[float] = []
         self._ua: list[tuple[float, float]] = []  # axis tilts (u_x, u_y)
+        # the same samples in arrays for the compiled per-frame path: [_h0, _hn) is live
+        self._htt = np.zeros(64)
+        self._hua = np.zeros((64, 2))
+        self._h0 = self._hn = 0
         self.t_meas = -math.inf
         self.t_last_accept = -math.inf
         self.x = np.zeros((2, 2))
@@ -257,6 +267,11 @@ class BallEstimator:
         self.n_reacquired = 0
         self._rejected: list[tuple[float, np.ndarray]] = []
         self._reset_bank()
+        cfg = self.config
+        self._kc = np.array([
+            self.c, self.k, cfg.meas_sigma**2, cfg.gate_chi2, cfg.latency_sigma,
+            cfg.coast_time, cfg.accel_psd_rest, cfg.accel_psd, cfg.rest_speed,
+            math.exp(-self.params.camera.period / cfg.latency_memory), cfg.latency_switch])
 
     def _reset_bank(self) -> None:
         cfg = self.config
@@ -293,14 +308,31 @@ class BallEstimator:
 
     def record_tilt(self, t: float, tilt: np.ndarray) -> None:
         """Add an encoder tilt sample (alpha, beta), rad, taken at time ``t`` (s)."""
+        a, b = float(tilt[1]), -float(tilt[0])
+        n = self._hn
         if self._tt and t <= self._tt[-1]:
-            self._ua[-1] = (float(tilt[1]), -float(tilt[0]))
+            self._ua[-1] = (a, b)
+            self._hua[n - 1, 0] = a
+            self._hua[n - 1, 1] = b
             return
+        if n == len(self._htt):  # full: move the live samples to the front, or grow
+            h0 = self._h0
+            if h0 < n // 2:
+                self._htt = np.concatenate([self._htt, self._htt])
+                self._hua = np.concatenate([self._hua, self._hua])
+            self._htt[:n - h0] = self._htt[h0:n].copy()
+            self._hua[:n - h0] = self._hua[h0:n].copy()
+            self._h0, n = 0, n - h0
         self._tt.append(float(t))
-        self._ua.append((float(tilt[1]), -float(tilt[0])))
+        self._ua.append((a, b))
+        self._htt[n] = t
+        self._hua[n, 0] = a
+        self._hua[n, 1] = b
+        self._hn = n + 1
         if len(self._tt) > 8 and self._tt[0] < t - self.history:
             del self._tt[:4]
             del self._ua[:4]
+            self._h0 += 4
 
     def tilt_at(self, t: float) -> np.ndarray:
         """Encoder tilt (alpha, beta) at ``t`` by linear interpolation (held beyond the ends)."""
@@ -413,6 +445,27 @@ class BallEstimator:
         if not (math.isfinite(zx) and math.isfinite(zy)):
             return False
         t_stamp = float(t_capture)
+        h0, hn = self._h0, self._hn
+        if self.compiled and hn > h0:  # one compiled call but for a (re)initialisation
+            code, t_cap, nis, sel = _update_nb(
+                self._htt[h0:hn], self._hua[h0:hn], self._offsets, self.x, self.P, self._xb,
+                self._score, self._kc, t_stamp, zx, zy, self.t_meas, self.t_last_accept,
+                self.initialised, self._sel, self._t_stamp)
+            if code != 2:
+                self.last_nis = nis
+                self.t_meas = t_cap
+                if len(self._offsets) > 1:
+                    self._t_stamp = t_stamp
+                if code == 1:
+                    self.n_rejected += 1
+                    return self._reacquire(t_cap, z)
+                self._rejected.clear()
+                if sel != self._sel:
+                    self._sel = sel
+                    self.n_latency_switches += 1
+                    self.t_meas = self.capture_time(t_stamp)
+                self._accept(t_cap, z)
+                return True
         t_capture = self.capture_time(t_stamp)  # at the latency in use
         # filter state is the shifted position p + c u (see class docstring)
         ux, uy = self._axis_tilt_at(t_capture)
@@ -636,6 +689,12 @@ class BallEstimator:
         """Predicted position (2,), velocity (2,) and position std (2,) at ``t``, no update."""
         if not self.initialised:
             return np.zeros(2), np.zeros(2), np.full(2, np.inf)
+        h0, hn = self._h0, self._hn
+        if self.compiled and hn > h0:
+            out = np.empty(12)
+            _predict_nb(self._htt[h0:hn], self._hua[h0:hn], self.x, self.P, self._kc,
+                        float(t), self.t_meas, out)
+            return out[0:2], out[2:4], out[4:6]
         x, P = self._states_at(t)
         return (*self._unshift_list(x, t)[:2],
                 np.sqrt(np.array([P[0][0][0], P[1][0][0]])))
@@ -654,6 +713,16 @@ class BallEstimator:
 
     def estimate(self, t: float) -> Estimate:
         """The estimate predicted to ``t`` (the time the next command acts)."""
+        h0, hn = self._h0, self._hn
+        if self.compiled and self.initialised and hn > h0:
+            out = np.empty(12)
+            _predict_nb(self._htt[h0:hn], self._hua[h0:hn], self.x, self.P, self._kc,
+                        float(t), self.t_meas, out)
+            return Estimate(
+                t=float(t), position=out[0:2], velocity=out[2:4], std=out[4:6],
+                tilt=out[6:8], measured=self.measured.copy(), fresh=self.fresh,
+                status=self.status_at(t), model_position=out[8:10],
+                model_velocity=out[10:12])
         if not self.initialised:
             x, std = [[0.0, 0.0], [0.0, 0.0]], np.full(2, np.inf)
         else:
@@ -744,3 +813,158 @@ def _bank_update_nb(tt, ua, off, t_stamp, xb, z0, z1, c, S0, S1, k0p, k0v, k1p, 
         if score[h] < score[best]:
             best = h
     return best
+
+
+# ---- the filter's compiled per-frame path (BallEstimator.compiled) ---------------------
+# The same arithmetic as the Python methods it stands for, in their order, without
+# fast-math (so the same bits): _axis_tilt_at, _axis_tilt_rate_at, _knot_tilt,
+# _propagate_mean_list, _propagate_cov_list, update, _states_at and _unshift_list.
+# Every function needs at least one tilt sample (``tt``, ``ua``: the live history).
+_KC_LEN = 11  # BallEstimator._kc: c, k, r, gate, latency_sigma, coast, psd_rest, psd,
+#               rest_speed, fade, latency_switch
+
+
+@numba.njit(cache=True)
+def _rate_at_nb(tt, ua, t, a):  # pragma: no cover - compiled
+    """Axis ``a``'s tilt slope at ``t`` (:meth:`BallEstimator._axis_tilt_rate_at`)."""
+    n = tt.shape[0]
+    if n < 2:
+        return 0.0
+    i = min(max(np.searchsorted(tt, t, side="left"), 1), n - 1)
+    return (ua[i, a] - ua[i - 1, a]) / (tt[i] - tt[i - 1])
+
+
+@numba.njit(cache=True)
+def _knot_nb(tt, ua, j, a):  # pragma: no cover - compiled
+    """:meth:`BallEstimator._knot_tilt` of axis ``a``."""
+    if j + 1 == tt.shape[0]:
+        return ua[j, a]
+    t0 = tt[j]
+    w = (t0 - t0) / (tt[j + 1] - t0)
+    return ua[j, a] + w * (ua[j + 1, a] - ua[j, a])
+
+
+@numba.njit(cache=True)
+def _mean_nb(tt, ua, k, p0, v0, p1, v1, t0, t1):  # pragma: no cover - compiled
+    """:meth:`BallEstimator._propagate_mean_list` (``t1 > t0``)."""
+    n = tt.shape[0]
+    ua0 = _tilt_at_nb(tt, ua, t0, 0)
+    ub0 = _tilt_at_nb(tt, ua, t0, 1)
+    t_prev = t0
+    j = np.searchsorted(tt, t0, side="right")
+    j_end = np.searchsorted(tt, t1, side="left")
+    while j <= j_end:
+        t_next = tt[j] if j < n and tt[j] < t1 else t1
+        if t_next == t1:
+            ua1 = _tilt_at_nb(tt, ua, t1, 0)
+            ub1 = _tilt_at_nb(tt, ua, t1, 1)
+        else:
+            ua1 = _knot_nb(tt, ua, j, 0)
+            ub1 = _knot_nb(tt, ua, j, 1)
+        dt = t_next - t_prev
+        a0, a1 = k * ua0, k * ua1
+        p0 += v0 * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
+        v0 += dt * 0.5 * (a0 + a1)
+        a0, a1 = k * ub0, k * ub1
+        p1 += v1 * dt + dt * dt * (a0 / 3.0 + a1 / 6.0)
+        v1 += dt * 0.5 * (a0 + a1)
+        ua0, ub0 = ua1, ub1
+        t_prev = t_next
+        if t_next == t1:
+            break
+        j += 1
+    return p0, v0, p1, v1
+
+
+@numba.njit(cache=True)
+def _psd_nb(kc, v):  # pragma: no cover - compiled
+    """The acceleration noise density at filter velocity ``v`` (_propagate_cov_list)."""
+    return kc[6] + (kc[7] - kc[6]) * min(1.0, abs(v) / kc[8])
+
+
+@numba.njit(cache=True)
+def _update_nb(tt, ua, off, x, P, xb, score, kc, t_stamp, zx, zy, t_meas, t_last,
+               initialised, sel, t_bank):  # pragma: no cover - compiled
+    """One measurement (:meth:`BallEstimator.update` after its checks), in place on the
+    filter's ``x``, ``P`` and the bank's ``xb``, ``score``.  Returns ``(code, t_capture,
+    nis, sel)``: code 0 accepted (``sel`` the hypothesis in use after it), 1 gated out
+    (``x``, ``P``, ``xb`` propagated), 2 the filter (re)initialises (nothing changed: the
+    caller does it)."""
+    c, r = kc[0], kc[2]
+    t_cap = t_stamp - off[sel]
+    if not initialised or not t_cap - t_last <= kc[5]:
+        return 2, t_cap, math.nan, sel
+    ux = _tilt_at_nb(tt, ua, t_cap, 0)
+    uy = _tilt_at_nb(tt, ua, t_cap, 1)
+    zs0, zs1 = zx + c * ux, zy + c * uy
+    p0, v0, p1, v1 = x[0, 0], x[0, 1], x[1, 0], x[1, 1]
+    if t_cap > t_meas:
+        p0, v0, p1, v1 = _mean_nb(tt, ua, kc[1], p0, v0, p1, v1, t_meas, t_cap)
+    dt = t_cap - t_meas
+    if dt > 0:
+        for i in range(2):
+            q = _psd_nb(kc, x[i, 1])
+            a, b, cc = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
+            b1 = b + dt * cc + q * dt * dt / 2.0
+            P[i, 0, 0] = a + dt * (2.0 * b + dt * cc) + q * math.pow(dt, 3.0) / 3.0
+            P[i, 0, 1] = b1
+            P[i, 1, 0] = b1
+            P[i, 1, 1] = cc + q * dt
+    nb = off.shape[0]
+    if nb > 1:
+        _bank_propagate_nb(tt, ua, off, t_bank, t_stamp, xb, kc[1])
+    nu0, nu1 = zs0 - p0, zs1 - p1
+    S0, S1 = P[0, 0, 0] + r, P[1, 0, 0] + r
+    ls = kc[4]
+    e0, e1 = ls * v0, ls * v1
+    g0, g1 = S0 + e0 * e0, S1 + e1 * e1
+    nis = 0.0 + nu0 * nu0 / g0 + nu1 * nu1 / g1
+    x[0, 0], x[0, 1], x[1, 0], x[1, 1] = p0, v0, p1, v1
+    if nis > kc[3]:
+        return 1, t_cap, nis, sel
+    best = sel
+    if nb > 1:  # the same gain for every hypothesis (the prior P), before P's update
+        best = _bank_update_nb(tt, ua, off, t_stamp, xb, zx, zy, c, S0, S1,
+                               P[0, 0, 0] / S0, P[0, 1, 0] / S0, P[1, 0, 0] / S1,
+                               P[1, 1, 0] / S1, kc[9], score)
+    for i in range(2):
+        si = S0 if i == 0 else S1
+        nu = nu0 if i == 0 else nu1
+        a, b, cc = P[i, 0, 0], P[i, 0, 1], P[i, 1, 1]
+        x[i, 0] = x[i, 0] + a / si * nu
+        x[i, 1] = x[i, 1] + b / si * nu
+        b1 = b * r / si
+        P[i, 0, 0] = a * r / si
+        P[i, 0, 1] = b1
+        P[i, 1, 0] = b1
+        P[i, 1, 1] = cc - b * b / si
+    if best != sel and score[sel] - score[best] > kc[10]:
+        x[:, :] = xb[best]
+        return 0, t_cap, nis, best
+    return 0, t_cap, nis, sel
+
+
+@numba.njit(cache=True)
+def _predict_nb(tt, ua, x, P, kc, t, t_meas, out):  # pragma: no cover - compiled
+    """:meth:`BallEstimator._states_at` and ``_unshift_list`` at ``t`` into ``out`` (12,):
+    position, velocity, position std, encoder tilt (alpha, beta), the filter's own
+    position and velocity, each (x, y)."""
+    c = kc[0]
+    p0, v0, p1, v1 = x[0, 0], x[0, 1], x[1, 0], x[1, 1]
+    if t > t_meas:
+        p0, v0, p1, v1 = _mean_nb(tt, ua, kc[1], p0, v0, p1, v1, t_meas, t)
+    dt = t - t_meas
+    for i in range(2):
+        a = P[i, 0, 0]
+        if dt > 0:
+            q = _psd_nb(kc, x[i, 1])
+            a = a + dt * (2.0 * P[i, 0, 1] + dt * P[i, 1, 1]) + q * math.pow(dt, 3.0) / 3.0
+        out[4 + i] = math.sqrt(a)
+    ux = _tilt_at_nb(tt, ua, t, 0)
+    uy = _tilt_at_nb(tt, ua, t, 1)
+    dux = _rate_at_nb(tt, ua, t, 0)
+    duy = _rate_at_nb(tt, ua, t, 1)
+    out[0], out[1] = p0 - c * ux, p1 - c * uy
+    out[2], out[3] = v0 - c * dux, v1 - c * duy
+    out[6], out[7] = -uy, ux
+    out[8], out[9], out[10], out[11] = p0, p1, v0, v1

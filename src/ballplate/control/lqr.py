@@ -7,6 +7,7 @@ import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from ballplate.control.design import axis_to_tilt, inner_time_constant, tilt_to_axis
@@ -159,11 +160,48 @@ class LQRController:
         self.rate = params.limits.tilt_rate_max * params.camera.period
         self.reset()
 
+    compiled = True
+    """Run :meth:`update` as one compiled call (:func:`_lqr_step_nb`, the same bits);
+    False: the Python reference."""
+
     def reset(self) -> None:
-        self.z = [0.0, 0.0]
-        self.u = [0.0, 0.0]
+        self._st = np.zeros(4)  # the integrals z (x, y), m s, and the last outputs u, rad
+
+    @property
+    def z(self) -> list[float]:
+        """Integrated position error per axis (x, y), m s."""
+        return self._st[0:2].tolist()
+
+    @z.setter
+    def z(self, value) -> None:
+        self._st[0:2] = value
+
+    @property
+    def u(self) -> list[float]:
+        """The last axis tilt commands (u_x, u_y), rad."""
+        return self._st[2:4].tolist()
+
+    @u.setter
+    def u(self, value) -> None:
+        self._st[2:4] = value
 
     def update(self, t: float, estimate: Estimate, reference: RefPoint) -> np.ndarray:
+        if self.compiled:
+            sp = estimate.model_position if estimate.model_position is not None else (
+                estimate.position)
+            sv = estimate.model_velocity if estimate.model_velocity is not None else (
+                estimate.velocity)
+            ux, uy = _lqr_step_nb(
+                self.K, self._st, self.design.dt, self.k, self.c, self.lim, self.rate,
+                self.integral_band, self.rest_smooth_time, *_two(sp), *_two(sv),
+                *tilt_to_axis(estimate.tilt), *_two(reference.position),
+                *_two(reference.velocity), *_two(reference.acceleration))
+            return axis_to_tilt(ux, uy)
+        return self._update_python(estimate, reference)
+
+    def _update_python(self, estimate: Estimate, reference: RefPoint) -> np.ndarray:
+        """:meth:`update` in Python, the reference of the compiled step."""
+        z, uu = self.z, self.u
         K = self.K
         dt = self.design.dt
         th = tilt_to_axis(estimate.tilt)
@@ -184,13 +222,54 @@ class LQRController:
             # nor while the reference moves with the error outside integral_band
             still = float(reference.velocity[i]) == 0.0
             if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < self.integral_band):
-                self.z[i] += dt * ep
+                z[i] += dt * ep
             if (self.rest_smooth_time > 0.0 and still and float(reference.acceleration[i]) == 0.0
                     and abs(ep) < self.integral_band):
                 # at rest near the target: the law's frame-to-frame noise low-passed
-                u = self.u[i] + dt / (self.rest_smooth_time + dt) * (u - self.u[i])
-            self.u[i] = u
+                u = uu[i] + dt / (self.rest_smooth_time + dt) * (u - uu[i])
+            uu[i] = u
             out[i] = u
+        self.z, self.u = z, uu
         return axis_to_tilt(out[0], out[1])
+
+
+def _two(v) -> tuple[float, float]:
+    """The two floats of a length-2 array or sequence."""
+    if isinstance(v, np.ndarray):
+        return tuple(v.tolist())
+    return float(v[0]), float(v[1])
+
+
+@numba.njit(cache=True)
+def _lqr_axis_nb(K, st, i, dt, k, c, lim, rate, band, rest, sp, sv, th, rp, rv, ra
+                 ):  # pragma: no cover - compiled
+    """Axis ``i`` of :meth:`LQRController._update_python`, in its order (the same bits):
+    ``st`` holds the integrals and the last outputs, updated in place."""
+    uff = ra / k
+    ep = sp - rp - c * uff
+    ev = sv - rv
+    v = uff - (K[0] * ep + K[1] * ev + K[2] * (th - uff) + K[3] * st[i])
+    u_prev = st[2 + i]
+    lo, hi = u_prev - rate, u_prev + rate
+    u = lo if lo > v else v  # Python's max(v, lo), then min(., hi)
+    u = hi if hi < u else u
+    u = -lim if -lim > u else u
+    u = lim if lim < u else u
+    still = rv == 0.0
+    if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < band):
+        st[i] += dt * ep
+    if rest > 0.0 and still and ra == 0.0 and abs(ep) < band:
+        u = u_prev + dt / (rest + dt) * (u - u_prev)
+    st[2 + i] = u
+    return u
+
+
+@numba.njit(cache=True)
+def _lqr_step_nb(K, st, dt, k, c, lim, rate, band, rest, sp0, sp1, sv0, sv1, th0, th1,
+                 rp0, rp1, rv0, rv1, ra0, ra1):  # pragma: no cover - compiled
+    """Both axes of :meth:`LQRController.update`: the axis tilts (u_x, u_y), rad."""
+    ux = _lqr_axis_nb(K, st, 0, dt, k, c, lim, rate, band, rest, sp0, sv0, th0, rp0, rv0, ra0)
+    uy = _lqr_axis_nb(K, st, 1, dt, k, c, lim, rate, band, rest, sp1, sv1, th1, rp1, rv1, ra1)
+    return ux, uy
 
 
