@@ -193,9 +193,9 @@ class LQRController:
                 estimate.velocity)
             ux, uy = _lqr_step_nb(
                 self.K, self._st, self.design.dt, self.k, self.c, self.lim, self.rate,
-                self.integral_band, self.rest_smooth_time, *_two(sp), *_two(sv),
-                *tilt_to_axis(estimate.tilt), *_two(reference.position),
-                *_two(reference.velocity), *_two(reference.acceleration))
+                self.integral_band, self.rest_smooth_time, _seq(sp), _seq(sv),
+                _seq(estimate.tilt), _seq(reference.position), _seq(reference.velocity),
+                _seq(reference.acceleration))
             return axis_to_tilt(ux, uy)
         return self._update_python(estimate, reference)
 
@@ -233,10 +233,11 @@ class LQRController:
         return axis_to_tilt(out[0], out[1])
 
 
-def _two(v) -> tuple[float, float]:
-    """The two floats of a length-2 array or sequence."""
-    if isinstance(v, np.ndarray):
-        return tuple(v.tolist())
+def _seq(v):
+    """``v`` itself when it is a float array (what the estimator and the references give),
+    else its two values as a tuple of floats (one compiled signature for any sequence)."""
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return v
     return float(v[0]), float(v[1])
 
 
@@ -265,11 +266,15 @@ def _lqr_axis_nb(K, st, i, dt, k, c, lim, rate, band, rest, sp, sv, th, rp, rv, 
 
 
 @numba.njit(cache=True)
-def _lqr_step_nb(K, st, dt, k, c, lim, rate, band, rest, sp0, sp1, sv0, sv1, th0, th1,
-                 rp0, rp1, rv0, rv1, ra0, ra1):  # pragma: no cover - compiled
-    """Both axes of :meth:`LQRController.update`: the axis tilts (u_x, u_y), rad."""
-    ux = _lqr_axis_nb(K, st, 0, dt, k, c, lim, rate, band, rest, sp0, sv0, th0, rp0, rv0, ra0)
-    uy = _lqr_axis_nb(K, st, 1, dt, k, c, lim, rate, band, rest, sp1, sv1, th1, rp1, rv1, ra1)
+def _lqr_step_nb(K, st, dt, k, c, lim, rate, band, rest, sp, sv, tilt, rp, rv, ra
+                 ):  # pragma: no cover - compiled
+    """Both axes of :meth:`LQRController.update` on the estimate's (shifted) position and
+    velocity, its tilt (alpha, beta) and the reference's position, velocity and
+    acceleration (pairs): the axis tilts (u_x, u_y), rad."""
+    ux = _lqr_axis_nb(K, st, 0, dt, k, c, lim, rate, band, rest, sp[0], sv[0], tilt[1],
+                      rp[0], rv[0], ra[0])
+    uy = _lqr_axis_nb(K, st, 1, dt, k, c, lim, rate, band, rest, sp[1], sv[1], -tilt[0],
+                      rp[1], rv[1], ra[1])
     return ux, uy
 
 
