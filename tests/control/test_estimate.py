@@ -302,12 +302,13 @@ def test_the_compiled_latency_bank_propagation_matches_the_tilt_integrals():
         assert np.abs(got - est._xb).max() > 1e-6  # the hypotheses did move
 
 
-def _drive(compiled: bool, seed: int, config: EstimatorConfig | None = None) -> list:
+def _drive(compiled: bool, seed: int, config: EstimatorConfig | None = None,
+           history: float = 1.0) -> list:
     """A 12 s run of the estimator on a ball under a random-walk tilt, located 20 ms later
     than the filter believes, with outliers, a 0.8 s gap (lost, then re-initialised), a
     jump (reacquired) and repeated encoder stamps; everything it outputs and holds, frame
     by frame."""
-    est = BallEstimator(P, config)
+    est = BallEstimator(P, config, history=history)
     est.compiled = compiled
     rng = np.random.default_rng(seed)
     pos, vel, tilt = np.array([0.02, -0.01]), np.zeros(2), np.zeros(2)
@@ -337,15 +338,16 @@ def _drive(compiled: bool, seed: int, config: EstimatorConfig | None = None) -> 
     return out
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(("seed", "history"), [(0, 1.0), (1, 1.0), (2, 3.0)])
 @pytest.mark.parametrize("span", [0.05, 0.0])
-def test_the_compiled_filter_is_the_python_filter_bit_for_bit(seed, span):
+def test_the_compiled_filter_is_the_python_filter_bit_for_bit(seed, history, span):
     """``BallEstimator.compiled`` (one compiled call per update, estimate and predict on
     the arrays it owns) gives the same bits as the Python methods, frame by frame, through
     gated outliers, a restart on a jumped path, a loss and re-initialisation, latency
-    switches of the bank, repeated tilt stamps and the history's trimming."""
+    switches of the bank, repeated tilt stamps and the history's trimming (its arrays
+    compacted at 1 s of history, grown at 3 s)."""
     cfg = EstimatorConfig(latency_span=span)
-    fast, ref = _drive(True, seed, cfg), _drive(False, seed, cfg)
+    fast, ref = _drive(True, seed, cfg, history), _drive(False, seed, cfg, history)
     assert fast == ref
     last = ref[-1]
     assert last[-3] > 0 and last[-2] > 0  # outliers were gated out, a path reacquired

@@ -255,6 +255,7 @@ class BallEstimator:
         self._htt = np.zeros(64)
         self._hua = np.zeros((64, 2))
         self._h0 = self._hn = 0
+        self._hv = (self._htt[0:0], self._hua[0:0])  # views of the live samples
         self.t_meas = -math.inf
         self.t_last_accept = -math.inf
         self.x = np.zeros((2, 2))
@@ -333,6 +334,7 @@ class BallEstimator:
             del self._tt[:4]
             del self._ua[:4]
             self._h0 += 4
+        self._hv = (self._htt[self._h0:self._hn], self._hua[self._h0:self._hn])
 
     def tilt_at(self, t: float) -> np.ndarray:
         """Encoder tilt (alpha, beta) at ``t`` by linear interpolation (held beyond the ends)."""
@@ -445,10 +447,10 @@ class BallEstimator:
         if not (math.isfinite(zx) and math.isfinite(zy)):
             return False
         t_stamp = float(t_capture)
-        h0, hn = self._h0, self._hn
-        if self.compiled and hn > h0:  # one compiled call but for a (re)initialisation
+        tt, ua = self._hv
+        if self.compiled and len(tt):  # one compiled call but for a (re)initialisation
             code, t_cap, nis, sel = _update_nb(
-                self._htt[h0:hn], self._hua[h0:hn], self._offsets, self.x, self.P, self._xb,
+                tt, ua, self._offsets, self.x, self.P, self._xb,
                 self._score, self._kc, t_stamp, zx, zy, self.t_meas, self.t_last_accept,
                 self.initialised, self._sel, self._t_stamp)
             if code != 2:
@@ -689,11 +691,10 @@ class BallEstimator:
         """Predicted position (2,), velocity (2,) and position std (2,) at ``t``, no update."""
         if not self.initialised:
             return np.zeros(2), np.zeros(2), np.full(2, np.inf)
-        h0, hn = self._h0, self._hn
-        if self.compiled and hn > h0:
+        tt, ua = self._hv
+        if self.compiled and len(tt):
             out = np.empty(12)
-            _predict_nb(self._htt[h0:hn], self._hua[h0:hn], self.x, self.P, self._kc,
-                        float(t), self.t_meas, out)
+            _predict_nb(tt, ua, self.x, self.P, self._kc, float(t), self.t_meas, out)
             return out[0:2], out[2:4], out[4:6]
         x, P = self._states_at(t)
         return (*self._unshift_list(x, t)[:2],
@@ -713,11 +714,10 @@ class BallEstimator:
 
     def estimate(self, t: float) -> Estimate:
         """The estimate predicted to ``t`` (the time the next command acts)."""
-        h0, hn = self._h0, self._hn
-        if self.compiled and self.initialised and hn > h0:
+        tt, ua = self._hv
+        if self.compiled and self.initialised and len(tt):
             out = np.empty(12)
-            _predict_nb(self._htt[h0:hn], self._hua[h0:hn], self.x, self.P, self._kc,
-                        float(t), self.t_meas, out)
+            _predict_nb(tt, ua, self.x, self.P, self._kc, float(t), self.t_meas, out)
             return Estimate(
                 t=float(t), position=out[0:2], velocity=out[2:4], std=out[4:6],
                 tilt=out[6:8], measured=self.measured.copy(), fresh=self.fresh,
