@@ -315,6 +315,7 @@ class BallEstimator:
             self._ua[-1] = (a, b)
             self._hua[n - 1, 0] = a
             self._hua[n - 1, 1] = b
+            self._hv = (self._htt[self._h0:n], self._hua[self._h0:n])  # (a copy's too)
             return
         if n == len(self._htt):  # full: move the live samples to the front, or grow
             h0 = self._h0
