@@ -375,3 +375,25 @@ def test_ctrl_c_in_the_last_frame_is_not_lost():
     with pytest.raises(KeyboardInterrupt):
         loop.run(Step((0, 0), (0.02, 0.01), 1.0), 0.2)
     assert loop.rows == n
+
+
+@pytest.mark.parametrize("latency", [0.03, 0.06])
+def test_the_compiled_estimator_and_lqr_give_the_python_loop_bit_for_bit(latency):
+    """The fast path with the estimator's and the LQR's compiled steps logs the same bits,
+    every column of every frame, as with their Python methods (``compiled = False``), on
+    the believed plant and on one whose camera is 30 ms later than believed (the latency
+    bank switches)."""
+    truth = P.with_values({"camera.latency": latency})
+    runs = []
+    for compiled in (True, False):
+        rig = SimulatedRig.mismatched(P, truth, seed=4, ball_pos=(0.04, -0.02), render=False)
+        ctl = make_controller("default", P)
+        est = BallEstimator(P)
+        ctl.compiled = est.compiled = compiled
+        loop = Loop(rig, rig, ctl, TruthLocator(seed=4), P, estimator=est)
+        move = Step((0.04, -0.02), (-0.03, 0.03), smooth_time=ctl.step_smooth_time)
+        r = loop.run(move, duration=4.0)
+        runs.append(({k: r[k].tobytes() for k in r.names}, r.status, est.n_latency_switches))
+    assert runs[0] == runs[1]
+    assert runs[0][1] == "ok"
+    assert (runs[0][2] > 0) == (latency > P.camera.latency)
