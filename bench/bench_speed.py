@@ -11,7 +11,9 @@ run (``bench/bench_mujoco.py``) stands beside ours where there is one.
 
 Each figure is the median of 3 (after a warm-up run; the 600 s run once),
 simulated s per wall s with simulated s per CPU s (``time.process_time``) in
-brackets: on a shared machine the CPU figure is the steadier one.  The load
+brackets: on a shared machine the CPU figure is the steadier one.  The loop rows also
+give the real-time factor of the median frame (camera period / median ``Loop.step``
+wall time), the steadiest under load.  The load
 average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
 ``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
 ``rollout``, ``batch``, ``parallel``, ``simulate``).
@@ -46,8 +48,12 @@ def _timed(fn) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
-def loop_speed(vision: bool, duration: float = 8.0) -> tuple[float, float]:
-    """(sim s per wall s, per CPU s) of Loop.run, a 50 mm step, camera in the loop or not."""
+def loop_speed(vision: bool, duration: float = 8.0) -> tuple[float, float, float]:
+    """(sim s per wall s, per CPU s, camera period per median frame) of Loop.run, a 50 mm
+    step, camera in the loop or not.  The third figure is the real-time factor of the
+    median ``Loop.step`` (wall clock per frame): on a loaded machine the run's wall and CPU
+    times carry the other processes' preemptions and cache misses, the median frame
+    mostly not."""
     from ballplate.control.estimate import BallEstimator
     from ballplate.control.reference import Step
     from ballplate.control.registry import make_controller
@@ -64,11 +70,22 @@ def loop_speed(vision: bool, duration: float = 8.0) -> tuple[float, float]:
         locator = VisionLocator(camera, params) if vision else TruthLocator(seed=rep)
         loop = Loop(rig, rig, make_controller("default", params), locator, params,
                     estimator=BallEstimator(params))
+        frames: list[int] = []
+        step, clock = loop.step, time.perf_counter_ns
+
+        def timed_step(*args, step=step, frames=frames, clock=clock):
+            t = clock()
+            row = step(*args)
+            frames.append(clock() - t)
+            return row
+
+        loop.step = timed_step
         wall, cpu = _timed(lambda loop=loop: loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0),
                                                       duration))
         if rep:  # the first run warms the JIT and the caches
-            runs.append((duration / wall, duration / cpu))
-    return _median(runs)
+            runs.append((duration / wall, duration / cpu,
+                         params.camera.period / (statistics.median(frames) * 1e-9)))
+    return (*_median(runs), statistics.median(r[2] for r in runs))
 
 
 def _pd(out: np.ndarray) -> tuple[float, float]:
@@ -155,8 +172,11 @@ def _load() -> str:
     return f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "-"
 
 
-def _x(fig: tuple[float, float] | None, unit: str = "x") -> str:
-    return "not installed" if fig is None else f"{fig[0]:,.0f}{unit} ({fig[1]:,.0f}{unit})"
+def _x(fig: tuple[float, ...] | None, unit: str = "x") -> str:
+    if fig is None:
+        return "not installed"
+    frame = f"; median frame {fig[2]:,.0f}{unit}" if len(fig) > 2 else ""
+    return f"{fig[0]:,.0f}{unit} ({fig[1]:,.0f}{unit}{frame})"
 
 
 ROWS = ("parallel", "camera", "fast", "rollout", "batch", "simulate")
@@ -199,7 +219,8 @@ def main(only: str | None = None) -> None:
         rows.append(("`ballplate simulate --duration 600` (camera in the loop, drift watch), "
                      "fresh process: wall s (CPU s), one run", f"{wall:.1f} s ({cpu:.1f} s)",
                      "< 10 s", "-", _load(), wall < 10.0))
-    print("(simulated s per wall s, per CPU s in brackets; median of 3; MuJoCo: "
+    print("(simulated s per wall s, per CPU s in brackets (loop rows: and the median frame's "
+          "real-time factor); median of 3; MuJoCo: "
           f"bench/bench_mujoco.py, semi-implicit Euler, one thread, load {load_mj} when "
           f"it ran: one rollout {_x(mj_one)}, 1000 together {_x(mj_batch, '')})")
     head = ("what was measured", "figure (median)", "target", "MuJoCo", "load", "met")
