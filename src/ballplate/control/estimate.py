@@ -246,6 +246,24 @@ class BallEstimator:
     reference: False forces them; a (re)initialisation and a restart on a gated-out path
     always run in Python)."""
 
+    @property
+    def x(self) -> np.ndarray:
+        """(2, 2) the filter's mean per axis, ``[s, v]`` (m, m/s), at :attr:`t_meas`."""
+        return self._x
+
+    @x.setter
+    def x(self, value) -> None:
+        self._x = np.array(value, dtype=np.float64, order="C")  # owned: updated in place
+
+    @property
+    def P(self) -> np.ndarray:  # noqa: N802 - the covariance's usual name
+        """(2, 2, 2) the filter's covariance per axis at :attr:`t_meas`."""
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:  # noqa: N802
+        self._P = np.array(value, dtype=np.float64, order="C")
+
     # ---- state --------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything: the next measurement initialises the filter."""
