@@ -216,3 +216,37 @@ def test_compiled_frame_geometry_equals_the_numpy_geometry():
         ball = None if k % 10 == 9 else pos
         assert np.array_equal(ren.render(tilt, ball, ball_vel=vel),
                               ref.render(tilt, ball, ball_vel=vel))
+
+
+def test_pixels_inside_the_plate_edge_skip_their_division_and_stay_the_same():
+    """Pixels a pixel's worth inside the plate's edge are drawn as the plate's full grey
+    without their plate coordinates (the edge ramp is exactly 1 there); the reference
+    computes every pixel's.  The same pixels on full frames and on windows, over tilts,
+    moved cameras (the plate's image at odd angles, partly out of view), balls, blur,
+    lighting and occluders."""
+    from ballplate.model.dynamics import plate_rotation
+    from ballplate.vision.drift import DriftWatch
+
+    p = RigParams()
+    base = Camera.from_params(p)
+    rng = np.random.default_rng(11)
+    for k in range(80):
+        cam = base if k % 4 else base.moved(plate_rotation(rng.uniform(-0.12, 0.12, 2)),
+                                            rng.uniform(-0.06, 0.06, 3))
+        fast, ref = Renderer(cam, p, seed=k), Renderer(cam, p, seed=k)
+        ref._inner_plate = False
+        tilt = rng.uniform(-0.2, 0.2, 2)
+        pos = None if k % 9 == 4 else rng.uniform(-0.14, 0.14, 2)
+        kw = {"ball_vel": rng.uniform(-1.0, 1.0, 2) * (0.0, 0.5, 3.0)[k % 3],
+              "lighting": float(rng.uniform(0.7, 1.3))}
+        if k % 5 == 0:
+            u0, v0 = rng.uniform(0, 500, 2)
+            kw["occluder"] = (u0, v0, u0 + 80.5, v0 + 60.25)
+        if k % 2:
+            assert np.array_equal(fast.render(tilt, pos, **kw), ref.render(tilt, pos, **kw))
+        else:
+            rois = DriftWatch(p).windows(cam, tilt) + [(int(rng.integers(0, 560)),
+                                                         int(rng.integers(0, 400)), 72, 72)]
+            for a, b in zip(fast.render_windows(tilt, pos, rois=rois, **kw),
+                            ref.render_windows(tilt, pos, rois=rois, **kw), strict=True):
+                assert np.array_equal(a, b)

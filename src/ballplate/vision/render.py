@@ -113,24 +113,66 @@ def _span(lo, hi, x0, w):  # pragma: no cover - compiled
     return max(int(math.ceil(lo)) - x0, 0), min(int(math.floor(hi)) - x0 + 1, w)
 
 
+@numba.njit(cache=True, inline="always")
+def _inner_span(Hinv, v, x0, w, inner):  # pragma: no cover - compiled
+    """Columns ``j`` (first, last + 1) of a row of ``w`` pixels from ``x0`` (row ``v``)
+    whose plate coordinates lie in the square of half-side ``inner`` (m): there the plate's
+    coverage ramp is exactly 1.  Empty when ``inner`` is not positive or the homography's
+    denominator changes sign along the row."""
+    if not inner > 0.0:
+        return 0, 0
+    b0 = Hinv[0, 1] * v + Hinv[0, 2]
+    b1 = Hinv[1, 1] * v + Hinv[1, 2]
+    d = Hinv[2, 1] * v + Hinv[2, 2]
+    a0, a1, c = Hinv[0, 0], Hinv[1, 0], Hinv[2, 0]
+    pa, pb = c * x0 + d, c * (x0 + w - 1) + d
+    if pa > 0.0 and pb > 0.0:
+        s = 1.0
+    elif pa < 0.0 and pb < 0.0:
+        s = -1.0
+    else:
+        return 0, 0
+    lo, hi = -np.inf, np.inf
+    # |x| <= inner and |y| <= inner with x = (a0 u + b0) / (c u + d), y alike, the
+    # denominator of sign s: four inequalities A u + B <= 0
+    for k in range(4):
+        a, b = (a0, b0) if k < 2 else (a1, b1)
+        sg = 1.0 if k % 2 == 0 else -1.0
+        A = s * (sg * a - inner * c)
+        B = s * (sg * b - inner * d)
+        if A > 0.0:
+            hi = min(hi, -B / A)
+        elif A < 0.0:
+            lo = max(lo, -B / A)
+        elif B > 0.0:
+            return 0, 0
+    if not lo <= hi:
+        return 0, 0
+    # 1e-6 px inside the bounds: their round-off is ~1e-13 px
+    j0 = max(int(math.ceil(max(lo, x0 - 1.0) + 1e-6)) - x0, 0)
+    j1 = min(int(math.floor(min(hi, x0 + w + 0.0) - 1e-6)) - x0 + 1, w)
+    return (j0, j1) if j1 > j0 else (0, 0)
+
+
 @numba.njit(cache=True, fastmath=False, error_model="numpy")
 def _kernel(
     out, x0, y0, Hinv, half_width, plate_val, floor_val, edge_scale,
     mk_xy, mk_r, mk_val, mk_box,
     conics, centres, rb, cc, ainv, light, ball_peak, ambient, diffuse, ball_box, sboxes,
-    occ, occ_val, noise, oy, ox, sigma, gain,
+    occ, occ_val, noise, oy, ox, sigma, gain, inner,
 ):  # pragma: no cover - compiled
     """One patch, row by row: the plate and markers of every pixel, then each blur sample
     of the ball over the row's span of its outline box (a branch-free loop over the
     pixels, the samples in order: the same sums as pixel by pixel), then occluder,
-    lighting, noise and rounding."""
+    lighting, noise and rounding.  Pixels whose plate coordinates lie in the square of
+    half-side ``inner`` (m; :func:`_inner_span`, ``inner`` a pixel's worth of the ramp
+    inside the plate's edge) are the plate's full grey without their division: the ramp is
+    exactly 1 there (``inner`` <= 0: every pixel computed, the reference)."""
     h, w = out.shape
     nk = conics.shape[0]
     nmk = mk_xy.shape[0]
     act = np.empty(nmk, np.int64)  # the markers whose box spans this row, in order
     row = np.empty(w)  # the row's grey values before noise
-    xs = np.empty(w)  # the row's pixels on the plate plane, m
-    ys = np.empty(w)
     acc = np.empty(w)  # the ball's coverage-weighted shading minus the background, summed
     rx = np.empty(w)  # the pixel rays (ainv (u, v, 1)) and their squared length
     ry = np.empty(w)
@@ -145,6 +187,7 @@ def _kernel(
         oc[k, 2] = cc[2] - centres[k, 2]
         oc[k, 3] = oc[k, 0] * oc[k, 0] + oc[k, 1] * oc[k, 1] + oc[k, 2] * oc[k, 2] - rb * rb
     l0, l1, l2 = light[0], light[1], light[2]
+    full = floor_val + (plate_val - floor_val) * 1.0  # the plate where its ramp is 1
     for i in range(h):
         v = y0 + i
         na = 0
@@ -152,28 +195,35 @@ def _kernel(
             if mk_box[k, 1] <= v <= mk_box[k, 3]:
                 act[na] = k
                 na += 1
-        for jj in range(w):
-            j = np.uintp(jj)  # unsigned: no negative-index wrap, the loops vectorise
-            u = x0 + jj
-            # plate plane coordinates of this pixel (image -> plate homography)
-            px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
-            py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
-            pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
-            x = px / pw
-            y = py / pw
-            xs[j] = x
-            ys[j] = y
-            sd = max(abs(x), abs(y)) - half_width
-            c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
-            row[j] = floor_val + (plate_val - floor_val) * c
+        i0, i1 = _inner_span(Hinv, v, x0, w, inner)
+        for part in range(2):
+            p0, p1 = (0, i0) if part == 0 else (i1, w)
+            for jj in range(p0, p1):
+                j = np.uintp(jj)  # unsigned: no negative-index wrap, the loops vectorise
+                u = x0 + jj
+                # plate plane coordinates of this pixel (image -> plate homography)
+                px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
+                py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
+                pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
+                x = px / pw
+                y = py / pw
+                sd = max(abs(x), abs(y)) - half_width
+                c = min(max(0.5 - sd * edge_scale, 0.0), 1.0)
+                row[j] = floor_val + (plate_val - floor_val) * c
+        for jj in range(i0, i1):
+            row[np.uintp(jj)] = full
         for kk in range(na):  # the markers in order, each over its box's span of the row
             k = act[kk]
             m0, m1 = _span(mk_box[k, 0], mk_box[k, 2], x0, w)
             mx, my = mk_xy[k, 0], mk_xy[k, 1]
             for jj in range(m0, m1):
                 j = np.uintp(jj)
-                dx = xs[j] - mx
-                dy = ys[j] - my
+                u = x0 + jj
+                px = Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]
+                py = Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]
+                pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
+                dx = px / pw - mx
+                dy = py / pw - my
                 dist = math.sqrt(dx * dx + dy * dy) - mk_r
                 c = min(max(0.5 - dist * edge_scale, 0.0), 1.0)
                 val = row[j]
@@ -229,16 +279,19 @@ def _kernel(
                 row[j] = row[j] + acc[j] / nk
         # the occluder's cover of this row (cy below, the same for every pixel of it)
         occ_row = occ[2] > occ[0] and min(v + 0.5, occ[3]) - max(v - 0.5, occ[1]) > 0.0
-        for jj in range(w):
-            j = np.uintp(jj)
-            u = x0 + jj
-            val = row[j]
-            if occ_row:
+        if occ_row:
+            for jj in range(w):
+                u = x0 + jj
+                val = row[jj]
                 cx = min(u + 0.5, occ[2]) - max(u - 0.5, occ[0])
                 cy = min(v + 0.5, occ[3]) - max(v - 0.5, occ[1])
                 if cx > 0.0 and cy > 0.0:
-                    val = val + (occ_val - val) * min(cx, 1.0) * min(cy, 1.0)
-            val = val * gain + sigma * noise[oy + v, ox + u]
+                    row[jj] = val + (occ_val - val) * min(cx, 1.0) * min(cy, 1.0)
+        nrow = noise[oy + v]  # the row's noise from column ox + x0 on
+        base = ox + x0
+        for jj in range(w):
+            j = np.uintp(jj)
+            val = row[j] * gain + sigma * nrow[np.uintp(base + jj)]
             r = math.floor(val + 0.5)
             r = min(max(r, 0.0), 255.0)
             out[i, j] = np.uint8(r)
@@ -466,6 +519,9 @@ class Renderer:
     # the frame's geometry (plate pose, homography, blur samples) in one compiled call
     # (False: in numpy, the reference the tests compare with; the same pixels)
     _compiled_geometry = True
+    # pixels well inside the plate's edge drawn without their plate coordinates (False:
+    # every pixel's computed, the reference the tests compare with; the same pixels)
+    _inner_plate = True
 
     def __init__(
         self,
@@ -678,16 +734,20 @@ class Renderer:
         if not self._sample_boxes:  # the reference: every sample tested on the union box
             sboxes = np.tile(ball_box, (len(sboxes), 1))
         occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
+        hw = float(self.params.plate.half_width)
+        # a pixel's worth of the edge ramp inside the plate's edge: within it, no division
+        inner = hw - 1.0 / edge_scale if self._inner_plate and edge_scale > 0.0 else 0.0
         outs = []
         for x0, y0, w, h in boxes:
             out = np.empty((h, w), dtype=np.uint8)
             _kernel(
-                out, x0, y0, Hinv, float(self.params.plate.half_width),
+                out, x0, y0, Hinv, hw,
                 st.plate_grey * ls, st.floor_grey, edge_scale,
                 _MARKERS_C, st.marker_radius, st.marker_grey * ls,
                 mk_box, conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv,
                 self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
                 occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
+                inner,
             )
             outs.append(out)
         return outs
