@@ -295,3 +295,27 @@ def test_markers_expected_near_the_ball_are_not_searched_and_the_rest_unchanged(
         every[near] = np.nan
         assert np.array_equal(got, every, equal_nan=True)
         assert np.isnan(got).any() == bool(near.any())
+
+
+def test_compiled_search_squares_are_python_rounded_squares():
+    """drift._squares (one compiled call) against the per-marker Python squares
+    (``round`` half to even, clipped to the sensor), ties, edges, NaN and far pixels
+    included (the reused canvas is exercised by the windows test above: its later frames
+    are pasted over the earlier ones')."""
+    from ballplate.vision.drift import _squares
+
+    rng = np.random.default_rng(4)
+    uv = np.concatenate([rng.uniform(-80, 720, (400, 2)), rng.integers(-60, 700, (100, 2)) + 0.5,
+                         [[np.nan, 3.0], [np.inf, 2.0], [1e12, 5.0], [-1e12, 5.0]]])
+    w, h, s = 640, 480, 40
+    got = _squares(uv, s, w, h)
+    for (eu, ev), (x0, y0, x1, y1) in zip(uv.tolist(), got.tolist(), strict=True):
+        if not (math.isfinite(eu) and math.isfinite(ev)):
+            assert x1 <= x0
+            continue
+        want = (max(round(eu) - s, 0), max(round(ev) - s, 0), min(round(eu) + s + 1, w),
+                min(round(ev) + s + 1, h))
+        if want[2] <= want[0] or want[3] <= want[1]:
+            assert x1 <= x0 or y1 <= y0
+        else:
+            assert (x0, y0, x1, y1) == want

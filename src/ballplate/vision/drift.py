@@ -119,6 +119,47 @@ def _marker_pixels(M, mk, a, b, h):  # pragma: no cover - compiled
     return W, uv
 
 
+@numba.njit(cache=True)
+def _squares(uv, s, w, h):  # pragma: no cover - compiled
+    """Squares ``(x0, y0, x1, y1)`` (n, 4) px of half-side ``s`` around pixels ``uv`` (n, 2)
+    rounded half to even (Python's ``round``, numpy's), clipped to the ``w`` x ``h``
+    sensor: the search squares of :func:`~ballplate.vision.detect.detect_markers`.  A
+    pixel that is not finite (or beyond 1e9 px) gives an empty square (zeros)."""
+    n = uv.shape[0]
+    out = np.zeros((n, 4), np.int64)
+    for k in range(n):
+        eu, ev = uv[k, 0], uv[k, 1]
+        if not (abs(eu) <= 1e9 and abs(ev) <= 1e9):
+            continue
+        cu, cv = int(np.rint(eu)), int(np.rint(ev))
+        out[k, 0], out[k, 1] = max(cu - s, 0), max(cv - s, 0)
+        out[k, 2], out[k, 3] = min(cu + s + 1, w), min(cv + s + 1, h)
+    return out
+
+
+@numba.njit(cache=True)
+def _outside_windows(sq, rects):  # pragma: no cover - compiled
+    """For each non-empty square ``(x0, y0, x1, y1)`` of ``sq`` (n, 4), whether no single
+    rectangle of ``rects`` (m, 4, the same layout) holds it; the k-th rectangle is tried
+    first (the window asked for the k-th marker)."""
+    n, m = sq.shape[0], rects.shape[0]
+    out = np.zeros(n, np.bool_)
+    for k in range(n):
+        x0, y0, x1, y1 = sq[k, 0], sq[k, 1], sq[k, 2], sq[k, 3]
+        if x1 <= x0 or y1 <= y0:
+            continue
+        inside = False
+        for i in range(-1, m):
+            r = k if i < 0 else i
+            if r >= m:
+                continue
+            if rects[r, 0] <= x0 and rects[r, 1] <= y0 and x1 <= rects[r, 2] and y1 <= rects[r, 3]:
+                inside = True
+                break
+        out[k] = not inside
+    return out
+
+
 def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
     """The camera re-posed to image ``world`` (n >= 4, m) at ``uv`` (px), intrinsics held.
 
@@ -209,6 +250,7 @@ class DriftWatch:
         self._strikes = 0
         self._frames = 0
         self._mm_per_px: float | None = None
+        self._canvas: np.ndarray | None = None  # the sensor the windows are pasted on
 
     def due(self) -> bool:
         """Whether the frame about to be read is checked (counts the frames)."""
@@ -257,44 +299,36 @@ class DriftWatch:
         :meth:`check` uses them only where they hold the squares it searches."""
         h, w = cam.shape[:2]
         s = int(math.ceil(self.config.search_px)) + WINDOW_MARGIN_PX
-        out = []
-        for eu, ev in _markers_seen(self.params, cam, tilt)[1].tolist():
-            if not (math.isfinite(eu) and math.isfinite(ev)):
-                continue
-            x0, y0 = max(round(eu) - s, 0), max(round(ev) - s, 0)
-            x1, y1 = min(round(eu) + s + 1, w), min(round(ev) + s + 1, h)
-            if x1 > x0 and y1 > y0:
-                out.append((x0, y0, x1 - x0, y1 - y0))
-        return out
+        sq = _squares(_markers_seen(self.params, cam, tilt)[1], s, w, h)
+        return [(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in sq.tolist()
+                if x1 > x0 and y1 > y0]
 
     def _from_windows(self, cam: Camera, frame, tilt: np.ndarray,
                       expected: np.ndarray | None = None) -> np.ndarray | None:
-        """The frame's windows pasted on a blank sensor, or None unless they hold every
+        """The frame's windows pasted on a sensor-sized canvas, or None unless they hold every
         square :func:`~ballplate.vision.detect.detect_markers` searches (the same squares
         of the same frame: the same result as on the whole frame).  ``expected``: the
-        markers' pixels at ``tilt`` when already at hand."""
+        markers' pixels at ``tilt`` when already at hand.  The canvas is the watch's own,
+        kept from check to check: outside the windows it holds earlier frames' pixels,
+        which no search square reads."""
         h, w = cam.shape[:2]
-        rects = [(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
-                 for (u0, v0), patch in frame.windows]
+        rects = np.array([(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
+                          for (u0, v0), patch in frame.windows], np.int64).reshape(-1, 4)
         if expected is None:
             expected = _markers_seen(self.params, cam, tilt)[1]
-        s = int(math.ceil(self.config.search_px))
-        have = None
-        for eu, ev in expected.tolist():
-            if not (math.isfinite(eu) and math.isfinite(ev)):
-                continue
-            x0, y0 = max(int(round(eu)) - s, 0), max(int(round(ev)) - s, 0)
-            x1, y1 = min(int(round(eu)) + s + 1, w), min(int(round(ev)) + s + 1, h)
-            if x1 <= x0 or y1 <= y0 or any(a <= x0 and b <= y0 and x1 <= c and y1 <= d
-                                           for a, b, c, d in rects):
-                continue  # empty, or inside one window
-            if have is None:  # the squares the windows' union covers
-                have = np.zeros((h, w), bool)
-                for a, b, c, d in rects:
-                    have[b:d, a:c] = True
-            if not have[y0:y1, x0:x1].all():
-                return None
-        img = np.zeros((h, w), np.uint8)
+        sq = _squares(np.ascontiguousarray(expected, float), int(math.ceil(
+            self.config.search_px)), w, h)
+        out = _outside_windows(sq, rects)
+        if out.any():  # squares no single window holds: the windows' union may
+            have = np.zeros((h, w), bool)
+            for a, b, c, d in rects.tolist():
+                have[b:d, a:c] = True
+            for x0, y0, x1, y1 in sq[out].tolist():
+                if not have[y0:y1, x0:x1].all():
+                    return None
+        img = self._canvas
+        if img is None or img.shape != (h, w):
+            img = self._canvas = np.zeros((h, w), np.uint8)
         for (u0, v0), patch in frame.windows:
             ph, pw = patch.shape[:2]
             img[v0:v0 + ph, u0:u0 + pw] = patch
@@ -315,9 +349,13 @@ class DriftWatch:
         cfg = self.config
         W, exp, found = self._measure(cam, img, W, exp, ball_uv)
         ok = np.all(np.isfinite(found), axis=1)
-        n_ok = int(ok.sum())
-        d = np.hypot(*(found - exp)[ok].T)
-        self.drift_px = float(np.median(d)) if n_ok >= cfg.min_markers else math.inf
+        d = np.hypot(*(found - exp)[ok].T).tolist()
+        n_ok = len(d)
+        # the median (numpy's: the middle one, or the mean of the middle two)
+        d.sort()
+        m = n_ok // 2
+        self.drift_px = ((d[m] if n_ok % 2 else (d[m - 1] + d[m]) / 2.0)
+                         if n_ok >= cfg.min_markers else math.inf)
         if self.drift_px < cfg.threshold_px:
             self._strikes = 0
             return
