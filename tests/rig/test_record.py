@@ -125,3 +125,25 @@ def test_summary_json_is_valid_even_with_numpy_values(tmp_path):
     rec.close({"mean": np.float64(1.5), "n": np.int64(3), "xy": np.array([1.0, 2.0])})
     data = json.loads((rec.path / "summary.json").read_text())
     assert data["mean"] == 1.5 and data["n"] == 3 and data["xy"] == [1.0, 2.0]
+
+
+def test_rows_of_floats_and_ints_are_written_as_each_value_alone_would_be(tmp_path):
+    """The one-pass text of a row of Python floats and ints is the per-value text
+    (``repr``; nan, inf, -0.0, tiny and huge values), and a row with other types (bool,
+    numpy scalars, None, str) still goes value by value."""
+    from ballplate.rig.record import _fmt
+
+    rows = [{"a": 0.1, "b": math.nan, "c": -math.inf, "d": 3, "e": -0.0},
+            {"a": 5e-324, "b": 1e300, "c": math.inf, "d": -7, "e": 2.0 ** 70},
+            {"a": True, "b": np.float64(0.25), "c": np.int64(4), "d": None, "e": "x"},
+            {"a": np.float32(0.1), "b": np.nan, "c": np.bool_(False), "d": 1.5}]
+    rec = RunRecorder(tmp_path / "r", plots=False)
+    for row in rows:
+        rec.write(row)
+    rec.close()
+    want = "a,b,c,d,e\n" + "".join(",".join(_fmt(r.get(c)) for c in "abcde") + "\n"
+                                   for r in rows)
+    assert (tmp_path / "r" / "log.csv").read_text() == want
+    assert want.splitlines()[1:3] == ["0.1,nan,-inf,3,-0.0",
+                                      "5e-324,1e+300,inf,-7,1.1805916207174113e+21"]
+    assert want.splitlines()[3:] == ["1,0.25,4,,x", "0.10000000149011612,nan,0,1.5,"]

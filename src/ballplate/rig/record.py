@@ -62,6 +62,10 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_REPR_TYPES = frozenset({float, int})
+"""Types whose ``repr`` is what :func:`_fmt` writes (``nan``, ``inf`` included)."""
+
+
 def _fmt(v: Any) -> str:
     if type(v) is float:  # the common case first (a row is mostly Python floats)
         return repr(v) if v == v else "nan"
@@ -203,7 +207,10 @@ class RunRecorder:
         extra = row.keys() - self._column_set
         if extra:
             self.dropped_keys |= extra
-        line = ",".join(_fmt(row.get(c)) for c in self.columns) + "\n"
+        values = list(map(row.get, self.columns))
+        # Python floats and ints (a loop row): their repr is _fmt's text, in one pass
+        line = ",".join(map(repr if set(map(type, values)) <= _REPR_TYPES else _fmt,
+                            values)) + "\n"
         try:
             self._file.write(line)
             self._file.flush()
