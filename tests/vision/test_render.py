@@ -250,3 +250,21 @@ def test_pixels_inside_the_plate_edge_skip_their_division_and_stay_the_same():
             for a, b in zip(fast.render_windows(tilt, pos, rois=rois, **kw),
                             ref.render_windows(tilt, pos, rois=rois, **kw), strict=True):
                 assert np.array_equal(a, b)
+
+
+def test_noise_offsets_drawn_in_blocks_give_the_frames_drawn_one_by_one():
+    """The grey renderer draws 256 frames' noise offsets at once; the reference draws each
+    frame's (``_offset_block = 1``, the stream of one ``integers(0, 64, size=2)`` a frame).
+    The same frames over 600 of them (three blocks), and the generator at the same state
+    after a whole block."""
+    p = RigParams()
+    cam = Camera.from_params(p)
+    fast, ref = Renderer(cam, p, seed=7), Renderer(cam, p, seed=7)
+    ref._offset_block = 1
+    rng = np.random.default_rng(2)
+    for k in range(600):
+        tilt, pos = rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.1, 0.1, 2)
+        roi = (int(rng.integers(0, 600)), int(rng.integers(0, 440)), 40, 40)
+        assert np.array_equal(fast.render(tilt, pos, roi=roi), ref.render(tilt, pos, roi=roi))
+        if k == 511:
+            assert fast.rng.random() == ref.rng.random()

@@ -20,7 +20,9 @@ What is drawn (grey levels of the :class:`RenderStyle`):
 * an optional occluder (a dark rectangle above everything, e.g. a finger);
 * a global lighting gain, then Gaussian sensor noise (``camera.noise_sigma``):
   a bank of unit normal noise drawn once per renderer, read at a random offset
-  drawn per frame from the renderer's one ``numpy.random.Generator``.
+  drawn per frame from the renderer's one ``numpy.random.Generator`` (the grey
+  renderer draws 256 frames' offsets at a time: the same offsets, the generator
+  ahead of them).
 
 With a :class:`~ballplate.vision.scene.Scene` (``Renderer(..., scene=...)``) a second
 kernel draws real scenes, each effect switchable: BGR colour, a point light with
@@ -68,6 +70,13 @@ MARKERS_PLATE.setflags(write=False)
 _MARKERS_C = np.ascontiguousarray(MARKERS_PLATE)
 
 _NOISE_PAD = 64
+_OFFSET_BLOCK = 256
+"""Frames whose noise offsets the grey renderer draws at once: ``integers(0, 64, size=2 *
+256)`` is the same stream as 256 draws of ``size=2`` (each value one 32-bit half of a
+64-bit draw, never rejected for a power-of-two range), so the frames are the same."""
+# the kernel's occluder (u0, v0, u1, v1) px when there is none (never written; left
+# writable so the kernel keeps one signature)
+_NO_OCCLUDER = np.zeros(4)
 
 
 @dataclass(frozen=True)
@@ -522,6 +531,9 @@ class Renderer:
     # pixels well inside the plate's edge drawn without their plate coordinates (False:
     # every pixel's computed, the reference the tests compare with; the same pixels)
     _inner_plate = True
+    # frames whose noise offsets are drawn at once (1: one frame's at a time, the reference
+    # the tests compare with; the same frames), see _OFFSET_BLOCK
+    _offset_block = _OFFSET_BLOCK
 
     def __init__(
         self,
@@ -552,6 +564,10 @@ class Renderer:
         self._cc = camera.centre
         self._no_centres = np.zeros((0, 3))
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
+        self._offsets: list[int] = []  # noise offsets drawn ahead, the next frame's last
+        self._exposure = float(params.camera.exposure)  # s
+        self._surface_offset = float(params.plate.surface_offset)  # m
+        self._half_width = float(params.plate.half_width)  # m
 
     def set_camera(self, camera: Camera) -> None:
         """Render with ``camera`` from now on (e.g. a simulated knock of the camera);
@@ -695,8 +711,11 @@ class Renderer:
     def _render_grey(self, tilt, ball_pos, ball_vel, lighting, occluder, rois) -> list:
         """The grey renderer: one scene set-up and noise draw, one kernel call per roi."""
         cam = self.camera
-        offs = self.rng.integers(0, _NOISE_PAD, size=2)
-        oy, ox = int(offs[0]), int(offs[1])
+        offs = self._offsets
+        if not offs:  # the next frames' noise offsets (oy, ox), drawn in one block
+            offs.extend(reversed(self.rng.integers(0, _NOISE_PAD,
+                                                   size=2 * self._offset_block).tolist()))
+        oy, ox = offs.pop(), offs.pop()
         boxes = []
         for roi in rois:
             if roi is None:
@@ -712,13 +731,14 @@ class Renderer:
         st = self.style
         rb = 0.0 if ball_pos is None else float(self.params.ball.radius)
         if self._compiled_geometry:  # the frame's geometry in one compiled call
-            bp = (0.0, 0.0) if ball_pos is None else np.asarray(ball_pos, dtype=float).reshape(2)
-            bv = np.asarray(ball_vel, dtype=float).reshape(2)
+            a, b = tilt.tolist()
+            bx, by = ((0.0, 0.0) if ball_pos is None
+                      else np.asarray(ball_pos, dtype=float).reshape(2).tolist())
+            bvx, bvy = np.asarray(ball_vel, dtype=float).reshape(2).tolist()
             Hinv, edge_scale, mk_box, conics, ball_box, sboxes, centres, ls = _frame_geometry(
-                cam.M, float(tilt[0]), float(tilt[1]), ball_pos is not None, float(bp[0]),
-                float(bp[1]), float(bv[0]), float(bv[1]), float(self.params.camera.exposure),
-                rb, float(self.params.plate.surface_offset), self.max_blur_samples,
-                self._markers_h, st.marker_radius, self._light, st.ambient, st.diffuse)
+                cam.M, a, b, ball_pos is not None, bx, by, bvx, bvy, self._exposure, rb,
+                self._surface_offset, self.max_blur_samples, self._markers_h, st.marker_radius,
+                self._light, st.ambient, st.diffuse)
         else:  # the reference: numpy geometry (the same up to round-off)
             R = plate_rotation(tilt)  # eq. 11
             H = self._homography(R)
@@ -733,8 +753,9 @@ class Renderer:
             )
         if not self._sample_boxes:  # the reference: every sample tested on the union box
             sboxes = np.tile(ball_box, (len(sboxes), 1))
-        occ = np.zeros(4) if occluder is None else np.asarray(occluder, dtype=float).reshape(4)
-        hw = float(self.params.plate.half_width)
+        occ = _NO_OCCLUDER if occluder is None else np.asarray(occluder, float).reshape(4)
+        hw = self._half_width
+        centres = np.ascontiguousarray(centres)
         # a pixel's worth of the edge ramp inside the plate's edge: within it, no division
         inner = hw - 1.0 / edge_scale if self._inner_plate and edge_scale > 0.0 else 0.0
         outs = []
@@ -744,7 +765,7 @@ class Renderer:
                 out, x0, y0, Hinv, hw,
                 st.plate_grey * ls, st.floor_grey, edge_scale,
                 _MARKERS_C, st.marker_radius, st.marker_grey * ls,
-                mk_box, conics, np.ascontiguousarray(centres), rb, self._cc, self._ainv,
+                mk_box, conics, centres, rb, self._cc, self._ainv,
                 self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
                 occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
                 inner,
