@@ -14,7 +14,8 @@ simulated s per wall s with simulated s per CPU s (``time.process_time``) in
 brackets: on a shared machine the CPU figure is the steadier one.  The load
 average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
 ``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
-``rollout``, ``batch``, ``parallel``, ``simulate``).
+``rollout``, ``batch``, ``parallel``, ``simulate``).  Where the 600 s ``simulate`` spends
+its time, stage by stage: ``python bench/simulate_stages.py``.
 """
 
 from __future__ import annotations

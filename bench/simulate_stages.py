@@ -1,0 +1,140 @@
+"""Where a ``ballplate simulate`` spends its wall time, stage by stage (issue 13, "Speed").
+
+Runs ``ballplate simulate --target 50,50 --duration D`` (default 600 s, the default rig,
+camera in the loop, drift watch) in this process on one core, with each stage's
+function wrapped by a wall-clock timer, and prints one row per stage: its exclusive time
+(s, its own minus the stages it calls), calls, and ms per frame; then start-up (process
+start to the first frame), the frames, and the end (the last frame to the summary and
+the plots written).  The timers add ~1 us a wrapped call (~15 a frame), so the total is
+a little above ``bench_speed.py --only simulate``'s; the figures are wall time on a shared
+machine, so the load (``os.getloadavg``, 1 min) is printed with them.  Run as
+``python bench/simulate_stages.py [--duration S]`` (not part of ``make bench``: it
+wraps the package's functions in its own process).
+"""
+
+from __future__ import annotations
+
+import time
+
+T0 = time.perf_counter()
+
+import os  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from _table import pin_one_core  # noqa: E402
+
+STAGES = (  # (module, owner, function, label): what each stage's timer wraps
+    ("ballplate.experiments", None, "calibrated_camera", "calibration (cached on disk)"),
+    ("ballplate.experiments", None, "step_metrics", "metrics (step_metrics)"),
+    ("ballplate.experiments", None, "close_recorder", "end: summary.json and the plots"),
+    ("ballplate.loop", "Loop", "step", "loop: Loop.step's own"),
+    ("ballplate.loop", "Loop", "_command", "loop: command (+ limits)"),
+    ("ballplate.loop", "Loop", "_row", "loop: the row"),
+    ("ballplate.loop", "Loop", "_next_window", "loop: next window"),
+    ("ballplate.rig.simulated", "SimulatedRig", "read", "camera: SimulatedRig.read's own"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "run_to", "board and plant (run_to)"),
+    ("ballplate.vision.render", "Renderer", "render", "render: the ball window"),
+    ("ballplate.vision.render", "Renderer", "render_windows",
+     "render: ball + 9 marker windows (checked frames)"),
+    ("ballplate.loop", "VisionLocator", "locate", "locator's own"),
+    ("ballplate.loop", "VisionLocator", "roi", "locator: window"),
+    ("ballplate.vision.detect", "BallDetector", "detect", "detect the ball"),
+    ("ballplate.vision.localize", None, "locate_ball", "locate the ball (eq. 12-14)"),
+    ("ballplate.vision.drift", "DriftWatch", "windows", "drift: marker windows"),
+    ("ballplate.vision.drift", "DriftWatch", "check", "drift: check's own"),
+    ("ballplate.vision.drift", "DriftWatch", "_from_windows", "drift: windows pasted"),
+    ("ballplate.vision.drift", "DriftWatch", "_measure", "drift: measure's own"),
+    ("ballplate.vision.detect", None, "detect_markers", "drift: marker search"),
+    ("ballplate.control.estimate", "BallEstimator", "update", "estimator: update"),
+    ("ballplate.control.estimate", "BallEstimator", "estimate", "estimator: estimate"),
+    ("ballplate.control.estimate", "BallEstimator", "predict", "estimator: predict"),
+    ("ballplate.control.estimate", "BallEstimator", "record_tilt", "estimator: record_tilt"),
+    ("ballplate.control.estimate", "BallEstimator", "tilt_at", "estimator: tilt_at"),
+    ("ballplate.control.lqr", "LQRController", "update", "controller (LQR)"),
+    ("ballplate.rig.record", "RunRecorder", "write", "log: RunRecorder.write"),
+)
+
+
+def _wrap(acc: dict, stack: list, owner, name: str, label: str) -> None:
+    """Replace ``owner.name`` by a timer adding its exclusive wall time to ``acc[label]``."""
+    fn = getattr(owner, name)
+    clock = time.perf_counter
+
+    def timed(*args, **kwargs):
+        t = clock()
+        stack.append(0.0)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            dt = clock() - t
+            inner = stack.pop()
+            entry = acc.setdefault(label, [0.0, 0])
+            entry[0] += dt - inner
+            entry[1] += 1
+            if stack:
+                stack[-1] += dt
+
+    setattr(owner, name, timed)
+
+
+def main(duration: float = 600.0) -> None:
+    import contextlib
+    import importlib
+    import io
+
+    pin_one_core()
+    acc: dict[str, list] = {}
+    stack: list[float] = []
+    marks: dict[str, float] = {}
+    import ballplate.cli as cli
+    from ballplate import loop
+
+    for mod, owner, name, label in STAGES:
+        m = importlib.import_module(mod)
+        _wrap(acc, stack, m if owner is None else getattr(m, owner), name, label)
+    step = loop.Loop.step
+
+    def marked(self, *args, **kwargs):
+        marks.setdefault("first", time.perf_counter())
+        try:
+            return step(self, *args, **kwargs)
+        finally:
+            marks["last"] = time.perf_counter()
+
+    loop.Loop.step = marked
+    tmp = tempfile.mkdtemp()
+    try:
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # the run's own report
+                cli.main(["simulate", "--target", "50,50", "--duration", str(duration),
+                          "--out", str(Path(tmp) / "run"), "--quiet"], standalone_mode=False)
+        except SystemExit as exc:
+            if exc.code:
+                raise
+        total = time.perf_counter() - T0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    frames = acc["loop: Loop.step's own"][1]
+    print(f"`ballplate simulate --duration {duration:g}` in-process, one core, load "
+          f"{os.getloadavg()[0]:.1f}: {frames} frames, {total:.2f} s wall; start-up (process "
+          f"start to the first frame) {marks['first'] - T0:.2f} s, frames "
+          f"{marks['last'] - marks['first']:.2f} s, end {T0 + total - marks['last']:.2f} s")
+    rows = sorted(acc.items(), key=lambda kv: -kv[1][0])
+    w = max(len(k) for k, _ in rows)
+    print(f"{'stage (exclusive wall time)':<{w}} | {'s':>7} | {'calls':>7} | ms / frame")
+    print("-" * (w + 34))
+    for label, (s, n) in rows:
+        print(f"{label:<{w}} | {s:7.3f} | {n:7d} | {s / frames * 1e3:10.4f}")
+    rest = total - sum(s for s, _ in acc.values())
+    print(f"{'the rest (imports, set-up, the CLI)':<{w}} | {rest:7.3f} | {'':>7} | "
+          f"{rest / frames * 1e3:10.4f}")
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=600.0, help="simulated s (default 600)")
+    main(ap.parse_args().duration)
