@@ -268,3 +268,9 @@ def test_noise_offsets_drawn_in_blocks_give_the_frames_drawn_one_by_one():
         assert np.array_equal(fast.render(tilt, pos, roi=roi), ref.render(tilt, pos, roi=roi))
         if k == 511:
             assert fast.rng.random() == ref.rng.random()
+    # a generator assigned to rng (as the gym's pixel observations do, one a frame) starts
+    # afresh: the frame is the one drawn with that generator's first offsets
+    for seed in (3, 4, 3):
+        fast.rng, ref.rng = np.random.default_rng(seed), np.random.default_rng(seed)
+        assert np.array_equal(fast.render((0.0, 0.0), (0.01, 0.0), roi=(300, 220, 40, 40)),
+                              ref.render((0.0, 0.0), (0.01, 0.0), roi=(300, 220, 40, 40)))

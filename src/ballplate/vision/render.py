@@ -22,7 +22,7 @@ What is drawn (grey levels of the :class:`RenderStyle`):
   a bank of unit normal noise drawn once per renderer, read at a random offset
   drawn per frame from the renderer's one ``numpy.random.Generator`` (the grey
   renderer draws 256 frames' offsets at a time: the same offsets, the generator
-  ahead of them).
+  ahead of them; a generator assigned to ``Renderer.rng`` starts afresh).
 
 With a :class:`~ballplate.vision.scene.Scene` (``Renderer(..., scene=...)``) a second
 kernel draws real scenes, each effect switchable: BGR colour, a point light with
@@ -565,6 +565,7 @@ class Renderer:
         self._no_centres = np.zeros((0, 3))
         self._markers_h = np.column_stack([MARKERS_PLATE, np.ones(len(MARKERS_PLATE))])
         self._offsets: list[int] = []  # noise offsets drawn ahead, the next frame's last
+        self._offsets_rng = self.rng  # the generator they were drawn from
         self._exposure = float(params.camera.exposure)  # s
         self._surface_offset = float(params.plate.surface_offset)  # m
         self._half_width = float(params.plate.half_width)  # m
@@ -712,6 +713,9 @@ class Renderer:
         """The grey renderer: one scene set-up and noise draw, one kernel call per roi."""
         cam = self.camera
         offs = self._offsets
+        if self._offsets_rng is not self.rng:  # a generator assigned since: start afresh
+            offs.clear()
+            self._offsets_rng = self.rng
         if not offs:  # the next frames' noise offsets (oy, ox), drawn in one block
             offs.extend(reversed(self.rng.integers(0, _NOISE_PAD,
                                                    size=2 * self._offset_block).tolist()))
