@@ -16,7 +16,8 @@ give the real-time factor of the median frame (camera period / median ``Loop.ste
 wall time), the steadiest under load.  The load
 average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
 ``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
-``rollout``, ``batch``, ``parallel``, ``simulate``).
+``rollout``, ``batch``, ``parallel``, ``simulate``).  Where the 600 s ``simulate`` spends
+its time, stage by stage: ``python bench/simulate_stages.py``.
 """
 
 from __future__ import annotations
