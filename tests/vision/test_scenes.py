@@ -254,10 +254,13 @@ def test_the_compiled_otsu_and_moments_are_opencvs():
     assert n_contours > 1000
 
 
-@pytest.mark.parametrize("name", ["orange_on_grey", "white_on_dark", "dark_on_light", "shadow"])
+@pytest.mark.parametrize("name", ["orange_on_grey", "white_on_dark", "dark_on_light", "shadow",
+                                  "white_on_grey", "border"])
 def test_the_compiled_window_path_gives_the_general_paths_answer(name):
-    """A tracked colour window: the compiled path (map, Otsu, outline fit) is taken and
-    gives what the general path (``_blob`` on the ball map) gives, bit for bit."""
+    """A tracked colour window: the compiled path (map, Otsu, outline, the clean outline's
+    fit and shaded-disc test and fit, or the fit of an outline cut by the sensor's edge)
+    is taken and gives what the general path (``_blob`` on the ball map) gives, bit for
+    bit."""
     from ballplate.vision.detect import _ball_map_otsu
 
     cam, frames = _frames(name, 12, seed=4)
@@ -271,7 +274,7 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
     det._blob = counted_blob
     taken = 0
     for img, e in frames:
-        x0, y0 = (int(round(c)) - det.window // 2 for c in e + 1.5)
+        x0, y0 = (max(int(round(c)) - det.window // 2, 0) for c in e + 1.5)
         patch = img[y0:y0 + det.window, x0:x0 + det.window]
         n0 = len(calls)
         fast = det._mapped(patch, x0, y0, 0, 0, (0, 0, cam.width, cam.height))
@@ -288,7 +291,48 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
                                contrast=contrast)
         assert fast == general
         assert fast.found and np.hypot(*(fast.uv - e)) < 0.3
+        assert fast.partial or name != "border"  # the border's ball is cut
     assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it
+
+
+def test_the_compiled_outline_is_opencvs():
+    """The compiled window path's outline (8-connected blobs, the largest traced) is the
+    one ``cv2.findContours(RETR_EXTERNAL, CHAIN_APPROX_NONE)`` and ``max(...,
+    key=cv2.contourArea)`` give, the same points in the same order, whenever it says
+    the choice is certain; and it is certain for a ball with specks, markers and
+    holes around it."""
+    from ballplate.vision.detect import _largest_outline
+
+    rng = np.random.default_rng(11)
+    certain = n_ball = 0
+    for k in range(1500):
+        h, w = (int(x) for x in rng.integers(3, 70, 2))
+        if k % 3 == 0:  # noise: many ragged blobs, blobs in holes, ties
+            img = (rng.random((h, w)) < rng.uniform(0.1, 0.9)).astype(np.uint8) * 255
+        else:  # a ball, some other discs and rings, specks
+            img = np.zeros((h, w), np.uint8)
+            cv2.circle(img, (w // 2, h // 2), int(rng.integers(1, max(min(h, w) // 2, 2))),
+                       255, -1)
+            for _ in range(int(rng.integers(0, 4))):
+                cv2.circle(img, (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                           int(rng.integers(0, 12)), int(rng.choice([0, 255])),
+                           int(rng.choice([-1, 1, 2])))
+            speck = rng.random((h, w)) < rng.uniform(0, 0.03)
+            img[speck] = 255 - img[speck]
+        cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cnt, n = _largest_outline(img)
+        if n == 0:
+            continue
+        certain += 1
+        n_ball += k % 3 != 0
+        ref = max(cs, key=cv2.contourArea) if len(cs) > 1 else cs[0]
+        np.testing.assert_array_equal(cnt, ref)
+    assert certain > 900 and n_ball > 800
+    # a blob in another's hole (skipped by RETR_EXTERNAL) is never taken for the outline
+    ring = np.zeros((40, 40), np.uint8)
+    cv2.circle(ring, (20, 20), 17, 255, 1)
+    cv2.circle(ring, (20, 20), 12, 255, -1)
+    assert _largest_outline(ring)[1] == 0
 
 
 def test_the_compiled_subsample_and_blobs_are_opencvs():

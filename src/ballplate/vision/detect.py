@@ -235,6 +235,10 @@ class BallDetector:
         self._radius_grid = None
         self._whiten_grid = None
         self._fit_args = None
+        # the compiled window path's limits (_track_window)
+        self._track_prm = np.array([self.min_contrast**2, self.min_contrast, self.amin,
+                                    self.amax, self.max_roundness * 0.6,
+                                    self.min_inlier_fraction])
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -399,10 +403,10 @@ class BallDetector:
         if x1c - x0c < 4 or y1c - y0c < 4:
             return _not_found("predicted position is outside the image")
         patch = img[y0c:y1c, x0c:x1c]
-        if not patch.flags.c_contiguous:
-            patch = np.ascontiguousarray(patch)
         if mapped:  # colour (or a grey ball of either polarity): the window's ball map
             return self._mapped(patch, x0c, y0c, ou, ov, sensor)
+        if not patch.flags.c_contiguous:
+            patch = np.ascontiguousarray(patch)
         return self._blob(patch, x0c, y0c, ou, ov, sensor)
 
     def _mapped(self, patch, x0, y0, ou, ov, sensor) -> Detection:
@@ -420,17 +424,26 @@ class BallDetector:
         shading on a light plate, maps below 100 and does not weigh: its centre is
         biased away from that side.)
 
-        The usual case -- one round outline off the window's edge, of an accepted
-        size, with enough edge points -- takes two compiled calls and one OpenCV call
-        (:func:`_ball_map_otsu`, ``cv2.findContours``, :func:`_clean_fit`) and gives
-        :meth:`_blob`'s answer on the map bit for bit; every other case is
-        :meth:`_blob` on the map."""
-        px = patch if patch.ndim == 3 else patch[:, :, None]
-        h, w = px.shape[:2]
+        The usual cases -- one round outline off the window's edge, of an accepted
+        size, with enough edge points, then the shaded-disc test (and fit); or an
+        outline cut only by the sensor's edge -- are one compiled call
+        (:func:`_track_window`: the map, Otsu, the outline
+        ``cv2.findContours`` gives, the fits) and give :meth:`_blob`'s answer on the
+        map bit for bit; every other case is :meth:`_blob` on the map."""
+        h, w = patch.shape[:2]
         bm = np.empty((h, w), np.uint8)
         binary = np.empty((h, w), np.uint8)
         fmap = np.empty((h, w))
-        contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, self.min_contrast**2)
+        grid, wg, gu_last, gv_last, scale = self._fit_grids()
+        gx0, gy0 = ou + x0, ov + y0
+        # a contiguous copy of the window: the compiled map reads it 2.5x faster than
+        # the frame in place
+        px = np.ascontiguousarray(patch if patch.ndim == 3 else patch[:, :, None])
+        st, u, v, rr, ratio, partial, contrast, nfg, sfg = _track_window(
+            px, bm, binary, fmap, float(gx0), float(gy0), sensor, grid, wg, gu_last, gv_last,
+            scale, self._track_prm, _ransac_table())
+        if st == 0:
+            return Detection(True, u=u, v=v, radius_px=rr, partial=partial, size_ratio=ratio)
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
         pre = None
         if (contrast >= self.min_contrast and nfg > 0
@@ -439,8 +452,6 @@ class BallDetector:
             pre = (binary, contours, nfg)  # what the general path would compute again
             if contours:
                 cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
-                grid, wg, gu_last, gv_last, scale = self._fit_grids()
-                gx0, gy0 = ou + x0, ov + y0
                 ok, cu, cv, rr, r_exp = _clean_fit(
                     fmap, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
                     self.amin, self.amax, self.max_roundness * 0.6)
@@ -1356,6 +1367,285 @@ _NO_GRID = np.full((1, 1, 1), np.nan)
 _NO_WHITEN = np.full((1, 1, 2, 2), np.nan)
 _NO_COLOUR = np.zeros(3)
 _LAB_WEIGHT = np.array([0.5, 1.0, 1.0])  # colour distance to the model: lightness counts half
+
+# OpenCV's chain-code directions (x right, y down): 0 east, then counter-clockwise on screen
+_D8X = (1, 1, 0, -1, -1, -1, 0, 1)
+_D8Y = (0, -1, -1, -1, 0, 1, 1, 1)
+_RANSAC_ROWS = 512  # outlines of up to 511 points take the compiled partial fit
+
+
+@numba.njit(cache=True, nogil=True)
+def _trace_outer(pb, pw, y0, x0, out):  # pragma: no cover - compiled
+    """The outer border of the 8-connected blob whose first pixel in raster order is
+    (x0, y0), into ``out`` (m, 1, 2) as (x, y): Suzuki and Abe's border following as
+    ``cv2.findContours(..., CHAIN_APPROX_NONE)`` runs it (the same points in the same
+    order).  ``pb``: the binary image (non-zero: foreground) with a background border of
+    1 px, flattened, rows of ``pw`` pixels.  Returns the number of points, -1 when
+    ``out`` is too short."""
+    dl = np.empty(16, np.int64)  # the eight neighbours' offsets in pb, twice
+    for s in range(8):
+        dl[s] = _D8Y[s] * pw + _D8X[s]
+        dl[s + 8] = dl[s]
+    i0 = (y0 + 1) * pw + x0 + 1
+    s_end = 4
+    s = 4
+    while True:  # the first neighbour, turning clockwise from the west
+        s = (s - 1) & 7
+        if pb[i0 + dl[s]] != 0 or s == s_end:
+            break
+    if s == s_end:  # a single pixel
+        out[0, 0, 0], out[0, 0, 1] = x0, y0
+        return 1
+    i1 = i0 + dl[s]
+    i3 = i0
+    x, y = x0, y0
+    n = 0
+    while True:
+        i4 = i3
+        while s < 15:  # the next border pixel, turning counter-clockwise
+            s += 1
+            i4 = i3 + dl[s]
+            if pb[i4] != 0:
+                break
+        s &= 7
+        if n >= out.shape[0]:
+            return -1
+        out[n, 0, 0], out[n, 0, 1] = x, y
+        n += 1
+        x += _D8X[s]
+        y += _D8Y[s]
+        if i4 == i0 and i3 == i1:
+            return n
+        i3 = i4
+        s = (s + 4) & 7
+
+
+@numba.njit(cache=True, nogil=True)
+def _union(parent, a, b):  # pragma: no cover - compiled
+    ra, rb = _find_root(parent, a), _find_root(parent, b)
+    if ra < rb:
+        parent[rb] = ra
+    elif rb < ra:
+        parent[ra] = rb
+
+
+@numba.njit(cache=True, nogil=True)
+def _largest_outline(binary):  # pragma: no cover - compiled
+    """The outline ``cv2.findContours(binary, RETR_EXTERNAL, CHAIN_APPROX_NONE)`` then
+    ``max(..., key=cv2.contourArea)`` gives, when that choice is certain: the
+    8-connected blobs (one pass over the runs of each row, union-find), the largest by
+    pixel count traced from its first pixel (:func:`_trace_outer`), kept when its
+    outline's area is larger than every other blob's bounding box of pixel centres (a
+    bound on any outline's area; a blob inside another's hole, which RETR_EXTERNAL
+    skips, fails it).  Returns (outline (n, 1, 2) int32, n); n = 0 when there is no
+    blob or the choice is not certain."""
+    h, w = binary.shape
+    cap = h * ((w + 1) // 2) + 2  # runs are separated by background
+    parent = np.empty(cap, np.int32)
+    count = np.empty(cap, np.int32)
+    left = np.empty(cap, np.int32)
+    right = np.empty(cap, np.int32)
+    top = np.empty(cap, np.int32)
+    bottom = np.empty(cap, np.int32)
+    first_x = np.empty(cap, np.int32)
+    prev = np.zeros(w, np.int32)  # the labels of the row above
+    cur = np.zeros(w, np.int32)
+    pw = w + 2
+    pb = np.zeros((h + 2) * pw, np.uint8)  # binary with a border of background
+    n = 0
+    for i in range(h):
+        j = 0
+        while j < w:
+            if binary[i, j] == 0:
+                cur[j] = 0
+                j += 1
+                continue
+            j0 = j
+            while j < w and binary[i, j] != 0:
+                pb[(i + 1) * pw + j + 1] = 1
+                j += 1
+            j1 = j - 1  # the run j0..j1 touches the row above at j0 - 1 .. j1 + 1
+            m = 0
+            for jj in range(max(j0 - 1, 0), min(j1 + 2, w)):
+                q = prev[jj]
+                if q != 0 and q != m:
+                    if m == 0:
+                        m = q
+                    else:
+                        _union(parent, m, q)
+            if m == 0:  # a new blob; its first pixel in raster order
+                n += 1
+                m = n
+                parent[m] = m
+                count[m] = 0
+                left[m], right[m], top[m], bottom[m] = j0, j1, i, i
+                first_x[m] = j0
+            for jj in range(j0, j1 + 1):
+                cur[jj] = m
+            count[m] += j1 - j0 + 1
+            left[m] = min(left[m], j0)
+            right[m] = max(right[m], j1)
+            bottom[m] = i
+        prev, cur = cur, prev
+    empty = np.zeros((0, 1, 2), np.int32)
+    if n == 0:
+        return empty, 0
+    # roots are the smallest labels: one pass in order resolves every label, and a
+    # root, the first label its blob got, was made at the blob's first pixel
+    for lb in range(1, n + 1):
+        r = parent[parent[lb]]
+        parent[lb] = r
+        if r != lb:
+            count[r] += count[lb]
+            left[r] = min(left[r], left[lb])
+            right[r] = max(right[r], right[lb])
+            top[r] = min(top[r], top[lb])
+            bottom[r] = max(bottom[r], bottom[lb])
+    best = 0
+    for lb in range(1, n + 1):
+        if parent[lb] == lb and (best == 0 or count[lb] > count[best]):
+            best = lb
+    cnt = np.empty((4 * count[best] + 4, 1, 2), np.int32)
+    m = _trace_outer(pb, pw, top[best], first_x[best], cnt)
+    if m < 0:
+        return empty, 0
+    a2 = 0
+    xp, yp = cnt[m - 1, 0, 0], cnt[m - 1, 0, 1]
+    for k in range(m):  # twice the polygon's area (cv2.contourArea's shoelace)
+        x, y = cnt[k, 0, 0], cnt[k, 0, 1]
+        a2 += xp * y - yp * x
+        xp, yp = x, y
+    a2 = abs(a2)
+    for lb in range(1, n + 1):
+        if parent[lb] == lb and lb != best:
+            if 2 * (right[lb] - left[lb]) * (bottom[lb] - top[lb]) >= a2:
+                return empty, 0
+    return cnt[:m], m
+
+
+@numba.njit(cache=True, nogil=True)
+def _sized_nb(u, v, r, rgrid, gu_last, gv_last, scale):  # pragma: no cover - compiled
+    """``BallDetector._sized``'s size ratio of a ball of radius r at full px (u, v);
+    NaN with no camera (``scale`` 0) or outside the grid."""
+    if scale <= 0:
+        return np.nan
+    r_exp = _grid_at(rgrid, gu_last, gv_last, u, v)[0]
+    if not math.isfinite(r_exp):
+        return np.nan
+    return r / (r_exp * scale)
+
+
+@numba.njit(cache=True, nogil=True)
+def _whitener_nb(wgrid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
+    """``BallDetector._whitener`` at full px (u, v): the identity with no camera."""
+    Wh = np.eye(2)
+    if wgrid.shape[0] > 1:
+        wv = _grid_at(wgrid, gu_last, gv_last, u, v)
+        if np.all(np.isfinite(wv)):
+            Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1] = wv[0], wv[1], wv[2], wv[3]
+    return Wh
+
+
+@numba.njit(cache=True, nogil=True)
+def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
+                  scale, prm, ransac):  # pragma: no cover - compiled
+    """``BallDetector._mapped`` on the window ``px`` (h, w, c) in one call, for the
+    cases it settles: the ball map, its Otsu level and binary image
+    (:func:`_ball_map_otsu`, into ``bm``, ``binary``, ``fmap``), the outline
+    ``cv2.findContours`` would give (:func:`_largest_outline`), then either the clean
+    outline's fit (:func:`_clean_fit`) with the shaded-disc test and fit of
+    ``BallDetector._shaded``, or, for an outline cut only by the sensor's edge
+    (``sensor``: x0, y0, x1, y1, px), the compiled partial fit of
+    ``BallDetector._partial`` (RANSAC triples ``ransac[n]`` for n outline points).
+    ``prm``: min_d2, min_contrast, amin, amax, max_spread, min_inlier_fraction.
+    Returns (status, u, v, radius, size ratio, partial, contrast, pixels above the Otsu
+    level, their sum): status 0 found (u, v full px), 1 for every other case, which the
+    general path takes on ``bm`` and ``binary``."""
+    min_d2, min_contrast, amin, amax, max_spread, min_frac = (prm[0], prm[1], prm[2], prm[3],
+                                                             prm[4], prm[5])
+    nan = np.nan
+    h, w = bm.shape
+    contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, min_d2)
+    if not (contrast >= min_contrast and nfg > 0 and sfg * (1.0 / nfg) - 100.0 >= min_contrast):
+        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+    cnt, n = _largest_outline(binary)
+    if n == 0:
+        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+    xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
+    for k in range(n):
+        xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
+        ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
+    if xmin > 0 and ymin > 0 and xmax + 1 < w and ymax + 1 < h:  # a clean outline
+        ok, cu, cv, rr, r_exp = _clean_fit(fmap, cnt, gx0, gy0, rgrid, wgrid, gu_last,
+                                           gv_last, amin, amax, max_spread)
+        if not ok:
+            return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else nan
+        fu, fv = cu + gx0, cv + gy0
+        # BallDetector._shaded: is the rim darker than the plate?
+        cx, cy, r = fu - gx0, fv - gy0, rr
+        if math.isfinite(ratio):
+            if ratio >= 0.95:
+                return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+            sigma = 0.0
+        else:
+            dip, sigma = _rim_dip(bm, cx, cy, r - 0.5, r + 4.0)
+            if dip > -max(sigma, 3.0):
+                return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+        Wh = _whitener_nb(wgrid, gu_last, gv_last, fu, fv)
+        r0 = r / ratio if math.isfinite(ratio) else r + 1.0
+        th, conv = _shaded_disc(bm, cx, cy, r0, Wh, 3.0)
+        u, v, r2, bg, amb = th[0], th[1], th[2], th[3], th[4]
+        if (not conv or amb > bg - max(sigma, 3.0) or not amin <= r2 <= amax
+                or math.hypot(u - cx, v - cy) > 0.5 * r):
+            return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+        fu, fv = u + gx0, v + gy0
+        return (0, fu, fv, r2, _sized_nb(fu, fv, r2, rgrid, gu_last, gv_last, scale), False,
+                contrast, nfg, sfg)
+    # the outline touches the window: only where that is the sensor's edge (else the
+    # general path: the window was misplaced)
+    usable = np.ones(n, np.bool_)
+    m = 0
+    for k in range(n):
+        x, y = cnt[k, 0, 0], cnt[k, 0, 1]
+        at_l, at_t, at_r, at_b = x <= 0, y <= 0, x >= w - 1, y >= h - 1
+        edge = ((at_l and gx0 <= sensor[0]) or (at_t and gy0 <= sensor[1])
+                or (at_r and gx0 + w >= sensor[2]) or (at_b and gy0 + h >= sensor[3]))
+        if (at_l or at_t or at_r or at_b) and not edge:
+            return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        usable[k] = not edge
+        m += not edge
+    if m < 12 or m >= ransac.shape[0]:
+        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+    P = np.empty((m, 2))
+    k2 = 0
+    for k in range(n):
+        if usable[k]:
+            P[k2, 0], P[k2, 1] = cnt[k, 0, 0], cnt[k, 0, 1]
+            k2 += 1
+    status, cx, cy, rr, frac, inl = _ransac_circle(P, ransac[m], amin, amax)
+    if status != 0 or frac < min_frac:
+        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+    rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
+    Wh = _whitener_nb(wgrid, gu_last, gv_last, cx + gx0, cy + gy0)
+    u, v, r2, ne = _edge_circle(bm, P[inl], cx, cy, rr, Wh)
+    if ne >= 12:
+        cx, cy, rr = u, v, r2
+    if not amin <= rr <= amax:
+        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+    fu, fv = cx + gx0, cy + gy0
+    return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
+            contrast, nfg, sfg)
+
+
+@functools.lru_cache(maxsize=1)
+def _ransac_table() -> np.ndarray:
+    """:func:`_ransac_idx` for every outline length below ``_RANSAC_ROWS`` (row n), for
+    the compiled window path; built once (~10 ms)."""
+    tab = np.zeros((_RANSAC_ROWS, 64, 3), np.int64)
+    for n in range(12, _RANSAC_ROWS):
+        tab[n] = _ransac_idx(n)
+    return tab
 
 
 @numba.njit(cache=True, nogil=True)
