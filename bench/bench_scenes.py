@@ -4,9 +4,10 @@ For every scene of ``ballplate.vision.scene.SCENES`` (640x480, noise sigma 4
 unless the scene sets its own), with the detector after ``ballplate vision
 setup`` on 6 other frames of the scene: frames found and centre error RMS in full-frame
 and window mode, the median detection time per call (colour conversion
-included) on one core, and Table 2 with the default controller, camera in the
-loop, that scene drawn (worst final error per axis over the three runs).  The
-peers' figures quoted in the issue (their own frames) stand beside each row.
+included) on one core (wall clock; in brackets the thread's CPU time), and
+Table 2 with the default controller, camera in the loop, that scene drawn (worst
+final error per axis over the three runs).  The peers' figures quoted in the
+issue (their own frames) stand beside each row.
 
 Run: ``python bench/bench_scenes.py [--frames N] [--no-table2] [SCENE ...]``.
 """
@@ -54,16 +55,19 @@ def _peer(name: str) -> str:
     return PEERS["white"] if min(sc.ball_bgr) > 200 else PEERS["other"]
 
 
-def _per_call(fn, items, repeats: int = 5) -> float:
-    """Median over ``repeats`` passes of the mean time per call over ``items``, s."""
+def _per_call(fn, items, repeats: int = 5) -> tuple[float, float]:
+    """Median over ``repeats`` passes of the mean time per call over ``items``: wall
+    clock and this thread's CPU time, s (on a loaded machine the CPU time is the
+    steadier figure; the targets are judged on the wall clock)."""
     fn(items[0])
-    out = []
+    out, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for it in items:
             fn(it)
         out.append((time.perf_counter() - t0) / len(items))
-    return float(np.median(out))
+        cpu.append((time.thread_time() - c0) / len(items))
+    return float(np.median(out)), float(np.median(cpu))
 
 
 def scene_row(name: str, n: int, params: RigParams) -> dict:
@@ -120,22 +124,23 @@ def main(argv=None) -> None:
     T, P, _ = scene_cases("white_on_dark", cam, p4, 50, seed=3)
     grey = [(ren.render(t, q), silhouette_centre(cam, p4, t, q) + 2.0)
             for t, q in zip(T, P, strict=True)]
-    tf = _per_call(lambda f: det.detect(f[0]), grey)
-    tw = _per_call(lambda f: det.detect(f[0], predicted_uv=f[1]), grey * 10)
+    tf, cf = _per_call(lambda f: det.detect(f[0]), grey)
+    tw, cw = _per_call(lambda f: det.detect(f[0], predicted_uv=f[1]), grey * 10)
     rows.append(("reference: grey default detector (issue 3), full / window, same machine",
-                 f"{tf * 1e3:.3f} / {tw * 1e3:.4f} ms", "<= 0.5 / 0.05 ms",
-                 tf <= 0.5e-3 and tw <= 0.05e-3))
+                 f"{tf * 1e3:.3f} / {tw * 1e3:.4f} ms (CPU {cf * 1e3:.3f} / {cw * 1e3:.4f})",
+                 "<= 0.5 / 0.05 ms", tf <= 0.5e-3 and tw <= 0.05e-3))
     for name in a.scenes:
         r = scene_row(name, a.frames, p4)
         lim = 0.2 if name in GLARE else 0.1
         peer = _peer(name)
         for mode, tmax in (("full", 0.5e-3), ("window", 0.05e-3)):
-            pct, rms, t = r[mode]
+            pct, rms, (t, c) = r[mode]
             rows.append((f"{name}, {mode}: found", f"{pct:.1f} %", ">= 99.5 %", pct >= 99.5))
             rows.append((f"{name}, {mode}: centre RMS", f"{rms:.3f} px", f"<= {lim} px",
                          rms <= lim))
-            rows.append((f"{name}, {mode}: time [{peer}]", f"{t * 1e3:.4f} ms",
-                         f"<= {tmax * 1e3:g} ms", t <= tmax))
+            rows.append((f"{name}, {mode}: time [{peer}]",
+                         f"{t * 1e3:.4f} ms (CPU {c * 1e3:.4f})", f"<= {tmax * 1e3:g} ms",
+                         t <= tmax))
         if not a.no_table2:
             res = table2("default", seed=0, scene=SCENES[name])
             worst = max(max(row["error_mm"]) for row in res.rows)

@@ -228,6 +228,26 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(frac, n) == np.median(frac)
 
 
+def test_the_shaded_disc_fits_median_is_numpys_median():
+    """The shaded-disc fit's robust scale: the median of absolute residuals by a
+    histogram over [0, max] and a sort of the middle bins is ``np.median``'s value (odd
+    and even counts, ties, all zeros, whole and fractional values)."""
+    from ballplate.vision.detect import _MEDIAN_BINS, _median_pos
+
+    rng = np.random.default_rng(8)
+    hist = np.empty(_MEDIAN_BINS + 1, np.int64)
+    for k in range(2000):
+        n = int(rng.integers(1, 2500))
+        if k % 4 == 0:  # whole levels: many ties
+            x = rng.integers(0, 6, n).astype(float)
+        else:
+            x = np.abs(rng.normal(0.0, rng.uniform(0.1, 30.0), n))
+        if k % 9 == 0:
+            x[:] = 0.0
+        assert _median_pos(x.copy(), n, hist) == np.median(x)
+        assert _median_pos(np.r_[x, 1e6], n, hist) == np.median(x)  # only the first n
+
+
 def test_the_compiled_otsu_and_moments_are_opencvs():
     """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
     from ballplate.vision.detect import _contour_moments, _otsu
@@ -293,6 +313,17 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         assert fast.found and np.hypot(*(fast.uv - e)) < 0.3
         assert fast.partial or name != "border"  # the border's ball is cut
     assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it
+
+
+def test_the_compiled_partial_fit_draws_the_general_paths_triples():
+    """The compiled window path's RANSAC triples (one table row per outline length) are
+    the general path's, drawn from ``default_rng(0)`` for that length."""
+    from ballplate.vision.detect import _RANSAC_ROWS, _ransac_idx, _ransac_table
+
+    tab = _ransac_table()
+    assert tab.shape == (_RANSAC_ROWS, 64, 3)
+    for n in (12, 13, 120, 377, _RANSAC_ROWS - 1):
+        np.testing.assert_array_equal(tab[n], _ransac_idx(n))
 
 
 def test_the_compiled_outline_is_opencvs():
@@ -488,18 +519,21 @@ def test_the_shaded_disc_fit_is_its_reference():
 
     cam, frames = _frames("white_on_grey", 8, seed=4)
     det = _learnt_detector("white_on_grey", cam)
-    calls, fit = [], D._shaded_disc
+    calls, fit, track = [], D._shaded_disc, D._track_window
 
     def recorded(*a):
         calls.append(a)
         return fit(*a)
 
-    D._shaded_disc = recorded
+    def general(*a):  # the compiled window path declines: the Python path records its fits
+        return (1, *track(*a)[1:])
+
+    D._shaded_disc, D._track_window = recorded, general
     try:
         for img, e in frames:
             assert det.detect(img, predicted_uv=e + 1.0).found
     finally:
-        D._shaded_disc = fit
+        D._shaded_disc, D._track_window = fit, track
     assert len(calls) == len(frames)
     rng = np.random.default_rng(2)
     cases = []

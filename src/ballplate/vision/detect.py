@@ -1036,6 +1036,61 @@ def _rim_dip(patch, cx, cy, r0, r1):  # pragma: no cover - compiled
     return lo, sigma
 
 
+_MEDIAN_BINS = 256
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _dist_vs(d2, dx, dy, t):  # pragma: no cover - compiled
+    """The sign (-1, 0, 1) of ``math.hypot(dx, dy) - t``, exactly, from ``d2 = dx^2 +
+    dy^2``: hypot (a libm call) only within 1e-9 of ``t``."""
+    if t > 0.0:
+        lo, hi = t * (1.0 - 1e-9), t * (1.0 + 1e-9)
+        if d2 < lo * lo:
+            return -1
+        if d2 > hi * hi:
+            return 1
+    rho = math.hypot(dx, dy)
+    return -1 if rho < t else (1 if rho > t else 0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _median_pos(x, n, hist):  # pragma: no cover - compiled
+    """``np.median(x[:n])`` of non-negative finite values, the same value (the mean
+    of the two middle ones, ``(a + b) / 2``, for even ``n``): the middle ranks' bin of
+    a histogram over [0, max], then those few values sorted.  ``x`` is reordered;
+    ``hist`` a work array of ``_MEDIAN_BINS + 1``."""
+    hi = 0.0
+    for k in range(n):
+        hi = max(hi, x[k])
+    if hi <= 0.0:
+        return 0.0
+    nb = _MEDIAN_BINS
+    scale = nb / hi
+    hist[:] = 0
+    for k in range(n):
+        hist[min(int(x[k] * scale), nb - 1)] += 1
+    ka, kb = (n - 1) // 2, n // 2  # the middle ranks
+    c, ba = 0, -1
+    below = 0
+    for b in range(nb):
+        if ba < 0 and c + hist[b] > ka:
+            ba, below = b, c
+        c += hist[b]
+        if c > kb:
+            bb = b
+            break
+    # the values of bins ba..bb (the middle ranks lie there), sorted
+    m = 0
+    for k in range(n):
+        b = min(int(x[k] * scale), nb - 1)
+        if ba <= b <= bb:
+            x[m], x[k] = x[k], x[m]
+            m += 1
+    sel = np.sort(x[:m])
+    a, bv = sel[ka - below], sel[kb - below]
+    return (a + bv) / 2 if n % 2 == 0 else a
+
+
 @numba.njit(cache=True)
 def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
@@ -1060,11 +1115,14 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
     for i in range(i0, i1):  # the box holds every pixel within r + reach
         for j in range(j0, j1):
-            rho = math.hypot(j - cx, i - cy)
-            if r + 1.5 < rho < r + reach:
+            # rho = hypot(j - cx, i - cy), compared exactly without computing it
+            dx, dy = j - cx, i - cy
+            d2 = dx * dx + dy * dy
+            if (_dist_vs(d2, dx, dy, r + 1.5) > 0
+                    and _dist_vs(d2, dx, dy, r + reach) < 0):
                 sb += patch[i, j]
                 nb += 1.0
-            elif rho < r - 1.5:
+            elif _dist_vs(d2, dx, dy, r - 1.5) < 0:
                 si += patch[i, j]
                 ni += 1.0
     th[3] = sb / max(nb, 1.0)
@@ -1073,6 +1131,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     JTr = np.zeros(8)
     J = np.zeros(8)
     res_abs = np.empty((i1 - i0) * (j1 - j0))
+    hist = np.empty(_MEDIAN_BINS + 1, np.int64)
     sig = 1e9
     converged = False
     stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
@@ -1170,7 +1229,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
             for b in range(a):
                 JTJ[a, b] = JTJ[b, a]
             JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        sig = max(1.4826 * _median_pos(res_abs, n, hist), 0.5)
         step = np.linalg.solve(JTJ, JTr)
         big = max(abs(step[0]), abs(step[1]), abs(step[2]))
         if big > 1.0:  # at most 1 px per step in the geometry
