@@ -164,30 +164,39 @@ COUNT = 2.87e-4  # rad of plate tilt per encoder count near 9 deg on the default
 
 def test_a_pose_held_in_a_limit_cycle_of_counts_is_settled():
     """A dead zone with backlash makes the inner loop hunt one or two counts about the pose
-    (seen on ``random_truth(5)``): the plate holds the pose, so it is settled."""
-    from ballplate.rig.calibration import _settle
+    (seen on ``random_truth(5)``): the plate holds the pose, so after ``HUNT_WAIT`` it is
+    settled."""
+    from ballplate.rig.calibration import HUNT_WAIT, _settle
 
     pose = np.radians([-9.0, -9.0])
     cycle = [0, -1, -1, 0, 2]  # counts, period 5 frames, as the hunting rig reads
     plate = _Plate(lambda k: pose + COUNT * (0.23 + np.array([0, cycle[k % 5]])))
     frame = _settle(_Frames(), plate, pose, 3.0, None)
-    assert frame.t_capture < 0.2
+    assert HUNT_WAIT < frame.t_capture < HUNT_WAIT + 0.1  # a still plate was waited for first
+
+
+def test_a_still_plate_is_settled_after_five_frames():
+    from ballplate.rig.calibration import _settle
+
+    pose = np.radians([9.0, 0.0])
+    plate = _Plate(lambda k: pose + COUNT * (min(k, 3) - 3))  # a count a frame, then still
+    assert _settle(_Frames(), plate, pose, 3.0, None).t_capture == pytest.approx(0.02 * 9)
 
 
 def test_a_plate_creeping_through_the_band_is_not_settled():
-    """A plate moving through the pose at 4 mrad/s (0.28 counts a frame) stays within the
+    """A plate moving through the pose at 4 mrad/s (a count every 3.6 frames) stays within the
     band for 25 frames, yet it is moving: not settled, so the calibration says so."""
     from ballplate.rig.calibration import CalibrationError, _settle
 
     pose = np.radians([9.0, 0.0])
-    plate = _Plate(lambda k: pose + 8e-5 * (k - 40) * np.array([1.0, 0.0]))
+    plate = _Plate(lambda k: pose + COUNT * round(8e-5 * (k - 40) / COUNT) * np.array([1.0, 0.0]))
     with pytest.raises(CalibrationError, match="did not settle"):
         _settle(_Frames(), plate, pose, 3.0, None)
 
 
 def test_a_hunting_rig_calibrates():
     """``random_truth(5)``: motor dead zone 0.12 V, backlash 2.9 mrad; its plate hunts a count
-    or two about each pose and the calibration failed before the settle test took net change."""
+    or two about each pose and the calibration failed before a hunting plate counted as settled."""
     from ballplate.identify import random_truth
 
     truth = P.with_values(random_truth(5), source="random_truth(5)")

@@ -50,14 +50,19 @@ MODEL_CHOICE_POSES = 6
 models are compared by leave-one-pose-out error (assumption: with fewer, each held-out fit
 has too few poses to pin the 9 + 6 parameters of K, distortion and pose)."""
 SETTLE_TOL = 1.0e-3
-"""rad: the encoders must read within this of the pose for :data:`SETTLE_FRAMES` frames, and
-their net change over those frames be at most a quarter of it, for the plate to count as
-settled (assumption: 0.06 deg, a few counts).  The net change, not the change between frames:
-an inner loop with a motor dead zone and backlash holds a pose in a limit cycle of one or two
-encoder counts (0.29 mrad of plate tilt each on the default rig), which is not motion of the
-pose but would never let a frame-to-frame test pass."""
+"""rad: the encoders must read within this of the pose, and move less than a tenth of it
+between frames, for :data:`SETTLE_FRAMES` frames for the plate to count as settled
+(assumption: 0.06 deg, a few counts)."""
 SETTLE_FRAMES = 5
 """Frames the plate must hold a pose, in the tolerance band, to count as settled."""
+HUNT_WAIT = 1.0
+"""s at a pose after which a plate that hunts about it also counts as settled: in the band
+for :data:`SETTLE_FRAMES` frames with a net change of at most a quarter of
+:data:`SETTLE_TOL` over them.  An inner loop with a motor dead zone and backlash can hold
+a pose in a limit cycle of one or two encoder counts (0.29 mrad of plate tilt each on the
+default rig; seen on ``random_truth(5)``), which never passes the frame-to-frame test.
+A still plate is the better pose, so it is waited for first (assumption: 1 s is about
+three times the inner loop's settling at a 9 deg step)."""
 
 
 def tilt_grid(n: int = 3, tilt_max: float = POSE_TILT) -> np.ndarray:
@@ -159,7 +164,7 @@ class RigCalibration:
 
 def _settle(source, actuator, tilt: np.ndarray, timeout: float, small_roi) -> Any:
     """Command ``tilt`` every frame until the encoders hold it; the last frame read."""
-    frame, t0, held = None, None, []
+    frame, t0, prev, still, held = None, None, None, 0, []
     while True:
         actuator.command_tilt(tilt)  # every frame: it also keeps a board's watchdog fed
         frame = source.read(small_roi)
@@ -167,8 +172,14 @@ def _settle(source, actuator, tilt: np.ndarray, timeout: float, small_roi) -> An
             raise CalibrationError("calibration: the camera stopped sending frames")
         t0 = frame.t_capture if t0 is None else t0
         m = np.asarray(actuator.measured_tilt(), float)
-        held = [] if np.abs(m - tilt).max() > SETTLE_TOL else held[1 - SETTLE_FRAMES:] + [m]
-        if (len(held) == SETTLE_FRAMES
+        inside = np.abs(m - tilt).max() <= SETTLE_TOL
+        moving = prev is not None and np.abs(m - prev).max() > SETTLE_TOL / 10
+        still = still + 1 if inside and not moving else 0
+        held = held[1 - SETTLE_FRAMES:] + [m] if inside else []
+        prev = m
+        if still >= SETTLE_FRAMES:
+            return frame
+        if (frame.t_capture - t0 > HUNT_WAIT and len(held) == SETTLE_FRAMES
                 and np.abs(held[-1] - held[0]).max() <= SETTLE_TOL / 4):
             return frame
         if frame.t_capture - t0 > timeout:
