@@ -108,6 +108,29 @@ def test_told_values_reach_the_belief_and_calibration_noise_the_camera():
     assert 0.01 < np.abs(off).max() < 3.0  # px
 
 
+def test_calibration_noise_is_refined_by_the_rig_procedure_or_kept_as_clicked():
+    """``sweep.calibration``: "markers" (default) runs the rig's marker procedure from the
+    clicked calibration; "clicks" keeps the clicked DLT fit; the row says which."""
+    from ballplate.rig.calibration import localisation_error
+    from ballplate.sweep import marker_camera
+    from ballplate.vision.camera import Camera
+
+    body = {"sweep": {"samples": 1, "moves": [[0, 0, 30, 30]], "duration_s": 2.0,
+                      "controller": "lqr"},
+            "params": {"calibration.noise_px": {"choice": [1.0]}}}
+    assert spec_from_dict(body).calibration == "markers"
+    clicks = spec_from_dict({**body, "sweep": {**body["sweep"], "calibration": "clicks"}})
+    assert run_sample(clicks, RigParams(), 0)["calibration"] == "clicks"
+    p = RigParams()
+    start = noisy_camera(p, 1.0, 2)
+    cam, how = marker_camera(p, p, start, 2)
+    true = Camera.from_params(p)
+    assert how == "markers"
+    assert localisation_error(cam, p, true)[1] < localisation_error(start, p, true)[1] / 3
+    with pytest.raises(SweepSpecError, match="'sweep.calibration' must be one of"):
+        spec_from_dict({**body, "sweep": {**body["sweep"], "calibration": "guess"}})
+
+
 def test_local_pool_gives_the_same_table(reference, tmp_path):
     res = run_sweep(_spec(), tmp_path, workers=2)
     assert res.rows == reference

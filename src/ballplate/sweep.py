@@ -33,8 +33,9 @@ Spec::
     uniform = [0.8, 1.2]
     relative = true
     told = true                   # the belief (localisation, design) is told the value too
+    calibration = "markers"       # with calibration.noise_px: the rig's procedure (below)
     [params."calibration.noise_px"]
-    choice = [1.0]                # the localisation camera is a DLT fit of the true camera
+    choice = [1.0]                # the clicked calibration: a DLT fit of the true camera
                                   # from points with this pixel noise (std)
 
     [[faults]]                    # a fault spec string (docs/faults.md), in a sample
@@ -47,7 +48,18 @@ key (``key[0]``, ``key[1]`` for per-axis keys), ``faults``, ``final_error_mm``
 move), ``settling_s`` (2 mm band, worst move; NaN when a move never settles),
 ``overshoot_pct`` (worst move), ``ball_lost`` (the estimator declared it lost in
 some move), ``off_plate``, ``failure`` (the first failing move's one-line reason,
-``""`` if none), ``worst_move`` (index of the move with the largest error).
+``""`` if none), ``worst_move`` (index of the move with the largest error),
+``calibration`` (the localisation camera: ``"markers"``, ``"clicks"``, or ``"clicks
+(...)"`` with the reason the marker procedure failed; ``""`` without
+``calibration.noise_px``).
+
+With ``calibration.noise_px`` drawn the localisation camera is what a rig's
+calibration gives.  ``calibration = "clicks"``: the DLT fit of clicked points
+(:func:`noisy_camera`), the paper's procedure.  ``"markers"`` (the default): that
+fit is the starting camera of ``ballplate calibrate --rig``
+(:func:`ballplate.rig.calibration.calibrate_rig`) run on the sample's true rig: its
+plate markers found sub-pixel at a 3 x 3 grid of tilts, their world points from
+the encoder tilts (:func:`marker_camera`).
 """
 
 from __future__ import annotations
@@ -73,10 +85,12 @@ class SweepSpecError(UserError):
     """A bad sweep spec: names the file and the key."""
 
 
-PSEUDO_KEYS = {"calibration.noise_px": "pixel noise (std) of the localisation camera's DLT fit"}
+PSEUDO_KEYS = {"calibration.noise_px": "pixel noise (std) of the clicked calibration's points"}
 """Keys a spec may draw that are not parameters of the plant."""
 
 METRICS = ("final_error_mm", "settling_s", "overshoot_pct")
+CALIBRATIONS = ("markers", "clicks")
+"""``sweep.calibration``: the rig's marker procedure from the clicked start, or the clicks."""
 """The figures of a row that the plots and the sensitivities read."""
 
 RESULTS_CSV = "results.csv"
@@ -150,6 +164,7 @@ class SweepSpec:
     params: tuple[Distribution, ...] = ()
     faults: tuple[FaultDraw, ...] = ()
     source: str = field(default="<spec>", compare=False)
+    calibration: str = "markers"
 
     def to_json(self) -> dict[str, Any]:
         """Plain dict (what a resumed sweep compares with the one it continues)."""
@@ -201,7 +216,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "<spec>",
         raise SweepSpecError(f"{source}: unknown section '{sorted(unknown)[0]}' "
                              "(known: sweep, params, faults)")
     top = data.get("sweep", {})
-    known = {"controller", "moves", "duration_s", "vision", "seed", "samples"}
+    known = {"controller", "moves", "duration_s", "vision", "seed", "samples", "calibration"}
     for k in top:
         if k not in known:
             raise SweepSpecError(f"{source}: unknown key 'sweep.{k}' (known: "
@@ -227,6 +242,10 @@ def spec_from_dict(data: dict[str, Any], source: str = "<spec>",
     vision = top.get("vision", False)
     if not isinstance(vision, bool):
         raise SweepSpecError(f"{source}: 'sweep.vision' must be true or false")
+    calibration = top.get("calibration", "markers")
+    if calibration not in CALIBRATIONS:
+        raise SweepSpecError(f"{source}: 'sweep.calibration' must be one of "
+                             f"{', '.join(map(repr, CALIBRATIONS))}")
     for k, lo in (("seed", 0), ("samples", 1)):
         v = top.get(k, 0 if k == "seed" else 100)
         if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
@@ -288,7 +307,8 @@ def spec_from_dict(data: dict[str, Any], source: str = "<spec>",
             raise SweepSpecError(f"{source}: {where}.spec: {exc}") from None
         faults.append(FaultDraw(body["spec"], float(p)))
     return SweepSpec(controller, moves, float(duration), vision, int(top.get("seed", 0)),
-                     int(top.get("samples", 100)), tuple(dists), tuple(faults), source)
+                     int(top.get("samples", 100)), tuple(dists), tuple(faults), source,
+                     calibration)
 
 
 def _strip(msg: str, source: str) -> str:
@@ -366,6 +386,67 @@ def noisy_camera(truth: RigParams, noise_px: float, seed: int):
     X = np.array([(x, y, z) for z in (-0.02, 0.0, 0.02) for x in g for y in g])
     uv = true.project(X) + np.random.default_rng([seed, 17]).normal(0.0, noise_px, (len(X), 2))
     return Camera(dlt(uv, X), truth.camera.width, truth.camera.height)
+
+
+def marker_camera(truth: RigParams, belief: RigParams, start: Any, seed: int,
+                  inner_design: Any = None) -> tuple[Any, str]:
+    """The localisation camera ``ballplate calibrate --rig`` gives on a simulated rig of
+    ``truth`` started from the camera ``start`` (the clicked calibration).
+
+    :func:`~ballplate.rig.calibration.calibrate_rig` on
+    ``SimulatedRig.mismatched(belief, truth)`` (rendered frames, the board's inner loop
+    designed from ``belief``, or ``inner_design``): the plate's 9 markers found
+    sub-pixel near where ``start`` puts them at a 3 x 3 grid of tilts, their world
+    points from the encoder tilts and ``belief``'s plate geometry (eq. 11), the robust
+    DLT (or the pinhole model, when it predicts held-out poses better).  Kept on disk
+    (``ballplate.cache``), keyed by the inputs and the code.
+
+    Returns
+    -------
+    camera : Camera
+        The calibrated camera, or ``start`` when the procedure failed.
+    how : str
+        ``"markers"``, or ``"clicks (reason)"`` with the procedure's one-line error.
+
+    Examples
+    --------
+    >>> p = RigParams()
+    >>> cam, how = marker_camera(p, p, noisy_camera(p, 1.0, 3), 3)   # doctest: +SKIP
+    >>> how
+    'markers'
+    """
+    from ballplate.cache import cached
+    from ballplate.experiments import CALIBRATION_MODULES
+    from ballplate.vision.camera import Camera
+
+    def compute() -> dict[str, Any]:
+        from ballplate.errors import CalibrationError
+        from ballplate.rig.calibration import calibrate_rig
+        from ballplate.rig.simulated import SimulatedRig
+
+        rig = SimulatedRig.mismatched(belief, truth, seed=seed, render=True,
+                                      inner_design=inner_design)
+        try:
+            cal = calibrate_rig(rig, rig, belief, start)
+        except CalibrationError as exc:
+            return {"reason": str(exc)}
+        finally:
+            rig.close()
+        cam = cal.camera
+        return {"M": np.asarray(cam.M, float).tolist(),
+                "K": None if cal.pinhole is None else np.asarray(cal.pinhole.K).tolist(),
+                "dist": None if cal.pinhole is None else np.asarray(cal.pinhole.dist).tolist()}
+
+    entry = cached("sweep-calibration", {"truth": truth, "belief": belief,
+                                         "start": np.asarray(start.M, float).tolist(),
+                                         "seed": int(seed), "inner": inner_design},
+                   compute, modules=(*CALIBRATION_MODULES, "ballplate.sweep"))
+    if "reason" in entry:
+        return start, f"clicks ({entry['reason']})"
+    pin = {} if entry["K"] is None else {"K": np.array(entry["K"]),
+                                         "dist": np.array(entry["dist"])}
+    return Camera(np.array(entry["M"]), truth.camera.width, truth.camera.height,
+                  **pin), "markers"
 
 
 class CameraLocator:
@@ -471,9 +552,14 @@ def run_sample(spec: SweepSpec, belief: RigParams, i: int, gains: Any = None) ->
     truth = belief.with_values(plant, source=f"sweep sample {i}")
     told = {d.key: values[d.key] for d in spec.params if d.told and d.key in plant}
     design = belief.with_values(told, source=f"sweep sample {i}") if told else belief
-    camera = None
+    camera, how = None, ""
     if "calibration.noise_px" in values:
-        camera = noisy_camera(truth, values["calibration.noise_px"], run_seed)
+        camera, how = noisy_camera(truth, values["calibration.noise_px"], run_seed), "clicks"
+        if spec.calibration == "markers":
+            from ballplate.control.registry import GainOverrides
+
+            camera, how = marker_camera(truth, design, camera, run_seed,
+                                        (gains or GainOverrides()).inner_design(design))
     runs = [run_case(truth, design, spec.controller, s, t, spec.duration, seed=run_seed + j,
                      vision=spec.vision, faults=faults, gains=gains, camera=camera)
             for j, (s, t) in enumerate(spec.moves)]
@@ -495,6 +581,7 @@ def run_sample(spec: SweepSpec, belief: RigParams, i: int, gains: Any = None) ->
         failure=next((f"move {j + 1}: {r['failure']}" for j, r in enumerate(runs)
                       if r["failure"]), ""),
         worst_move=int(np.argmax(errs)),
+        calibration=how,
     )
     return row
 
@@ -572,7 +659,7 @@ def columns(spec: SweepSpec, belief: RigParams) -> list[str]:
     drawn = [c for k, v in values.items()
              for c in ((f"{k}[0]", f"{k}[1]") if isinstance(v, list) else (k,))]
     return ["sample", "seed", *drawn, "faults", *METRICS, "ball_lost", "off_plate", "failure",
-            "worst_move"]
+            "worst_move", "calibration"]
 
 
 # ---- engines -----------------------------------------------------------------------------------
@@ -760,7 +847,7 @@ def sensitivities(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]
     if len(rows) < 3:
         return {}
     skip = {"sample", "seed", "faults", *METRICS, "ball_lost", "off_plate", "failure",
-            "worst_move"}
+            "worst_move", "calibration"}
     drawn = [c for c in rows[0] if c not in skip]
     out: dict[str, dict[str, float]] = {}
     for c in drawn:
@@ -843,6 +930,7 @@ __all__ = [
     "draw_sample",
     "engines",
     "load_spec",
+    "marker_camera",
     "noisy_camera",
     "read_table",
     "run_case",

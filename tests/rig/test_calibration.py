@@ -51,6 +51,26 @@ def test_automatic_calibration_localises_within_the_issue_figures(plant, seed):
     assert cal.result.sigma_px < 0.1 and cal.uncertainty.worst_mm < 0.05
 
 
+@pytest.mark.parametrize("seed", [4, 5])
+def test_noisy_clicks_are_refined_by_the_markers(seed):
+    """Round trip: a calibration from 75 clicked points with 1 px noise (the paper's
+    procedure, ``ballplate.sweep.noisy_camera``) as the starting camera of the marker
+    procedure (``calibrate --rig`` with that calibration stored) on a mismatched rig: the
+    localisation error shrinks from the clicks' to the markers' (measured RMS 0.19-0.23
+    -> 0.022-0.026 mm, worst 0.43-0.66 -> 0.07-0.08 mm)."""
+    from ballplate.sweep import noisy_camera
+
+    truth = _mismatched(P)
+    true_cam = Camera.from_params(truth)
+    clicked = noisy_camera(truth, 1.0, seed)
+    rms0, worst0 = localisation_error(clicked, P, true_cam)
+    rig = SimulatedRig.mismatched(P, truth, seed=seed)
+    cal = calibrate_rig(rig, rig, P, clicked)
+    rms, worst = localisation_error(cal.camera, P, true_cam)
+    assert rms0 > 0.1 and worst0 > 0.3  # mm: the clicks alone miss the sweep's 0.3 mm
+    assert rms < rms0 / 4 and worst < worst0 / 3 and worst < 0.15
+
+
 def test_the_rig_errors_are_in_the_data():
     """The encoder reading differs from the true tilt (level offset, whole counts): with the
     true tilts the world points would be off by tenths of a millimetre at the markers."""
