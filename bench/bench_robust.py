@@ -4,20 +4,25 @@
    with the believed latency as a real camera's are (``SimulatedRig.mismatched``), is
    identified knowing only ``RigParams()`` (``ballplate.identify.identify``).
 2. The identified values become the belief; ``ballplate.tune.tune`` chooses PID and
-   LQR gains over the sweep's own ranges (``DEFAULT_UNCERTAINTY``: the issue's list).
+   LQR gains over the sweep's own ranges (``DEFAULT_UNCERTAINTY``: the issue's list),
+   on 12 random plants and 8 at corners of the ranges, run as the sweep runs them
+   (fast path, or with ``--vision`` the camera in the loop).
 3. ``ballplate.sweep.run_sweep``: 200 plants drawn around the identified belief —
    latency 20-80 ms, friction x0.5-3, ball radius +-20 % (the vision told), a hollow or
    a solid ball, motor gain +-10 % per axis, 1 px calibration noise — the three
-   Table 2 moves each, fast path (the true position located back through the noisy
-   calibration, plus the estimator's assumed noise, 0.25 mm per axis) or, with
-   ``--vision``, the camera in the loop (rendered frames, the detector, the noisy
-   calibration's camera), for the default controller and the paper's PID with the
-   tuned gains.
+   Table 2 moves each, fast path (the true position located back through the
+   calibrated camera, plus the estimator's assumed noise, 0.25 mm per axis) or, with
+   ``--vision``, the camera in the loop (rendered frames, the detector, the calibrated
+   camera), for the default controller and the paper's PID with the tuned gains.  The
+   calibrated camera is what the rig's procedure gives: the clicked calibration (1 px)
+   as the start of the marker calibration (``calibrate --rig``; ``--clicks``: the
+   clicked calibration itself, as before).
 
 Prints the worst final error, settling and overshoot and the lost balls beside the
 issue's targets (default controller: 0.3 mm, 1.5 s, 5 %, none lost; PID: < 1 mm).
 
-    PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]] [--vision]
+    PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]] [--vision] [--clicks]
+        [--keep DIR]     # DIR/default, DIR/pid: the sweeps' folders (tables, plots) kept
 """
 
 from __future__ import annotations
@@ -58,8 +63,15 @@ def _worst(rows, key):
 
 
 def main() -> None:
-    args = [a for a in sys.argv[1:] if a != "--vision"]
-    vision = "--vision" in sys.argv[1:]
+    argv = sys.argv[1:]
+    keep = None
+    if "--keep" in argv:
+        j = argv.index("--keep")
+        keep = argv[j + 1]
+        argv = argv[:j] + argv[j + 2:]
+    args = [a for a in argv if a not in ("--vision", "--clicks")]
+    vision = "--vision" in argv
+    calibration = "clicks" if "--clicks" in argv else "markers"
     samples = int(args[0]) if len(args) > 0 else 200
     workers = int(args[1]) if len(args) > 1 else min(2, os.cpu_count() or 1)
     belief = RigParams()
@@ -74,7 +86,7 @@ def main() -> None:
           f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
           f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
     t0 = time.perf_counter()
-    tuned = tune(known, samples=12, workers=workers)
+    tuned = tune(known, samples=12, corners=8, workers=workers, vision=vision)
     gains = merged_gains(tuned)
     print(f"tuned in {time.perf_counter() - t0:.0f} s: "
           + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"
@@ -83,11 +95,12 @@ def main() -> None:
     for controller in ("default", "pid"):
         spec = spec_from_dict({"sweep": {"controller": controller, "samples": samples,
                                          "moves": "table2", "duration_s": 8.0, "seed": 0,
-                                         "vision": vision},
+                                         "vision": vision, "calibration": calibration},
                                "params": SWEEP}, "bench_robust")
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as d:
-            res = run_sweep(spec, d, belief=known, workers=workers, gains=gains)
+            folder = d if keep is None else os.path.join(keep, controller)
+            res = run_sweep(spec, folder, belief=known, workers=workers, gains=gains)
         rows = res.rows
         wall = time.perf_counter() - t0
         err, settle, over = (_worst(rows, k) for k in ("final_error_mm", "settling_s",
@@ -104,7 +117,8 @@ def main() -> None:
              "-" if to is None else f"<= {to} %", None if to is None else over <= to),
             (f"{controller}: balls lost / runs failed", f"{lost}", "0", lost == 0),
         ]
-    print(f"{'camera in the loop' if vision else 'fast path'}; load average "
+    print(f"{'camera in the loop' if vision else 'fast path'}, calibration: {calibration}; "
+          "load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     print_table(rows_out, "figure (worst)")
 

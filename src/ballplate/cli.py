@@ -1818,6 +1818,11 @@ def sweep_cmd(spec_path, workers, engine, out_dir, rig_path, quiet) -> None:
                    "+-10 %, 1 px calibration noise).")
 @click.option("--samples", type=click.IntRange(min=1), default=12, show_default=True,
               help="Plants drawn from the uncertainty (the same for every candidate).")
+@click.option("--corners", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Plants at corners of the uncertainty's ranges, scored besides --samples.")
+@click.option("--vision", is_flag=True,
+              help="Run the candidates with the camera in the loop (slower; the fast path's "
+                   "assumed 0.25 mm noise punishes stiff gains).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--controllers", default="pid,lqr", show_default=True,
               help="Which to tune: pid (the paper's), lqr (the default).")
@@ -1826,8 +1831,8 @@ def sweep_cmd(spec_path, workers, engine, out_dir, rig_path, quiet) -> None:
               help="Folder for tune.json (default runs/<timestamp>-tune).")
 @click.option("--write", is_flag=True, help="Store the chosen gains in the --rig file.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout.")
-def tune_cmd(rig_path, identified_path, samples, seed, controllers, workers, out_dir, write,
-             as_json) -> None:
+def tune_cmd(rig_path, identified_path, samples, corners, vision, seed, controllers, workers,
+             out_dir, write, as_json) -> None:
     """Design PID and LQR gains by a small search over each design's knobs, scoring every
     candidate by its worst Table 2 figures over plants drawn from the rig's uncertainty;
     print the gain, phase and delay margins and the predicted figures (docs/robust.md).
@@ -1836,6 +1841,7 @@ def tune_cmd(rig_path, identified_path, samples, seed, controllers, workers, out
     Examples:
       ballplate tune --samples 8
       ballplate tune --rig lab.toml --identified identified.json --write
+      ballplate tune --rig lab.toml --samples 12 --corners 8 --vision --workers 2
     """
     import json
 
@@ -1854,9 +1860,11 @@ def tune_cmd(rig_path, identified_path, samples, seed, controllers, workers, out
     if identified_path:
         belief, dists = load_identified(identified_path, belief)
     folder = _out_folder(out_dir, "tune")
-    res = tune(belief, dists, samples=samples, seed=seed, controllers=names, workers=workers)
+    res = tune(belief, dists, samples=samples, seed=seed, controllers=names, workers=workers,
+               corners=corners, vision=vision)
     out = {"uncertainty": "identified" if dists else "default", "samples": samples,
-           "seed": seed, "controllers": [t.to_json() for t in res]}
+           "corners": corners, "vision": vision, "seed": seed,
+           "controllers": [t.to_json() for t in res]}
     _write_json(folder / "tune.json", out)
     if write:
         write_gains(rig_path, merged_gains(res, base))

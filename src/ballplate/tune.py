@@ -65,7 +65,11 @@ TARGETS = {"pid": (1.0, 3.0, 10.0), "lqr": (0.3, 1.5, 5.0)}
 """Score normalisers per controller: final error (mm), settling (s), overshoot (%)."""
 
 PID_GRID = {"omega": (0.85, 1.0, 1.15), "alpha": (0.3, 0.45, 0.6)}
-LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4)}
+LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0)}
+"""Factors on :class:`~ballplate.control.lqr.LQRWeights`' scales.  ``input`` x2 (a
+cheaper tilt command, a stiffer loop) takes the overshoot of a hollow ball at 70-80 ms
+(believed 0.49 and 57 ms) from 8.6 to 5.6 % with the camera in the loop; on the fast
+path's 0.25 mm noise it costs 0.84 mm (docs/robust.md)."""
 
 
 # ---- the uncertainty ---------------------------------------------------------------------------
@@ -140,16 +144,56 @@ def identified_uncertainty(data: Any, belief: RigParams, source: str = "<identif
 
 
 def uncertainty_spec(dists: Sequence[Distribution] | None, belief: RigParams,
-                     samples: int, seed: int, controller: str, duration: float = 8.0
-                     ) -> SweepSpec:
+                     samples: int, seed: int, controller: str, duration: float = 8.0,
+                     vision: bool = False) -> SweepSpec:
     """The sweep spec of ``samples`` plants from ``dists`` (None: :data:`DEFAULT_UNCERTAINTY`),
-    the three Table 2 moves, fast path."""
+    the three Table 2 moves, fast path (``vision``: the camera in the loop)."""
     base = spec_from_dict({"sweep": {"controller": controller, "moves": "table2",
                                      "duration_s": duration, "samples": samples,
-                                     "seed": seed},
+                                     "seed": seed, "vision": bool(vision)},
                            "params": DEFAULT_UNCERTAINTY if dists is None else {}},
                           "tune", belief)
     return base if dists is None else replace(base, params=tuple(dists))
+
+
+def ends(d: Distribution) -> tuple[float, float]:
+    """The ends of one key's range: a uniform's bounds, a choice's smallest and largest value,
+    a normal's clip (without one, mean +- 1.96 std); per axis, the widest over the axes.
+
+    Examples
+    --------
+    >>> ends(Distribution("ball.inertia_ratio", "choice", (0.4, 0.6666666, 0.5)))
+    (0.4, 0.6666666)
+    >>> ends(Distribution("camera.latency", "normal", (0.05, 0.002), clip=(0.046, 0.054)))
+    (0.046, 0.054)
+    """
+    if d.axes_args:
+        return (min(a[2] for a in d.axes_args), max(a[3] for a in d.axes_args))
+    if d.clip is not None:
+        return (float(d.clip[0]), float(d.clip[1]))
+    if d.kind == "normal":
+        return (d.args[0] - 1.96 * d.args[1], d.args[0] + 1.96 * d.args[1])
+    return (float(min(d.args)), float(max(d.args)))
+
+
+def corner_spec(spec: SweepSpec, corners: int) -> SweepSpec:
+    """``corners`` plants at corners of the uncertainty box: every key (and axis) at one end
+    of its range (:func:`ends`), which end drawn with even odds per sample (seed
+    ``spec.seed + 1``, so the corner plants are not the random ones).
+
+    The worst plants of a sweep are at the box's corners (the latest loop with the
+    slowest ball, the stickiest plate): a few random samples rarely reach them.
+
+    Examples
+    --------
+    >>> s = uncertainty_spec(None, RigParams(), 4, 0, "lqr")
+    >>> c = corner_spec(s, 3)
+    >>> c.samples, c.seed, [d.kind for d in c.params][:2], c.params[0].args   # s
+    (3, 1, ['choice', 'choice'], (0.02, 0.08))
+    """
+    params = tuple(Distribution(d.key, "choice", ends(d), d.relative, d.told)
+                   for d in spec.params)
+    return replace(spec, params=params, samples=int(corners), seed=spec.seed + 1)
 
 
 # ---- candidates and scores ---------------------------------------------------------------------
@@ -187,7 +231,17 @@ def pid_candidates(belief: RigParams, grid: dict[str, Sequence[float]] | None = 
 
 def lqr_candidates(belief: RigParams, grid: dict[str, Sequence[float]] | None = None
                    ) -> list[Candidate]:
-    """The LQR's position x integral Bryson-scale grid (the default weights first)."""
+    """The grid of factors on the LQR's Bryson scales (:class:`~ballplate.control.lqr.
+    LQRWeights`; the keys of ``grid``, default :data:`LQR_GRID`: position x integral x
+    input), the default weights first.
+
+    Examples
+    --------
+    >>> c = lqr_candidates(RigParams(), {"pos": (1.0, 0.7), "input": (1.0, 2.0)})
+    >>> [x.label() for x in c]
+    ['pos x1, input x1', 'pos x1, input x2', 'pos x0.7, input x1', 'pos x0.7, input x2']
+    """
+    import itertools
     from dataclasses import asdict
 
     from ballplate.control.lqr import LQRWeights
@@ -196,12 +250,11 @@ def lqr_candidates(belief: RigParams, grid: dict[str, Sequence[float]] | None = 
     grid = grid or LQR_GRID
     w = asdict(LQRWeights())
     out = []
-    for fp in grid["pos"]:
-        for fi in grid["integral"]:
-            g = {**w, "pos": w["pos"] * fp, "integral": w["integral"] * fi}
-            out.append(Candidate("lqr", (("pos", float(fp)), ("integral", float(fi))),
-                                 GainOverrides.from_dict({"lqr": g})))
-    out.sort(key=lambda c: c.knobs != (("pos", 1.0), ("integral", 1.0)))
+    for fs in itertools.product(*grid.values()):
+        knobs = tuple((k, float(f)) for k, f in zip(grid, fs, strict=True))
+        g = {**w, **{k: w[k] * f for k, f in knobs}}
+        out.append(Candidate("lqr", knobs, GainOverrides.from_dict({"lqr": g})))
+    out.sort(key=lambda c: any(f != 1.0 for _, f in c.knobs))
     return out
 
 
@@ -389,36 +442,46 @@ def _figures(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Batch:
-    """Job ``c * samples + i``: candidate ``c``'s gains on sample ``i`` (one pool for all)."""
+    """Job ``c * n + k``: candidate ``c``'s gains on the ``k``-th of the ``n`` samples of all
+    the specs, one after the other (one pool for all)."""
 
-    spec: SweepSpec
+    specs: tuple[SweepSpec, ...]
     belief: RigParams
     gains: tuple[Any, ...]
 
     def __call__(self, j: int) -> dict[str, Any]:
         from ballplate.sweep import run_sample
 
-        c, i = divmod(j, self.spec.samples)
-        return {**run_sample(self.spec, self.belief, i, self.gains[c]), "candidate": c}
+        c, k = divmod(j, sum(s.samples for s in self.specs))
+        part = 0
+        while k >= self.specs[part].samples:
+            k -= self.specs[part].samples
+            part += 1
+        row = run_sample(self.specs[part], self.belief, k, self.gains[c])
+        return {**row, "candidate": c} | ({"part": part} if len(self.specs) > 1 else {})
 
 
-def evaluate(spec: SweepSpec, belief: RigParams, gains: Sequence[Any], workers: int = 1,
-             engine: str = "local") -> list[list[dict[str, Any]]]:
-    """The rows (by sample) of ``spec``'s samples run with each of ``gains``, in memory."""
+def evaluate(spec: SweepSpec | Sequence[SweepSpec], belief: RigParams, gains: Sequence[Any],
+             workers: int = 1, engine: str = "local") -> list[list[dict[str, Any]]]:
+    """The rows (by sample) of ``spec``'s samples run with each of ``gains``, in memory.
+
+    With several specs (the random plants and :func:`corner_spec`'s), their samples one
+    after the other, each row with ``"part"``: the index of its spec."""
     from ballplate.sweep import engines
 
-    n = spec.samples
+    specs = (spec,) if isinstance(spec, SweepSpec) else tuple(spec)
+    n = sum(s.samples for s in specs)
     out: list[list[dict[str, Any]]] = [[] for _ in gains]
-    for row in engines.load(engine)(_Batch(spec, belief, tuple(gains)), range(n * len(gains)),
+    for row in engines.load(engine)(_Batch(specs, belief, tuple(gains)), range(n * len(gains)),
                                     workers):
         out[row.pop("candidate")].append(row)
-    return [sorted(r, key=lambda r: r["sample"]) for r in out]
+    return [sorted(r, key=lambda r: (r.get("part", 0), r["sample"])) for r in out]
 
 
 def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples: int = 12,
          seed: int = 0, controllers: Sequence[str] = ("pid", "lqr"), workers: int = 1,
          grids: dict[str, dict[str, Sequence[float]]] | None = None, duration: float = 8.0,
-         engine: str = "local") -> list[Tuned]:
+         engine: str = "local", corners: int = 0, vision: bool = False) -> list[Tuned]:
     """Search each controller's knob grid for the lowest worst-case score (module docstring).
 
     Parameters
@@ -436,13 +499,22 @@ def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples
         "integral": factors}}`` (default :data:`PID_GRID`, :data:`LQR_GRID`).
     duration : float
         Length of each Table 2 move, s.
+    corners : int
+        Plants at corners of the uncertainty box (:func:`corner_spec`) that every
+        candidate also runs and is scored on, besides the ``samples`` random ones.
+    vision : bool
+        Run the candidates with the camera in the loop (rendered frames, the detector,
+        the calibrated camera: the located position's real noise) instead of the fast
+        path (the estimator's assumed 0.25 mm, which punishes stiff gains far more than
+        the simulated camera's 0.005-0.02 mm does).
     """
     out = []
     grids = grids or {}
     for name in controllers:
-        spec = uncertainty_spec(dists, belief, samples, seed, name, duration)
+        spec = uncertainty_spec(dists, belief, samples, seed, name, duration, vision)
         cands = CANDIDATES[name](belief, grids.get(name))
-        all_rows = evaluate(spec, belief, [c.gains for c in cands], workers, engine)
+        specs = [spec] + ([corner_spec(spec, corners)] if corners > 0 else [])
+        all_rows = evaluate(specs, belief, [c.gains for c in cands], workers, engine)
         scores = [score(rows, name) for rows in all_rows]
         best = min(range(len(cands)), key=lambda j: (scores[j], j))
         c = cands[best]
@@ -483,6 +555,8 @@ __all__ = [
     "IdentifiedError",
     "Margins",
     "Tuned",
+    "corner_spec",
+    "ends",
     "evaluate",
     "identified_uncertainty",
     "lqr_candidates",

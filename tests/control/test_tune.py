@@ -208,11 +208,12 @@ def test_cli_tune(tmp_path):
     rig = tmp_path / "lab.toml"
     rig.write_text('name = "lab"\n')
     r = CliRunner().invoke(main, ["tune", "--rig", str(rig), "--identified", str(ident),
-                                  "--samples", "1", "--controllers", "lqr", "--out",
-                                  str(tmp_path / "t"), "--write", "--json"])
+                                  "--samples", "1", "--corners", "1", "--controllers", "lqr",
+                                  "--out", str(tmp_path / "t"), "--write", "--json"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.output)
     assert out["uncertainty"] == "identified" and out["controllers"][0]["controller"] == "lqr"
+    assert out["corners"] == 1 and out["controllers"][0]["predicted"]["samples"] == 2
     assert set(out["controllers"][0]["margins"]) >= {"phase_margin_deg", "delay_margin_ms"}
     assert (tmp_path / "t" / "tune.json").exists() and "[controller.lqr]" in rig.read_text()
     r = CliRunner().invoke(main, ["tune", "--write"])
@@ -221,3 +222,46 @@ def test_cli_tune(tmp_path):
     r = CliRunner().invoke(main, ["tune", "--identified", str(ident), "--out",
                                   str(tmp_path / "u")])
     assert r.exit_code == 2 and "'camera.latency' needs" in r.output
+
+
+def test_corner_plants_sit_at_the_ends_of_every_range():
+    """``corner_spec``: each key (and each axis) of every corner plant at one end of its
+    range, both ends reached, and the plants differ from the random ones."""
+    from ballplate.sweep import draw_sample
+    from ballplate.tune import corner_spec, ends
+
+    spec = uncertainty_spec(None, BELIEF, 4, 0, "lqr")
+    corners = corner_spec(spec, 16)
+    assert corners.samples == 16 and corners.seed == spec.seed + 1
+    seen = {d.key: set() for d in spec.params}
+    for i in range(corners.samples):
+        values, _, _ = draw_sample(corners, BELIEF, i)
+        for d in spec.params:
+            lo, hi = ends(d)
+            # relative draws are factors on the belief's value
+            raw = np.atleast_1d(values[d.key]) / (_belief_of(d.key) if d.relative else 1.0)
+            for v in raw:
+                assert min(abs(v - lo), abs(v - hi)) < 1e-9 * max(1.0, abs(hi)), (d.key, v)
+                seen[d.key].add(round(float(v), 9))
+    for d in spec.params:  # both ends reached (one for calibration.noise_px's single value)
+        assert len(seen[d.key]) == len(set(ends(d))), (d.key, seen[d.key])
+    # identified intervals per axis: the widest over the axes
+    _, dists = identified_uncertainty(
+        {"imperfections.motor_gain_error": {"value": [0.0, 0.01],
+                                            "ci95": [[-0.02, 0.02], [-0.01, 0.05]]}}, BELIEF)
+    assert ends(dists[0]) == (-0.02, 0.05)
+
+
+def _belief_of(key: str) -> np.ndarray:
+    section, name = key.split(".")
+    return np.asarray(getattr(getattr(BELIEF, section), name), float)
+
+
+def test_tune_scores_the_corner_plants_too_and_runs_as_the_sweep_runs():
+    grids = {"lqr": {"pos": (1.0,), "input": (1.0, 2.0)}}
+    res = tune(BELIEF, samples=1, corners=2, seed=5, grids=grids, duration=3.0,
+               controllers=("lqr",))
+    t = res[0]
+    assert t.figures["samples"] == 3  # 1 random + 2 corners
+    assert [k for k, _ in t.scores] == [{"pos": 1.0, "input": 1.0}, {"pos": 1.0, "input": 2.0}]
+    assert uncertainty_spec(None, BELIEF, 2, 0, "lqr", vision=True).vision
