@@ -5,7 +5,7 @@
    identified knowing only ``RigParams()`` (``ballplate.identify.identify``).
 2. The identified values become the belief; ``ballplate.tune.tune`` chooses PID and
    LQR gains over the sweep's own ranges (``DEFAULT_UNCERTAINTY``: the issue's list),
-   on 12 random plants and 8 at corners of the ranges, run as the sweep runs them
+   on 8 random plants and 8 at corners of the ranges, run as the sweep runs them
    (fast path, or with ``--vision`` the camera in the loop).
 3. ``ballplate.sweep.run_sweep``: 200 plants drawn around the identified belief —
    latency 20-80 ms, friction x0.5-3, ball radius +-20 % (the vision told), a hollow or
@@ -86,7 +86,7 @@ def main() -> None:
           f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
           f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
     t0 = time.perf_counter()
-    tuned = tune(known, samples=12, corners=8, workers=workers, vision=vision)
+    tuned = tune(known, samples=8, corners=8, workers=workers, vision=vision)
     gains = merged_gains(tuned)
     print(f"tuned in {time.perf_counter() - t0:.0f} s: "
           + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"

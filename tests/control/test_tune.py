@@ -265,3 +265,26 @@ def test_tune_scores_the_corner_plants_too_and_runs_as_the_sweep_runs():
     assert t.figures["samples"] == 3  # 1 random + 2 corners
     assert [k for k, _ in t.scores] == [{"pos": 1.0, "input": 1.0}, {"pos": 1.0, "input": 2.0}]
     assert uncertainty_spec(None, BELIEF, 2, 0, "lqr", vision=True).vision
+
+
+@pytest.mark.parametrize("kind", ["nominal", "hollow", "latency", "friction", "all"])
+def test_the_stiffer_lqr_of_the_grid_holds_table2_on_mismatched_plants(kind):
+    """The grid's ``input`` x2 (the knob that takes the hollow-ball overshoot down) on the
+    believed plant and on plants it was not designed from, camera in the loop (with the
+    fast path's assumed 0.25 mm noise it is the candidate tune rejects)."""
+    from ballplate.control.lqr import LQRWeights
+    from ballplate.testing import mismatched_plant
+
+    w = LQRWeights()
+    gains = GainOverrides.from_dict({"lqr": {"pos": w.pos, "vel": w.vel, "tilt": w.tilt,
+                                             "integral": w.integral, "input": 2 * w.input}})
+    truth = BELIEF if kind == "nominal" else mismatched_plant(BELIEF, kind)
+    worst_err = worst_over = 0.0
+    for start, target in table2_moves():
+        r = run_case(truth, BELIEF, "lqr", start, target, 8.0, seed=1, vision=True,
+                     gains=gains)
+        assert r["failure"] == "" and not r["ball_lost"], r
+        worst_err = max(worst_err, r["final_error_mm"])
+        worst_over = max(worst_over, r["overshoot_pct"])
+    bound = 0.2 if kind == "nominal" else 0.4  # mm: Table 2's target; the mismatch bound
+    assert worst_err <= bound and worst_over <= 5.0, (kind, worst_err, worst_over)
