@@ -14,15 +14,19 @@ Each controller has a few tuning knobs, searched on a small grid around its desi
 * PID: the bandwidth ``w`` of the pole placement (x 0.85, 1, 1.15 of
   :func:`~ballplate.control.design.design_outer_pid`'s) and the integral pole ratio
   ``alpha`` (0.3, 0.45, 0.6);
-* LQR: the position and integral Bryson scales (x 0.7, 1, 1.4 each).
+* LQR: the position and integral Bryson scales (x 0.7, 1, 1.4 each) and the tilt
+  command's (``input``, x 1, 2: a stiffer loop, less overshoot on a slow ball and a
+  late camera, at the price of more noise in the command).
 
 Every candidate runs the same sampled plants (common random numbers: sample ``i``'s
-plant and seed depend only on ``(seed, i)``) on the three Table 2 moves, fast path,
-and is scored by its worst sample: the largest of ``error / E``, ``settling / S`` and
-``overshoot / O`` (issue 12's targets: PID E = 1 mm, S = 3 s, O = 10 %; LQR E = 0.3 mm,
-S = 1.5 s, O = 5 %; a failed or never-settled move scores infinity).  The lowest
-score wins; the design's own gains are one of the candidates, so tuning never
-scores worse than not tuning on the samples it ran.
+plant and seed depend only on ``(seed, i)``), and ``corners`` plants at corners of
+the uncertainty's box (:func:`corner_spec`), on the three Table 2 moves, fast path
+or (``vision``) with the camera in the loop, and is scored by its worst sample: the
+largest of ``error / E``, ``settling / S`` and ``overshoot / O`` (issue 12's targets:
+PID E = 1 mm, S = 3 s, O = 10 %; LQR E = 0.3 mm, S = 1.5 s, O = 5 %; a failed or
+never-settled move scores infinity).  The lowest score wins; the design's own gains
+are one of the candidates, so tuning never scores worse than not tuning on the samples
+it ran.
 
 Margins (:func:`pid_margins`, :func:`lqr_margins`, python-control's ``margin``): the
 gain margin, the phase margin and the delay margin ``PM / w_c`` (the extra delay the
