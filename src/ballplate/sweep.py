@@ -411,9 +411,9 @@ def marker_camera(truth: RigParams, belief: RigParams, start: Any, seed: int,
     Examples
     --------
     >>> p = RigParams()
-    >>> cam, how = marker_camera(p, p, noisy_camera(p, 1.0, 3), 3)   # doctest: +SKIP
-    >>> how
-    'markers'
+    >>> cam, how = marker_camera(p, p, noisy_camera(p, 1.0, 2), 2)   # about 2 s, then cached
+    >>> how, cam.width
+    ('markers', 640)
     """
     from ballplate.cache import cached
     from ballplate.experiments import CALIBRATION_MODULES
