@@ -74,6 +74,11 @@ LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 
 cheaper tilt command, a stiffer loop) takes the overshoot of a hollow ball at 70-80 ms
 (believed 0.49 and 57 ms) from 8.6 to 5.6 % with the camera in the loop; on the fast
 path's 0.25 mm noise it costs 0.84 mm (docs/robust.md)."""
+LQR_GRID_FAST = {**LQR_GRID, "input": (1.0,)}
+"""The LQR grid a fast-path tune searches by default: without ``input`` x2.  Chosen on 16
+fast-path plants it failed on 200 (27.6 % overshoot, a plant that never settles,
+docs/robust.md): the fast path's assumed noise, 50x the simulated camera's, is not a
+basis for a stiffer loop.  Tune with ``vision`` to search it."""
 
 
 # ---- the uncertainty ---------------------------------------------------------------------------
@@ -500,7 +505,8 @@ def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples
         Where the runs go (``ballplate.sweep.engines``), all candidates in one pool.
     grids : dict, optional
         ``{"pid": {"omega": factors, "alpha": values}, "lqr": {"pos": factors,
-        "integral": factors}}`` (default :data:`PID_GRID`, :data:`LQR_GRID`).
+        "integral": factors}}`` (default :data:`PID_GRID`, :data:`LQR_GRID` with
+        ``vision``, else :data:`LQR_GRID_FAST`).
     duration : float
         Length of each Table 2 move, s.
     corners : int
@@ -516,7 +522,10 @@ def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples
     grids = grids or {}
     for name in controllers:
         spec = uncertainty_spec(dists, belief, samples, seed, name, duration, vision)
-        cands = CANDIDATES[name](belief, grids.get(name))
+        grid = grids.get(name)
+        if grid is None and name == "lqr" and not vision:
+            grid = LQR_GRID_FAST
+        cands = CANDIDATES[name](belief, grid)
         specs = [spec] + ([corner_spec(spec, corners)] if corners > 0 else [])
         all_rows = evaluate(specs, belief, [c.gains for c in cands], workers, engine)
         scores = [score(rows, name) for rows in all_rows]

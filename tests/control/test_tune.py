@@ -288,3 +288,26 @@ def test_the_stiffer_lqr_of_the_grid_holds_table2_on_mismatched_plants(kind):
         worst_over = max(worst_over, r["overshoot_pct"])
     bound = 0.2 if kind == "nominal" else 0.4  # mm: Table 2's target; the mismatch bound
     assert worst_err <= bound and worst_over <= 5.0, (kind, worst_err, worst_over)
+
+
+@pytest.mark.parametrize(("vision", "inputs"), [(False, (1.0,)), (True, (1.0, 2.0))])
+def test_a_fast_path_tune_does_not_search_the_stiffer_input(monkeypatch, vision, inputs):
+    """``input`` x2 chosen on fast-path plants failed on 200 of them (docs/robust.md): the
+    default grid of a fast-path tune leaves it out, a camera-in-the-loop tune searches it."""
+    import ballplate.tune as tune_mod
+
+    seen = {}
+
+    class Seen(Exception):
+        pass
+
+    def capture(belief, grid):
+        seen["grid"] = grid
+        raise Seen
+
+    monkeypatch.setitem(tune_mod.CANDIDATES, "lqr", capture)
+    with pytest.raises(Seen):
+        tune_mod.tune(RigParams(), controllers=("lqr",), vision=vision)
+    grid = seen["grid"] or tune_mod.LQR_GRID  # None: lqr_candidates' own default
+    assert grid["input"] == inputs
+    assert grid["pos"] == tune_mod.LQR_GRID["pos"]
