@@ -511,10 +511,12 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
 
 
 def test_the_shaded_disc_fit_is_its_reference():
-    """The shaded-disc fit (sparse Jacobian accumulation, reciprocals instead of
-    divisions) gives the dense reference's answer to 1e-9 (px, map levels): on the
-    windows the detector fits (white on grey), from guesses moved by up to 2 px, with
-    and without a whitener."""
+    """The shaded-disc fit (reciprocals instead of divisions, the normal equations by
+    BLAS from the weighted Jacobian rows, the plate's and an unlit inside's entries in
+    scalars, the median only for a pass that follows) gives the dense reference's
+    answer to 1e-9 (px, map levels): on the windows the detector fits (white on grey,
+    from the starts it gives), from guesses moved by up to 2 px, with and without a
+    whitener."""
     from ballplate.vision import detect as D
 
     cam, frames = _frames("white_on_grey", 8, seed=4)
@@ -546,3 +548,43 @@ def test_the_shaded_disc_fit_is_its_reference():
         th_ref, ok_ref = _shaded_disc_reference(*case)
         assert ok == ok_ref
         np.testing.assert_allclose(th, th_ref, rtol=0, atol=1e-9)
+
+
+def test_the_shaded_disc_fits_start_is_the_ball_behind_its_lit_part():
+    """The fit's start (``_lit_start``) moves the lit part's centre by ``r - r_lit``
+    against the lit part's brightness moment (numpy's sum, independently): on white on
+    grey, where the lit part's centre is 1.8-2.7 px off the ball's, the start is
+    within 0.7 px of it (and of the fit's answer), so the fit needs fewer passes."""
+    from ballplate.vision import detect as D
+
+    cam, frames = _frames("white_on_grey", 12, seed=4)
+    det = _learnt_detector("white_on_grey", cam)
+    seen, shaded, track = [], det._shaded, D._track_window
+
+    def recorded(fit, patch, gx0, gy0):
+        seen.append((fit, patch, gx0, gy0))
+        return shaded(fit, patch, gx0, gy0)
+
+    det._shaded = recorded
+    D._track_window = lambda *a: (1, *track(*a)[1:])  # the Python path: its fits recorded
+    try:
+        found = [det.detect(img, predicted_uv=e + 1.0) for img, e in frames]
+    finally:
+        D._track_window = track
+    assert len(seen) == len(frames)
+    for (fit, patch, gx0, gy0), (_, e), d in zip(seen, frames, found, strict=True):
+        cx, cy, r_lit = fit.u - gx0, fit.v - gy0, fit.radius_px
+        r = r_lit / fit.size_ratio
+        sx, sy = D._lit_start(patch, cx, cy, r, r_lit)
+        yy, xx = np.mgrid[0:patch.shape[0], 0:patch.shape[1]]
+        inside = (xx - cx) ** 2 + (yy - cy) ** 2 < (r_lit - 1.5) ** 2
+        level = patch[inside] - patch[inside].mean()
+        m = np.array([np.sum(level * (xx[inside] - cx)), np.sum(level * (yy[inside] - cy))])
+        np.testing.assert_allclose([sx, sy], [cx, cy] - (r - r_lit) * m / np.hypot(*m),
+                                   atol=1e-9)
+        true = e - (gx0, gy0)
+        assert 1.8 < np.hypot(cx - true[0], cy - true[1]) < 2.7
+        assert np.hypot(sx - true[0], sy - true[1]) < 0.7
+        assert np.hypot(sx + gx0 - d.u, sy + gy0 - d.v) < 0.7
+    flat = np.full((40, 40), 120, np.uint8)  # no moment: the start stays
+    assert D._lit_start(flat, 20.0, 20.0, 12.0, 10.0) == (20.0, 20.0)

@@ -745,9 +745,11 @@ class BallDetector:
                 return fit
         Wh = self._whitener((fit.u, fit.v))
         # the fit starts from the radius the camera model expects there (the bright
-        # part's outline is smaller than the ball); with no camera, 1 px beyond it
+        # part's outline is smaller than the ball); with no camera, 1 px beyond it;
+        # its centre that far from the bright part's, away from the light
         r0 = r / fit.size_ratio if math.isfinite(fit.size_ratio) else r + 1.0
-        th, ok = _shaded_disc(patch, cx, cy, r0, Wh, 3.0)
+        sx, sy = _lit_start(patch, cx, cy, r0, r)
+        th, ok = _shaded_disc(patch, sx, sy, r0, Wh, 3.0)
         u, v, rr, bg, amb = th[0], th[1], th[2], th[3], th[4]
         if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
@@ -1091,6 +1093,41 @@ def _median_pos(x, n, hist):  # pragma: no cover - compiled
     return (a + bv) / 2 if n % 2 == 0 else a
 
 
+@numba.njit(cache=True, nogil=True)
+def _lit_start(patch, cx, cy, r, r_lit):  # pragma: no cover - compiled
+    """The shaded-disc fit's start: the centre of a ball of radius ``r`` whose lit part
+    (the part brighter than the plate, its outline a circle of radius ``r_lit`` about
+    (cx, cy), patch px) is the ball's side toward the light.  The lit part touches the
+    ball's outline there, so the ball's centre lies ``r - r_lit`` from the lit part's
+    on the far side from the light; the light's side is the direction of the
+    brightness moment ``sum (I - mean I) (x - c)`` over the lit part's inside (1.5 px
+    within its outline).  Returns (cx, cy) unchanged when the moment is zero."""
+    h, w = patch.shape
+    lim2 = (r_lit - 1.5) ** 2
+    n, s, sx, sy, mx, my = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for i in range(max(int(cy - r_lit), 0), min(int(cy + r_lit) + 2, h)):
+        for j in range(max(int(cx - r_lit), 0), min(int(cx + r_lit) + 2, w)):
+            dx, dy = j - cx, i - cy
+            if dx * dx + dy * dy < lim2:
+                p = float(patch[i, j])
+                n += 1.0
+                s += p
+                sx += dx
+                sy += dy
+                mx += p * dx
+                my += p * dy
+    if n == 0.0:
+        return cx, cy
+    mean = s / n
+    mx -= mean * sx  # sum (I - mean) dx
+    my -= mean * sy
+    norm = math.hypot(mx, my)
+    if not norm > 0.0:
+        return cx, cy
+    k = max(r - r_lit, 0.0) / norm
+    return cx - k * mx, cy - k * my
+
+
 @numba.njit(cache=True)
 def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
@@ -1104,6 +1141,13 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     ``n = (q / r, sqrt(1 - rho^2 / r^2))`` (orthographic: the ball subtends a few
     degrees), g the light's direction times its diffuse strength.  Returns
     ``(theta, converged)``, theta = (cx, cy, r, bg, amb, gx, gy, gz), patch px.
+
+    The normal equations are summed by BLAS: each pixel whose Jacobian row has more
+    than one non-zero entry stores that row and its residual, scaled by the square
+    root of its weight, and ``A^T A``, ``A^T y`` are two matrix products a pass; the
+    plate's pixels (only bg's entry, 1) and an unlit inside's (only amb's) are
+    summed in scalars.  The robust scale (the residuals' median) is computed only
+    for a pass that follows.
     """
     h, w = patch.shape
     th = np.zeros(8)
@@ -1129,15 +1173,16 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     th[4] = si / max(ni, 1.0)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
-    J = np.zeros(8)
     res_abs = np.empty((i1 - i0) * (j1 - j0))
+    A = np.empty(((i1 - i0) * (j1 - j0), 8))  # sqrt(weight) x the Jacobian's rows
+    y = np.empty((i1 - i0) * (j1 - j0))  # sqrt(weight) x their residuals
     hist = np.empty(_MEDIAN_BINS + 1, np.int64)
     sig = 1e9
     converged = False
     stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
     for it in range(30):
-        JTJ[:, :] = 0.0
-        JTr[:] = 0.0
+        h33, g3, h44, g4 = 0.0, 0.0, 0.0, 0.0  # the plate's and an unlit inside's sums
+        m = 0
         cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
         n = 0
         # per pass: the divisions as reciprocals, the whitener as scalars
@@ -1146,6 +1191,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         inv_r2 = inv_r * inv_r
         inv_c = 1.0 / (4.685 * sig)
         sw = float(stride * stride)
+        sqw = float(stride)
         r_out = r + reach
         r_edge = r + 0.5
         for i in range(i0, i1, stride):
@@ -1164,8 +1210,8 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     z = res * inv_c
                     if z * z < 1.0:
                         wt = (1.0 - z * z) ** 2 * sw
-                        JTr[3] += wt * res
-                        JTJ[3, 3] += wt
+                        g3 += wt * res
+                        h33 += wt
                     continue
                 ramp = 1.0
                 if al >= 1.0:
@@ -1188,8 +1234,8 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     continue
                 wt = (1.0 - z * z) ** 2 * sw
                 if ramp == 0.0 and act == 0.0:  # inside, unlit: only amb's entry (1)
-                    JTr[4] += wt * res
-                    JTJ[4, 4] += wt
+                    g4 += wt * res
+                    h44 += wt
                     continue
                 # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
                 drx = -(w00 * ux + w10 * uy)
@@ -1201,35 +1247,32 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
                     dly = -(gx * w01 + gy * w11) * inv_r - k * dry
                     dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
-                J[0] = -(s - bg) * ramp * drx + al * dlx
-                J[1] = -(s - bg) * ramp * dry + al * dly
-                J[2] = (s - bg) * ramp + al * dlr
-                J[3] = 1.0 - al
-                J[4] = al
-                J[5] = al * act * nx
-                J[6] = al * act * ny
-                J[7] = al * act * nz
-                if ramp == 0.0:  # lit inside: J[3] = 0
-                    for a in range(8):
-                        if a != 3:
-                            wa = wt * J[a]
-                            JTr[a] += wa * res
-                            for b in range(a, 8):
-                                if b != 3:
-                                    JTJ[a, b] += wa * J[b]
-                    continue
-                for a in range(8):
-                    wa = wt * J[a]
-                    JTr[a] += wa * res
-                    for b in range(a, 8):
-                        JTJ[a, b] += wa * J[b]
+                q = (1.0 - z * z) * sqw  # sqrt(wt)
+                A[m, 0] = q * (-(s - bg) * ramp * drx + al * dlx)
+                A[m, 1] = q * (-(s - bg) * ramp * dry + al * dly)
+                A[m, 2] = q * ((s - bg) * ramp + al * dlr)
+                A[m, 3] = q * (1.0 - al)
+                A[m, 4] = q * al
+                A[m, 5] = q * (al * act * nx)
+                A[m, 6] = q * (al * act * ny)
+                A[m, 7] = q * (al * act * nz)
+                y[m] = q * res
+                m += 1
         if n < 30:
             return th, False
+        if m > 0:
+            Am = A[:m]
+            JTJ[:, :] = np.dot(Am.T, Am)
+            JTr[:] = np.dot(Am.T, y[:m])
+        else:
+            JTJ[:, :] = 0.0
+            JTr[:] = 0.0
+        JTJ[3, 3] += h33
+        JTr[3] += g3
+        JTJ[4, 4] += h44
+        JTr[4] += g4
         for a in range(8):
-            for b in range(a):
-                JTJ[a, b] = JTJ[b, a]
             JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        sig = max(1.4826 * _median_pos(res_abs, n, hist), 0.5)
         step = np.linalg.solve(JTJ, JTr)
         big = max(abs(step[0]), abs(step[1]), abs(step[2]))
         if big > 1.0:  # at most 1 px per step in the geometry
@@ -1240,6 +1283,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
             converged = True
             break
+        sig = max(1.4826 * _median_pos(res_abs, n, hist), 0.5)  # the next pass's scale
     return th, converged
 
 
@@ -1653,7 +1697,8 @@ def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last,
                 return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
         Wh = _whitener_nb(wgrid, gu_last, gv_last, fu, fv)
         r0 = r / ratio if math.isfinite(ratio) else r + 1.0
-        th, conv = _shaded_disc(bm, cx, cy, r0, Wh, 3.0)
+        sx, sy = _lit_start(bm, cx, cy, r0, r)
+        th, conv = _shaded_disc(bm, sx, sy, r0, Wh, 3.0)
         u, v, r2, bg, amb = th[0], th[1], th[2], th[3], th[4]
         if (not conv or amb > bg - max(sigma, 3.0) or not amin <= r2 <= amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
