@@ -9,6 +9,7 @@ hollow ball, +15 ms latency, motor +10 %, friction x2, all at once).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from ballplate.control.registry import make_controller
 from ballplate.experiments import calibrated_camera, run_failure
 from ballplate.loop import Loop, VisionLocator
 from ballplate.model.params import RigParams
-from ballplate.rig.simulated import SimulatedRig
+from ballplate.rig.simulated import FramePatches, SimulatedRig
 from ballplate.vision.camera import Camera
 from ballplate.vision.detect import detect_markers
 from ballplate.vision.drift import DriftConfig, DriftWatch, correct_pose, marker_world
@@ -319,3 +320,47 @@ def test_compiled_search_squares_are_python_rounded_squares():
             assert x1 <= x0 or y1 <= y0
         else:
             assert (x0, y0, x1, y1) == want
+
+
+def test_windows_drawn_on_demand_give_the_measurement_of_the_drawn_windows():
+    """A simulated frame's windows are drawn when looked at (``FramePatches``); the watch
+    draws only the squares it searches.  Over frames of a tilting plate, a knocked camera
+    and the ball near markers, the canvas gives the same markers as the windows drawn
+    whole (``tuple(frame.windows)``, the eager path) and as the whole frame; the same
+    frames are skipped (windows that do not hold a square)."""
+    p = BELIEF
+    lazy_rig, whole = (SimulatedRig(p, seed=4, ball_pos=(0.06, 0.055)) for _ in range(2))
+    lazy_w, eager_w = DriftWatch(p), DriftWatch(p)
+    cam = lazy_rig.camera
+    for rig in (lazy_rig, whole):
+        rig.move_camera(pitch=math.radians(0.3))
+    rng = np.random.default_rng(0)
+    guess = np.zeros(2)
+    skipped = 0
+    for k in range(30):
+        tilt = rng.uniform(-0.05, 0.05, 2)
+        for rig in (lazy_rig, whole):
+            rig.command_tilt(tilt)
+        wins = lazy_w.windows(cam, guess)
+        frame = lazy_rig.read((300, 200, 72, 72), windows=wins)
+        full = whole.read()
+        assert isinstance(frame.windows, FramePatches) and frame.windows._items is None
+        t_meas = frame.truth["measured_tilt"]
+        img = lazy_w._from_windows(cam, frame, t_meas)
+        assert frame.windows._items is None  # the windows themselves were never drawn
+        eager = replace(frame, windows=tuple(frame.windows))
+        ref = eager_w._from_windows(cam, eager, t_meas)
+        assert (img is None) == (ref is None)
+        guess = t_meas if k % 4 else t_meas + 0.6  # every 4th: windows off the squares
+        if img is None:
+            skipped += 1
+            continue
+        uv = frame.truth["ball_pos"]
+        for ball_uv in (None, cam.project(np.array([[uv[0], uv[1], 0.0]]))[0]):
+            got = lazy_w.measure(cam, img, t_meas, ball_uv)[2]
+            assert np.array_equal(got, eager_w.measure(cam, ref, t_meas, ball_uv)[2],
+                                  equal_nan=True)
+            assert np.array_equal(got, lazy_w.measure(cam, full.image, t_meas, ball_uv)[2],
+                                  equal_nan=True)
+            assert np.isfinite(got).sum() >= (9 if ball_uv is None else 5)
+    assert 0 < skipped < 30  # both kinds of frames were seen

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ballplate.errors import CameraModelError as CameraError
+from ballplate.model.dynamics import plate_rotation
 from ballplate.model.params import RigParams
 from ballplate.vision.camera import Camera
 from ballplate.vision.localize import ball_centre_world
@@ -274,3 +275,25 @@ def test_noise_offsets_drawn_in_blocks_give_the_frames_drawn_one_by_one():
         fast.rng, ref.rng = np.random.default_rng(seed), np.random.default_rng(seed)
         assert np.array_equal(fast.render((0.0, 0.0), (0.01, 0.0), roi=(300, 220, 40, 40)),
                               ref.render((0.0, 0.0), (0.01, 0.0), roi=(300, 220, 40, 40)))
+
+
+def test_a_painter_draws_its_frame_later_whatever_came_since():
+    """``Renderer.painter`` holds one frame: patches drawn after other frames and after a
+    ``set_camera`` are still that frame's (the crops of its full frame, drawn by a
+    renderer of the same seed); the frames after it are those of a renderer that drew
+    no patches of it later."""
+    p = RigParams()
+    cam = Camera.from_params(p)
+    a, b = Renderer(cam, p, seed=9), Renderer(cam, p, seed=9)
+    tilt, pos, kw = (0.02, -0.01), (0.03, 0.04), {"ball_vel": (0.2, -0.1), "lighting": 0.9}
+    paint = a.painter(tilt, pos, **kw)
+    full = b.render(tilt, pos, **kw)
+    first, = paint([(250, 180, 90, 70)])
+    nxt = a.render((0.0, 0.01), (0.0, 0.0))
+    a.set_camera(cam.moved(plate_rotation(np.array([0.0, 0.02]))))  # a knocked camera
+    later = paint([(0, 0, 640, 480), (600, 440, 40, 40)])
+    assert np.array_equal(first, full[180:250, 250:340])
+    assert np.array_equal(later[0], full) and np.array_equal(later[1], full[440:, 600:])
+    assert np.array_equal(nxt, b.render((0.0, 0.01), (0.0, 0.0)))
+    with pytest.raises(ValueError, match="inside the 640x480 sensor"):
+        paint([(630, 0, 20, 20)])

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,52 @@ from ballplate.interfaces import (
 
 _NO_OPTIONS: dict[str, Any] = {}
 _NO_IMAGE = np.zeros((0, 0), np.uint8)  # the fast path's frames share it (it holds nothing)
+
+
+class FramePatches(Sequence):
+    """A simulated frame's ``windows``: the patches asked for, drawn when first looked at.
+
+    It reads as the tuple ``((u0, v0), image)`` per window that ``Frame.windows``
+    holds (the first look draws them all).  A reader that needs only parts of them
+    (:meth:`ballplate.vision.drift.DriftWatch.check`: the squares it searches, a third
+    fewer pixels than the windows) takes :attr:`rects`, the windows asked for, and
+    :meth:`paint`, which draws any patches of the same frame (the same pixels as those
+    crops of the whole frame, :meth:`ballplate.vision.render.Renderer.painter`).
+
+    Examples
+    --------
+    >>> from ballplate.model.params import RigParams
+    >>> rig = SimulatedRig(RigParams(), seed=0)
+    >>> frame = rig.read((300, 200, 64, 64), windows=[(0, 0, 40, 30), (600, 400, 40, 80)])
+    >>> frame.windows.rects   # (u0, v0, w, h), px; nothing drawn yet
+    ((0, 0, 40, 30), (600, 400, 40, 80))
+    >>> [(origin, patch.shape) for origin, patch in frame.windows]   # drawn now
+    [((0, 0), (30, 40)), ((600, 400), (80, 40))]
+    >>> part, = frame.windows.paint([(610, 420, 8, 8)])   # a part of one, the same pixels
+    >>> bool((part == frame.windows[1][1][20:28, 10:18]).all())
+    True
+    """
+
+    def __init__(self, rects, paint) -> None:
+        self.rects = tuple(tuple(int(v) for v in r) for r in rects)
+        self.paint = paint
+        self._items: tuple | None = None
+
+    def _drawn(self) -> tuple:
+        if self._items is None:
+            self._items = tuple(((r[0], r[1]), patch)
+                                for r, patch in zip(self.rects, self.paint(self.rects),
+                                                    strict=True))
+        return self._items
+
+    def __len__(self) -> int:
+        return len(self.rects)
+
+    def __getitem__(self, k):
+        return self._drawn()[k]
+
+    def __iter__(self):
+        return iter(self._drawn())
 
 
 class FrameClock:
@@ -675,7 +722,8 @@ class SimulatedRig:
 
         ``roi`` ``(u0, v0, w, h)``: render only that patch.  ``windows``: further
         patches of the same frame, in ``frame.windows`` (with a ``roi`` only: without
-        one the whole frame is rendered, which holds them all).
+        one the whole frame is rendered, which holds them all), a :class:`FramePatches`
+        (drawn when looked at).
         """
         if self._closed or (self.ball_on_plate and self.plant.status != "ok"):
             return None
@@ -697,11 +745,11 @@ class SimulatedRig:
             opts = _NO_OPTIONS if faults is None else faults.frame_options(t_cap, truth)
             ball = truth["ball_pos"] if self.ball_on_plate else None
             if windows and roi is not None:  # one frame's patches, one noise draw
-                image, *patches = self.renderer.render_windows(
-                    truth["tilt"], ball, rois=[roi, *windows], ball_vel=truth["ball_vel"],
-                    t=t_cap, **opts)
-                wins = tuple(((int(w[0]), int(w[1])), p)
-                             for w, p in zip(windows, patches, strict=True))
+                # the windows drawn when looked at, or only the parts a reader needs
+                paint = self.renderer.painter(truth["tilt"], ball, ball_vel=truth["ball_vel"],
+                                              t=t_cap, **opts)
+                image, = paint([roi])
+                wins = FramePatches(windows, paint)
             else:
                 image = self.renderer.render(truth["tilt"], ball, ball_vel=truth["ball_vel"],
                                              roi=roi, t=t_cap, **opts)

@@ -310,10 +310,21 @@ class DriftWatch:
         of the same frame: the same result as on the whole frame).  ``expected``: the
         markers' pixels at ``tilt`` when already at hand.  The canvas is the watch's own,
         kept from check to check: outside the windows it holds earlier frames' pixels,
-        which no search square reads."""
+        which no search square reads.
+
+        Windows drawn on demand (``frame.windows.paint`` and ``.rects``, a simulated
+        frame's :class:`~ballplate.rig.simulated.FramePatches`): the same test on the
+        windows asked for, then only the search squares are drawn and pasted (the same
+        pixels where the search reads)."""
         h, w = cam.shape[:2]
-        rects = np.array([(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
-                          for (u0, v0), patch in frame.windows], np.int64).reshape(-1, 4)
+        paint = getattr(frame.windows, "paint", None)
+        if paint is not None:
+            rects = np.array([(u0, v0, u0 + pw, v0 + ph)
+                              for u0, v0, pw, ph in frame.windows.rects],
+                             np.int64).reshape(-1, 4)
+        else:
+            rects = np.array([(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
+                              for (u0, v0), patch in frame.windows], np.int64).reshape(-1, 4)
         if expected is None:
             expected = _markers_seen(self.params, cam, tilt)[1]
         sq = _squares(np.ascontiguousarray(expected, float), int(math.ceil(
@@ -329,6 +340,12 @@ class DriftWatch:
         img = self._canvas
         if img is None or img.shape != (h, w):
             img = self._canvas = np.zeros((h, w), np.uint8)
+        if paint is not None:  # only the squares searched
+            todo = [(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in sq.tolist()
+                    if x1 > x0 and y1 > y0]
+            for (u0, v0, pw, ph), patch in zip(todo, paint(todo), strict=True):
+                img[v0:v0 + ph, u0:u0 + pw] = patch
+            return img
         for (u0, v0), patch in frame.windows:
             ph, pw = patch.shape[:2]
             img[v0:v0 + ph, u0:u0 + pw] = patch

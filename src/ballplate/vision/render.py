@@ -700,17 +700,75 @@ class Renderer:
         >>> bool((ball == full[220:284, 330:394]).all()), bool((corner == full[:30, :40]).all())
         (True, True)
         """
+        return self.painter(tilt, ball_pos, ball_vel=ball_vel, lighting=lighting,
+                            occluder=occluder, t=t)(rois)
+
+    def painter(self, tilt, ball_pos=None, *, ball_vel=(0.0, 0.0), lighting: float = 1.0,
+                occluder=None, t: float | None = None):
+        """One frame set up (its geometry and its noise draw), its patches drawn on demand.
+
+        Returns ``paint(rois) -> list of numpy.ndarray``: the patches ``(x0, y0, w, h)``
+        px of this one frame, each the same pixels as that crop of :meth:`render`'s full
+        frame, however many calls and whenever they come (the frame's set-up is held:
+        a later :meth:`set_camera` or frame does not change it).  :meth:`render_windows`
+        is ``painter(...)(rois)``; the arguments are :meth:`render`'s.  With a
+        :class:`~ballplate.vision.scene.Scene` the full frame is rendered at once and
+        cropped.
+
+        Examples
+        --------
+        >>> from ballplate.model.params import RigParams
+        >>> from ballplate.vision.camera import Camera
+        >>> p = RigParams()
+        >>> a = Renderer(Camera.from_params(p), p, seed=1)
+        >>> b = Renderer(Camera.from_params(p), p, seed=1)
+        >>> full = a.render((0.01, 0.0), (0.02, 0.0))
+        >>> paint = b.painter((0.01, 0.0), (0.02, 0.0))
+        >>> ball, = paint([(330, 220, 64, 64)])            # now
+        >>> corner, = paint([(0, 0, 40, 30)])              # later: the same frame
+        >>> bool((ball == full[220:284, 330:394]).all()), bool((corner == full[:30, :40]).all())
+        (True, True)
+        """
         if self.scene is not None:
             full = self._render_scene(tilt, ball_pos, ball_vel, lighting, occluder, None, t)
-            out = []
-            for r in rois:
-                x0, y0, w, h = (int(v) for v in r)
-                out.append(full[y0:y0 + h, x0:x0 + w].copy())
-            return out
-        return self._render_grey(tilt, ball_pos, ball_vel, lighting, occluder, list(rois))
+
+            def crop(rois, checked: bool = False) -> list[np.ndarray]:
+                out = []
+                for r in rois:
+                    x0, y0, w, h = (int(v) for v in r)
+                    out.append(full[y0:y0 + h, x0:x0 + w].copy())
+                return out
+
+            return crop
+        return self._grey_painter(tilt, ball_pos, ball_vel, lighting, occluder)
 
     def _render_grey(self, tilt, ball_pos, ball_vel, lighting, occluder, rois) -> list:
-        """The grey renderer: one scene set-up and noise draw, one kernel call per roi."""
+        """The grey renderer: one scene set-up and noise draw, one kernel call per roi
+        (the rois checked first: a refused one draws no noise)."""
+        boxes = [self.roi_box(roi) for roi in rois]
+        return self._grey_painter(tilt, ball_pos, ball_vel, lighting, occluder)(boxes, True)
+
+    def roi_box(self, roi) -> tuple[int, int, int, int]:
+        """``(x0, y0, w, h)`` px of a roi (None: the whole sensor); ValueError unless it lies
+        inside the sensor.
+
+        >>> from ballplate.model.params import RigParams
+        >>> from ballplate.vision.camera import Camera
+        >>> p = RigParams()
+        >>> Renderer(Camera.from_params(p), p).roi_box((600.0, 400, 40, 80))
+        (600, 400, 40, 80)
+        """
+        width, height = self.camera.width, self.camera.height
+        if roi is None:
+            return 0, 0, width, height
+        x0, y0, w, h = (int(r) for r in roi)
+        if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > width or y0 + h > height:
+            raise ValueError(f"roi {tuple(roi)} must lie inside the {width}x{height} sensor")
+        return x0, y0, w, h
+
+    def _grey_painter(self, tilt, ball_pos, ball_vel, lighting, occluder):
+        """The grey renderer's frame set-up (one noise draw); ``paint(rois)`` draws its
+        patches, one kernel call per roi, from what is held here."""
         cam = self.camera
         offs = self._offsets
         if self._offsets_rng is not self.rng:  # a generator assigned since: start afresh
@@ -720,17 +778,6 @@ class Renderer:
             offs.extend(reversed(self.rng.integers(0, _NOISE_PAD,
                                                    size=2 * self._offset_block).tolist()))
         oy, ox = offs.pop(), offs.pop()
-        boxes = []
-        for roi in rois:
-            if roi is None:
-                boxes.append((0, 0, cam.width, cam.height))
-                continue
-            x0, y0, w, h = (int(r) for r in roi)
-            if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > cam.width or y0 + h > cam.height:
-                raise ValueError(
-                    f"roi {tuple(roi)} must lie inside the {cam.width}x{cam.height} sensor"
-                )
-            boxes.append((x0, y0, w, h))
         tilt = np.asarray(tilt, dtype=float).reshape(2)
         st = self.style
         rb = 0.0 if ball_pos is None else float(self.params.ball.radius)
@@ -762,20 +809,25 @@ class Renderer:
         centres = np.ascontiguousarray(centres)
         # a pixel's worth of the edge ramp inside the plate's edge: within it, no division
         inner = hw - 1.0 / edge_scale if self._inner_plate and edge_scale > 0.0 else 0.0
-        outs = []
-        for x0, y0, w, h in boxes:
-            out = np.empty((h, w), dtype=np.uint8)
-            _kernel(
-                out, x0, y0, Hinv, hw,
-                st.plate_grey * ls, st.floor_grey, edge_scale,
+        # what the kernel reads after the patch's place, held (the camera may change later)
+        args = (Hinv, hw, st.plate_grey * ls, st.floor_grey, edge_scale,
                 _MARKERS_C, st.marker_radius, st.marker_grey * ls,
                 mk_box, conics, centres, rb, self._cc, self._ainv,
                 self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
                 occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
-                inner,
-            )
-            outs.append(out)
-        return outs
+                inner)
+        box = self.roi_box
+
+        def paint(rois, checked: bool = False) -> list[np.ndarray]:
+            outs = []
+            for roi in rois:
+                x0, y0, w, h = roi if checked else box(roi)
+                out = np.empty((h, w), dtype=np.uint8)
+                _kernel(out, x0, y0, *args)
+                outs.append(out)
+            return outs
+
+        return paint
 
     def _render_scene(self, tilt, ball_pos, ball_vel, lighting, occluder, roi, t):
         """:meth:`Renderer.render` with a :class:`~ballplate.vision.scene.Scene`."""
