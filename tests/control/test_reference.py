@@ -79,3 +79,31 @@ def test_parse_trajectory_mm_and_errors():
     for bad in ("spiral:5,2", "circle", "circle:5", "circle:a,b", "circle:-5,8", "figure8:5,0"):
         with pytest.raises(ValueError, match="trajectory"):
             parse_trajectory(bad, (0, 0))
+
+
+def test_step_in_floats_is_the_array_formula_bit_for_bit():
+    """``Step.__call__`` works per axis in Python floats; the values are the (2,) array
+    formula's, ``p0 + s d``, ``ds d``, ``dds d`` (min-jerk s, ds / T, dds / T^2), bit for
+    bit, before, during and after the move, raw and smoothed, from arrays and int tuples."""
+    from ballplate.control.reference import _min_jerk
+
+    rng = np.random.default_rng(5)
+    for k in range(200):
+        start = rng.uniform(-0.1, 0.1, 2) if k % 3 else (0, 1)
+        target = tuple(rng.uniform(-0.1, 0.1, 2))
+        smooth, t0 = (0.0 if k % 4 == 0 else float(rng.uniform(0.1, 2.0))), float(rng.uniform(0, 1))
+        ref = Step(start, target, smooth_time=smooth, t0=t0)
+        p0 = np.asarray(start, float)
+        d = np.asarray(target, float) - p0
+        for t in rng.uniform(-1.0, 4.0, 20):
+            tau = t - t0
+            if smooth <= 0.0:
+                s, ds, dds = (1.0 if tau >= 0 else 0.0), 0.0, 0.0
+            else:
+                s, ds, dds = _min_jerk(tau / smooth)
+                ds /= smooth
+                dds /= smooth * smooth
+            got = ref(t)
+            for a, b in zip(got, (p0 + s * d, ds * d, dds * d), strict=True):
+                assert a.shape == (2,) and a.dtype == np.float64
+                assert a.tobytes() == b.tobytes()  # the same bits, signed zeros included

@@ -269,3 +269,24 @@ def test_design_gains_are_stored_in_float32():
     design = design_inner_pid(P).gains
     for g, d in zip(fw.gains, design, strict=True):
         assert g.kp == f32(d.kp) and g.b == f32(d.b) and g.kp == pytest.approx(d.kp, rel=1e-7)
+
+
+def test_f32_is_numpys_float32_bit_for_bit():
+    """``f32`` (``struct`` within float32's range, numpy beyond) gives numpy's nearest
+    float32 for normal, subnormal, huge, tiny, signed-zero, infinite and NaN inputs, the
+    halfway cases and the edge of the range included."""
+    rng = np.random.default_rng(1)
+    fmax = float(np.finfo(np.float32).max)
+    ulp = 2.0 ** 104  # float32 spacing at its largest value
+    vals = [*rng.normal(0, 1, 20000), *rng.normal(0, 1e-40, 5000), *rng.normal(0, 1e38, 5000),
+            *(float(np.float32(v)) + float(np.spacing(np.float32(v))) / 2
+              for v in rng.uniform(-2, 2, 5000)),  # halfway between two float32: to even
+            0.0, -0.0, 1e-46, -1e-46, 1e-45, fmax, -fmax, fmax + ulp / 4, fmax + ulp / 2,
+            -fmax - ulp, 1e39, math.inf, -math.inf, math.nan, 3, np.float64(0.1)]
+    with np.errstate(over="ignore"):
+        for v in vals:
+            want = float(np.float32(v))
+            got = f32(v)
+            assert type(got) is float
+            assert np.float64(got).tobytes() == np.float64(want).tobytes() or (
+                math.isnan(got) and math.isnan(want)), v

@@ -80,8 +80,10 @@ class Step:
             raise ValueError(f"Step: smooth_time must be >= 0, got {self.smooth_time}")
 
     def __call__(self, t: float) -> RefPoint:
-        p0 = np.asarray(self.start, float)
-        d = np.asarray(self.target, float) - p0
+        # in Python floats, per axis: the same operations as on (2,) arrays, fewer of them
+        (p0, p1), (q0, q1) = self.start, self.target
+        p0, p1 = float(p0), float(p1)
+        d0, d1 = float(q0) - p0, float(q1) - p1
         tau = t - self.t0
         if self.smooth_time <= 0.0:
             s, ds, dds = (1.0 if tau >= 0 else 0.0), 0.0, 0.0
@@ -90,7 +92,8 @@ class Step:
             s, ds, dds = _min_jerk(tau / T)
             ds /= T
             dds /= T * T
-        return RefPoint(p0 + s * d, ds * d, dds * d)
+        return RefPoint(np.array((p0 + s * d0, p1 + s * d1)), np.array((ds * d0, ds * d1)),
+                        np.array((dds * d0, dds * d1)))
 
 
 class _ClosedCurve:

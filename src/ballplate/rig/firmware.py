@@ -56,6 +56,7 @@ HELLO, as in the simulated rig) the watchdog never trips.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -64,14 +65,24 @@ import numpy as np
 from ballplate.model.params import RigParams
 
 _F32_MAX = float(np.finfo(np.float32).max)
+_F32 = struct.Struct("f")  # packing a double as "f" rounds it to nearest, as a C cast does
+_PACK, _UNPACK = _F32.pack, _F32.unpack
 
 
 def f32(x: float) -> float:
-    """``x`` rounded to the nearest float32, as a Python float (+-inf beyond its range)."""
+    """``x`` rounded to the nearest float32, as a Python float (+-inf beyond its range).
+
+    Within float32's range through ``struct`` (the C cast numpy's ``float32`` makes, a
+    third of its time; ``tests/rig/test_firmware.py`` holds them equal), beyond it through
+    numpy (``struct`` refuses what would round to infinity).
+
+    >>> f32(0.1), f32(1e39), f32(-0.0)
+    (0.10000000149011612, inf, -0.0)
+    """
     if abs(x) > _F32_MAX:
         with np.errstate(over="ignore"):
             return float(np.float32(x))
-    return float(np.float32(x))
+    return _UNPACK(_PACK(x))[0]
 
 
 @dataclass(frozen=True)
