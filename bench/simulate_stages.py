@@ -5,9 +5,11 @@ camera in the loop, drift watch) in this process on one core, with each stage's
 function wrapped by a wall-clock timer, and prints one row per stage: its exclusive time
 (s, its own minus the stages it calls), calls, and ms per frame; then start-up (process
 start to the first frame), the frames, and the end (the last frame to the summary and
-the plots written).  The timers add ~1 us a wrapped call (~15 a frame), so the total is
-a little above ``bench_speed.py --only simulate``'s; the figures are wall time on a shared
-machine, so the load (``os.getloadavg``, 1 min) is printed with them.  Run as
+the plots written), in wall and in CPU time (``time.process_time``).  The timers add ~1
+us a wrapped call (~15 a frame), so the total is a little above ``bench_speed.py --only
+simulate``'s, and a stage of many short calls (the drift watch's Python, the estimator's
+wrappers) reads several times what it costs alone; the stage figures are wall time on a
+shared machine, so the load (``os.getloadavg``, 1 min) is printed with them.  Run as
 ``python bench/simulate_stages.py [--duration S]`` (not part of ``make bench``: it
 wraps the package's functions in its own process).
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 import time
 
 T0 = time.perf_counter()
+C0 = time.process_time()  # the process's CPU time so far (the interpreter's start-up not in it)
 
 import os  # noqa: E402
 import shutil  # noqa: E402
@@ -97,11 +100,12 @@ def main(duration: float = 600.0) -> None:
     step = loop.Loop.step
 
     def marked(self, *args, **kwargs):
-        marks.setdefault("first", time.perf_counter())
+        if "first" not in marks:
+            marks["first"], marks["first_cpu"] = time.perf_counter(), time.process_time()
         try:
             return step(self, *args, **kwargs)
         finally:
-            marks["last"] = time.perf_counter()
+            marks["last"], marks["last_cpu"] = time.perf_counter(), time.process_time()
 
     loop.Loop.step = marked
     tmp = tempfile.mkdtemp()
@@ -114,13 +118,17 @@ def main(duration: float = 600.0) -> None:
             if exc.code:
                 raise
         total = time.perf_counter() - T0
+        cpu = time.process_time() - C0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     frames = acc["loop: Loop.step's own"][1]
     print(f"`ballplate simulate --duration {duration:g}` in-process, one core, load "
           f"{os.getloadavg()[0]:.1f}: {frames} frames, {total:.2f} s wall; start-up (process "
           f"start to the first frame) {marks['first'] - T0:.2f} s, frames "
-          f"{marks['last'] - marks['first']:.2f} s, end {T0 + total - marks['last']:.2f} s")
+          f"{marks['last'] - marks['first']:.2f} s, end {T0 + total - marks['last']:.2f} s; "
+          f"CPU time (steadier under load): {cpu:.2f} s, start-up {marks['first_cpu'] - C0:.2f}"
+          f" s, frames {marks['last_cpu'] - marks['first_cpu']:.2f} s, end "
+          f"{C0 + cpu - marks['last_cpu']:.2f} s")
     rows = sorted(acc.items(), key=lambda kv: -kv[1][0])
     w = max(len(k) for k, _ in rows)
     print(f"{'stage (exclusive wall time)':<{w}} | {'s':>7} | {'calls':>7} | ms / frame")
