@@ -294,15 +294,17 @@ class Firmware:
             NaN or inf (after feeding the watchdog; nothing else changes).
         """
         self._heard()
-        want = (f32(alpha), f32(beta))
-        if not (math.isfinite(want[0]) and math.isfinite(want[1])):
+        a, b = f32(alpha), f32(beta)
+        if not (math.isfinite(a) and math.isfinite(b)):
             raise ValueError("NaN or inf")
         if self.watchdog_tripped:
             return  # latched: keep levelling until a new HELLO
         lim = self.tilt_max
-        self._target = [min(max(w, -lim), lim) for w in want]
-        self.limited = self._target[0] != want[0] or self._target[1] != want[1]
-        self._closed_loop()
+        ta, tb = min(max(a, -lim), lim), min(max(b, -lim), lim)
+        self._target = [ta, tb]
+        self.limited = ta != a or tb != b
+        if self.motor_mode:
+            self._closed_loop()
 
     def motor(self, vx: float, vy: float) -> None:
         """MOTOR: open-loop voltages (X, Y motor), V (float32), clipped to the motor's limit.

@@ -673,7 +673,9 @@ class SimulatedRig:
             tilt_ref = self.faults.command(tilt_ref)
             if tilt_ref is None:
                 return
-        self.board.tilt(float(tilt_ref[0]), float(tilt_ref[1]))
+        a, b = (tilt_ref.tolist() if isinstance(tilt_ref, np.ndarray) and tilt_ref.shape == (2,)
+                else (tilt_ref[0], tilt_ref[1]))
+        self.board.tilt(float(a), float(b))
 
     def measured_tilt(self) -> np.ndarray:
         if self.faults is not None:  # a lost reply leaves the last one the host had
