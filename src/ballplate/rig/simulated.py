@@ -57,7 +57,7 @@ class FramePatches(Sequence):
     True
     """
 
-    def __init__(self, rects, paint) -> None:
+    def __init__(self, rects: Any, paint: Any) -> None:
         self.rects = tuple(tuple(int(v) for v in r) for r in rects)
         self.paint = paint
         self._items: tuple | None = None
@@ -72,10 +72,10 @@ class FramePatches(Sequence):
     def __len__(self) -> int:
         return len(self.rects)
 
-    def __getitem__(self, k):
+    def __getitem__(self, k: Any) -> Any:
         return self._drawn()[k]
 
-    def __iter__(self):
+    def __iter__(self) -> Any:
         return iter(self._drawn())
 
 

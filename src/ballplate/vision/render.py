@@ -39,6 +39,7 @@ Not modelled: rolling shutter, the highlight's reflection on the plate.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -704,7 +705,7 @@ class Renderer:
                             occluder=occluder, t=t)(rois)
 
     def painter(self, tilt, ball_pos=None, *, ball_vel=(0.0, 0.0), lighting: float = 1.0,
-                occluder=None, t: float | None = None):
+                occluder=None, t: float | None = None) -> Callable[..., list[np.ndarray]]:
         """One frame set up (its geometry and its noise draw), its patches drawn on demand.
 
         Returns ``paint(rois) -> list of numpy.ndarray``: the patches ``(x0, y0, w, h)``
