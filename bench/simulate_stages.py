@@ -9,7 +9,16 @@ the plots written), in wall and in CPU time (``time.process_time``).  The timers
 us a wrapped call (~15 a frame), so the total is a little above ``bench_speed.py --only
 simulate``'s, and a stage of many short calls (the drift watch's Python, the estimator's
 wrappers) reads several times what it costs alone; the stage figures are wall time on a
-shared machine, so the load (``os.getloadavg``, 1 min) is printed with them.  Run as
+shared machine, so the load (``os.getloadavg``, 1 min) is printed with them.
+
+What the start-up and the end are (measured on the default rig, ~0.85 s and ~1.0 s of CPU):
+the start-up is mostly numba's (its import ~0.2 s; the first compiled function loaded from
+the cache ~0.45 s, numba's type registries and LLVM set up once; every further one ~5 ms),
+then the other imports (OpenCV, SciPy) and the plan (the LQR design's step response, the
+view check, the calibration from its disk cache: a few ms each once numba is up); the end
+is mostly the three plots (matplotlib's import ~0.3 s, drawing and writing the PNGs ~0.5
+s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` reads the log
+too).  Run as
 ``python bench/simulate_stages.py [--duration S]`` (not part of ``make bench``: it
 wraps the package's functions in its own process).
 """
