@@ -7,7 +7,8 @@ calibration after its own (issue 10: the deterministic robust DLT) and the batch
 after its own (issue 13: vectorised batch kernel, the last bits of each step),
 the loops with the camera after the compiled one-ball localisation (issue 13: the
 last bits of the located positions) and the LQR's loops after theirs (issue 12:
-the command low-passed at rest).  The
+the command low-passed at rest; then that low-pass waiting ``rest_dwell`` near the
+target).  The
 bits depend on the builds of numpy, SciPy, numba and OpenCV: with other
 versions than the recorded ones the comparison is skipped, saying why.
 """

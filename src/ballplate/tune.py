@@ -14,9 +14,10 @@ Each controller has a few tuning knobs, searched on a small grid around its desi
 * PID: the bandwidth ``w`` of the pole placement (x 0.85, 1, 1.15 of
   :func:`~ballplate.control.design.design_outer_pid`'s) and the integral pole ratio
   ``alpha`` (0.3, 0.45, 0.6);
-* LQR: the position and integral Bryson scales (x 0.7, 1, 1.4 each) and the tilt
+* LQR: the position and integral Bryson scales (x 0.7, 1, 1.4 each), the tilt
   command's (``input``, x 1, 2: a stiffer loop, less overshoot on a slow ball and a
-  late camera, at the price of more noise in the command).
+  late camera, at the price of more noise in the command) and the step's minimum-jerk
+  time (``step_time``, x 1, 1.1: less overshoot on a slow ball, a slower arrival).
 
 Every candidate runs the same sampled plants (common random numbers: sample ``i``'s
 plant and seed depend only on ``(seed, i)``), and ``corners`` plants at corners of
@@ -69,11 +70,17 @@ TARGETS = {"pid": (1.0, 3.0, 10.0), "lqr": (0.3, 1.5, 5.0)}
 """Score normalisers per controller: final error (mm), settling (s), overshoot (%)."""
 
 PID_GRID = {"omega": (0.85, 1.0, 1.15), "alpha": (0.3, 0.45, 0.6)}
-LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0)}
-"""Factors on :class:`~ballplate.control.lqr.LQRWeights`' scales.  ``input`` x2 (a
-cheaper tilt command, a stiffer loop) takes the overshoot of a hollow ball at 70-80 ms
+LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0),
+            "step_time": (1.0, 1.1)}
+"""Factors on :class:`~ballplate.control.lqr.LQRWeights`' scales and on the step's
+minimum-jerk time (``step_time``, the ``[controller.lqr]`` key; 1 s by design).  ``input``
+x2 (a cheaper tilt command, a stiffer loop) takes the overshoot of a hollow ball at 70-80 ms
 (believed 0.49 and 57 ms) from 8.6 to 5.6 % with the camera in the loop; on the fast
-path's 0.25 mm noise it costs 0.84 mm (docs/robust.md)."""
+path's 0.25 mm noise it costs 0.84 mm (docs/robust.md).  ``step_time`` x1.1 asks a ball
+slower or later than believed for 17 % less acceleration: on the 24 worst plants of the
+camera-in-the-loop sweep (with the rest low-pass's dwell) the worst overshoot fell from
+5.5 to 4.1 %, the settling of the quickest plants rising from 1.08 to at most 1.28 s
+(docs/robust.md, "The rest low-pass waits")."""
 LQR_GRID_FAST = {**LQR_GRID, "input": (1.0,)}
 """The LQR grid a fast-path tune searches by default: without ``input`` x2.  Chosen on 16
 fast-path plants it failed on 200 (27.6 % overshoot, a plant that never settles,
@@ -251,13 +258,11 @@ def lqr_candidates(belief: RigParams, grid: dict[str, Sequence[float]] | None = 
     ['pos x1, input x1', 'pos x1, input x2', 'pos x0.7, input x1', 'pos x0.7, input x2']
     """
     import itertools
-    from dataclasses import asdict
 
-    from ballplate.control.lqr import LQRWeights
-    from ballplate.control.registry import GainOverrides
+    from ballplate.control.registry import LQR_TABLE, GainOverrides
 
     grid = grid or LQR_GRID
-    w = asdict(LQRWeights())
+    w = LQR_TABLE.default_values(belief)  # the Bryson scales and the step time
     out = []
     for fs in itertools.product(*grid.values()):
         knobs = tuple((k, float(f)) for k, f in zip(grid, fs, strict=True))
@@ -398,7 +403,9 @@ def lqr_margins(params: RigParams, gains: Any) -> Margins:
     from ballplate.control.lqr import LQRWeights, design_lqr
     from ballplate.control.registry import LQR_TABLE
 
-    d = design_lqr(params, LQRWeights(**gains.values(LQR_TABLE, params)))
+    scales = gains.values(LQR_TABLE, params)
+    scales.pop("step_time")  # the reference's shaping: not in the loop
+    d = design_lqr(params, LQRWeights(**scales))
     loop = control.ss(d.A, d.B, d.K, np.zeros((1, 1)), d.dt)
     return _margins(loop)
 

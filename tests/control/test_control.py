@@ -339,32 +339,73 @@ def test_inner_time_constant_equals_python_control_step_response(scale):
 
 
 def test_lqr_low_passes_its_command_while_the_reference_rests():
-    """Reference at rest: the command follows the LQR law ``v_k`` through
-    ``u_k = u_(k-1) + dt / (tau + dt) (v_k - u_(k-1))`` (the same law and integral as
-    without the low-pass); reference moving: the law itself."""
+    """Reference at rest, the ball near it: for ``rest_dwell`` the command is the LQR law
+    ``v_k`` itself, then it follows ``u_k = u_(k-1) + dt / (tau + dt) (v_k - u_(k-1))``
+    (the same law and integral as without the low-pass); reference moving: the law itself."""
     c = LQRController(P)
     plain = LQRController(P)
     plain.rest_smooth_time = 0.0
     tau, dt = c.rest_smooth_time, c.design.dt
-    assert tau > 0.0
+    assert tau > 0.0 and c.rest_dwell > 0.0
     a = dt / (tau + dt)
     rest = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
     u_prev = np.zeros(2)
-    for k in range(8):
+    held, n_law, n_low = 0.0, 0, 0
+    for k in range(int(c.rest_dwell / dt) + 12):
         est = _estimate((0.001 * (-1) ** k, -0.0005))  # noise-like position, 1 mm
         v = tilt_to_axis(plain.update(0.0, est, rest))
         u = tilt_to_axis(c.update(0.0, est, rest))
-        expected = u_prev + a * (np.array(v) - u_prev)
+        held += dt  # the time near the target at rest, this frame included
+        if held >= c.rest_dwell:
+            expected = u_prev + a * (np.array(v) - u_prev)
+            n_low += 1
+        else:
+            expected = np.array(v)
+            n_law += 1
         np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-15)
         assert c.z == pytest.approx(plain.z, abs=1e-15)
         u_prev = np.array(u)
+    assert n_law >= 2 and n_low >= 10
     moving = RefPoint(np.zeros(2), np.array([0.05, 0.0]), np.zeros(2))
     c.reset()
     plain.reset()
+    c.rest_dwell = 0.0  # at once: the y axis, at rest, is low-passed from the first frame
     est = _estimate((0.001, 0.0), vel=(0.05, 0.0))
     u, v = c.update(0.0, est, moving), plain.update(0.0, est, moving)
     assert tilt_to_axis(u)[0] == pytest.approx(tilt_to_axis(v)[0], abs=1e-15)
     assert tilt_to_axis(u)[1] == pytest.approx(a * tilt_to_axis(v)[1], abs=1e-15)
+
+
+def test_lqr_rest_dwell_starts_again_when_the_ball_leaves_the_band():
+    """The dwell counts frames near a target at rest in a row: a frame 3 mm off (out of
+    ``integral_band``) or a moving reference starts it again, so a ball that overshoots out
+    of the band gets the law itself for ``rest_dwell`` after it comes back."""
+    c = LQRController(P)
+    plain = LQRController(P)
+    plain.rest_smooth_time = 0.0
+    dt = c.design.dt
+    rest = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
+    moving = RefPoint(np.zeros(2), np.array([0.01, 0.01]), np.zeros(2))
+    near, far = _estimate((0.001, 0.001)), _estimate((0.003, 0.003))
+    n = int(round(c.rest_dwell / dt))
+    for interrupt in (far, None):
+        c.reset()
+        plain.reset()
+        for _ in range(n - 2):
+            c.update(0.0, near, rest)
+            plain.update(0.0, near, rest)
+        if interrupt is not None:  # out of the band for one frame
+            c.update(0.0, interrupt, rest)
+            plain.update(0.0, interrupt, rest)
+        else:  # the reference moves for one frame
+            c.update(0.0, near, moving)
+            plain.update(0.0, near, moving)
+        for _ in range(n - 2):  # fewer than rest_dwell in a row since: still the law
+            u, v = c.update(0.0, near, rest), plain.update(0.0, near, rest)
+            np.testing.assert_array_equal(u, v)
+        for _ in range(4):  # rest_dwell in a row: the low-pass
+            u, v = c.update(0.0, near, rest), plain.update(0.0, near, rest)
+        assert not np.allclose(u, v, rtol=0.0, atol=1e-12)
 
 
 def test_lqr_gives_its_law_at_once_to_a_ball_far_from_a_target_at_rest():
@@ -379,12 +420,15 @@ def test_lqr_gives_its_law_at_once_to_a_ball_far_from_a_target_at_rest():
         assert u[0] == pytest.approx(v[0], abs=1e-15) and u[0] != 0.0
 
 
-def test_the_compiled_lqr_step_is_the_python_step_bit_for_bit():
+@pytest.mark.parametrize("dwell", [LQRController.rest_dwell, 0.0, 0.04])
+def test_the_compiled_lqr_step_is_the_python_step_bit_for_bit(dwell):
     """``LQRController.compiled`` gives the same commands, integrals and last outputs as
-    the Python law over random estimates and references: moving, at rest (the low-pass),
-    saturating (rate and tilt limits), with and without the filter's shifted states."""
+    the Python law over random estimates and references: moving, at rest (the low-pass,
+    after ``rest_dwell``: the default, none, two frames), saturating (rate and tilt
+    limits), with and without the filter's shifted states."""
     rng = np.random.default_rng(0)
     fast, ref = LQRController(P), LQRController(P)
+    fast.rest_dwell = ref.rest_dwell = dwell
     ref.compiled = False
     for k in range(4000):
         if k % 400 == 0:
@@ -405,3 +449,4 @@ def test_the_compiled_lqr_step_is_the_python_step_bit_for_bit():
         a, b = fast.update(0.0, est, point), ref.update(0.0, est, point)
         assert a.tobytes() == b.tobytes()
         assert fast.z == ref.z and fast.u == ref.u
+        assert fast._st.tobytes() == ref._st.tobytes()

@@ -100,3 +100,61 @@ def test_lqr_at_rest_no_longer_jitters_the_plate_and_walks_the_ball(kind):
     for (j_on, _), (j_off, _) in zip(on, off, strict=True):
         assert j_on < j_off / 3.0, (kind, j_on, j_off)
     assert np.mean([e for _, e in on]) < np.mean([e for _, e in off]), (kind, on, off)
+
+
+# The camera-in-the-loop plants of issue 12's sweep: the belief is an identified rig
+# (latency 57 ms, inertia ratio 0.49), the gains those ``tune`` chose (LQR integral x0.7,
+# input x2), the truth one of the sweep's worst plants.
+_ID_BELIEF = BELIEF.with_values({"camera.latency": 0.057, "ball.inertia_ratio": 0.4875},
+                                source="an identified rig")
+_ID_GAINS = {"integral": 0.0028, "input": 0.06}
+
+
+def _id_truth(latency: float, inertia_ratio: float, friction: float, stiction: float,
+              motor: list[float]) -> RigParams:
+    b = _ID_BELIEF
+    return b.with_values({
+        "camera.latency": latency, "ball.inertia_ratio": inertia_ratio,
+        "imperfections.rolling_resistance": b.imperfections.rolling_resistance * friction,
+        "imperfections.static_tilt": b.imperfections.static_tilt * stiction,
+        "imperfections.motor_gain_error": motor}, source="a plant of issue 12's sweep")
+
+
+def test_lqr_rest_low_pass_waits_for_the_arrival_on_an_early_camera(monkeypatch):
+    """A solid ball, the camera at 34 ms believed 57, friction x2.6 and stiction x2.4
+    (sample 59 of the sweep), camera in the loop: with the rest low-pass engaged on
+    the first frame near the target (``rest_dwell`` 0) the arrival became a poorly damped
+    oscillation about the 2 mm band and the move settled in 1.62 s; waiting
+    ``rest_dwell`` (1 s) it settles in 1.08 s (measured, seed 2, 50 mm x 50 mm)."""
+    from ballplate.control.registry import GainOverrides
+    from ballplate.sweep import run_case
+
+    truth = _id_truth(0.034, 0.4, 2.6, 2.4, [-0.096, 0.01])
+    gains = GainOverrides.from_dict({"lqr": _ID_GAINS})
+    waits = run_case(truth, _ID_BELIEF, "lqr", (0, 0), MOVES[0], 4.0, seed=2, vision=True,
+                     gains=gains)
+    monkeypatch.setattr(LQRController, "rest_dwell", 0.0)
+    at_once = run_case(truth, _ID_BELIEF, "lqr", (0, 0), MOVES[0], 4.0, seed=2, vision=True,
+                       gains=gains)
+    assert not waits["failure"] and not at_once["failure"]
+    assert waits["settling_s"] <= 1.2 < 1.4 <= at_once["settling_s"], (waits, at_once)
+    assert waits["final_error_mm"] < 0.3
+
+
+def test_a_longer_lqr_step_overshoots_less_on_a_slow_late_ball():
+    """A hollow ball (2/3, believed 0.49), the camera at 74 ms believed 57, friction x1.6,
+    motor gains +7 % (sample 48 of the sweep), camera in the loop: the ``[controller.lqr]``
+    ``step_time`` of 1.1 s instead of 1 s overshoots less on every move (measured, seeds
+    0-2, the three Table 2 moves: at worst 4.6 -> 3.2 %) and settles no later."""
+    from ballplate.control.registry import GainOverrides
+    from ballplate.sweep import run_case
+
+    truth = _id_truth(0.074, 0.6666666, 1.6, 0.9, [0.066, 0.069])
+    for target in MOVES[1:]:
+        runs = [run_case(truth, _ID_BELIEF, "lqr", (0, 0), target, 4.0, seed=0, vision=True,
+                         gains=GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": t}}))
+                for t in (1.0, 1.1)]
+        one, longer = runs
+        assert not one["failure"] and not longer["failure"]
+        assert longer["overshoot_pct"] < one["overshoot_pct"] - 0.5, (target, runs)
+        assert longer["overshoot_pct"] < 4.0 and longer["settling_s"] <= one["settling_s"] + 0.1

@@ -199,3 +199,22 @@ def test_gain_table_declarations_are_data():
         d = t.default_values(P)
         assert list(d) == list(t.key_names)
         assert all(math.isfinite(x) for v in d.values() for x in np.atleast_1d(v))
+
+
+def test_the_lqr_tables_step_time_shapes_the_reference_only():
+    """``[controller.lqr] step_time`` sets the controller's ``step_smooth_time`` (the
+    minimum-jerk step the loop is given) and nothing of the law: the same gain ``K`` as
+    without it; its default is the controller's own (1 s), so a rig file without it
+    builds the controller as before."""
+    from ballplate.control.lqr import LQRController
+    from ballplate.control.registry import LQR_TABLE, GainOverrides
+
+    P = RigParams()
+    assert LQR_TABLE.default_values(P)["step_time"] == LQRController.step_smooth_time == 1.0
+    plain = make_controller("lqr", P)
+    longer = make_controller("lqr", P, GainOverrides.from_dict({"lqr": {"step_time": 1.1}}))
+    assert plain.step_smooth_time == 1.0 and longer.step_smooth_time == 1.1
+    assert "step_smooth_time" not in vars(plain)  # the class's value, untouched
+    np.testing.assert_array_equal(plain.K, longer.K)
+    with pytest.raises(Exception, match="step_time"):
+        GainOverrides.from_dict({"lqr": {"step_time": 0.0}})

@@ -108,11 +108,11 @@ def test_template_gain_tables_show_the_model_derived_gains(tmp_path):
     """Uncommenting every gain line of the template changes nothing: the values shown are
     the design's (docs/control.md), to the 6 digits printed."""
     from ballplate.control.design import design_inner_pid, design_outer_pid
-    from ballplate.control.lqr import LQRWeights
+    from ballplate.control.lqr import LQRController, LQRWeights
 
     lines = rig_template().splitlines()
     start = lines.index("[controller.pid]")
-    gain_line = re.compile(r"^# [a-z]+ = [\[0-9]")
+    gain_line = re.compile(r"^# [a-z_]+ = [\[0-9]")
     text = "\n".join(lines[:start] + [ln[2:] if gain_line.match(ln) else ln
                                        for ln in lines[start:]])
     p = tmp_path / "rig.toml"
@@ -134,7 +134,9 @@ def test_template_gain_tables_show_the_model_derived_gains(tmp_path):
     inner = design_inner_pid(params).gains
     for k, v in g.table("inner").items():
         assert v == pytest.approx((getattr(inner[0], k), getattr(inner[1], k)), rel=1e-5), k
-    assert LQRWeights(**g.table("lqr")) == LQRWeights()
+    lqr = dict(g.table("lqr"))
+    assert lqr.pop("step_time") == LQRController.step_smooth_time  # the reference's shaping
+    assert LQRWeights(**lqr) == LQRWeights()
 
 
 def test_rig_file_gains_reach_the_controllers_and_the_emulated_board(tmp_path):

@@ -120,9 +120,10 @@ class LQRController:
     predicted to the time the command acts (latency compensated, at the latency
     the estimator measures: ``ballplate.control.estimate``, "Latency");
     theta is the encoder-measured tilt.  Steps are smoothed (minimum jerk over
-    ``step_smooth_time``) so feedforward can do most of the work.  While an axis's
-    reference is at rest its command is low-passed (``rest_smooth_time``): the plate
-    stops jittering with the estimate's noise and the ball stops walking.
+    ``step_smooth_time``, the ``[controller.lqr]`` table's ``step_time``) so feedforward
+    can do most of the work.  While an axis's reference is at rest and the ball has been
+    near it for ``rest_dwell``, its command is low-passed (``rest_smooth_time``): the
+    plate stops jittering with the estimate's noise and the ball stops walking.
     """
 
     name = "lqr"
@@ -148,6 +149,19 @@ class LQRController:
     overshooting gets the law at once (a push of 300 mm/s rolled the ball off the plate
     behind the low-pass; a gate on the velocity error too, at 20 mm/s, toggled with the
     velocity's noise and slowed the settling: 3.6 s on a plant of the sweep)."""
+    rest_dwell = 1.0
+    """Time (s) an axis's error must have stayed within ``integral_band`` of a reference at
+    rest before the rest low-pass (``rest_smooth_time``) acts; 0: at once, on the first
+    frame near the target.  The low-pass lags the loop (70 ms at the ~11 rad/s of its
+    oscillation: ~38 deg); engaged as the ball arrives it turned the arrival's first
+    crossing into a poorly damped oscillation about the band's size, which left and
+    re-entered the band (issue 12's sweep, camera in the loop: solid balls at 20-35 ms
+    believed 57 ms settled in 1.58-1.94 s instead of 1.06-1.08 s, and overshot up to 5.9 %
+    instead of 4.4 %).  Assumption: 1 s, measured on those plants and on Table 2 (0.3, 0.5
+    and 1 s all settle them in 1.08 s; 0.3 s left 5.3 % of overshoot; on Table 2 seed 0,
+    0.5 s ended 0.14 mm off against 0.09 mm at 0 and 1 s): the arrival and its first
+    crossings are over by then, while the walk the low-pass stops matters over the last
+    seconds of a move (docs/robust.md, "The rest low-pass waits")."""
 
     def __init__(self, params: RigParams, design: LQRDesign | None = None) -> None:
         self.params = params
@@ -165,7 +179,9 @@ class LQRController:
     False: the Python reference."""
 
     def reset(self) -> None:
-        self._st = np.zeros(4)  # the integrals z (x, y), m s, and the last outputs u, rad
+        # the integrals z (x, y), m s; the last outputs u, rad; the time within the band at
+        # rest (x, y), s
+        self._st = np.zeros(6)
 
     @property
     def z(self) -> list[float]:
@@ -193,7 +209,7 @@ class LQRController:
                 estimate.velocity)
             ux, uy = _lqr_step_nb(
                 self.K, self._st, self.design.dt, self.k, self.c, self.lim, self.rate,
-                self.integral_band, self.rest_smooth_time, _seq(sp), _seq(sv),
+                self.integral_band, self.rest_smooth_time, self.rest_dwell, _seq(sp), _seq(sv),
                 _seq(estimate.tilt), _seq(reference.position), _seq(reference.velocity),
                 _seq(reference.acceleration))
             return axis_to_tilt(ux, uy)
@@ -202,6 +218,7 @@ class LQRController:
     def _update_python(self, estimate: Estimate, reference: RefPoint) -> np.ndarray:
         """:meth:`update` in Python, the reference of the compiled step."""
         z, uu = self.z, self.u
+        held = self._st[4:6].tolist()
         K = self.K
         dt = self.design.dt
         th = tilt_to_axis(estimate.tilt)
@@ -223,13 +240,18 @@ class LQRController:
             still = float(reference.velocity[i]) == 0.0
             if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < self.integral_band):
                 z[i] += dt * ep
-            if (self.rest_smooth_time > 0.0 and still and float(reference.acceleration[i]) == 0.0
-                    and abs(ep) < self.integral_band):
-                # at rest near the target: the law's frame-to-frame noise low-passed
+            near = still and float(reference.acceleration[i]) == 0.0 and (
+                abs(ep) < self.integral_band)
+            # how long the ball has been near a target at rest, this frame included
+            held[i] = held[i] + dt if near else 0.0
+            if self.rest_smooth_time > 0.0 and near and held[i] >= self.rest_dwell:
+                # at rest near the target for rest_dwell: the law's frame-to-frame noise
+                # low-passed
                 u = uu[i] + dt / (self.rest_smooth_time + dt) * (u - uu[i])
             uu[i] = u
             out[i] = u
         self.z, self.u = z, uu
+        self._st[4:6] = held
         return axis_to_tilt(out[0], out[1])
 
 
@@ -242,10 +264,11 @@ def _seq(v):
 
 
 @numba.njit(cache=True)
-def _lqr_axis_nb(K, st, i, dt, k, c, lim, rate, band, rest, sp, sv, th, rp, rv, ra
+def _lqr_axis_nb(K, st, i, dt, k, c, lim, rate, band, rest, dwell, sp, sv, th, rp, rv, ra
                  ):  # pragma: no cover - compiled
     """Axis ``i`` of :meth:`LQRController._update_python`, in its order (the same bits):
-    ``st`` holds the integrals and the last outputs, updated in place."""
+    ``st`` holds the integrals, the last outputs and the times near the target at rest,
+    updated in place."""
     uff = ra / k
     ep = sp - rp - c * uff
     ev = sv - rv
@@ -259,21 +282,23 @@ def _lqr_axis_nb(K, st, i, dt, k, c, lim, rate, band, rest, sp, sv, th, rp, rv, 
     still = rv == 0.0
     if (u == v or (u < v) == (ep > 0)) and (still or abs(ep) < band):
         st[i] += dt * ep
-    if rest > 0.0 and still and ra == 0.0 and abs(ep) < band:
+    near = still and ra == 0.0 and abs(ep) < band
+    st[4 + i] = st[4 + i] + dt if near else 0.0
+    if rest > 0.0 and near and st[4 + i] >= dwell:
         u = u_prev + dt / (rest + dt) * (u - u_prev)
     st[2 + i] = u
     return u
 
 
 @numba.njit(cache=True)
-def _lqr_step_nb(K, st, dt, k, c, lim, rate, band, rest, sp, sv, tilt, rp, rv, ra
+def _lqr_step_nb(K, st, dt, k, c, lim, rate, band, rest, dwell, sp, sv, tilt, rp, rv, ra
                  ):  # pragma: no cover - compiled
     """Both axes of :meth:`LQRController.update` on the estimate's (shifted) position and
     velocity, its tilt (alpha, beta) and the reference's position, velocity and
     acceleration (pairs): the axis tilts (u_x, u_y), rad."""
-    ux = _lqr_axis_nb(K, st, 0, dt, k, c, lim, rate, band, rest, sp[0], sv[0], tilt[1],
+    ux = _lqr_axis_nb(K, st, 0, dt, k, c, lim, rate, band, rest, dwell, sp[0], sv[0], tilt[1],
                       rp[0], rv[0], ra[0])
-    uy = _lqr_axis_nb(K, st, 1, dt, k, c, lim, rate, band, rest, sp[1], sv[1], -tilt[0],
+    uy = _lqr_axis_nb(K, st, 1, dt, k, c, lim, rate, band, rest, dwell, sp[1], sv[1], -tilt[0],
                       rp[1], rv[1], ra[1])
     return ux, uy
 

@@ -228,9 +228,14 @@ LQR_TABLE = GainTable(
      GainKey("vel", "m/s", "velocity error", strict=True),
      GainKey("tilt", "rad", "tilt off the feedforward", strict=True),
      GainKey("integral", "m s", "integrated error", strict=True),
-     GainKey("input", "rad", "tilt reference", strict=True)),
+     GainKey("input", "rad", "tilt reference", strict=True),
+     GainKey("step_time", "s", "a step's minimum-jerk duration (reference shaping, not a "
+             "scale)", strict=True)),
     defaults="ballplate.control.registry:_lqr_defaults",
-    notes=("smaller = weighed more; the gain K is dlqr of these scales",), owner="lqr",
+    notes=("smaller = weighed more; the gain K is dlqr of these scales",
+           "step_time: longer asks a ball slower or later than believed for less, and it "
+           "overshoots less (issue 12's sweep: 1.1 s for a camera believed 57 ms, docs/robust.md)"),
+    owner="lqr",
 )
 MPC_TABLE = GainTable(
     "mpc", "constrained MPC with preview: the LQR's Bryson's-rule scales and the horizon",
@@ -280,9 +285,9 @@ def _inner_defaults(params: RigParams) -> dict[str, tuple[float, float]]:
 def _lqr_defaults(params: RigParams) -> dict[str, float]:
     from dataclasses import asdict
 
-    from ballplate.control.lqr import LQRWeights
+    from ballplate.control.lqr import LQRController, LQRWeights
 
-    return asdict(LQRWeights())
+    return {**asdict(LQRWeights()), "step_time": float(LQRController.step_smooth_time)}
 
 
 def _mpc_defaults(params: RigParams) -> dict[str, float]:
@@ -311,7 +316,12 @@ def _build_pid(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) 
 def _build_lqr(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) -> Controller:
     from ballplate.control.lqr import LQRController, LQRWeights, design_lqr
 
-    return LQRController(params, design_lqr(params, LQRWeights(**gains["lqr"])))
+    g = dict(gains["lqr"])
+    step_time = float(g.pop("step_time"))  # type: ignore[arg-type]
+    ctl = LQRController(params, design_lqr(params, LQRWeights(**g)))  # type: ignore[arg-type]
+    if step_time != ctl.step_smooth_time:
+        ctl.step_smooth_time = step_time
+    return ctl
 
 
 def _build_mpc(params: RigParams, gains: Mapping[str, Mapping[str, GainValue]]) -> Controller:
