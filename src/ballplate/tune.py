@@ -14,7 +14,8 @@ Each controller has a few tuning knobs, searched on a small grid around its desi
 * PID: the bandwidth ``w`` of the pole placement (x 0.85, 1, 1.15 of
   :func:`~ballplate.control.design.design_outer_pid`'s) and the integral pole ratio
   ``alpha`` (0.3, 0.45, 0.6);
-* LQR: the position and integral Bryson scales (x 0.7, 1, 1.4 each), the tilt
+* LQR: the position and integral Bryson scales (x 1, 1.4 and x 0.7, 1, 1.4; a fast-path
+  tune x 0.7, 1, 1.4 for both), the tilt
   command's (``input``, x 1, 2: a stiffer loop, less overshoot on a slow ball and a
   late camera, at the price of more noise in the command) and the step's minimum-jerk
   time (``step_time``, x 1, 1.1: less overshoot on a slow ball, a slower arrival).
@@ -70,7 +71,7 @@ TARGETS = {"pid": (1.0, 3.0, 10.0), "lqr": (0.3, 1.5, 5.0)}
 """Score normalisers per controller: final error (mm), settling (s), overshoot (%)."""
 
 PID_GRID = {"omega": (0.85, 1.0, 1.15), "alpha": (0.3, 0.45, 0.6)}
-LQR_GRID = {"pos": (0.7, 1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0),
+LQR_GRID = {"pos": (1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0),
             "step_time": (1.0, 1.1)}
 """Factors on :class:`~ballplate.control.lqr.LQRWeights`' scales and on the step's
 minimum-jerk time (``step_time``, the ``[controller.lqr]`` key; 1 s by design).  ``input``
@@ -80,8 +81,12 @@ path's 0.25 mm noise it costs 0.84 mm (docs/robust.md).  ``step_time`` x1.1 asks
 slower or later than believed for 17 % less acceleration: on the 24 worst plants of the
 camera-in-the-loop sweep (with the rest low-pass's dwell) the worst overshoot fell from
 5.5 to 4.1 %, the settling of the quickest plants rising from 1.08 to at most 1.28 s
-(docs/robust.md, "The rest low-pass waits")."""
-LQR_GRID_FAST = {**LQR_GRID, "input": (1.0,)}
+(docs/robust.md, "The rest low-pass waits").  ``pos`` x0.7 is left out of this grid (a
+camera-in-the-loop tune's): with ``input`` x2 and the 1.1 s step it won on 16 plants
+(score 0.94) and failed on 22 of the 200 (solid balls at 20-31 ms: the stiffer loop
+swings under the rest low-pass, settling in up to 4.6 s, 6.6 % overshoot), where
+``pos`` x1 with the same other knobs met every target on those plants."""
+LQR_GRID_FAST = {**LQR_GRID, "pos": (0.7, 1.0, 1.4), "input": (1.0,)}
 """The LQR grid a fast-path tune searches by default: without ``input`` x2.  Chosen on 16
 fast-path plants it failed on 200 (27.6 % overshoot, a plant that never settles,
 docs/robust.md): the fast path's assumed noise, 50x the simulated camera's, is not a

@@ -290,10 +290,13 @@ def test_the_stiffer_lqr_of_the_grid_holds_table2_on_mismatched_plants(kind):
     assert worst_err <= bound and worst_over <= 5.0, (kind, worst_err, worst_over)
 
 
-@pytest.mark.parametrize(("vision", "inputs"), [(False, (1.0,)), (True, (1.0, 2.0))])
-def test_a_fast_path_tune_does_not_search_the_stiffer_input(monkeypatch, vision, inputs):
+@pytest.mark.parametrize(("vision", "inputs", "pos"), [(False, (1.0,), (0.7, 1.0, 1.4)),
+                                                        (True, (1.0, 2.0), (1.0, 1.4))])
+def test_a_fast_path_tune_does_not_search_the_stiffer_input(monkeypatch, vision, inputs, pos):
     """``input`` x2 chosen on fast-path plants failed on 200 of them (docs/robust.md): the
-    default grid of a fast-path tune leaves it out, a camera-in-the-loop tune searches it."""
+    default grid of a fast-path tune leaves it out, a camera-in-the-loop tune searches it,
+    without ``pos`` x0.7 (with ``input`` x2 it failed on 22 of the 200 camera-in-the-loop
+    plants)."""
     import ballplate.tune as tune_mod
 
     seen = {}
@@ -310,7 +313,7 @@ def test_a_fast_path_tune_does_not_search_the_stiffer_input(monkeypatch, vision,
         tune_mod.tune(RigParams(), controllers=("lqr",), vision=vision)
     grid = seen["grid"] or tune_mod.LQR_GRID  # None: lqr_candidates' own default
     assert grid["input"] == inputs
-    assert grid["pos"] == tune_mod.LQR_GRID["pos"]
+    assert grid["pos"] == pos
 
 
 def test_the_lqr_grid_searches_the_step_time_as_a_factor_on_the_design():
