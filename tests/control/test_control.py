@@ -450,3 +450,18 @@ def test_the_compiled_lqr_step_is_the_python_step_bit_for_bit(dwell):
         assert a.tobytes() == b.tobytes()
         assert fast.z == ref.z and fast.u == ref.u
         assert fast._st.tobytes() == ref._st.tobytes()
+
+
+def test_lqr_held_carries_the_dwell_to_another_controller():
+    """``held`` is each axis's time near a target at rest; a controller given another's
+    ``z``, ``u`` and ``held`` (the dashboard's bumpless gain change) goes on exactly as it
+    would have, low-pass included."""
+    a, b = LQRController(P), LQRController(P)
+    rest = RefPoint(np.zeros(2), np.zeros(2), np.zeros(2))
+    near = _estimate((0.001, -0.0005))
+    n = int(round(a.rest_dwell / a.design.dt)) + 3
+    for _ in range(n):
+        a.update(0.0, near, rest)
+    assert a.held == pytest.approx([n * a.design.dt] * 2, rel=1e-9)
+    b.z, b.u, b.held = a.z, a.u, a.held
+    np.testing.assert_array_equal(a.update(0.0, near, rest), b.update(0.0, near, rest))

@@ -201,6 +201,15 @@ class LQRController:
     def u(self, value) -> None:
         self._st[2:4] = value
 
+    @property
+    def held(self) -> list[float]:
+        """How long each axis (x, y) has been near its target at rest, s (``rest_dwell``)."""
+        return self._st[4:6].tolist()
+
+    @held.setter
+    def held(self, value) -> None:
+        self._st[4:6] = value
+
     def update(self, t: float, estimate: Estimate, reference: RefPoint) -> np.ndarray:
         if self.compiled:
             sp = estimate.model_position if estimate.model_position is not None else (

@@ -213,6 +213,8 @@ class ControlSwitch:
             return "set_gains"
         if type(new) is type(old) and hasattr(old, "z") and hasattr(new, "z"):
             new.z, new.u = list(old.z), list(old.u)  # LQR: carry the integrators
+            if hasattr(old, "held") and hasattr(new, "held"):
+                new.held = list(old.held)  # and the rest low-pass's dwell
         else:  # another controller starts from the current command (its rate limit too)
             from ballplate.control.design import tilt_to_axis
 
