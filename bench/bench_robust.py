@@ -23,6 +23,8 @@ issue's targets (default controller: 0.3 mm, 1.5 s, 5 %, none lost; PID: < 1 mm)
 
     PYTHONPATH=src python bench/bench_robust.py [SAMPLES [WORKERS]] [--vision] [--clicks]
         [--keep DIR]     # DIR/default, DIR/pid: the sweeps' folders (tables, plots) kept
+        [--seed N]       # the sweep's seed (default 0): another 200 plants, the same
+                         # identified rig and tune -- plants no choice of the grid was made on
 """
 
 from __future__ import annotations
@@ -69,6 +71,11 @@ def main() -> None:
         j = argv.index("--keep")
         keep = argv[j + 1]
         argv = argv[:j] + argv[j + 2:]
+    sweep_seed = 0
+    if "--seed" in argv:
+        j = argv.index("--seed")
+        sweep_seed = int(argv[j + 1])
+        argv = argv[:j] + argv[j + 2:]
     args = [a for a in argv if a not in ("--vision", "--clicks")]
     vision = "--vision" in argv
     calibration = "clicks" if "--clicks" in argv else "markers"
@@ -94,7 +101,8 @@ def main() -> None:
     rows_out = []
     for controller in ("default", "pid"):
         spec = spec_from_dict({"sweep": {"controller": controller, "samples": samples,
-                                         "moves": "table2", "duration_s": 8.0, "seed": 0,
+                                         "moves": "table2", "duration_s": 8.0,
+                                         "seed": sweep_seed,
                                          "vision": vision, "calibration": calibration},
                                "params": SWEEP}, "bench_robust")
         t0 = time.perf_counter()
@@ -117,7 +125,8 @@ def main() -> None:
              "-" if to is None else f"<= {to} %", None if to is None else over <= to),
             (f"{controller}: balls lost / runs failed", f"{lost}", "0", lost == 0),
         ]
-    print(f"{'camera in the loop' if vision else 'fast path'}, calibration: {calibration}; "
+    print(f"{'camera in the loop' if vision else 'fast path'}, calibration: {calibration}, "
+          f"sweep seed {sweep_seed}; "
           "load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     print_table(rows_out, "figure (worst)")
