@@ -827,11 +827,11 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
 LANES = 16
 """Rollouts per block of :func:`batch_steps` (the length of its vectorised loop).
 
-16 (two AVX-512 vectors of float64): a block's work array is then 22 KB, half of L1; measured
-against 8, 24, 32 and 64 (interleaved in one process, CPU time, 1000 rollouts, ``step(v, 10)``)
-16 was 5-11 % faster than 32 on the loaded 2-core test machine (load 8-9), 8, 24 and 64
-slower; the block size changes no arithmetic (the 1000 states after 500 steps: the same as
-with 32 bit for bit)."""
+16 (two AVX-512 vectors of float64): a block's work array is then 22 KB, half of L1.  Measured
+against 8, 24, 32 and 64 (interleaved in one process, CPU time, 1000 rollouts, ``step(v, 10)``,
+2-core test machine at load 1-9): 16 was 5-18 % faster than 32 in 8 of 10 runs (-1 % and -4 %
+in the other two), 8, 24 and 64 slower; the block size changes no arithmetic (the 1000 states
+after 500 steps: the same as with 32 bit for bit)."""
 _F_OLD = STATE_LEN  # a copy of the state at the start of the step, for the redo
 _F_V = 2 * STATE_LEN  # effective voltages (2)
 _F_RAW = 2 * STATE_LEN + 2  # commanded voltages (2)
