@@ -199,17 +199,22 @@ def test_host_errors_are_one_line(params, tmp_path):
 
 
 def test_realtime_clock_runs(params):
+    # The service thread sets the board clock to speed x (wall time since it started),
+    # one inner tick at most ahead; it may lag (not scheduled), never lead.  So the board
+    # time since the emulator was made is at most speed x the wall time since a clock
+    # read before it was made (not since any later read: a lagging thread catches up).
+    w_before = time.monotonic()
     with BoardEmulator(params, clock="realtime", speed=4.0) as em:
         board = SerialBoard(em.port)
-        # the wall interval encloses the board interval: wall read first, board read first
-        w0 = time.monotonic()
+        t_start = em.core.t
         t0 = em.t
         time.sleep(0.25)
         board.heartbeat()
-        dt_board = em.t - t0
-        dt_wall = time.monotonic() - w0
+        t1 = em.t
+        wall = time.monotonic() - w_before
         board.close()
-    assert 0.0 < dt_board <= 4.0 * dt_wall + 0.01
+    assert t1 > t0
+    assert t1 - t_start <= 4.0 * wall + em.core.inner_dt + 1e-9
     assert board.last_state.board_time > 0.0
 
 

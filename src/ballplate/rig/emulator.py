@@ -316,9 +316,15 @@ class BoardEmulator:
 
     # ---- life cycle ----------------------------------------------------------------------
     def start(self) -> BoardEmulator:
-        """Start the service thread; returns self."""
+        """Start the service thread; returns self.
+
+        With the real-time clock it returns once the board has run its first inner
+        period: a first step that has to compile the plant's kernels (a fresh numba
+        cache) then delays this call, not the host's first HELLO."""
         self._thread = threading.Thread(target=self._serve, name="board-emulator", daemon=True)
         self._thread.start()
+        if self.clock == "realtime":
+            self.wait_until(self.core.t + self.core.inner_dt)
         return self
 
     def close(self) -> None:
