@@ -297,3 +297,26 @@ def test_a_painter_draws_its_frame_later_whatever_came_since():
     assert np.array_equal(nxt, b.render((0.0, 0.01), (0.0, 0.0)))
     with pytest.raises(ValueError, match="inside the 640x480 sensor"):
         paint([(630, 0, 20, 20)])
+
+
+def test_a_painter_draws_patches_in_place_as_pasted_patches():
+    """``paint.into(canvas, rois)`` (one compiled call) leaves on the canvas the pixels of
+    ``paint(rois)`` pasted at their places (overlapping ones, one over the ball, a corner,
+    the edge of the sensor), and nothing else of the canvas changes."""
+    p = RigParams()
+    cam = Camera.from_params(p)
+    paint = Renderer(cam, p, seed=3).painter((0.015, -0.02), (0.04, -0.03),
+                                              ball_vel=(0.3, 0.1), lighting=1.1)
+    rois = [(0, 0, 81, 81), (300, 250, 97, 97), (340, 280, 60, 50), (559, 399, 81, 81),
+            (360, 300, 1, 1)]
+    rng = np.random.default_rng(0)
+    canvas = rng.integers(0, 256, (cam.height, cam.width), dtype=np.uint8)
+    want = canvas.copy()
+    for (x0, y0, w, h), patch in zip(rois, paint(rois), strict=True):
+        want[y0:y0 + h, x0:x0 + w] = patch
+    assert paint.into(canvas, rois) is canvas
+    assert np.array_equal(canvas, want)
+    with pytest.raises(ValueError, match="inside the 640x480 sensor"):
+        paint.into(canvas, [(630, 0, 20, 20)])
+    with pytest.raises(ValueError, match=r"canvas must be uint8 \(480, 640\)"):
+        paint.into(np.zeros((480, 640)), rois)

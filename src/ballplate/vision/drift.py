@@ -343,6 +343,9 @@ class DriftWatch:
         if paint is not None:  # only the squares searched
             todo = [(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in sq.tolist()
                     if x1 > x0 and y1 > y0]
+            into = getattr(paint, "into", None)
+            if into is not None:  # drawn in place on the canvas (the renderer's painter)
+                return into(img, todo, True)  # squares inside the sensor
             for (u0, v0, pw, ph), patch in zip(todo, paint(todo), strict=True):
                 img[v0:v0 + ph, u0:u0 + pw] = patch
             return img

@@ -307,6 +307,24 @@ def _kernel(
             out[i, j] = np.uint8(r)
 
 
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
+def _kernel_into(
+    canvas, boxes, Hinv, half_width, plate_val, floor_val, edge_scale,
+    mk_xy, mk_r, mk_val, mk_box,
+    conics, centres, rb, cc, ainv, light, ball_peak, ambient, diffuse, ball_box, sboxes,
+    occ, occ_val, noise, oy, ox, sigma, gain, inner,
+):  # pragma: no cover - compiled
+    """:func:`_kernel` for several patches ``boxes`` ((n, 4): x0, y0, w, h px) of one frame,
+    each drawn in place into ``canvas`` (the sensor, (height, width) uint8): the same
+    pixels as each patch drawn alone and pasted there, in one call."""
+    for k in range(boxes.shape[0]):
+        x0, y0, w, h = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        _kernel(canvas[y0:y0 + h, x0:x0 + w], x0, y0, Hinv, half_width, plate_val,
+                floor_val, edge_scale, mk_xy, mk_r, mk_val, mk_box, conics, centres, rb, cc,
+                ainv, light, ball_peak, ambient, diffuse, ball_box, sboxes, occ, occ_val,
+                noise, oy, ox, sigma, gain, inner)
+
+
 @numba.njit(cache=True)
 def _inv3(A):  # pragma: no cover - compiled
     """Inverse of a 3x3 matrix by its adjugate."""
@@ -716,6 +734,11 @@ class Renderer:
         :class:`~ballplate.vision.scene.Scene` the full frame is rendered at once and
         cropped.
 
+        The grey renderer's ``paint`` also has ``paint.into(canvas, rois, checked=False)``:
+        the patches drawn in place into ``canvas`` (a sensor-sized uint8 array, returned),
+        the same pixels as ``paint(rois)`` pasted at their places, in one compiled call
+        (no patch arrays; the drift watch's marker squares, ~30 us less a check).
+
         Examples
         --------
         >>> from ballplate.model.params import RigParams
@@ -729,6 +752,9 @@ class Renderer:
         >>> corner, = paint([(0, 0, 40, 30)])              # later: the same frame
         >>> bool((ball == full[220:284, 330:394]).all()), bool((corner == full[:30, :40]).all())
         (True, True)
+        >>> canvas = paint.into(np.zeros((480, 640), np.uint8), [(0, 0, 40, 30)])
+        >>> bool((canvas[:30, :40] == corner).all()), int(canvas[30:].max())
+        (True, 0)
         """
         if self.scene is not None:
             full = self._render_scene(tilt, ball_pos, ball_vel, lighting, occluder, None, t)
@@ -828,6 +854,19 @@ class Renderer:
                 outs.append(out)
             return outs
 
+        shape = (cam.height, cam.width)
+
+        def into(canvas: np.ndarray, rois, checked: bool = False) -> np.ndarray:
+            # the patches drawn in place, one compiled call (no patch arrays, no pasting)
+            if canvas.shape != shape or canvas.dtype != np.uint8:
+                raise ValueError(f"canvas must be uint8 {shape}, not {canvas.dtype} "
+                                 f"{canvas.shape}")
+            boxes = np.array(rois if checked else [box(r) for r in rois],
+                             np.int64).reshape(-1, 4)
+            _kernel_into(canvas, boxes, *args)
+            return canvas
+
+        paint.into = into
         return paint
 
     def _render_scene(self, tilt, ball_pos, ball_vel, lighting, occluder, roi, t):
