@@ -12,6 +12,7 @@ the modes and the RK4 assembly of the step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -244,6 +245,23 @@ def test_batch_kernel_follows_plant_steps_through_every_event(params):
         assert "held" in seen
     if params.imperfections.backlash > 0.0:
         assert {"mode 0", "mode -1"} <= seen
+
+
+def test_the_batch_rest_acceleration_is_ball_core_at_zero_velocity():
+    # the batch lanes' static-friction test uses the acceleration of a ball at rest
+    # (kn._acc_rest): ball_core with zero velocity and spin, to round-off, on random plate
+    # stages (tilts, tilt rates and accelerations) and positions
+    rng = np.random.default_rng(13)
+    bp = kn.ball_params(kn.packed_params(FULL))
+    g, r, k, h, mu = bp[:5]
+    for _ in range(200):
+        a, b = rng.uniform(-0.3, 0.3, 2)
+        stage = (math.sin(a), math.cos(a), math.sin(b), math.cos(b), *rng.uniform(-5, 5, 2),
+                 *rng.uniform(-200, 200, 2))
+        x, y = rng.uniform(-0.15, 0.15, 2)
+        want = kn.ball_core(g, r, k, h, mu, x, y, 0.0, 0.0, 0.0, *stage)[:2]
+        got = kn._acc_rest(g, r, k, h, x, y, stage)
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
 
 
 def test_batch_work_keeps_no_state_of_the_rollouts():

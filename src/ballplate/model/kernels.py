@@ -814,7 +814,9 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
 # structure of arrays per block in one flat work array (field k of lane l at k * LANES + l,
 # every offset a compile-time constant, so the compiler proves the fields apart and
 # vectorises), one loop per motor axis and one for the ball, plant_steps' arithmetic with
-# its branches as selects.  Profile of plant_steps (1000 rollouts, default rig, ~150 ns a
+# its branches as selects (and the static-friction test's acceleration at rest without the
+# terms in the zero velocity, _acc_rest: 2 % fewer instructions a step, ~3 % faster,
+# measured interleaved, CPU time).  Profile of plant_steps (1000 rollouts, default rig, ~150 ns a
 # rollout-step): the two motor axes ~80 % (per RK4 stage five table polynomials behind a
 # cell lookup, a chain of dependent loads), the ball ~20 %.  The lanes instead keep the
 # table coefficients of each crank's cell in their fields, copied only when the crank
@@ -1011,7 +1013,7 @@ def _lane_ball(bp, gsin, inv1k, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3,
     if static > 0.0 or mu > 0.0:
         a_break = max(gsin, mu * nm) * inv1k
         cand = stuck != 0.0 or vx0 * vx0 + vy0 * vy0 < ROLL_EPS * ROLL_EPS
-        adx, ady, _, _ = _acc(g, r, k, h, mu, x0, y0, 0.0, 0.0, 0.0, b0)
+        adx, ady = _acc_rest(g, r, k, h, x0, y0, b0)
         held = cand and adx * adx + ady * ady <= a_break * a_break
         rel = cand and not held and stuck != 0.0
         st = 0.0 if rel else st
@@ -1036,6 +1038,35 @@ def _lane_ball(bp, gsin, inv1k, x0, y0, vx0, vy0, w0, stuck, b0, b1, b2, b3,
     status = (STATUS_LIFTOFF if (lift or (bad and not held)) else
               (STATUS_EDGE if (edge and not held) else STATUS_OK))
     return x, y, vx, vy, w, st, float(status)
+
+
+@_jit_inline
+def _acc_rest(g, r, k, h, x, y, b):  # pragma: no cover
+    """:func:`ball_core`'s acceleration of a ball at rest on the plate (zero velocity and
+    spin: the Coriolis, gyroscopic and rolling-resistance terms vanish), on plate stage
+    ``b``; returns ``(x_dd, y_dd)``, m/s^2.  The same values as ``ball_core`` with zeros
+    (its terms in them add exact zeros) to round-off of the compiler's fused multiply-adds,
+    with half its arithmetic: the batch lanes' static-friction test."""
+    sa, ca, sb, cb, ad, bd, add, bdd = b
+    qz = r + h
+    # plate angular velocity and acceleration (as in ball_core)
+    ox = ad
+    oy = bd * ca
+    oz = -bd * sa
+    dox = add
+    doy = bdd * ca - bd * ad * sa
+    doz = -bdd * sa - bd * ad * ca
+    # Euler Omega_dot x q and centripetal Omega x (Omega x q), q = (x, y, qz)
+    eux = doy * qz - doz * y
+    euy = doz * x - dox * qz
+    ux = oy * qz - oz * y
+    uy = oz * x - ox * qz
+    uz = ox * y - oy * x
+    cex = oy * uz - oz * uy
+    cey = oz * ux - ox * uz
+    inv = 1.0 / (1.0 + k)
+    return ((g * sb - (eux + cex) - k * r * doy) * inv,
+            (-g * cb * sa - (euy + cey) + k * r * dox) * inv)
 
 
 @numba.extending.intrinsic
