@@ -815,8 +815,9 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
 # every offset a compile-time constant, so the compiler proves the fields apart and
 # vectorises), one loop per motor axis and one for the ball, plant_steps' arithmetic with
 # its branches as selects (and the static-friction test's acceleration at rest without the
-# terms in the zero velocity, _acc_rest: 2 % fewer instructions a step, ~3 % faster,
-# measured interleaved, CPU time).  Profile of plant_steps (1000 rollouts, default rig, ~150 ns a
+# terms in the zero velocity, _acc_rest: 1.6 % fewer instructions in _lanes_step's machine
+# code; its time gain, 0-3 %, was within the noise of a machine at load 11).
+# Profile of plant_steps (1000 rollouts, default rig, ~150 ns a
 # rollout-step): the two motor axes ~80 % (per RK4 stage five table polynomials behind a
 # cell lookup, a chain of dependent loads), the ball ~20 %.  The lanes instead keep the
 # table coefficients of each crank's cell in their fields, copied only when the crank
