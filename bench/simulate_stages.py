@@ -19,8 +19,14 @@ view check, the calibration from its disk cache: a few ms each once numba is up)
 is mostly the three plots (matplotlib's import ~0.3 s, drawing and writing the PNGs ~0.5
 s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` reads the log
 too).  Run as
-``python bench/simulate_stages.py [--duration S]`` (not part of ``make bench``: it
-wraps the package's functions in its own process).
+``python bench/simulate_stages.py [--duration S] [--kernels]`` (not part of ``make bench``:
+it wraps the package's functions in its own process).
+
+``--kernels`` also lists every compiled (numba) function the run loads, in the order of
+their first calls, with the wall time of each load from numba's cache (or compile, on a
+fresh cache): a kernel loads on its first call, not at import, so a kernel a run never
+calls costs it nothing.  The first load carries numba's one-time set-up (its type
+registries, LLVM, and its BLAS check, which imports SciPy's linear algebra).
 """
 
 from __future__ import annotations
@@ -91,12 +97,35 @@ def _wrap(acc: dict, stack: list, owner, name: str, label: str) -> None:
     setattr(owner, name, timed)
 
 
-def main(duration: float = 600.0) -> None:
+def _watch_kernels(loads: list) -> None:
+    """Append ``(label, s)`` to ``loads`` for every numba dispatcher's compile (a load from
+    its cache, or a compile), timed inclusive of the kernels it compiles in turn."""
+    from numba.core.dispatcher import Dispatcher
+
+    compile_ = Dispatcher.compile
+
+    def timed(self, sig):
+        if sig in self.overloads or tuple(sig) in self.overloads:
+            return compile_(self, sig)
+        t = time.perf_counter()
+        try:
+            return compile_(self, sig)
+        finally:
+            loads.append((f"{self.py_func.__module__}.{self.py_func.__qualname__}",
+                          time.perf_counter() - t))
+
+    Dispatcher.compile = timed
+
+
+def main(duration: float = 600.0, kernels: bool = False) -> None:
     import contextlib
     import importlib
     import io
 
     pin_one_core()
+    loads: list[tuple[str, float]] = []
+    if kernels:
+        _watch_kernels(loads)
     acc: dict[str, list] = {}
     stack: list[float] = []
     marks: dict[str, float] = {}
@@ -147,6 +176,11 @@ def main(duration: float = 600.0) -> None:
     rest = total - sum(s for s, _ in acc.values())
     print(f"{'the rest (imports, set-up, the CLI)':<{w}} | {rest:7.3f} | {'':>7} | "
           f"{rest / frames * 1e3:10.4f}")
+    if kernels:
+        print(f"\n{len(loads)} compiled functions loaded (first call order), "
+              f"{sum(s for _, s in loads):.3f} s wall in all:")
+        for label, s in loads:
+            print(f"  {s * 1e3:8.1f} ms  {label}")
 
 
 if __name__ == "__main__":
@@ -154,4 +188,7 @@ if __name__ == "__main__":
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="simulated s (default 600)")
-    main(ap.parse_args().duration)
+    ap.add_argument("--kernels", action="store_true",
+                    help="also list the compiled functions loaded, with each load's time")
+    args = ap.parse_args()
+    main(args.duration, args.kernels)
