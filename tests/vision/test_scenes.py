@@ -300,13 +300,11 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         fast = det._mapped(patch, x0, y0, 0, 0, (0, 0, cam.width, cam.height))
         taken += len(calls) == n0
         bm = np.empty(patch.shape[:2], np.uint8)
-        binary = np.empty_like(bm)
-        fmap = np.empty(bm.shape)
-        contrast, level, nfg, _ = _ball_map_otsu(patch, bm, binary, fmap, det.min_contrast**2)
-        assert np.array_equal(fmap, bm)
+        contrast, level, nfg, sfg = _ball_map_otsu(patch, bm, det.min_contrast**2)
         t, ref_binary = cv2.threshold(bm, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        assert level == t and np.array_equal(binary, ref_binary)
+        assert level == t
         assert nfg == cv2.countNonZero(ref_binary)
+        assert sfg == int(bm[ref_binary > 0].astype(np.int64).sum())
         general = general_blob(bm, x0, y0, 0, 0, (0, 0, cam.width, cam.height),
                                contrast=contrast)
         assert fast == general
@@ -351,7 +349,13 @@ def test_the_compiled_outline_is_opencvs():
             speck = rng.random((h, w)) < rng.uniform(0, 0.03)
             img[speck] = 255 - img[speck]
         cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cnt, n = _largest_outline(img)
+        if k % 2:  # the binary image as a level's: a grey image above and below it
+            level = int(rng.integers(40, 200))
+            grey = np.where(img > 0, rng.integers(level + 1, 256, img.shape),
+                            rng.integers(0, level + 1, img.shape)).astype(np.uint8)
+            cnt, n = _largest_outline(grey, level)
+        else:
+            cnt, n = _largest_outline(img, 0)
         if n == 0:
             continue
         certain += 1
@@ -363,7 +367,7 @@ def test_the_compiled_outline_is_opencvs():
     ring = np.zeros((40, 40), np.uint8)
     cv2.circle(ring, (20, 20), 17, 255, 1)
     cv2.circle(ring, (20, 20), 12, 255, -1)
-    assert _largest_outline(ring)[1] == 0
+    assert _largest_outline(ring, 0)[1] == 0
 
 
 def test_the_compiled_subsample_and_blobs_are_opencvs():

@@ -95,6 +95,19 @@ def _not_found(reason: str) -> Detection:
     return Detection(False, reason=reason)
 
 
+_DETECTION_NEW = object.__new__
+
+
+def _found(u: float, v: float, radius_px: float, partial: bool, size_ratio: float) -> Detection:
+    """``Detection(True, u, v, radius_px, "", partial, size_ratio)`` without the frozen
+    dataclass's ``__init__`` (one ``object.__setattr__`` per field): the tracked
+    window's result, made once a frame."""
+    d = _DETECTION_NEW(Detection)
+    d.__dict__.update(found=True, u=u, v=v, radius_px=radius_px, reason="", partial=partial,
+                      size_ratio=size_ratio)
+    return d
+
+
 def expected_radius_range(camera, params, margin: float = 0.2, n: int = 5) -> tuple[float, float]:
     """Range of the ball's image radius, px, over the plate and the tilt range.
 
@@ -432,28 +445,27 @@ class BallDetector:
         map bit for bit; every other case is :meth:`_blob` on the map."""
         h, w = patch.shape[:2]
         bm = np.empty((h, w), np.uint8)
-        binary = np.empty((h, w), np.uint8)
-        fmap = np.empty((h, w))
         grid, wg, gu_last, gv_last, scale = self._fit_grids()
         gx0, gy0 = ou + x0, ov + y0
         # a contiguous copy of the window: the compiled map reads it 2.5x faster than
         # the frame in place
         px = np.ascontiguousarray(patch if patch.ndim == 3 else patch[:, :, None])
-        st, u, v, rr, ratio, partial, contrast, nfg, sfg = _track_window(
-            px, bm, binary, fmap, float(gx0), float(gy0), sensor, grid, wg, gu_last, gv_last,
-            scale, self._track_prm, _ransac_table())
+        st, u, v, rr, ratio, partial, contrast, level, nfg, sfg = _track_window(
+            px, bm, float(gx0), float(gy0), sensor, grid, wg, gu_last, gv_last, scale,
+            self._track_prm, _ransac_table())
         if st == 0:
-            return Detection(True, u=u, v=v, radius_px=rr, partial=partial, size_ratio=ratio)
+            return _found(u, v, rr, partial, ratio)
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
         pre = None
         if (contrast >= self.min_contrast and nfg > 0
                 and sfg * (1.0 / nfg) - 100.0 >= self.min_contrast):
+            _, binary = cv2.threshold(bm, level, 255, cv2.THRESH_BINARY)  # Otsu's image
             contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             pre = (binary, contours, nfg)  # what the general path would compute again
             if contours:
                 cnt = max(contours, key=cv2.contourArea) if len(contours) > 1 else contours[0]
                 ok, cu, cv, rr, r_exp = _clean_fit(
-                    fmap, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
+                    bm, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
                     self.amin, self.amax, self.max_roundness * 0.6)
                 if ok:
                     ratio = (rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp))
@@ -1305,6 +1317,9 @@ def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
     return out
 
 
+_EDGE_POINTS = 48  # least number of sub-pixel edge points a clean outline's fit samples
+
+
 @numba.njit(cache=True)
 def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragma: no cover
     """``BallDetector._edge_fit`` in one call: a Kasa circle through the contour
@@ -1318,9 +1333,12 @@ def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragm
     for k in range(n):
         x[k] = cnt[k, 0, 0]
         y[k] = cnt[k, 0, 1]
-    P = np.empty((n, 2))
-    P[:, 0] = x
-    P[:, 1] = y
+    # the edge points along the normals at every step-th outline point: at least
+    # _EDGE_POINTS of them (the profiles are most of the fit's time)
+    step = max(1, n // _EDGE_POINTS)
+    P = np.empty(((n + step - 1) // step, 2))
+    P[:, 0] = x[::step]
+    P[:, 1] = y[::step]
     c0, c1, r0 = _kasa_nb(x, y, np.ones(n, np.bool_))
     Wh = np.eye(2)
     if wgrid.shape[0] > 1:
@@ -1371,10 +1389,9 @@ def _otsu(hist, total):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _ball_map_otsu(px, out, binary, fmap, min_d2):  # pragma: no cover - compiled
-    """:func:`_ball_map` of the window ``px`` into ``out``, then its Otsu binary image
-    into ``binary`` (255 above the level, as ``cv2.threshold(..., THRESH_OTSU)``) and
-    the map as float64 into ``fmap`` (what the edge fit samples) in the same call.
+def _ball_map_otsu(px, out, min_d2):  # pragma: no cover - compiled
+    """:func:`_ball_map` of the window ``px`` into ``out``, then its histogram's Otsu
+    level (``cv2.threshold(..., THRESH_OTSU)``'s: the binary image is ``out > level``).
     Returns (colour contrast, level, pixels above it, their sum)."""
     contrast = _ball_map(px, out, min_d2)
     h, w = out.shape
@@ -1384,16 +1401,9 @@ def _ball_map_otsu(px, out, binary, fmap, min_d2):  # pragma: no cover - compile
             hist[out[i, j]] += 1
     level = _otsu(hist, h * w)
     nfg, sfg = 0, 0
-    for i in range(h):
-        for j in range(w):
-            x = out[i, j]
-            fmap[i, j] = x
-            if x > level:
-                binary[i, j] = 255
-                nfg += 1
-                sfg += x
-            else:
-                binary[i, j] = 0
+    for k in range(level + 1, 256):
+        nfg += hist[k]
+        sfg += k * hist[k]
     return contrast, level, nfg, sfg
 
 
@@ -1435,8 +1445,7 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
     outline ``cnt`` (n, 1, 2) off the window's edge, its polygon moments (OpenCV's
     ``cv2.moments`` of a contour, the same arithmetic), a round outline
     (:func:`_ellipse_spread` at most ``max_spread``) of an accepted size, then
-    :func:`_edge_fit_nb` on ``patch`` (the map, as float64: the same samples as on
-    its uint8 original, read without conversions).  Returns (ok, cx, cy, r, expected
+    :func:`_edge_fit_nb` on ``patch`` (the map).  Returns (ok, cx, cy, r, expected
     radius), patch px; ok False when any of it does not hold (the caller takes the
     general path)."""
     h, w = patch.shape
@@ -1533,8 +1542,9 @@ def _union(parent, a, b):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _largest_outline(binary):  # pragma: no cover - compiled
-    """The outline ``cv2.findContours(binary, RETR_EXTERNAL, CHAIN_APPROX_NONE)`` then
+def _largest_outline(img, level):  # pragma: no cover - compiled
+    """The outline of the binary image ``img > level`` that ``cv2.findContours(binary,
+    RETR_EXTERNAL, CHAIN_APPROX_NONE)`` then
     ``max(..., key=cv2.contourArea)`` gives, when that choice is certain: the
     8-connected blobs (one pass over the runs of each row, union-find), the largest by
     pixel count traced from its first pixel (:func:`_trace_outer`), kept when its
@@ -1542,7 +1552,7 @@ def _largest_outline(binary):  # pragma: no cover - compiled
     bound on any outline's area; a blob inside another's hole, which RETR_EXTERNAL
     skips, fails it).  Returns (outline (n, 1, 2) int32, n); n = 0 when there is no
     blob or the choice is not certain."""
-    h, w = binary.shape
+    h, w = img.shape
     cap = h * ((w + 1) // 2) + 2  # runs are separated by background
     parent = np.empty(cap, np.int32)
     count = np.empty(cap, np.int32)
@@ -1559,12 +1569,12 @@ def _largest_outline(binary):  # pragma: no cover - compiled
     for i in range(h):
         j = 0
         while j < w:
-            if binary[i, j] == 0:
+            if img[i, j] <= level:
                 cur[j] = 0
                 j += 1
                 continue
             j0 = j
-            while j < w and binary[i, j] != 0:
+            while j < w and img[i, j] > level:
                 pb[(i + 1) * pw + j + 1] = 1
                 j += 1
             j1 = j - 1  # the run j0..j1 touches the row above at j0 - 1 .. j1 + 1
@@ -1650,51 +1660,51 @@ def _whitener_nb(wgrid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
+def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
                   scale, prm, ransac):  # pragma: no cover - compiled
     """``BallDetector._mapped`` on the window ``px`` (h, w, c) in one call, for the
-    cases it settles: the ball map, its Otsu level and binary image
-    (:func:`_ball_map_otsu`, into ``bm``, ``binary``, ``fmap``), the outline
-    ``cv2.findContours`` would give (:func:`_largest_outline`), then either the clean
+    cases it settles: the ball map into ``bm`` and its Otsu level
+    (:func:`_ball_map_otsu`), the outline ``cv2.findContours`` would give of the binary
+    image ``bm > level`` (:func:`_largest_outline`), then either the clean
     outline's fit (:func:`_clean_fit`) with the shaded-disc test and fit of
     ``BallDetector._shaded``, or, for an outline cut only by the sensor's edge
     (``sensor``: x0, y0, x1, y1, px), the compiled partial fit of
     ``BallDetector._partial`` (RANSAC triples ``ransac[n]`` for n outline points).
     ``prm``: min_d2, min_contrast, amin, amax, max_spread, min_inlier_fraction.
-    Returns (status, u, v, radius, size ratio, partial, contrast, pixels above the Otsu
-    level, their sum): status 0 found (u, v full px), 1 for every other case, which the
-    general path takes on ``bm`` and ``binary``."""
+    Returns (status, u, v, radius, size ratio, partial, contrast, Otsu level, pixels
+    above it, their sum): status 0 found (u, v full px), 1 for every other case, which
+    the general path takes on ``bm``."""
     min_d2, min_contrast, amin, amax, max_spread, min_frac = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5])
     nan = np.nan
     h, w = bm.shape
-    contrast, _, nfg, sfg = _ball_map_otsu(px, bm, binary, fmap, min_d2)
+    contrast, level, nfg, sfg = _ball_map_otsu(px, bm, min_d2)
     if not (contrast >= min_contrast and nfg > 0 and sfg * (1.0 / nfg) - 100.0 >= min_contrast):
-        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
-    cnt, n = _largest_outline(binary)
+        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+    cnt, n = _largest_outline(bm, level)
     if n == 0:
-        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
     xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
     for k in range(n):
         xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
         ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
     if xmin > 0 and ymin > 0 and xmax + 1 < w and ymax + 1 < h:  # a clean outline
-        ok, cu, cv, rr, r_exp = _clean_fit(fmap, cnt, gx0, gy0, rgrid, wgrid, gu_last,
+        ok, cu, cv, rr, r_exp = _clean_fit(bm, cnt, gx0, gy0, rgrid, wgrid, gu_last,
                                            gv_last, amin, amax, max_spread)
         if not ok:
-            return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+            return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
         ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else nan
         fu, fv = cu + gx0, cv + gy0
         # BallDetector._shaded: is the rim darker than the plate?
         cx, cy, r = fu - gx0, fv - gy0, rr
         if math.isfinite(ratio):
             if ratio >= 0.95:
-                return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+                return 0, fu, fv, rr, ratio, False, contrast, level, nfg, sfg
             sigma = 0.0
         else:
             dip, sigma = _rim_dip(bm, cx, cy, r - 0.5, r + 4.0)
             if dip > -max(sigma, 3.0):
-                return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+                return 0, fu, fv, rr, ratio, False, contrast, level, nfg, sfg
         Wh = _whitener_nb(wgrid, gu_last, gv_last, fu, fv)
         r0 = r / ratio if math.isfinite(ratio) else r + 1.0
         sx, sy = _lit_start(bm, cx, cy, r0, r)
@@ -1702,10 +1712,10 @@ def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last,
         u, v, r2, bg, amb = th[0], th[1], th[2], th[3], th[4]
         if (not conv or amb > bg - max(sigma, 3.0) or not amin <= r2 <= amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
-            return 0, fu, fv, rr, ratio, False, contrast, nfg, sfg
+            return 0, fu, fv, rr, ratio, False, contrast, level, nfg, sfg
         fu, fv = u + gx0, v + gy0
         return (0, fu, fv, r2, _sized_nb(fu, fv, r2, rgrid, gu_last, gv_last, scale), False,
-                contrast, nfg, sfg)
+                contrast, level, nfg, sfg)
     # the outline touches the window: only where that is the sensor's edge (else the
     # general path: the window was misplaced)
     usable = np.ones(n, np.bool_)
@@ -1716,11 +1726,11 @@ def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last,
         edge = ((at_l and gx0 <= sensor[0]) or (at_t and gy0 <= sensor[1])
                 or (at_r and gx0 + w >= sensor[2]) or (at_b and gy0 + h >= sensor[3]))
         if (at_l or at_t or at_r or at_b) and not edge:
-            return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+            return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
         usable[k] = not edge
         m += not edge
     if m < 12 or m >= ransac.shape[0]:
-        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
     P = np.empty((m, 2))
     k2 = 0
     for k in range(n):
@@ -1729,17 +1739,17 @@ def _track_window(px, bm, binary, fmap, gx0, gy0, sensor, rgrid, wgrid, gu_last,
             k2 += 1
     status, cx, cy, rr, frac, inl = _ransac_circle(P, ransac[m], amin, amax)
     if status != 0 or frac < min_frac:
-        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
     rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
     Wh = _whitener_nb(wgrid, gu_last, gv_last, cx + gx0, cy + gy0)
     u, v, r2, ne = _edge_circle(bm, P[inl], cx, cy, rr, Wh)
     if ne >= 12:
         cx, cy, rr = u, v, r2
     if not amin <= rr <= amax:
-        return 1, nan, nan, nan, nan, False, contrast, nfg, sfg
+        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
     fu, fv = cx + gx0, cy + gy0
     return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
-            contrast, nfg, sfg)
+            contrast, level, nfg, sfg)
 
 
 @functools.lru_cache(maxsize=1)
