@@ -228,26 +228,6 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(frac, n) == np.median(frac)
 
 
-def test_the_shaded_disc_fits_median_is_numpys_median():
-    """The shaded-disc fit's robust scale: the median of absolute residuals by a
-    histogram over [0, max] and a sort of the middle bins is ``np.median``'s value (odd
-    and even counts, ties, all zeros, whole and fractional values)."""
-    from ballplate.vision.detect import _MEDIAN_BINS, _median_pos
-
-    rng = np.random.default_rng(8)
-    hist = np.empty(_MEDIAN_BINS + 1, np.int64)
-    for k in range(2000):
-        n = int(rng.integers(1, 2500))
-        if k % 4 == 0:  # whole levels: many ties
-            x = rng.integers(0, 6, n).astype(float)
-        else:
-            x = np.abs(rng.normal(0.0, rng.uniform(0.1, 30.0), n))
-        if k % 9 == 0:
-            x[:] = 0.0
-        assert _median_pos(x.copy(), n, hist) == np.median(x)
-        assert _median_pos(np.r_[x, 1e6], n, hist) == np.median(x)  # only the first n
-
-
 def test_the_compiled_otsu_and_moments_are_opencvs():
     """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
     from ballplate.vision.detect import _contour_moments, _otsu
@@ -410,8 +390,10 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 
 @numba.njit
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
-    """The shaded-disc fit as it was first written (divisions, the dense Jacobian
-    accumulation), the reference of ``detect._shaded_disc``."""
+    """The shaded-disc fit written plainly (divisions, the dense Jacobian accumulation,
+    every pixel of the window tested for the stage's set: the disc at stride 2, then
+    the rim band ``rho >= r - 3`` and its inside at stride 2; the scale from the
+    residuals by numpy), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
@@ -451,6 +433,11 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 rho = math.sqrt(qx * qx + qy * qy)
                 if rho >= r + reach:
                     continue
+                wsub = stride * stride
+                if stride == 1 and rho < r - 3.0:  # inside the rim band: 1 in 4, weight 4
+                    if (i - i0) % 2 or (j - j0) % 2:
+                        continue
+                    wsub = 4
                 al = r + 0.5 - rho
                 ramp = 1.0
                 if al <= 0.0:
@@ -472,7 +459,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 z = res / (4.685 * sig)
                 if z * z >= 1.0:
                     continue
-                wt = (1.0 - z * z) ** 2 * stride * stride
+                wt = (1.0 - z * z) ** 2 * wsub
                 drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
                 dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
                 dlx, dly, dlr = 0.0, 0.0, 0.0
@@ -500,7 +487,9 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
             for b in range(a):
                 JTJ[a, b] = JTJ[b, a]
             JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        res_n = res_abs[:n]
+        low = res_n[res_n < 3.0 * sig]
+        sig = max(1.2533 * (low.mean() if low.size else 0.0), 0.5)
         step = np.linalg.solve(JTJ, JTr)
         big = max(abs(step[0]), abs(step[1]), abs(step[2]))
         if big > 1.0:
@@ -517,7 +506,8 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
 def test_the_shaded_disc_fit_is_its_reference():
     """The shaded-disc fit (reciprocals instead of divisions, the normal equations by
     BLAS from the weighted Jacobian rows, the plate's and an unlit inside's entries in
-    scalars, the median only for a pass that follows) gives the dense reference's
+    scalars, the rim band's inside skipped a row at a time, the robust scale summed in
+    the pass) gives the dense reference's
     answer to 1e-9 (px, map levels): on the windows the detector fits (white on grey,
     from the starts it gives), from guesses moved by up to 2 px, with and without a
     whitener."""

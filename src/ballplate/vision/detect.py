@@ -1050,9 +1050,6 @@ def _rim_dip(patch, cx, cy, r0, r1):  # pragma: no cover - compiled
     return lo, sigma
 
 
-_MEDIAN_BINS = 256
-
-
 @numba.njit(cache=True, nogil=True, inline="always")
 def _dist_vs(d2, dx, dy, t):  # pragma: no cover - compiled
     """The sign (-1, 0, 1) of ``math.hypot(dx, dy) - t``, exactly, from ``d2 = dx^2 +
@@ -1065,44 +1062,6 @@ def _dist_vs(d2, dx, dy, t):  # pragma: no cover - compiled
             return 1
     rho = math.hypot(dx, dy)
     return -1 if rho < t else (1 if rho > t else 0)
-
-
-@numba.njit(cache=True, nogil=True)
-def _median_pos(x, n, hist):  # pragma: no cover - compiled
-    """``np.median(x[:n])`` of non-negative finite values, the same value (the mean
-    of the two middle ones, ``(a + b) / 2``, for even ``n``): the middle ranks' bin of
-    a histogram over [0, max], then those few values sorted.  ``x`` is reordered;
-    ``hist`` a work array of ``_MEDIAN_BINS + 1``."""
-    hi = 0.0
-    for k in range(n):
-        hi = max(hi, x[k])
-    if hi <= 0.0:
-        return 0.0
-    nb = _MEDIAN_BINS
-    scale = nb / hi
-    hist[:] = 0
-    for k in range(n):
-        hist[min(int(x[k] * scale), nb - 1)] += 1
-    ka, kb = (n - 1) // 2, n // 2  # the middle ranks
-    c, ba = 0, -1
-    below = 0
-    for b in range(nb):
-        if ba < 0 and c + hist[b] > ka:
-            ba, below = b, c
-        c += hist[b]
-        if c > kb:
-            bb = b
-            break
-    # the values of bins ba..bb (the middle ranks lie there), sorted
-    m = 0
-    for k in range(n):
-        b = min(int(x[k] * scale), nb - 1)
-        if ba <= b <= bb:
-            x[m], x[k] = x[k], x[m]
-            m += 1
-    sel = np.sort(x[:m])
-    a, bv = sel[ka - below], sel[kb - below]
-    return (a + bv) / 2 if n % 2 == 0 else a
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1154,12 +1113,20 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     degrees), g the light's direction times its diffuse strength.  Returns
     ``(theta, converged)``, theta = (cx, cy, r, bg, amb, gx, gy, gz), patch px.
 
+    Every 4th pixel (stride 2, weight 4) until the geometry moves by less than
+    0.05 px a pass, then every pixel of the rim band ``rho >= r - 3`` (the edge's ramp,
+    the limb's shading next to it and the plate beyond, where the model's derivatives
+    with respect to the centre are large) and, for the shading, the band's inside on
+    the stride-2 grid only (weight 4; each row's inside columns are stepped over
+    without evaluating them), until it moves by less than 0.01 px.  The
+    robust scale is 1.2533 times the mean absolute residual below 3 scales of the
+    pass (a Gaussian's sigma), summed in the pass.
+
     The normal equations are summed by BLAS: each pixel whose Jacobian row has more
     than one non-zero entry stores that row and its residual, scaled by the square
     root of its weight, and ``A^T A``, ``A^T y`` are two matrix products a pass; the
     plate's pixels (only bg's entry, 1) and an unlit inside's (only amb's) are
-    summed in scalars.  The robust scale (the residuals' median) is computed only
-    for a pass that follows.
+    summed in scalars.
     """
     h, w = patch.shape
     th = np.zeros(8)
@@ -1185,10 +1152,12 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     th[4] = si / max(ni, 1.0)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
-    res_abs = np.empty((i1 - i0) * (j1 - j0))
     A = np.empty(((i1 - i0) * (j1 - j0), 8))  # sqrt(weight) x the Jacobian's rows
     y = np.empty((i1 - i0) * (j1 - j0))  # sqrt(weight) x their residuals
-    hist = np.empty(_MEDIAN_BINS + 1, np.int64)
+    # |Wh d| <= s_hi |d|, s_hi the whitener's larger singular value: the band's hole
+    t_ = Wh[0, 0] ** 2 + Wh[0, 1] ** 2 + Wh[1, 0] ** 2 + Wh[1, 1] ** 2
+    dw = abs(Wh[0, 0] * Wh[1, 1] - Wh[0, 1] * Wh[1, 0])
+    s_hi = math.sqrt(0.5 * (t_ + math.sqrt(max(t_ * t_ - 4.0 * dw * dw, 0.0))))
     sig = 1e9
     converged = False
     stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
@@ -1197,27 +1166,55 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         m = 0
         cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
         n = 0
+        sabs, nabs = 0.0, 0  # the absolute residuals below 3 scales: the next scale
+        lim_abs = 3.0 * sig
+        r_in = r - 3.0 if stride == 1 else -1.0  # the rim band's inner radius
+        hole = (r_in / s_hi) ** 2 if r_in > 0.0 else -1.0
         # per pass: the divisions as reciprocals, the whitener as scalars
         w00, w01, w10, w11 = Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1]
         inv_r = 1.0 / r
         inv_r2 = inv_r * inv_r
         inv_c = 1.0 / (4.685 * sig)
-        sw = float(stride * stride)
-        sqw = float(stride)
+        sw1 = float(stride * stride)
+        sqw1 = float(stride)
         r_out = r + reach
         r_edge = r + 0.5
         for i in range(i0, i1, stride):
-            for j in range(j0, j1, stride):
-                dx, dy = j - cx, i - cy
+            dy = i - cy
+            ha, hb = j1, j1  # the columns certainly within r_in of the centre
+            e_in = hole - dy * dy
+            if e_in > 0.0:
+                sq = math.sqrt(e_in)
+                ha, hb = int(math.floor(cx - sq)) + 1, int(math.ceil(cx + sq))
+            even = ((i - i0) & 1) == 0
+            j = j0
+            while j < j1:
+                jc = j
+                j += stride
+                if ha <= jc < hb:  # inside the band: every 4th pixel, or none this row
+                    if not even:
+                        j = hb
+                        continue
+                    if (jc - j0) & 1:
+                        continue
+                    j = min(jc + 2, hb)
+                dx = jc - cx
                 qx = w00 * dx + w01 * dy
                 qy = w10 * dx + w11 * dy
                 rho = math.sqrt(qx * qx + qy * qy)
                 if rho >= r_out:
                     continue
+                sw, sqw = sw1, sqw1
+                if rho < r_in:  # inside the band: the stride-2 grid's pixels, weight 4
+                    if not even or (jc - j0) & 1:
+                        continue
+                    sw, sqw = 4.0, 2.0
                 al = r_edge - rho
                 if al <= 0.0:  # off the ball: the plate, only bg's Jacobian entry (1)
-                    res = patch[i, j] - bg
-                    res_abs[n] = abs(res)
+                    res = patch[i, jc] - bg
+                    if abs(res) < lim_abs:
+                        sabs += abs(res)
+                        nabs += 1
                     n += 1
                     z = res * inv_c
                     if z * z < 1.0:
@@ -1238,8 +1235,10 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                 lam = gx * nx + gy * ny + gz * nz
                 act = 1.0 if lam >= 0.0 else 0.0
                 s = amb + act * lam
-                res = patch[i, j] - (bg + al * (s - bg))
-                res_abs[n] = abs(res)
+                res = patch[i, jc] - (bg + al * (s - bg))
+                if abs(res) < lim_abs:
+                    sabs += abs(res)
+                    nabs += 1
                 n += 1
                 z = res * inv_c
                 if z * z >= 1.0:
@@ -1295,7 +1294,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
             converged = True
             break
-        sig = max(1.4826 * _median_pos(res_abs, n, hist), 0.5)  # the next pass's scale
+        sig = max(1.2533 * sabs / max(nabs, 1), 0.5)  # the next pass's scale
     return th, converged
 
 
