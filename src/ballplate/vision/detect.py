@@ -1160,7 +1160,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     s_hi = math.sqrt(0.5 * (t_ + math.sqrt(max(t_ * t_ - 4.0 * dw * dw, 0.0))))
     sig = 1e9
     converged = False
-    stride = 2  # every 4th pixel (weight 4) until the geometry settles, then all
+    stride = 2  # every 4th pixel (weight 4) until the geometry settles, then the rim band
     for it in range(30):
         h33, g3, h44, g4 = 0.0, 0.0, 0.0, 0.0  # the plate's and an unlit inside's sums
         m = 0
