@@ -228,26 +228,6 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(frac, n) == np.median(frac)
 
 
-def test_the_shaded_disc_fits_median_is_numpys_median():
-    """The shaded-disc fit's robust scale: the median of absolute residuals by a
-    histogram over [0, max] and a sort of the middle bins is ``np.median``'s value (odd
-    and even counts, ties, all zeros, whole and fractional values)."""
-    from ballplate.vision.detect import _MEDIAN_BINS, _median_pos
-
-    rng = np.random.default_rng(8)
-    hist = np.empty(_MEDIAN_BINS + 1, np.int64)
-    for k in range(2000):
-        n = int(rng.integers(1, 2500))
-        if k % 4 == 0:  # whole levels: many ties
-            x = rng.integers(0, 6, n).astype(float)
-        else:
-            x = np.abs(rng.normal(0.0, rng.uniform(0.1, 30.0), n))
-        if k % 9 == 0:
-            x[:] = 0.0
-        assert _median_pos(x.copy(), n, hist) == np.median(x)
-        assert _median_pos(np.r_[x, 1e6], n, hist) == np.median(x)  # only the first n
-
-
 def test_the_compiled_otsu_and_moments_are_opencvs():
     """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
     from ballplate.vision.detect import _contour_moments, _otsu
@@ -300,13 +280,11 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         fast = det._mapped(patch, x0, y0, 0, 0, (0, 0, cam.width, cam.height))
         taken += len(calls) == n0
         bm = np.empty(patch.shape[:2], np.uint8)
-        binary = np.empty_like(bm)
-        fmap = np.empty(bm.shape)
-        contrast, level, nfg, _ = _ball_map_otsu(patch, bm, binary, fmap, det.min_contrast**2)
-        assert np.array_equal(fmap, bm)
+        contrast, level, nfg, sfg = _ball_map_otsu(patch, bm, det.min_contrast**2)
         t, ref_binary = cv2.threshold(bm, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        assert level == t and np.array_equal(binary, ref_binary)
+        assert level == t
         assert nfg == cv2.countNonZero(ref_binary)
+        assert sfg == int(bm[ref_binary > 0].astype(np.int64).sum())
         general = general_blob(bm, x0, y0, 0, 0, (0, 0, cam.width, cam.height),
                                contrast=contrast)
         assert fast == general
@@ -351,7 +329,13 @@ def test_the_compiled_outline_is_opencvs():
             speck = rng.random((h, w)) < rng.uniform(0, 0.03)
             img[speck] = 255 - img[speck]
         cs, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cnt, n = _largest_outline(img)
+        if k % 2:  # the binary image as a level's: a grey image above and below it
+            level = int(rng.integers(40, 200))
+            grey = np.where(img > 0, rng.integers(level + 1, 256, img.shape),
+                            rng.integers(0, level + 1, img.shape)).astype(np.uint8)
+            cnt, n = _largest_outline(grey, level)
+        else:
+            cnt, n = _largest_outline(img, 0)
         if n == 0:
             continue
         certain += 1
@@ -363,7 +347,7 @@ def test_the_compiled_outline_is_opencvs():
     ring = np.zeros((40, 40), np.uint8)
     cv2.circle(ring, (20, 20), 17, 255, 1)
     cv2.circle(ring, (20, 20), 12, 255, -1)
-    assert _largest_outline(ring)[1] == 0
+    assert _largest_outline(ring, 0)[1] == 0
 
 
 def test_the_compiled_subsample_and_blobs_are_opencvs():
@@ -406,8 +390,10 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 
 @numba.njit
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
-    """The shaded-disc fit as it was first written (divisions, the dense Jacobian
-    accumulation), the reference of ``detect._shaded_disc``."""
+    """The shaded-disc fit written plainly (divisions, the dense Jacobian accumulation,
+    every pixel of the window tested for the stage's set: the disc at stride 2, then
+    the rim band ``rho >= r - 3`` and its inside at stride 2; the scale from the
+    residuals by numpy), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
@@ -447,6 +433,11 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 rho = math.sqrt(qx * qx + qy * qy)
                 if rho >= r + reach:
                     continue
+                wsub = stride * stride
+                if stride == 1 and rho < r - 3.0:  # inside the rim band: 1 in 4, weight 4
+                    if (i - i0) % 2 or (j - j0) % 2:
+                        continue
+                    wsub = 4
                 al = r + 0.5 - rho
                 ramp = 1.0
                 if al <= 0.0:
@@ -468,7 +459,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 z = res / (4.685 * sig)
                 if z * z >= 1.0:
                     continue
-                wt = (1.0 - z * z) ** 2 * stride * stride
+                wt = (1.0 - z * z) ** 2 * wsub
                 drx = -(Wh[0, 0] * ux + Wh[1, 0] * uy)
                 dry = -(Wh[0, 1] * ux + Wh[1, 1] * uy)
                 dlx, dly, dlr = 0.0, 0.0, 0.0
@@ -496,7 +487,9 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
             for b in range(a):
                 JTJ[a, b] = JTJ[b, a]
             JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        sig = max(1.4826 * np.median(res_abs[:n]), 0.5)
+        res_n = res_abs[:n]
+        low = res_n[res_n < 3.0 * sig]
+        sig = max(1.2533 * (low.mean() if low.size else 0.0), 0.5)
         step = np.linalg.solve(JTJ, JTr)
         big = max(abs(step[0]), abs(step[1]), abs(step[2]))
         if big > 1.0:
@@ -513,7 +506,8 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
 def test_the_shaded_disc_fit_is_its_reference():
     """The shaded-disc fit (reciprocals instead of divisions, the normal equations by
     BLAS from the weighted Jacobian rows, the plate's and an unlit inside's entries in
-    scalars, the median only for a pass that follows) gives the dense reference's
+    scalars, the rim band's inside skipped a row at a time, the robust scale summed in
+    the pass) gives the dense reference's
     answer to 1e-9 (px, map levels): on the windows the detector fits (white on grey,
     from the starts it gives), from guesses moved by up to 2 px, with and without a
     whitener."""
