@@ -137,3 +137,30 @@ def test_watchdog_trip_and_motor_mode_same_as_python():
     assert np.array_equal(a.plant.state, b.plant.state)
     assert _firmware_state(a.firmware) == _firmware_state(b.firmware)
     assert a.firmware.watchdog_trips == 1
+
+
+@pytest.mark.parametrize("case", ["default", "no_quantisation_30fps_jitter"])
+def test_the_kernel_s_readings_are_the_plant_s_and_the_firmware_s(case, monkeypatch):
+    """Each capture's truth (the plant's readings of the state copied out) and the encoder
+    tilt the firmware reports come out of the kernel call: the same values, bit for bit,
+    as the Python board's snapshots and the firmware's own linkage of its reading."""
+    params = CASES[case][0]
+    frames = []
+    for compiled in (False, True):
+        monkeypatch.setattr(SimulatedBoard, "compiled", compiled)
+        rig = SimulatedRig(params, seed=3, render=False, ball_pos=(0.02, -0.01))
+        seen = []
+        for k in range(30):
+            rig.command_tilt(np.array([0.02 * np.sin(0.3 * k), -0.015]))
+            frame = rig.read()
+            fw = rig.firmware
+            if compiled:  # the kernel handed the firmware its encoder tilt
+                assert fw._tilt_read is not None
+                assert fw._tilt_read == fw._linkage_tilt()
+            seen.append((frame.t_capture, frame.truth, rig.measured_tilt()))
+        frames.append(seen)
+    for (t_a, a, m_a), (t_b, b, m_b) in zip(*frames, strict=True):
+        assert t_a == t_b and np.array_equal(m_a, m_b)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]), key

@@ -11,6 +11,11 @@ those volts (:func:`ballplate.model.kernels.plant_steps`, the one plant
 integrator, with its dead zone, backlash, motor gain error and stops), split at
 the camera's capture ticks where the plant state is copied out, then the
 encoder reading (whole counts when quantising, as ``SimulatedBoard.encoder_reading``).
+At each capture the plant's readings of the state copied out (true and encoder tilt:
+:func:`ballplate.model.kernels.readings`) are written beside it, and after the last
+period the firmware's encoder tilt of its reading (what a STATE reports:
+:func:`ballplate.model.kernels.linkage_many`, the call ``Firmware.measured_tilt``
+makes), so no further compiled call is made per frame.
 
 It is the same run as the Python path, bit for bit: the firmware arithmetic is
 compiled *without* fast-math (Python's float operations, in Python's order;
@@ -46,7 +51,9 @@ from ballplate.model.kernels import (
     S_TC,
     STATE_LEN,
     crank_core,
+    linkage_many,
     plant_steps,
+    readings,
 )
 
 # No fast-math: the firmware's arithmetic must be Python's, operation for operation.
@@ -62,7 +69,12 @@ W_U = 10  # last PID outputs, V: 10, 11
 W_YPREV = 12  # previous measurement of each PID, rad (NaN: none yet): 12, 13
 W_FRESH = 14  # 1 until each PID's first sample after a reset: 14, 15
 W_READ = 16  # encoder reading the next tick acts on (crank angles), rad: 16, 17
-FW_LEN = 18
+W_TILT = 18  # encoder tilt of that reading, (alpha, beta), rad, written: 18, 19
+FW_LEN = 20
+
+N_READINGS = 8  # readings() per snapshot: true tilt, tilt rate, encoder tilt, counts
+SNAP_LEN = STATE_LEN + N_READINGS  # a snapshot row: the plant state, then its readings
+S_READ = STATE_LEN  # where a snapshot's readings start
 
 # ---- configuration (one board) ----------------------------------------------------------
 G_GAINS = 0  # per axis kp, ki, kd, tf, b, tt on the crank angle: 0..5 (axis 0), 6..11 (axis 1)
@@ -72,7 +84,8 @@ G_UMAX = 14
 G_DT = 15  # inner period, s
 G_SPI = 16  # physics steps per inner period
 G_PHYS_DT = 17  # physics step, s
-CFG_LEN = 18
+G_GEO = 18  # the firmware's linkage: crank radii 18, 19; lever arms 20, 21; rods 22, 23, m
+CFG_LEN = 24
 
 
 @_jit
@@ -148,7 +161,8 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     p, tab, s : numpy.ndarray
         The plant's packed parameters, linkage table and state (stepped in place).
     w : numpy.ndarray, (FW_LEN,)
-        The firmware's state (in place).
+        The firmware's state (in place); ``w[W_TILT:W_TILT + 2]`` is written with the
+        encoder tilt of the last reading, rad (float64: the firmware rounds it).
     cfg : numpy.ndarray, (CFG_LEN,)
         The board's configuration.
     tick : int
@@ -157,7 +171,8 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
         Inner periods to run.
     caps : numpy.ndarray of int64
         Capture ticks to snapshot, increasing, each after ``tick``; the state at
-        ``caps[i]`` is copied into ``snaps[i]`` (STATE_LEN,).
+        ``caps[i]`` is copied into ``snaps[i, :STATE_LEN]`` and its readings
+        (:func:`~ballplate.model.kernels.readings`) into ``snaps[i, S_READ:]``.
     stop_on_exit : bool
         Stop after the inner period in which the ball left the plate.
     volts : numpy.ndarray, (2,)
@@ -185,6 +200,7 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
                 tick += k
             for j in range(STATE_LEN):
                 snaps[ci, j] = s[j]
+            readings(p, s, snaps[ci, S_READ:])
             ci += 1
         if end > tick:
             plant_steps(p, tab, s, v0, v1, end - tick, dt)
@@ -193,7 +209,15 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
         done += 1
         if stop_on_exit and s[S_STATUS] != 0.0:
             break
+    theta = np.empty((1, 2))
+    out = np.empty((1, 2, 3))
+    theta[0, 0] = w[W_READ]
+    theta[0, 1] = w[W_READ + 1]
+    g = G_GEO
+    linkage_many(cfg[g:g + 2], cfg[g + 2:g + 4], cfg[g + 4:g + 6], theta, out)
+    w[W_TILT] = out[0, 0, 0]
+    w[W_TILT + 1] = out[0, 1, 0]
     return done, ci
 
 
-__all__ = ["CFG_LEN", "FW_LEN", "board_run", "firmware_tick"]
+__all__ = ["CFG_LEN", "FW_LEN", "SNAP_LEN", "board_run", "firmware_tick"]

@@ -198,12 +198,18 @@ class Firmware:
         return self.ticks * self.inner_dt
 
     # ---- the board's side: encoders in, volts out -----------------------------------
-    def sense(self, crank: Any) -> None:
-        """Latest encoder reading between ticks (what STATE reports), crank angles, rad."""
+    def sense(self, crank: Any, tilt: Any = None) -> None:
+        """Latest encoder reading between ticks (what STATE reports), crank angles, rad.
+
+        ``tilt``: the plate tilt of that reading through this firmware's exact linkage
+        (rad, float64), when the caller computed it already (the compiled board does,
+        with :func:`ballplate.model.kernels.linkage_many` as :attr:`measured_tilt`);
+        None: worked out when :attr:`measured_tilt` is asked.
+        """
         reading = (float(crank[0]), float(crank[1]))
         if reading != self._reading:
             self._reading = reading
-            self._tilt_read = None
+            self._tilt_read = None if tilt is None else (f32(tilt[0]), f32(tilt[1]))
 
     def tick(self, crank: Any) -> tuple[float, float]:
         """One inner period: encoder reading in, motor voltages (X, Y motor) out, V.

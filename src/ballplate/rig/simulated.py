@@ -239,16 +239,16 @@ class SimulatedBoard:
         """``imperfections.command_delay`` in physics ticks, rounded up to inner ticks."""
         self.pending: deque[tuple[int, float, float]] = deque()
         """Tilt commands on their way to the board: ``(tick due, alpha, beta)``."""
-        self._w = np.zeros(18)  # the compiled kernel's firmware state (board_kernel.W_*)
-        self._volts = np.zeros(2)
-        self._caps = np.zeros(4, np.int64)  # capture ticks one kernel call snapshots
-        self._snaps = np.zeros((4, 17))  # their plant states (kernels.STATE_LEN)
-        self._cfg: Any = None
-        self._cfg_key: Any = None
-        from ballplate.model.kernels import readings
         from ballplate.rig import board_kernel
 
-        self._bk, self._readings = board_kernel, readings  # looked up once, not per call
+        self._bk = board_kernel  # looked up once, not per call
+        self._w = np.zeros(board_kernel.FW_LEN)  # the kernel's firmware state (W_*)
+        self._volts = np.zeros(2)
+        self._caps = np.zeros(4, np.int64)  # capture ticks one kernel call snapshots
+        # their plant states and readings (board_kernel.SNAP_LEN)
+        self._snaps = np.zeros((4, board_kernel.SNAP_LEN))
+        self._cfg: Any = None
+        self._cfg_key: Any = None
 
     def tilt(self, alpha: float, beta: float) -> None:
         """A tilt reference (rad) sent now; it reaches the firmware ``command_delay`` later."""
@@ -406,6 +406,9 @@ class SimulatedBoard:
         cfg[bk.G_DT] = fw.inner_dt
         cfg[bk.G_SPI] = self.steps_per_inner
         cfg[bk.G_PHYS_DT] = self.physics_dt
+        from ballplate.model.kernels import geometry
+
+        cfg[bk.G_GEO:bk.G_GEO + 6] = np.concatenate(geometry(fw.params))  # the firmware's own
         self._cfg = cfg
         self._cfg_key = (pa, pb, pa.gains, pb.gains, fw._step)
         return cfg
@@ -413,7 +416,7 @@ class SimulatedBoard:
     def _run_compiled(self, n: int, stop_on_exit: bool) -> None:
         """``n`` inner periods in :func:`~ballplate.rig.board_kernel.board_run`: the
         firmware's state packed into its array and written back, captures snapshot."""
-        bk, readings = self._bk, self._readings
+        bk = self._bk
         fw, plant = self.firmware, self.plant
         pa, pb = fw.pids
         w = self._w
@@ -446,7 +449,7 @@ class SimulatedBoard:
         self.tick = start + done * self.steps_per_inner
         plant._steps += self.tick - start
         (r0, r1, _, _, c0, c1, i0, i1, d0, d1, u0, u1, y0, y1, _, _,
-         e0, e1) = w.tolist()
+         e0, e1, m0, m1) = w.tolist()
         fw._ref = [r0, r1]
         fw._crank_ref = [c0, c1]
         for pid, i, d, u, y, c in ((pa, i0, d0, u0, y0, c0), (pb, i1, d1, u1, y1, c1)):
@@ -455,18 +458,17 @@ class SimulatedBoard:
         fw.ticks += done
         v0, v1 = self._volts.tolist()
         fw.volts = (v0, v1)
+        tilt, enc = bk.S_READ, bk.S_READ + 4  # the plant's readings of each state
         for j in range(taken):
-            row = snaps[j, 0:4].copy()  # one copy of the state: ball position and velocity
-            buf = np.empty(8)
-            readings(plant._p, snaps[j], buf)  # the plant's own readings of that state
+            row = snaps[j].copy()  # one copy: the state and its readings
             self.captures.append((self._next_frame, int(caps[j]) * self.physics_dt, {
                 "ball_pos": row[0:2], "ball_vel": row[2:4],
-                "tilt": buf[0:2], "measured_tilt": buf[4:6]}))
+                "tilt": row[tilt:tilt + 2], "measured_tilt": row[enc:enc + 2]}))
             self._next_frame += 1
             self._next_capture = (after if j == nc - 1
                                   else self.frames.capture_tick(self._next_frame))
         self._reading = (e0, e1)
-        fw.sense(self._reading)
+        fw.sense(self._reading, tilt=(m0, m1))  # the kernel's linkage of that reading
 
     def _snapshot_due(self) -> None:
         """Snapshot every frame whose capture tick is now."""
