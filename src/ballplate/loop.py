@@ -60,8 +60,14 @@ this long, s, so a burst of late or missing frames is one alarm."""
 _NAN2 = (math.nan, math.nan)
 
 
+_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
+
+
 def _pair(v) -> tuple[float, float]:
     """``(float, float)`` of a length-2 array, list or tuple (one C call for an array)."""
+    if type(v) is _NDARRAY and v.dtype == _F64:  # tolist gives Python floats already
+        a, b = v.tolist()
+        return a, b
     if isinstance(v, np.ndarray):
         a, b = v.tolist()
         return float(a), float(b)

@@ -13,9 +13,10 @@ the camera's capture ticks where the plant state is copied out, then the
 encoder reading (whole counts when quantising, as ``SimulatedBoard.encoder_reading``).
 At each capture the plant's readings of the state copied out (true and encoder tilt:
 :func:`ballplate.model.kernels.readings`) are written beside it, and after the last
-period the firmware's encoder tilt of its reading (what a STATE reports:
-:func:`ballplate.model.kernels.linkage_many`, the call ``Firmware.measured_tilt``
-makes), so no further compiled call is made per frame.
+period the firmware's encoder tilt of its reading (what a STATE reports: the operations
+of :func:`ballplate.model.kernels.linkage_many`, the call ``Firmware.measured_tilt``
+makes, around the same :func:`~ballplate.model.kernels.linkage_core`), so no further
+compiled call is made per frame.
 
 It is the same run as the Python path, bit for bit: the firmware arithmetic is
 compiled *without* fast-math (Python's float operations, in Python's order;
@@ -51,7 +52,7 @@ from ballplate.model.kernels import (
     S_TC,
     STATE_LEN,
     crank_core,
-    linkage_many,
+    linkage_core,
     plant_steps,
     readings,
 )
@@ -70,7 +71,8 @@ W_YPREV = 12  # previous measurement of each PID, rad (NaN: none yet): 12, 13
 W_FRESH = 14  # 1 until each PID's first sample after a reset: 14, 15
 W_READ = 16  # encoder reading the next tick acts on (crank angles), rad: 16, 17
 W_TILT = 18  # encoder tilt of that reading, (alpha, beta), rad, written: 18, 19
-FW_LEN = 20
+W_VOLT = 20  # the last tick's motor volts (X, Y motor), V, written: 20, 21
+FW_LEN = 22
 
 N_READINGS = 8  # readings() per snapshot: true tilt, tilt rate, encoder tilt, counts
 SNAP_LEN = STATE_LEN + N_READINGS  # a snapshot row: the plant state, then its readings
@@ -153,7 +155,7 @@ def _read_encoders(p, s, w):  # pragma: no cover - compiled
 
 
 @_jit
-def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # pragma: no cover
+def board_run(p, tab, s, w, cfg, tick, n, caps, ncap, snaps, stop_on_exit):  # pragma: no cover
     """``n`` inner periods of the board from physics tick ``tick``; returns (periods, captures).
 
     Parameters
@@ -161,8 +163,9 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     p, tab, s : numpy.ndarray
         The plant's packed parameters, linkage table and state (stepped in place).
     w : numpy.ndarray, (FW_LEN,)
-        The firmware's state (in place); ``w[W_TILT:W_TILT + 2]`` is written with the
-        encoder tilt of the last reading, rad (float64: the firmware rounds it).
+        The firmware's state (in place); written besides: ``w[W_TILT:W_TILT + 2]``, the
+        encoder tilt of the last reading, rad (float64: the firmware rounds it), and
+        ``w[W_VOLT:W_VOLT + 2]``, the last tick's motor volts, V.
     cfg : numpy.ndarray, (CFG_LEN,)
         The board's configuration.
     tick : int
@@ -170,13 +173,14 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     n : int
         Inner periods to run.
     caps : numpy.ndarray of int64
-        Capture ticks to snapshot, increasing, each after ``tick``; the state at
+        Capture ticks to snapshot (the first ``ncap``), increasing, each after ``tick``;
+        the state at
         ``caps[i]`` is copied into ``snaps[i, :STATE_LEN]`` and its readings
         (:func:`~ballplate.model.kernels.readings`) into ``snaps[i, S_READ:]``.
+    ncap : int
+        How many of ``caps`` to take.
     stop_on_exit : bool
         Stop after the inner period in which the ball left the plate.
-    volts : numpy.ndarray, (2,)
-        The last tick's motor volts, written.
 
     Returns
     -------
@@ -186,12 +190,11 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     spi = int(cfg[G_SPI])
     dt = cfg[G_PHYS_DT]
     ci = 0
-    ncap = caps.shape[0]
     done = 0
     for _ in range(n):
         v0, v1 = firmware_tick(p, cfg, w)
-        volts[0] = v0
-        volts[1] = v1
+        w[W_VOLT] = v0
+        w[W_VOLT + 1] = v1
         end = tick + spi
         while ci < ncap and caps[ci] <= end:
             k = caps[ci] - tick
@@ -209,14 +212,11 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
         done += 1
         if stop_on_exit and s[S_STATUS] != 0.0:
             break
-    theta = np.empty((1, 2))
-    out = np.empty((1, 2, 3))
-    theta[0, 0] = w[W_READ]
-    theta[0, 1] = w[W_READ + 1]
-    g = G_GEO
-    linkage_many(cfg[g:g + 2], cfg[g + 2:g + 4], cfg[g + 4:g + 6], theta, out)
-    w[W_TILT] = out[0, 0, 0]
-    w[W_TILT + 1] = out[0, 1, 0]
+    for a in range(2):  # linkage_many's operations on the one reading, no arrays made
+        th = w[W_READ + a]
+        r = linkage_core(cfg[G_GEO + a], cfg[G_GEO + 2 + a], cfg[G_GEO + 4 + a], math.sin(th),
+                         math.cos(th))
+        w[W_TILT + a] = math.atan2(r[0], r[1])
     return done, ci
 
 

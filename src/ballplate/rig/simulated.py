@@ -243,7 +243,6 @@ class SimulatedBoard:
 
         self._bk = board_kernel  # looked up once, not per call
         self._w = np.zeros(board_kernel.FW_LEN)  # the kernel's firmware state (W_*)
-        self._volts = np.zeros(2)
         self._caps = np.zeros(4, np.int64)  # capture ticks one kernel call snapshots
         # their plant states and readings (board_kernel.SNAP_LEN)
         self._snaps = np.zeros((4, board_kernel.SNAP_LEN))
@@ -428,6 +427,7 @@ class SimulatedBoard:
             1.0 if pa._fresh else 0.0, 1.0 if pb._fresh else 0.0, *self._reading)
         caps = self._caps
         nc = 0
+        ticks = []  # the capture ticks asked for, as Python ints
         after = -1  # the capture tick after the last one asked for
         if self.frames is not None:
             last = self.tick + n * self.steps_per_inner
@@ -436,6 +436,7 @@ class SimulatedBoard:
                 if nc == len(caps):
                     caps = self._caps = np.concatenate([caps, caps])
                 caps[nc] = c
+                ticks.append(c)
                 nc += 1
                 k += 1
                 c = self.frames.capture_tick(k)
@@ -445,28 +446,28 @@ class SimulatedBoard:
         snaps = self._snaps
         start = self.tick
         done, taken = bk.board_run(plant._p, plant._tab, plant._s, w, self._cfg, start, n,
-                                   caps[:nc], snaps, stop_on_exit, self._volts)
+                                   caps, nc, snaps, stop_on_exit)
         self.tick = start + done * self.steps_per_inner
         plant._steps += self.tick - start
         (r0, r1, _, _, c0, c1, i0, i1, d0, d1, u0, u1, y0, y1, _, _,
-         e0, e1, m0, m1) = w.tolist()
+         e0, e1, m0, m1, v0, v1) = w.tolist()
         fw._ref = [r0, r1]
         fw._crank_ref = [c0, c1]
         for pid, i, d, u, y, c in ((pa, i0, d0, u0, y0, c0), (pb, i1, d1, u1, y1, c1)):
             pid.integral, pid.dterm, pid.u, pid._y_prev, pid._r_prev = i, d, u, y, c
             pid._fresh = False
         fw.ticks += done
-        v0, v1 = self._volts.tolist()
         fw.volts = (v0, v1)
-        tilt, enc = bk.S_READ, bk.S_READ + 4  # the plant's readings of each state
-        for j in range(taken):
-            row = snaps[j].copy()  # one copy: the state and its readings
-            self.captures.append((self._next_frame, int(caps[j]) * self.physics_dt, {
-                "ball_pos": row[0:2], "ball_vel": row[2:4],
-                "tilt": row[tilt:tilt + 2], "measured_tilt": row[enc:enc + 2]}))
-            self._next_frame += 1
-            self._next_capture = (after if j == nc - 1
-                                  else self.frames.capture_tick(self._next_frame))
+        if taken:
+            tilt, enc = bk.S_READ, bk.S_READ + 4  # the plant's readings of each state
+            append, dt, k = self.captures.append, self.physics_dt, self._next_frame
+            for j in range(taken):
+                row = snaps[j].copy()  # one copy: the state and its readings
+                append((k + j, ticks[j] * dt, {
+                    "ball_pos": row[0:2], "ball_vel": row[2:4],
+                    "tilt": row[tilt:tilt + 2], "measured_tilt": row[enc:enc + 2]}))
+            self._next_frame = k = k + taken
+            self._next_capture = after if taken == nc else self.frames.capture_tick(k)
         self._reading = (e0, e1)
         fw.sense(self._reading, tilt=(m0, m1))  # the kernel's linkage of that reading
 
