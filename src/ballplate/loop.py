@@ -234,8 +234,8 @@ class TruthLocator:
             self._noise = self.rng.normal(0.0, self.sigma, 2 * self.NOISE_BLOCK).tolist()
             j = 0
         self._next = j + 2
-        x, y = truth["ball_pos"]
-        return Sighting(True, np.array((float(x) + self._noise[j], float(y) + self._noise[j + 1])))
+        x, y = _pair(truth["ball_pos"])
+        return Sighting(True, np.array((x + self._noise[j], y + self._noise[j + 1])))
 
 
 

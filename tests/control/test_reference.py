@@ -107,3 +107,21 @@ def test_step_in_floats_is_the_array_formula_bit_for_bit():
             for a, b in zip(got, (p0 + s * d, ds * d, dds * d), strict=True):
                 assert a.shape == (2,) and a.dtype == np.float64
                 assert a.tobytes() == b.tobytes()  # the same bits, signed zeros included
+
+
+@pytest.mark.parametrize("smooth_time", [0.0, 0.7])
+def test_a_step_at_rest_hands_out_one_read_only_point_equal_to_the_computed_one(smooth_time):
+    move = Step((0.01, -0.02), (-0.03, 0.04), smooth_time=smooth_time, t0=0.5)
+    before = move(0.5 + smooth_time / 2)  # still moving (or, without smoothing, at rest)
+    rest = move(0.5 + smooth_time)
+    assert move(100.0) is rest and move(0.5 + smooth_time + 1e-9) is rest
+    for got, want in zip(rest, move._point(50.0), strict=True):
+        assert got.tobytes() == want.tobytes()  # bit for bit, signed zeros included
+        assert not got.flags.writeable
+    assert np.allclose(rest.position, [-0.03, 0.04], rtol=0.0, atol=1e-15)  # m
+    assert rest.velocity.tolist() == [0.0, 0.0] and rest.acceleration.tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError):
+        rest.position[0] = 0.0
+    if smooth_time > 0:  # a point of the move is computed afresh, writable
+        assert before is not move(0.5 + smooth_time / 2) and before.position.flags.writeable
+    assert move(0.4).position.tolist() == [0.01, -0.02]  # before t0: at the start

@@ -58,6 +58,9 @@ class Step:
     acceleration at both ends), which a controller with acceleration
     feedforward can follow without overshoot.
 
+    Once at rest on the target (``t >= t0 + smooth_time``) every call returns the
+    same :class:`RefPoint`, its arrays read-only (a loop asks for it every frame).
+
     Examples
     --------
     >>> Step((0.0, 0.0), (0.1, 0.0))(0.0).position   # the paper's step: at the target, m
@@ -68,6 +71,8 @@ class Step:
     (array([0.05, 0.  ]), array([0.1875, 0.    ]))
     >>> move(2.0).position, move(2.0).velocity   # at rest on the target
     (array([0.1, 0. ]), array([0., 0.]))
+    >>> move(3.0) is move(2.0), move(2.0).position.flags.writeable   # one point, read-only
+    (True, False)
     """
 
     start: tuple[float, float]
@@ -80,11 +85,20 @@ class Step:
             raise ValueError(f"Step: smooth_time must be >= 0, got {self.smooth_time}")
 
     def __call__(self, t: float) -> RefPoint:
+        tau = t - self.t0
+        if tau >= self.smooth_time and tau >= 0:  # at rest on the target: the same point
+            at_rest = self.__dict__.get("_at_rest")
+            if at_rest is None:
+                at_rest = self.__dict__["_at_rest"] = _read_only(self._point(tau))
+            return at_rest
+        return self._point(tau)
+
+    def _point(self, tau: float) -> RefPoint:
+        """The reference ``tau`` s after ``t0``."""
         # in Python floats, per axis: the same operations as on (2,) arrays, fewer of them
         (p0, p1), (q0, q1) = self.start, self.target
         p0, p1 = float(p0), float(p1)
         d0, d1 = float(q0) - p0, float(q1) - p1
-        tau = t - self.t0
         if self.smooth_time <= 0.0:
             s, ds, dds = (1.0 if tau >= 0 else 0.0), 0.0, 0.0
         else:
@@ -94,6 +108,13 @@ class Step:
             dds /= T * T
         return RefPoint(np.array((p0 + s * d0, p1 + s * d1)), np.array((ds * d0, ds * d1)),
                         np.array((dds * d0, dds * d1)))
+
+
+def _read_only(point: RefPoint) -> RefPoint:
+    """``point`` with its arrays made read-only (a point handed out again and again)."""
+    for a in point:
+        a.flags.writeable = False
+    return point
 
 
 class _ClosedCurve:

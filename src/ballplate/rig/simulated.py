@@ -763,5 +763,6 @@ class SimulatedRig:
         if self.believed_latency is not None:  # stamped as a real camera: delivery - latency
             truth = {**truth, "t_capture": t_cap, "latency": board.t - t_cap}
             t_seen = board.t - self.believed_latency
-        return Frame(image=image, t_capture=t_seen, index=k, origin=origin,
-                     t_delivery=board.t, truth=truth, windows=wins)
+        # positional (image, t_capture, index, origin, t_delivery, truth, windows): half
+        # the cost of keywords
+        return Frame(image, t_seen, k, origin, board.t, truth, wins)
