@@ -21,6 +21,13 @@ s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` rea
 too).  Run as
 ``python bench/simulate_stages.py [--duration S]`` (not part of ``make bench``: it
 wraps the package's functions in its own process).
+
+``--fast``: the fast path instead (``bench_speed.py --only fast``'s run: the same
+:class:`~ballplate.loop.Loop` on ``SimulatedRig(render=False)`` with
+:class:`~ballplate.loop.TruthLocator` and the default controller, a 50 mm step, default
+60 s), its stages (:data:`FAST_STAGES`) timed in the thread's CPU time
+(``time.thread_time``, steadier under load than the wall clock; each timer costs ~0.3-1
+us a call, printed as ``timer (per call)`` and not taken off the figures), in us per frame.
 """
 
 from __future__ import annotations
@@ -69,10 +76,36 @@ STAGES = (  # (module, owner, function, label): what each stage's timer wraps
 )
 
 
-def _wrap(acc: dict, stack: list, owner, name: str, label: str) -> None:
-    """Replace ``owner.name`` by a timer adding its exclusive wall time to ``acc[label]``."""
+FAST_STAGES = (  # the fast path's per-frame pieces (module, owner, function, label)
+    ("ballplate.loop", "Loop", "step", "loop: Loop.step's own"),
+    ("ballplate.loop", "Loop", "_command", "loop: command's own"),
+    ("ballplate.loop", "Loop", "_limit", "loop: limits"),
+    ("ballplate.loop", "Loop", "_watch", "loop: watch (alarms)"),
+    ("ballplate.loop", "Loop", "_row", "loop: the row"),
+    ("ballplate.results", "SignalBuffer", "append", "loop: the row kept (SignalBuffer)"),
+    ("ballplate.loop", "TruthLocator", "locate", "locator (truth + noise)"),
+    ("ballplate.control.reference", "Step", "__call__", "reference (Step)"),
+    ("ballplate.rig.simulated", "SimulatedRig", "read", "rig: read's own"),
+    ("ballplate.rig.simulated", "SimulatedRig", "command_tilt", "rig: command_tilt"),
+    ("ballplate.rig.simulated", "SimulatedRig", "measured_tilt", "rig: measured_tilt"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "run_to", "board: run_to's own"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "fast_periods", "board: fast_periods"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "_run_compiled",
+     "board: pack, unpack, captures"),
+    ("ballplate.rig.board_kernel", None, "board_run", "board: board_run (compiled)"),
+    ("ballplate.rig.simulated", "FrameClock", "delivery_tick", "board: delivery tick"),
+    ("ballplate.control.estimate", "BallEstimator", "update", "estimator: update"),
+    ("ballplate.control.estimate", "BallEstimator", "estimate", "estimator: estimate"),
+    ("ballplate.control.estimate", "BallEstimator", "record_tilt", "estimator: record_tilt"),
+    ("ballplate.control.lqr", "LQRController", "update", "controller (LQR)"),
+)
+
+
+def _wrap(acc: dict, stack: list, owner, name: str, label: str,
+          clock=time.perf_counter) -> None:
+    """Replace ``owner.name`` by a timer adding its exclusive ``clock()`` time (default the
+    wall clock) to ``acc[label]``."""
     fn = getattr(owner, name)
-    clock = time.perf_counter
 
     def timed(*args, **kwargs):
         t = clock()
@@ -149,9 +182,70 @@ def main(duration: float = 600.0) -> None:
           f"{rest / frames * 1e3:10.4f}")
 
 
+def fast(duration: float = 60.0) -> None:
+    """The fast path's stages, us of thread CPU time per frame (see the module's ``--fast``)."""
+    import importlib
+
+    from ballplate.control.estimate import BallEstimator
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+
+    def run(seed: int, d: float) -> tuple[Loop, float]:
+        rig = SimulatedRig(params, seed=seed, render=False)
+        loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=seed),
+                    params, estimator=BallEstimator(params))
+        c = time.thread_time()
+        loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
+        return loop, time.thread_time() - c
+
+    run(0, 2.0)  # the JIT and the caches warmed, untimed
+    bare, cpu_bare = run(1, duration)  # the same run without the timers
+    acc: dict[str, list] = {}
+    stack: list[float] = []
+    for mod, owner, name, label in FAST_STAGES:
+        m = importlib.import_module(mod)
+        _wrap(acc, stack, m if owner is None else getattr(m, owner), name, label,
+              clock=time.thread_time)
+    loop, cpu = run(1, duration)
+    frames = loop.rows
+    probe: dict[str, list] = {}
+
+    class _Probe:
+        def nothing(self) -> None:
+            pass
+
+    _wrap(probe, [], _Probe, "nothing", "timer", clock=time.thread_time)
+    p = _Probe()
+    for _ in range(frames):
+        p.nothing()
+    print(f"fast path, {duration:g} s ({frames} frames), one core, load "
+          f"{os.getloadavg()[0]:.1f}: without the timers {cpu_bare / bare.rows * 1e6:.1f} us "
+          f"of CPU a frame ({duration / cpu_bare:.0f}x real time per CPU s), with them "
+          f"{cpu / frames * 1e6:.1f} us")
+    rows = sorted(acc.items(), key=lambda kv: -kv[1][0])
+    w = max(len(k) for k, _ in rows)
+    print(f"{'stage (exclusive thread CPU time)':<{w}} | {'calls':>7} | us / frame")
+    print("-" * (w + 24))
+    for label, (s, n) in rows:
+        print(f"{label:<{w}} | {n:7d} | {s / frames * 1e6:10.2f}")
+    print(f"{'timer (per call)':<{w}} | {'':>7} | {probe['timer'][0] / frames * 1e6:10.2f}")
+
+
 if __name__ == "__main__":
     import argparse
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=600.0, help="simulated s (default 600)")
-    main(ap.parse_args().duration)
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated s (default 600; with --fast 60)")
+    ap.add_argument("--fast", action="store_true", help="the fast path's stages instead")
+    args = ap.parse_args()
+    if args.fast:
+        fast(60.0 if args.duration is None else args.duration)
+    else:
+        main(600.0 if args.duration is None else args.duration)
