@@ -28,6 +28,12 @@ wraps the package's functions in its own process).
 60 s), its stages (:data:`FAST_STAGES`) timed in the thread's CPU time
 (``time.thread_time``, steadier under load than the wall clock; each timer costs ~0.3-1
 us a call, printed as ``timer (per call)`` and not taken off the figures), in us per frame.
+
+``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
+rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
+each timed in CPU time (``time.process_time``), the median in us a row.  Most of it is
+``repr`` of ~20 floats (Python's shortest round-trip text, ~0.35 us each), which the
+byte-identical log keeps.
 """
 
 from __future__ import annotations
@@ -237,6 +243,43 @@ def fast(duration: float = 60.0) -> None:
     print(f"{'timer (per call)':<{w}} | {'':>7} | {probe['timer'][0] / frames * 1e6:10.2f}")
 
 
+def log_rows(duration: float = 60.0, repeats: int = 7) -> None:
+    """``RunRecorder.write`` alone, us of CPU time a row (see the module's ``--log``)."""
+    import statistics
+
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.record import RunRecorder
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+    rig = SimulatedRig(params, seed=1, render=False)
+    loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=1), params)
+    rows: list[dict] = []
+    loop._observers.append(type("_Keep", (), {"observe": staticmethod(rows.append)})())
+    loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), duration)
+    tmp = tempfile.mkdtemp()
+    per_row = []
+    try:
+        for k in range(repeats):
+            rec = RunRecorder(Path(tmp) / f"r{k}", plots=False)
+            write = rec.write
+            c = time.process_time()
+            for row in rows:
+                write(row)
+            per_row.append((time.process_time() - c) / len(rows) * 1e6)
+            rec.close()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"RunRecorder.write, {len(rows)} rows of a fast-path run ({len(rows[0])} columns), "
+          f"one core, load {os.getloadavg()[0]:.1f}: median {statistics.median(per_row):.2f} us "
+          f"of CPU a row (min {min(per_row):.2f}, max {max(per_row):.2f}, {repeats} repeats; "
+          "the per-row write to the operating system included)")
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -244,8 +287,12 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=None,
                     help="simulated s (default 600; with --fast 60)")
     ap.add_argument("--fast", action="store_true", help="the fast path's stages instead")
+    ap.add_argument("--log", action="store_true",
+                    help="RunRecorder.write alone, us of CPU a row (default 60 s of rows)")
     args = ap.parse_args()
-    if args.fast:
+    if args.log:
+        log_rows(60.0 if args.duration is None else args.duration)
+    elif args.fast:
         fast(60.0 if args.duration is None else args.duration)
     else:
         main(600.0 if args.duration is None else args.duration)

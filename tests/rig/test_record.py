@@ -56,6 +56,23 @@ def test_columns_fixed_by_first_row(tmp_path):
     assert load_summary(rec.path)["dropped_columns"] == ["c"]
 
 
+def test_a_row_is_written_by_column_whatever_its_key_order(tmp_path):
+    # rows with the first row's keys in its order take the recorder's short path; one
+    # in another order, a missing key or numpy/bool values take the general one: the
+    # text of a value is the same either way (repr of the Python float, bools as 0/1)
+    rec = RunRecorder(tmp_path / "r", plots=False)
+    rec.write({"t": 0.1, "x": -0.0, "n": 3, "f": math.nan})
+    rec.write({"x": 1e-05, "t": 0.30000000000000004, "f": math.inf, "n": 4})
+    rec.write({"t": np.float64(0.1), "x": np.float32(0.5), "n": np.int64(5), "f": True})
+    rec.write({"t": 2.0, "n": 6})
+    rec.write({"t": 1e16, "x": 1.5, "n": -7, "f": -math.inf})
+    assert (rec.path / "log.csv").read_bytes() == (   # each row on disk once written
+        b"t,x,n,f\n0.1,-0.0,3,nan\n0.30000000000000004,1e-05,4,inf\n0.1,0.5,5,1\n"
+        b"2.0,,6,\n1e+16,1.5,-7,-inf\n")
+    rec.close()
+    assert "dropped_columns" not in load_summary(rec.path)
+
+
 def test_existing_run_is_not_overwritten(tmp_path):
     RunRecorder(tmp_path / "r", plots=False).close()
     with pytest.raises(RecordError, match="already holds a run"):

@@ -10,9 +10,12 @@ interface and writes, in ``runs/<timestamp>-<name>/`` (or a folder given)::
     path.png, xy_t.png, tilt_t.png   plots drawn at close (ballplate.plots)
     video.avi       optional annotated camera view (detection and target drawn)
 
-The CSV is flushed after every row, one ``write`` per line, so a crash or a
+The CSV is flushed after every row, one ``write`` per line (the file is opened
+unbuffered: each row goes to the operating system in one call), so a crash or a
 SIGKILL loses at most the frame being written (:func:`load_log` drops a
-truncated last line).  Values are SI; column names carry their unit
+truncated last line).  A row is ``repr`` of each Python float and int (the
+shortest text that reads back to the same value), ``nan`` for NaN, 0/1 for a
+bool, empty for a missing key.  Values are SI; column names carry their unit
 (``x_m``, ``alpha_rad``, ``latency_s``).
 
 Only the video writer needs OpenCV and only the plots need matplotlib; both
@@ -174,7 +177,10 @@ class RunRecorder:
         self.alarm_count = 0
         self.facts: dict[str, Any] = {}  # measured during the run, into the summary
         self._alarm_file = None
-        self._file = open(out / LOG_NAME, "w", newline="", buffering=1 << 16)  # noqa: SIM115
+        # unbuffered binary: each row is one os-level write (no text or buffer layer to
+        # flush), so a row written is a row the operating system holds
+        self._file = open(out / LOG_NAME, "wb", buffering=0)  # noqa: SIM115
+        self._header: tuple[str, ...] = ()  # tuple(columns), for the same-keys check
         if config is not None:
             self.write_config(config)
 
@@ -202,21 +208,31 @@ class RunRecorder:
             raise RecordError(f"{self.path}: recorder already closed")
         if self.columns is None:
             self.columns = list(row)
+            self._header = tuple(self.columns)
             self._column_set = frozenset(self.columns)
-            self._file.write(",".join(self.columns) + "\n")
-        extra = row.keys() - self._column_set
-        if extra:
-            self.dropped_keys |= extra
-        values = list(map(row.get, self.columns))
+            self._put(",".join(self.columns) + "\n")
+        if tuple(row) == self._header:  # the same keys in the same order (a loop's rows)
+            values = row.values()
+        else:
+            extra = row.keys() - self._column_set
+            if extra:
+                self.dropped_keys |= extra
+            values = list(map(row.get, self.columns))
         # Python floats and ints (a loop row): their repr is _fmt's text, in one pass
-        line = ",".join(map(repr if set(map(type, values)) <= _REPR_TYPES else _fmt,
-                            values)) + "\n"
+        self._put(",".join(map(repr if set(map(type, values)) <= _REPR_TYPES else _fmt,
+                               values)) + "\n")
+        self.rows += 1
+
+    def _put(self, line: str) -> None:
+        """Write ``line`` to ``log.csv`` in one call (looping on a short write)."""
+        data = line.encode()
         try:
-            self._file.write(line)
-            self._file.flush()
+            n = self._file.write(data)
+            while n is not None and n < len(data):  # a short write (rare): the rest
+                data = data[n:]
+                n = self._file.write(data)
         except OSError as exc:  # disk full, read-only, no permission: end the run, named
             raise self._write_failed(LOG_NAME, exc) from None
-        self.rows += 1
 
     def write_alarm(self, alarm: Any) -> None:
         """Append one alarm (``ballplate.alarms.Alarm``) to ``alarms.jsonl`` and flush it.
