@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -397,3 +398,21 @@ def test_the_compiled_estimator_and_lqr_give_the_python_loop_bit_for_bit(latency
     assert runs[0] == runs[1]
     assert runs[0][1] == "ok"
     assert (runs[0][2] > 0) == (latency > P.camera.latency)
+
+
+def test_the_limit_clip_is_the_nested_min_max_bit_for_bit():
+    # loop._clip replaces min(max(min(max(x, c - s), c + s), -m), m) in Loop._limit: the
+    # same float for every input, NaN and infinities, ties and signed zeros included
+    from ballplate.loop import _clip
+
+    rng = np.random.default_rng(5)
+    special = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e-300, -1e-300, 0.1, -0.1, 0.2]
+    xs = [*special, *rng.normal(0.0, 0.2, 400).tolist()]
+    cs = [*special, *rng.normal(0.0, 0.15, 40).tolist()]
+    for step in (0.0, 0.01, 0.1, math.inf, math.nan):
+        for m in (0.1, 0.0, math.inf):
+            for c in cs:
+                for x in xs:
+                    want = min(max(min(max(x, c - step), c + step), -m), m)
+                    got = _clip(x, c, step, m)
+                    assert repr(got) == repr(want), (x, c, step, m)

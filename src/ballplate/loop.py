@@ -74,6 +74,19 @@ def _pair(v) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
+def _clip(x: float, last: float, step: float, m: float) -> float:
+    """``min(max(min(max(x, last - step), last + step), -m), m)``, the same float (NaN and
+    ties included: ``max(u, v)`` is ``v if v > u else u``, ``min(u, v)`` ``v if v < u else
+    u``) without four builtin calls: ``x`` within ``step`` of ``last``, then within +-m."""
+    lo = last - step
+    x = lo if lo > x else x
+    hi = last + step
+    x = hi if hi < x else x
+    lo = -m
+    x = lo if lo > x else x
+    return m if m < x else x
+
+
 def _mm_text(pos) -> str:
     """``"(x, y) mm"`` of a plate position in m, for messages."""
     return f"({units.m_to_mm(float(pos[0])):.1f}, {units.m_to_mm(float(pos[1])):.1f}) mm"
@@ -415,9 +428,7 @@ class Loop:
         step = (lim.tilt_rate_max if t_now >= self._ramp_until else RAMP_RATE) * dt
         m = lim.tilt_command_max
         (a, b), (ca, cb) = tilt.tolist(), self.tilt_cmd.tolist()  # scalars: no temporaries
-        a = min(max(min(max(a, ca - step), ca + step), -m), m)
-        b = min(max(min(max(b, cb - step), cb + step), -m), m)
-        return np.array((a, b))
+        return np.array((_clip(a, ca, step, m), _clip(b, cb, step, m)))
 
     def step(self, reference, t0: float = 0.0) -> dict[str, float] | None:
         """Run one frame; returns the logged row, or None when the source has no frame."""
@@ -551,12 +562,14 @@ class Loop:
     def _check_sighting(self, seen: Sighting, t_s: float | None) -> None:
         """Remember whether the ball was ever found (and why not); warn once about a
         ball whose image size disagrees with the rig file (alarm ``ball_size``)."""
-        if seen.found:
-            self._ever_found = True
-        else:
+        if not seen.found:
             self._last_reason = seen.reason
+            return
+        self._ever_found = True
+        if self._size_warned:  # warned once: the ratio is not looked at again
+            return
         ratio = getattr(seen, "size_ratio", math.nan)
-        if seen.found and math.isfinite(ratio) and abs(ratio - 1) > 0.15 and not self._size_warned:
+        if math.isfinite(ratio) and abs(ratio - 1) > 0.15:
             self._size_warned = True
             self.alarm("ball_size", f"the ball looks {100 * (ratio - 1):+.0f} % "
                        "the size the rig file gives (ball radius and camera); it is tracked "
