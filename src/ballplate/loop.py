@@ -151,8 +151,10 @@ class VisionLocator:
     """
 
     def __init__(self, camera, params, detector=None, window: int | None = None) -> None:
+        from ballplate.vision import localize  # pure maths: imported once, not per frame
         from ballplate.vision.detect import BallDetector  # OpenCV stays out of the pure modules
 
+        self._localize = localize
         self.camera = camera
         self.params = params
         self.detector = detector if detector is not None else BallDetector(camera, params)
@@ -169,9 +171,7 @@ class VisionLocator:
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
         if predicted_pos is None:
             return None
-        from ballplate.vision.localize import ball_centre_pixel
-
-        u, v = ball_centre_pixel(self.camera, self.params, tilt, predicted_pos)
+        u, v = self._localize.ball_centre_pixel(self.camera, self.params, tilt, predicted_pos)
         w = self.window
         u0 = int(round(u - w / 2))
         v0 = int(round(v - w / 2))
@@ -181,8 +181,6 @@ class VisionLocator:
 
     def locate(self, frame: Frame, tilt: np.ndarray, predicted_uv=None) -> Sighting:
         """Detect the ball in ``frame`` and locate it with the plate tilt at capture."""
-        from ballplate.vision.localize import locate_ball
-
         det = self.detector.detect(frame.image, predicted_uv=predicted_uv, origin=frame.origin,
                                    sensor_shape=self._sensor)
         if not det.found:
@@ -192,7 +190,7 @@ class VisionLocator:
         uv = np.array([det.u, det.v])  # locate_ball removes a lens distortion itself
         # two fixed-point iterations of the silhouette-bias correction leave < 1e-6 px
         # (each shrinks the error ~1e3 times, see locate_ball)
-        pos = locate_ball(self.camera, uv, tilt, self.params, iterations=2)
+        pos = self._localize.locate_ball(self.camera, uv, tilt, self.params, iterations=2)
         return Sighting(True, np.asarray(pos, float), (float(det.u), float(det.v)),
                         size_ratio=float(det.size_ratio))
 
