@@ -19,14 +19,27 @@ view check, the calibration from its disk cache: a few ms each once numba is up)
 is mostly the three plots (matplotlib's import ~0.3 s, drawing and writing the PNGs ~0.5
 s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` reads the log
 too).  Run as
-``python bench/simulate_stages.py [--duration S] [--kernels]`` (not part of ``make bench``:
-it wraps the package's functions in its own process).
+``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log]`` (not part
+of ``make bench``: it wraps the package's functions in its own process).
 
 ``--kernels`` also lists every compiled (numba) function the run loads, in the order of
 their first calls, with the wall time of each load from numba's cache (or compile, on a
 fresh cache): a kernel loads on its first call, not at import, so a kernel a run never
 calls costs it nothing.  The first load carries numba's one-time set-up (its type
 registries, LLVM, and its BLAS check, which imports SciPy's linear algebra).
+
+``--fast``: the fast path instead (``bench_speed.py --only fast``'s run: the same
+:class:`~ballplate.loop.Loop` on ``SimulatedRig(render=False)`` with
+:class:`~ballplate.loop.TruthLocator` and the default controller, a 50 mm step, default
+60 s), its stages (:data:`FAST_STAGES`) timed in the thread's CPU time
+(``time.thread_time``, steadier under load than the wall clock; each timer costs ~0.3-1
+us a call, printed as ``timer (per call)`` and not taken off the figures), in us per frame.
+
+``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
+rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
+each timed in CPU time (``time.process_time``), the median in us a row.  Most of it is
+``repr`` of ~20 floats (Python's shortest round-trip text, ~0.35 us each), which the
+byte-identical log keeps.
 """
 
 from __future__ import annotations
@@ -75,10 +88,36 @@ STAGES = (  # (module, owner, function, label): what each stage's timer wraps
 )
 
 
-def _wrap(acc: dict, stack: list, owner, name: str, label: str) -> None:
-    """Replace ``owner.name`` by a timer adding its exclusive wall time to ``acc[label]``."""
+FAST_STAGES = (  # the fast path's per-frame pieces (module, owner, function, label)
+    ("ballplate.loop", "Loop", "step", "loop: Loop.step's own"),
+    ("ballplate.loop", "Loop", "_command", "loop: command's own"),
+    ("ballplate.loop", "Loop", "_limit", "loop: limits"),
+    ("ballplate.loop", "Loop", "_watch", "loop: watch (alarms)"),
+    ("ballplate.loop", "Loop", "_row", "loop: the row"),
+    ("ballplate.results", "SignalBuffer", "append", "loop: the row kept (SignalBuffer)"),
+    ("ballplate.loop", "TruthLocator", "locate", "locator (truth + noise)"),
+    ("ballplate.control.reference", "Step", "__call__", "reference (Step)"),
+    ("ballplate.rig.simulated", "SimulatedRig", "read", "rig: read's own"),
+    ("ballplate.rig.simulated", "SimulatedRig", "command_tilt", "rig: command_tilt"),
+    ("ballplate.rig.simulated", "SimulatedRig", "measured_tilt", "rig: measured_tilt"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "run_to", "board: run_to's own"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "fast_periods", "board: fast_periods"),
+    ("ballplate.rig.simulated", "SimulatedBoard", "_run_compiled",
+     "board: pack, unpack, captures"),
+    ("ballplate.rig.board_kernel", None, "board_run", "board: board_run (compiled)"),
+    ("ballplate.rig.simulated", "FrameClock", "delivery_tick", "board: delivery tick"),
+    ("ballplate.control.estimate", "BallEstimator", "update", "estimator: update"),
+    ("ballplate.control.estimate", "BallEstimator", "estimate", "estimator: estimate"),
+    ("ballplate.control.estimate", "BallEstimator", "record_tilt", "estimator: record_tilt"),
+    ("ballplate.control.lqr", "LQRController", "update", "controller (LQR)"),
+)
+
+
+def _wrap(acc: dict, stack: list, owner, name: str, label: str,
+          clock=time.perf_counter) -> None:
+    """Replace ``owner.name`` by a timer adding its exclusive ``clock()`` time (default the
+    wall clock) to ``acc[label]``."""
     fn = getattr(owner, name)
-    clock = time.perf_counter
 
     def timed(*args, **kwargs):
         t = clock()
@@ -183,12 +222,113 @@ def main(duration: float = 600.0, kernels: bool = False) -> None:
             print(f"  {s * 1e3:8.1f} ms  {label}")
 
 
+def fast(duration: float = 60.0) -> None:
+    """The fast path's stages, us of thread CPU time per frame (see the module's ``--fast``)."""
+    import importlib
+
+    from ballplate.control.estimate import BallEstimator
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+
+    def run(seed: int, d: float) -> tuple[Loop, float]:
+        rig = SimulatedRig(params, seed=seed, render=False)
+        loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=seed),
+                    params, estimator=BallEstimator(params))
+        c = time.thread_time()
+        loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
+        return loop, time.thread_time() - c
+
+    run(0, 2.0)  # the JIT and the caches warmed, untimed
+    bare, cpu_bare = run(1, duration)  # the same run without the timers
+    acc: dict[str, list] = {}
+    stack: list[float] = []
+    for mod, owner, name, label in FAST_STAGES:
+        m = importlib.import_module(mod)
+        _wrap(acc, stack, m if owner is None else getattr(m, owner), name, label,
+              clock=time.thread_time)
+    loop, cpu = run(1, duration)
+    frames = loop.rows
+    probe: dict[str, list] = {}
+
+    class _Probe:
+        def nothing(self) -> None:
+            pass
+
+    _wrap(probe, [], _Probe, "nothing", "timer", clock=time.thread_time)
+    p = _Probe()
+    for _ in range(frames):
+        p.nothing()
+    print(f"fast path, {duration:g} s ({frames} frames), one core, load "
+          f"{os.getloadavg()[0]:.1f}: without the timers {cpu_bare / bare.rows * 1e6:.1f} us "
+          f"of CPU a frame ({duration / cpu_bare:.0f}x real time per CPU s), with them "
+          f"{cpu / frames * 1e6:.1f} us")
+    rows = sorted(acc.items(), key=lambda kv: -kv[1][0])
+    w = max(len(k) for k, _ in rows)
+    print(f"{'stage (exclusive thread CPU time)':<{w}} | {'calls':>7} | us / frame")
+    print("-" * (w + 24))
+    for label, (s, n) in rows:
+        print(f"{label:<{w}} | {n:7d} | {s / frames * 1e6:10.2f}")
+    print(f"{'timer (per call)':<{w}} | {'':>7} | {probe['timer'][0] / frames * 1e6:10.2f}")
+
+
+def log_rows(duration: float = 60.0, repeats: int = 7) -> None:
+    """``RunRecorder.write`` alone, us of CPU time a row (see the module's ``--log``)."""
+    import statistics
+
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.record import RunRecorder
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+    rig = SimulatedRig(params, seed=1, render=False)
+    loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=1), params)
+    rows: list[dict] = []
+    loop._observers.append(type("_Keep", (), {"observe": staticmethod(rows.append)})())
+    loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), duration)
+    tmp = tempfile.mkdtemp()
+    per_row = []
+    try:
+        for k in range(repeats):
+            rec = RunRecorder(Path(tmp) / f"r{k}", plots=False)
+            write = rec.write
+            c = time.process_time()
+            for row in rows:
+                write(row)
+            per_row.append((time.process_time() - c) / len(rows) * 1e6)
+            rec.close()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"RunRecorder.write, {len(rows)} rows of a fast-path run ({len(rows[0])} columns), "
+          f"one core, load {os.getloadavg()[0]:.1f}: median {statistics.median(per_row):.2f} us "
+          f"of CPU a row (min {min(per_row):.2f}, max {max(per_row):.2f}, {repeats} repeats; "
+          "the per-row write to the operating system included)")
+
+
 if __name__ == "__main__":
     import argparse
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=600.0, help="simulated s (default 600)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated s (default 600; with --fast 60)")
+    ap.add_argument("--fast", action="store_true", help="the fast path's stages instead")
+    ap.add_argument("--log", action="store_true",
+                    help="RunRecorder.write alone, us of CPU a row (default 60 s of rows)")
     ap.add_argument("--kernels", action="store_true",
                     help="also list the compiled functions loaded, with each load's time")
     args = ap.parse_args()
-    main(args.duration, args.kernels)
+    if args.log:
+        log_rows(60.0 if args.duration is None else args.duration)
+    elif args.fast:
+        fast(60.0 if args.duration is None else args.duration)
+    else:
+        main(600.0 if args.duration is None else args.duration, args.kernels)

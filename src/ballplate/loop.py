@@ -60,12 +60,31 @@ this long, s, so a burst of late or missing frames is one alarm."""
 _NAN2 = (math.nan, math.nan)
 
 
+_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
+
+
 def _pair(v) -> tuple[float, float]:
     """``(float, float)`` of a length-2 array, list or tuple (one C call for an array)."""
+    if type(v) is _NDARRAY and v.dtype == _F64:  # tolist gives Python floats already
+        a, b = v.tolist()
+        return a, b
     if isinstance(v, np.ndarray):
         a, b = v.tolist()
         return float(a), float(b)
     return float(v[0]), float(v[1])
+
+
+def _clip(x: float, last: float, step: float, m: float) -> float:
+    """``min(max(min(max(x, last - step), last + step), -m), m)``, the same float (NaN and
+    ties included: ``max(u, v)`` is ``v if v > u else u``, ``min(u, v)`` ``v if v < u else
+    u``) without four builtin calls: ``x`` within ``step`` of ``last``, then within +-m."""
+    lo = last - step
+    x = lo if lo > x else x
+    hi = last + step
+    x = hi if hi < x else x
+    lo = -m
+    x = lo if lo > x else x
+    return m if m < x else x
 
 
 def _mm_text(pos) -> str:
@@ -132,8 +151,10 @@ class VisionLocator:
     """
 
     def __init__(self, camera, params, detector=None, window: int | None = None) -> None:
+        from ballplate.vision import localize  # pure maths: imported once, not per frame
         from ballplate.vision.detect import BallDetector  # OpenCV stays out of the pure modules
 
+        self._localize = localize
         self.camera = camera
         self.params = params
         self.detector = detector if detector is not None else BallDetector(camera, params)
@@ -150,9 +171,7 @@ class VisionLocator:
         """Window ``(u0, v0, w, h)`` around the predicted ball, or None for the full frame."""
         if predicted_pos is None:
             return None
-        from ballplate.vision.localize import ball_centre_pixel
-
-        u, v = ball_centre_pixel(self.camera, self.params, tilt, predicted_pos)
+        u, v = self._localize.ball_centre_pixel(self.camera, self.params, tilt, predicted_pos)
         w = self.window
         u0 = int(round(u - w / 2))
         v0 = int(round(v - w / 2))
@@ -162,8 +181,6 @@ class VisionLocator:
 
     def locate(self, frame: Frame, tilt: np.ndarray, predicted_uv=None) -> Sighting:
         """Detect the ball in ``frame`` and locate it with the plate tilt at capture."""
-        from ballplate.vision.localize import locate_ball
-
         det = self.detector.detect(frame.image, predicted_uv=predicted_uv, origin=frame.origin,
                                    sensor_shape=self._sensor)
         if not det.found:
@@ -173,7 +190,7 @@ class VisionLocator:
         uv = np.array([det.u, det.v])  # locate_ball removes a lens distortion itself
         # two fixed-point iterations of the silhouette-bias correction leave < 1e-6 px
         # (each shrinks the error ~1e3 times, see locate_ball)
-        pos = locate_ball(self.camera, uv, tilt, self.params, iterations=2)
+        pos = self._localize.locate_ball(self.camera, uv, tilt, self.params, iterations=2)
         return Sighting(True, np.asarray(pos, float), (float(det.u), float(det.v)),
                         size_ratio=float(det.size_ratio))
 
@@ -228,8 +245,8 @@ class TruthLocator:
             self._noise = self.rng.normal(0.0, self.sigma, 2 * self.NOISE_BLOCK).tolist()
             j = 0
         self._next = j + 2
-        x, y = truth["ball_pos"]
-        return Sighting(True, np.array((float(x) + self._noise[j], float(y) + self._noise[j + 1])))
+        x, y = _pair(truth["ball_pos"])
+        return Sighting(True, np.array((x + self._noise[j], y + self._noise[j + 1])))
 
 
 
@@ -409,9 +426,7 @@ class Loop:
         step = (lim.tilt_rate_max if t_now >= self._ramp_until else RAMP_RATE) * dt
         m = lim.tilt_command_max
         (a, b), (ca, cb) = tilt.tolist(), self.tilt_cmd.tolist()  # scalars: no temporaries
-        a = min(max(min(max(a, ca - step), ca + step), -m), m)
-        b = min(max(min(max(b, cb - step), cb + step), -m), m)
-        return np.array((a, b))
+        return np.array((_clip(a, ca, step, m), _clip(b, cb, step, m)))
 
     def step(self, reference, t0: float = 0.0) -> dict[str, float] | None:
         """Run one frame; returns the logged row, or None when the source has no frame."""
@@ -545,12 +560,14 @@ class Loop:
     def _check_sighting(self, seen: Sighting, t_s: float | None) -> None:
         """Remember whether the ball was ever found (and why not); warn once about a
         ball whose image size disagrees with the rig file (alarm ``ball_size``)."""
-        if seen.found:
-            self._ever_found = True
-        else:
+        if not seen.found:
             self._last_reason = seen.reason
+            return
+        self._ever_found = True
+        if self._size_warned:  # warned once: the ratio is not looked at again
+            return
         ratio = getattr(seen, "size_ratio", math.nan)
-        if seen.found and math.isfinite(ratio) and abs(ratio - 1) > 0.15 and not self._size_warned:
+        if math.isfinite(ratio) and abs(ratio - 1) > 0.15:
             self._size_warned = True
             self.alarm("ball_size", f"the ball looks {100 * (ratio - 1):+.0f} % "
                        "the size the rig file gives (ball radius and camera); it is tracked "

@@ -11,6 +11,12 @@ those volts (:func:`ballplate.model.kernels.plant_steps`, the one plant
 integrator, with its dead zone, backlash, motor gain error and stops), split at
 the camera's capture ticks where the plant state is copied out, then the
 encoder reading (whole counts when quantising, as ``SimulatedBoard.encoder_reading``).
+At each capture the plant's readings of the state copied out (true and encoder tilt:
+:func:`ballplate.model.kernels.readings`) are written beside it, and after the last
+period the firmware's encoder tilt of its reading (what a STATE reports: the operations
+of :func:`ballplate.model.kernels.linkage_many`, the call ``Firmware.measured_tilt``
+makes, around the same :func:`~ballplate.model.kernels.linkage_core`), so no further
+compiled call is made per frame.
 
 It is the same run as the Python path, bit for bit: the firmware arithmetic is
 compiled *without* fast-math (Python's float operations, in Python's order;
@@ -46,7 +52,9 @@ from ballplate.model.kernels import (
     S_TC,
     STATE_LEN,
     crank_core,
+    linkage_core,
     plant_steps,
+    readings,
 )
 
 # No fast-math: the firmware's arithmetic must be Python's, operation for operation.
@@ -62,7 +70,13 @@ W_U = 10  # last PID outputs, V: 10, 11
 W_YPREV = 12  # previous measurement of each PID, rad (NaN: none yet): 12, 13
 W_FRESH = 14  # 1 until each PID's first sample after a reset: 14, 15
 W_READ = 16  # encoder reading the next tick acts on (crank angles), rad: 16, 17
-FW_LEN = 18
+W_TILT = 18  # encoder tilt of that reading, (alpha, beta), rad, written: 18, 19
+W_VOLT = 20  # the last tick's motor volts (X, Y motor), V, written: 20, 21
+FW_LEN = 22
+
+N_READINGS = 8  # readings() per snapshot: true tilt, tilt rate, encoder tilt, counts
+SNAP_LEN = STATE_LEN + N_READINGS  # a snapshot row: the plant state, then its readings
+S_READ = STATE_LEN  # where a snapshot's readings start
 
 # ---- configuration (one board) ----------------------------------------------------------
 G_GAINS = 0  # per axis kp, ki, kd, tf, b, tt on the crank angle: 0..5 (axis 0), 6..11 (axis 1)
@@ -72,7 +86,8 @@ G_UMAX = 14
 G_DT = 15  # inner period, s
 G_SPI = 16  # physics steps per inner period
 G_PHYS_DT = 17  # physics step, s
-CFG_LEN = 18
+G_GEO = 18  # the firmware's linkage: crank radii 18, 19; lever arms 20, 21; rods 22, 23, m
+CFG_LEN = 24
 
 
 @_jit
@@ -140,7 +155,7 @@ def _read_encoders(p, s, w):  # pragma: no cover - compiled
 
 
 @_jit
-def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # pragma: no cover
+def board_run(p, tab, s, w, cfg, tick, n, caps, ncap, snaps, stop_on_exit):  # pragma: no cover
     """``n`` inner periods of the board from physics tick ``tick``; returns (periods, captures).
 
     Parameters
@@ -148,7 +163,9 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     p, tab, s : numpy.ndarray
         The plant's packed parameters, linkage table and state (stepped in place).
     w : numpy.ndarray, (FW_LEN,)
-        The firmware's state (in place).
+        The firmware's state (in place); written besides: ``w[W_TILT:W_TILT + 2]``, the
+        encoder tilt of the last reading, rad (float64: the firmware rounds it), and
+        ``w[W_VOLT:W_VOLT + 2]``, the last tick's motor volts, V.
     cfg : numpy.ndarray, (CFG_LEN,)
         The board's configuration.
     tick : int
@@ -156,12 +173,14 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     n : int
         Inner periods to run.
     caps : numpy.ndarray of int64
-        Capture ticks to snapshot, increasing, each after ``tick``; the state at
-        ``caps[i]`` is copied into ``snaps[i]`` (STATE_LEN,).
+        Capture ticks to snapshot (the first ``ncap``), increasing, each after ``tick``;
+        the state at
+        ``caps[i]`` is copied into ``snaps[i, :STATE_LEN]`` and its readings
+        (:func:`~ballplate.model.kernels.readings`) into ``snaps[i, S_READ:]``.
+    ncap : int
+        How many of ``caps`` to take.
     stop_on_exit : bool
         Stop after the inner period in which the ball left the plate.
-    volts : numpy.ndarray, (2,)
-        The last tick's motor volts, written.
 
     Returns
     -------
@@ -171,12 +190,11 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
     spi = int(cfg[G_SPI])
     dt = cfg[G_PHYS_DT]
     ci = 0
-    ncap = caps.shape[0]
     done = 0
     for _ in range(n):
         v0, v1 = firmware_tick(p, cfg, w)
-        volts[0] = v0
-        volts[1] = v1
+        w[W_VOLT] = v0
+        w[W_VOLT + 1] = v1
         end = tick + spi
         while ci < ncap and caps[ci] <= end:
             k = caps[ci] - tick
@@ -185,6 +203,7 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
                 tick += k
             for j in range(STATE_LEN):
                 snaps[ci, j] = s[j]
+            readings(p, s, snaps[ci, S_READ:])
             ci += 1
         if end > tick:
             plant_steps(p, tab, s, v0, v1, end - tick, dt)
@@ -193,7 +212,12 @@ def board_run(p, tab, s, w, cfg, tick, n, caps, snaps, stop_on_exit, volts):  # 
         done += 1
         if stop_on_exit and s[S_STATUS] != 0.0:
             break
+    for a in range(2):  # linkage_many's operations on the one reading, no arrays made
+        th = w[W_READ + a]
+        r = linkage_core(cfg[G_GEO + a], cfg[G_GEO + 2 + a], cfg[G_GEO + 4 + a], math.sin(th),
+                         math.cos(th))
+        w[W_TILT + a] = math.atan2(r[0], r[1])
     return done, ci
 
 
-__all__ = ["CFG_LEN", "FW_LEN", "board_run", "firmware_tick"]
+__all__ = ["CFG_LEN", "FW_LEN", "SNAP_LEN", "board_run", "firmware_tick"]
