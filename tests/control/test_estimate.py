@@ -249,10 +249,11 @@ def test_the_latency_bank_keeps_a_true_belief_and_the_plain_filter():
 
 def test_each_hypothesis_is_the_filter_that_believes_its_latency():
     """The bank's vectorised propagation: hypothesis h's mean is that of a filter without
-    a bank believing latency L_h (the same stamps, captures read L_h - belief earlier)."""
+    a bank believing latency L_h (the same stamps, captures read L_h - belief earlier),
+    when the hypotheses fuse with the filter's own gain (``latency_gain`` 1)."""
     p = P.with_values({"camera.latency": 0.05})
     rng = np.random.default_rng(8)
-    cfg = EstimatorConfig(latency_switch=1e9)  # never switch: compare the raw bank
+    cfg = EstimatorConfig(latency_switch=1e9, latency_gain=1.0)  # never switch: the raw bank
     est = BallEstimator(p, cfg)
     lat, _ = est.latency_scores()
     t, tilt, u, x = _truth_run(rng, cfg, 120)
@@ -354,3 +355,4 @@ def test_the_compiled_filter_is_the_python_filter_bit_for_bit(seed, history, spa
     assert {row[1] for row in ref} >= {"tracking", "coasting", "lost"}
     if span:
         assert last[-1] > 0  # the bank did switch
+

@@ -158,3 +158,32 @@ def test_a_longer_lqr_step_overshoots_less_on_a_slow_late_ball():
         assert not one["failure"] and not longer["failure"]
         assert longer["overshoot_pct"] < one["overshoot_pct"] - 0.5, (target, runs)
         assert longer["overshoot_pct"] < 4.0 and longer["settling_s"] <= one["settling_s"] + 0.1
+
+
+def test_the_latency_bank_converges_in_time_for_an_early_camera(monkeypatch):
+    """A solid ball, the camera at 20 ms believed 57, friction x2.5, stiction x2.4, motor
+    gains -8 / +3 % (sample 57 of the sweep's seed 1), camera in the loop, the shortest
+    Table 2 move: the latency bank whose hypotheses fuse with a quarter of the filter's
+    gain (``EstimatorConfig.latency_gain``, ``latency_switch`` 30) finds the camera
+    within the move's first second and the ball overshoots under 1 % (measured, seeds
+    0-2: 0.95-0.98 %); with the filter's own gain and a switch at 6 (the bank before) it
+    reached 47 ms only after 1.6 s and overshot 3.3-5.3 %."""
+    import functools
+
+    import ballplate.control.estimate as estimate
+    from ballplate.control.registry import GainOverrides
+    from ballplate.sweep import run_case
+
+    truth = _id_truth(0.020, 0.4, 2.51, 2.38, [-0.078, 0.031])
+    gains = GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": 1.1}})
+    runs = {}
+    for label, cfg in (("new", estimate.EstimatorConfig),
+                       ("old", functools.partial(estimate.EstimatorConfig, latency_gain=1.0,
+                                                 latency_switch=6.0))):
+        monkeypatch.setattr(estimate, "EstimatorConfig", cfg)
+        runs[label] = run_case(truth, _ID_BELIEF, "lqr", (0, 0), MOVES[2], 4.0, seed=1,
+                               vision=True, gains=gains)
+    new, old = runs["new"], runs["old"]
+    assert not new["failure"] and not old["failure"]
+    assert new["overshoot_pct"] < 2.0 < 4.0 < old["overshoot_pct"], runs
+    assert new["settling_s"] <= 1.2 and new["final_error_mm"] < 0.3, runs

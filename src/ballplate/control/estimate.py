@@ -27,8 +27,9 @@ file believes (a real camera's timestamps are no better); a wrong belief makes t
 filter fuse each position at the wrong time.  A bank of filters over latency
 hypotheses (the belief plus offsets of ``latency_step`` up to ``latency_span`` either
 side) runs beside the filter on the same measurements: they share the covariance (the
-same frame intervals and updates), their means differ by where each puts the frames
-in time.  Each scores its normalised innovations with a fading memory
+same frame intervals and updates) and fuse with a fraction ``latency_gain`` of its gain
+(so each keeps its timing error in its innovations longer), their means differ by where
+each puts the frames in time.  Each scores its normalised innovations with a fading memory
 (``latency_memory``), which is minus twice its log-likelihood up to a constant; when one
 beats the hypothesis in use by ``latency_switch`` the filter adopts it (its mean and its
 offset).  The innovations tell latencies apart while the ball accelerates under a known
@@ -135,8 +136,28 @@ class EstimatorConfig:
     latency_switch : float
         How much lower (sum of squared normalised innovations, i.e. twice the
         log-likelihood ratio) another hypothesis must score than the one in use to
-        be adopted.  Assumption: 6, a likelihood ratio of 20 (hysteresis: noise alone
-        does not make the estimate hop between neighbours).
+        be adopted.  With the filter's own gain (``latency_gain`` 1) the innovations are
+        white and 6 is a likelihood ratio of 20 (hysteresis: noise alone does not make
+        the estimate hop between neighbours).  At a fraction of the gain each
+        hypothesis's innovations are correlated from frame to frame, the scores are no
+        longer log-likelihoods and noise moves them further: assumption: 30, measured
+        (the filter's own model with weak excitation, 40 runs of 3 s believing the true
+        latency: at ``latency_gain`` 0.25, 7 runs switched away from it at 20, 4 at 30,
+        1 at 50; on issue 12's 22 worst plants 30 and 50 met every target, 30 by more:
+        docs/robust.md, "A latency bank that converges").
+    latency_gain : float
+        Fraction of the filter's Kalman gain with which each hypothesis fuses a
+        measurement (1: the filter's own gain).  With the filter's gain every hypothesis
+        follows the measurements within a frame or two, so its innovations keep little of
+        its timing error and the scores lean on the model's other errors (rolling
+        resistance, the ball's gain): believed 57 ms, true 20 ms, solid ball, friction at
+        the top of issue 12's ranges, the bank went to 47 ms only after 1.6 s and to 37 ms
+        after 3.6 s, and the default controller overshot 5.3 %.  A quarter of the gain
+        leaves each hypothesis's timing error in its innovations for several frames: the
+        same plant's bank reaches 12-27 ms within 0.5-0.7 s of the first two moves (with
+        ``latency_switch`` 30; overshoot 1.1 %).  Assumption: 0.25, measured on issue 12's
+        worst mismatched plants (docs/robust.md, "A latency bank that converges"):
+        0.1-0.15 hopped between hypotheses 10 ms apart, 0.35 and 0.5 converged slower.
     """
 
     meas_sigma: float = 2.5e-4
@@ -153,7 +174,8 @@ class EstimatorConfig:
     latency_span: float = 0.05
     latency_step: float = 0.005
     latency_memory: float = 20.0
-    latency_switch: float = 6.0
+    latency_switch: float = 30.0
+    latency_gain: float = 0.25
 
 
 @dataclass
@@ -290,7 +312,8 @@ class BallEstimator:
         self._kc = np.array([
             self.c, self.k, cfg.meas_sigma**2, cfg.gate_chi2, cfg.latency_sigma,
             cfg.coast_time, cfg.accel_psd_rest, cfg.accel_psd, cfg.rest_speed,
-            math.exp(-self.params.camera.period / cfg.latency_memory), cfg.latency_switch])
+            math.exp(-self.params.camera.period / cfg.latency_memory), cfg.latency_switch,
+            cfg.latency_gain])
 
     def _reset_bank(self) -> None:
         cfg = self.config
@@ -617,19 +640,21 @@ class BallEstimator:
 
     def _bank_update(self, xb: np.ndarray, z: np.ndarray, S: np.ndarray, P: np.ndarray,
                      t_stamp: float) -> None:
-        """Fuse ``z`` into every hypothesis (the filter's gain), score the innovations, and
+        """Fuse ``z`` into every hypothesis (``latency_gain`` times the filter's gain), score
+        the innovations, and
         adopt another hypothesis when it wins by ``latency_switch``."""
         if len(self._offsets) == 1:
             return
         cfg = self.config
         (S0, S1), ((a0, _), (b0, _)), ((a1, _), (b1, _)) = S, P[0], P[1]
         fade = math.exp(-self.params.camera.period / cfg.latency_memory)
-        # the same gain for every hypothesis: K = P[:, 0] / S per axis
+        # the same gain for every hypothesis: latency_gain times K = P[:, 0] / S per axis
+        g = cfg.latency_gain
         best = _bank_update_nb(np.array(self._tt) if self._tt else np.zeros(1),
                                np.array(self._ua) if self._ua else np.zeros((1, 2)),
                                self._offsets, float(t_stamp), xb, float(z[0]), float(z[1]),
-                               float(self.c), S0, S1, a0 / S0, b0 / S0, a1 / S1, b1 / S1,
-                               fade, self._score)
+                               float(self.c), S0, S1, a0 / S0 * g, b0 / S0 * g, a1 / S1 * g,
+                               b1 / S1 * g, fade, self._score)
         self._xb = xb
         if best != self._sel and self._score[self._sel] - self._score[best] > cfg.latency_switch:
             self._sel = best
@@ -839,8 +864,8 @@ def _bank_update_nb(tt, ua, off, t_stamp, xb, z0, z1, c, S0, S1, k0p, k0v, k1p, 
 # fast-math (so the same bits): _axis_tilt_at, _axis_tilt_rate_at, _knot_tilt,
 # _propagate_mean_list, _propagate_cov_list, update, _states_at and _unshift_list.
 # Every function needs at least one tilt sample (``tt``, ``ua``: the live history).
-_KC_LEN = 11  # BallEstimator._kc: c, k, r, gate, latency_sigma, coast, psd_rest, psd,
-#               rest_speed, fade, latency_switch
+_KC_LEN = 12  # BallEstimator._kc: c, k, r, gate, latency_sigma, coast, psd_rest, psd,
+#               rest_speed, fade, latency_switch, latency_gain
 
 
 @numba.njit(cache=True)
@@ -942,10 +967,11 @@ def _update_nb(tt, ua, off, x, P, xb, score, kc, t_stamp, zx, zy, t_meas, t_last
     if nis > kc[3]:
         return 1, t_cap, nis, sel
     best = sel
-    if nb > 1:  # the same gain for every hypothesis (the prior P), before P's update
+    if nb > 1:  # the same gain for every hypothesis (latency_gain times the prior P's)
+        g = kc[11]
         best = _bank_update_nb(tt, ua, off, t_stamp, xb, zx, zy, c, S0, S1,
-                               P[0, 0, 0] / S0, P[0, 1, 0] / S0, P[1, 0, 0] / S1,
-                               P[1, 1, 0] / S1, kc[9], score)
+                               P[0, 0, 0] / S0 * g, P[0, 1, 0] / S0 * g, P[1, 0, 0] / S1 * g,
+                               P[1, 1, 0] / S1 * g, kc[9], score)
     for i in range(2):
         si = S0 if i == 0 else S1
         nu = nu0 if i == 0 else nu1
