@@ -8,8 +8,7 @@ after its own (issue 13: vectorised batch kernel, the last bits of each step),
 the loops with the camera after the compiled one-ball localisation (issue 13: the
 last bits of the located positions) and the LQR's loops after theirs (issue 12:
 the command low-passed at rest; then that low-pass waiting ``rest_dwell`` near the
-target; then the estimator's latency bank fusing with ``latency_gain`` of the filter's
-gain, which moves the fast-path LQR loop only).  The
+target).  The
 bits depend on the builds of numpy, SciPy, numba and OpenCV: with other
 versions than the recorded ones the comparison is skipped, saying why.
 """

@@ -125,10 +125,19 @@ def test_lqr_rest_low_pass_waits_for_the_arrival_on_an_early_camera(monkeypatch)
     (sample 59 of the sweep), camera in the loop: with the rest low-pass engaged on
     the first frame near the target (``rest_dwell`` 0) the arrival became a poorly damped
     oscillation about the 2 mm band and the move settled in 1.62 s; waiting
-    ``rest_dwell`` (1 s) it settles in 1.08 s (measured, seed 2, 50 mm x 50 mm)."""
+    ``rest_dwell`` (1 s) it settles in 1.08 s (measured, seed 2, 50 mm x 50 mm).  Measured
+    with the latency bank of then (``latency_gain`` 1, ``latency_switch`` 6), which kept
+    the estimate 23 ms too late through the arrival; the bank of now finds the camera in
+    time and the move settles in 1.06 s either way (docs/robust.md, "A latency bank that
+    converges"), so the bank of then is what shows the dwell's work."""
+    import functools
+
+    import ballplate.control.estimate as estimate
     from ballplate.control.registry import GainOverrides
     from ballplate.sweep import run_case
 
+    monkeypatch.setattr(estimate, "EstimatorConfig", functools.partial(
+        estimate.EstimatorConfig, latency_gain=1.0, latency_switch=6.0))
     truth = _id_truth(0.034, 0.4, 2.6, 2.4, [-0.096, 0.01])
     gains = GainOverrides.from_dict({"lqr": _ID_GAINS})
     waits = run_case(truth, _ID_BELIEF, "lqr", (0, 0), MOVES[0], 4.0, seed=2, vision=True,
@@ -164,10 +173,11 @@ def test_the_latency_bank_converges_in_time_for_an_early_camera(monkeypatch):
     """A solid ball, the camera at 20 ms believed 57, friction x2.5, stiction x2.4, motor
     gains -8 / +3 % (sample 57 of the sweep's seed 1), camera in the loop, the shortest
     Table 2 move: the latency bank whose hypotheses fuse with a quarter of the filter's
-    gain (``EstimatorConfig.latency_gain``, ``latency_switch`` 30) finds the camera
-    within the move's first second and the ball overshoots under 1 % (measured, seeds
-    0-2: 0.95-0.98 %); with the filter's own gain and a switch at 6 (the bank before) it
-    reached 47 ms only after 1.6 s and overshot 3.3-5.3 %."""
+    gain (``EstimatorConfig.latency_gain``, ``latency_switch`` 50) finds the camera
+    in time and the ball overshoots about 1 % (measured, seeds 0-2: 1.12-1.17 %, final
+    error 0.23-0.25 mm, settling 1.04-1.06 s); with the filter's own gain and a switch at
+    6 (the bank before) it overshot 3.3-5.3 % (on the sweep's run of this plant the bank
+    reached 47 ms only after 1.6 s)."""
     import functools
 
     import ballplate.control.estimate as estimate

@@ -140,11 +140,14 @@ class EstimatorConfig:
         white and 6 is a likelihood ratio of 20 (hysteresis: noise alone does not make
         the estimate hop between neighbours).  At a fraction of the gain each
         hypothesis's innovations are correlated from frame to frame, the scores are no
-        longer log-likelihoods and noise moves them further: assumption: 30, measured
-        (the filter's own model with weak excitation, 40 runs of 3 s believing the true
-        latency: at ``latency_gain`` 0.25, 7 runs switched away from it at 20, 4 at 30,
-        1 at 50; on issue 12's 22 worst plants 30 and 50 met every target, 30 by more:
-        docs/robust.md, "A latency bank that converges").
+        longer log-likelihoods and noise and the start of a move move them further:
+        assumption: 50, measured (the filter's own model with weak excitation, 40 runs of
+        3 s believing the true latency: at ``latency_gain`` 0.25, 7 runs switched away
+        from it at 20, 4 at 30, 1 at 50; the nominal rig's MPC on the circle, camera in
+        the loop: the kick into the circle gives 35 ms a lead of 32 over the true 30 ms,
+        and at 35 ms its tracking RMS is 0.29 mm against 0.12 mm; on issue 12's 22 worst
+        plants 30 and 50 both met every target: docs/robust.md, "A latency bank that
+        converges").
     latency_gain : float
         Fraction of the filter's Kalman gain with which each hypothesis fuses a
         measurement (1: the filter's own gain).  With the filter's gain every hypothesis
@@ -154,10 +157,12 @@ class EstimatorConfig:
         the top of issue 12's ranges, the bank went to 47 ms only after 1.6 s and to 37 ms
         after 3.6 s, and the default controller overshot 5.3 %.  A quarter of the gain
         leaves each hypothesis's timing error in its innovations for several frames: the
-        same plant's bank reaches 12-27 ms within 0.5-0.7 s of the first two moves (with
-        ``latency_switch`` 30; overshoot 1.1 %).  Assumption: 0.25, measured on issue 12's
-        worst mismatched plants (docs/robust.md, "A latency bank that converges"):
-        0.1-0.15 hopped between hypotheses 10 ms apart, 0.35 and 0.5 converged slower.
+        same plant's bank reaches 12-22 ms within 0.6-0.7 s of the first two moves (with
+        ``latency_switch`` 50; the third move's only at 3.4 s, overshoot 4.1 %; with a
+        switch at 6 or 30 all three within 0.7 s, 1.1 %).  Assumption: 0.25, measured on
+        issue 12's worst mismatched plants (docs/robust.md, "A latency bank that
+        converges"): 0.1-0.15 hopped between hypotheses 10 ms apart, 0.35 and 0.5
+        converged slower.
     """
 
     meas_sigma: float = 2.5e-4
@@ -174,7 +179,7 @@ class EstimatorConfig:
     latency_span: float = 0.05
     latency_step: float = 0.005
     latency_memory: float = 20.0
-    latency_switch: float = 30.0
+    latency_switch: float = 50.0
     latency_gain: float = 0.25
 
 
