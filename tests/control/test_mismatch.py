@@ -128,8 +128,8 @@ def test_lqr_rest_low_pass_waits_for_the_arrival_on_an_early_camera(monkeypatch)
     ``rest_dwell`` (1 s) it settles in 1.08 s (measured, seed 2, 50 mm x 50 mm).  Measured
     with the latency bank of then (``latency_gain`` 1, ``latency_switch`` 6), which kept
     the estimate 23 ms too late through the arrival; the bank of now finds the camera in
-    time and the move settles in 1.06 s either way (docs/robust.md, "A latency bank that
-    converges"), so the bank of then is what shows the dwell's work."""
+    time and the move settles in 1.06 s with the dwell, 1.08 s without it (docs/robust.md,
+    "A latency bank that converges"), so the bank of then is what shows the dwell's work."""
     import functools
 
     import ballplate.control.estimate as estimate
