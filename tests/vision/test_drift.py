@@ -77,12 +77,16 @@ def test_a_one_degree_pitch_knock_is_seen_within_1s_and_corrected_within_3s(plan
 
 
 def test_without_the_watch_the_knock_goes_unnoticed_and_costs_millimetres():
-    """The failure the watch prevents: the vision says on target, the ball is 14 mm off."""
+    """The failure the watch prevents: the vision says on target, the ball is 14 mm off.
+    Nothing names the camera's move: the only alarm is the latency bank's misreading of
+    the shifted positions as another camera latency (``camera_latency``, 20 ms after the
+    knock; with ``EstimatorConfig.latency_gain`` 1, the bank before, no alarm at all)."""
     _, loop, res, err, t_k = _run(BELIEF, {"pitch": math.radians(1.0)}, config=None)
     last = res.t >= res.t[-1] - 1.0
     meas = np.hypot(res["x_meas_m"] - TARGET[0], res["y_meas_m"] - TARGET[1])
     assert err[last].min() > 10e-3 and np.nanmax(meas[last]) < 0.5e-3
-    assert len(loop.alarms) == 0
+    assert {a.kind for a in loop.alarms} <= {"camera_latency"}
+    assert all(a.t_s > t_k for a in loop.alarms)
 
 
 @pytest.mark.parametrize("plant", sorted(PLANTS))
