@@ -111,10 +111,14 @@ def test_no_false_alarm_without_a_knock(plant):
 
 
 def test_without_auto_correct_the_knock_is_reported_and_the_run_goes_on():
+    """The knock is reported first; the uncorrected camera's positions then also make the
+    latency bank adopt another latency (a ``camera_latency`` alarm after it; with
+    ``EstimatorConfig.latency_gain`` 1, the bank before, none)."""
     _, loop, res, err, t_k = _run(BELIEF, {"pitch": math.radians(1.0)},
                                   DriftConfig(auto_correct=False), duration=7.0)
     assert res.status == "ok"
-    assert [a.kind for a in loop.alarms] == ["camera_moved"]
+    kinds = [a.kind for a in loop.alarms]
+    assert kinds[0] == "camera_moved" and set(kinds[1:]) <= {"camera_latency"}
     assert loop.watch.state == "moved" and not loop.watch.corrections
 
 
