@@ -420,6 +420,16 @@ class Loop:
                            if CAP_ALARMS in getattr(d, "capabilities", ())]
         for d in self._observers:
             d.attach_alarms(self.alarms)
+        from ballplate.control.fused import FusedFrame
+
+        # one compiled call a frame when the estimator and the controller offer it
+        self._fused = (FusedFrame.offer(self.estimator, controller)
+                       if self.fused and not self._preview else None)
+
+    fused = True
+    """Run the estimator's update and prediction and the controller's law as one compiled
+    call a frame when both offer it (:mod:`ballplate.control.fused`; the same run bit for
+    bit); False: the general path, one call each."""
 
     def _limit(self, tilt: np.ndarray, dt: float, t_now: float) -> np.ndarray:
         lim = self.params.limits
@@ -455,7 +465,16 @@ class Loop:
         if watched:
             self.watch.check(self, frame, tilt_c, seen.uv if found else None)
         self._check_sighting(seen, t_del - t0 if delivered else None)
-        accepted = est.update(t_cap, seen.position if found else None)
+        fused, cmd = self._fused, None
+        if fused is not None and fused.estimator is est and fused.controller is self.controller:
+            # one compiled call: update, estimate and the controller's law (the reference
+            # is asked first; the resets _command would make before the law, made in it)
+            ref = reference(t_now - t0)
+            dt = self.params.camera.period if self._t_last is None else t_now - self._t_last
+            accepted, e, cmd = fused.frame(t_cap, seen.position if found else None, t_now,
+                                           ref, dt > RESUME_GAP or self._was_lost)
+        else:
+            accepted, e = est.update(t_cap, seen.position if found else None), None
         lat = getattr(est, "latency", None)
         if lat is None or abs(lat - self._latency_reported) < LATENCY_ALARM_STEP:
             self._latency_moved = None
@@ -467,12 +486,13 @@ class Loop:
                        f"the ball's motion fits a camera latency of {units.s_to_ms(lat):.0f} "
                        f"ms (rig file: {units.s_to_ms(self.params.camera.latency):.0f} ms); "
                        f"the estimator uses it now (measure it: ballplate identify)")
-        e = est.estimate(t_now)  # predicted to the time the command acts
-        ref = reference(t_now - t0)
+        if e is None:
+            e = est.estimate(t_now)  # predicted to the time the command acts
+            ref = reference(t_now - t0)
         if self._preview:
             self.controller.set_preview(reference, t0)
         self._watch(frame, t_now - t_cap, measured)
-        self.tilt_cmd = self._command(e, ref, t_now)
+        self.tilt_cmd = self._command(e, ref, t_now, cmd)
         if self.stop_reason is None:
             self.actuator.command_tilt(self.tilt_cmd)
         else:  # a safe stop: the plate goes level, nothing else is commanded
@@ -523,22 +543,27 @@ class Loop:
         self._raised[kind] = t
         return True
 
-    def _command(self, e, ref, t_now: float) -> np.ndarray:
-        """Controller output (or smooth levelling when the ball is lost), limited."""
+    def _command(self, e, ref, t_now: float, fused=None) -> np.ndarray:
+        """Controller output (or smooth levelling when the ball is lost), limited.
+
+        ``fused``: the controller's output already computed this frame, its resets
+        included (:class:`ballplate.control.fused.FusedFrame`), or None."""
         dt = self.params.camera.period if self._t_last is None else t_now - self._t_last
         self._t_last = t_now
         if dt > RESUME_GAP:  # frames stopped for a while: start the controller afresh
-            self.controller.reset()
+            if fused is None:
+                self.controller.reset()
             dt = self.params.camera.period
             self._ramp_until = t_now + RAMP_TIME
         if e.status in ("tracking", "coasting"):
             if self._was_lost:
-                self.controller.reset()
+                if fused is None:
+                    self.controller.reset()
                 self._was_lost = False
                 if self.lost_events:  # found again (not the first sighting)
                     self._ramp_until = t_now + RAMP_TIME
                     self.alarm("ball_found", f"ball seen again at {_mm_text(e.position)}")
-            cmd = self.controller.update(t_now, e, ref)
+            cmd = self.controller.update(t_now, e, ref) if fused is None else fused
         else:  # lost (or never seen): level smoothly, forget the integrators
             if not self._was_lost:
                 self.lost_events += e.status == "lost"

@@ -501,20 +501,7 @@ class BallEstimator:
                 self._score, self._kc, t_stamp, zx, zy, self.t_meas, self.t_last_accept,
                 self.initialised, self._sel, self._t_stamp)
             if code != 2:
-                self.last_nis = nis
-                self.t_meas = t_cap
-                if len(self._offsets) > 1:
-                    self._t_stamp = t_stamp
-                if code == 1:
-                    self.n_rejected += 1
-                    return self._reacquire(t_cap, z)
-                self._rejected.clear()
-                if sel != self._sel:
-                    self._sel = sel
-                    self.n_latency_switches += 1
-                    self.t_meas = self.capture_time(t_stamp)
-                self._accept(t_cap, z)
-                return True
+                return self.kernel_updated(code, t_cap, nis, sel, t_stamp, z)
         t_capture = self.capture_time(t_stamp)  # at the latency in use
         # filter state is the shifted position p + c u (see class docstring)
         ux, uy = self._axis_tilt_at(t_capture)
@@ -566,6 +553,40 @@ class BallEstimator:
         self._bank_update(xb, z, (S0, S1), P, t_stamp)
         self._accept(t_capture, z)
         return True
+
+    def kernel_updated(self, code: int, t_cap: float, nis: float, sel: int, t_stamp: float,
+                       z: np.ndarray) -> bool:
+        """The bookkeeping of :meth:`update` after :func:`_update_nb` returned ``(code,
+        t_cap, nis, sel)`` for the position ``z`` (m) stamped ``t_stamp`` (s), code 0
+        (accepted) or 1 (gated out: a restart on a straight path is tried); whether the
+        measurement was taken (``ballplate.control.fused`` calls it too)."""
+        self.last_nis = nis
+        self.t_meas = t_cap
+        if len(self._offsets) > 1:
+            self._t_stamp = t_stamp
+        if code == 1:
+            self.n_rejected += 1
+            return self._reacquire(t_cap, z)
+        self._rejected.clear()
+        if sel != self._sel:
+            self._sel = sel
+            self.n_latency_switches += 1
+            self.t_meas = self.capture_time(t_stamp)
+        self._accept(t_cap, z)
+        return True
+
+    def fused_filter(self) -> tuple | None:
+        """The compiled interface of ``ballplate.control.fused`` (one compiled call a frame
+        for :meth:`update`, :meth:`estimate` and a controller's law): the arrays the
+        filter owns and its scalars, ``(tt, ua, offsets, x, P, xb, score, kc, t_meas,
+        t_last_accept, initialised, sel, t_stamp)``, updated in place by
+        :func:`_update_nb`; None when :attr:`compiled` is off or no tilt is recorded yet
+        (the Python methods then)."""
+        tt, ua = self._hv
+        if not (self.compiled and len(tt)):
+            return None
+        return (tt, ua, self._offsets, self._x, self._P, self._xb, self._score, self._kc,
+                self.t_meas, self.t_last_accept, self.initialised, self._sel, self._t_stamp)
 
     def _reacquire(self, t: float, z: np.ndarray) -> bool:
         """A gated-out measurement: restart on the last ``reacquire`` of them if they lie on

@@ -224,6 +224,17 @@ class LQRController:
             return axis_to_tilt(ux, uy)
         return self._update_python(estimate, reference)
 
+    def fused_law(self) -> tuple | None:
+        """The compiled interface of ``ballplate.control.fused``: ``(K, st, dt, k, c, lim,
+        rate, band, rest, dwell)``, the arguments :func:`_lqr_step_nb` takes before the
+        estimate and the reference (``st``, the state :meth:`update` steps, in place; zeroed
+        in place it is :meth:`reset`); None when :attr:`compiled` is off (then
+        :meth:`update`)."""
+        if not self.compiled:
+            return None
+        return (self.K, self._st, self.design.dt, self.k, self.c, self.lim, self.rate,
+                self.integral_band, self.rest_smooth_time, self.rest_dwell)
+
     def _update_python(self, estimate: Estimate, reference: RefPoint) -> np.ndarray:
         """:meth:`update` in Python, the reference of the compiled step."""
         z, uu = self.z, self.u
