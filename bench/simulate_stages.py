@@ -19,7 +19,8 @@ view check, the calibration from its disk cache: a few ms each once numba is up)
 is mostly the three plots (matplotlib's import ~0.3 s, drawing and writing the PNGs ~0.5
 s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` reads the log
 too).  Run as
-``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log]`` (not part
+``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log]
+[--fused [--camera]]`` (not part
 of ``make bench``: it wraps the package's functions in its own process).
 
 ``--kernels`` also lists every compiled (numba) function the run loads, in the order of
@@ -34,6 +35,11 @@ registries, LLVM, and its BLAS check, which imports SciPy's linear algebra).
 60 s), its stages (:data:`FAST_STAGES`) timed in the thread's CPU time
 (``time.thread_time``, steadier under load than the wall clock; each timer costs ~0.3-1
 us a call, printed as ``timer (per call)`` and not taken off the figures), in us per frame.
+
+``--fused``: the fast path (``--camera``: camera in the loop) with and without the
+loop's fused frame (``Loop.fused``, :mod:`ballplate.control.fused`: the estimator's
+update and prediction and the LQR in one compiled call), runs of each interleaved in
+this process, thread CPU time per frame (median of 7).
 
 ``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
 rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
@@ -110,6 +116,10 @@ FAST_STAGES = (  # the fast path's per-frame pieces (module, owner, function, la
     ("ballplate.control.estimate", "BallEstimator", "estimate", "estimator: estimate"),
     ("ballplate.control.estimate", "BallEstimator", "record_tilt", "estimator: record_tilt"),
     ("ballplate.control.lqr", "LQRController", "update", "controller (LQR)"),
+    ("ballplate.control.fused", "FusedFrame", "frame", "fused frame's own (estimator + LQR)"),
+    ("ballplate.control.fused", None, "_frame_nb", "fused frame: _frame_nb (compiled)"),
+    ("ballplate.control.estimate", "BallEstimator", "kernel_updated",
+     "fused frame: estimator bookkeeping"),
 )
 
 
@@ -314,6 +324,48 @@ def log_rows(duration: float = 60.0, repeats: int = 7) -> None:
           "the per-row write to the operating system included)")
 
 
+def fused_ab(duration: float = 20.0, repeats: int = 7, vision: bool = False) -> None:
+    """The loop with and without its fused frame (``Loop.fused``), interleaved in this
+    process: thread CPU time per frame, the median of ``repeats`` each (see ``--fused``)."""
+    import statistics
+
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.experiments import calibrated_camera
+    from ballplate.loop import Loop, TruthLocator, VisionLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+    camera = calibrated_camera(params, 0)[0] if vision else None
+
+    def run(fused: bool, seed: int, d: float) -> float:
+        rig = SimulatedRig(params, seed=seed, render=vision)
+        locator = VisionLocator(camera, params) if vision else TruthLocator(seed=seed)
+        loop = Loop(rig, rig, make_controller("default", params), locator, params)
+        if not fused:
+            loop._fused = None
+        c = time.thread_time()
+        loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
+        return (time.thread_time() - c) / loop.rows * 1e6
+
+    run(True, 0, 2.0)  # the JIT and the caches warmed, untimed
+    run(False, 0, 2.0)
+    us: dict[bool, list[float]] = {False: [], True: []}
+    for k in range(repeats):
+        for fused in (False, True) if k % 2 == 0 else (True, False):
+            us[fused].append(run(fused, k + 1, duration))
+    period = params.camera.period
+    what = "camera in the loop" if vision else "fast path"
+    print(f"{what}, {duration:g} s runs, {repeats} of each interleaved, one core, load "
+          f"{os.getloadavg()[0]:.1f} (thread CPU time per frame, median [min, max]):")
+    for fused in (False, True):
+        m = statistics.median(us[fused])
+        print(f"  Loop.fused = {fused!s:<5}: {m:6.1f} us [{min(us[fused]):.1f}, "
+              f"{max(us[fused]):.1f}] -> {period / (m * 1e-6):,.0f}x real time per CPU s")
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -325,8 +377,15 @@ if __name__ == "__main__":
                     help="RunRecorder.write alone, us of CPU a row (default 60 s of rows)")
     ap.add_argument("--kernels", action="store_true",
                     help="also list the compiled functions loaded, with each load's time")
+    ap.add_argument("--fused", action="store_true",
+                    help="the loop with and without its fused frame (Loop.fused), "
+                         "interleaved: us of thread CPU a frame (default 20 s runs; with "
+                         "--camera, camera in the loop)")
+    ap.add_argument("--camera", action="store_true", help="with --fused: camera in the loop")
     args = ap.parse_args()
-    if args.log:
+    if args.fused:
+        fused_ab(20.0 if args.duration is None else args.duration, vision=args.camera)
+    elif args.log:
         log_rows(60.0 if args.duration is None else args.duration)
     elif args.fast:
         fast(60.0 if args.duration is None else args.duration)

@@ -87,6 +87,17 @@ def test_a_part_without_the_compiled_interface_falls_back():
     assert Loop(rig, rig, make_controller("mpc", p), TruthLocator(), p)._fused is None
     assert Loop(rig, rig, make_controller("lqr", p), TruthLocator(), p)._fused is not None
 
+    class Logged(BallEstimator):  # its own update: the fused frame would skip it
+        def update(self, t_capture, position):
+            return super().update(t_capture, position)
+
+    class Plain(type(make_controller("lqr", p))):  # its own reset
+        def reset(self):
+            super().reset()
+
+    assert FusedFrame.offer(Logged(p), make_controller("lqr", p)) is None
+    assert FusedFrame.offer(est, Plain(p)) is None
+
     class Off(Loop):
         fused = False
 

@@ -123,10 +123,14 @@ class FusedFrame:
 
     @classmethod
     def offer(cls, estimator, controller) -> FusedFrame | None:
-        """A fused frame for the pair, or None when either lacks the compiled interface."""
-        if not (callable(getattr(estimator, "fused_filter", None))
-                and callable(getattr(estimator, "kernel_updated", None))
-                and callable(getattr(controller, "fused_law", None))):
+        """A fused frame for the pair, or None when either lacks the compiled interface.
+
+        The interface stands for the methods of the class that defines it: a subclass that
+        overrides ``update``, ``estimate`` (or ``kernel_updated``) of the estimator, or
+        ``update``, ``reset`` of the controller, without defining the interface anew is
+        run on the general path (its methods called)."""
+        if not (_offers(estimator, "fused_filter", ("kernel_updated", "update", "estimate"))
+                and _offers(controller, "fused_law", ("update", "reset"))):
             return None
         return cls(estimator, controller)
 
@@ -176,6 +180,21 @@ class FusedFrame:
 
 
 _F64 = np.dtype(np.float64)
+
+
+def _definer(obj, name: str):
+    """The class of ``obj``'s method resolution order that defines ``name`` (None: none)."""
+    for klass in type(obj).__mro__:
+        if name in vars(klass):
+            return klass
+    return None
+
+
+def _offers(obj, interface: str, methods: tuple[str, ...]) -> bool:
+    """``obj`` has the method ``interface``, from the class that defines ``methods`` too."""
+    owner = _definer(obj, interface)
+    return (owner is not None and callable(getattr(obj, interface, None))
+            and all(_definer(obj, m) is owner for m in methods))
 
 
 def _arr(v) -> np.ndarray:
