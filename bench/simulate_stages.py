@@ -39,7 +39,7 @@ us a call, printed as ``timer (per call)`` and not taken off the figures), in us
 ``--fused``: the fast path (``--camera``: camera in the loop) with and without the
 loop's fused frame (``Loop.fused``, :mod:`ballplate.control.fused`: the estimator's
 update and prediction and the LQR in one compiled call), runs of each interleaved in
-this process, thread CPU time per frame (median of 7).
+this process, thread CPU time per frame (median of ``--repeats``, default 7).
 
 ``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
 rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
@@ -382,9 +382,11 @@ if __name__ == "__main__":
                          "interleaved: us of thread CPU a frame (default 20 s runs; with "
                          "--camera, camera in the loop)")
     ap.add_argument("--camera", action="store_true", help="with --fused: camera in the loop")
+    ap.add_argument("--repeats", type=int, default=7, help="with --fused: runs of each")
     args = ap.parse_args()
     if args.fused:
-        fused_ab(20.0 if args.duration is None else args.duration, vision=args.camera)
+        fused_ab(20.0 if args.duration is None else args.duration, args.repeats,
+                 vision=args.camera)
     elif args.log:
         log_rows(60.0 if args.duration is None else args.duration)
     elif args.fast:
