@@ -345,7 +345,7 @@ def fused_ab(duration: float = 20.0, repeats: int = 7, vision: bool = False) -> 
         locator = VisionLocator(camera, params) if vision else TruthLocator(seed=seed)
         loop = Loop(rig, rig, make_controller("default", params), locator, params)
         if not fused:
-            loop._fused = None
+            loop.fused = False
         c = time.thread_time()
         loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
         return (time.thread_time() - c) / loop.rows * 1e6

@@ -429,7 +429,7 @@ class Loop:
     fused = True
     """Run the estimator's update and prediction and the controller's law as one compiled
     call a frame when both offer it (:mod:`ballplate.control.fused`; the same run bit for
-    bit); False: the general path, one call each."""
+    bit); False (on the class or a loop, at any frame): the general path, one call each."""
 
     def _limit(self, tilt: np.ndarray, dt: float, t_now: float) -> np.ndarray:
         lim = self.params.limits
@@ -466,7 +466,8 @@ class Loop:
             self.watch.check(self, frame, tilt_c, seen.uv if found else None)
         self._check_sighting(seen, t_del - t0 if delivered else None)
         fused, cmd = self._fused, None
-        if fused is not None and fused.estimator is est and fused.controller is self.controller:
+        if (fused is not None and fused.estimator is est and fused.controller is self.controller
+                and self.fused):
             # one compiled call: update, estimate and the controller's law (the reference
             # is asked first; the resets _command would make before the law, made in it)
             ref = reference(t_now - t0)

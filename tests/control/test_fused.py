@@ -22,9 +22,8 @@ def _run(fused: bool, params, truth=None, faults=(), move=None, duration=6.0, se
         rig.inject_faults(list(faults))
     ctl = make_controller("default", params)
     loop = Loop(rig, rig, ctl, TruthLocator(sigma=sigma, seed=seed + 1), params)
-    if not fused:
-        loop._fused = None
-    assert (loop._fused is not None) == fused
+    assert loop._fused is not None
+    loop.fused = fused  # the switch, read every frame
     move = move or Step((0.05, 0.03), (0.0, 0.0), smooth_time=ctl.step_smooth_time)
     r = loop.run(move, duration=duration)
     return r, loop
@@ -46,13 +45,18 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_fused_loop_is_the_general_loop_bit_for_bit(case):
+def test_fused_loop_is_the_general_loop_bit_for_bit(case, monkeypatch):
     kw = dict(CASES[case])
     p = RigParams()
     truth = kw.pop("truth", None)
     kw["truth"] = mismatched_plant(p, truth) if truth else None
+    calls = []
+    frame = FusedFrame.frame
+    monkeypatch.setattr(FusedFrame, "frame", lambda self, *a: calls.append(1) or frame(self, *a))
     a, la = _run(True, p, **kw)
+    n_fused = len(calls)
     b, lb = _run(False, p, **kw)
+    assert n_fused == len(a) and len(calls) == n_fused  # every frame fused, then none
     assert a.status == b.status and len(a) == len(b) > 100
     for col in LOOP_COLUMNS:
         np.testing.assert_array_equal(a[col], b[col], err_msg=col)
@@ -115,7 +119,7 @@ def test_parts_that_switch_their_kernels_off_run_the_general_methods():
         ctl.compiled = False
         loop = Loop(rig, rig, ctl, TruthLocator(seed=3), p)
         if not fused:
-            loop._fused = None
+            loop.fused = False
         runs.append(loop.run(Step((0.04, -0.02), (0.0, 0.0)), duration=2.0))
     for col in LOOP_COLUMNS:
         np.testing.assert_array_equal(runs[0][col], runs[1][col], err_msg=col)
