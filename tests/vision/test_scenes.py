@@ -293,6 +293,54 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
     assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it
 
 
+def _same_detection(a, b):
+    """Two detections field for field, NaN equal to NaN."""
+    return (a.found, a.reason, a.partial) == (b.found, b.reason, b.partial) and all(
+        x == y or (math.isnan(x) and math.isnan(y))
+        for x, y in ((a.u, b.u), (a.v, b.v), (a.radius_px, b.radius_px),
+                     (a.size_ratio, b.size_ratio)))
+
+
+def test_the_compiled_window_path_settles_a_marker_touching_the_ball():
+    """Dark on light, tracked windows from guesses up to 3 px off: where a calibration
+    marker touches the ball (the map's outline is not round) the compiled path fits a
+    circle to the whole outline, and where the merged blob reaches the window's edge it
+    answers "blob cut by the window edge" at the outline's centroid; both are what the
+    general path (``_blob`` on the map) gives, bit for bit, and ``_blob`` is never
+    called."""
+    from ballplate.vision.detect import _ball_map_otsu
+
+    name = "dark_on_light"
+    cam, frames = _frames(name, 80, seed=3)
+    det = _learnt_detector(name, cam)
+    general_blob, calls = det._blob, []
+
+    def counted_blob(*a, **k):
+        calls.append(1)
+        return general_blob(*a, **k)
+
+    det._blob = counted_blob
+    rng = np.random.default_rng(0)
+    sensor = (0, 0, cam.width, cam.height)
+    kinds = {"round": 0, "not round": 0, "cut": 0}
+    for img, e in frames:
+        x0, y0 = (max(int(round(c)) - det.window // 2, 0) for c in e + rng.uniform(-3, 3, 2))
+        patch = img[y0:y0 + det.window, x0:x0 + det.window]
+        fast = det._mapped(patch, x0, y0, 0, 0, sensor)
+        bm = np.empty(patch.shape[:2], np.uint8)
+        contrast = _ball_map_otsu(patch, bm, det.min_contrast**2)[0]
+        general = general_blob(bm, x0, y0, 0, 0, sensor, contrast=contrast)
+        assert _same_detection(fast, general), (fast, general)
+        if fast.found:
+            kinds["not round" if fast.partial else "round"] += 1
+            assert np.hypot(*(fast.uv - e)) < 0.3
+        else:
+            assert fast.reason == "blob cut by the window edge"
+            kinds["cut"] += 1
+    assert not calls
+    assert kinds["not round"] >= 3 and kinds["cut"] >= 2, kinds
+
+
 def test_the_compiled_partial_fit_draws_the_general_paths_triples():
     """The compiled window path's RANSAC triples (one table row per outline length) are
     the general path's, drawn from ``default_rng(0)`` for that length."""

@@ -438,9 +438,11 @@ class BallDetector:
         biased away from that side.)
 
         The usual cases -- one round outline off the window's edge, of an accepted
-        size, with enough edge points, then the shaded-disc test (and fit); or an
-        outline cut only by the sensor's edge -- are one compiled call
-        (:func:`_track_window`: the map, Otsu, the outline
+        size, with enough edge points, then the shaded-disc test (and fit); an outline
+        off the window's edge that is not round (a marker touching the ball), fitted
+        with a circle; an outline cut only by the sensor's edge; an outline cut by the
+        window's edge (not found, at its centroid, to be looked at again) -- are one
+        compiled call (:func:`_track_window`: the map, Otsu, the outline
         ``cv2.findContours`` gives, the fits) and give :meth:`_blob`'s answer on the
         map bit for bit; every other case is :meth:`_blob` on the map."""
         h, w = patch.shape[:2]
@@ -455,6 +457,8 @@ class BallDetector:
             self._track_prm, _ransac_table())
         if st == 0:
             return _found(u, v, rr, partial, ratio)
+        if st == 2:  # _blob's answer for an outline cut by the window: look again there
+            return Detection(False, u=u, v=v, reason="blob cut by the window edge")
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
         pre = None
         if (contrast >= self.min_contrast and nfg > 0
@@ -467,7 +471,7 @@ class BallDetector:
                 ok, cu, cv, rr, r_exp = _clean_fit(
                     bm, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
                     self.amin, self.amax, self.max_roundness * 0.6)
-                if ok:
+                if ok == 0:
                     ratio = (rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp))
                              else math.nan)
                     fit = Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr),
@@ -1444,9 +1448,11 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
     outline ``cnt`` (n, 1, 2) off the window's edge, its polygon moments (OpenCV's
     ``cv2.moments`` of a contour, the same arithmetic), a round outline
     (:func:`_ellipse_spread` at most ``max_spread``) of an accepted size, then
-    :func:`_edge_fit_nb` on ``patch`` (the map).  Returns (ok, cx, cy, r, expected
-    radius), patch px; ok False when any of it does not hold (the caller takes the
-    general path)."""
+    :func:`_edge_fit_nb` on ``patch`` (the map).  Returns (status, cx, cy, r, expected
+    radius), patch px: status 0 when all of it holds; 2 when the outline is not round
+    (spread above ``max_spread``) and not larger than ``amax`` (``_blob`` then fits a
+    circle to its outline: :func:`_partial_nb`); 1 in every other case (the caller
+    takes the general path)."""
     h, w = patch.shape
     n = cnt.shape[0]
     xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
@@ -1454,24 +1460,26 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
         xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
         ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
     if xmin <= 0 or ymin <= 0 or xmax + 1 >= w or ymax + 1 >= h:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     m00, m10, m01, mu20, mu11, mu02 = _contour_moments(cnt)
     area = m00
     if area < 3:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     cx, cy = m10 / area, m01 / area
     cxx, cyy, cxy = mu20 / area, mu02 / area, mu11 / area
     det = cxx * cyy - cxy * cxy
     if det <= 0:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     r_eq = 2.0 * det**0.25 + 0.5
-    if not (_ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_spread
-            and amin <= r_eq <= amax):
-        return False, 0.0, 0.0, 0.0, 0.0
+    if not _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_spread:
+        # not round (a marker or another blob touching the ball): _blob's partial fit
+        return (1 if r_eq > amax else 2), 0.0, 0.0, 0.0, 0.0
+    if not amin <= r_eq <= amax:
+        return 1, 0.0, 0.0, 0.0, 0.0
     u, v, rr, ne, r_exp = _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last)
     if ne < 12 or not amin <= rr <= amax:
-        return False, 0.0, 0.0, 0.0, 0.0
-    return True, u, v, rr, r_exp
+        return 1, 0.0, 0.0, 0.0, 0.0
+    return 0, u, v, rr, r_exp
 
 
 _NO_GRID = np.full((1, 1, 1), np.nan)
@@ -1671,8 +1679,12 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
     ``BallDetector._partial`` (RANSAC triples ``ransac[n]`` for n outline points).
     ``prm``: min_d2, min_contrast, amin, amax, max_spread, min_inlier_fraction.
     Returns (status, u, v, radius, size ratio, partial, contrast, Otsu level, pixels
-    above it, their sum): status 0 found (u, v full px), 1 for every other case, which
-    the general path takes on ``bm``."""
+    above it, their sum): status 0 found (u, v full px); 2 when the outline is cut by
+    the window's edge, not the sensor's (``_blob``'s "blob cut by the window edge",
+    u, v the outline's centroid, full px); 1 for every other case, which the general
+    path takes on ``bm``.  An outline off the window's edge that is not round but not
+    too large (a marker touching the ball) takes ``_blob``'s circle fit to all its
+    points (:func:`_partial_nb`)."""
     min_d2, min_contrast, amin, amax, max_spread, min_frac = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5])
     nan = np.nan
@@ -1690,7 +1702,14 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
     if xmin > 0 and ymin > 0 and xmax + 1 < w and ymax + 1 < h:  # a clean outline
         ok, cu, cv, rr, r_exp = _clean_fit(bm, cnt, gx0, gy0, rgrid, wgrid, gu_last,
                                            gv_last, amin, amax, max_spread)
-        if not ok:
+        if ok == 2:  # not round: the circle fit to the whole outline (_blob's _partial)
+            st, fu, fv, rr = _partial_nb(bm, cnt, np.ones(n, np.bool_), n, gx0, gy0, wgrid,
+                                         gu_last, gv_last, amin, amax, min_frac, ransac)
+            if st != 0:
+                return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale),
+                    True, contrast, level, nfg, sfg)
+        if ok != 0:
             return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
         ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else nan
         fu, fv = cu + gx0, cv + gy0
@@ -1715,8 +1734,9 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
         fu, fv = u + gx0, v + gy0
         return (0, fu, fv, r2, _sized_nb(fu, fv, r2, rgrid, gu_last, gv_last, scale), False,
                 contrast, level, nfg, sfg)
-    # the outline touches the window: only where that is the sensor's edge (else the
-    # general path: the window was misplaced)
+    # the outline touches the window: the fit of its points off the sensor's edge where
+    # only that edge cuts it; elsewhere the window was misplaced (_blob: "blob cut by
+    # the window edge", status 2, the outline's centroid, to be looked at again there)
     usable = np.ones(n, np.bool_)
     m = 0
     for k in range(n):
@@ -1725,30 +1745,48 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
         edge = ((at_l and gx0 <= sensor[0]) or (at_t and gy0 <= sensor[1])
                 or (at_r and gx0 + w >= sensor[2]) or (at_b and gy0 + h >= sensor[3]))
         if (at_l or at_t or at_r or at_b) and not edge:
-            return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            a00, a10, a01 = _contour_moments(cnt)[:3]
+            if a00 <= 0 or (xmax - xmin + 1 >= w - 1 and ymax - ymin + 1 >= h - 1):
+                return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            return 2, a10 / a00 + gx0, a01 / a00 + gy0, nan, nan, False, contrast, level, \
+                nfg, sfg
         usable[k] = not edge
         m += not edge
-    if m < 12 or m >= ransac.shape[0]:
+    st, fu, fv, rr = _partial_nb(bm, cnt, usable, m, gx0, gy0, wgrid, gu_last, gv_last,
+                                 amin, amax, min_frac, ransac)
+    if st != 0:
         return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+    return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
+            contrast, level, nfg, sfg)
+
+
+@numba.njit(cache=True, nogil=True)
+def _partial_nb(bm, cnt, usable, m, gx0, gy0, wgrid, gu_last, gv_last, amin, amax, min_frac,
+                ransac):  # pragma: no cover - compiled
+    """``BallDetector._partial`` in one call on the ``m`` outline points ``cnt[usable]``:
+    the RANSAC circle (triples ``ransac[m]``), refined on sub-pixel edge points of the
+    map ``bm`` in whitened coordinates.  Returns (status, u, v, r), full px: status 0
+    found, 1 when ``_partial`` would not find it (or ``m`` is beyond the table)."""
+    nan = np.nan
+    if m < 12 or m >= ransac.shape[0]:
+        return 1, nan, nan, nan
     P = np.empty((m, 2))
     k2 = 0
-    for k in range(n):
+    for k in range(cnt.shape[0]):
         if usable[k]:
             P[k2, 0], P[k2, 1] = cnt[k, 0, 0], cnt[k, 0, 1]
             k2 += 1
     status, cx, cy, rr, frac, inl = _ransac_circle(P, ransac[m], amin, amax)
     if status != 0 or frac < min_frac:
-        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+        return 1, nan, nan, nan
     rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
     Wh = _whitener_nb(wgrid, gu_last, gv_last, cx + gx0, cy + gy0)
     u, v, r2, ne = _edge_circle(bm, P[inl], cx, cy, rr, Wh)
     if ne >= 12:
         cx, cy, rr = u, v, r2
     if not amin <= rr <= amax:
-        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
-    fu, fv = cx + gx0, cy + gy0
-    return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
-            contrast, level, nfg, sfg)
+        return 1, nan, nan, nan
+    return 0, cx + gx0, cy + gy0, rr
 
 
 @functools.lru_cache(maxsize=1)
