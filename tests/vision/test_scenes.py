@@ -228,6 +228,45 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(frac, n) == np.median(frac)
 
 
+def test_the_grey_ball_map_is_its_numpy_reference():
+    """The ball map of a window whose ball and plate are both grey-ish (no chromatic
+    plane), 3 channels and 1: ``clip(floor(100 + 100 (x - bg) . d / |d|^2 + 0.5))``,
+    bg the median of the window's border, d the median of its centre box minus bg
+    (numpy's medians and sums, channel by channel in order), bit for bit; on tracked
+    windows of four scenes and on the same windows' first channel."""
+    from ballplate.vision.detect import _ball_map
+
+    def reference(px):
+        h, w, nch = px.shape
+        border = np.concatenate([px[0], px[-1], px[1:-1, 0], px[1:-1, -1]]).astype(float)
+        bg = np.median(border, axis=0)
+        rc = max(min(h, w) // 8, 1)
+        box = px[h // 2 - rc:h // 2 + rc + 1, w // 2 - rc:w // 2 + rc + 1].reshape(-1, nch)
+        d = np.median(box.astype(float), axis=0) - bg
+        dd = 0.0
+        for ch in range(nch):
+            dd += d[ch] ** 2
+        x = np.zeros((h, w))
+        for ch in range(nch):
+            x = x + (px[:, :, ch] - bg[ch]) * d[ch]
+        return np.clip(np.floor(100.0 + x * (100.0 / dd) + 0.5), 0, 255).astype(np.uint8)
+
+    n_windows = 0
+    for name in ("dark_on_light", "shadow", "white_on_dark", "low_light"):
+        cam, frames = _frames(name, 5, seed=6)
+        for img, e in frames:
+            x0, y0 = (int(round(c)) - 32 for c in e + 1.0)
+            patch = np.ascontiguousarray(img[y0:y0 + 64, x0:x0 + 64])
+            for px in (patch, np.ascontiguousarray(patch[:, :, :1])):
+                out = np.empty(px.shape[:2], np.uint8)
+                _ball_map(px, out, 25.0**2)
+                ref = reference(px)
+                assert (ref > 150).sum() > 500  # the ball is in the map
+                np.testing.assert_array_equal(out, ref)
+                n_windows += 1
+    assert n_windows == 40
+
+
 def test_the_compiled_otsu_and_moments_are_opencvs():
     """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
     from ballplate.vision.detect import _contour_moments, _otsu

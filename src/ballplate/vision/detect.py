@@ -1948,6 +1948,17 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
     for ch in range(nch):
         col[ch] -= bg[ch]
     k = 100.0 / dd
+    if nch == 3:  # the general loop below with the colours as scalars (the same order)
+        b0, b1, b2 = bg[0], bg[1], bg[2]
+        c0, c1, c2 = col[0], col[1], col[2]
+        for i in range(h):
+            for j in range(w):
+                x = 0.0 + (px[i, j, 0] - b0) * c0
+                x += (px[i, j, 1] - b1) * c1
+                x += (px[i, j, 2] - b2) * c2
+                x = math.floor(100.0 + x * k + 0.5)
+                out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+        return math.sqrt(dd)
     for i in range(h):
         for j in range(w):
             x = 0.0
