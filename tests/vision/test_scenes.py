@@ -380,6 +380,31 @@ def test_the_compiled_window_path_settles_a_marker_touching_the_ball():
     assert kinds["not round"] >= 3 and kinds["cut"] >= 2, kinds
 
 
+def test_the_one_pixel_ring_test_is_hypots():
+    """``_within_1px`` (squared distances, hypot only near either bound) is the compiled
+    ``abs(math.hypot(dx, dy) - r) < 1`` on every point: random ones, and ones put
+    within a few ulps of the ring's bounds, for radii from 0.5 to 40 px."""
+    from ballplate.vision.detect import _within_1px
+
+    @numba.njit
+    def plain(dx, dy, r):  # libm's hypot, as the compiled code had it (Python's may
+        return abs(math.hypot(dx, dy) - r) < 1.0  # differ by an ulp)
+
+    rng = np.random.default_rng(7)
+    n_in = n = 0
+    for r in np.r_[0.5, 1.0, 1.0005, rng.uniform(1.5, 40.0, 30)]:
+        ang = rng.uniform(0, 2 * np.pi, 400)
+        dist = np.r_[rng.uniform(0, r + 3, 200), r - 1 + rng.normal(0, 1e-14, 100),
+                     r + 1 + rng.normal(0, 1e-14, 100)]
+        for a, d in zip(ang, dist, strict=True):
+            dx, dy = d * math.cos(a), d * math.sin(a)
+            want = plain(dx, dy, r)
+            assert _within_1px(dx, dy, r) == want, (dx, dy, r)
+            n_in += want
+            n += 1
+    assert 0.2 * n < n_in < 0.8 * n
+
+
 def test_the_compiled_partial_fit_draws_the_general_paths_triples():
     """The compiled window path's RANSAC triples (one table row per outline length) are
     the general path's, drawn from ``default_rng(0)`` for that length."""

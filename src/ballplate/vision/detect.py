@@ -899,13 +899,28 @@ class BallDetector:
                                      partial=True))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _within_1px(dx, dy, r):  # pragma: no cover - compiled
+    """``abs(math.hypot(dx, dy) - r) < 1.0``, exactly: from ``dx^2 + dy^2`` against
+    the squared bounds with a 1e-9 relative margin, hypot (a libm call) only within the
+    margin of either bound (or for r below ~1)."""
+    d2 = dx * dx + dy * dy
+    a, b = r - 1.0, r + 1.0
+    if a > 1e-3:
+        if d2 > (a * (1.0 + 1e-9)) ** 2 and d2 < (b * (1.0 - 1e-9)) ** 2:
+            return True
+        if d2 < (a * (1.0 - 1e-9)) ** 2 or d2 > (b * (1.0 + 1e-9)) ** 2:
+            return False
+    return abs(math.hypot(dx, dy) - r) < 1.0
+
+
 @numba.njit(cache=True)
 def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
     """RANSAC circle on outline points P (n, 2): the circle through each point triple
     of ``idx`` with a radius in ``[amin - 0.5, amax]`` that has the most points within
-    1 px, refined twice by least squares (Kasa) on its inliers.  Returns (status,
-    cx, cy, r, inlier fraction, inlier mask); status 0 ok, 1 no circle of the ball's
-    size, 2 fewer than 6 inliers."""
+    1 px (:func:`_within_1px`), refined twice by least squares (Kasa) on its inliers.
+    Returns (status, cx, cy, r, inlier fraction, inlier mask); status 0 ok, 1 no circle
+    of the ball's size, 2 fewer than 6 inliers."""
     n = P.shape[0]
     x = P[:, 0].copy()
     y = P[:, 1].copy()
@@ -926,14 +941,14 @@ def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
             continue
         cnt = 0
         for k in range(n):
-            if abs(math.hypot(x[k] - ux, y[k] - uy) - r) < 1.0:
+            if _within_1px(x[k] - ux, y[k] - uy, r):
                 cnt += 1
         if cnt > best:
             best, bx, by, br = cnt, ux, uy, r
     if best < 0:
         return 1, 0.0, 0.0, 0.0, 0.0, inl
     for k in range(n):
-        inl[k] = abs(math.hypot(x[k] - bx, y[k] - by) - br) < 1.0
+        inl[k] = _within_1px(x[k] - bx, y[k] - by, br)
     for _ in range(2):
         if inl.sum() < 6:
             break
@@ -941,7 +956,7 @@ def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
         if rr < 0:
             break
         for k in range(n):
-            inl[k] = abs(math.hypot(x[k] - c0, y[k] - c1) - rr) < 1.0
+            inl[k] = _within_1px(x[k] - c0, y[k] - c1, rr)
     m = inl.sum()
     frac = m / n
     if m < 6:
