@@ -504,14 +504,21 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """The shaded-disc fit written plainly (divisions, the dense Jacobian accumulation,
     every pixel of the window tested for the stage's set: the disc at stride 2, then
-    the rim band ``rho >= r - 3`` and its inside at stride 2; the scale from the
-    residuals by numpy), the reference of ``detect._shaded_disc``."""
+    the rim band ``rho >= r - 3`` and its inside at stride 2; the starting levels from
+    the stride-2 grid; the scale from the residuals by numpy; converged at a step under
+    0.03 px), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(h):
+    for i in range(h):  # the starting levels: the whole window's stride-2 grid (the box's)
         for j in range(w):
+            if (i - i0) % 2 or (j - j0) % 2:
+                continue
             rho = math.hypot(j - cx, i - cy)
             if r + 1.5 < rho < r + reach:
                 sb += patch[i, j]
@@ -521,10 +528,6 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 ni += 1.0
     th[3] = sb / max(nb, 1.0)
     th[4] = si / max(ni, 1.0)
-    i0 = max(int(cy - r - reach - 2), 0)
-    i1 = min(int(cy + r + reach + 3), h)
-    j0 = max(int(cx - r - reach - 2), 0)
-    j1 = min(int(cx + r + reach + 3), w)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
     J = np.zeros(8)
@@ -609,7 +612,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
         th += step
         if stride == 2 and big < 0.05:
             stride = 1
-        elif it > 0 and big < 0.01:
+        elif it > 0 and big < 0.03:
             converged = True
             break
     return th, converged

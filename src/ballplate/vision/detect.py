@@ -1118,6 +1118,12 @@ def _lit_start(patch, cx, cy, r, r_lit):  # pragma: no cover - compiled
     return cx - k * mx, cy - k * my
 
 
+# the shaded-disc fit's convergence: a step of the geometry on the rim band under this,
+# px (the step is taken: Gauss-Newton's next one is far smaller; 0.01 took ~0.6 pass
+# more a window for 0.0005 px of centre RMS on white on grey)
+_SHADED_TOL = 0.03
+
+
 @numba.njit(cache=True)
 def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
@@ -1137,7 +1143,9 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     the limb's shading next to it and the plate beyond, where the model's derivatives
     with respect to the centre are large) and, for the shading, the band's inside on
     the stride-2 grid only (weight 4; each row's inside columns are stepped over
-    without evaluating them), until it moves by less than 0.01 px.  The
+    without evaluating them), until it moves by less than ``_SHADED_TOL`` (0.03 px).
+    The starting plate and ambient levels are the means of the stride-2 grid's pixels
+    beyond ``r + 1.5`` (within ``r + reach``) and within ``r - 1.5``.  The
     robust scale is 1.2533 times the mean absolute residual below 3 scales of the
     pass (a Gaussian's sigma), summed in the pass.
 
@@ -1155,8 +1163,10 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     j0 = max(int(cx - r - reach - 2), 0)
     j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(i0, i1):  # the box holds every pixel within r + reach
-        for j in range(j0, j1):
+    # the starting levels from the box's stride-2 grid (the box holds every pixel
+    # within r + reach): the fit moves them
+    for i in range(i0, i1, 2):
+        for j in range(j0, j1, 2):
             # rho = hypot(j - cx, i - cy), compared exactly without computing it
             dx, dy = j - cx, i - cy
             d2 = dx * dx + dy * dy
@@ -1310,7 +1320,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         th += step
         if stride == 2 and big < 0.05:
             stride = 1
-        elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
+        elif it > 0 and big < _SHADED_TOL:
             converged = True
             break
         sig = max(1.2533 * sabs / max(nabs, 1), 0.5)  # the next pass's scale
