@@ -9,7 +9,14 @@ Table 2 with the default controller, camera in the loop, that scene drawn (worst
 final error per axis over the three runs).  The peers' figures quoted in the
 issue (their own frames) stand beside each row.
 
-Run: ``python bench/bench_scenes.py [--frames N] [--no-table2] [SCENE ...]``.
+With ``--against FILE`` (another version of ``ballplate/vision/detect.py``, e.g.
+``git show main:src/ballplate/vision/detect.py > /tmp/detect_main.py``), every scene
+also runs that version's detector on the same frames with the same ball model: its
+found % and centre RMS, and both versions' CPU time per call, full frame and window,
+medians of seven interleaved rounds (on a shared machine the steady comparison).
+
+Run: ``python bench/bench_scenes.py [--frames N] [--no-table2] [--against FILE]
+[SCENE ...]``.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
@@ -70,7 +78,46 @@ def _per_call(fn, items, repeats: int = 5) -> tuple[float, float]:
     return float(np.median(out)), float(np.median(cpu))
 
 
-def scene_row(name: str, n: int, params: RigParams) -> dict:
+def _load_detect(path: str):
+    """The module of another version of ``detect.py`` at ``path`` (its own numba
+    kernels, cached beside the file under a module name from its own), for the
+    interleaved comparison."""
+    spec = importlib.util.spec_from_file_location(f"against_{Path(path).stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _accuracy(det, frames, mode: str) -> tuple[float, float]:
+    """Found % and centre error RMS (px) of ``det`` on the bench frames."""
+    err, found = [], 0
+    for img, e, guess in frames:
+        d = det.detect(img) if mode == "full" else det.detect(img, predicted_uv=guess)
+        if d.found:
+            found += 1
+            err.append(d.uv - e)
+    rms = float(np.sqrt(np.mean(np.sum(np.square(err), axis=1)))) if err else float("nan")
+    return 100.0 * found / len(frames), rms
+
+
+def _interleaved(dets, frames, mode: str, rounds: int = 7) -> list[float]:
+    """Thread CPU time per call (s) of each detector, medians over ``rounds`` rounds
+    that run them one after the other on the same frames."""
+    cpu = [[] for _ in dets]
+    for _ in range(rounds):
+        for k, det in enumerate(dets):
+            c0 = time.thread_time()
+            for img, _, guess in frames:
+                if mode == "full":
+                    det.detect(img)
+                else:
+                    det.detect(img, predicted_uv=guess)
+            cpu[k].append((time.thread_time() - c0) / len(frames))
+    return [float(np.median(c)) for c in cpu]
+
+
+def scene_row(name: str, n: int, params: RigParams, against=None) -> dict:
     sc = SCENES[name]
     cam = sc.camera(params)
     ren = Renderer(cam, params, seed=1, scene=sc)
@@ -89,19 +136,20 @@ def scene_row(name: str, n: int, params: RigParams) -> dict:
         e = silhouette_centre(cam, params, t, q)
         frames.append((ren.render(t, q, ball_vel=v, t=0.02 * i), e, e + rng.uniform(-3, 3, 2)))
     out = {}
+    other = None
+    if against is not None:  # the other version's detector, the same ball model
+        other = against.BallDetector(cam, params, model=model)
+        other.warm_up()
     for mode in ("full", "window"):
-        err, found = [], 0
-        for img, e, guess in frames:
-            d = det.detect(img) if mode == "full" else det.detect(img, predicted_uv=guess)
-            if d.found:
-                found += 1
-                err.append(d.uv - e)
-        rms = float(np.sqrt(np.mean(np.sum(np.square(err), axis=1)))) if err else float("nan")
+        pct, rms = _accuracy(det, frames, mode)
         if mode == "full":
             t = _per_call(lambda f: det.detect(f[0]), frames)
         else:
             t = _per_call(lambda f: det.detect(f[0], predicted_uv=f[2]), frames * 10)
-        out[mode] = (100.0 * found / n, rms, t)
+        out[mode] = (pct, rms, t)
+        if other is not None:
+            out[mode, "against"] = (*_accuracy(other, frames, mode),
+                                    *_interleaved((other, det), frames, mode))
     return out
 
 
@@ -110,7 +158,10 @@ def main(argv=None) -> None:
     ap.add_argument("scenes", nargs="*", default=list(SCENES))
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--no-table2", action="store_true")
+    ap.add_argument("--against", metavar="FILE",
+                    help="another version of detect.py, compared on the same frames")
     a = ap.parse_args(argv)
+    against = _load_detect(a.against) if a.against else None
     pin_one_core()
     cv2.setNumThreads(1)
     p = RigParams()
@@ -130,7 +181,7 @@ def main(argv=None) -> None:
                  f"{tf * 1e3:.3f} / {tw * 1e3:.4f} ms (CPU {cf * 1e3:.3f} / {cw * 1e3:.4f})",
                  "<= 0.5 / 0.05 ms", tf <= 0.5e-3 and tw <= 0.05e-3))
     for name in a.scenes:
-        r = scene_row(name, a.frames, p4)
+        r = scene_row(name, a.frames, p4, against)
         lim = 0.2 if name in GLARE else 0.1
         peer = _peer(name)
         for mode, tmax in (("full", 0.5e-3), ("window", 0.05e-3)):
@@ -141,6 +192,13 @@ def main(argv=None) -> None:
             rows.append((f"{name}, {mode}: time [{peer}]",
                          f"{t * 1e3:.4f} ms (CPU {c * 1e3:.4f})", f"<= {tmax * 1e3:g} ms",
                          t <= tmax))
+            if against is not None:
+                pct0, rms0, c0, c1 = r[mode, "against"]
+                rows.append((f"{name}, {mode}: found / RMS, --against -> this",
+                             f"{pct0:.1f} % / {rms0:.4f} -> {pct:.1f} % / {rms:.4f} px", "-",
+                             None))
+                rows.append((f"{name}, {mode}: CPU per call, --against -> this (interleaved)",
+                             f"{c0 * 1e3:.4f} -> {c1 * 1e3:.4f} ms", "-", None))
         if not a.no_table2:
             res = table2("default", seed=0, scene=SCENES[name])
             worst = max(max(row["error_mm"]) for row in res.rows)
