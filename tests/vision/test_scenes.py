@@ -228,6 +228,45 @@ def test_the_counting_median_is_numpys_median():
         assert _median_small(frac, n) == np.median(frac)
 
 
+def test_the_grey_ball_map_is_its_numpy_reference():
+    """The ball map of a window whose ball and plate are both grey-ish (no chromatic
+    plane), 3 channels and 1: ``clip(floor(100 + 100 (x - bg) . d / |d|^2 + 0.5))``,
+    bg the median of the window's border, d the median of its centre box minus bg
+    (numpy's medians and sums, channel by channel in order), bit for bit; on tracked
+    windows of four scenes and on the same windows' first channel."""
+    from ballplate.vision.detect import _ball_map
+
+    def reference(px):
+        h, w, nch = px.shape
+        border = np.concatenate([px[0], px[-1], px[1:-1, 0], px[1:-1, -1]]).astype(float)
+        bg = np.median(border, axis=0)
+        rc = max(min(h, w) // 8, 1)
+        box = px[h // 2 - rc:h // 2 + rc + 1, w // 2 - rc:w // 2 + rc + 1].reshape(-1, nch)
+        d = np.median(box.astype(float), axis=0) - bg
+        dd = 0.0
+        for ch in range(nch):
+            dd += d[ch] ** 2
+        x = np.zeros((h, w))
+        for ch in range(nch):
+            x = x + (px[:, :, ch] - bg[ch]) * d[ch]
+        return np.clip(np.floor(100.0 + x * (100.0 / dd) + 0.5), 0, 255).astype(np.uint8)
+
+    n_windows = 0
+    for name in ("dark_on_light", "shadow", "white_on_dark", "low_light"):
+        cam, frames = _frames(name, 5, seed=6)
+        for img, e in frames:
+            x0, y0 = (int(round(c)) - 32 for c in e + 1.0)
+            patch = np.ascontiguousarray(img[y0:y0 + 64, x0:x0 + 64])
+            for px in (patch, np.ascontiguousarray(patch[:, :, :1])):
+                out = np.empty(px.shape[:2], np.uint8)
+                _ball_map(px, out, 25.0**2)
+                ref = reference(px)
+                assert (ref > 150).sum() > 500  # the ball is in the map
+                np.testing.assert_array_equal(out, ref)
+                n_windows += 1
+    assert n_windows == 40
+
+
 def test_the_compiled_otsu_and_moments_are_opencvs():
     """The window's compiled Otsu level and contour moments are OpenCV's, bit for bit."""
     from ballplate.vision.detect import _contour_moments, _otsu
@@ -291,6 +330,79 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
         assert fast.found and np.hypot(*(fast.uv - e)) < 0.3
         assert fast.partial or name != "border"  # the border's ball is cut
     assert taken >= len(frames) - 2  # the usual case; a marker or the plate edge may touch it
+
+
+def _same_detection(a, b):
+    """Two detections field for field, NaN equal to NaN."""
+    return (a.found, a.reason, a.partial) == (b.found, b.reason, b.partial) and all(
+        x == y or (math.isnan(x) and math.isnan(y))
+        for x, y in ((a.u, b.u), (a.v, b.v), (a.radius_px, b.radius_px),
+                     (a.size_ratio, b.size_ratio)))
+
+
+def test_the_compiled_window_path_settles_a_marker_touching_the_ball():
+    """Dark on light, tracked windows from guesses up to 3 px off: where a calibration
+    marker touches the ball (the map's outline is not round) the compiled path fits a
+    circle to the whole outline, and where the merged blob reaches the window's edge it
+    answers "blob cut by the window edge" at the outline's centroid; both are what the
+    general path (``_blob`` on the map) gives, bit for bit, and ``_blob`` is never
+    called."""
+    from ballplate.vision.detect import _ball_map_otsu
+
+    name = "dark_on_light"
+    cam, frames = _frames(name, 80, seed=3)
+    det = _learnt_detector(name, cam)
+    general_blob, calls = det._blob, []
+
+    def counted_blob(*a, **k):
+        calls.append(1)
+        return general_blob(*a, **k)
+
+    det._blob = counted_blob
+    rng = np.random.default_rng(0)
+    sensor = (0, 0, cam.width, cam.height)
+    kinds = {"round": 0, "not round": 0, "cut": 0}
+    for img, e in frames:
+        x0, y0 = (max(int(round(c)) - det.window // 2, 0) for c in e + rng.uniform(-3, 3, 2))
+        patch = img[y0:y0 + det.window, x0:x0 + det.window]
+        fast = det._mapped(patch, x0, y0, 0, 0, sensor)
+        bm = np.empty(patch.shape[:2], np.uint8)
+        contrast = _ball_map_otsu(patch, bm, det.min_contrast**2)[0]
+        general = general_blob(bm, x0, y0, 0, 0, sensor, contrast=contrast)
+        assert _same_detection(fast, general), (fast, general)
+        if fast.found:
+            kinds["not round" if fast.partial else "round"] += 1
+            assert np.hypot(*(fast.uv - e)) < 0.3
+        else:
+            assert fast.reason == "blob cut by the window edge"
+            kinds["cut"] += 1
+    assert not calls
+    assert kinds["not round"] >= 3 and kinds["cut"] >= 2, kinds
+
+
+def test_the_one_pixel_ring_test_is_hypots():
+    """``_within_1px`` (squared distances, hypot only near either bound) is the compiled
+    ``abs(math.hypot(dx, dy) - r) < 1`` on every point: random ones, and ones put
+    within a few ulps of the ring's bounds, for radii from 0.5 to 40 px."""
+    from ballplate.vision.detect import _within_1px
+
+    @numba.njit
+    def plain(dx, dy, r):  # libm's hypot, as the compiled code had it (Python's may
+        return abs(math.hypot(dx, dy) - r) < 1.0  # differ by an ulp)
+
+    rng = np.random.default_rng(7)
+    n_in = n = 0
+    for r in np.r_[0.5, 1.0, 1.0005, rng.uniform(1.5, 40.0, 30)]:
+        ang = rng.uniform(0, 2 * np.pi, 400)
+        dist = np.r_[rng.uniform(0, r + 3, 200), r - 1 + rng.normal(0, 1e-14, 100),
+                     r + 1 + rng.normal(0, 1e-14, 100)]
+        for a, d in zip(ang, dist, strict=True):
+            dx, dy = d * math.cos(a), d * math.sin(a)
+            want = plain(dx, dy, r)
+            assert _within_1px(dx, dy, r) == want, (dx, dy, r)
+            n_in += want
+            n += 1
+    assert 0.2 * n < n_in < 0.8 * n
 
 
 def test_the_compiled_partial_fit_draws_the_general_paths_triples():
@@ -392,14 +504,21 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """The shaded-disc fit written plainly (divisions, the dense Jacobian accumulation,
     every pixel of the window tested for the stage's set: the disc at stride 2, then
-    the rim band ``rho >= r - 3`` and its inside at stride 2; the scale from the
-    residuals by numpy), the reference of ``detect._shaded_disc``."""
+    the rim band ``rho >= r - 3`` and its inside at stride 2; the starting levels from
+    the stride-2 grid; the scale from the residuals by numpy; converged at a step under
+    0.03 px), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
     th = np.zeros(8)
     th[0], th[1], th[2] = cx, cy, r
+    i0 = max(int(cy - r - reach - 2), 0)
+    i1 = min(int(cy + r + reach + 3), h)
+    j0 = max(int(cx - r - reach - 2), 0)
+    j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(h):
+    for i in range(h):  # the starting levels: the whole window's stride-2 grid (the box's)
         for j in range(w):
+            if (i - i0) % 2 or (j - j0) % 2:
+                continue
             rho = math.hypot(j - cx, i - cy)
             if r + 1.5 < rho < r + reach:
                 sb += patch[i, j]
@@ -409,10 +528,6 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 ni += 1.0
     th[3] = sb / max(nb, 1.0)
     th[4] = si / max(ni, 1.0)
-    i0 = max(int(cy - r - reach - 2), 0)
-    i1 = min(int(cy + r + reach + 3), h)
-    j0 = max(int(cx - r - reach - 2), 0)
-    j1 = min(int(cx + r + reach + 3), w)
     JTJ = np.zeros((8, 8))
     JTr = np.zeros(8)
     J = np.zeros(8)
@@ -497,7 +612,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
         th += step
         if stride == 2 and big < 0.05:
             stride = 1
-        elif it > 0 and big < 0.01:
+        elif it > 0 and big < 0.03:
             converged = True
             break
     return th, converged

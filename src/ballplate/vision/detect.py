@@ -438,9 +438,11 @@ class BallDetector:
         biased away from that side.)
 
         The usual cases -- one round outline off the window's edge, of an accepted
-        size, with enough edge points, then the shaded-disc test (and fit); or an
-        outline cut only by the sensor's edge -- are one compiled call
-        (:func:`_track_window`: the map, Otsu, the outline
+        size, with enough edge points, then the shaded-disc test (and fit); an outline
+        off the window's edge that is not round (a marker touching the ball), fitted
+        with a circle; an outline cut only by the sensor's edge; an outline cut by the
+        window's edge (not found, at its centroid, to be looked at again) -- are one
+        compiled call (:func:`_track_window`: the map, Otsu, the outline
         ``cv2.findContours`` gives, the fits) and give :meth:`_blob`'s answer on the
         map bit for bit; every other case is :meth:`_blob` on the map."""
         h, w = patch.shape[:2]
@@ -455,6 +457,8 @@ class BallDetector:
             self._track_prm, _ransac_table())
         if st == 0:
             return _found(u, v, rr, partial, ratio)
+        if st == 2:  # _blob's answer for an outline cut by the window: look again there
+            return Detection(False, u=u, v=v, reason="blob cut by the window edge")
         # the map is 100 at the plate's colour: _blob's contrast gates, as cv2.mean has it
         pre = None
         if (contrast >= self.min_contrast and nfg > 0
@@ -467,7 +471,7 @@ class BallDetector:
                 ok, cu, cv, rr, r_exp = _clean_fit(
                     bm, cnt, float(gx0), float(gy0), grid, wg, gu_last, gv_last,
                     self.amin, self.amax, self.max_roundness * 0.6)
-                if ok:
+                if ok == 0:
                     ratio = (rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp))
                              else math.nan)
                     fit = Detection(True, u=cu + gx0, v=cv + gy0, radius_px=float(rr),
@@ -895,13 +899,28 @@ class BallDetector:
                                      partial=True))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _within_1px(dx, dy, r):  # pragma: no cover - compiled
+    """``abs(math.hypot(dx, dy) - r) < 1.0``, exactly: from ``dx^2 + dy^2`` against
+    the squared bounds with a 1e-9 relative margin, hypot (a libm call) only within the
+    margin of either bound (or for r below ~1)."""
+    d2 = dx * dx + dy * dy
+    a, b = r - 1.0, r + 1.0
+    if a > 1e-3:
+        if d2 > (a * (1.0 + 1e-9)) ** 2 and d2 < (b * (1.0 - 1e-9)) ** 2:
+            return True
+        if d2 < (a * (1.0 - 1e-9)) ** 2 or d2 > (b * (1.0 + 1e-9)) ** 2:
+            return False
+    return abs(math.hypot(dx, dy) - r) < 1.0
+
+
 @numba.njit(cache=True)
 def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
     """RANSAC circle on outline points P (n, 2): the circle through each point triple
     of ``idx`` with a radius in ``[amin - 0.5, amax]`` that has the most points within
-    1 px, refined twice by least squares (Kasa) on its inliers.  Returns (status,
-    cx, cy, r, inlier fraction, inlier mask); status 0 ok, 1 no circle of the ball's
-    size, 2 fewer than 6 inliers."""
+    1 px (:func:`_within_1px`), refined twice by least squares (Kasa) on its inliers.
+    Returns (status, cx, cy, r, inlier fraction, inlier mask); status 0 ok, 1 no circle
+    of the ball's size, 2 fewer than 6 inliers."""
     n = P.shape[0]
     x = P[:, 0].copy()
     y = P[:, 1].copy()
@@ -922,14 +941,14 @@ def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
             continue
         cnt = 0
         for k in range(n):
-            if abs(math.hypot(x[k] - ux, y[k] - uy) - r) < 1.0:
+            if _within_1px(x[k] - ux, y[k] - uy, r):
                 cnt += 1
         if cnt > best:
             best, bx, by, br = cnt, ux, uy, r
     if best < 0:
         return 1, 0.0, 0.0, 0.0, 0.0, inl
     for k in range(n):
-        inl[k] = abs(math.hypot(x[k] - bx, y[k] - by) - br) < 1.0
+        inl[k] = _within_1px(x[k] - bx, y[k] - by, br)
     for _ in range(2):
         if inl.sum() < 6:
             break
@@ -937,7 +956,7 @@ def _ransac_circle(P, idx, amin, amax):  # pragma: no cover - compiled
         if rr < 0:
             break
         for k in range(n):
-            inl[k] = abs(math.hypot(x[k] - c0, y[k] - c1) - rr) < 1.0
+            inl[k] = _within_1px(x[k] - c0, y[k] - c1, rr)
     m = inl.sum()
     frac = m / n
     if m < 6:
@@ -1099,6 +1118,12 @@ def _lit_start(patch, cx, cy, r, r_lit):  # pragma: no cover - compiled
     return cx - k * mx, cy - k * my
 
 
+# the shaded-disc fit's convergence: a step of the geometry on the rim band under this,
+# px (the step is taken: Gauss-Newton's next one is far smaller; 0.01 took ~0.6 pass
+# more a window for 0.0005 px of centre RMS on white on grey)
+_SHADED_TOL = 0.03
+
+
 @numba.njit(cache=True)
 def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
@@ -1118,7 +1143,9 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     the limb's shading next to it and the plate beyond, where the model's derivatives
     with respect to the centre are large) and, for the shading, the band's inside on
     the stride-2 grid only (weight 4; each row's inside columns are stepped over
-    without evaluating them), until it moves by less than 0.01 px.  The
+    without evaluating them), until it moves by less than ``_SHADED_TOL`` (0.03 px).
+    The starting plate and ambient levels are the means of the stride-2 grid's pixels
+    beyond ``r + 1.5`` (within ``r + reach``) and within ``r - 1.5``.  The
     robust scale is 1.2533 times the mean absolute residual below 3 scales of the
     pass (a Gaussian's sigma), summed in the pass.
 
@@ -1136,8 +1163,10 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     j0 = max(int(cx - r - reach - 2), 0)
     j1 = min(int(cx + r + reach + 3), w)
     sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
-    for i in range(i0, i1):  # the box holds every pixel within r + reach
-        for j in range(j0, j1):
+    # the starting levels from the box's stride-2 grid (the box holds every pixel
+    # within r + reach): the fit moves them
+    for i in range(i0, i1, 2):
+        for j in range(j0, j1, 2):
             # rho = hypot(j - cx, i - cy), compared exactly without computing it
             dx, dy = j - cx, i - cy
             d2 = dx * dx + dy * dy
@@ -1291,7 +1320,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         th += step
         if stride == 2 and big < 0.05:
             stride = 1
-        elif it > 0 and big < 0.01:  # px; the weights' changes leave a ~3e-3 px cycle
+        elif it > 0 and big < _SHADED_TOL:
             converged = True
             break
         sig = max(1.2533 * sabs / max(nabs, 1), 0.5)  # the next pass's scale
@@ -1444,9 +1473,11 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
     outline ``cnt`` (n, 1, 2) off the window's edge, its polygon moments (OpenCV's
     ``cv2.moments`` of a contour, the same arithmetic), a round outline
     (:func:`_ellipse_spread` at most ``max_spread``) of an accepted size, then
-    :func:`_edge_fit_nb` on ``patch`` (the map).  Returns (ok, cx, cy, r, expected
-    radius), patch px; ok False when any of it does not hold (the caller takes the
-    general path)."""
+    :func:`_edge_fit_nb` on ``patch`` (the map).  Returns (status, cx, cy, r, expected
+    radius), patch px: status 0 when all of it holds; 2 when the outline is not round
+    (spread above ``max_spread``) and not larger than ``amax`` (``_blob`` then fits a
+    circle to its outline: :func:`_partial_nb`); 1 in every other case (the caller
+    takes the general path)."""
     h, w = patch.shape
     n = cnt.shape[0]
     xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
@@ -1454,24 +1485,26 @@ def _clean_fit(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last, amin, amax,
         xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
         ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
     if xmin <= 0 or ymin <= 0 or xmax + 1 >= w or ymax + 1 >= h:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     m00, m10, m01, mu20, mu11, mu02 = _contour_moments(cnt)
     area = m00
     if area < 3:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     cx, cy = m10 / area, m01 / area
     cxx, cyy, cxy = mu20 / area, mu02 / area, mu11 / area
     det = cxx * cyy - cxy * cxy
     if det <= 0:
-        return False, 0.0, 0.0, 0.0, 0.0
+        return 1, 0.0, 0.0, 0.0, 0.0
     r_eq = 2.0 * det**0.25 + 0.5
-    if not (_ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_spread
-            and amin <= r_eq <= amax):
-        return False, 0.0, 0.0, 0.0, 0.0
+    if not _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_spread:
+        # not round (a marker or another blob touching the ball): _blob's partial fit
+        return (1 if r_eq > amax else 2), 0.0, 0.0, 0.0, 0.0
+    if not amin <= r_eq <= amax:
+        return 1, 0.0, 0.0, 0.0, 0.0
     u, v, rr, ne, r_exp = _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last)
     if ne < 12 or not amin <= rr <= amax:
-        return False, 0.0, 0.0, 0.0, 0.0
-    return True, u, v, rr, r_exp
+        return 1, 0.0, 0.0, 0.0, 0.0
+    return 0, u, v, rr, r_exp
 
 
 _NO_GRID = np.full((1, 1, 1), np.nan)
@@ -1671,8 +1704,12 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
     ``BallDetector._partial`` (RANSAC triples ``ransac[n]`` for n outline points).
     ``prm``: min_d2, min_contrast, amin, amax, max_spread, min_inlier_fraction.
     Returns (status, u, v, radius, size ratio, partial, contrast, Otsu level, pixels
-    above it, their sum): status 0 found (u, v full px), 1 for every other case, which
-    the general path takes on ``bm``."""
+    above it, their sum): status 0 found (u, v full px); 2 when the outline is cut by
+    the window's edge, not the sensor's (``_blob``'s "blob cut by the window edge",
+    u, v the outline's centroid, full px); 1 for every other case, which the general
+    path takes on ``bm``.  An outline off the window's edge that is not round but not
+    too large (a marker touching the ball) takes ``_blob``'s circle fit to all its
+    points (:func:`_partial_nb`)."""
     min_d2, min_contrast, amin, amax, max_spread, min_frac = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5])
     nan = np.nan
@@ -1690,7 +1727,14 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
     if xmin > 0 and ymin > 0 and xmax + 1 < w and ymax + 1 < h:  # a clean outline
         ok, cu, cv, rr, r_exp = _clean_fit(bm, cnt, gx0, gy0, rgrid, wgrid, gu_last,
                                            gv_last, amin, amax, max_spread)
-        if not ok:
+        if ok == 2:  # not round: the circle fit to the whole outline (_blob's _partial)
+            st, fu, fv, rr = _partial_nb(bm, cnt, np.ones(n, np.bool_), n, gx0, gy0, wgrid,
+                                         gu_last, gv_last, amin, amax, min_frac, ransac)
+            if st != 0:
+                return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale),
+                    True, contrast, level, nfg, sfg)
+        if ok != 0:
             return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
         ratio = rr / (r_exp * scale) if (scale > 0 and math.isfinite(r_exp)) else nan
         fu, fv = cu + gx0, cv + gy0
@@ -1715,8 +1759,9 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
         fu, fv = u + gx0, v + gy0
         return (0, fu, fv, r2, _sized_nb(fu, fv, r2, rgrid, gu_last, gv_last, scale), False,
                 contrast, level, nfg, sfg)
-    # the outline touches the window: only where that is the sensor's edge (else the
-    # general path: the window was misplaced)
+    # the outline touches the window: the fit of its points off the sensor's edge where
+    # only that edge cuts it; elsewhere the window was misplaced (_blob: "blob cut by
+    # the window edge", status 2, the outline's centroid, to be looked at again there)
     usable = np.ones(n, np.bool_)
     m = 0
     for k in range(n):
@@ -1725,30 +1770,48 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
         edge = ((at_l and gx0 <= sensor[0]) or (at_t and gy0 <= sensor[1])
                 or (at_r and gx0 + w >= sensor[2]) or (at_b and gy0 + h >= sensor[3]))
         if (at_l or at_t or at_r or at_b) and not edge:
-            return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            a00, a10, a01 = _contour_moments(cnt)[:3]
+            if a00 <= 0 or (xmax - xmin + 1 >= w - 1 and ymax - ymin + 1 >= h - 1):
+                return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+            return 2, a10 / a00 + gx0, a01 / a00 + gy0, nan, nan, False, contrast, level, \
+                nfg, sfg
         usable[k] = not edge
         m += not edge
-    if m < 12 or m >= ransac.shape[0]:
+    st, fu, fv, rr = _partial_nb(bm, cnt, usable, m, gx0, gy0, wgrid, gu_last, gv_last,
+                                 amin, amax, min_frac, ransac)
+    if st != 0:
         return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+    return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
+            contrast, level, nfg, sfg)
+
+
+@numba.njit(cache=True, nogil=True)
+def _partial_nb(bm, cnt, usable, m, gx0, gy0, wgrid, gu_last, gv_last, amin, amax, min_frac,
+                ransac):  # pragma: no cover - compiled
+    """``BallDetector._partial`` in one call on the ``m`` outline points ``cnt[usable]``:
+    the RANSAC circle (triples ``ransac[m]``), refined on sub-pixel edge points of the
+    map ``bm`` in whitened coordinates.  Returns (status, u, v, r), full px: status 0
+    found, 1 when ``_partial`` would not find it (or ``m`` is beyond the table)."""
+    nan = np.nan
+    if m < 12 or m >= ransac.shape[0]:
+        return 1, nan, nan, nan
     P = np.empty((m, 2))
     k2 = 0
-    for k in range(n):
+    for k in range(cnt.shape[0]):
         if usable[k]:
             P[k2, 0], P[k2, 1] = cnt[k, 0, 0], cnt[k, 0, 1]
             k2 += 1
     status, cx, cy, rr, frac, inl = _ransac_circle(P, ransac[m], amin, amax)
     if status != 0 or frac < min_frac:
-        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
+        return 1, nan, nan, nan
     rr += 0.5  # outline pixel centres lie ~0.5 px inside the edge
     Wh = _whitener_nb(wgrid, gu_last, gv_last, cx + gx0, cy + gy0)
     u, v, r2, ne = _edge_circle(bm, P[inl], cx, cy, rr, Wh)
     if ne >= 12:
         cx, cy, rr = u, v, r2
     if not amin <= rr <= amax:
-        return 1, nan, nan, nan, nan, False, contrast, level, nfg, sfg
-    fu, fv = cx + gx0, cy + gy0
-    return (0, fu, fv, rr, _sized_nb(fu, fv, rr, rgrid, gu_last, gv_last, scale), True,
-            contrast, level, nfg, sfg)
+        return 1, nan, nan, nan
+    return 0, cx + gx0, cy + gy0, rr
 
 
 @functools.lru_cache(maxsize=1)
@@ -1910,6 +1973,17 @@ def _ball_map(px, out, min_d2):  # pragma: no cover - compiled
     for ch in range(nch):
         col[ch] -= bg[ch]
     k = 100.0 / dd
+    if nch == 3:  # the general loop below with the colours as scalars (the same order)
+        b0, b1, b2 = bg[0], bg[1], bg[2]
+        c0, c1, c2 = col[0], col[1], col[2]
+        for i in range(h):
+            for j in range(w):
+                x = 0.0 + (px[i, j, 0] - b0) * c0
+                x += (px[i, j, 1] - b1) * c1
+                x += (px[i, j, 2] - b2) * c2
+                x = math.floor(100.0 + x * k + 0.5)
+                out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+        return math.sqrt(dd)
     for i in range(h):
         for j in range(w):
             x = 0.0
