@@ -278,6 +278,26 @@ def test_batch_work_keeps_no_state_of_the_rollouts():
     np.testing.assert_array_equal(used, fresh)
 
 
+def test_batch_work_is_aligned_and_alignment_changes_no_result():
+    # batch_work starts on a cache line (the lanes' vector loads); a work array that does
+    # not (as numpy's own large arrays, 16 bytes into a page) gives the same bits
+    p, tab = _kernel(FULL)
+    rng = np.random.default_rng(14)
+    n = 3 * kn.LANES + 5
+    states = _mixed_states(FULL, rng, n)
+    volts = rng.uniform(-6.0, 6.0, (n, 2))
+    work = kn.batch_work(n)
+    assert work.ctypes.data % kn.WORK_ALIGN == 0 and np.all(work == -1.0)
+    raw = np.full(work.size + 8, -1.0)
+    k = next(i for i in range(8) if (raw.ctypes.data + 8 * i) % kn.WORK_ALIGN == 16)
+    odd = raw[k:k + work.size].reshape(work.shape)
+    aligned, shifted = states.copy(), states.copy()
+    kn.batch_steps(p, tab, aligned, volts, 7, FULL.physics_dt, work)
+    kn.batch_steps(p, tab, shifted, volts, 7, FULL.physics_dt, odd)
+    np.testing.assert_array_equal(aligned, shifted)
+    assert not np.array_equal(aligned, states)
+
+
 # ---- readings, vectorisation, errors ---------------------------------------------------------
 def test_plant_output_equals_the_plants_readings():
     rng = np.random.default_rng(9)

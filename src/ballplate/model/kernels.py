@@ -829,7 +829,9 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
 # applied to the coefficients when they are copied, not to the values at every stage),
 # and g sin(static_tilt) is computed once per block: 4-6 % fewer CPU s a step (1000
 # rollouts, interleaved with the previous kernel in one process, one core), the states
-# the same to round-off (the test's BATCH_TOL).
+# the same to round-off (the test's BATCH_TOL).  The backlash logic is selects also where
+# there is no play (no branch on it in the axis loop), and the work array starts on a cache
+# line (WORK_ALIGN: 8-10 % by itself).
 # Inlined helpers take scalars and tuples (an array argument would bring reference
 # counting into the loop, which stops the vectoriser).
 LANES = 16
@@ -927,22 +929,23 @@ def _lane_axis(csn, ccs, cf1, cf2, cg, chh, tmin, invh, ncell, v, tm0, wm0, tc0,
     i0, u, u2, u4 = _lane_cell(tc0, tmin, invh, ncell)
     f1 = _poly(cf1, u, u2, u4)
     f2 = _poly(cf2, u, u2, u4)
-    engaged = True
-    if bl > 0.0:
-        jl = jp * f1 * f1
-        gap = tm0 - tc0
-        close = mode == 0.0 and (gap >= 0.5 * bl or gap <= -0.5 * bl)
-        side = 1.0 if gap > 0.0 else -1.0
-        rj = 1.0 / (jm + jl)
-        w = (jm * wm0 + jl * wc0) * rj
-        mode = side if close else mode
-        wm0 = w if close else wm0
-        wc0 = w if close else wc0
-        tm0 = tc0 + mode * 0.5 * bl if close else tm0
-        cent = jp * f1 * f2 * wc0 * wc0
-        contact = jl * (kt * v - kb * wm0 - cent) * rj + cent
-        mode = 0.0 if (mode != 0.0 and mode * contact < 0.0) else mode
-        engaged = mode != 0.0
+    # the backlash logic as selects also where there is no play (``has`` False: every
+    # select keeps its input), so that the loop has no branch
+    has = bl > 0.0
+    jl = jp * f1 * f1
+    gap = tm0 - tc0
+    close = has and mode == 0.0 and (gap >= 0.5 * bl or gap <= -0.5 * bl)
+    side = 1.0 if gap > 0.0 else -1.0
+    rj = 1.0 / (jm + jl)
+    w = (jm * wm0 + jl * wc0) * rj
+    mode = side if close else mode
+    wm0 = w if close else wm0
+    wc0 = w if close else wc0
+    tm0 = tc0 + mode * 0.5 * bl if close else tm0
+    cent = jp * f1 * f2 * wc0 * wc0
+    contact = jl * (kt * v - kb * wm0 - cent) * rj + cent
+    mode = 0.0 if (has and mode != 0.0 and mode * contact < 0.0) else mode
+    engaged = not has or mode != 0.0
     cq = _pick(cg, chh, engaged)
     d1, e1, s1, c1, r1, a1, o1 = _lane_stage(cf1, cf2, cq, csn, ccs, i0, tc0, tmin, invh,
                                              ncell, v, wm0, wc0, engaged, kt, kb, ijm, jp)
@@ -979,12 +982,13 @@ def _lane_axis(csn, ccs, cf1, cf2, cg, chh, tmin, invh, ncell, v, tm0, wm0, tc0,
     wc = wc0 + h6 * sum_wc
     off = o1 or o2 or o3 or o4
     wm = wc if engaged else wm
-    tm = (tc + mode * 0.5 * bl if bl > 0.0 else tc) if engaged else tm
+    # tc + mode * 0.5 * bl is tc where there is no play (bl = 0): no branch on bl
+    tm = tc + mode * 0.5 * bl if engaged else tm
     # mechanical tilt stops (inelastic), in crank angle
     stop = tc > hi or tc < lo
     tc = (hi if tc > hi else lo) if stop else tc
     wc = 0.0 if stop else wc
-    tm = (tc + mode * 0.5 * bl if bl > 0.0 else tc) if (stop and engaged) else tm
+    tm = tc + mode * 0.5 * bl if (stop and engaged) else tm
     wm = 0.0 if (stop and engaged) else wm
     # the play closed during the step: impact now
     impact = not engaged and (tm - tc >= 0.5 * bl or tm - tc <= -0.5 * bl)
@@ -1228,18 +1232,36 @@ def _lanes_block(p, tab, tf, states, volts, n, dt, r0, buf):  # pragma: no cover
             states[r0 + j, k] = buf[k * L + j]
 
 
+WORK_ALIGN = 64
+"""Byte alignment of :func:`batch_work`'s array: a cache line, the size of an AVX-512 vector.
+
+Every field of a block is then a whole number of vectors on cache-line boundaries.  numpy's
+own large arrays start 16 bytes into a page (glibc's ``mmap`` chunks), so every vector load
+of the lanes crossed two cache lines: the aligned work array was 8-10 % faster (1000
+rollouts, CPU time, the same kernel interleaved with offsets 0, 16 and 32 bytes)."""
+
+
 def batch_work(n: int) -> np.ndarray:
-    """A work array for :func:`batch_steps` of ``n`` rollouts: ``(blocks, _N_FIELDS * LANES)``.
+    """A work array for :func:`batch_steps` of ``n`` rollouts: ``(blocks, _N_FIELDS * LANES)``,
+    its first element on a :data:`WORK_ALIGN` boundary.
 
     It holds no state of the rollouts, only the blocks' scratch fields and the linkage
     coefficients they last used (for one table: give each table its own work array).
 
     Examples
     --------
-    >>> batch_work(100).shape[0] == -(-100 // LANES)
-    True
+    >>> w = batch_work(100)
+    >>> w.shape[0] == -(-100 // LANES), w.ctypes.data % WORK_ALIGN
+    (True, 0)
     """
-    return np.full((-(-n // LANES), _N_FIELDS * LANES), -1.0)
+    shape = (-(-n // LANES), _N_FIELDS * LANES)
+    size = shape[0] * shape[1]
+    pad = WORK_ALIGN // 8
+    raw = np.empty(size + pad)
+    start = (-raw.ctypes.data % WORK_ALIGN) // 8  # float64 start 8-byte aligned
+    work = raw[start:start + size].reshape(shape)
+    work[...] = -1.0
+    return work
 
 
 @_jit
