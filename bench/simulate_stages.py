@@ -18,8 +18,12 @@ then the other imports (OpenCV, SciPy) and the plan (the LQR design's step respo
 view check, the calibration from its disk cache: a few ms each once numba is up); the end
 is mostly the three plots (matplotlib's import ~0.3 s, drawing and writing the PNGs ~0.5
 s, re-reading ``log.csv`` for them ~0.1 s) and the metrics (``step_metrics`` reads the log
-too).  Run as
-``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log]`` (not part
+too).  ``PYTHONDONTWRITEBYTECODE=1`` (the package's modules compiled from source at every
+start; the installed libraries keep their own ``.pyc``) costs ~0.05-0.1 s of CPU a start:
+``simulate --duration 2``, 4 runs each way interleaved, load 9, 1.81-2.16 s against
+1.71-2.19 s with a warm ``PYTHONPYCACHEPREFIX``.  Run as
+``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log] [--plots
+RUN_DIR]`` (not part
 of ``make bench``: it wraps the package's functions in its own process).
 
 ``--kernels`` also lists every compiled (numba) function the run loads, in the order of
@@ -34,6 +38,14 @@ registries, LLVM, and its BLAS check, which imports SciPy's linear algebra).
 60 s), its stages (:data:`FAST_STAGES`) timed in the thread's CPU time
 (``time.thread_time``, steadier under load than the wall clock; each timer costs ~0.3-1
 us a call, printed as ``timer (per call)`` and not taken off the figures), in us per frame.
+
+``--plots RUN_DIR``: the end's plots alone, on a copy of a run folder's ``log.csv`` (e.g.
+of ``ballplate simulate --duration 600 --out RUN_DIR``): matplotlib's import, then
+``plot_run`` 3 times, split into ``tight_layout``, ``savefig`` (the drawing and the PNG)
+and the rest, CPU time.  Measured on a 600 s run (30,000 rows, drawn from every 6th), load
+10: import 0.41 s, plot_run 0.56-0.64 s (tight_layout 0.12-0.20, savefig 0.32-0.33, the
+rest 0.11; the log's columns re-read alone 0.05); the PNG's compression is not where the
+time goes (zlib level 1 or 3 instead of 6: the same pixels, 0.33 / 0.29 s against 0.31 s).
 
 ``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
 rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
@@ -314,6 +326,61 @@ def log_rows(duration: float = 60.0, repeats: int = 7) -> None:
           "the per-row write to the operating system included)")
 
 
+def plot_phases(run_dir: str, repeats: int = 3) -> None:
+    """The end's plots of a run folder, phase by phase, in CPU time (see ``--plots``)."""
+    import statistics
+
+    pin_one_core()
+    c = time.process_time()
+    import matplotlib.backends.backend_agg  # noqa: F401 - the import timed
+    from matplotlib.figure import Figure  # noqa: F401
+    c_mpl = time.process_time() - c
+    import ballplate.plots as plots
+    from ballplate.results import RunResult
+
+    src = Path(run_dir)
+    tmp = Path(tempfile.mkdtemp())
+    acc: dict[str, list[float]] = {"read": [], "tight_layout": [], "savefig": [], "all": []}
+    save = plots._save
+
+    def timed_save(fig, path, times):
+        t = time.process_time()
+        fig.tight_layout()
+        times[0] += time.process_time() - t
+        t = time.process_time()
+        fig.savefig(path, dpi=110)
+        times[1] += time.process_time() - t
+        return path
+
+    try:
+        for name in ("log.csv", "config.toml", "summary.json"):
+            if (src / name).exists():
+                shutil.copy(src / name, tmp / name)
+        rows = len(RunResult.from_run_dir(tmp))
+        for _ in range(repeats):
+            t = time.process_time()
+            res = RunResult.from_run_dir(tmp)
+            res.read(list(res.names), every=max(1, -(-len(res) // 5000)))
+            acc["read"].append(time.process_time() - t)
+            times = [0.0, 0.0]
+            plots._save = lambda fig, path, times=times: timed_save(fig, path, times)
+            t = time.process_time()
+            plots.plot_run(tmp)
+            acc["all"].append(time.process_time() - t)
+            acc["tight_layout"].append(times[0])
+            acc["savefig"].append(times[1])
+    finally:
+        plots._save = save
+        shutil.rmtree(tmp, ignore_errors=True)
+    med = {k: statistics.median(v) for k, v in acc.items()}
+    print(f"plots of {src} ({rows} rows), one core, load {os.getloadavg()[0]:.1f}, CPU s "
+          f"(median of {repeats}): matplotlib's import {c_mpl:.3f} (once); plot_run "
+          f"{med['all']:.3f}: tight_layout {med['tight_layout']:.3f}, savefig (draw + PNG) "
+          f"{med['savefig']:.3f}, the rest (the log re-read, the figures) "
+          f"{med['all'] - med['tight_layout'] - med['savefig']:.3f}; the log's columns "
+          f"re-read alone {med['read']:.3f}")
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -325,8 +392,12 @@ if __name__ == "__main__":
                     help="RunRecorder.write alone, us of CPU a row (default 60 s of rows)")
     ap.add_argument("--kernels", action="store_true",
                     help="also list the compiled functions loaded, with each load's time")
+    ap.add_argument("--plots", metavar="RUN_DIR",
+                    help="the end's plots of this run folder alone, phase by phase, CPU s")
     args = ap.parse_args()
-    if args.log:
+    if args.plots:
+        plot_phases(args.plots)
+    elif args.log:
         log_rows(60.0 if args.duration is None else args.duration)
     elif args.fast:
         fast(60.0 if args.duration is None else args.duration)
