@@ -504,7 +504,8 @@ def test_the_compiled_subsample_and_blobs_are_opencvs():
 def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """The shaded-disc fit written plainly (divisions, the dense Jacobian accumulation,
     every pixel of the window tested for the stage's set: the disc at stride 2, then
-    the rim band ``rho >= r - 3`` and its inside at stride 2; the starting levels from
+    the rim band ``rho >= r - 2`` and its inside at stride 2, from the first step
+    under 0.5 px; the starting levels from
     the stride-2 grid; the scale from the residuals by numpy; converged at a step under
     0.03 px), the reference of ``detect._shaded_disc``."""
     h, w = patch.shape
@@ -549,7 +550,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
                 if rho >= r + reach:
                     continue
                 wsub = stride * stride
-                if stride == 1 and rho < r - 3.0:  # inside the rim band: 1 in 4, weight 4
+                if stride == 1 and rho < r - 2.0:  # inside the rim band: 1 in 4, weight 4
                     if (i - i0) % 2 or (j - j0) % 2:
                         continue
                     wsub = 4
@@ -610,7 +611,7 @@ def _shaded_disc_reference(patch, cx, cy, r, Wh, reach):  # pragma: no cover - c
         if big > 1.0:
             step *= 1.0 / big
         th += step
-        if stride == 2 and big < 0.05:
+        if stride == 2 and big < 0.5:
             stride = 1
         elif it > 0 and big < 0.03:
             converged = True

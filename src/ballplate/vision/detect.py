@@ -1122,6 +1122,13 @@ def _lit_start(patch, cx, cy, r, r_lit):  # pragma: no cover - compiled
 # px (the step is taken: Gauss-Newton's next one is far smaller; 0.01 took ~0.6 pass
 # more a window for 0.0005 px of centre RMS on white on grey)
 _SHADED_TOL = 0.03
+# the stride-2 stage ends at a step of the geometry under this, px: the rim band (its
+# inner edge _SHADED_BAND px inside the radius) then still holds the edge's ramp
+# (bench: from the lit-part start one stride-2 pass, not ~2, for the same centres)
+_SHADED_SWITCH = 0.5
+# the rim band's depth inside the radius, px: the edge's ramp (rho in r +- 0.5) and the
+# limb's shading next to it (r - 3 cost ~10 % more a pass for 0.0003 px of RMS)
+_SHADED_BAND = 2.0
 
 
 @numba.njit(cache=True)
@@ -1139,7 +1146,8 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     ``(theta, converged)``, theta = (cx, cy, r, bg, amb, gx, gy, gz), patch px.
 
     Every 4th pixel (stride 2, weight 4) until the geometry moves by less than
-    0.05 px a pass, then every pixel of the rim band ``rho >= r - 3`` (the edge's ramp,
+    ``_SHADED_SWITCH`` (0.5 px) a pass, then every pixel of the rim band
+    ``rho >= r - _SHADED_BAND`` (``r - 2``; the edge's ramp,
     the limb's shading next to it and the plate beyond, where the model's derivatives
     with respect to the centre are large) and, for the shading, the band's inside on
     the stride-2 grid only (weight 4; each row's inside columns are stepped over
@@ -1197,7 +1205,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         n = 0
         sabs, nabs = 0.0, 0  # the absolute residuals below 3 scales: the next scale
         lim_abs = 3.0 * sig
-        r_in = r - 3.0 if stride == 1 else -1.0  # the rim band's inner radius
+        r_in = r - _SHADED_BAND if stride == 1 else -1.0  # the rim band's inner radius
         hole = (r_in / s_hi) ** 2 if r_in > 0.0 else -1.0
         # per pass: the divisions as reciprocals, the whitener as scalars
         w00, w01, w10, w11 = Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1]
@@ -1318,7 +1326,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         if big > 1.0:  # at most 1 px per step in the geometry
             step *= 1.0 / big
         th += step
-        if stride == 2 and big < 0.05:
+        if stride == 2 and big < _SHADED_SWITCH:
             stride = 1
         elif it > 0 and big < _SHADED_TOL:
             converged = True
