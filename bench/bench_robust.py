@@ -25,10 +25,16 @@ issue's targets (default controller: 0.3 mm, 1.5 s, 5 %, none lost; PID: < 1 mm)
         [--keep DIR]     # DIR/default, DIR/pid: the sweeps' folders (tables, plots) kept
         [--seed N]       # the sweep's seed (default 0): another 200 plants, the same
                          # identified rig and tune -- plants no choice of the grid was made on
+        [--tuned FILE]   # the tuned gains: read from FILE if it exists (identify and tune
+                         # skipped), else tuned and written there (JSON, the rig file's
+                         # [controller.*] tables); the tune depends only on the identified
+                         # rig (SEED) and the code, not on --seed, so the sweeps of several
+                         # seeds can share one
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -38,6 +44,7 @@ import time
 from _table import print_table
 
 from ballplate.control.design import design_inner_pid
+from ballplate.control.registry import GainOverrides
 from ballplate.identify import identify, random_truth
 from ballplate.model.params import RigParams
 from ballplate.rig.simulated import SimulatedRig
@@ -64,12 +71,39 @@ def _worst(rows, key):
     return max(vals)
 
 
+def _identify_and_tune(belief: RigParams, workers: int, vision: bool):
+    """Steps 1 and 2: the identified rig (``identify --json``'s object), the tuned gains, a note."""
+    truth = belief.with_values(random_truth(SEED), source=f"random_truth({SEED})")
+    t0 = time.perf_counter()
+    design = design_inner_pid(belief)
+    rig = SimulatedRig.mismatched(belief, truth, seed=SEED, inner_design=design)
+    ident = identify(rig, rig, belief, inner_design=design)
+    ident_json = ident.to_json()
+    known, _ = identified_uncertainty(ident_json, belief, "identify")
+    t_id = time.perf_counter() - t0
+    print(f"identified in {t_id:.0f} s: latency {known.camera.latency * 1e3:.1f} ms "
+          f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
+          f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
+    t0 = time.perf_counter()
+    tuned = tune(known, samples=8, corners=8, workers=workers, vision=vision)
+    note = (f"tuned in {time.perf_counter() - t0:.0f} s: "
+            + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"
+                        for t in tuned))
+    print(note, flush=True)
+    return ident_json, merged_gains(tuned), note
+
+
 def main() -> None:
     argv = sys.argv[1:]
     keep = None
     if "--keep" in argv:
         j = argv.index("--keep")
         keep = argv[j + 1]
+        argv = argv[:j] + argv[j + 2:]
+    tuned_path = None
+    if "--tuned" in argv:
+        j = argv.index("--tuned")
+        tuned_path = argv[j + 1]
         argv = argv[:j] + argv[j + 2:]
     sweep_seed = 0
     if "--seed" in argv:
@@ -82,22 +116,19 @@ def main() -> None:
     samples = int(args[0]) if len(args) > 0 else 200
     workers = int(args[1]) if len(args) > 1 else min(2, os.cpu_count() or 1)
     belief = RigParams()
-    truth = belief.with_values(random_truth(SEED), source=f"random_truth({SEED})")
-    t0 = time.perf_counter()
-    design = design_inner_pid(belief)
-    rig = SimulatedRig.mismatched(belief, truth, seed=SEED, inner_design=design)
-    ident = identify(rig, rig, belief, inner_design=design)
-    known, _ = identified_uncertainty(ident.to_json(), belief, "identify")
-    t_id = time.perf_counter() - t0
-    print(f"identified in {t_id:.0f} s: latency {known.camera.latency * 1e3:.1f} ms "
-          f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
-          f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
-    t0 = time.perf_counter()
-    tuned = tune(known, samples=8, corners=8, workers=workers, vision=vision)
-    gains = merged_gains(tuned)
-    print(f"tuned in {time.perf_counter() - t0:.0f} s: "
-          + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"
-                      for t in tuned), flush=True)
+    if tuned_path is not None and os.path.exists(tuned_path):
+        with open(tuned_path, encoding="utf-8") as f:
+            saved = json.load(f)
+        ident_json = saved["identified"]
+        gains = GainOverrides.from_dict(saved["gains"], source=tuned_path)
+        print(f"identified and tuned before: {tuned_path} ({saved['tuned']})", flush=True)
+    else:
+        ident_json, gains, note = _identify_and_tune(belief, workers, vision)
+        if tuned_path is not None:
+            with open(tuned_path, "w", encoding="utf-8") as f:
+                json.dump({"identified": ident_json, "gains": gains.to_dict(), "tuned": note},
+                          f, indent=1)
+    known, _ = identified_uncertainty(ident_json, belief, "identify")
     rows_out = []
     for controller in ("default", "pid"):
         spec = spec_from_dict({"sweep": {"controller": controller, "samples": samples,

@@ -18,7 +18,8 @@ Each controller has a few tuning knobs, searched on a small grid around its desi
   tune x 0.7, 1, 1.4 for both), the tilt
   command's (``input``, x 1, 2: a stiffer loop, less overshoot on a slow ball and a
   late camera, at the price of more noise in the command) and the step's minimum-jerk
-  time (``step_time``, x 1, 1.1: less overshoot on a slow ball, a slower arrival).
+  time (``step_time``, x 1, 1.1, 1.2; a fast-path tune x 1, 1.1: less overshoot on a
+  slow ball, a slower arrival).
 
 Every candidate runs the same sampled plants (common random numbers: sample ``i``'s
 plant and seed depend only on ``(seed, i)``), and ``corners`` plants at corners of
@@ -72,7 +73,7 @@ TARGETS = {"pid": (1.0, 3.0, 10.0), "lqr": (0.3, 1.5, 5.0)}
 
 PID_GRID = {"omega": (0.85, 1.0, 1.15), "alpha": (0.3, 0.45, 0.6)}
 LQR_GRID = {"pos": (1.0, 1.4), "integral": (0.7, 1.0, 1.4), "input": (1.0, 2.0),
-            "step_time": (1.0, 1.1)}
+            "step_time": (1.0, 1.1, 1.2)}
 """Factors on :class:`~ballplate.control.lqr.LQRWeights`' scales and on the step's
 minimum-jerk time (``step_time``, the ``[controller.lqr]`` key; 1 s by design).  ``input``
 x2 (a cheaper tilt command, a stiffer loop) takes the overshoot of a hollow ball at 70-80 ms
@@ -81,13 +82,19 @@ path's 0.25 mm noise it costs 0.84 mm (docs/robust.md).  ``step_time`` x1.1 asks
 slower or later than believed for 17 % less acceleration: on the 24 worst plants of the
 camera-in-the-loop sweep (with the rest low-pass's dwell) the worst overshoot fell from
 5.5 to 4.1 %, the settling of the quickest plants rising from 1.08 to at most 1.28 s
-(docs/robust.md, "The rest low-pass waits").  ``pos`` x0.7 is left out of this grid (a
+(docs/robust.md, "The rest low-pass waits").  ``step_time`` x1.2 (assumption: the late
+hollow balls, 68-80 ms believed 57, are the tail of every 200-plant set with the 1.1 s
+step, 4.0-5.2 % of overshoot, and 16 tune plants cannot tell 1.1 from 1.2 s without it
+in the grid): on the 24 worst plants of the seed 2 sweep it took the worst overshoot from
+5.23 to 3.82 % (with the integral x0.7 the tune then chooses), the worst settling from 1.24
+to 1.32 s (docs/robust.md, "The late hollow tail").  ``pos`` x0.7 is left out of this grid (a
 camera-in-the-loop tune's): with ``input`` x2 and the 1.1 s step it won on 16 plants
 (score 0.94) and failed on 22 of the 200 (solid balls at 20-31 ms: the stiffer loop
 swings under the rest low-pass, settling in up to 4.6 s, 6.6 % overshoot), where
 ``pos`` x1 with the same other knobs met every target on those plants."""
-LQR_GRID_FAST = {**LQR_GRID, "pos": (0.7, 1.0, 1.4), "input": (1.0,)}
-"""The LQR grid a fast-path tune searches by default: without ``input`` x2.  Chosen on 16
+LQR_GRID_FAST = {**LQR_GRID, "pos": (0.7, 1.0, 1.4), "input": (1.0,), "step_time": (1.0, 1.1)}
+"""The LQR grid a fast-path tune searches by default: without ``input`` x2 (and without
+``step_time`` x1.2, which was measured only with the camera in the loop).  Chosen on 16
 fast-path plants it failed on 200 (27.6 % overshoot, a plant that never settles,
 docs/robust.md): the fast path's assumed noise, 50x the simulated camera's, is not a
 basis for a stiffer loop.  Tune with ``vision`` to search it."""

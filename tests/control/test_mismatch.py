@@ -169,6 +169,28 @@ def test_a_longer_lqr_step_overshoots_less_on_a_slow_late_ball():
         assert longer["overshoot_pct"] < 4.0 and longer["settling_s"] <= one["settling_s"] + 0.1
 
 
+def test_a_1_2_s_lqr_step_overshoots_less_on_the_late_hollow_tail():
+    """A hollow ball (2/3, believed 0.49), the camera at 72 ms believed 57, rolling
+    resistance x0.4, static tilt x2.9, motor gains +3.7 / +4.2 % (sample 86 of the sweep's
+    seed 2, its worst plant at 1.1 s), camera in the loop, the gains ``tune`` chooses with
+    the 1.2 s step in its grid (integral x0.7, input x2): a step over 1.2 s instead of
+    1.1 s overshoots less on the two shorter moves (measured, seeds 0-2, integral x0.7
+    and x1.4: 2.7-3.6 % -> 1.7-2.0 %) at the price of at most 0.1 s of settling."""
+    from ballplate.control.registry import GainOverrides
+    from ballplate.sweep import run_case
+
+    truth = _id_truth(0.072, 0.6666666, 0.4, 2.92, [0.037, 0.042])
+    for target in MOVES[1:]:
+        runs = [run_case(truth, _ID_BELIEF, "lqr", (0, 0), target, 4.0, seed=0, vision=True,
+                         gains=GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": t}}))
+                for t in (1.1, 1.2)]
+        short, longer = runs
+        assert not short["failure"] and not longer["failure"]
+        assert longer["overshoot_pct"] < short["overshoot_pct"] - 0.5, (target, runs)
+        assert longer["overshoot_pct"] < 2.5 and longer["settling_s"] <= short["settling_s"] + 0.15
+        assert longer["final_error_mm"] < 0.3
+
+
 def test_the_latency_bank_converges_in_time_for_an_early_camera(monkeypatch):
     """A solid ball, the camera at 20 ms believed 57, friction x2.5, stiction x2.4, motor
     gains -8 / +3 % (sample 57 of the sweep's seed 1), camera in the loop, the shortest

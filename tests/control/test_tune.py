@@ -317,14 +317,16 @@ def test_a_fast_path_tune_does_not_search_the_stiffer_input(monkeypatch, vision,
 
 
 def test_the_lqr_grid_searches_the_step_time_as_a_factor_on_the_design():
-    """``step_time`` is a knob of the LQR grid (x1, x1.1 of the controller's 1 s): its
-    candidates carry the step time in the ``[controller.lqr]`` table, the Bryson scales
-    untouched, and the controller they build runs that step; the default is first."""
+    """``step_time`` is a knob of the LQR grid (x1, x1.1, x1.2 of the controller's 1 s; a
+    fast-path tune's x1, x1.1): its candidates carry the step time in the
+    ``[controller.lqr]`` table, the Bryson scales untouched, and the controller they build
+    runs that step; the default is first."""
     from ballplate.control.lqr import LQRController
     from ballplate.control.registry import LQR_TABLE, make_controller
     from ballplate.tune import LQR_GRID, LQR_GRID_FAST, lqr_candidates
 
-    assert LQR_GRID["step_time"] == LQR_GRID_FAST["step_time"] == (1.0, 1.1)
+    assert LQR_GRID["step_time"] == (1.0, 1.1, 1.2)
+    assert LQR_GRID_FAST["step_time"] == (1.0, 1.1)
     c = lqr_candidates(BELIEF, {"input": (1.0, 2.0), "step_time": (1.0, 1.1)})
     assert [x.label() for x in c] == ["input x1, step_time x1", "input x1, step_time x1.1",
                                       "input x2, step_time x1", "input x2, step_time x1.1"]
