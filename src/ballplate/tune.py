@@ -87,8 +87,11 @@ hollow balls, 68-80 ms believed 57, are the tail of every 200-plant set with the
 step, 4.0-5.2 % of overshoot, and 16 tune plants cannot tell 1.1 from 1.2 s without it
 in the grid): on the 24 worst plants of the seed 2 sweep it took the worst overshoot from
 5.23 to 3.82 % (with the integral x0.7 the tune then chooses), the worst settling from 1.24
-to 1.32 s (docs/robust.md, "The late hollow tail").  ``pos`` x0.7 is left out of this grid (a
-camera-in-the-loop tune's): with ``input`` x2 and the 1.1 s step it won on 16 plants
+to 1.32 s (docs/robust.md, "The late hollow tail"); on the full sweeps the late hollow
+balls fell to at most 3.2-3.7 % on seeds 0-2 and the early solid balls (20-32 ms) became
+the tail with that integral (seed 1: 5.3 %, a miss; integral x1.4 with the 1.2 s step,
+scored 0.007 worse on the 16 plants, kept them at 1.5-4.0 %).  ``pos`` x0.7 is left out
+of this grid (a camera-in-the-loop tune's): with ``input`` x2 and the 1.1 s step it won on 16 plants
 (score 0.94) and failed on 22 of the 200 (solid balls at 20-31 ms: the stiffer loop
 swings under the rest low-pass, settling in up to 4.6 s, 6.6 % overshoot), where
 ``pos`` x1 with the same other knobs met every target on those plants."""
