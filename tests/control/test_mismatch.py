@@ -150,19 +150,25 @@ def test_lqr_rest_low_pass_waits_for_the_arrival_on_an_early_camera(monkeypatch)
     assert waits["final_error_mm"] < 0.3
 
 
+def _step_time_runs(truth, target, step_times):
+    """The tuned LQR (``_ID_GAINS``) on ``truth``, camera in the loop, seed 0, one move
+    from the centre to ``target`` (m) per ``[controller.lqr]`` ``step_time`` (s)."""
+    from ballplate.control.registry import GainOverrides
+    from ballplate.sweep import run_case
+
+    return [run_case(truth, _ID_BELIEF, "lqr", (0, 0), target, 4.0, seed=0, vision=True,
+                     gains=GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": t}}))
+            for t in step_times]
+
+
 def test_a_longer_lqr_step_overshoots_less_on_a_slow_late_ball():
     """A hollow ball (2/3, believed 0.49), the camera at 74 ms believed 57, friction x1.6,
     motor gains +7 % (sample 48 of the sweep), camera in the loop: the ``[controller.lqr]``
     ``step_time`` of 1.1 s instead of 1 s overshoots less on every move (measured, seeds
     0-2, the three Table 2 moves: at worst 4.6 -> 3.2 %) and settles no later."""
-    from ballplate.control.registry import GainOverrides
-    from ballplate.sweep import run_case
-
     truth = _id_truth(0.074, 0.6666666, 1.6, 0.9, [0.066, 0.069])
     for target in MOVES[1:]:
-        runs = [run_case(truth, _ID_BELIEF, "lqr", (0, 0), target, 4.0, seed=0, vision=True,
-                         gains=GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": t}}))
-                for t in (1.0, 1.1)]
+        runs = _step_time_runs(truth, target, (1.0, 1.1))
         one, longer = runs
         assert not one["failure"] and not longer["failure"]
         assert longer["overshoot_pct"] < one["overshoot_pct"] - 0.5, (target, runs)
@@ -176,14 +182,9 @@ def test_a_1_2_s_lqr_step_overshoots_less_on_the_late_hollow_tail():
     the 1.2 s step in its grid (integral x0.7, input x2): a step over 1.2 s instead of
     1.1 s overshoots less on the two shorter moves (measured, seeds 0-2, integral x0.7
     and x1.4: 2.7-3.6 % -> 1.7-2.0 %) at the price of at most 0.1 s of settling."""
-    from ballplate.control.registry import GainOverrides
-    from ballplate.sweep import run_case
-
     truth = _id_truth(0.072, 0.6666666, 0.4, 2.92, [0.037, 0.042])
     for target in MOVES[1:]:
-        runs = [run_case(truth, _ID_BELIEF, "lqr", (0, 0), target, 4.0, seed=0, vision=True,
-                         gains=GainOverrides.from_dict({"lqr": {**_ID_GAINS, "step_time": t}}))
-                for t in (1.1, 1.2)]
+        runs = _step_time_runs(truth, target, (1.1, 1.2))
         short, longer = runs
         assert not short["failure"] and not longer["failure"]
         assert longer["overshoot_pct"] < short["overshoot_pct"] - 0.5, (target, runs)

@@ -293,6 +293,19 @@ def test_the_compiled_otsu_and_moments_are_opencvs():
     assert n_contours > 1000
 
 
+def _count_blob_calls(det):
+    """Wrap ``det._blob`` (the general path) so that each call is counted: returns the
+    original method and the list that grows by one per call."""
+    general_blob, calls = det._blob, []
+
+    def counted_blob(*a, **k):
+        calls.append(1)
+        return general_blob(*a, **k)
+
+    det._blob = counted_blob
+    return general_blob, calls
+
+
 @pytest.mark.parametrize("name", ["orange_on_grey", "white_on_dark", "dark_on_light", "shadow",
                                   "white_on_grey", "border"])
 def test_the_compiled_window_path_gives_the_general_paths_answer(name):
@@ -304,13 +317,7 @@ def test_the_compiled_window_path_gives_the_general_paths_answer(name):
 
     cam, frames = _frames(name, 12, seed=4)
     det = _learnt_detector(name, cam)
-    general_blob, calls = det._blob, []
-
-    def counted_blob(*a, **k):
-        calls.append(1)
-        return general_blob(*a, **k)
-
-    det._blob = counted_blob
+    general_blob, calls = _count_blob_calls(det)
     taken = 0
     for img, e in frames:
         x0, y0 = (max(int(round(c)) - det.window // 2, 0) for c in e + 1.5)
@@ -352,13 +359,7 @@ def test_the_compiled_window_path_settles_a_marker_touching_the_ball():
     name = "dark_on_light"
     cam, frames = _frames(name, 80, seed=3)
     det = _learnt_detector(name, cam)
-    general_blob, calls = det._blob, []
-
-    def counted_blob(*a, **k):
-        calls.append(1)
-        return general_blob(*a, **k)
-
-    det._blob = counted_blob
+    general_blob, calls = _count_blob_calls(det)
     rng = np.random.default_rng(0)
     sensor = (0, 0, cam.width, cam.height)
     kinds = {"round": 0, "not round": 0, "cut": 0}
