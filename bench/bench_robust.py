@@ -5,8 +5,10 @@
    identified knowing only ``RigParams()`` (``ballplate.identify.identify``).
 2. The identified values become the belief; ``ballplate.tune.tune`` chooses PID and
    LQR gains over the sweep's own ranges (``DEFAULT_UNCERTAINTY``: the issue's list),
-   on 8 random plants and 8 at corners of the ranges, run as the sweep runs them
-   (fast path, or with ``--vision`` the camera in the loop).
+   on 8 random plants and 16 at corners of the ranges (``tune.corner_specs``: a balanced
+   design, every key's low and high end on 8 of them, every pair of keys' four end
+   combinations on 4), run as the sweep runs them (fast path, or with ``--vision`` the
+   camera in the loop).
 3. ``ballplate.sweep.run_sweep``: 200 plants drawn around the identified belief —
    latency 20-80 ms, friction x0.5-3, ball radius +-20 % (the vision told), a hollow or
    a solid ball, motor gain +-10 % per axis, 1 px calibration noise — the three
@@ -61,6 +63,12 @@ SWEEP = {
     "imperfections.motor_gain_error": {"uniform": [-0.1, 0.1]},
     "calibration.noise_px": {"choice": [1.0]},
 }
+CORNERS = 16
+"""Corner plants of the tune (assumption: 16, a two-level orthogonal array of the tune's six
+varying key-axes, puts 4 of every pair of ends -- the early solid balls and the late hollow
+ones among them -- into the score; 8 coin-flip corners left whole classes to chance,
+docs/robust.md, "Balanced corners"; the cost, 24 plants instead of 16, is 1.5x the tune's
+runs)."""
 TARGETS = {"default": (0.3, 1.5, 5.0), "pid": (1.0, None, None)}
 
 
@@ -85,7 +93,7 @@ def _identify_and_tune(belief: RigParams, workers: int, vision: bool):
           f"(truth {truth.camera.latency * 1e3:.1f}), inertia ratio "
           f"{known.ball.inertia_ratio:.3f} (truth {truth.ball.inertia_ratio:.3f})", flush=True)
     t0 = time.perf_counter()
-    tuned = tune(known, samples=8, corners=8, workers=workers, vision=vision)
+    tuned = tune(known, samples=8, corners=CORNERS, workers=workers, vision=vision)
     note = (f"tuned in {time.perf_counter() - t0:.0f} s: "
             + "; ".join(f"{t.controller} {dict(t.chosen.knobs)} score {t.score:.2f}"
                         for t in tuned))

@@ -23,8 +23,8 @@ Each controller has a few tuning knobs, searched on a small grid around its desi
 
 Every candidate runs the same sampled plants (common random numbers: sample ``i``'s
 plant and seed depend only on ``(seed, i)``), and ``corners`` plants at corners of
-the uncertainty's box (:func:`corner_spec`), on the three Table 2 moves, fast path
-or (``vision``) with the camera in the loop, and is scored by its worst sample: the
+the uncertainty's box (:func:`corner_specs`, a balanced design), on the three Table 2
+moves, fast path or (``vision``) with the camera in the loop, and is scored by its worst sample: the
 largest of ``error / E``, ``settling / S`` and ``overshoot / O`` (issue 12's targets:
 PID E = 1 mm, S = 3 s, O = 10 %; LQR E = 0.3 mm, S = 1.5 s, O = 5 %; a failed or
 never-settled move scores infinity).  The lowest score wins; the design's own gains
@@ -207,24 +207,99 @@ def ends(d: Distribution) -> tuple[float, float]:
     return (float(min(d.args)), float(max(d.args)))
 
 
-def corner_spec(spec: SweepSpec, corners: int) -> SweepSpec:
-    """``corners`` plants at corners of the uncertainty box: every key (and axis) at one end
-    of its range (:func:`ends`), which end drawn with even odds per sample (seed
-    ``spec.seed + 1``, so the corner plants are not the random ones).
+def _axes(d: Distribution) -> int:
+    """How many values the key takes (2 for a per-axis parameter such as the motors')."""
+    from ballplate.sweep import PSEUDO_KEYS
+
+    if d.axes_args:
+        return len(d.axes_args)
+    if d.key in PSEUDO_KEYS:
+        return 1
+    node: Any = RigParams().to_dict()
+    for part in d.key.split("."):
+        node = node[part]
+    return 2 if isinstance(node, list | tuple) else 1
+
+
+def corner_design(columns: int, corners: int, seed: int) -> np.ndarray:
+    """Which end (0: low, 1: high) each of ``columns`` factors takes on each of ``corners``
+    plants: a balanced two-level design, ``corners x columns`` of 0/1.
+
+    Every column has its low and its high end equally often (one more of one end when
+    ``corners`` is odd).  When ``corners`` is a power of two larger than ``columns`` the
+    columns are distinct columns of the Sylvester Hadamard matrix (``scipy.linalg.
+    hadamard``) other than the first: a two-level orthogonal array of strength 2, so every
+    pair of factors also takes each of its four end combinations on ``corners / 4`` plants
+    (e.g. the earliest camera with the solid ball, and the latest with the hollow one).
+    Otherwise each column is a balanced sequence shuffled on its own.  Which Hadamard
+    columns, their signs and the shuffles come from ``seed``.
+
+    Examples
+    --------
+    >>> d = corner_design(5, 8, 0)
+    >>> d.shape, d.sum(axis=0).tolist()                 # every column: 4 low, 4 high
+    ((8, 5), [4, 4, 4, 4, 4])
+    >>> int((d[:, 0] & d[:, 1]).sum())                  # both high together on 8 / 4 plants
+    2
+    >>> corner_design(3, 5, 0).sum(axis=0).tolist() in ([2, 2, 2], [2, 2, 3], [2, 3, 2],
+    ...     [3, 2, 2], [2, 3, 3], [3, 2, 3], [3, 3, 2], [3, 3, 3])
+    True
+    """
+    from scipy.linalg import hadamard
+
+    rng = np.random.default_rng(seed)
+    n, m = int(corners), int(columns)
+    if n >= 2 and n & (n - 1) == 0 and m <= n - 1:
+        cols = rng.choice(np.arange(1, n), size=m, replace=False)
+        signs = rng.choice((-1, 1), size=m)
+        return (hadamard(n)[:, cols] * signs > 0).astype(int)
+    out = np.empty((n, m), int)
+    for j in range(m):
+        out[:, j] = rng.permutation((np.arange(n) + rng.integers(0, 2)) % 2)
+    return out
+
+
+def corner_specs(spec: SweepSpec, corners: int) -> tuple[SweepSpec, ...]:
+    """``corners`` plants at corners of the uncertainty box, one single-plant spec each:
+    every key (and axis) at one end of its range (:func:`ends`), the ends chosen by a
+    balanced design (:func:`corner_design`, seed ``spec.seed + 1``; corner ``i``'s run seed
+    from ``spec.seed + 1 + i``): each key's and axis's low and high ends on half the
+    plants each and, with 4, 8, 16... corners (more than the keys' axes), every pair of
+    keys at each of its four end combinations equally often.
 
     The worst plants of a sweep are at the box's corners (the latest loop with the
-    slowest ball, the stickiest plate): a few random samples rarely reach them.
+    slowest ball, the stickiest plate; the earliest loop with the quickest ball): a few
+    random samples rarely reach them, and coin flips per key leave some end combinations
+    out of a small set (assumption: a balanced design represents the tail of a 200-plant
+    sweep better than the same number of coin-flip corners, docs/robust.md, "Balanced
+    corners").
 
     Examples
     --------
     >>> s = uncertainty_spec(None, RigParams(), 4, 0, "lqr")
-    >>> c = corner_spec(s, 3)
-    >>> c.samples, c.seed, [d.kind for d in c.params][:2], c.params[0].args   # s
-    (3, 1, ['choice', 'choice'], (0.02, 0.08))
+    >>> c = corner_specs(s, 4)
+    >>> len(c), c[0].samples, [x.seed for x in c], c[0].params[0].kind
+    (4, 1, [1, 2, 3, 4], 'choice')
+    >>> sorted(x.params[0].args[0] for x in c)   # latency, s: each end on two plants
+    [0.02, 0.02, 0.08, 0.08]
     """
-    params = tuple(Distribution(d.key, "choice", ends(d), d.relative, d.told)
-                   for d in spec.params)
-    return replace(spec, params=params, samples=int(corners), seed=spec.seed + 1)
+    cols = [(k, a) for k, d in enumerate(spec.params) for a in range(_axes(d))
+            if ends(d)[0] != ends(d)[1]]
+    design = corner_design(len(cols), corners, spec.seed + 1)
+    out = []
+    for i in range(int(corners)):
+        params = []
+        for k, d in enumerate(spec.params):
+            e = ends(d)
+            v = [e[int(design[i, cols.index((k, a))])] if (k, a) in cols else e[0]
+                 for a in range(_axes(d))]
+            if len(v) == 1:
+                params.append(Distribution(d.key, "choice", (v[0],), d.relative, d.told))
+            else:  # per axis: a normal of no spread at each axis's end
+                params.append(Distribution(d.key, "normal", (v[0], 0.0), d.relative, d.told,
+                                           axes_args=tuple((x, 0.0, x, x) for x in v)))
+        out.append(replace(spec, params=tuple(params), samples=1, seed=spec.seed + 1 + i))
+    return tuple(out)
 
 
 # ---- candidates and scores ---------------------------------------------------------------------
@@ -496,7 +571,7 @@ def evaluate(spec: SweepSpec | Sequence[SweepSpec], belief: RigParams, gains: Se
              workers: int = 1, engine: str = "local") -> list[list[dict[str, Any]]]:
     """The rows (by sample) of ``spec``'s samples run with each of ``gains``, in memory.
 
-    With several specs (the random plants and :func:`corner_spec`'s), their samples one
+    With several specs (the random plants and :func:`corner_specs`'), their samples one
     after the other, each row with ``"part"``: the index of its spec."""
     from ballplate.sweep import engines
 
@@ -532,7 +607,7 @@ def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples
     duration : float
         Length of each Table 2 move, s.
     corners : int
-        Plants at corners of the uncertainty box (:func:`corner_spec`) that every
+        Plants at corners of the uncertainty box (:func:`corner_specs`) that every
         candidate also runs and is scored on, besides the ``samples`` random ones.
     vision : bool
         Run the candidates with the camera in the loop (rendered frames, the detector,
@@ -548,7 +623,7 @@ def tune(belief: RigParams, dists: Sequence[Distribution] | None = None, samples
         if grid is None and name == "lqr" and not vision:
             grid = LQR_GRID_FAST
         cands = CANDIDATES[name](belief, grid)
-        specs = [spec] + ([corner_spec(spec, corners)] if corners > 0 else [])
+        specs = [spec, *(corner_specs(spec, corners) if corners > 0 else ())]
         all_rows = evaluate(specs, belief, [c.gains for c in cands], workers, engine)
         scores = [score(rows, name) for rows in all_rows]
         best = min(range(len(cands)), key=lambda j: (scores[j], j))
@@ -590,7 +665,8 @@ __all__ = [
     "IdentifiedError",
     "Margins",
     "Tuned",
-    "corner_spec",
+    "corner_design",
+    "corner_specs",
     "ends",
     "evaluate",
     "identified_uncertainty",

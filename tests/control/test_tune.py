@@ -225,17 +225,18 @@ def test_cli_tune(tmp_path):
 
 
 def test_corner_plants_sit_at_the_ends_of_every_range():
-    """``corner_spec``: each key (and each axis) of every corner plant at one end of its
+    """``corner_specs``: each key (and each axis) of every corner plant at one end of its
     range, both ends reached, and the plants differ from the random ones."""
     from ballplate.sweep import draw_sample
-    from ballplate.tune import corner_spec, ends
+    from ballplate.tune import corner_specs, ends
 
     spec = uncertainty_spec(None, BELIEF, 4, 0, "lqr")
-    corners = corner_spec(spec, 16)
-    assert corners.samples == 16 and corners.seed == spec.seed + 1
+    corners = corner_specs(spec, 16)
+    assert len(corners) == 16 and all(c.samples == 1 for c in corners)
+    assert len({c.seed for c in corners} | {spec.seed}) == 17
     seen = {d.key: set() for d in spec.params}
-    for i in range(corners.samples):
-        values, _, _ = draw_sample(corners, BELIEF, i)
+    for c in corners:
+        values, _, _ = draw_sample(c, BELIEF, 0)
         for d in spec.params:
             lo, hi = ends(d)
             # relative draws are factors on the belief's value
@@ -250,6 +251,61 @@ def test_corner_plants_sit_at_the_ends_of_every_range():
         {"imperfections.motor_gain_error": {"value": [0.0, 0.01],
                                             "ci95": [[-0.02, 0.02], [-0.01, 0.05]]}}, BELIEF)
     assert ends(dists[0]) == (-0.02, 0.05)
+
+
+def _corner_ends(corners, spec) -> np.ndarray:
+    """Corner plants x key-axes: 1 where the plant's value is the high end of the range."""
+    from ballplate.sweep import draw_sample
+    from ballplate.tune import ends
+
+    out = []
+    for c in corners:
+        values, _, _ = draw_sample(c, BELIEF, 0)
+        row = []
+        for d in spec.params:
+            lo, hi = ends(d)
+            if lo == hi:
+                continue
+            raw = np.atleast_1d(values[d.key]) / (_belief_of(d.key) if d.relative else 1.0)
+            row += [int(abs(v - hi) < abs(v - lo)) for v in raw]
+        out.append(row)
+    return np.array(out)
+
+
+@pytest.mark.parametrize(("corners", "seed"), [(16, 0), (8, 3), (16, 11)])
+def test_balanced_corners_cover_both_ends_of_every_key_and_every_pair(corners, seed):
+    """A power of two of corners (more than the 6 varying key-axes of the default
+    uncertainty: latency, two frictions, the ball, the motors' two axes): every key-axis at
+    its low end on half the plants and at its high end on the other half, every pair of
+    key-axes at each of its four end combinations on a quarter (an orthogonal array; 16
+    coin-flip corners, the former ``corner_spec``, put some pair's combination on at most
+    one plant in 94 % of seeded draws, docs/robust.md)."""
+    from ballplate.tune import corner_specs
+
+    spec = uncertainty_spec(None, BELIEF, 4, seed, "lqr")
+    d = _corner_ends(corner_specs(spec, corners), spec)
+    assert d.shape == (corners, 6)
+    assert (d.sum(axis=0) == corners // 2).all(), d.sum(axis=0)
+    for a in range(6):
+        for b in range(a + 1, 6):
+            combos = np.bincount(2 * d[:, a] + d[:, b], minlength=4)
+            assert (combos == corners // 4).all(), (a, b, combos)
+    # the same seed, the same corners; another seed, another design
+    assert (d == _corner_ends(corner_specs(spec, corners), spec)).all()
+    other = uncertainty_spec(None, BELIEF, 4, seed + 1, "lqr")
+    assert not (d == _corner_ends(corner_specs(other, corners), other)).all()
+
+
+@pytest.mark.parametrize("corners", [1, 3, 6, 12])
+def test_corners_not_a_power_of_two_are_balanced_per_key(corners):
+    """Otherwise each key-axis is still at each end on half the plants (one more of one
+    end for an odd count)."""
+    from ballplate.tune import corner_specs
+
+    spec = uncertainty_spec(None, BELIEF, 4, 2, "lqr")
+    d = _corner_ends(corner_specs(spec, corners), spec)
+    assert d.shape == (corners, 6)
+    assert all(s in (corners // 2, corners - corners // 2) for s in d.sum(axis=0))
 
 
 def _belief_of(key: str) -> np.ndarray:
