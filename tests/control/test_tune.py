@@ -279,7 +279,7 @@ def test_balanced_corners_cover_both_ends_of_every_key_and_every_pair(corners, s
     its low end on half the plants and at its high end on the other half, every pair of
     key-axes at each of its four end combinations on a quarter (an orthogonal array; 16
     coin-flip corners, the former ``corner_spec``, put some pair's combination on at most
-    one plant in 94 % of seeded draws, docs/robust.md)."""
+    one plant in 94 % of 2000 seeded draws, docs/robust.md)."""
     from ballplate.tune import corner_specs
 
     spec = uncertainty_spec(None, BELIEF, 4, seed, "lqr")
