@@ -4,9 +4,11 @@ Each sample is a closed-loop run on a drawn plant per move (fast path, the paper
 Table 2 moves, 6 s each).  One worker runs in this process; two run in a spawn process
 pool.  Throughput is read in the steady state, over the second half of the samples (a
 worker's start-up, importing the package and loading numba's cache, about 5-10 s, is
-reported apart).  Prints the median of ``REPEATS`` sweeps, and the load average before
-and after: the machine may be shared, and a second worker cannot run faster than the
-spare core allows.  Run as ``python bench/bench_sweep.py``.
+reported apart).  One- and two-worker sweeps alternate, and the speed-up is the median
+of each pair's ratio (the host's speed drifts between sweeps); prints the medians of
+``REPEATS`` sweeps each, and the load average before and after: the machine may be
+shared, and a second worker cannot run faster than the spare core allows.  Run as
+``python bench/bench_sweep.py``.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ import time  # noqa: E402
 
 from _table import print_table  # noqa: E402
 
-SAMPLES = 16
-REPEATS = 3
+SAMPLES = 32
+REPEATS = 5
 DURATION_S = 6.0
 
 
@@ -58,10 +60,16 @@ def main() -> None:
 
     run_sample(_spec(), __import__("ballplate").RigParams(), 0)  # compile / load the caches
     load0 = os.getloadavg()
-    r1 = [_rate(1) for _ in range(REPEATS)]
-    r2 = [_rate(2) for _ in range(REPEATS)]
+    # interleaved (1, 2, 1, 2, ...): the host's speed drifts between sweeps by more than
+    # the ratio's target margin, so each pair is measured in the same spell
+    r1, r2 = [], []
+    for _ in range(REPEATS):
+        r1.append(_rate(1))
+        r2.append(_rate(2))
     one = statistics.median(r[0] for r in r1)
     two = statistics.median(r[0] for r in r2)
+    ratios = sorted(b[0] / a[0] for a, b in zip(r1, r2, strict=True))
+    speedup = statistics.median(ratios)
     first1 = statistics.median(r[1] for r in r1)
     first2 = statistics.median(r[1] for r in r2)
     load1 = os.getloadavg()
@@ -70,7 +78,8 @@ def main() -> None:
     print_table([
         ("sweep, 1 worker (in process), samples/s", f"{one:.2f}", "(reference)", None),
         ("sweep, 2 workers (process pool), samples/s", f"{two:.2f}", "(reference)", None),
-        ("speed-up, 2 workers / 1", f"{two / one:.2f}x", ">= 1.8x", two / one >= 1.8),
+        (f"speed-up, 2 workers / 1 (median of {REPEATS} pairs; {ratios[0]:.2f}-"
+         f"{ratios[-1]:.2f}x)", f"{speedup:.2f}x", ">= 1.8x", speedup >= 1.8),
         ("first sample done, 1 worker / 2 workers (start-up), s",
          f"{first1:.1f} / {first2:.1f}", "(reference)", None),
     ])
