@@ -178,8 +178,9 @@ def test_a_longer_lqr_step_overshoots_less_on_a_slow_late_ball():
 def test_a_1_2_s_lqr_step_overshoots_less_on_the_late_hollow_tail():
     """A hollow ball (2/3, believed 0.49), the camera at 72 ms believed 57, rolling
     resistance x0.4, static tilt x2.9, motor gains +3.7 / +4.2 % (sample 86 of the sweep's
-    seed 2, its worst plant at 1.1 s), camera in the loop, the gains ``tune`` chooses with
-    the 1.2 s step in its grid (integral x0.7, input x2): a step over 1.2 s instead of
+    seed 2, its worst plant at 1.1 s), camera in the loop, the gains ``tune`` chose with
+    the 1.2 s step in its grid and coin-flip corners (integral x0.7, input x2; with the
+    balanced corners it chooses integral x1.4): a step over 1.2 s instead of
     1.1 s overshoots less on the two shorter moves (measured, seeds 0-2, integral x0.7
     and x1.4: 2.7-3.6 % -> 1.7-2.0 %) at the price of at most 0.1 s of settling."""
     truth = _id_truth(0.072, 0.6666666, 0.4, 2.92, [0.037, 0.042])
