@@ -2385,79 +2385,132 @@ def detect_markers(
     if img.dtype != np.uint8 or img.ndim != 2:
         raise ValueError(f"detect_markers needs a 2-D uint8 image, got {img.dtype} "
                          f"{img.shape}")
-    exp = np.asarray(expected_uv, dtype=float).reshape(-1, 2)
-    out = np.full_like(exp, np.nan)
-    H, W = img.shape
-    s = int(math.ceil(search_radius))
-    ok = np.isfinite(exp).all(axis=1)
-    # Python's round (half to even) is numpy's: the same squares as a per-marker loop
-    c = np.zeros(exp.shape, np.int64)
-    c[ok] = np.round(exp[ok]).astype(np.int64)
-    x0, y0 = np.maximum(c[:, 0] - s, 0), np.maximum(c[:, 1] - s, 0)
-    x1, y1 = np.minimum(c[:, 0] + s + 1, W), np.minimum(c[:, 1] + s + 1, H)
-    ok &= (x1 - x0 >= 5) & (y1 - y0 >= 5)
-    _markers_nb(img, exp, ok, x0, y0, x1, y1, float(radius_range_px[0]),
-                float(radius_range_px[1]), float(min_contrast), out)
-    return out
+    exp = np.ascontiguousarray(np.asarray(expected_uv, dtype=float).reshape(-1, 2))
+    return _markers_nb(img, exp, int(math.ceil(search_radius)), float(radius_range_px[0]),
+                       float(radius_range_px[1]), float(min_contrast))
 
 
 @numba.njit(cache=True, nogil=True)
-def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
-                out):  # pragma: no cover - compiled
-    """:func:`detect_markers` over every search square ``[X0, X1) x [Y0, Y1)`` (px) in
-    one call, results into ``out`` (rows left as they are for markers not found)."""
+def _markers_nb(img, exp, s, rmin, rmax, min_contrast):  # pragma: no cover - compiled
+    """:func:`detect_markers` over every search square in one call: ``(n, 2)`` centres,
+    px, NaN rows for markers not found.
+
+    The square of a finite expected pixel ``e`` is ``[c - s, c + s] ^ 2`` (``c`` its
+    rounding half to even, Python's ``round``) clipped to the image, searched when 5 px
+    or more each way.  Its dark pixels (``255 - p`` above the Otsu level) are taken as
+    runs along the rows; runs that touch (8-connected) are joined by union-find and the
+    components numbered in the raster order of their first pixel, each with its integer
+    area, coordinate sums and box: the same components, numbering and sums as a
+    pixel-by-pixel labelling (OpenCV's ``connectedComponentsWithStats``), without a
+    label image.  The moments are summed in raster order over the dot and its ring."""
+    H, W = img.shape
+    n = exp.shape[0]
+    out = np.full((n, 2), np.nan)
+    side = 2 * s + 1
+    if side < 5:
+        return out  # every square under 5 px a side
     hist = np.zeros(256, np.int64)
-    for i in range(exp.shape[0]):
-        if not ok[i]:
-            continue
+    hist4 = np.zeros((4, 256), np.int64)  # 4 interleaved histograms: no store-load stalls
+    rs = np.empty(side * (side // 2 + 1), np.int64)  # each run: row, first x, last x
+    r0 = np.empty_like(rs)
+    r1 = np.empty_like(rs)
+    parent = np.empty_like(rs)
+    comp = np.empty_like(rs)  # each run's component (1-based, raster order)
+    row_first = np.empty(side + 1, np.int64)  # the runs of row y: row_first[y]..[y + 1]
+    mask = np.zeros((side, side), np.bool_)
+    for i in range(n):
         eu, ev = exp[i, 0], exp[i, 1]
-        x0, y0, x1, y1 = X0[i], Y0[i], X1[i], Y1[i]
-        h, w = y1 - y0, x1 - x0
-        patch = np.empty((h, w), np.uint8)  # dark dot -> bright blob
-        hist[:] = 0
-        for y in range(h):
-            for x in range(w):
-                q = 255 - img[y0 + y, x0 + x]
-                patch[y, x] = q
-                hist[q] += 1
-        t = _otsu(hist, h * w)
-        # 8-connected components of patch > t: union-find over provisional labels
-        lab = np.zeros((h, w), np.int64)
-        parent = np.empty(h * w + 1, np.int64)
-        nprov = _label8(patch, t, lab, parent)
-        if nprov == 0:
+        if not (abs(eu) <= 1e9 and abs(ev) <= 1e9):  # not finite, or no square in view
             continue
-        # final labels in raster order of each component's first pixel, with its stats
-        final = np.zeros(nprov + 1, np.int64)
-        area = np.zeros(nprov + 1, np.int64)
-        sx = np.zeros(nprov + 1, np.int64)
-        sy = np.zeros(nprov + 1, np.int64)
-        left = np.full(nprov + 1, w, np.int64)
-        top = np.full(nprov + 1, h, np.int64)
-        right = np.full(nprov + 1, -1, np.int64)
-        bottom = np.full(nprov + 1, -1, np.int64)
-        n = 0
+        cu, cv = int(np.rint(eu)), int(np.rint(ev))
+        x0, y0 = max(cu - s, 0), max(cv - s, 0)
+        x1, y1 = min(cu + s + 1, W), min(cv + s + 1, H)
+        h, w = y1 - y0, x1 - x0
+        if w < 5 or h < 5:
+            continue
+        sub = img[y0:y1, x0:x1]
+        # the histogram of the inverted patch, q = 255 - p
+        hist4[:] = 0
         for y in range(h):
-            for x in range(w):
-                m = lab[y, x]
-                if m == 0:
+            prow = img[y0 + y]
+            x = x0
+            while x + 4 <= x1:
+                hist4[0, prow[x]] += 1
+                hist4[1, prow[x + 1]] += 1
+                hist4[2, prow[x + 2]] += 1
+                hist4[3, prow[x + 3]] += 1
+                x += 4
+            while x < x1:
+                hist4[0, prow[x]] += 1
+                x += 1
+        for q in range(256):
+            p = 255 - q
+            hist[q] = hist4[0, p] + hist4[1, p] + hist4[2, p] + hist4[3, p]
+        t = _otsu(hist, h * w)
+        lim = 255 - t  # 255 - p > t: p < lim
+        lim8 = np.uint8(lim)
+        # runs of dark pixels row by row, joined with the touching runs of the row above
+        nr = 0
+        for y in range(h):
+            row_first[y] = nr
+            full = img[y0 + y]
+            dark = np.int32(0)
+            for x in range(x0, x1):  # a vectorised count first (unsigned: no wrap test)
+                dark += np.int32(full[np.uintp(x)] < lim8)
+            if dark == 0:  # most rows hold no dark pixel
+                continue
+            prow = sub[y]
+            x = 0
+            while x < w:
+                if prow[x] >= lim:
+                    x += 1
                     continue
-                r = _find_root(parent, m)
-                if final[r] == 0:
-                    n += 1
-                    final[r] = n
-                k = final[r]
-                lab[y, x] = k
-                area[k] += 1
-                sx[k] += x
-                sy[k] += y
-                left[k] = min(left[k], x)
-                right[k] = max(right[k], x)
-                top[k] = min(top[k], y)
-                bottom[k] = max(bottom[k], y)
+                xa = x
+                while x < w and prow[x] < lim:
+                    x += 1
+                rs[nr], r0[nr], r1[nr] = y, xa, x - 1
+                parent[nr] = nr
+                if y > 0:
+                    for k in range(row_first[y - 1], row_first[y]):
+                        if r0[k] <= x and r1[k] >= xa - 1:  # 8-connected: overlap +- 1 px
+                            a, b = _find_root(parent, k), _find_root(parent, nr)
+                            if a < b:
+                                parent[b] = a
+                            elif b < a:
+                                parent[a] = b
+                nr += 1
+        row_first[h] = nr
+        if nr == 0:
+            continue
+        # components numbered in raster order of their first run (their first pixel)
+        nc = 0
+        for k in range(nr):
+            rt = _find_root(parent, k)
+            if rt == k:
+                nc += 1
+                comp[k] = nc
+            else:
+                comp[k] = comp[rt]
+        area = np.zeros(nc + 1, np.int64)
+        sx = np.zeros(nc + 1, np.int64)
+        sy = np.zeros(nc + 1, np.int64)
+        left = np.full(nc + 1, w, np.int64)
+        top = np.full(nc + 1, h, np.int64)
+        right = np.full(nc + 1, -1, np.int64)
+        bottom = np.full(nc + 1, -1, np.int64)
+        for k in range(nr):
+            c, y, xa, xb = comp[k], rs[k], r0[k], r1[k]
+            m = xb - xa + 1
+            area[c] += m
+            sx[c] += (xa + xb) * m // 2
+            sy[c] += y * m
+            left[c] = min(left[c], xa)
+            right[c] = max(right[c], xb)
+            top[c] = min(top[c], y)
+            bottom[c] = max(bottom[c], y)
         # the component nearest to the expected position, of a dot's size
         kbest, dbest = 0, np.inf
-        for k in range(1, n + 1):
+        for k in range(1, nc + 1):
             rr = math.sqrt(area[k] / math.pi)
             if not (rr >= rmin and rr <= rmax):
                 continue
@@ -2470,24 +2523,31 @@ def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
         if left[k] == 0 or top[k] == 0 or right[k] + 1 >= w or bottom[k] + 1 >= h:
             continue  # cut by the search square: not a whole dot
         # the dot, and the dot with a 2 px ring (3x3 dilation twice: Chebyshev <= 2)
-        fg_sum, fg_n = 0, 0
-        mask = np.zeros((h, w), np.bool_)
-        for y in range(top[k], bottom[k] + 1):
-            for x in range(left[k], right[k] + 1):
-                if lab[y, x] == k:
-                    fg_sum += patch[y, x]
-                    fg_n += 1
-                    for yy in range(max(y - 2, 0), min(y + 3, h)):
-                        for xx in range(max(x - 2, 0), min(x + 3, w)):
-                            mask[yy, xx] = True
+        ya, yb = max(top[k] - 2, 0), min(bottom[k] + 3, h)
+        xa_, xb_ = max(left[k] - 2, 0), min(right[k] + 3, w)
+        for y in range(ya, yb):
+            for x in range(xa_, xb_):
+                mask[y, x] = False
+        fg_sum = 0
+        for r in range(row_first[top[k]], row_first[bottom[k] + 1]):
+            if comp[r] != k:
+                continue
+            y = rs[r]
+            for x in range(r0[r], r1[r] + 1):
+                fg_sum += 255 - sub[y, x]
+            lo, hi = max(r0[r] - 2, 0), min(r1[r] + 3, w)
+            for yy in range(max(y - 2, 0), min(y + 3, h)):
+                for x in range(lo, hi):
+                    mask[yy, x] = True
+        fg_n = area[k]
         # the square outside the ring: all of it (the histogram) less the ring's pixels
         bg_sum, bg_n = 0, h * w
         for q in range(256):
             bg_sum += q * hist[q]
-        for y in range(max(top[k] - 2, 0), min(bottom[k] + 3, h)):
-            for x in range(max(left[k] - 2, 0), min(right[k] + 3, w)):
+        for y in range(ya, yb):
+            for x in range(xa_, xb_):
                 if mask[y, x]:
-                    bg_sum -= patch[y, x]
+                    bg_sum -= 255 - sub[y, x]
                     bg_n -= 1
         # cv2.mean's arithmetic: the sum times the reciprocal of the count
         fg = float(fg_sum) * (1.0 / fg_n)
@@ -2498,11 +2558,11 @@ def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
         den32 = np.float32(0.6 * (fg - bg))
         one32, zero32 = np.float32(1.0), np.float32(0.0)
         m00, m10, m01 = 0.0, 0.0, 0.0
-        for y in range(max(top[k] - 2, 0), min(bottom[k] + 3, h)):
-            for x in range(max(left[k] - 2, 0), min(right[k] + 3, w)):
+        for y in range(ya, yb):
+            for x in range(xa_, xb_):
                 if not mask[y, x]:
                     continue
-                wt = (np.float32(patch[y, x]) - bg32) / den32
+                wt = (np.float32(255 - sub[y, x]) - bg32) / den32
                 wt = min(max(wt, zero32), one32)
                 m00 += wt
                 m10 += x * float(wt)
@@ -2510,3 +2570,4 @@ def _markers_nb(img, exp, ok, X0, Y0, X1, Y1, rmin, rmax, min_contrast,
         if m00 > 0:
             out[i, 0] = m10 / m00 + x0
             out[i, 1] = m01 / m00 + y0
+    return out
