@@ -23,7 +23,7 @@ start; the installed libraries keep their own ``.pyc``) costs ~0.05-0.1 s of CPU
 ``simulate --duration 2``, 4 runs each way interleaved, load 9, 1.81-2.16 s against
 1.71-2.19 s with a warm ``PYTHONPYCACHEPREFIX``.  Run as
 ``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log] [--plots
-RUN_DIR] [--fused [--camera]]`` (not part
+RUN_DIR] [--fused [--camera]] [--drift]`` (not part
 of ``make bench``: it wraps the package's functions in its own process).
 
 ``--kernels`` also lists every compiled (numba) function the run loads, in the order of
@@ -51,6 +51,17 @@ and the rest, CPU time.  Measured on a 600 s run (30,000 rows, drawn from every 
 10: import 0.41 s, plot_run 0.56-0.64 s (tight_layout 0.12-0.20, savefig 0.32-0.33, the
 rest 0.11; the log's columns re-read alone 0.05); the PNG's compression is not where the
 time goes (zlib level 1 or 3 instead of 6: the same pixels, 0.33 / 0.29 s against 0.31 s).
+
+``--drift``: one drift check (:class:`~ballplate.vision.drift.DriftWatch`) piece by
+piece: the checks of a seeded camera-in-the-loop run (default 6 s, a 50 mm step, seed 3)
+captured as the loop makes them (its frames, tilts and ball pixels), then each piece run
+again over all of them, ``--repeats`` rounds (default 7), CPU time (``time.process_time``),
+the median round in us a check: the whole check, the marker windows asked for, the
+search squares drawn and pasted (``_from_windows``: the renderer's ``paint.into``), the
+marker search (``detect_markers``) and ``_measure`` on the pasted squares.  Taken again
+over the same frames the pieces find the noise bank and the canvas warm in the caches:
+in a run each check costs more (~330 us a check against ~230 here, thread CPU time, load
+1.2).
 
 ``--log``: ``RunRecorder.write`` alone: the rows of a fast-path run (default 60 s, 3,000
 rows of the loop's 22 columns) kept in memory, then written to a new run folder 7 times,
@@ -377,6 +388,74 @@ def fused_ab(duration: float = 20.0, repeats: int = 7, vision: bool = False) -> 
               f"{max(us[fused]):.1f}] -> {period / (m * 1e-6):,.0f}x real time per CPU s")
 
 
+def drift_check(duration: float = 6.0, repeats: int = 7) -> None:
+    """One drift check piece by piece, CPU time over the checks of a run (see ``--drift``)."""
+    import statistics
+
+    import numpy as np
+
+    import ballplate.vision.drift as drift
+    from ballplate.control.reference import Step
+    from ballplate.experiments import run_closed_loop
+    from ballplate.model.params import RigParams
+    from ballplate.vision.detect import detect_markers
+
+    pin_one_core()
+    params = RigParams()
+    caps: list = []
+    check = drift.DriftWatch.check
+
+    def capture(self, loop, frame, tilt, ball_uv=None):
+        if loop.t_run > 1.0:  # past the start (the step's first second)
+            caps.append((loop.locator, frame, np.array(tilt),
+                         None if ball_uv is None else np.array(ball_uv)))
+        return check(self, loop, frame, tilt, ball_uv)
+
+    drift.DriftWatch.check = capture
+    try:
+        run_closed_loop(params, "default", Step((0.0, 0.0), (0.05, 0.05)), (0.0, 0.0),
+                        duration, seed=3)
+    finally:
+        drift.DriftWatch.check = check
+
+    class Quiet:  # what check needs of the loop; no check of a steady run raises alarms
+        def __init__(self, locator) -> None:
+            self.locator, self.t_run = locator, 0.0
+
+        def alarm(self, kind: str, message: str) -> None:
+            raise RuntimeError(f"unexpected alarm {kind}: {message}")
+
+        stop = alarm
+
+    loop = Quiet(caps[0][0])
+    cam = loop.locator.camera
+    watch = drift.DriftWatch(params)
+    search = watch.config.search_px
+    pasted = [watch._from_windows(cam, f, t).copy() for _, f, t, _ in caps]
+    seen = [drift._markers_seen(params, cam, t) for _, _, t, _ in caps]
+    pieces = {
+        "the whole check": lambda k: watch.check(loop, caps[k][1], caps[k][2], caps[k][3]),
+        "marker windows asked for (windows)": lambda k: watch.windows(cam, caps[k][2]),
+        "squares drawn and pasted (_from_windows)":
+            lambda k: watch._from_windows(cam, caps[k][1], caps[k][2], seen[k][1]),
+        "marker search, 9 squares (detect_markers)":
+            lambda k: detect_markers(pasted[k], seen[k][1], search_radius=search),
+        "measure (ball's markers dropped, search)":
+            lambda k: watch._measure(cam, pasted[k], *seen[k], caps[k][3]),
+    }
+    us: dict[str, list[float]] = {name: [] for name in pieces}
+    for _ in range(repeats):
+        for name, piece in pieces.items():
+            c = time.process_time()
+            for k in range(len(caps)):
+                piece(k)
+            us[name].append((time.process_time() - c) / len(caps) * 1e6)
+    print(f"one drift check, {len(caps)} checks of a {duration:g} s run, {repeats} rounds, "
+          f"one core, load {os.getloadavg()[0]:.1f} (CPU time, median round [min, max]):")
+    for name, v in us.items():
+        print(f"  {name:<42} {statistics.median(v):7.1f} us [{min(v):.1f}, {max(v):.1f}]")
+
+
 def plot_phases(run_dir: str, repeats: int = 3) -> None:
     """The end's plots of a run folder, phase by phase, in CPU time (see ``--plots``)."""
     import statistics
@@ -448,12 +527,17 @@ if __name__ == "__main__":
                          "interleaved: us of thread CPU a frame (default 20 s runs; with "
                          "--camera, camera in the loop)")
     ap.add_argument("--camera", action="store_true", help="with --fused: camera in the loop")
-    ap.add_argument("--repeats", type=int, default=7, help="with --fused: runs of each")
+    ap.add_argument("--repeats", type=int, default=7,
+                    help="with --fused: runs of each; with --drift: rounds")
+    ap.add_argument("--drift", action="store_true",
+                    help="one drift check piece by piece, CPU time (--repeats rounds)")
     ap.add_argument("--plots", metavar="RUN_DIR",
                     help="the end's plots of this run folder alone, phase by phase, CPU s")
     args = ap.parse_args()
     if args.plots:
         plot_phases(args.plots)
+    elif args.drift:
+        drift_check(6.0 if args.duration is None else args.duration, args.repeats)
     elif args.fused:
         fused_ab(20.0 if args.duration is None else args.duration, args.repeats,
                  vision=args.camera)
