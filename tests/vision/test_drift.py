@@ -372,3 +372,57 @@ def test_windows_drawn_on_demand_give_the_measurement_of_the_drawn_windows():
                                   equal_nan=True)
             assert np.isfinite(got).sum() >= (9 if ball_uv is None else 5)
     assert 0 < skipped < 30  # both kinds of frames were seen
+
+
+def test_compiled_check_helpers_are_the_numpy_expressions_they_replace():
+    """drift._search_plan, _hide_near, _drop_near and _drifts (compiled) against the numpy
+    they replaced, bit for bit: the squares, the windows as corners, the squares no single
+    window holds and the boxes drawn; the rows hidden near the ball (np.hypot); the drifts
+    of the rows found.  Ties at the reach, NaN and infinite rows included."""
+    from ballplate.vision.drift import (
+        _drifts,
+        _drop_near,
+        _hide_near,
+        _outside_windows,
+        _search_plan,
+        _squares,
+    )
+
+    rng = np.random.default_rng(8)
+    for trial in range(200):
+        uv = rng.uniform(-60, 700, (9, 2))
+        uv[rng.random(9) < 0.1] = np.nan
+        rects = np.column_stack([rng.integers(-20, 640, (4, 2)), rng.integers(0, 200, (4, 2))])
+        if trial % 3 == 0:  # windows around the squares (mostly holding them)
+            c = np.rint(np.nan_to_num(uv)).astype(np.int64)
+            rects = np.column_stack([c - 48, np.full((9, 2), 97)])
+        s = int(rng.integers(1, 50))
+        sq, corners, out, n_out, boxes = _search_plan(uv, s, 640, 480, rects)
+        want_corners = np.array([(u0, v0, u0 + pw, v0 + ph) for u0, v0, pw, ph in
+                                 rects.tolist()], np.int64).reshape(-1, 4)
+        assert np.array_equal(sq, _squares(uv, s, 640, 480))
+        assert np.array_equal(corners, want_corners)
+        assert np.array_equal(out, _outside_windows(sq, want_corners))
+        assert n_out == int(out.sum())
+        want_boxes = [(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in sq.tolist()
+                      if x1 > x0 and y1 > y0]
+        assert boxes.tolist() == [list(b) for b in want_boxes]
+    for _ in range(200):
+        exp = rng.uniform(0, 640, (9, 2))
+        found = exp + rng.normal(0, 5, (9, 2))
+        found[rng.random(9) < 0.2, int(rng.integers(2))] = np.nan
+        found[rng.random(9) < 0.05] = np.inf
+        ball = rng.uniform(0, 640, 2)
+        reach = float(rng.uniform(10, 200))
+        exp[0] = ball + [reach, 0.0]  # exactly at the reach: kept (strictly closer hidden)
+        near = np.hypot(*(exp - ball).T) < reach
+        look = exp.copy()
+        look[near] = np.nan
+        assert np.array_equal(_hide_near(exp, *ball.tolist(), reach), look, equal_nan=True)
+        got = found.copy()
+        _drop_near(got, *ball.tolist(), reach)
+        want = found.copy()
+        want[np.hypot(*(found - ball).T) < reach] = np.nan
+        assert np.array_equal(got, want, equal_nan=True)
+        ok = np.all(np.isfinite(found), axis=1)
+        assert _drifts(found, exp).tolist() == np.hypot(*(found - exp)[ok].T).tolist()

@@ -87,16 +87,21 @@ def marker_world(params, tilt: np.ndarray) -> np.ndarray:
     return plate_to_world(params, np.asarray(tilt, float), p)
 
 
+_PLATE_MARKERS: list[np.ndarray] = []  # render.MARKERS_PLATE, imported on first use
+
+
 def _markers_seen(params, cam: Camera, tilt) -> tuple[np.ndarray, np.ndarray]:
     """(world (9, 3) m, pixels (9, 2) px) of the markers at a tilt: :func:`marker_world`
     and ``cam.project`` of it, in one compiled call for a pinhole camera."""
-    from ballplate.vision.render import MARKERS_PLATE
+    if not _PLATE_MARKERS:
+        from ballplate.vision.render import MARKERS_PLATE
 
-    a, b = (float(x) for x in np.asarray(tilt, float).reshape(2))
+        _PLATE_MARKERS.append(MARKERS_PLATE)
+    a, b = np.asarray(tilt, float).reshape(2).tolist()
     if cam.dist is not None:
         W = marker_world(params, np.array((a, b)))
         return W, cam.project(W)
-    return _marker_pixels(cam.M, MARKERS_PLATE, a, b, float(params.plate.surface_offset))
+    return _marker_pixels(cam.M, _PLATE_MARKERS[0], a, b, float(params.plate.surface_offset))
 
 
 @numba.njit(cache=True)
@@ -158,6 +163,69 @@ def _outside_windows(sq, rects):  # pragma: no cover - compiled
                 break
         out[k] = not inside
     return out
+
+
+@numba.njit(cache=True)
+def _search_plan(uv, s, w, h, rects):  # pragma: no cover - compiled
+    """What :meth:`DriftWatch._from_windows` needs, in one call: the search squares of
+    the pixels ``uv`` (:func:`_squares`, half-side ``s``, ``w`` x ``h`` sensor), the
+    windows ``rects`` ((m, 4): u0, v0, width, height px) as ``(x0, y0, x1, y1)``, how
+    many squares no single window holds (:func:`_outside_windows`: which, in ``out``),
+    and the non-empty squares as boxes ``(x0, y0, width, height)`` px, in order."""
+    sq = _squares(uv, s, w, h)
+    m = rects.shape[0]
+    r = np.empty((m, 4), np.int64)
+    for i in range(m):
+        r[i, 0], r[i, 1] = rects[i, 0], rects[i, 1]
+        r[i, 2], r[i, 3] = rects[i, 0] + rects[i, 2], rects[i, 1] + rects[i, 3]
+    out = _outside_windows(sq, r)
+    n_out = 0
+    for k in range(out.shape[0]):
+        n_out += out[k]
+    boxes = np.empty((sq.shape[0], 4), np.int64)
+    n = 0
+    for k in range(sq.shape[0]):
+        if sq[k, 2] > sq[k, 0] and sq[k, 3] > sq[k, 1]:
+            boxes[n, 0], boxes[n, 1] = sq[k, 0], sq[k, 1]
+            boxes[n, 2], boxes[n, 3] = sq[k, 2] - sq[k, 0], sq[k, 3] - sq[k, 1]
+            n += 1
+    return sq, r, out, n_out, boxes[:n]
+
+
+@numba.njit(cache=True)
+def _hide_near(exp, bu, bv, reach):  # pragma: no cover - compiled
+    """A copy of the pixels ``exp`` (n, 2) with NaN rows for those closer than ``reach``
+    px to ``(bu, bv)`` (``math.hypot``: numpy's ``hypot``, the C library's)."""
+    out = exp.copy()
+    for k in range(exp.shape[0]):
+        if math.hypot(exp[k, 0] - bu, exp[k, 1] - bv) < reach:
+            out[k, 0] = np.nan
+            out[k, 1] = np.nan
+    return out
+
+
+@numba.njit(cache=True)
+def _drop_near(found, bu, bv, reach):  # pragma: no cover - compiled
+    """NaN, in place, the rows of ``found`` (n, 2) px closer than ``reach`` px to
+    ``(bu, bv)``."""
+    for k in range(found.shape[0]):
+        if math.hypot(found[k, 0] - bu, found[k, 1] - bv) < reach:
+            found[k, 0] = np.nan
+            found[k, 1] = np.nan
+
+
+@numba.njit(cache=True)
+def _drifts(found, exp):  # pragma: no cover - compiled
+    """The distances, px, of the rows of ``found`` (n, 2) with both coordinates finite
+    from those of ``exp``, in row order (``math.hypot`` of the differences)."""
+    d = np.empty(found.shape[0])
+    n = 0
+    for k in range(found.shape[0]):
+        fu, fv = found[k, 0], found[k, 1]
+        if math.isfinite(fu) and math.isfinite(fv):
+            d[n] = math.hypot(fu - exp[k, 0], fv - exp[k, 1])
+            n += 1
+    return d[:n]
 
 
 def correct_pose(camera: Camera, world: np.ndarray, uv: np.ndarray) -> Camera:
@@ -277,18 +345,19 @@ class DriftWatch:
         """:meth:`measure` with the markers' world points ``W`` and pixels ``exp`` at hand."""
         from ballplate.vision.detect import detect_markers
 
-        if ball_uv is not None and np.all(np.isfinite(ball_uv)):
+        search = self.config.search_px
+        bu, bv = (math.nan, math.nan) if ball_uv is None else np.asarray(
+            ball_uv, float).reshape(2).tolist()
+        if math.isfinite(bu) and math.isfinite(bv):
             # a marker under or beside the ball is hidden or pulled: not used (one expected
-            # near the ball is not searched for; its row is NaN either way)
+            # near the ball is not searched for: its row is NaN, as one found near it)
             r_px = float(self.params.ball.radius) * 1e3 / self._scale(cam) + 12.0
-            ball = np.asarray(ball_uv, float)
-            near = np.hypot(*(exp - ball).T) < r_px + self.config.search_px / 2
-            look = exp.copy()
-            look[near] = np.nan
-            found = detect_markers(image, look, search_radius=self.config.search_px)
-            found[near | (np.hypot(*(found - ball).T) < r_px)] = np.nan
+            exp_c = np.ascontiguousarray(exp, float)
+            found = detect_markers(image, _hide_near(exp_c, bu, bv, r_px + search / 2),
+                                   search_radius=search)
+            _drop_near(found, bu, bv, r_px)
         else:
-            found = detect_markers(image, exp, search_radius=self.config.search_px)
+            found = detect_markers(image, exp, search_radius=search)
         return W, exp, found
 
     def windows(self, cam: Camera, tilt: np.ndarray) -> list[tuple[int, int, int, int]]:
@@ -319,18 +388,16 @@ class DriftWatch:
         h, w = cam.shape[:2]
         paint = getattr(frame.windows, "paint", None)
         if paint is not None:
-            rects = np.array([(u0, v0, u0 + pw, v0 + ph)
-                              for u0, v0, pw, ph in frame.windows.rects],
-                             np.int64).reshape(-1, 4)
+            rects = np.array(frame.windows.rects, np.int64).reshape(-1, 4)
         else:
-            rects = np.array([(u0, v0, u0 + patch.shape[1], v0 + patch.shape[0])
+            rects = np.array([(u0, v0, patch.shape[1], patch.shape[0])
                               for (u0, v0), patch in frame.windows], np.int64).reshape(-1, 4)
         if expected is None:
             expected = _markers_seen(self.params, cam, tilt)[1]
-        sq = _squares(np.ascontiguousarray(expected, float), int(math.ceil(
-            self.config.search_px)), w, h)
-        out = _outside_windows(sq, rects)
-        if out.any():  # squares no single window holds: the windows' union may
+        sq, rects, out, n_out, boxes = _search_plan(
+            np.ascontiguousarray(expected, float), int(math.ceil(self.config.search_px)), w,
+            h, rects)
+        if n_out:  # squares no single window holds: the windows' union may
             have = np.zeros((h, w), bool)
             for a, b, c, d in rects.tolist():
                 have[b:d, a:c] = True
@@ -340,12 +407,11 @@ class DriftWatch:
         img = self._canvas
         if img is None or img.shape != (h, w):
             img = self._canvas = np.zeros((h, w), np.uint8)
-        if paint is not None:  # only the squares searched
-            todo = [(x0, y0, x1 - x0, y1 - y0) for x0, y0, x1, y1 in sq.tolist()
-                    if x1 > x0 and y1 > y0]
+        if paint is not None:  # only the squares searched (boxes: x0, y0, width, height)
             into = getattr(paint, "into", None)
             if into is not None:  # drawn in place on the canvas (the renderer's painter)
-                return into(img, todo, True)  # squares inside the sensor
+                return into(img, boxes, True)  # squares inside the sensor
+            todo = [tuple(b) for b in boxes.tolist()]
             for (u0, v0, pw, ph), patch in zip(todo, paint(todo), strict=True):
                 img[v0:v0 + ph, u0:u0 + pw] = patch
             return img
@@ -368,8 +434,7 @@ class DriftWatch:
             return  # not a whole frame (a camera that cannot give one is not watched)
         cfg = self.config
         W, exp, found = self._measure(cam, img, W, exp, ball_uv)
-        ok = np.all(np.isfinite(found), axis=1)
-        d = np.hypot(*(found - exp)[ok].T).tolist()
+        d = _drifts(found, np.ascontiguousarray(exp, float)).tolist()
         n_ok = len(d)
         # the median (numpy's: the middle one, or the mean of the middle two)
         d.sort()
@@ -398,6 +463,7 @@ class DriftWatch:
         if not cfg.auto_correct:
             self.state = "moved"
             return
+        ok = np.all(np.isfinite(found), axis=1)
         try:
             new = correct_pose(cam, W[ok], found[ok])
         except ValueError:

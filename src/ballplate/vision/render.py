@@ -489,6 +489,17 @@ def _frame_geometry(M, a, b, has_ball, bx, by, bvx, bvy, exposure, rb, h, max_sa
     return Hinv, edge_scale, mk_box, conics, box, sboxes, centres, ls
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _pair(x) -> list[float]:
+    """``np.asarray(x, dtype=float).reshape(2).tolist()``, without the copy for a float
+    (2,) array (a frame's tilt, ball position and velocity)."""
+    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (2,):
+        return x.tolist()
+    return np.asarray(x, dtype=float).reshape(2).tolist()
+
+
 class Renderer:
     """Renders 8-bit grey frames of the plate, markers and ball as ``camera`` sees them.
 
@@ -771,9 +782,16 @@ class Renderer:
 
     def _render_grey(self, tilt, ball_pos, ball_vel, lighting, occluder, rois) -> list:
         """The grey renderer: one scene set-up and noise draw, one kernel call per roi
-        (the rois checked first: a refused one draws no noise)."""
+        (the rois checked first: a refused one draws no noise); the painter's ``paint``
+        without the painter (no closures made)."""
         boxes = [self.roi_box(roi) for roi in rois]
-        return self._grey_painter(tilt, ball_pos, ball_vel, lighting, occluder)(boxes, True)
+        args = self._grey_frame(tilt, ball_pos, ball_vel, lighting, occluder)
+        outs = []
+        for x0, y0, w, h in boxes:
+            out = np.empty((h, w), dtype=np.uint8)
+            _kernel(out, x0, y0, *args)
+            outs.append(out)
+        return outs
 
     def roi_box(self, roi) -> tuple[int, int, int, int]:
         """``(x0, y0, w, h)`` px of a roi (None: the whole sensor); ValueError unless it lies
@@ -788,7 +806,7 @@ class Renderer:
         width, height = self.camera.width, self.camera.height
         if roi is None:
             return 0, 0, width, height
-        x0, y0, w, h = (int(r) for r in roi)
+        x0, y0, w, h = map(int, roi)
         if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > width or y0 + h > height:
             raise ValueError(f"roi {tuple(roi)} must lie inside the {width}x{height} sensor")
         return x0, y0, w, h
@@ -797,52 +815,7 @@ class Renderer:
         """The grey renderer's frame set-up (one noise draw); ``paint(rois)`` draws its
         patches, one kernel call per roi, from what is held here."""
         cam = self.camera
-        offs = self._offsets
-        if self._offsets_rng is not self.rng:  # a generator assigned since: start afresh
-            offs.clear()
-            self._offsets_rng = self.rng
-        if not offs:  # the next frames' noise offsets (oy, ox), drawn in one block
-            offs.extend(reversed(self.rng.integers(0, _NOISE_PAD,
-                                                   size=2 * self._offset_block).tolist()))
-        oy, ox = offs.pop(), offs.pop()
-        tilt = np.asarray(tilt, dtype=float).reshape(2)
-        st = self.style
-        rb = 0.0 if ball_pos is None else float(self.params.ball.radius)
-        if self._compiled_geometry:  # the frame's geometry in one compiled call
-            a, b = tilt.tolist()
-            bx, by = ((0.0, 0.0) if ball_pos is None
-                      else np.asarray(ball_pos, dtype=float).reshape(2).tolist())
-            bvx, bvy = np.asarray(ball_vel, dtype=float).reshape(2).tolist()
-            Hinv, edge_scale, mk_box, conics, ball_box, sboxes, centres, ls = _frame_geometry(
-                cam.M, a, b, ball_pos is not None, bx, by, bvx, bvy, self._exposure, rb,
-                self._surface_offset, self.max_blur_samples, self._markers_h, st.marker_radius,
-                self._light, st.ambient, st.diffuse)
-        else:  # the reference: numpy geometry (the same up to round-off)
-            R = plate_rotation(tilt)  # eq. 11
-            H = self._homography(R)
-            centres = (self._no_centres if ball_pos is None
-                       else self._ball_positions(R, ball_pos, ball_vel))
-            Hinv, edge_scale, mk_box, conics, ball_box, sboxes = _setup(
-                cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
-            )
-            # plate shading: Lambert on its normal, relative to level
-            ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
-                st.ambient + st.diffuse * self._light[2]
-            )
-        if not self._sample_boxes:  # the reference: every sample tested on the union box
-            sboxes = np.tile(ball_box, (len(sboxes), 1))
-        occ = _NO_OCCLUDER if occluder is None else np.asarray(occluder, float).reshape(4)
-        hw = self._half_width
-        centres = np.ascontiguousarray(centres)
-        # a pixel's worth of the edge ramp inside the plate's edge: within it, no division
-        inner = hw - 1.0 / edge_scale if self._inner_plate and edge_scale > 0.0 else 0.0
-        # what the kernel reads after the patch's place, held (the camera may change later)
-        args = (Hinv, hw, st.plate_grey * ls, st.floor_grey, edge_scale,
-                _MARKERS_C, st.marker_radius, st.marker_grey * ls,
-                mk_box, conics, centres, rb, self._cc, self._ainv,
-                self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
-                occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
-                inner)
+        args = self._grey_frame(tilt, ball_pos, ball_vel, lighting, occluder)
         box = self.roi_box
 
         def paint(rois, checked: bool = False) -> list[np.ndarray]:
@@ -868,6 +841,55 @@ class Renderer:
 
         paint.into = into
         return paint
+
+    def _grey_frame(self, tilt, ball_pos, ball_vel, lighting, occluder) -> tuple:
+        """One grey frame's set-up (its noise offsets drawn): the arguments of
+        :func:`_kernel` after a patch's place."""
+        cam = self.camera
+        offs = self._offsets
+        if self._offsets_rng is not self.rng:  # a generator assigned since: start afresh
+            offs.clear()
+            self._offsets_rng = self.rng
+        if not offs:  # the next frames' noise offsets (oy, ox), drawn in one block
+            offs.extend(reversed(self.rng.integers(0, _NOISE_PAD,
+                                                   size=2 * self._offset_block).tolist()))
+        oy, ox = offs.pop(), offs.pop()
+        st = self.style
+        rb = 0.0 if ball_pos is None else float(self.params.ball.radius)
+        if self._compiled_geometry:  # the frame's geometry in one compiled call
+            a, b = _pair(tilt)
+            bx, by = (0.0, 0.0) if ball_pos is None else _pair(ball_pos)
+            bvx, bvy = _pair(ball_vel)
+            Hinv, edge_scale, mk_box, conics, ball_box, sboxes, centres, ls = _frame_geometry(
+                cam.M, a, b, ball_pos is not None, bx, by, bvx, bvy, self._exposure, rb,
+                self._surface_offset, self.max_blur_samples, self._markers_h, st.marker_radius,
+                self._light, st.ambient, st.diffuse)
+        else:  # the reference: numpy geometry (the same up to round-off)
+            R = plate_rotation(np.asarray(tilt, dtype=float).reshape(2))  # eq. 11
+            H = self._homography(R)
+            centres = (self._no_centres if ball_pos is None
+                       else self._ball_positions(R, ball_pos, ball_vel))
+            Hinv, edge_scale, mk_box, conics, ball_box, sboxes = _setup(
+                cam.M, H, self._markers_h, st.marker_radius, np.ascontiguousarray(centres), rb
+            )
+            # plate shading: Lambert on its normal, relative to level
+            ls = (st.ambient + st.diffuse * max(float(R[:, 2] @ self._light), 0.0)) / (
+                st.ambient + st.diffuse * self._light[2]
+            )
+        if not self._sample_boxes:  # the reference: every sample tested on the union box
+            sboxes = np.tile(ball_box, (len(sboxes), 1))
+        occ = _NO_OCCLUDER if occluder is None else np.asarray(occluder, float).reshape(4)
+        hw = self._half_width
+        centres = np.ascontiguousarray(centres)
+        # a pixel's worth of the edge ramp inside the plate's edge: within it, no division
+        inner = hw - 1.0 / edge_scale if self._inner_plate and edge_scale > 0.0 else 0.0
+        # what the kernel reads after the patch's place, held (the camera may change later)
+        return (Hinv, hw, st.plate_grey * ls, st.floor_grey, edge_scale,
+                _MARKERS_C, st.marker_radius, st.marker_grey * ls,
+                mk_box, conics, centres, rb, self._cc, self._ainv,
+                self._light, st.ball_grey, st.ambient, st.diffuse, ball_box, sboxes,
+                occ, st.occluder_grey, self._noise, oy, ox, self.sigma, float(lighting),
+                inner)
 
     def _render_scene(self, tilt, ball_pos, ball_vel, lighting, occluder, roi, t):
         """:meth:`Renderer.render` with a :class:`~ballplate.vision.scene.Scene`."""
