@@ -320,3 +320,42 @@ def test_a_painter_draws_patches_in_place_as_pasted_patches():
         paint.into(canvas, [(630, 0, 20, 20)])
     with pytest.raises(ValueError, match=r"canvas must be uint8 \(480, 640\)"):
         paint.into(np.zeros((480, 640)), rois)
+
+
+def test_a_patch_wholly_inside_the_plate_is_found_and_is_inside():
+    """render._patch_inner (the kernel's whole-patch test): where it says a patch lies
+    inside the square of half-side ``inner``, every pixel's plate coordinates (numpy,
+    through the image-to-plate homography) do; the drift watch's search squares on the
+    level plate are such patches (so the pixel test above runs the path), the sensor's
+    corner is not."""
+    from ballplate.vision.drift import DriftWatch
+    from ballplate.vision.render import _patch_inner
+
+    p = RigParams()
+    base = Camera.from_params(p)
+    rng = np.random.default_rng(5)
+    hw = p.plate.half_width
+    seen = 0
+    for k in range(60):
+        cam = base if k % 3 else base.moved(plate_rotation(rng.uniform(-0.1, 0.1, 2)),
+                                            rng.uniform(-0.05, 0.05, 3))
+        ren = Renderer(cam, p, seed=k)
+        tilt = rng.uniform(-0.2, 0.2, 2) * (k % 2)
+        Hinv = np.linalg.inv(ren.plate_homography(tilt))
+        inner = float(rng.uniform(0.5, 1.0)) * hw
+        rois = DriftWatch(p).windows(cam, tilt) + [
+            (int(rng.integers(0, 560)), int(rng.integers(0, 400)), int(rng.integers(1, 80)),
+             int(rng.integers(1, 80))) for _ in range(10)]
+        for x0, y0, w, h in rois:
+            if not _patch_inner(Hinv, x0, y0, w, h, inner):
+                continue
+            seen += 1
+            u, v = np.meshgrid(np.arange(x0, x0 + w, dtype=float),
+                               np.arange(y0, y0 + h, dtype=float))
+            q = np.stack([u.ravel(), v.ravel(), np.ones(u.size)]).T @ Hinv.T
+            xy = q[:, :2] / q[:, 2:3]
+            assert np.abs(xy).max() < inner
+    assert seen > 100
+    assert not _patch_inner(np.linalg.inv(Renderer(base, p).plate_homography((0.0, 0.0))),
+                            0, 0, 20, 20, hw)
+    assert not _patch_inner(np.eye(3), 0, 0, 5, 5, 0.0)  # inner <= 0: the reference

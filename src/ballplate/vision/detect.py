@@ -2418,6 +2418,11 @@ def _markers_nb(img, exp, s, rmin, rmax, min_contrast):  # pragma: no cover - co
     comp = np.empty_like(rs)  # each run's component (1-based, raster order)
     row_first = np.empty(side + 1, np.int64)  # the runs of row y: row_first[y]..[y + 1]
     mask = np.zeros((side, side), np.bool_)
+    # each component's area, coordinate sums and box (at most one per run), set per square
+    nmax = rs.size + 1
+    area, sx, sy = np.empty(nmax, np.int64), np.empty(nmax, np.int64), np.empty(nmax, np.int64)
+    left, top = np.empty(nmax, np.int64), np.empty(nmax, np.int64)
+    right, bottom = np.empty(nmax, np.int64), np.empty(nmax, np.int64)
     for i in range(n):
         eu, ev = exp[i, 0], exp[i, 1]
         if not (abs(eu) <= 1e9 and abs(ev) <= 1e9):  # not finite, or no square in view
@@ -2491,13 +2496,9 @@ def _markers_nb(img, exp, s, rmin, rmax, min_contrast):  # pragma: no cover - co
                 comp[k] = nc
             else:
                 comp[k] = comp[rt]
-        area = np.zeros(nc + 1, np.int64)
-        sx = np.zeros(nc + 1, np.int64)
-        sy = np.zeros(nc + 1, np.int64)
-        left = np.full(nc + 1, w, np.int64)
-        top = np.full(nc + 1, h, np.int64)
-        right = np.full(nc + 1, -1, np.int64)
-        bottom = np.full(nc + 1, -1, np.int64)
+        for c in range(nc + 1):
+            area[c], sx[c], sy[c] = 0, 0, 0
+            left[c], top[c], right[c], bottom[c] = w, h, -1, -1
         for k in range(nr):
             c, y, xa, xb = comp[k], rs[k], r0[k], r1[k]
             m = xb - xa + 1

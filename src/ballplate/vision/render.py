@@ -164,6 +164,34 @@ def _inner_span(Hinv, v, x0, w, inner):  # pragma: no cover - compiled
     return (j0, j1) if j1 > j0 else (0, 0)
 
 
+@numba.njit(cache=True, inline="always")
+def _patch_inner(Hinv, x0, y0, w, h, inner):  # pragma: no cover - compiled
+    """Whether every pixel of the ``w`` x ``h`` patch at ``(x0, y0)`` has its plate
+    coordinates strictly inside the square of half-side ``inner`` (m): its four corner
+    pixels do, with the homography's denominator of one sign (then the patch maps to the
+    convex quadrilateral of their images, inside the square).  False when ``inner`` is not
+    positive."""
+    if not inner > 0.0 or w <= 0 or h <= 0:
+        return False
+    sign = 0.0
+    for k in range(4):
+        u = float(x0 + (w - 1 if k % 2 else 0))
+        v = float(y0 + (h - 1 if k >= 2 else 0))
+        pw = Hinv[2, 0] * u + Hinv[2, 1] * v + Hinv[2, 2]
+        if not (pw > 0.0 or pw < 0.0):
+            return False
+        s = 1.0 if pw > 0.0 else -1.0
+        if k == 0:
+            sign = s
+        elif s != sign:
+            return False
+        x = (Hinv[0, 0] * u + Hinv[0, 1] * v + Hinv[0, 2]) / pw
+        y = (Hinv[1, 0] * u + Hinv[1, 1] * v + Hinv[1, 2]) / pw
+        if not (abs(x) < inner and abs(y) < inner):
+            return False
+    return True
+
+
 @numba.njit(cache=True, fastmath=False, error_model="numpy")
 def _kernel(
     out, x0, y0, Hinv, half_width, plate_val, floor_val, edge_scale,
@@ -177,8 +205,10 @@ def _kernel(
     lighting, noise and rounding.  Pixels whose plate coordinates lie in the square of
     half-side ``inner`` (m; :func:`_inner_span`, ``inner`` a pixel's worth of the ramp
     inside the plate's edge) are the plate's full grey without their division: the ramp is
-    exactly 1 there (``inner`` <= 0: every pixel computed, the reference)."""
+    exactly 1 there (``inner`` <= 0: every pixel computed, the reference); a patch whose
+    every pixel lies there (:func:`_patch_inner`) skips the rows' spans."""
     h, w = out.shape
+    whole = _patch_inner(Hinv, x0, y0, w, h, inner)
     nk = conics.shape[0]
     nmk = mk_xy.shape[0]
     act = np.empty(nmk, np.int64)  # the markers whose box spans this row, in order
@@ -205,7 +235,7 @@ def _kernel(
             if mk_box[k, 1] <= v <= mk_box[k, 3]:
                 act[na] = k
                 na += 1
-        i0, i1 = _inner_span(Hinv, v, x0, w, inner)
+        i0, i1 = (0, w) if whole else _inner_span(Hinv, v, x0, w, inner)
         for part in range(2):
             p0, p1 = (0, i0) if part == 0 else (i1, w)
             for jj in range(p0, p1):
