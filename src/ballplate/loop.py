@@ -236,6 +236,29 @@ class TruthLocator:
     def roi(self, predicted_pos, tilt):
         return None
 
+    def chunk_noise(self, n: int) -> np.ndarray:
+        """The noise of the next ``n`` sightings (``2 n`` values, m, x and y interleaved),
+        drawn ahead in the same blocks :meth:`locate` draws (the compiled chunk's protocol,
+        :mod:`ballplate.chunked`); nothing is taken until :meth:`chunk_taken`.
+
+        >>> a, b = TruthLocator(seed=0), TruthLocator(seed=0)
+        >>> ahead = a.chunk_noise(300)   # beyond one block
+        >>> frame = Frame(np.zeros((0, 0)), 0.0, 0, truth={"ball_pos": np.zeros(2)})
+        >>> seen = [b.locate(frame, None).position for _ in range(300)]
+        >>> bool(np.array_equal(ahead, np.concatenate(seen)))
+        True
+        """
+        j, need = self._next, 2 * int(n)
+        if j:  # the values taken are dropped (the list stays short)
+            self._noise, self._next, j = self._noise[j:], 0, 0
+        while len(self._noise) < need:
+            self._noise += self.rng.normal(0.0, self.sigma, 2 * self.NOISE_BLOCK).tolist()
+        return np.array(self._noise[:need])
+
+    def chunk_taken(self, n: int) -> None:
+        """``n`` sightings were made from :meth:`chunk_noise`'s values."""
+        self._next += 2 * int(n)
+
     def locate(self, frame: Frame, tilt: np.ndarray | None, predicted_uv=None) -> Sighting:
         truth = frame.truth
         if truth is None or truth.get("visible", True) is False:
@@ -425,6 +448,11 @@ class Loop:
         # one compiled call a frame when the estimator and the controller offer it
         self._fused = (FusedFrame.offer(self.estimator, controller)
                        if self.fused and not self._preview else None)
+
+    chunked = True
+    """Run the fast path's frames many at a time in one compiled call when every part
+    offers it (:mod:`ballplate.chunked`; the same run bit for bit); False (on the class or
+    a loop, at any frame): frame by frame (:meth:`step`)."""
 
     fused = True
     """Run the estimator's update and prediction and the controller's law as one compiled
@@ -691,9 +719,28 @@ class Loop:
         self._buffer = None if log is not None else SignalBuffer(LOOP_COLUMNS)
         self._last_row = None
         self.rows = 0
+        self.chunk_frames = 0
         status = "ok"
+        from ballplate.chunked import END_DURATION, END_FRAMES, ChunkRun
+
+        chunk = ChunkRun.offer(self) if self.chunked else None
+        wait = misses = 0  # frames to run one by one before the next chunk is tried
         while True:
             interrupt.checkpoint()  # a Ctrl-C of the last frame, now that it is logged
+            if chunk is not None and wait <= 0:
+                block, end = chunk.run(reference, t0, duration)
+                if block is not None and len(block):
+                    misses = 0
+                    self._take_rows(block, progress)
+                    if end == END_DURATION:
+                        break
+                    if end == END_FRAMES:
+                        continue
+                    wait = 1  # the frame that ended the chunk, one by one
+                else:  # none could run: back off (a lost ball, a gap...)
+                    misses = min(2 * misses + 1, 31)
+                    wait = misses
+            wait -= 1
             row = self.step(reference, t0)
             if row is None:
                 status = "source_ended"
@@ -725,6 +772,28 @@ class Loop:
             # the camera latency the estimator ended with, ms (summary.json)
             facts["camera_latency_ms"] = round(units.s_to_ms(self.estimator.latency), 1)
         return self.result(status, log)
+
+    def _take_rows(self, block: np.ndarray, progress) -> None:
+        """The rows of a compiled chunk (:mod:`ballplate.chunked`), as :meth:`_run` takes
+        :meth:`step`'s: buffered or written, counted, shown to ``progress``."""
+        n = len(block)
+        if self._buffer is not None:
+            self._buffer.extend(block)
+        keys = LOOP_COLUMNS
+        rec = self.recorder
+        if rec is not None:
+            for values in block.tolist():
+                row = dict(zip(keys, values, strict=True))
+                row["found"], row["status"] = int(values[3]), int(values[4])
+                rec.write(row)
+        last = block[-1].tolist()
+        self._last_row = row = dict(zip(keys, last, strict=True))
+        row["found"], row["status"] = int(last[3]), int(last[4])
+        self.rows += n
+        self.chunk_frames += n
+        if progress is not None:
+            for t in block[:, 0].tolist():
+                progress(t)
 
     def result(self, status: str, log: str | Path | None = None) -> RunResult:
         """The rows of the current (or last) :meth:`run` so far as a result.

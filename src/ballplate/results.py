@@ -250,6 +250,27 @@ class SignalBuffer:
         self._cur[self._i] = values
         self._i += 1
 
+    def extend(self, block: np.ndarray) -> None:
+        """Store rows given as one array ``(n, len(names))``, its columns in :attr:`names`'
+        order (the same values as :meth:`append` of each row).
+
+        >>> b = SignalBuffer(("t_s", "x_m"), chunk_rows=2)
+        >>> b.extend(np.array([[0.0, 1e-3], [0.02, 2e-3], [0.04, 3e-3]]))
+        >>> len(b), b.arrays()["t_s"].tolist()
+        (3, [0.0, 0.02, 0.04])
+        """
+        block = np.asarray(block, float)
+        k = 0
+        while k < len(block):
+            if self._i == self.chunk_rows:
+                self._full.append(self._cur)
+                self._cur = np.empty((self.chunk_rows, len(self.names)))
+                self._i = 0
+            m = min(len(block) - k, self.chunk_rows - self._i)
+            self._cur[self._i:self._i + m] = block[k:k + m]
+            self._i += m
+            k += m
+
     def __len__(self) -> int:
         return len(self._full) * self.chunk_rows + self._i
 

@@ -383,6 +383,30 @@ class BallEstimator:
             self._h0 += 4
         self._hv = (self._htt[self._h0:self._hn], self._hua[self._h0:self._hn])
 
+    def history_arrays(self, room: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """The tilt samples' arrays with room for ``room`` more after the live ones:
+        ``(tt, ua, h0, hn)``, the live samples ``tt[h0:hn]`` (s) and ``ua[h0:hn]`` (axis
+        tilts, rad).  A caller that appends to them in place (the compiled chunk,
+        ``ballplate.chunked``: :meth:`record_tilt`'s steps) hands back the new bounds with
+        :meth:`history_synced`."""
+        h0, n = self._h0, self._hn
+        if len(self._htt) - n < room:  # the live samples to the front of larger arrays
+            size = max(len(self._htt), 2 * (n - h0 + room))
+            htt, hua = np.zeros(size), np.zeros((size, 2))
+            htt[:n - h0] = self._htt[h0:n]
+            hua[:n - h0] = self._hua[h0:n]
+            self._htt, self._hua, self._h0, self._hn = htt, hua, 0, n - h0
+            self._hv = (htt[0:n - h0], hua[0:n - h0])
+        return self._htt, self._hua, self._h0, self._hn
+
+    def history_synced(self, h0: int, hn: int) -> None:
+        """The live samples are ``[h0, hn)`` of :meth:`history_arrays`' arrays now."""
+        self._h0, self._hn = h0, hn
+        tt, ua = self._htt[h0:hn], self._hua[h0:hn]
+        self._hv = (tt, ua)
+        self._tt = tt.tolist()
+        self._ua = [(a, b) for a, b in ua.tolist()]
+
     def tilt_at(self, t: float) -> np.ndarray:
         """Encoder tilt (alpha, beta) at ``t`` by linear interpolation (held beyond the ends)."""
         ux, uy = self._axis_tilt_at(t)

@@ -274,6 +274,33 @@ def parse_trajectory(spec: str, center: tuple[float, float]) -> Reference:
     return kinds[kind](tuple(center), units.mm_to_m(r_mm), t_s)
 
 
+def sample_ahead(ref: Reference, times: np.ndarray) -> np.ndarray:
+    """``ref`` at each of ``times`` (s), one row per time: position, velocity and
+    acceleration (x, y each; m, m/s, m/s^2), the values ``ref(t)`` gives (a loop's chunk
+    of frames samples its reference ahead, ``ballplate.chunked``).  A :class:`Step` at rest
+    on its target at the first time (and so at every later one) is its one point, copied.
+
+    >>> sample_ahead(Step((0.0, 0.0), (0.1, 0.0), smooth_time=1.0), np.array([0.5, 2.0]))
+    array([[0.05  , 0.    , 0.1875, 0.    , 0.    , 0.    ],
+           [0.1   , 0.    , 0.    , 0.    , 0.    , 0.    ]])
+    """
+    times = np.asarray(times, float)
+    out = np.empty((len(times), 6))
+    if not len(times):
+        return out
+    if type(ref) is Step and bool(np.all(np.diff(times) >= 0)):
+        tau = float(times[0]) - ref.t0
+        if tau >= ref.smooth_time and tau >= 0:
+            out[:] = np.concatenate(ref(float(times[0])))
+            return out
+    for i, t in enumerate(times.tolist()):
+        point = ref(t)
+        out[i, 0:2] = point.position
+        out[i, 2:4] = point.velocity
+        out[i, 4:6] = point.acceleration
+    return out
+
+
 def trajectory_period(ref: Reference) -> float | None:
     """Period of a periodic reference (s), None for a step."""
     return getattr(ref, "period", None)
@@ -287,5 +314,6 @@ __all__ = [
     "Square",
     "Step",
     "parse_trajectory",
+    "sample_ahead",
     "trajectory_period",
 ]

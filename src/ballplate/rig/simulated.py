@@ -179,6 +179,26 @@ class FrameClock:
             z.append(min(3.0, max(-3.0, float(self._rng.standard_normal()))))
         return z[k]
 
+    def ticks_ahead(self, k0: int, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Capture and delivery ticks of frames ``k0 .. k0 + n - 1`` (int64 arrays), the
+        values of :meth:`capture_tick` and :meth:`delivery_tick` (the same float
+        operations, element-wise); None with a latency jitter or a fault delay (their
+        draws and hooks run frame by frame).
+
+        >>> from ballplate.model.params import RigParams
+        >>> clock = FrameClock(RigParams())
+        >>> cap, dlv = clock.ticks_ahead(2, 3)
+        >>> cap.tolist(), dlv.tolist(), [clock.delivery_tick(k) for k in (2, 3, 4)]
+        ([40, 60, 80], [70, 90, 110], [70, 90, 110])
+        """
+        if self._rng is not None or self.delay is not None:
+            return None
+        k = np.arange(int(k0), int(k0) + int(n), dtype=np.int64)
+        cap = self.start + np.floor(k * self.physics_hz / self.fps + 0.5).astype(np.int64)
+        m = self.steps_per_inner
+        arrive = (cap - self.start) + self.latency_ticks  # int + float, as in _own_delivery
+        return cap, self.start + m * np.ceil(arrive / m).astype(np.int64)
+
     def newest(self, tick: int) -> int:
         """Index of the newest frame delivered by ``tick`` (-1 if none yet)."""
         k = int(math.floor((tick - self.start - self.latency_ticks) * self.fps
@@ -416,15 +436,8 @@ class SimulatedBoard:
         """``n`` inner periods in :func:`~ballplate.rig.board_kernel.board_run`: the
         firmware's state packed into its array and written back, captures snapshot."""
         bk = self._bk
-        fw, plant = self.firmware, self.plant
-        pa, pb = fw.pids
-        w = self._w
-        w[0:bk.W_READ + 2] = (
-            *fw._ref, *fw._target, *fw._crank_ref, pa.integral, pb.integral,
-            pa.dterm, pb.dterm, pa.u, pb.u,
-            math.nan if pa._y_prev is None else pa._y_prev,
-            math.nan if pb._y_prev is None else pb._y_prev,
-            1.0 if pa._fresh else 0.0, 1.0 if pb._fresh else 0.0, *self._reading)
+        plant = self.plant
+        w = self._pack_firmware()
         caps = self._caps
         nc = 0
         ticks = []  # the capture ticks asked for, as Python ints
@@ -449,25 +462,55 @@ class SimulatedBoard:
                                    caps, nc, snaps, stop_on_exit)
         self.tick = start + done * self.steps_per_inner
         plant._steps += self.tick - start
+        self.firmware.ticks += done
+        self._unpack_firmware()
+        if taken:
+            self._keep_captures(snaps, ticks, taken)
+            self._next_capture = after if taken == nc else self.frames.capture_tick(
+                self._next_frame)
+
+    def _keep_captures(self, snaps: np.ndarray, ticks: Sequence[int], taken: int) -> None:
+        """The kernel's first ``taken`` snapshots (at ``ticks``, Python ints) kept as the
+        frames from :attr:`_next_frame` on (it moves past them)."""
+        bk = self._bk
+        tilt, enc = bk.S_READ, bk.S_READ + 4  # the plant's readings of each state
+        append, dt, k = self.captures.append, self.physics_dt, self._next_frame
+        skip = max(0, taken - (self.captures.maxlen or taken))  # older ones would fall out
+        for j in range(skip, taken):
+            row = snaps[j].copy()  # one copy: the state and its readings
+            append((k + j, ticks[j] * dt, {
+                "ball_pos": row[0:2], "ball_vel": row[2:4],
+                "tilt": row[tilt:tilt + 2], "measured_tilt": row[enc:enc + 2]}))
+        self._next_frame = k + taken
+
+    def _pack_firmware(self) -> np.ndarray:
+        """The firmware's state (and the reading it acts on next) packed into the kernel's
+        array (``board_kernel.W_*``)."""
+        bk = self._bk
+        fw = self.firmware
+        pa, pb = fw.pids
+        w = self._w
+        w[0:bk.W_READ + 2] = (
+            *fw._ref, *fw._target, *fw._crank_ref, pa.integral, pb.integral,
+            pa.dterm, pb.dterm, pa.u, pb.u,
+            math.nan if pa._y_prev is None else pa._y_prev,
+            math.nan if pb._y_prev is None else pb._y_prev,
+            1.0 if pa._fresh else 0.0, 1.0 if pb._fresh else 0.0, *self._reading)
+        return w
+
+    def _unpack_firmware(self) -> None:
+        """The kernel's array written back into the firmware after one or more inner
+        periods ran in it (its reading sensed, with the kernel's linkage of it)."""
+        fw = self.firmware
+        pa, pb = fw.pids
         (r0, r1, _, _, c0, c1, i0, i1, d0, d1, u0, u1, y0, y1, _, _,
-         e0, e1, m0, m1, v0, v1) = w.tolist()
+         e0, e1, m0, m1, v0, v1) = self._w.tolist()
         fw._ref = [r0, r1]
         fw._crank_ref = [c0, c1]
         for pid, i, d, u, y, c in ((pa, i0, d0, u0, y0, c0), (pb, i1, d1, u1, y1, c1)):
             pid.integral, pid.dterm, pid.u, pid._y_prev, pid._r_prev = i, d, u, y, c
             pid._fresh = False
-        fw.ticks += done
         fw.volts = (v0, v1)
-        if taken:
-            tilt, enc = bk.S_READ, bk.S_READ + 4  # the plant's readings of each state
-            append, dt, k = self.captures.append, self.physics_dt, self._next_frame
-            for j in range(taken):
-                row = snaps[j].copy()  # one copy: the state and its readings
-                append((k + j, ticks[j] * dt, {
-                    "ball_pos": row[0:2], "ball_vel": row[2:4],
-                    "tilt": row[tilt:tilt + 2], "measured_tilt": row[enc:enc + 2]}))
-            self._next_frame = k = k + taken
-            self._next_capture = after if taken == nc else self.frames.capture_tick(k)
         self._reading = (e0, e1)
         fw.sense(self._reading, tilt=(m0, m1))  # the kernel's linkage of that reading
 
@@ -669,6 +712,21 @@ class SimulatedRig:
         rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.camera = self.camera.moved(rz @ ry @ rx, shift)
         self.renderer.set_camera(self.camera)
+
+    def chunk_board(self) -> SimulatedBoard | None:
+        """The board, when the loop may run compiled chunks of frames on it now
+        (``ballplate.chunked``): no rendering, no faults, no command delay, no latency
+        jitter, the firmware in closed loop, unarmed, with PIDs the board kernel covers,
+        the ball on the plate; else None."""
+        b, fw = self.board, self.firmware
+        if (self.renderer is not None or self.faults is not None or b.faults is not None
+                or self._closed or not self.ball_on_plate or self.plant.status != "ok"
+                or b.pending or b.command_delay_ticks > 0 or not b.compiled
+                or b.frames is not self.frames or self.frames.delay is not None
+                or self.frames._rng is not None or fw.motor_mode or fw.armed
+                or fw.watchdog_tripped or b._kernel_config() is None):
+            return None
+        return b
 
     # -- Actuator --
     def command_tilt(self, tilt_ref: np.ndarray) -> None:
