@@ -47,8 +47,8 @@ import numba
 import numpy as np
 
 from ballplate.control.fused import _frame_nb
-from ballplate.rig.board_kernel import S_READ, W_TGT, W_TILT, board_run
 from ballplate.model.kernels import S_STATUS
+from ballplate.rig.board_kernel import S_READ, W_TGT, W_TILT, board_run
 
 # No fast-math: every operation is Python's, in Python's order.
 _jit = numba.njit(cache=True, error_model="numpy")

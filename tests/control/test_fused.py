@@ -24,6 +24,7 @@ def _run(fused: bool, params, truth=None, faults=(), move=None, duration=6.0, se
     loop = Loop(rig, rig, ctl, TruthLocator(sigma=sigma, seed=seed + 1), params)
     assert loop._fused is not None
     loop.fused = fused  # the switch, read every frame
+    loop.chunked = False  # frame by frame (the chunks: tests/test_chunked.py)
     move = move or Step((0.05, 0.03), (0.0, 0.0), smooth_time=ctl.step_smooth_time)
     r = loop.run(move, duration=duration)
     return r, loop
