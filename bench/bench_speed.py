@@ -11,9 +11,12 @@ run (``bench/bench_mujoco.py``) stands beside ours where there is one.
 
 Each figure is the median of 3 (after a warm-up run; the 600 s run once),
 simulated s per wall s with simulated s per CPU s (``time.process_time``) in
-brackets: on a shared machine the CPU figure is the steadier one.  The loop rows also
-give the real-time factor of the median frame (camera period / median ``Loop.step``
-wall time), the steadiest under load.  The load
+brackets: on a shared machine the CPU figure is the steadier one.  The camera row also
+gives the real-time factor of the median frame (camera period / median ``Loop.step``
+wall time), the steadiest under load; the fast path runs most of its frames many at a
+time in one compiled call (``ballplate.chunked``), so its row gives instead the same
+run frame by frame (``Loop.chunked = False``, per CPU s, interleaved with it) and the
+share of the frames the chunks ran.  The load
 average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
 ``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
 ``rollout``, ``batch``, ``parallel``, ``simulate``).  Where the 600 s ``simulate`` spends
@@ -87,6 +90,38 @@ def loop_speed(vision: bool, duration: float = 8.0) -> tuple[float, float, float
             runs.append((duration / wall, duration / cpu,
                          params.camera.period / (statistics.median(frames) * 1e-9)))
     return (*_median(runs), statistics.median(r[2] for r in runs))
+
+
+def fast_speed(duration: float = 8.0) -> tuple[float, float, float, float]:
+    """(sim s per wall s, per CPU s, per CPU s frame by frame, share of the frames run in
+    compiled chunks) of the fast path's Loop.run, a 50 mm step: the loop as it runs
+    (its frames in compiled chunks, ``ballplate.chunked``) and, interleaved with it, the
+    same run frame by frame (``Loop.chunked = False``)."""
+    from ballplate.control.estimate import BallEstimator
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    params = RigParams()
+    runs, single, share = [], [], []
+    for rep in range(REPEATS + 1):
+        for chunked in (True, False):
+            rig = SimulatedRig(params, seed=rep, render=False)
+            loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=rep),
+                        params, estimator=BallEstimator(params))
+            loop.chunked = chunked
+            wall, cpu = _timed(lambda loop=loop: loop.run(
+                Step((0.0, 0.0), (0.05, 0.05), 1.0), duration))
+            if not rep:  # the first runs warm the JIT and the caches
+                continue
+            if chunked:
+                runs.append((duration / wall, duration / cpu))
+                share.append(loop.chunk_frames / loop.rows)
+            else:
+                single.append(duration / cpu)
+    return (*_median(runs), statistics.median(single), statistics.median(share))
 
 
 def _pd(out: np.ndarray) -> tuple[float, float]:
@@ -203,9 +238,12 @@ def main(only: str | None = None) -> None:
         rows.append(("camera in the loop (50 fps rendered + detected, 500 Hz inner, 1 kHz "
                      "physics)", _x(cam), ">= 100x", "-", _load(), cam[0] >= 100))
     if "fast" in want:
-        fast = loop_speed(vision=False)
-        rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop)",
-                     _x(fast), ">= 1,000x", "-", _load(), fast[0] >= 1000))
+        fast = fast_speed()
+        rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop; "
+                     "its frames in compiled chunks)",
+                     f"{fast[0]:,.0f}x ({fast[1]:,.0f}x; frame by frame {fast[2]:,.0f}x; "
+                     f"{100 * fast[3]:.0f} % in chunks)", ">= 1,000x", "-", _load(),
+                     fast[0] >= 1000))
     if "rollout" in want:
         one = rollout_speed()
         rows.append(("one rollout read every 1 ms (Plant.step_read(v, 1); 1 kHz RK4)", _x(one),

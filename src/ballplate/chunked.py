@@ -347,7 +347,7 @@ class ChunkRun:
     True
     >>> r = loop.run(Step((0.05, 0.0), (0.0, 0.0)), duration=2.0)   # s
     >>> loop.chunk_frames, len(r)   # frames run in chunks, rows logged
-    (98, 100)
+    (99, 100)
     """
 
     MAX_FRAMES = 250

@@ -322,7 +322,10 @@ class Loop:
     controller at the time the command acts -> safety limits (tilt and tilt
     rate) -> ``actuator.command_tilt`` -> ``recorder.write(row)``.  A locator with
     ``geometric = False`` (:class:`TruthLocator`) is passed no tilt (None) and no
-    window is predicted for it.
+    window is predicted for it.  On the fast path (a simulated rig without rendering,
+    :class:`TruthLocator`, the LQR's fused frame) :meth:`run` runs the frames many at a
+    time in one compiled call, the same run bit for bit (:mod:`ballplate.chunked`,
+    :attr:`chunked`; ``chunk_frames``: how many of the last run's frames it ran).
 
     Ball lost (estimator status ``"lost"``): the plate is levelled smoothly
     (the reference decays with time constant ``level_tau`` under the rate
@@ -687,7 +690,9 @@ class Loop:
         t0 : float
             Rig time the run starts from, s.
         progress : callable, optional
-            ``progress(t)`` after every frame with its time ``t_s`` (s).
+            ``progress(t)`` after every frame with its time ``t_s`` (s); for frames run
+            in a compiled chunk (:attr:`chunked`) after the chunk, in order (a
+            :meth:`stop` asked there ends the run at the chunk's end).
         log : str or Path, optional
             The run folder (or ``log.csv``) where this loop's recorder writes
             and flushes every row.  Given, the loop keeps no rows in memory (its
@@ -710,7 +715,8 @@ class Loop:
         ------
         KeyboardInterrupt
             Ctrl-C, at the frame boundary after it (the frame under way is
-            finished and logged first; a second Ctrl-C raises at once).
+            finished and logged first, or the compiled chunk under way, at most
+            ``ChunkRun.MAX_FRAMES`` frames; a second Ctrl-C raises at once).
         """
         with _DeferredInterrupt().installed() as interrupt:
             return self._run(reference, duration, t0, progress, log, interrupt)
@@ -732,6 +738,9 @@ class Loop:
                 if block is not None and len(block):
                     misses = 0
                     self._take_rows(block, progress)
+                    if self.stop_reason is not None:  # asked from progress: now
+                        status = "safe_stop"
+                        break
                     if end == END_DURATION:
                         break
                     if end == END_FRAMES:
