@@ -99,6 +99,8 @@ CASES = {
                           start=(0.0, 0.0), move=Step((0.0, 0.0), (0.05, 0.05)),
                           duration=10.0),
     "no measurement noise": dict(sigma=0.0),
+    # 8 ms of latency jitter: frames delivered two at a tick, late-frame alarms
+    "latency jitter": dict(truth=P.with_values({"camera.latency_jitter": 0.008}), seed=2),
 }
 CASES.update({f"mismatch {k}": dict(truth=mismatched_plant(P, k)) for k in MISMATCHES})
 
@@ -193,12 +195,10 @@ def test_parts_without_the_protocol_run_frame_by_frame():
     assert ChunkRun.offer(loop) is not None
     loop.step = loop.step  # a wrapped step (a bench's timer) is called every frame
     assert ChunkRun.offer(loop) is None
-    # a rig the kernel does not cover now: a command delay, a latency jitter
-    for values in ({"imperfections.command_delay": 0.004}, {"camera.latency_jitter": 0.002}):
-        q = P.with_values(values)
-        loop = _loop(True, q)
-        r = loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=2.0)
-        assert loop.chunk_frames == 0 and len(r) == 100
+    # a rig the kernel does not cover now: a command delay
+    loop = _loop(True, P.with_values({"imperfections.command_delay": 0.004}))
+    r = loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=2.0)
+    assert loop.chunk_frames == 0 and len(r) == 100
     loop = _loop(True, P)
     loop.source.inject_faults(["push:vx=100@1"])
     loop2 = Loop(loop.source, loop.source, loop.controller, loop.locator, P)
@@ -215,7 +215,14 @@ def test_ticks_ahead_are_the_clock_s():
             cap, dlv = clock.ticks_ahead(7, 300)
             assert cap.tolist() == [clock.capture_tick(k) for k in range(7, 307)]
             assert dlv.tolist() == [clock.delivery_tick(k) for k in range(7, 307)]
-    assert FrameClock(P.with_values({"camera.latency_jitter": 0.001})).ticks_ahead(0, 3) is None
+    jitter = P.with_values({"camera.latency_jitter": 0.004})
+    a, b = FrameClock(jitter, seed=3), FrameClock(jitter, seed=3)
+    cap, dlv = a.ticks_ahead(0, 200)  # drawn ahead, then asked frame by frame: the same
+    assert dlv.tolist() == [b.delivery_tick(k) for k in range(200)] == [
+        a.delivery_tick(k) for k in range(200)]
+    assert len(set(np.diff(dlv).tolist())) > 3  # jittered
+    a.delay = lambda tick: 0.0
+    assert a.ticks_ahead(0, 3) is None  # a fault's hook: frame by frame
 
 
 @pytest.mark.parametrize("ref", [Step((0.0, 0.0), (0.05, 0.0), 1.0), Step((0.0, 0.0), (0.0, 0.1)),

@@ -28,8 +28,8 @@ The protocol (a part without it, or returning None, keeps the loop on its genera
 * the frame source and actuator, one object: ``chunk_board()``, the
   :class:`~ballplate.rig.simulated.SimulatedBoard` when the rig can run compiled
   chunks now (:meth:`SimulatedRig.chunk_board <ballplate.rig.simulated.SimulatedRig.chunk_board>`:
-  no rendering, no faults, no command delay, no latency jitter, a closed-loop firmware the
-  board kernel covers);
+  no rendering, no faults, no command delay, a closed-loop firmware the board kernel
+  covers; a latency jitter's delivery times are drawn ahead, in frame order);
 * the locator: ``chunk_noise(n)``, ``(noise, j)``: ``2 n`` noise values ahead, x and y
   interleaved, from index ``j``, and ``chunk_taken(n)`` after ``n`` sightings were made
   from them (:meth:`TruthLocator.chunk_noise <ballplate.loop.TruthLocator.chunk_noise>`);
@@ -182,9 +182,7 @@ def _frame(p, tab, s, w, cfg, caps, ncaps, d_tick, snaps, tr, ntr, jf,
     when it needs the general path (the caller restores the state)."""
     # ---- SimulatedRig.read: the board to the frame's delivery (SimulatedBoard.run_to)
     tick = iv[I_TICK]
-    if d_tick <= tick:  # no inner period before it: Python (the encoder tilt is not fresh)
-        return False
-    if True:
+    if d_tick > tick:  # else delivered at once (a jittered latency): the same reading
         nper = -((tick - d_tick) // spi)
         ci = iv[I_CAP]
         last = tick + nper * spi
@@ -461,6 +459,7 @@ class ChunkRun:
             lim.tilt_command_max, fw.tilt_max])
         rows = np.empty((n, N_COLS))
         w = board._pack_firmware()
+        w[W_TILT:W_TILT + 2] = fw.measured_tilt  # the reading's tilt a STATE reports now
         done, end = _chunk_nb(
             plant._p, plant._tab, plant._s, w, board._cfg, caps, len(caps), dlv, snaps, tr,
             ntr, k0, htt, hua, off, x, P, xb, score, kc, *law, refs, noise, iv, fv, cv, rows,

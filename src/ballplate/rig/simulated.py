@@ -182,8 +182,9 @@ class FrameClock:
     def ticks_ahead(self, k0: int, n: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Capture and delivery ticks of frames ``k0 .. k0 + n - 1`` (int64 arrays), the
         values of :meth:`capture_tick` and :meth:`delivery_tick` (the same float
-        operations, element-wise); None with a latency jitter or a fault delay (their
-        draws and hooks run frame by frame).
+        operations, element-wise; with a latency jitter, :meth:`delivery_tick` of each:
+        its draws are made in frame order, once); None with a fault delay (its hook runs
+        frame by frame).
 
         >>> from ballplate.model.params import RigParams
         >>> clock = FrameClock(RigParams())
@@ -191,10 +192,12 @@ class FrameClock:
         >>> cap.tolist(), dlv.tolist(), [clock.delivery_tick(k) for k in (2, 3, 4)]
         ([40, 60, 80], [70, 90, 110], [70, 90, 110])
         """
-        if self._rng is not None or self.delay is not None:
+        if self.delay is not None:
             return None
         k = np.arange(int(k0), int(k0) + int(n), dtype=np.int64)
         cap = self.start + np.floor(k * self.physics_hz / self.fps + 0.5).astype(np.int64)
+        if self._rng is not None:
+            return cap, np.array([self.delivery_tick(j) for j in k.tolist()], np.int64)
         m = self.steps_per_inner
         arrive = (cap - self.start) + self.latency_ticks  # int + float, as in _own_delivery
         return cap, self.start + m * np.ceil(arrive / m).astype(np.int64)
@@ -715,15 +718,15 @@ class SimulatedRig:
 
     def chunk_board(self) -> SimulatedBoard | None:
         """The board, when the loop may run compiled chunks of frames on it now
-        (``ballplate.chunked``): no rendering, no faults, no command delay, no latency
-        jitter, the firmware in closed loop, unarmed, with PIDs the board kernel covers,
+        (``ballplate.chunked``): no rendering, no faults, no command delay, the
+        firmware in closed loop, unarmed, with PIDs the board kernel covers,
         the ball on the plate; else None."""
         b, fw = self.board, self.firmware
         if (self.renderer is not None or self.faults is not None or b.faults is not None
                 or self._closed or not self.ball_on_plate or self.plant.status != "ok"
                 or b.pending or b.command_delay_ticks > 0 or not b.compiled
                 or b.frames is not self.frames or self.frames.delay is not None
-                or self.frames._rng is not None or fw.motor_mode or fw.armed
+                or fw.motor_mode or fw.armed
                 or fw.watchdog_tripped or b._kernel_config() is None):
             return None
         return b
