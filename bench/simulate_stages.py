@@ -23,7 +23,7 @@ start; the installed libraries keep their own ``.pyc``) costs ~0.05-0.1 s of CPU
 ``simulate --duration 2``, 4 runs each way interleaved, load 9, 1.81-2.16 s against
 1.71-2.19 s with a warm ``PYTHONPYCACHEPREFIX``.  Run as
 ``python bench/simulate_stages.py [--duration S] [--kernels] [--fast] [--log] [--plots
-RUN_DIR] [--fused [--camera]]`` (not part
+RUN_DIR] [--fused [--camera]] [--chunks]`` (not part
 of ``make bench``: it wraps the package's functions in its own process).
 
 ``--kernels`` also lists every compiled (numba) function the run loads, in the order of
@@ -43,6 +43,11 @@ us a call, printed as ``timer (per call)`` and not taken off the figures), in us
 loop's fused frame (``Loop.fused``, :mod:`ballplate.control.fused`: the estimator's
 update and prediction and the LQR in one compiled call), runs of each interleaved in
 this process, thread CPU time per frame (median of ``--repeats``, default 7).
+
+``--chunks``: the fast path with its frames in compiled chunks (``Loop.chunked``,
+:mod:`ballplate.chunked`: many frames a compiled call) and frame by frame (the fused
+frame), runs of each interleaved, thread CPU time per frame (median of ``--repeats``);
+``--fast`` and ``--fused`` run frame by frame (their stages are a frame's).
 
 ``--plots RUN_DIR``: the end's plots alone, on a copy of a run folder's ``log.csv`` (e.g.
 of ``ballplate simulate --duration 600 --out RUN_DIR``): matplotlib's import, then
@@ -261,6 +266,7 @@ def fast(duration: float = 60.0) -> None:
         rig = SimulatedRig(params, seed=seed, render=False)
         loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=seed),
                     params, estimator=BallEstimator(params))
+        loop.chunked = False  # the stages of a frame: frame by frame
         c = time.thread_time()
         loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
         return loop, time.thread_time() - c
@@ -355,6 +361,7 @@ def fused_ab(duration: float = 20.0, repeats: int = 7, vision: bool = False) -> 
         rig = SimulatedRig(params, seed=seed, render=vision)
         locator = VisionLocator(camera, params) if vision else TruthLocator(seed=seed)
         loop = Loop(rig, rig, make_controller("default", params), locator, params)
+        loop.chunked = False  # the fused frame against the general one, frame by frame
         if not fused:
             loop.fused = False
         c = time.thread_time()
@@ -375,6 +382,51 @@ def fused_ab(duration: float = 20.0, repeats: int = 7, vision: bool = False) -> 
         m = statistics.median(us[fused])
         print(f"  Loop.fused = {fused!s:<5}: {m:6.1f} us [{min(us[fused]):.1f}, "
               f"{max(us[fused]):.1f}] -> {period / (m * 1e-6):,.0f}x real time per CPU s")
+
+
+def chunks_ab(duration: float = 20.0, repeats: int = 7) -> None:
+    """The fast path with its frames in compiled chunks (``Loop.chunked``,
+    :mod:`ballplate.chunked`) and frame by frame (with the fused frame), interleaved in
+    this process: thread CPU time per frame, the median of ``repeats`` each, and the
+    share of the frames the chunks ran (see ``--chunks``)."""
+    import statistics
+
+    from ballplate.control.reference import Step
+    from ballplate.control.registry import make_controller
+    from ballplate.loop import Loop, TruthLocator
+    from ballplate.model.params import RigParams
+    from ballplate.rig.simulated import SimulatedRig
+
+    pin_one_core()
+    params = RigParams()
+    share: list[float] = []
+
+    def run(chunked: bool, seed: int, d: float) -> float:
+        rig = SimulatedRig(params, seed=seed, render=False)
+        loop = Loop(rig, rig, make_controller("default", params), TruthLocator(seed=seed),
+                    params)
+        loop.chunked = chunked
+        c = time.thread_time()
+        loop.run(Step((0.0, 0.0), (0.05, 0.05), 1.0), d)
+        if chunked:
+            share.append(loop.chunk_frames / loop.rows)
+        return (time.thread_time() - c) / loop.rows * 1e6
+
+    run(True, 0, 2.0)  # the JIT and the caches warmed, untimed
+    run(False, 0, 2.0)
+    share.clear()
+    us: dict[bool, list[float]] = {False: [], True: []}
+    for k in range(repeats):
+        for chunked in (False, True) if k % 2 == 0 else (True, False):
+            us[chunked].append(run(chunked, k + 1, duration))
+    period = params.camera.period
+    print(f"fast path, {duration:g} s runs, {repeats} of each interleaved, one core, load "
+          f"{os.getloadavg()[0]:.1f} (thread CPU time per frame, median [min, max]; "
+          f"{100 * statistics.median(share):.1f} % of the frames in chunks):")
+    for chunked in (False, True):
+        m = statistics.median(us[chunked])
+        print(f"  Loop.chunked = {chunked!s:<5}: {m:6.1f} us [{min(us[chunked]):.1f}, "
+              f"{max(us[chunked]):.1f}] -> {period / (m * 1e-6):,.0f}x real time per CPU s")
 
 
 def plot_phases(run_dir: str, repeats: int = 3) -> None:
@@ -448,12 +500,17 @@ if __name__ == "__main__":
                          "interleaved: us of thread CPU a frame (default 20 s runs; with "
                          "--camera, camera in the loop)")
     ap.add_argument("--camera", action="store_true", help="with --fused: camera in the loop")
-    ap.add_argument("--repeats", type=int, default=7, help="with --fused: runs of each")
+    ap.add_argument("--chunks", action="store_true",
+                    help="the fast path in compiled chunks (Loop.chunked) and frame by frame, "
+                         "interleaved: us of thread CPU a frame (default 20 s runs)")
+    ap.add_argument("--repeats", type=int, default=7, help="with --fused, --chunks: runs of each")
     ap.add_argument("--plots", metavar="RUN_DIR",
                     help="the end's plots of this run folder alone, phase by phase, CPU s")
     args = ap.parse_args()
     if args.plots:
         plot_phases(args.plots)
+    elif args.chunks:
+        chunks_ab(20.0 if args.duration is None else args.duration, args.repeats)
     elif args.fused:
         fused_ab(20.0 if args.duration is None else args.duration, args.repeats,
                  vision=args.camera)
