@@ -246,3 +246,42 @@ def test_gated_frames_go_to_python_and_chunks_resume():
     _same(r, rb, loop, b)
     assert loop.estimator.n_rejected > 0 and 0 < loop.chunk_frames < len(r)
     assert math.isfinite(r["x_est_m"][-1])
+
+
+def test_a_run_from_a_later_t0_in_chunks():
+    move = Step((0.05, 0.03), (0.0, 0.0), smooth_time=1.0)
+    later = Step((0.0, 0.0), (0.03, -0.02), smooth_time=1.0, t0=0.5)
+    runs = []
+    for chunked in (True, False):
+        loop = _loop(chunked, P)
+        loop.run(move, duration=3.0)
+        t0 = loop.source.board.t
+        runs.append((loop.run(later, duration=4.0, t0=t0), loop))
+    (a, la), (b, lb) = runs
+    _same(a, b, la, lb)
+    assert la.chunk_frames > 150 and a["t_s"][0] < 0.05
+
+
+def test_ctrl_c_is_taken_between_chunks():
+    """Ctrl-C during a run in chunks: KeyboardInterrupt after the chunk under way, its rows
+    counted; the state left is the frame-by-frame run's after as many frames."""
+    import os
+    import signal
+
+    loop = _loop(True, P)
+    asked: list[float] = []
+
+    def progress(t):
+        if t >= 1.0 and not asked:
+            asked.append(t)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=20.0, progress=progress)
+    n = loop.rows
+    assert asked and 50 < n <= 1 + 50 + ChunkRun.MAX_FRAMES and loop.chunk_frames > 0
+    b = _loop(False, P)
+    rb = b.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=(n - 1) * 0.02 + 0.03 - 1e-9)
+    assert len(rb) == n
+    ra = loop.result("ok")
+    _same(ra, rb, loop, b)
