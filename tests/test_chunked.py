@@ -285,3 +285,24 @@ def test_ctrl_c_is_taken_between_chunks():
     assert len(rb) == n
     ra = loop.result("ok")
     _same(ra, rb, loop, b)
+
+
+def test_a_write_that_fails_mid_chunk_counts_the_rows_written():
+    class Full:  # a recorder whose disk fills up at row 120
+        def __init__(self):
+            self.rows = []
+
+        def write(self, row):
+            if len(self.rows) == 120:
+                raise OSError("disk full")
+            self.rows.append(repr(row))
+
+    logs = []
+    for chunked in (True, False):
+        loop = _loop(chunked, P)
+        loop.recorder = rec = Full()
+        with pytest.raises(OSError):
+            loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=8.0)
+        assert loop.rows == 120 and repr(loop._last_row) == rec.rows[-1]
+        logs.append(rec.rows)
+    assert logs[0] == logs[1]  # the same rows, their values and types

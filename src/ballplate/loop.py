@@ -785,21 +785,27 @@ class Loop:
     def _take_rows(self, block: np.ndarray, progress) -> None:
         """The rows of a compiled chunk (:mod:`ballplate.chunked`), as :meth:`_run` takes
         :meth:`step`'s: buffered or written, counted, shown to ``progress``."""
-        n = len(block)
-        if self._buffer is not None:
-            self._buffer.extend(block)
         keys = LOOP_COLUMNS
         rec = self.recorder
-        if rec is not None:
-            for values in block.tolist():
-                row = dict(zip(keys, values, strict=True))
-                row["found"], row["status"] = int(values[3]), int(values[4])
-                rec.write(row)
-        last = block[-1].tolist()
-        self._last_row = row = dict(zip(keys, last, strict=True))
-        row["found"], row["status"] = int(last[3]), int(last[4])
-        self.rows += n
-        self.chunk_frames += n
+        n = 0
+        try:
+            if rec is None:
+                n = len(block)
+            else:  # row by row: a write that fails (disk full) leaves the rows before it
+                for values in block.tolist():
+                    row = dict(zip(keys, values, strict=True))
+                    row["found"], row["status"] = int(values[3]), int(values[4])
+                    rec.write(row)
+                    n += 1
+        finally:
+            if n:
+                if self._buffer is not None:
+                    self._buffer.extend(block[:n])
+                last = block[n - 1].tolist()
+                self._last_row = row = dict(zip(keys, last, strict=True))
+                row["found"], row["status"] = int(last[3]), int(last[4])
+                self.rows += n
+                self.chunk_frames += n
         if progress is not None:
             for t in block[:, 0].tolist():
                 progress(t)
