@@ -99,6 +99,11 @@ CASES = {
                           start=(0.0, 0.0), move=Step((0.0, 0.0), (0.05, 0.05)),
                           duration=10.0),
     "no measurement noise": dict(sigma=0.0),
+    # commands reach the board 4 or 24 ms after they are sent (queued in the kernel)
+    "command delay": dict(truth=P.with_values({"imperfections.command_delay": 0.004})),
+    "long command delay": dict(truth=P.with_values({"imperfections.command_delay": 0.024})),
+    "jitter and delay": dict(truth=P.with_values({"camera.latency_jitter": 0.005,
+                                                  "imperfections.command_delay": 0.004})),
     # 8 ms of latency jitter: frames delivered two at a tick, late-frame alarms
     "latency jitter": dict(truth=P.with_values({"camera.latency_jitter": 0.008}), seed=2),
 }
@@ -195,8 +200,9 @@ def test_parts_without_the_protocol_run_frame_by_frame():
     assert ChunkRun.offer(loop) is not None
     loop.step = loop.step  # a wrapped step (a bench's timer) is called every frame
     assert ChunkRun.offer(loop) is None
-    # a rig the kernel does not cover now: a command delay
-    loop = _loop(True, P.with_values({"imperfections.command_delay": 0.004}))
+    # a rig the kernel does not cover now: a firmware PID with a rate limit
+    loop = _loop(True, P)
+    loop.source.firmware.pids[0].rate_max = 50.0
     r = loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=2.0)
     assert loop.chunk_frames == 0 and len(r) == 100
     loop = _loop(True, P)

@@ -28,8 +28,9 @@ The protocol (a part without it, or returning None, keeps the loop on its genera
 * the frame source and actuator, one object: ``chunk_board()``, the
   :class:`~ballplate.rig.simulated.SimulatedBoard` when the rig can run compiled
   chunks now (:meth:`SimulatedRig.chunk_board <ballplate.rig.simulated.SimulatedRig.chunk_board>`:
-  no rendering, no faults, no command delay, a closed-loop firmware the board kernel
-  covers; a latency jitter's delivery times are drawn ahead, in frame order);
+  no rendering, no faults, a closed-loop firmware the board kernel covers; a latency
+  jitter's delivery times are drawn ahead, in frame order; commands delayed on their way
+  to the board queue in the kernel as in ``SimulatedBoard.pending``);
 * the locator: ``chunk_noise(n)``, ``(noise, j)``: ``2 n`` noise values ahead, x and y
   interleaved, from index ``j``, and ``chunk_taken(n)`` after ``n`` sightings were made
   from them (:meth:`TruthLocator.chunk_noise <ballplate.loop.TruthLocator.chunk_noise>`);
@@ -63,7 +64,10 @@ I_HN = 5
 I_SEL = 6  # the latency hypothesis in use
 I_NSW = 7  # latency switches
 I_LIMITED = 8  # 1 when the firmware clamped the last command
-IV_LEN = 9
+I_PH = 9  # commands on their way to the board (SimulatedBoard.pending): the first's slot
+I_PN = 10  # and how many
+I_DELAY = 11  # the command delay, physics ticks (SimulatedBoard.command_delay_ticks)
+IV_LEN = 12
 
 # ---- float state (fv) ------------------------------------------------------------------
 F_TMEAS = 0  # the estimator's t_meas, t_last_accept, _t_stamp, last_nis
@@ -117,15 +121,17 @@ def _f32(x):  # pragma: no cover - compiled
 
 
 @_jit
-def _chunk_nb(p, tab, s, w, cfg, caps, ncaps, dlv, snaps, tr, ntr, k0,
+def _chunk_nb(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv, snaps, tr, ntr, k0,
               htt, hua, off, x, P, xb, score, kc,
               K, st, ldt, lk, lc, llim, lrate, lband, lrest, ldwell,
               refs, noise, iv, fv, cv, rows, n):  # pragma: no cover - compiled
     """Up to ``n`` frames from frame ``k0``; returns ``(frames done, END_*)``.
 
     ``p, tab, s``: the plant; ``w, cfg``: the firmware's state and the board's
-    configuration (``board_kernel``); ``caps``: capture ticks of the frames from the
-    board's next capture on (the first ``ncaps``), ``snaps`` rows for them; ``dlv``:
+    configuration (``board_kernel``); ``pdue, pab``: a ring of the commands on their way
+    to the board (due tick; alpha, beta, rad; ``iv[I_PH]``, ``iv[I_PN]``); ``caps``:
+    capture ticks of the frames from the board's next capture on (the first ``ncaps``),
+    ``snaps`` rows for them; ``dlv``:
     delivery ticks of frames ``k0 ..``; ``tr`` ``(m, 5)``: each frame's truth from
     ``k0`` on (ball x, y, tilt alpha, beta, capture time), the first ``ntr`` captured
     before the chunk; the estimator's arrays and the law's (``fused``); ``refs`` ``(n,
@@ -143,7 +149,7 @@ def _chunk_nb(p, tab, s, w, cfg, caps, ncaps, dlv, snaps, tr, ntr, k0,
     out = np.empty(12)
     bs, bw, bx, bP = s.copy(), w.copy(), x.copy(), P.copy()
     bxb, bsc, bst = xb.copy(), score.copy(), st.copy()
-    biv, bfv = iv.copy(), fv.copy()
+    biv, bfv, bdue, bab = iv.copy(), fv.copy(), pdue.copy(), pab.copy()
     for j in range(n):
         bs[:] = s
         bw[:] = w
@@ -154,7 +160,9 @@ def _chunk_nb(p, tab, s, w, cfg, caps, ncaps, dlv, snaps, tr, ntr, k0,
         bst[:] = st
         biv[:] = iv
         bfv[:] = fv
-        if not _frame(p, tab, s, w, cfg, caps, ncaps, dlv[j], snaps, tr, ntr, j,
+        bdue[:] = pdue
+        bab[:] = pab
+        if not _frame(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv[j], snaps, tr, ntr, j,
                       htt, hua, off, x, P, xb, score, kc, K, st, ldt, lk, lc, llim, lrate,
                       lband, lrest, ldwell, refs[j], noise[2 * j], noise[2 * j + 1], iv, fv,
                       cv, rows[j], spi, pdt, bel, t0, nb, out):
@@ -167,6 +175,8 @@ def _chunk_nb(p, tab, s, w, cfg, caps, ncaps, dlv, snaps, tr, ntr, k0,
             st[:] = bst
             iv[:] = biv
             fv[:] = bfv
+            pdue[:] = bdue
+            pab[:] = bab
             return j, END_PYTHON
         if rows[j, 0] >= cv[C_DUR]:
             return j + 1, END_DURATION
@@ -174,16 +184,27 @@ def _chunk_nb(p, tab, s, w, cfg, caps, ncaps, dlv, snaps, tr, ntr, k0,
 
 
 @_jit
-def _frame(p, tab, s, w, cfg, caps, ncaps, d_tick, snaps, tr, ntr, jf,
+def _frame(p, tab, s, w, cfg, pdue, pab, caps, ncaps, d_tick, snaps, tr, ntr, jf,
            htt, hua, off, x, P, xb, score, kc, K, st, ldt, lk, lc, llim, lrate, lband, lrest,
            ldwell, ref, nx, ny, iv, fv, cv, row, spi, pdt, bel, t0, nb,
            out):  # pragma: no cover - compiled
     """One frame (``jf``: its index from ``k0``) of :meth:`Loop.step` on the fast path; False
     when it needs the general path (the caller restores the state)."""
-    # ---- SimulatedRig.read: the board to the frame's delivery (SimulatedBoard.run_to)
+    # ---- SimulatedRig.read: the board to the frame's delivery (SimulatedBoard.run_to); a
+    # frame delivered at the tick of the one before (a jittered latency) runs no period
     tick = iv[I_TICK]
-    if d_tick > tick:  # else delivered at once (a jittered latency): the same reading
-        nper = -((tick - d_tick) // spi)
+    npend = pdue.shape[0]
+    while d_tick > tick:
+        while iv[I_PN] > 0 and pdue[iv[I_PH]] <= tick:  # SimulatedBoard._deliver_due
+            h = iv[I_PH]
+            if not _fw_tilt(w, iv, cv, pab[h, 0], pab[h, 1]):
+                return False
+            iv[I_PH] = (h + 1) % npend
+            iv[I_PN] -= 1
+        limit = d_tick
+        if iv[I_PN] > 0 and pdue[iv[I_PH]] < limit:  # SimulatedBoard.fast_periods
+            limit = pdue[iv[I_PH]]
+        nper = -((tick - limit) // spi)
         ci = iv[I_CAP]
         last = tick + nper * spi
         m = 0
@@ -282,19 +303,18 @@ def _frame(p, tab, s, w, cfg, caps, ncaps, d_tick, snaps, tr, ntr, jf,
     mx = cv[C_CMAX]
     a = _clip(-uy, ca, step, mx)
     b = _clip(ux, cb, step, mx)
-    # ---- SimulatedRig.command_tilt -> Firmware.tilt
-    fa, fb = _f32(a), _f32(b)
-    if not (math.isfinite(fa) and math.isfinite(fb)):
-        return False
-    iv[I_HEARD] = iv[I_FWT]
-    lim = cv[C_FWMAX]
-    ta = -lim if -lim > fa else fa
-    ta = lim if lim < ta else ta
-    tb = -lim if -lim > fb else fb
-    tb = lim if lim < tb else tb
-    w[W_TGT] = ta
-    w[W_TGT + 1] = tb
-    iv[I_LIMITED] = 1 if (ta != fa or tb != fb) else 0
+    # ---- SimulatedRig.command_tilt -> SimulatedBoard.tilt: now or command_delay later
+    if iv[I_DELAY] <= 0:
+        if not _fw_tilt(w, iv, cv, a, b):
+            return False
+    else:
+        if iv[I_PN] == npend:
+            return False
+        h = (iv[I_PH] + iv[I_PN]) % npend
+        pdue[h] = tick + iv[I_DELAY]
+        pab[h, 0] = a
+        pab[h, 1] = b
+        iv[I_PN] += 1
     fv[F_CMD], fv[F_CMD + 1] = a, b
     # ---- Loop._row
     row[0] = t_run
@@ -312,6 +332,25 @@ def _frame(p, tab, s, w, cfg, caps, ncaps, d_tick, snaps, tr, ntr, jf,
     row[19] = math.nan
     row[20] = math.nan
     row[21] = t_cap_true - t0
+    return True
+
+
+@_jit
+def _fw_tilt(w, iv, cv, alpha, beta):  # pragma: no cover - compiled
+    """``Firmware.tilt(alpha, beta)`` (closed loop, no watchdog latched) on the kernel's
+    state; False for NaN or inf (Python raises there)."""
+    iv[I_HEARD] = iv[I_FWT]
+    fa, fb = _f32(alpha), _f32(beta)
+    if not (math.isfinite(fa) and math.isfinite(fb)):
+        return False
+    lim = cv[C_FWMAX]
+    ta = -lim if -lim > fa else fa
+    ta = lim if lim < ta else ta
+    tb = -lim if -lim > fb else fb
+    tb = lim if lim < tb else tb
+    w[W_TGT] = ta
+    w[W_TGT + 1] = tb
+    iv[I_LIMITED] = 1 if (ta != fa or tb != fb) else 0
     return True
 
 
@@ -442,7 +481,13 @@ class ChunkRun:
         off, x, P, xb, score, kc = filt[2:8]
         law = loop.controller.fused_law()
         iv = np.array([board.tick, 0, fw.ticks, fw._last_heard, h0, hn, est._sel,
-                       est.n_latency_switches, int(fw.limited)], np.int64)
+                       est.n_latency_switches, int(fw.limited), 0, len(board.pending),
+                       board.command_delay_ticks], np.int64)
+        size = max(8, 2 * (len(board.pending) + 2 + int(
+            board.command_delay_ticks * frames.fps / frames.physics_hz)))
+        pdue, pab = np.zeros(size, np.int64), np.zeros((size, 2))
+        for i, (due, a, b) in enumerate(board.pending):
+            pdue[i], pab[i, 0], pab[i, 1] = due, a, b
         ca, cb = loop.tilt_cmd.tolist()
         mx, my = est.measured.tolist()
         fv = np.array([est.t_meas, est.t_last_accept, est._t_stamp, est.last_nis, ca, cb,
@@ -461,7 +506,8 @@ class ChunkRun:
         w = board._pack_firmware()
         w[W_TILT:W_TILT + 2] = fw.measured_tilt  # the reading's tilt a STATE reports now
         done, end = _chunk_nb(
-            plant._p, plant._tab, plant._s, w, board._cfg, caps, len(caps), dlv, snaps, tr,
+            plant._p, plant._tab, plant._s, w, board._cfg, pdue, pab, caps, len(caps), dlv,
+            snaps, tr,
             ntr, k0, htt, hua, off, x, P, xb, score, kc, *law, refs, noise, iv, fv, cv, rows,
             n)
         if done == 0:
@@ -475,6 +521,10 @@ class ChunkRun:
         fw._target = [float(w[W_TGT]), float(w[W_TGT + 1])]
         fw.limited = bool(iv[I_LIMITED])
         fw._last_heard = int(iv[I_HEARD])
+        board.pending.clear()
+        for i in range(int(iv[I_PN])):
+            h = (int(iv[I_PH]) + i) % size
+            board.pending.append((int(pdue[h]), float(pab[h, 0]), float(pab[h, 1])))
         taken = int(iv[I_CAP])
         board._keep_captures(snaps, caps[:taken].tolist(), taken)
         board._next_capture = int(caps[taken])

@@ -718,13 +718,12 @@ class SimulatedRig:
 
     def chunk_board(self) -> SimulatedBoard | None:
         """The board, when the loop may run compiled chunks of frames on it now
-        (``ballplate.chunked``): no rendering, no faults, no command delay, the
-        firmware in closed loop, unarmed, with PIDs the board kernel covers,
-        the ball on the plate; else None."""
+        (``ballplate.chunked``): no rendering, no faults, the firmware in closed loop,
+        unarmed, with PIDs the board kernel covers, the ball on the plate; else None."""
         b, fw = self.board, self.firmware
         if (self.renderer is not None or self.faults is not None or b.faults is not None
                 or self._closed or not self.ball_on_plate or self.plant.status != "ok"
-                or b.pending or b.command_delay_ticks > 0 or not b.compiled
+                or not b.compiled
                 or b.frames is not self.frames or self.frames.delay is not None
                 or fw.motor_mode or fw.armed
                 or fw.watchdog_tripped or b._kernel_config() is None):
