@@ -200,6 +200,10 @@ def test_parts_without_the_protocol_run_frame_by_frame():
     assert ChunkRun.offer(loop) is not None
     loop.step = loop.step  # a wrapped step (a bench's timer) is called every frame
     assert ChunkRun.offer(loop) is None
+    loop = Loop(rig, rig, make_controller("lqr", P), TruthLocator(), P)
+    est = loop.estimator
+    est.record_tilt = est.record_tilt  # an instance's own method
+    assert ChunkRun.offer(loop) is None
     # a rig the kernel does not cover now: a firmware PID with a rate limit
     loop = _loop(True, P)
     loop.source.firmware.pids[0].rate_max = 50.0
@@ -312,3 +316,19 @@ def test_a_write_that_fails_mid_chunk_counts_the_rows_written():
         assert loop.rows == 120 and repr(loop._last_row) == rec.rows[-1]
         logs.append(rec.rows)
     assert logs[0] == logs[1]  # the same rows, their values and types
+
+
+def test_a_method_patched_on_its_class_is_called_frame_by_frame(monkeypatch):
+    from ballplate.rig.simulated import SimulatedBoard
+
+    calls = []
+    run_to = SimulatedBoard.run_to
+
+    def counted(self, tick, stop_on_exit=False):
+        calls.append(tick)
+        return run_to(self, tick, stop_on_exit)
+
+    monkeypatch.setattr(SimulatedBoard, "run_to", counted)
+    loop = _loop(True, P)
+    r = loop.run(Step((0.05, 0.03), (0.0, 0.0), 1.0), duration=2.0)
+    assert loop.chunk_frames == 0 and len(calls) == len(r) == 100

@@ -43,6 +43,7 @@ The protocol (a part without it, or returning None, keeps the loop on its genera
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
@@ -407,14 +408,19 @@ class ChunkRun:
         fused = loop._fused
         src = loop.source
         if (fused is None or loop.watch is not None or loop._preview or loop._observers
-                or src is not loop.actuator or any(
-                    name in vars(loop) for name in _LOOP_METHODS)
+                or src is not loop.actuator
                 or any(getattr(type(loop), name) is not getattr(Loop, name)
-                       for name in _LOOP_METHODS)):
+                       for name in _OWN["loop"])):
             return None
         if not (_offers(src, "chunk_board", ("read", "command_tilt", "measured_tilt"))
                 and _offers(loop.locator, "chunk_noise", ("locate", "chunk_taken"))):
             return None
+        board = getattr(src, "board", None)
+        parts = {"loop": loop, "rig": src, "board": board,
+                 "firmware": getattr(board, "firmware", None), "locator": loop.locator,
+                 "estimator": loop.estimator, "controller": loop.controller, "fused": fused}
+        if not all(_own(parts[part], names) for part, names in _OWN.items()):
+            return None  # a method replaced (a wrapper, a patch): called frame by frame
         return cls(loop, fused)
 
     def ready(self):
@@ -546,8 +552,43 @@ class ChunkRun:
         return rows[:done], end
 
 
-_LOOP_METHODS = ("step", "_command", "_limit", "_watch", "_row", "_check_sighting", "alarm",
-                 "_next_window")
+_OWN = {
+    "loop": ("step", "_command", "_limit", "_watch", "_row", "_check_sighting", "alarm",
+             "_next_window", "_take_rows"),
+    "rig": ("read", "command_tilt", "measured_tilt", "level", "chunk_board"),
+    "board": ("run_to", "step", "tilt", "level", "_deliver_due", "fast_periods",
+              "_run_compiled", "capture", "_pack_firmware", "_unpack_firmware",
+              "_keep_captures", "_kernel_config"),
+    "firmware": ("tilt", "tick", "sense", "level"),
+    "locator": ("locate", "chunk_noise", "chunk_taken"),
+    "estimator": ("update", "estimate", "record_tilt", "kernel_updated", "fused_filter",
+                  "history_arrays", "history_synced"),
+    "controller": ("update", "reset", "fused_law"),
+    "fused": ("frame",),
+}
+"""The methods a chunk stands for, per part: each must be the package's own (defined in
+its source, under its name, not set on the object), or the loop runs frame by frame and
+calls them."""
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _own(obj, names) -> bool:
+    """Every method ``names`` of ``obj`` is a function of this package's source under its
+    own name, looked up on its class (not a wrapper or a patch from elsewhere)."""
+    if obj is None:
+        return False
+    inst = getattr(obj, "__dict__", {})
+    for name in names:
+        if name in inst:
+            return False
+        f = getattr(type(obj), name, None)
+        f = getattr(f, "__func__", f)
+        code = getattr(f, "__code__", None)
+        if (code is None or code.co_name != name
+                or not os.path.abspath(code.co_filename).startswith(_PACKAGE)):
+            return False
+    return True
 
 
 def _nan(v) -> float:
