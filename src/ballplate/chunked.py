@@ -31,11 +31,12 @@ The protocol (a part without it, or returning None, keeps the loop on its genera
   no rendering, no faults, a closed-loop firmware the board kernel covers; a latency
   jitter's delivery times are drawn ahead, in frame order; commands delayed on their way
   to the board queue in the kernel as in ``SimulatedBoard.pending``);
-* the locator: ``chunk_noise(n)``, ``(noise, j)``: ``2 n`` noise values ahead, x and y
-  interleaved, from index ``j``, and ``chunk_taken(n)`` after ``n`` sightings were made
-  from them (:meth:`TruthLocator.chunk_noise <ballplate.loop.TruthLocator.chunk_noise>`);
+* the locator: ``chunk_noise(n)``, the ``2 n`` noise values of its next ``n``
+  sightings (m, x and y interleaved), and ``chunk_taken(n)`` after ``n`` sightings were
+  made from them (:meth:`TruthLocator.chunk_noise <ballplate.loop.TruthLocator.chunk_noise>`);
 * the estimator and the controller: :class:`~ballplate.control.fused.FusedFrame`'s
-  interface (``fused_filter``, ``kernel_updated``; ``fused_law``);
+  interface (``fused_filter``, ``kernel_updated``; ``fused_law``) and the estimator's
+  tilt history in arrays (``history_arrays(room)``, ``history_synced(h0, hn)``);
 * the reference: any ``reference(t)``; sampled ahead at the chunk's delivery times
   (:func:`ballplate.control.reference.sample_ahead`).
 """
@@ -466,7 +467,8 @@ class ChunkRun:
         if len(past):
             n = int(past[0]) + 1
         ts, dlv = ts[:n], ahead[1][:n]
-        extra = int(math.ceil((frames.latency_ticks + 1) * frames.fps / frames.physics_hz)) + 3
+        late = frames.latency_ticks + 3.0 * frames.jitter_ticks + 1.0  # the latest delivery
+        extra = int(math.ceil(late * frames.fps / frames.physics_hz)) + 3
         caps = frames.ticks_ahead(nf0, max(1, n - ntr) + extra)[0]
         if int(caps[0]) != board._next_capture:
             return None, END_PYTHON
