@@ -436,6 +436,7 @@ class Loop:
         self._latency_reported = float(params.camera.latency)  # the last latency reported, s
         self._latency_moved: float | None = None  # since when the latency differs from it, s
         self.rows = 0
+        self.chunk_frames = 0  # of the last run's frames, those run in compiled chunks
         self._buffer: SignalBuffer | None = None
         self._last_row: dict[str, float] | None = None
         self._last_index: int | None = None
