@@ -14,6 +14,8 @@ With ``--against FILE`` (another version of ``ballplate/vision/detect.py``, e.g.
 also runs that version's detector on the same frames with the same ball model: its
 found % and centre RMS, and both versions' CPU time per call, full frame and window,
 medians of seven interleaved rounds (on a shared machine the steady comparison).
+Where the tracked window's fast path for a ball whose shaded rim is darker than the
+plate is tried (white on grey), how many windows it answered.
 
 Run: ``python bench/bench_scenes.py [--frames N] [--no-table2] [--against FILE]
 [SCENE ...]``.
@@ -40,6 +42,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 from _table import pin_one_core, print_table  # noqa: E402
 
+import ballplate.vision.detect as detect_mod  # noqa: E402
 from ballplate.experiments import table2  # noqa: E402
 from ballplate.model.params import RigParams  # noqa: E402
 from ballplate.vision.ballmodel import learn_ball_model  # noqa: E402
@@ -101,6 +104,26 @@ def _accuracy(det, frames, mode: str) -> tuple[float, float]:
     return 100.0 * found / len(frames), rms
 
 
+def _fast_share(det, frames) -> tuple[int, int]:
+    """Tracked windows the shaded-rim fast path (``detect._fast_track``) answered, and
+    those it was tried on, over one window-mode pass of ``det`` on the bench frames."""
+    seen = []
+    kernel = detect_mod._fast_track
+
+    def counted(*a):
+        out = kernel(*a)
+        seen.append(out[0])
+        return out
+
+    detect_mod._fast_track = counted
+    try:
+        for img, _, guess in frames:
+            det.detect(img, predicted_uv=guess)
+    finally:
+        detect_mod._fast_track = kernel
+    return seen.count(0), len(seen)
+
+
 def _interleaved(dets, frames, mode: str, rounds: int = 7) -> list[float]:
     """Thread CPU time per call (s) of each detector, medians over ``rounds`` rounds
     that run them one after the other on the same frames."""
@@ -147,6 +170,8 @@ def scene_row(name: str, n: int, params: RigParams, against=None) -> dict:
         else:
             t = _per_call(lambda f: det.detect(f[0], predicted_uv=f[2]), frames * 10)
         out[mode] = (pct, rms, t)
+        if mode == "window":
+            out["fast"] = _fast_share(det, frames)
         if other is not None:
             out[mode, "against"] = (*_accuracy(other, frames, mode),
                                     *_interleaved((other, det), frames, mode))
@@ -192,6 +217,9 @@ def main(argv=None) -> None:
             rows.append((f"{name}, {mode}: time [{peer}]",
                          f"{t * 1e3:.4f} ms (CPU {c * 1e3:.4f})", f"<= {tmax * 1e3:g} ms",
                          t <= tmax))
+            if mode == "window" and r["fast"][1]:
+                rows.append((f"{name}, window: answered by the shaded-rim fast path",
+                             f"{r['fast'][0]} of {r['fast'][1]} tried", "-", None))
             if against is not None:
                 pct0, rms0, c0, c1 = r[mode, "against"]
                 rows.append((f"{name}, {mode}: found / RMS, --against -> this",

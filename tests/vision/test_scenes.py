@@ -199,12 +199,14 @@ def test_a_white_ball_whose_rim_is_darker_than_the_plate_without_a_camera():
     plate, so the part brighter than the plate is smaller than the ball and off its centre
     by ~2 px.  With no camera model (no size to compare with) the dark ring just outside
     that part sends the window to the shaded-disc fit, which finds the whole ball; a
-    shadow (white on dark) leaves the outline as it was."""
-    for name, limit in (("white_on_grey", 0.25), ("shadow", 0.1)):
+    shadow (white on dark) leaves the outline as it was.  The tracked windows after
+    the first take the fast path (no whitening without a camera either: 0.3 px)."""
+    for name, limit, fast in (("white_on_grey", 0.25, False), ("white_on_grey", 0.3, True),
+                              ("shadow", 0.1, True)):
         sc = SCENES[name]
         cam = sc.camera(P4)
         ren = Renderer(cam, P4, seed=3, scene=sc)
-        det = BallDetector(radius_range_px=(6.0, 60.0))
+        det = BallDetector(radius_range_px=(6.0, 60.0), track_fast=fast)
         T, Q, _ = scene_cases(name, cam, P4, 10, seed=7)
         err = []
         for t, q in zip(T, Q, strict=True):
@@ -632,6 +634,7 @@ def test_the_shaded_disc_fit_is_its_reference():
 
     cam, frames = _frames("white_on_grey", 8, seed=4)
     det = _learnt_detector("white_on_grey", cam)
+    det.track_fast = False  # the full window path (and its fit) on every window
     calls, fit, track = [], D._shaded_disc, D._track_window
 
     def recorded(*a):
@@ -670,6 +673,7 @@ def test_the_shaded_disc_fits_start_is_the_ball_behind_its_lit_part():
 
     cam, frames = _frames("white_on_grey", 12, seed=4)
     det = _learnt_detector("white_on_grey", cam)
+    det.track_fast = False  # the full window path (and its fit) on every window
     seen, shaded, track = [], det._shaded, D._track_window
 
     def recorded(fit, patch, gx0, gy0):

@@ -28,7 +28,10 @@ Colour frames (and grey frames of a ball of either polarity) are turned into a
 ball map of the window first; a ball whose shaded rim is darker than the plate
 (a white ball on a light-grey plate) is then found by fitting the image of a
 Lambert-shaded sphere to the window (:func:`_shaded_disc`), since the part
-brighter than the plate is smaller than the ball and off its centre.
+brighter than the plate is smaller than the ball and off its centre.  Once found so,
+the tracked windows of such a ball take a fast path (:func:`_fast_track`): edge
+points on rays from the prediction, a circle through them, then the same model
+fitted on the rim band only; the full window path answers whenever that fit is poor.
 
 The measured centre is the centre of the silhouette, not the image of the ball
 centre: :func:`ballplate.vision.localize.locate_ball` corrects that bias.
@@ -176,6 +179,10 @@ class BallDetector:
     soft_level : float
         Sub-pixel weights saturate at ``soft_level`` of the ball-to-background
         contrast (see :meth:`_soft_centre`).
+    track_fast : bool
+        Tracked windows of a ball whose shaded rim is darker than the plate (a white
+        ball on a light-grey plate) take the fast path (:meth:`_fast_window`) once
+        the full window path has found such a ball; False: always the full path.
 
     Examples
     --------
@@ -214,6 +221,7 @@ class BallDetector:
         soft_level: float = 0.3,
         model=None,
         polarity: str = "any",
+        track_fast: bool = True,
     ) -> None:
         from ballplate.vision.ballmodel import BallModel
 
@@ -252,6 +260,17 @@ class BallDetector:
         self._track_prm = np.array([self.min_contrast**2, self.min_contrast, self.amin,
                                     self.amax, self.max_roundness * 0.6,
                                     self.min_inlier_fraction])
+        # the tracked shaded-rim ball's fast path (_fast_track): its prior (the shaded
+        # disc last fitted after the full window path found such a ball) and scratch
+        self.track_fast = bool(track_fast)
+        self._prior = None
+        self._prior_sig = 0.0
+        self._declined = 0  # windows in a row the fast path declined
+        self._shaded_hit = False
+        self._hit = np.zeros(1, np.bool_)
+        rows = int(2 * math.pi * (self.amax + 3) * (_PRIOR_IN + _PRIOR_OUT + 3)
+                   + (self.amax + 2) ** 2 + 64)
+        self._band_rows = (np.empty((rows, 8)), np.empty(rows))
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -293,6 +312,14 @@ class BallDetector:
         self.detect(bgr, sensor_shape=(side, side))
         self.detect(bgr, predicted_uv=(side / 2, side / 2), sensor_shape=(side, side))
         self.detect(255 - img, sensor_shape=(side, side))
+        # the tracked shaded-rim ball's kernels, on colour and grey frames (whatever
+        # they answer here)
+        A, y = self._band_rows
+        grid, wg, gu_last, gv_last, scale = self._fit_grids()
+        for px in (bgr, img[:, :, None]):
+            th, _, sig = _fast_prior(px, side / 2, side / 2, r, np.eye(2), A, y)
+            _fast_track(px, side / 2, side / 2, 0.0, 0.0, th, max(sig, 1.0), grid, wg,
+                        gu_last, gv_last, scale, self.amin, self.amax, A, y)
         return self.detect(img, sensor_shape=(side, side))
 
     def detect(
@@ -343,11 +370,17 @@ class BallDetector:
             pu, pv = float(predicted_uv[0]) - ou, float(predicted_uv[1]) - ov
             if not (math.isfinite(pu) and math.isfinite(pv)):
                 return _not_found("predicted position is not finite")
+            if self._prior is not None:
+                fast = self._fast_window(img, pu, pv, ou, ov)
+                if fast is not None:
+                    return fast
             win = int(window) if window is not None else self.window
+            self._shaded_hit = False
             det = self._window_recentred(img, pu, pv, win, ou, ov, sensor, colour)
             if not det.found and not colour and self.polarity == "any":
                 other = self._window_recentred(img, pu, pv, win, ou, ov, sensor, True)
                 det = other if other.found else det
+            self._set_prior(img, det, ou, ov)
             return det if det.found else _not_found(det.reason)
         if colour:
             return self._full_mapped(img, ou, ov, sensor)
@@ -356,6 +389,51 @@ class BallDetector:
             other = self._full_mapped(img, ou, ov, sensor)
             det = other if other.found else det
         return det
+
+    # ---- the tracked shaded-rim ball ------------------------------------------
+    def _fast_window(self, img, pu, pv, ou, ov) -> Detection | None:
+        """A tracked window of a ball whose shaded rim is darker than the plate, the
+        fast way: no ball map, Otsu or outline; edge points on rays from the prediction
+        (pu, pv) (px of ``img``, its origin ou, ov) with the levels of the last prior
+        fit, a circle through them, then the shaded disc fitted on the rim band
+        (:func:`_fast_track`, one compiled call).  None when the fit is poor (a ray
+        leaves the image, too few edges, outliers, a radius off the expected one, the
+        rim no longer darker than the plate...): the full window path decides, and its
+        answer sets or clears the prior (:meth:`_set_prior`)."""
+        if not self.track_fast:
+            return None
+        px = img if img.ndim == 3 else img[:, :, None]
+        grid, wg, gu_last, gv_last, scale = self._fit_grids()
+        A, y = self._band_rows
+        st, u, v, rr, ratio = _fast_track(px, pu, pv, float(ou), float(ov), self._prior,
+                                          self._prior_sig, grid, wg, gu_last, gv_last,
+                                          scale, self.amin, self.amax, A, y)
+        if st != 0:
+            self._declined += 1
+            return None
+        self._declined = 0
+        return _found(u, v, rr, False, ratio)
+
+    def _set_prior(self, img, det: Detection, ou, ov) -> None:
+        """After the full window path: when it found the ball by the shaded-disc fit
+        (its rim darker than the plate), the fast path's prior -- the shaded disc
+        fitted again to the frame's channel sums about that answer
+        (:func:`_fast_prior`); kept as it was when there is one and the fast path
+        declined fewer than 3 windows in a row (a distractor or a marker passing by
+        does not cost a new prior each window) -- else none (the next tracked window
+        takes the full path again)."""
+        if not (det.found and self._shaded_hit and self.track_fast):
+            self._prior, self._declined = None, 0
+            return
+        if self._prior is not None and self._declined < 3:
+            return
+        self._prior, self._declined = None, 0
+        px = img if img.ndim == 3 else img[:, :, None]
+        A, y = self._band_rows
+        Wh = self._whitener((det.u, det.v))
+        th, ok, sig = _fast_prior(px, det.u - ou, det.v - ov, det.radius_px, Wh, A, y)
+        if ok and th[4] < th[3] - max(sig, 3.0) and self.amin <= th[2] <= self.amax:
+            self._prior, self._prior_sig = th, float(sig)
 
     # ---- full frame ----------------------------------------------------------
     def _full(self, img, ou, ov, sensor) -> Detection:
@@ -454,8 +532,11 @@ class BallDetector:
         px = np.ascontiguousarray(patch if patch.ndim == 3 else patch[:, :, None])
         st, u, v, rr, ratio, partial, contrast, level, nfg, sfg = _track_window(
             px, bm, float(gx0), float(gy0), sensor, grid, wg, gu_last, gv_last, scale,
-            self._track_prm, _ransac_table())
+            self._track_prm, _ransac_table(), self._hit)
         if st == 0:
+            if self._hit[0]:
+                self._hit[0] = False
+                self._shaded_hit = True
             return _found(u, v, rr, partial, ratio)
         if st == 2:  # _blob's answer for an outline cut by the window: look again there
             return Detection(False, u=u, v=v, reason="blob cut by the window edge")
@@ -770,6 +851,7 @@ class BallDetector:
         if (not ok or amb > bg - max(sigma, 3.0) or not self.amin <= rr <= self.amax
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
             return fit
+        self._shaded_hit = True
         return self._sized(Detection(True, u=u + gx0, v=v + gy0, radius_px=float(rr)))
 
     def _soft_centre(self, patch, binary, bg, fg, gx0, gy0, cnt=None, core=False) -> Detection:
@@ -1335,6 +1417,417 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     return th, converged
 
 
+# ---- the tracked shaded-rim ball: edges on rays, then the shaded disc on its rim -----
+# rays of the fast path's coarse edge search (every 11.25 degrees)
+_FAST_RAYS = 32
+# how far either side of the expected radius the rays search, px: the prediction may
+# be a few px off (the bench's guesses: up to 3 px a coordinate)
+_FAST_REACH = 7.0
+# the fast path's rim band: from this far inside the radius, px (the edge's ramp, rho
+# in r +- 0.5, and the limb's shading next to it; 2 px: centre RMS 0.045 px on white
+# on grey for ~1.5x the pixels, 1 px: 0.058) ...
+_FAST_IN = 1.25
+# ... to this far outside, px (the plate next to the ball: only bg's entry)
+_FAST_OUT = 1.0
+# and the disc inside the band on a grid of this stride (weight stride^2): the
+# shading's levels, whose geometry derivatives are small there (3: RMS -0.003 px for
+# ~25 % more pixels)
+_FAST_INNER = 4
+# the fast path's stop: a step of the geometry under this, px (the step is taken;
+# 0.15 px: ~0.5 pass fewer, centre RMS 0.058 -> 0.116 px)
+_FAST_TOL = 0.1
+_FAST_PASSES = 8
+# its least edge contrast on a ray, channel-sum levels (the last fit's limb against
+# its plate): a ray whose limb is about as bright as the plate has no edge to find
+# (3 noise sigmas of a 3-channel sum at sigma 4)
+_FAST_STEP = 20.0
+# a dark limb's edge on a ray: where the profile is this fraction of the way from the
+# plate to the limb (its ring is ~1 px wide, the lit inside next to it: the dip on a
+# bilinear profile is shallower than the limb)
+_FAST_DARK = 0.35
+# the fit is poor (the full window path decides) when more of its pixels than this
+# fraction have zero Tukey weight (a distractor, a marker, glare, an occluder; on
+# clean white on grey windows up to ~7 %) ...
+_FAST_OUTLIERS = 0.12
+# ... or its radius is off the expected one by more than this fraction
+_FAST_RADIUS = 0.1
+# the prior's fit (after the full window path found such a ball, from its answer): a
+# wider band (2 px in, 1.5 out, the inside on a stride-3 grid), to 0.03 px, for the
+# shading the fast path starts from and its rays' levels
+_PRIOR_IN, _PRIOR_OUT, _PRIOR_INNER = 2.0, 1.5, 3
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _grey_sum(img, i, j):  # pragma: no cover - compiled
+    """Sum of the channels of ``img[i, j]`` (H, W, C)."""
+    s = 0.0
+    for ch in range(img.shape[2]):
+        s += img[i, j, ch]
+    return s
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bilinear_sum(img, x, y):  # pragma: no cover - compiled
+    """Bilinear sample of the channel sum of ``img`` (H, W, C) at (x, y), px; NaN
+    outside."""
+    j, i = int(math.floor(x)), int(math.floor(y))
+    if j < 0 or i < 0 or j + 1 >= img.shape[1] or i + 1 >= img.shape[0]:
+        return np.nan
+    fx, fy = x - j, y - i
+    return ((1.0 - fy) * ((1.0 - fx) * _grey_sum(img, i, j) + fx * _grey_sum(img, i, j + 1))
+            + fy * ((1.0 - fx) * _grey_sum(img, i + 1, j) + fx * _grey_sum(img, i + 1, j + 1)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _ray_edges(img, pu, pv, th, nray, reach, ex, ey):  # pragma: no cover - compiled
+    """Edge points of a shaded ball like ``th`` (the last fit: cx, cy, r, bg, amb, gx,
+    gy, gz, channel sums) on ``nray`` rays from (pu, pv), px of ``img`` (H, W, C).
+
+    The ray's limb (``amb + max(0, g . u)``, u the ray's direction, nz = 0) is brighter
+    or darker than the plate by ``step``; rays with ``|step| < _FAST_STEP`` are
+    skipped.  Along each other ray the channel sum is sampled bilinearly every 1 px
+    from ``r + reach`` inward: the plate's level is the mean of the 3 outermost
+    samples, and the edge is where the profile first crosses half-way from it to the
+    limb with the next sample in off the plate by as much too, either way (not a noise
+    spike; a dark limb's ring may be 1 px wide, the lit inside next to it); there the crossing
+    is found again on samples 0.5 px apart (the last one going in, linear
+    interpolation).  Returns the number of edge points written to (ex, ey), -1 when a
+    sample falls outside the image."""
+    H, W = img.shape[0], img.shape[1]
+    r, bg, amb, gx, gy = th[2], th[3], th[4], th[5], th[6]
+    t_lo = max(r - reach, 1.0)
+    t_hi = r + reach
+    ne = 0
+    for k in range(nray):
+        a = 2.0 * math.pi * k / nray
+        c, s = math.cos(a), math.sin(a)
+        step = amb + max(0.0, gx * c + gy * s) - bg
+        if abs(step) < _FAST_STEP:
+            continue
+        # the ray's ends inside the image: every sample between is
+        for t in (t_lo, t_hi):
+            x, y = pu + t * c, pv + t * s
+            if x < 0.0 or y < 0.0 or x > W - 2.0 or y > H - 2.0:
+                return -1
+        ob = 0.0
+        for m in range(3):
+            t = t_hi - m
+            ob += _bilinear_sum(img, pu + t * c, pv + t * s)
+        ob /= 3.0
+        # a dark limb is a ring ~1 px wide (the lit inside next to it), its dip on the
+        # bilinear profile shallower than the limb: a third of the way for it
+        f = 0.5 if step > 0.0 else _FAST_DARK
+        level = ob + f * step
+        half = f * abs(step)
+        sg = 1.0 if step > 0.0 else -1.0
+        t = t_hi - 3.0
+        cur = _bilinear_sum(img, pu + t * c, pv + t * s)
+        while t - 1.0 >= t_lo:
+            nxt = _bilinear_sum(img, pu + (t - 1.0) * c, pv + (t - 1.0) * s)
+            # beyond the level at t, and off the plate (either way: a dark limb's ring
+            # may be 1 px wide, the lit inside next to it) at t - 1: crossed between
+            # t + 1 and t
+            if (cur - level) * sg > 0.0 and abs(nxt - ob) > half:
+                te = t + 0.5
+                b0 = _bilinear_sum(img, pu + (t + 1.0) * c, pv + (t + 1.0) * s)
+                for q in range(1, 4):
+                    tq = t + 1.0 - 0.5 * q
+                    b1 = _bilinear_sum(img, pu + tq * c, pv + tq * s)
+                    if (b0 - level) * sg <= 0.0 < (b1 - level) * sg:
+                        te = tq + 0.5 - 0.5 * (b0 - level) / (b0 - b1)
+                    b0 = b1
+                ex[ne], ey[ne] = pu + te * c, pv + te * s
+                ne += 1
+                break
+            t -= 1.0
+            cur = nxt
+    return ne
+
+@numba.njit(cache=True, nogil=True)
+def _ray_centre(ex, ey, ne, pu, pv, r):  # pragma: no cover - compiled
+    """Robust centre of a circle of radius ``r`` through the edge points (ex, ey)[:ne],
+    from (pu, pv): Gauss-Newton on the distances ``|p - c| - r``, plain for 3 passes,
+    then 3 more Tukey-weighted (1.5 px).  Returns (cx, cy, points within 1 px)."""
+    cx, cy = pu, pv
+    for it in range(6):
+        a00, a01, a11, b0, b1 = 0.0, 0.0, 0.0, 0.0, 0.0
+        for k in range(ne):
+            dx, dy = ex[k] - cx, ey[k] - cy
+            d = math.sqrt(dx * dx + dy * dy)
+            if d <= 0.0:
+                continue
+            ux, uy = dx / d, dy / d
+            res = d - r
+            wt = 1.0
+            if it >= 3:
+                z = res / 1.5
+                if z * z >= 1.0:
+                    continue
+                wt = (1.0 - z * z) ** 2
+            # d res / d c = -u
+            a00 += wt * ux * ux
+            a01 += wt * ux * uy
+            a11 += wt * uy * uy
+            b0 += wt * ux * res
+            b1 += wt * uy * res
+        det = a00 * a11 - a01 * a01
+        if not det > 1e-9:
+            return cx, cy, 0
+        cx += (a11 * b0 - a01 * b1) / det
+        cy += (a00 * b1 - a01 * b0) / det
+    m = 0
+    for k in range(ne):
+        if abs(math.sqrt((ex[k] - cx) ** 2 + (ey[k] - cy) ** 2) - r) < 1.0:
+            m += 1
+    return cx, cy, m
+
+@numba.njit(cache=True, nogil=True)
+def _band_fit(img, th, Wh, band_in, band_out, inner, maxit, tol, sig, A, y):  # pragma: no cover
+    """:func:`_shaded_disc`'s model fitted to the channel sums of ``img`` (H, W, C), px,
+    from ``th`` = (cx, cy, r, bg, amb, gx, gy, gz) (updated in place): every pixel of
+    the rim band ``r - band_in <= rho <= r + band_out`` about the current estimate
+    (rho = |Wh (x - c)|) and the disc inside it on an ``inner`` grid (weight
+    ``inner^2``).  Gauss-Newton, Tukey-weighted from the robust scale ``sig``
+    (channel-sum levels) on, the geometry's step capped at 1 px, until it is under
+    ``tol`` (the step taken) or after ``maxit`` passes.  Returns (converged, passes,
+    pixels, pixels of zero weight, the last robust scale) of the last pass; the scale
+    is 1.2533 times the mean absolute residual below 3 scales."""
+    H, W = img.shape[0], img.shape[1]
+    w00, w01, w10, w11 = Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1]
+    t_ = w00 * w00 + w01 * w01 + w10 * w10 + w11 * w11
+    dw = abs(w00 * w11 - w01 * w10)
+    root = math.sqrt(max(t_ * t_ - 4.0 * dw * dw, 0.0))
+    s_hi = math.sqrt(0.5 * (t_ + root))  # |Wh d| <= s_hi |d|
+    s_lo = math.sqrt(max(0.5 * (t_ - root), 1e-12))  # |Wh d| >= s_lo |d|
+    cap = A.shape[0]
+    sw_in = float(inner * inner)
+    sq_in = float(inner)
+    converged = False
+    n, nzero, it = 0, 0, 0
+    for it in range(maxit):
+        cx, cy, r, bg, amb, gx, gy, gz = th[0], th[1], th[2], th[3], th[4], th[5], th[6], th[7]
+        if not r > 2.0 or not sig > 0.0:  # no ball of this size (or a degenerate scale)
+            return False, it + 1, n, nzero, sig
+        ro, ri = r + band_out, r - band_in
+        Ro = ro / s_lo  # the band's outer and inner radii in image px, bounding
+        Ri = ri / s_hi
+        i0, i1 = max(int(math.floor(cy - Ro)), 0), min(int(math.ceil(cy + Ro)) + 1, H)
+        inv_r = 1.0 / r
+        inv_r2 = inv_r * inv_r
+        inv_c = 1.0 / (4.685 * sig)
+        lim_abs = 3.0 * sig
+        r_edge = r + 0.5
+        sabs, nabs = 0.0, 0
+        h33, g3, h44, g4 = 0.0, 0.0, 0.0, 0.0
+        m, n, nzero = 0, 0, 0
+        for i in range(i0, i1):
+            dy = i - cy
+            e_out = Ro * Ro - dy * dy
+            if e_out < 0.0:
+                continue
+            so = math.sqrt(e_out)
+            ja, jb = max(int(math.ceil(cx - so)), 0), min(int(math.floor(cx + so)) + 1, W)
+            ha, hb = jb, jb  # the columns certainly inside the band's hole
+            e_in = Ri * Ri - dy * dy
+            if ri > 0.0 and e_in > 0.0:
+                sq = math.sqrt(e_in)
+                ha, hb = int(math.floor(cx - sq)) + 1, int(math.ceil(cx + sq))
+            on_grid = (i % inner) == 0
+            j = ja
+            while j < jb:
+                jc = j
+                j += 1
+                if ha <= jc < hb:  # the hole: its grid's pixels only
+                    if not on_grid:
+                        j = hb
+                        continue
+                    if jc % inner:
+                        j = jc + (inner - jc % inner)
+                        continue
+                    j = min(jc + inner, hb)
+                dx = jc - cx
+                qx = w00 * dx + w01 * dy
+                qy = w10 * dx + w11 * dy
+                rho = math.sqrt(qx * qx + qy * qy)
+                if rho > ro:
+                    continue
+                sw, sqw = 1.0, 1.0
+                if rho < ri:
+                    if not on_grid or jc % inner:
+                        continue
+                    sw, sqw = sw_in, sq_in
+                val = _grey_sum(img, i, jc)
+                n += 1
+                al = r_edge - rho
+                if al <= 0.0:  # off the ball: the plate, only bg's Jacobian entry (1)
+                    res = val - bg
+                    if abs(res) < lim_abs:
+                        sabs += abs(res)
+                        nabs += 1
+                    z = res * inv_c
+                    if z * z >= 1.0:
+                        nzero += 1
+                        continue
+                    wt = (1.0 - z * z) ** 2 * sw
+                    g3 += wt * res
+                    h33 += wt
+                    continue
+                ramp = 1.0
+                if al >= 1.0:
+                    al, ramp = 1.0, 0.0
+                inv_rho = 1.0 / rho if rho > 0.0 else 0.0
+                ux, uy = qx * inv_rho, qy * inv_rho
+                if rho < r:
+                    nx, ny = qx * inv_r, qy * inv_r
+                    nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
+                else:
+                    nx, ny, nz = ux, uy, 0.0
+                lam = gx * nx + gy * ny + gz * nz
+                act = 1.0 if lam >= 0.0 else 0.0
+                s = amb + act * lam
+                res = val - (bg + al * (s - bg))
+                if abs(res) < lim_abs:
+                    sabs += abs(res)
+                    nabs += 1
+                z = res * inv_c
+                if z * z >= 1.0:
+                    nzero += 1
+                    continue
+                wt = (1.0 - z * z) ** 2 * sw
+                if ramp == 0.0 and act == 0.0:  # inside, unlit: only amb's entry (1)
+                    g4 += wt * res
+                    h44 += wt
+                    continue
+                if m >= cap:  # more rows than the scratch holds: not a ball of this size
+                    return False, it + 1, n, nzero, sig
+                drx = -(w00 * ux + w10 * uy)  # d rho / d c = -Wh^T u
+                dry = -(w01 * ux + w11 * uy)
+                dlx, dly, dlr = 0.0, 0.0, 0.0
+                if act > 0.0 and rho < r:
+                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
+                    k = gz * rho * inv_r2 * inz
+                    dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
+                    dly = -(gx * w01 + gy * w11) * inv_r - k * dry
+                    dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
+                q = (1.0 - z * z) * sqw  # sqrt(wt)
+                A[m, 0] = q * (-(s - bg) * ramp * drx + al * dlx)
+                A[m, 1] = q * (-(s - bg) * ramp * dry + al * dly)
+                A[m, 2] = q * ((s - bg) * ramp + al * dlr)
+                A[m, 3] = q * (1.0 - al)
+                A[m, 4] = q * al
+                A[m, 5] = q * (al * act * nx)
+                A[m, 6] = q * (al * act * ny)
+                A[m, 7] = q * (al * act * nz)
+                y[m] = q * res
+                m += 1
+        if n < 30 or m < 8:
+            return False, it + 1, n, nzero, sig
+        JTJ = np.dot(A[:m].T, A[:m])
+        JTr = np.dot(A[:m].T, y[:m])
+        JTJ[3, 3] += h33
+        JTr[3] += g3
+        JTJ[4, 4] += h44
+        JTr[4] += g4
+        for a in range(8):
+            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
+        step = np.linalg.solve(JTJ, JTr)
+        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
+        if big > 1.0:  # at most 1 px per step in the geometry
+            step *= 1.0 / big
+        th += step
+        sig = max(1.2533 * sabs / max(nabs, 1), 0.5)
+        if it > 0 and big < tol:
+            converged = True
+            break
+    return converged, it + 1, n, nzero, sig
+
+
+
+@numba.njit(cache=True, nogil=True)
+def _fast_prior(img, cx, cy, r, Wh, A, y):  # pragma: no cover - compiled
+    """The fast path's prior: the shaded disc fitted to the channel sums of ``img``
+    (H, W, C) about a ball found at (cx, cy), radius r (px of ``img``), on the band
+    ``_PRIOR_IN`` / ``_PRIOR_OUT`` / ``_PRIOR_INNER``, from the plate's and the
+    inside's mean levels (the stride-3 pixels 1-3 px beyond r and within r - 2) and no
+    diffuse light, to 0.03 px.  Returns (theta, converged, robust scale)."""
+    H, W = img.shape[0], img.shape[1]
+    th = np.zeros(8)
+    th[0], th[1], th[2] = cx, cy, r
+    sb, nb, si, ni = 0.0, 0.0, 0.0, 0.0
+    for i in range(max(int(cy - r - 4), 0), min(int(cy + r + 5), H), 3):
+        for j in range(max(int(cx - r - 4), 0), min(int(cx + r + 5), W), 3):
+            d = math.sqrt((j - cx) ** 2 + (i - cy) ** 2)
+            if r + 1.0 < d < r + 3.0:
+                sb += _grey_sum(img, i, j)
+                nb += 1.0
+            elif d < r - 2.0:
+                si += _grey_sum(img, i, j)
+                ni += 1.0
+    if nb == 0.0 or ni == 0.0:
+        return th, False, 0.0
+    th[3], th[4] = sb / nb, si / ni
+    conv, _, _, _, sig = _band_fit(img, th, Wh, _PRIOR_IN, _PRIOR_OUT, _PRIOR_INNER, 30, 0.03,
+                                   1e9, A, y)
+    return th, conv, sig
+
+
+@numba.njit(cache=True, nogil=True)
+def _fast_track(img, pu, pv, ou, ov, prior, psig, rgrid, wgrid, gu_last, gv_last, scale,
+                amin, amax, A, y):  # pragma: no cover - compiled
+    """The tracked window of a ball whose shaded rim is darker than the plate, in one
+    call: edge points on ``_FAST_RAYS`` rays from the prediction (pu, pv), px of ``img``
+    (H, W, C) (:func:`_ray_edges`, with the levels of ``prior``, the last prior fit, and
+    its radius scaled to the one the camera model expects at the prediction), the
+    centre of a circle of that radius through them (:func:`_ray_centre`), then the
+    shaded disc fitted on the rim band from there (:func:`_band_fit`, ``_FAST_IN`` /
+    ``_FAST_OUT`` / ``_FAST_INNER``, to ``_FAST_TOL``), its whitener and size ratio
+    from the sensor grids at full px (``img``'s origin ou, ov).
+
+    Returns (status, u, v, r, size ratio), u, v full px.  Status 0: found; otherwise
+    the full window path decides: 1 a ray leaves the image, 2 fewer than 6 edges, 3
+    fewer than 6 (or half of the edges) within 1 px of the circle, 4 the fit did not
+    converge, 5 more than ``_FAST_OUTLIERS`` of its pixels rejected, 6 its radius
+    more than ``_FAST_RADIUS`` off the expected one or outside (amin, amax), 7 its rim
+    not darker than its plate (by a robust sigma, as ``BallDetector._shaded``) or its
+    robust scale more than
+    twice the prior's (+3), 8 its centre more than 1.5 px from the rays' circle."""
+    nan = np.nan
+    th = prior.copy()
+    r = prior[2]
+    if scale > 0.0:  # the radius the camera expects here, relative to the prior's place
+        r_here = _grid_at(rgrid, gu_last, gv_last, pu + ou, pv + ov)[0]
+        r_there = _grid_at(rgrid, gu_last, gv_last, prior[0] + ou, prior[1] + ov)[0]
+        if math.isfinite(r_here) and math.isfinite(r_there) and r_there > 0.0:
+            r = prior[2] * r_here / r_there
+    th[2] = r
+    ex = np.empty(_FAST_RAYS)
+    ey = np.empty(_FAST_RAYS)
+    ne = _ray_edges(img, pu, pv, th, _FAST_RAYS, _FAST_REACH, ex, ey)
+    if ne < 0:
+        return 1, nan, nan, nan, nan
+    if ne < 6:
+        return 2, nan, nan, nan, nan
+    cx, cy, m = _ray_centre(ex, ey, ne, pu, pv, r)
+    if m < 6 or m < 0.5 * ne:
+        return 3, nan, nan, nan, nan
+    th[0], th[1] = cx, cy
+    Wh = _whitener_nb(wgrid, gu_last, gv_last, cx + ou, cy + ov)
+    conv, _, n, nzero, sig = _band_fit(img, th, Wh, _FAST_IN, _FAST_OUT, _FAST_INNER,
+                                       _FAST_PASSES, _FAST_TOL, psig, A, y)
+    if not conv:
+        return 4, nan, nan, nan, nan
+    if nzero > _FAST_OUTLIERS * n:
+        return 5, nan, nan, nan, nan
+    rr = th[2]
+    if abs(rr - r) > _FAST_RADIUS * r or not amin <= rr <= amax:
+        return 6, nan, nan, nan, nan
+    if th[4] > th[3] - max(sig, 3.0) or sig > 2.0 * psig + 3.0:
+        return 7, nan, nan, nan, nan
+    if (th[0] - cx) ** 2 + (th[1] - cy) ** 2 > 1.5 * 1.5:
+        return 8, nan, nan, nan, nan
+    u, v = th[0] + ou, th[1] + ov
+    return 0, u, v, rr, _sized_nb(u, v, rr, rgrid, gu_last, gv_last, scale)
+
 @numba.njit(cache=True, nogil=True)
 def _grid_at(grid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
     """Bilinear interpolation of the 33 x 25 sensor grid ``grid`` (25, 33, ...) at
@@ -1701,7 +2194,7 @@ def _whitener_nb(wgrid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
-                  scale, prm, ransac):  # pragma: no cover - compiled
+                  scale, prm, ransac, hit):  # pragma: no cover - compiled
     """``BallDetector._mapped`` on the window ``px`` (h, w, c) in one call, for the
     cases it settles: the ball map into ``bm`` and its Otsu level
     (:func:`_ball_map_otsu`), the outline ``cv2.findContours`` would give of the binary
@@ -1717,7 +2210,8 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
     u, v the outline's centroid, full px); 1 for every other case, which the general
     path takes on ``bm``.  An outline off the window's edge that is not round but not
     too large (a marker touching the ball) takes ``_blob``'s circle fit to all its
-    points (:func:`_partial_nb`)."""
+    points (:func:`_partial_nb`).  ``hit[0]`` is set when the answer is the shaded
+    disc's (its rim darker than the plate)."""
     min_d2, min_contrast, amin, amax, max_spread, min_frac = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5])
     nan = np.nan
@@ -1765,6 +2259,7 @@ def _track_window(px, bm, gx0, gy0, sensor, rgrid, wgrid, gu_last, gv_last,
                 or math.hypot(u - cx, v - cy) > 0.5 * r):
             return 0, fu, fv, rr, ratio, False, contrast, level, nfg, sfg
         fu, fv = u + gx0, v + gy0
+        hit[0] = True
         return (0, fu, fv, r2, _sized_nb(fu, fv, r2, rgrid, gu_last, gv_last, scale), False,
                 contrast, level, nfg, sfg)
     # the outline touches the window: the fit of its points off the sensor's edge where
