@@ -190,18 +190,23 @@ def test_the_ray_edges_and_their_circle_on_a_clean_disc():
     of the way for a dark limb, is ~0.3 px outside it, the limb's pixels holding some
     of the brighter inside), on the rays whose limb differs from the plate, and the
     circle through them (known radius, from a guess 4 px off) is within 0.35 px of
-    the centre: a start for the fit."""
+    the centre: a start for the fit.  A BGR frame and a grey one (the least limb
+    contrast scales with the channels summed) give the same edges."""
     light = np.array([0.25, -0.15, 0.95])
     light /= np.linalg.norm(light)
     c, R = np.array([60.3, 54.8]), 20.0
-    img = np.repeat(_shaded_sphere(110, 120, c, R, light)[:, :, None], 3, axis=2)
-    img = np.round(img).astype(np.uint8)
-    # the levels of the model (channel sums): plate, ambient rim, diffuse light
-    th = np.array([0, 0, R, 3 * 185.0, 3 * 175.0, *(3 * 75.0 * light)])
-    ex, ey = np.empty(D._FAST_RAYS), np.empty(D._FAST_RAYS)
+    grey = np.round(_shaded_sphere(110, 120, c, R, light)).astype(np.uint8)
     guess = c + (3.0, -2.6)
-    ne = D._ray_edges(img, guess[0], guess[1], th, D._FAST_RAYS, D._FAST_REACH, ex, ey)
-    assert ne >= 8
-    assert np.abs(np.hypot(ex[:ne] - c[0], ey[:ne] - c[1]) - R).max() < 0.6
-    cx, cy, m = D._ray_centre(ex, ey, ne, guess[0], guess[1], R)
-    assert m == ne and np.hypot(cx - c[0], cy - c[1]) < 0.35
+    found = []
+    for img in (np.repeat(grey[:, :, None], 3, axis=2), grey[:, :, None]):
+        nch = img.shape[2]
+        # the levels of the model (channel sums): plate, ambient rim, diffuse light
+        th = np.array([0, 0, R, nch * 185.0, nch * 175.0, *(nch * 75.0 * light)])
+        ex, ey = np.empty(D._FAST_RAYS), np.empty(D._FAST_RAYS)
+        ne = D._ray_edges(img, guess[0], guess[1], th, D._FAST_RAYS, D._FAST_REACH, ex, ey)
+        assert ne >= 8
+        assert np.abs(np.hypot(ex[:ne] - c[0], ey[:ne] - c[1]) - R).max() < 0.6
+        cx, cy, m = D._ray_centre(ex, ey, ne, guess[0], guess[1], R)
+        assert m == ne and np.hypot(cx - c[0], cy - c[1]) < 0.35
+        found.append(np.c_[ex[:ne], ey[:ne]])
+    np.testing.assert_allclose(found[0], found[1], atol=1e-9)

@@ -1437,10 +1437,10 @@ _FAST_INNER = 4
 # 0.15 px: ~0.5 pass fewer, centre RMS 0.058 -> 0.116 px)
 _FAST_TOL = 0.1
 _FAST_PASSES = 8
-# its least edge contrast on a ray, channel-sum levels (the last fit's limb against
-# its plate): a ray whose limb is about as bright as the plate has no edge to find
-# (3 noise sigmas of a 3-channel sum at sigma 4)
-_FAST_STEP = 20.0
+# its least edge contrast on a ray, levels per channel of the channel sum (the last
+# fit's limb against its plate): a ray whose limb is about as bright as the plate has
+# no edge to find (20 for a BGR frame: 3 noise sigmas of a 3-channel sum at sigma 4)
+_FAST_STEP = 20.0 / 3.0
 # a dark limb's edge on a ray: where the profile is this fraction of the way from the
 # plate to the limb (its ring is ~1 px wide, the lit inside next to it: the dip on a
 # bilinear profile is shallower than the limb)
@@ -1484,8 +1484,9 @@ def _ray_edges(img, pu, pv, th, nray, reach, ex, ey):  # pragma: no cover - comp
     gy, gz, channel sums) on ``nray`` rays from (pu, pv), px of ``img`` (H, W, C).
 
     The ray's limb (``amb + max(0, g . u)``, u the ray's direction, nz = 0) is brighter
-    or darker than the plate by ``step``; rays with ``|step| < _FAST_STEP`` are
-    skipped.  Along each other ray the channel sum is sampled bilinearly every 1 px
+    or darker than the plate by ``step``; rays with ``|step| < C _FAST_STEP`` (C the
+    channels) are skipped.  Along each other ray the channel sum is sampled
+    bilinearly every 1 px
     from ``r + reach`` inward: the plate's level is the mean of the 3 outermost
     samples, and the edge is where the profile first crosses half-way from it to the
     limb with the next sample in off the plate by as much too, either way (not a noise
@@ -1495,6 +1496,7 @@ def _ray_edges(img, pu, pv, th, nray, reach, ex, ey):  # pragma: no cover - comp
     sample falls outside the image."""
     H, W = img.shape[0], img.shape[1]
     r, bg, amb, gx, gy = th[2], th[3], th[4], th[5], th[6]
+    min_step = _FAST_STEP * img.shape[2]
     t_lo = max(r - reach, 1.0)
     t_hi = r + reach
     ne = 0
@@ -1502,7 +1504,7 @@ def _ray_edges(img, pu, pv, th, nray, reach, ex, ey):  # pragma: no cover - comp
         a = 2.0 * math.pi * k / nray
         c, s = math.cos(a), math.sin(a)
         step = amb + max(0.0, gx * c + gy * s) - bg
-        if abs(step) < _FAST_STEP:
+        if abs(step) < min_step:
             continue
         # the ray's ends inside the image: every sample between is
         for t in (t_lo, t_hi):
