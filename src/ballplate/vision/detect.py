@@ -1424,17 +1424,19 @@ _FAST_RAYS = 32
 # be a few px off (the bench's guesses: up to 3 px a coordinate)
 _FAST_REACH = 7.0
 # the fast path's rim band: from this far inside the radius, px (the edge's ramp, rho
-# in r +- 0.5, and the limb's shading next to it; 2 px: centre RMS 0.045 px on white
-# on grey for ~1.5x the pixels, 1 px: 0.058) ...
+# in r +- 0.5, and the limb's shading next to it; on 60-100 white on grey windows 1.25
+# gave a centre RMS of 0.054 px, the prior's band -- 2 in, 1.5 out, stride 3 -- 0.045
+# for ~1.45x the pixels, 1 px 0.058) ...
 _FAST_IN = 1.25
 # ... to this far outside, px (the plate next to the ball: only bg's entry)
 _FAST_OUT = 1.0
 # and the disc inside the band on a grid of this stride (weight stride^2): the
-# shading's levels, whose geometry derivatives are small there (3: RMS -0.003 px for
-# ~25 % more pixels)
+# shading's levels, whose geometry derivatives are small there (3: RMS -0.006 px for
+# ~15 % more pixels; 6: twice the RMS)
 _FAST_INNER = 4
 # the fast path's stop: a step of the geometry under this, px (the step is taken;
-# 0.15 px: ~0.5 pass fewer, centre RMS 0.058 -> 0.116 px)
+# 0.15 px: ~0.5 pass fewer, centre RMS 0.058 -> 0.116 px), within this many passes
+# (from the rays' circle 2-6, 3.2 on average)
 _FAST_TOL = 0.1
 _FAST_PASSES = 8
 # its least edge contrast on a ray, levels per channel of the channel sum (the last
