@@ -433,6 +433,8 @@ class BallDetector:
         Wh = self._whitener((det.u, det.v))
         th, ok, sig = _fast_prior(px, det.u - ou, det.v - ov, det.radius_px, Wh, A, y)
         if ok and th[4] < th[3] - max(sig, 3.0) and self.amin <= th[2] <= self.amax:
+            th[0] += ou  # its centre in full px (the next frame's origin may differ)
+            th[1] += ov
             self._prior, self._prior_sig = th, float(sig)
 
     # ---- full frame ----------------------------------------------------------
@@ -1780,8 +1782,9 @@ def _fast_track(img, pu, pv, ou, ov, prior, psig, rgrid, wgrid, gu_last, gv_last
                 amin, amax, A, y):  # pragma: no cover - compiled
     """The tracked window of a ball whose shaded rim is darker than the plate, in one
     call: edge points on ``_FAST_RAYS`` rays from the prediction (pu, pv), px of ``img``
-    (H, W, C) (:func:`_ray_edges`, with the levels of ``prior``, the last prior fit, and
-    its radius scaled to the one the camera model expects at the prediction), the
+    (H, W, C) (:func:`_ray_edges`, with the levels of ``prior``, the last prior fit, its
+    centre in full px, and its radius scaled to the one the camera model expects at the
+    prediction), the
     centre of a circle of that radius through them (:func:`_ray_centre`), then the
     shaded disc fitted on the rim band from there (:func:`_band_fit`, ``_FAST_IN`` /
     ``_FAST_OUT`` / ``_FAST_INNER``, to ``_FAST_TOL``), its whitener and size ratio
@@ -1800,7 +1803,7 @@ def _fast_track(img, pu, pv, ou, ov, prior, psig, rgrid, wgrid, gu_last, gv_last
     r = prior[2]
     if scale > 0.0:  # the radius the camera expects here, relative to the prior's place
         r_here = _grid_at(rgrid, gu_last, gv_last, pu + ou, pv + ov)[0]
-        r_there = _grid_at(rgrid, gu_last, gv_last, prior[0] + ou, prior[1] + ov)[0]
+        r_there = _grid_at(rgrid, gu_last, gv_last, prior[0], prior[1])[0]
         if math.isfinite(r_here) and math.isfinite(r_there) and r_there > 0.0:
             r = prior[2] * r_here / r_there
     th[2] = r
