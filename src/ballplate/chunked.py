@@ -50,6 +50,7 @@ import numba
 import numpy as np
 
 from ballplate.control.fused import _frame_nb
+from ballplate.loop import _clip as _clip_py
 from ballplate.model.kernels import S_STATUS
 from ballplate.rig.board_kernel import S_READ, W_TGT, W_TILT, board_run
 
@@ -356,16 +357,7 @@ def _fw_tilt(w, iv, cv, alpha, beta):  # pragma: no cover - compiled
     return True
 
 
-@_jit
-def _clip(x, last, step, m):  # pragma: no cover - compiled
-    """``ballplate.loop._clip``: within ``step`` of ``last``, then within +-m."""
-    lo = last - step
-    x = lo if lo > x else x
-    hi = last + step
-    x = hi if hi < x else x
-    lo = -m
-    x = lo if lo > x else x
-    return m if m < x else x
+_clip = _jit(_clip_py)  # ballplate.loop._clip compiled: the same float, NaN and ties included
 
 
 class ChunkRun:

@@ -1215,6 +1215,35 @@ _SHADED_SWITCH = 0.5
 _SHADED_BAND = 2.0
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _shaded_row(A, y, m, w00, w01, w10, w11, ux, uy, qx, qy, rho, r, inv_r, inv_r2, z,
+                sqw, s, bg, ramp, al, act, nx, ny, nz, gx, gy, gz,
+                res):  # pragma: no cover - compiled
+    """Row ``m`` of the shaded disc's Gauss-Newton system (``A`` (., 8), ``y``): the
+    residual ``res`` and its derivatives by the centre, the radius and the five shading
+    levels, weighted by ``(1 - z^2) sqrt(sw)`` (``sqw``); shared by :func:`_shaded_disc`
+    and the rim band's :func:`_band_fit`.  ``d rho / d c = -Wh^T u``."""
+    drx = -(w00 * ux + w10 * uy)
+    dry = -(w01 * ux + w11 * uy)
+    dlx, dly, dlr = 0.0, 0.0, 0.0
+    if act > 0.0 and rho < r:
+        inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
+        k = gz * rho * inv_r2 * inz
+        dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
+        dly = -(gx * w01 + gy * w11) * inv_r - k * dry
+        dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
+    q = (1.0 - z * z) * sqw  # sqrt(wt)
+    A[m, 0] = q * (-(s - bg) * ramp * drx + al * dlx)
+    A[m, 1] = q * (-(s - bg) * ramp * dry + al * dly)
+    A[m, 2] = q * ((s - bg) * ramp + al * dlr)
+    A[m, 3] = q * (1.0 - al)
+    A[m, 4] = q * al
+    A[m, 5] = q * (al * act * nx)
+    A[m, 6] = q * (al * act * ny)
+    A[m, 7] = q * (al * act * nz)
+    y[m] = q * res
+
+
 @numba.njit(cache=True)
 def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
     """Fit of a Lambert-shaded sphere's image on a flat plate to the pixels of
@@ -1369,26 +1398,10 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                     g4 += wt * res
                     h44 += wt
                     continue
-                # d rho / d c = -Wh^T u; alpha's ramp moves with the edge
-                drx = -(w00 * ux + w10 * uy)
-                dry = -(w01 * ux + w11 * uy)
-                dlx, dly, dlr = 0.0, 0.0, 0.0
-                if act > 0.0 and rho < r:
-                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
-                    k = gz * rho * inv_r2 * inz
-                    dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
-                    dly = -(gx * w01 + gy * w11) * inv_r - k * dry
-                    dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
-                q = (1.0 - z * z) * sqw  # sqrt(wt)
-                A[m, 0] = q * (-(s - bg) * ramp * drx + al * dlx)
-                A[m, 1] = q * (-(s - bg) * ramp * dry + al * dly)
-                A[m, 2] = q * ((s - bg) * ramp + al * dlr)
-                A[m, 3] = q * (1.0 - al)
-                A[m, 4] = q * al
-                A[m, 5] = q * (al * act * nx)
-                A[m, 6] = q * (al * act * ny)
-                A[m, 7] = q * (al * act * nz)
-                y[m] = q * res
+                # alpha's ramp moves with the edge
+                _shaded_row(A, y, m, w00, w01, w10, w11, ux, uy, qx, qy, rho, r, inv_r,
+                            inv_r2, z, sqw, s, bg, ramp, al, act, nx, ny, nz, gx, gy, gz,
+                            res)
                 m += 1
         if n < 30:
             return th, False
@@ -1706,25 +1719,9 @@ def _band_fit(img, th, Wh, band_in, band_out, inner, maxit, tol, sig, A, y):  # 
                     continue
                 if m >= cap:  # more rows than the scratch holds: not a ball of this size
                     return False, it + 1, n, nzero, sig
-                drx = -(w00 * ux + w10 * uy)  # d rho / d c = -Wh^T u
-                dry = -(w01 * ux + w11 * uy)
-                dlx, dly, dlr = 0.0, 0.0, 0.0
-                if act > 0.0 and rho < r:
-                    inz = 1.0 / max(nz, 0.15)  # the limb's infinite slope, capped
-                    k = gz * rho * inv_r2 * inz
-                    dlx = -(gx * w00 + gy * w10) * inv_r - k * drx
-                    dly = -(gx * w01 + gy * w11) * inv_r - k * dry
-                    dlr = -(gx * qx + gy * qy) * inv_r2 + k * rho * inv_r
-                q = (1.0 - z * z) * sqw  # sqrt(wt)
-                A[m, 0] = q * (-(s - bg) * ramp * drx + al * dlx)
-                A[m, 1] = q * (-(s - bg) * ramp * dry + al * dly)
-                A[m, 2] = q * ((s - bg) * ramp + al * dlr)
-                A[m, 3] = q * (1.0 - al)
-                A[m, 4] = q * al
-                A[m, 5] = q * (al * act * nx)
-                A[m, 6] = q * (al * act * ny)
-                A[m, 7] = q * (al * act * nz)
-                y[m] = q * res
+                _shaded_row(A, y, m, w00, w01, w10, w11, ux, uy, qx, qy, rho, r, inv_r,
+                            inv_r2, z, sqw, s, bg, ramp, al, act, nx, ny, nz, gx, gy, gz,
+                            res)
                 m += 1
         if n < 30 or m < 8:
             return False, it + 1, n, nzero, sig
