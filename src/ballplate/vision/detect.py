@@ -1216,6 +1216,31 @@ _SHADED_BAND = 2.0
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _shaded_at(al, qx, qy, rho, r, inv_r, inv_r2, gx, gy, gz,
+               amb):  # pragma: no cover - compiled
+    """The shaded sphere's model at a pixel on the ball's side of the edge (``al`` > 0,
+    the ball's share of the pixel before its cap at 1): ``(al, ramp, ux, uy, nx, ny, nz,
+    act, s)``, the share capped and its ramp (1 on the edge's pixel, else 0), the unit
+    radial ``u``, the sphere's normal ``n`` (on the limb beyond ``r``: ``u``, ``nz`` 0),
+    whether the light reaches it and the ball's brightness there ``amb + act (g . n)``;
+    shared by :func:`_shaded_disc` and the rim band's :func:`_band_fit`."""
+    ramp = 1.0
+    if al >= 1.0:
+        al, ramp = 1.0, 0.0
+    inv_rho = 1.0 / rho if rho > 0.0 else 0.0
+    ux, uy = qx * inv_rho, qy * inv_rho
+    if rho < r:
+        nx, ny = qx * inv_r, qy * inv_r
+        nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
+    else:
+        nx, ny, nz = ux, uy, 0.0
+    lam = gx * nx + gy * ny + gz * nz
+    act = 1.0 if lam >= 0.0 else 0.0
+    s = amb + act * lam
+    return al, ramp, ux, uy, nx, ny, nz, act, s
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _shaded_row(A, y, m, w00, w01, w10, w11, ux, uy, qx, qy, rho, r, inv_r, inv_r2, z,
                 sqw, s, bg, ramp, al, act, nx, ny, nz, gx, gy, gz,
                 res):  # pragma: no cover - compiled
@@ -1372,19 +1397,8 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
                         g3 += wt * res
                         h33 += wt
                     continue
-                ramp = 1.0
-                if al >= 1.0:
-                    al, ramp = 1.0, 0.0
-                inv_rho = 1.0 / rho if rho > 0.0 else 0.0
-                ux, uy = qx * inv_rho, qy * inv_rho
-                if rho < r:
-                    nx, ny = qx * inv_r, qy * inv_r
-                    nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
-                else:
-                    nx, ny, nz = ux, uy, 0.0
-                lam = gx * nx + gy * ny + gz * nz
-                act = 1.0 if lam >= 0.0 else 0.0
-                s = amb + act * lam
+                al, ramp, ux, uy, nx, ny, nz, act, s = _shaded_at(
+                    al, qx, qy, rho, r, inv_r, inv_r2, gx, gy, gz, amb)
                 res = patch[i, jc] - (bg + al * (s - bg))
                 if abs(res) < lim_abs:
                     sabs += abs(res)
@@ -1691,19 +1705,8 @@ def _band_fit(img, th, Wh, band_in, band_out, inner, maxit, tol, sig, A, y):  # 
                     g3 += wt * res
                     h33 += wt
                     continue
-                ramp = 1.0
-                if al >= 1.0:
-                    al, ramp = 1.0, 0.0
-                inv_rho = 1.0 / rho if rho > 0.0 else 0.0
-                ux, uy = qx * inv_rho, qy * inv_rho
-                if rho < r:
-                    nx, ny = qx * inv_r, qy * inv_r
-                    nz = math.sqrt(max(1.0 - rho * rho * inv_r2, 0.0))
-                else:
-                    nx, ny, nz = ux, uy, 0.0
-                lam = gx * nx + gy * ny + gz * nz
-                act = 1.0 if lam >= 0.0 else 0.0
-                s = amb + act * lam
+                al, ramp, ux, uy, nx, ny, nz, act, s = _shaded_at(
+                    al, qx, qy, rho, r, inv_r, inv_r2, gx, gy, gz, amb)
                 res = val - (bg + al * (s - bg))
                 if abs(res) < lim_abs:
                     sabs += abs(res)
