@@ -1216,6 +1216,27 @@ _SHADED_BAND = 2.0
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _shaded_step(JTJ, JTr, h33, g3, h44, g4):  # pragma: no cover - compiled
+    """The shaded disc's Gauss-Newton step from its normal equations ``JTJ`` (8, 8),
+    ``JTr`` (8,) (changed in place): the plate's and the unlit inside's diagonal terms
+    added (``h33``, ``g3``; ``h44``, ``g4``), a 1e-6 relative damping, the solve, the
+    geometry's step capped at 1 px.  Returns ``(step, big)``, ``big`` the largest of the
+    centre's and radius's steps before the cap, px; shared by :func:`_shaded_disc` and
+    the rim band's :func:`_band_fit`."""
+    JTJ[3, 3] += h33
+    JTr[3] += g3
+    JTJ[4, 4] += h44
+    JTr[4] += g4
+    for a in range(8):
+        JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
+    step = np.linalg.solve(JTJ, JTr)
+    big = max(abs(step[0]), abs(step[1]), abs(step[2]))
+    if big > 1.0:  # at most 1 px per step in the geometry
+        step *= 1.0 / big
+    return step, big
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _shaded_at(al, qx, qy, rho, r, inv_r, inv_r2, gx, gy, gz,
                amb):  # pragma: no cover - compiled
     """The shaded sphere's model at a pixel on the ball's side of the edge (``al`` > 0,
@@ -1426,16 +1447,7 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
         else:
             JTJ[:, :] = 0.0
             JTr[:] = 0.0
-        JTJ[3, 3] += h33
-        JTr[3] += g3
-        JTJ[4, 4] += h44
-        JTr[4] += g4
-        for a in range(8):
-            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        step = np.linalg.solve(JTJ, JTr)
-        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
-        if big > 1.0:  # at most 1 px per step in the geometry
-            step *= 1.0 / big
+        step, big = _shaded_step(JTJ, JTr, h33, g3, h44, g4)
         th += step
         if stride == 2 and big < _SHADED_SWITCH:
             stride = 1
@@ -1730,16 +1742,7 @@ def _band_fit(img, th, Wh, band_in, band_out, inner, maxit, tol, sig, A, y):  # 
             return False, it + 1, n, nzero, sig
         JTJ = np.dot(A[:m].T, A[:m])
         JTr = np.dot(A[:m].T, y[:m])
-        JTJ[3, 3] += h33
-        JTr[3] += g3
-        JTJ[4, 4] += h44
-        JTr[4] += g4
-        for a in range(8):
-            JTJ[a, a] += 1e-6 * (1.0 + JTJ[a, a])
-        step = np.linalg.solve(JTJ, JTr)
-        big = max(abs(step[0]), abs(step[1]), abs(step[2]))
-        if big > 1.0:  # at most 1 px per step in the geometry
-            step *= 1.0 / big
+        step, big = _shaded_step(JTJ, JTr, h33, g3, h44, g4)
         th += step
         sig = max(1.2533 * sabs / max(nabs, 1), 0.5)
         if it > 0 and big < tol:
