@@ -256,10 +256,9 @@ class BallDetector:
         self._radius_grid = None
         self._whiten_grid = None
         self._fit_args = None
-        # the compiled window path's limits (_track_window)
-        self._track_prm = np.array([self.min_contrast**2, self.min_contrast, self.amin,
-                                    self.amax, self.max_roundness * 0.6,
-                                    self.min_inlier_fraction])
+        # the compiled window path's limits (_track_window), rebuilt when a gate changes
+        self._track_key: tuple = ()
+        self._track_prm = self._track_limits()
         # the tracked shaded-rim ball's fast path (_fast_track): its prior (the shaded
         # disc last fitted after the full window path found such a ball) and scratch
         self.track_fast = bool(track_fast)
@@ -271,6 +270,18 @@ class BallDetector:
         rows = int(2 * math.pi * (self.amax + 3) * (_PRIOR_IN + _PRIOR_OUT + 3)
                    + (self.amax + 2) ** 2 + 64)
         self._band_rows = (np.empty((rows, 8)), np.empty(rows))
+
+    def _track_limits(self) -> np.ndarray:
+        """:func:`_track_window`'s limits from the detector's gates as they are now (a gate
+        set after the detector was made is taken up at the next window)."""
+        key = (self.min_contrast, self.amin, self.amax, self.max_roundness,
+               self.min_inlier_fraction)
+        if key != self._track_key:
+            self._track_key = key
+            self._track_prm = np.array([self.min_contrast**2, self.min_contrast, self.amin,
+                                        self.amax, self.max_roundness * 0.6,
+                                        self.min_inlier_fraction])
+        return self._track_prm
 
     def _expected_shape(self, uv) -> np.ndarray | None:
         """Shape matrix S of the ball's outline ellipse ``(x-c)^T S^-1 (x-c) = 1``, px^2,
@@ -500,6 +511,13 @@ class BallDetector:
             return self._mapped(patch, x0c, y0c, ou, ov, sensor)
         if not patch.flags.c_contiguous:
             patch = np.ascontiguousarray(patch)
+        if patch.ndim == 2:  # the usual tracked grey window: one compiled call
+            grid, _, gu_last, gv_last, scale = self._fit_grids()
+            st, u, v, rr, ratio = _track_grey(
+                patch, float(ou + x0c), float(ov + y0c), grid, gu_last, gv_last, scale,
+                self.min_contrast, self.amin, self.amax, self.max_roundness, self.soft_level)
+            if st == 0:
+                return _found(u, v, rr, False, ratio)
         return self._blob(patch, x0c, y0c, ou, ov, sensor)
 
     def _mapped(self, patch, x0, y0, ou, ov, sensor) -> Detection:
@@ -534,7 +552,7 @@ class BallDetector:
         px = np.ascontiguousarray(patch if patch.ndim == 3 else patch[:, :, None])
         st, u, v, rr, ratio, partial, contrast, level, nfg, sfg = _track_window(
             px, bm, float(gx0), float(gy0), sensor, grid, wg, gu_last, gv_last, scale,
-            self._track_prm, _ransac_table(), self._hit)
+            self._track_limits(), _ransac_table(), self._hit)
         if st == 0:
             if self._hit[0]:
                 self._hit[0] = False
@@ -2200,6 +2218,106 @@ def _whitener_nb(wgrid, gu_last, gv_last, u, v):  # pragma: no cover - compiled
         if np.all(np.isfinite(wv)):
             Wh[0, 0], Wh[0, 1], Wh[1, 0], Wh[1, 1] = wv[0], wv[1], wv[2], wv[3]
     return Wh
+
+
+@numba.njit(cache=True, nogil=True)
+def _dilate2(patch, level, out):  # pragma: no cover - compiled
+    """``cv2.dilate(patch > level, np.ones((3, 3)), iterations=2)`` as 0/1 into ``out``
+    (h, w): a pixel is set where a pixel above ``level`` lies within 2 px in x and y (two
+    3 x 3 dilations are one 5 x 5, and OpenCV's default border adds nothing).  Each row's
+    pixels above the level within 2 columns are counted (a row padded by 2 empty pixels
+    each side), and those counts summed over the 5 rows about each output row (a ring of
+    5 rows' counts)."""
+    h, w = patch.shape
+    pad = np.zeros(w + 4, np.int32)
+    ring = np.zeros((5, w), np.int32)
+    col = np.zeros(w, np.int32)  # the counts of the rows within 2 of the output row
+    for i in range(-2, h):
+        k = i + 2  # the row that comes within reach
+        if k < h:
+            for j in range(w):
+                pad[j + 2] = 1 if patch[k, j] > level else 0
+            r = ring[k % 5]
+            for j in range(w):
+                r[j] = pad[j] + pad[j + 1] + pad[j + 2] + pad[j + 3] + pad[j + 4]
+                col[j] += r[j]
+        if i >= 0:
+            for j in range(w):
+                out[i, j] = 1 if col[j] > 0 else 0
+            if i >= 2:  # row i - 2 leaves the reach of the next output row
+                r = ring[(i - 2) % 5]
+                for j in range(w):
+                    col[j] -= r[j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _track_grey(patch, gx0, gy0, rgrid, gu_last, gv_last, scale, min_contrast, amin, amax,
+                max_round, soft_level):  # pragma: no cover - compiled
+    """``BallDetector._blob`` on a grey window ``patch`` (h, w) in one call, for the case
+    it settles in nearly every tracked frame: Otsu's binary image (:func:`_otsu`), its
+    single certain largest outline (:func:`_largest_outline`, ``cv2.findContours``'s),
+    off the window's edge, round, of an accepted size, then the soft moments of
+    ``BallDetector._soft_centre`` on the binary image dilated twice (:func:`_dilate2`)
+    and ``_sized``'s ratio -- the same arithmetic in the same order, so the same bits.
+    The gates are the detector's ``min_contrast``, ``amin``, ``amax``, ``max_roundness``
+    and ``soft_level``, read at each call.  Returns (status, u,
+    v, radius, size ratio), full px: status 0 found; 1 for every other case (no blob,
+    too little contrast, an outline cut by the window or not round, a size out of range,
+    an uncertain largest blob), which the general path (``_blob``) answers."""
+    nan = np.nan
+    h, w = patch.shape
+    hist = np.zeros(256, np.int64)
+    for i in range(h):
+        for j in range(w):
+            hist[patch[i, j]] += 1
+    level = _otsu(hist, h * w)
+    nfg, sfg, sall = 0, 0, 0
+    for k in range(256):
+        sall += k * hist[k]
+        if k > level:
+            nfg += hist[k]
+            sfg += k * hist[k]
+    if nfg == 0:
+        return 1, nan, nan, nan, nan
+    # cv2.mean's values (the sum times the reciprocal of the count), then _blob's
+    # plate level from them
+    fg = sfg * (1.0 / nfg)
+    total = sall * (1.0 / (h * w))
+    bg = (total * (h * w) - fg * nfg) / max(h * w - nfg, 1)
+    if fg - bg < min_contrast:
+        return 1, nan, nan, nan, nan
+    cnt, n = _largest_outline(patch, level)
+    if n == 0:
+        return 1, nan, nan, nan, nan
+    xmin, xmax, ymin, ymax = cnt[0, 0, 0], cnt[0, 0, 0], cnt[0, 0, 1], cnt[0, 0, 1]
+    for k in range(n):
+        xmin, xmax = min(xmin, cnt[k, 0, 0]), max(xmax, cnt[k, 0, 0])
+        ymin, ymax = min(ymin, cnt[k, 0, 1]), max(ymax, cnt[k, 0, 1])
+    if xmin <= 0 or ymin <= 0 or xmax + 1 >= w or ymax + 1 >= h:
+        return 1, nan, nan, nan, nan  # cut by the window (or the sensor): _blob decides
+    m00, m10, m01, mu20, mu11, mu02 = _contour_moments(cnt)
+    area = m00
+    if area < 3:
+        return 1, nan, nan, nan, nan
+    cx, cy = m10 / area, m01 / area
+    cxx, cyy, cxy = mu20 / area, mu02 / area, mu11 / area
+    det = cxx * cyy - cxy * cxy
+    if det <= 0:
+        return 1, nan, nan, nan, nan
+    r_eq = 2.0 * det**0.25 + 0.5
+    if not _ellipse_spread(cnt, cx, cy, cxx, cyy, cxy) <= max_round:
+        return 1, nan, nan, nan, nan  # not round: _blob's circle fit to the outline
+    if not amin <= r_eq <= amax:
+        return 1, nan, nan, nan, nan
+    mask = _dilate2(patch, level, np.empty((h, w), np.uint8))
+    d = soft_level * (fg - bg)
+    a, su, sv = _soft_moments(patch, mask, bg, 1.0 / d)
+    if a <= 0:
+        return 1, nan, nan, nan, nan
+    u, v = su / a + gx0, sv / a + gy0
+    r = math.sqrt(a / math.pi)
+    return 0, u, v, r, _sized_nb(u, v, r, rgrid, gu_last, gv_last, scale)
 
 
 @numba.njit(cache=True, nogil=True)
