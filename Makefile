@@ -20,7 +20,13 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# the package's bytecode, compiled ahead (an editable install leaves it to the first
+# import, which does not write it where PYTHONDONTWRITEBYTECODE is set: every start then
+# compiles ~80 modules from source); up to date in ~0.1 s
+PYC := $(BIN)/python -m compileall -q src > /dev/null
+
 demo: $(STAMP)
+	$(PYC)
 	MPLBACKEND=Agg $(BIN)/ballplate demo
 
 $(CHROMIUM):
@@ -41,6 +47,7 @@ $(VENV)/.bench: pyproject.toml $(STAMP)
 	touch $(VENV)/.bench
 
 bench: $(VENV)/.bench $(CHROMIUM)
+	$(PYC)
 	MPLBACKEND=Agg $(BIN)/python bench/run_all.py
 
 # a simulated hour with a fault every minute (fast path) and 10 camera-in-the-loop

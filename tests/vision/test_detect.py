@@ -216,3 +216,40 @@ def test_sensor_grids_are_shared_per_camera_model_with_the_same_values():
     big = replace(p, ball=replace(p.ball, radius=p.ball.radius * 1.5))
     assert np.nanmin(BallDetector(cam, big)._grid()[2] / grid) > 1.4
     assert len(detect_mod._GRIDS) == 3
+
+
+def test_sensor_grids_are_read_back_from_disk_with_the_same_values(tmp_path, monkeypatch):
+    """The grids are kept on disk (``ballplate.cache``): a new process (here, the process
+    cache cleared) reads them back, the same values bit for bit as computed afresh with
+    the disk cache off; another ball radius is an entry of its own."""
+    import ballplate.vision.detect as detect_mod
+
+    monkeypatch.setenv("BALLPLATE_CACHE_DIR", str(tmp_path))
+    p = RigParams()
+    cam = Camera.from_params(p)
+    detect_mod._GRIDS.clear()
+    first = BallDetector(cam, p)
+    first._grid()
+    assert len(list(tmp_path.glob("sensor_grids-*.json"))) == 1
+    calls = []
+    shape = BallDetector._expected_shape
+    monkeypatch.setattr(BallDetector, "_expected_shape",
+                        lambda self, uv: calls.append(uv) or shape(self, uv))
+    detect_mod._GRIDS.clear()
+    again = BallDetector(Camera(cam.M.copy(), cam.width, cam.height), p)
+    again._grid()
+    assert calls == []  # read back, not computed
+    monkeypatch.setenv("BALLPLATE_CACHE", "off")
+    detect_mod._GRIDS.clear()
+    fresh = BallDetector(cam, p)
+    fresh._grid()
+    assert len(calls) == 33 * 25
+    for a, b in zip((*again._grid(), *again._whiten_grid),
+                    (*fresh._grid(), *fresh._whiten_grid), strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
+    monkeypatch.setenv("BALLPLATE_CACHE", "on")
+    detect_mod._GRIDS.clear()
+    big = replace(p, ball=replace(p.ball, radius=p.ball.radius * 1.5))
+    BallDetector(cam, big)._grid()
+    assert len(list(tmp_path.glob("sensor_grids-*.json"))) == 2
+    detect_mod._GRIDS.clear()

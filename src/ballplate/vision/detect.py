@@ -753,27 +753,46 @@ class BallDetector:
         """The expected outline's shape matrix and area-equivalent radius on a 33 x 25
         grid over the sensor (:meth:`_expected_shape`), computed on first use; with
         them, in ``self._whiten_grid``, the radius grid as (25, 33, 1) and the
-        area-preserving whitener ``S^-1/2`` on the same grid (for the compiled fits)."""
+        area-preserving whitener ``S^-1/2`` on the same grid (for the compiled fits).
+
+        Kept per camera model in the process (``_GRIDS``) and on disk
+        (:func:`ballplate.cache.cached`, keyed by the camera's values, the ball's
+        radius and this module's and the camera's code; the same values read back, bit
+        for bit): computing them costs ~0.06-0.25 s, at the start of every run."""
         if self._radius_grid is None:
             key = _grid_key(self._camera, self._rb)
             cached = _GRIDS.get(key)
             if cached is not None:
                 self._radius_grid, self._whiten_grid = cached
                 return self._radius_grid
+            from ballplate.cache import cached as disk_cached
+
             cam = self._camera
             gu, gv = np.linspace(0, cam.width - 1, 33), np.linspace(0, cam.height - 1, 25)
-            grid = np.full((25, 33), np.nan)
-            shapes = np.full((25, 33, 2, 2), np.nan)
-            whiten = np.full((25, 33, 2, 2), np.nan)
-            for i, v in enumerate(gv):
-                for j, u in enumerate(gu):
-                    S = self._expected_shape((u, v))
-                    if S is not None:
-                        grid[i, j] = float(np.linalg.det(S)) ** 0.25
-                        shapes[i, j] = S
-                        w, V = np.linalg.eigh(S)
-                        Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
-                        whiten[i, j] = Wh / math.sqrt(abs(np.linalg.det(Wh)))
+
+            def compute() -> dict:
+                grid = np.full((25, 33), np.nan)
+                shapes = np.full((25, 33, 2, 2), np.nan)
+                whiten = np.full((25, 33, 2, 2), np.nan)
+                for i, v in enumerate(gv):
+                    for j, u in enumerate(gu):
+                        S = self._expected_shape((u, v))
+                        if S is not None:
+                            grid[i, j] = float(np.linalg.det(S)) ** 0.25
+                            shapes[i, j] = S
+                            w, V = np.linalg.eigh(S)
+                            Wh = V @ np.diag(1.0 / np.sqrt(w)) @ V.T  # S^-1/2
+                            whiten[i, j] = Wh / math.sqrt(abs(np.linalg.det(Wh)))
+                return {"grid": grid.tolist(), "shapes": shapes.tolist(),
+                        "whiten": whiten.tolist()}
+
+            entry = disk_cached(
+                "sensor_grids", {"M": cam.M, "width": int(cam.width), "height": int(cam.height),
+                                 "K": cam.K, "dist": cam.dist, "ball_radius": self._rb},
+                compute, modules=("ballplate.vision.detect", "ballplate.vision.camera"))
+            grid = np.array(entry["grid"], float).reshape(25, 33)
+            shapes = np.array(entry["shapes"], float).reshape(25, 33, 2, 2)
+            whiten = np.array(entry["whiten"], float).reshape(25, 33, 2, 2)
             self._radius_grid = (gu, gv, grid, shapes)
             self._whiten_grid = (np.ascontiguousarray(grid[:, :, None]), whiten)
             if len(_GRIDS) >= _GRIDS_MAX:
