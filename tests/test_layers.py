@@ -22,7 +22,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "ballplate"
 # ballplate modules and subpackages each layer may import (besides third-party libraries)
 CORE = {"ballplate", "ballplate.units", "ballplate.errors", "ballplate.registry",
         "ballplate.alarms", "ballplate.interfaces", "ballplate.results", "ballplate.config",
-        "ballplate._lazy"}
+        "ballplate._lazy", "ballplate.cache"}
 ALLOWED = {
     "model": CORE | {"ballplate.model"},
     "vision": CORE | {"ballplate.model", "ballplate.vision"},

@@ -22,7 +22,8 @@ seen = []
 read = opened.source.read
 def first_read(roi=None):
     if not seen:  # the kernels compiled or loaded when the first frame is asked for?
-        seen.append(len(detect._soft_moments.signatures) * len(detect._ellipse_spread.signatures))
+        seen.append(len(detect._soft_moments.signatures) * len(detect._ellipse_spread.signatures)
+                    * len(detect._track_grey.signatures))
     return read(roi)
 opened.source.read = first_read
 ctl = make_controller("default", p)

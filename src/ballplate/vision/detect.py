@@ -331,6 +331,8 @@ class BallDetector:
             th, _, sig = _fast_prior(px, side / 2, side / 2, r, np.eye(2), A, y)
             _fast_track(px, side / 2, side / 2, 0.0, 0.0, th, max(sig, 1.0), grid, wg,
                         gu_last, gv_last, scale, self.amin, self.amax, A, y)
+        # the grey window's general path (a window the compiled call does not settle)
+        self._blob(np.ascontiguousarray(img), 0, 0, 0, 0, (0, 0, side, side))
         return self.detect(img, sensor_shape=(side, side))
 
     def detect(
