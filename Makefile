@@ -37,8 +37,12 @@ $(XVFB):
 	$(SUDO) apt-get update -qq
 	DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq xvfb
 
+# the suite on every core (pytest-xdist; a test file's tests stay on one worker, which
+# keeps its module fixtures); TEST_WORKERS=0 runs it in this process
+TEST_WORKERS ?= auto
+
 test: $(STAMP) $(CHROMIUM) $(XVFB)
-	MPLBACKEND=Agg $(BIN)/python -m pytest
+	MPLBACKEND=Agg $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 	$(BIN)/ruff check src tests bench
 
 # the benchmarks also need the MuJoCo anchor of the speed table (extra "bench")

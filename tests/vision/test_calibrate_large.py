@@ -180,7 +180,8 @@ def test_calibration_table_keeps_its_columns_for_any_value(tmp_path):
     for ln in table[1:]:
         assert len(ln.rsplit(" ", 1)[0].rstrip()) <= width, ln
     assert "e+05" in table[4]
-    assert all(len(ln) < 120 for ln in r.output.splitlines())
+    # (the file's own path, as long as the test's folder, is not the table's width)
+    assert all(len(ln.replace(str(p), p.name)) < 120 for ln in r.output.splitlines())
 
 
 def test_calibrate_simulate_prints_the_detected_markers():
