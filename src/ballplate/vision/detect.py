@@ -1967,17 +1967,24 @@ def _otsu(hist, total):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def _hist_otsu(img):  # pragma: no cover - compiled
+    """The 256-bin histogram of the uint8 image ``img`` (h, w) and its Otsu level
+    (:func:`_otsu`: the binary image is ``img > level``)."""
+    h, w = img.shape
+    hist = np.zeros(256, np.int64)
+    for i in range(h):
+        for j in range(w):
+            hist[img[i, j]] += 1
+    return hist, _otsu(hist, h * w)
+
+
+@numba.njit(cache=True, nogil=True)
 def _ball_map_otsu(px, out, min_d2):  # pragma: no cover - compiled
     """:func:`_ball_map` of the window ``px`` into ``out``, then its histogram's Otsu
     level (``cv2.threshold(..., THRESH_OTSU)``'s: the binary image is ``out > level``).
     Returns (colour contrast, level, pixels above it, their sum)."""
     contrast = _ball_map(px, out, min_d2)
-    h, w = out.shape
-    hist = np.zeros(256, np.int64)
-    for i in range(h):
-        for j in range(w):
-            hist[out[i, j]] += 1
-    level = _otsu(hist, h * w)
+    hist, level = _hist_otsu(out)
     nfg, sfg = 0, 0
     for k in range(level + 1, 256):
         nfg += hist[k]
@@ -2288,11 +2295,7 @@ def _track_grey(patch, gx0, gy0, rgrid, gu_last, gv_last, scale, min_contrast, a
     an uncertain largest blob), which the general path (``_blob``) answers."""
     nan = np.nan
     h, w = patch.shape
-    hist = np.zeros(256, np.int64)
-    for i in range(h):
-        for j in range(w):
-            hist[patch[i, j]] += 1
-    level = _otsu(hist, h * w)
+    hist, level = _hist_otsu(patch)
     nfg, sfg, sall = 0, 0, 0
     for k in range(256):
         sall += k * hist[k]
