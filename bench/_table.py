@@ -26,3 +26,14 @@ def pin_one_core() -> None:
             os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
         except OSError:
             pass
+
+
+def scaled(target: float, scale: float | None, time_target: bool = False) -> float | None:
+    """``target`` on this host: a speed target times ``scale``, a wall-time target over it.
+
+    >>> scaled(20000.0, 0.5), scaled(10.0, 0.5, time_target=True), scaled(1.0, None)
+    (10000.0, 20.0, None)
+    """
+    if scale is None:
+        return None
+    return target / scale if time_target else target * scale

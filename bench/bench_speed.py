@@ -17,7 +17,15 @@ wall time), the steadiest under load; the fast path runs most of its frames many
 time in one compiled call (``ballplate.chunked``), so its row gives instead the same
 run frame by frame (``Loop.chunked = False``, per CPU s, interleaved with it) and the
 share of the frames the chunks ran.  The load
-average (``os.getloadavg``, 1 min) is printed with each figure.  Run as
+average (``os.getloadavg``, 1 min) is printed with each figure.
+
+Each target holds for the host issue 13 was written on, where MuJoCo's one rollout ran at
+:data:`MUJOCO_AT_TARGETS` (the issue's "Why").  MuJoCo is the yardstick of the host: the
+table also gives each target scaled to this host by MuJoCo's one-rollout figure of the same
+run (a speed target times ``anchor / MUJOCO_AT_TARGETS``, the 600 s ``simulate``'s wall-time
+target divided by it) and whether the figure meets that, beside the verdict on the target as
+written.  The anchor is then the median of three runs (:data:`ANCHOR_RUNS`): one 5 s run read
+41-69x on one 2-core host within an hour.  Run as
 ``python bench/bench_speed.py`` (``--only fast``: that row alone; also ``camera``,
 ``rollout``, ``batch``, ``parallel``, ``simulate``).  Where the 600 s ``simulate`` spends
 its time, stage by stage: ``python bench/simulate_stages.py``.
@@ -36,9 +44,26 @@ import time  # noqa: E402
 
 import bench_mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-from _table import pin_one_core  # noqa: E402
+from _table import pin_one_core, scaled  # noqa: E402
 
 REPEATS = 3
+
+MUJOCO_AT_TARGETS = 268.0
+"""MuJoCo's one rollout, sim s per wall s, on the host issue 13's targets were set on (the
+issue's "Why": "MuJoCo steps a comparable sphere-on-gimbal model at 268x from Python")."""
+
+ANCHOR_RUNS = 3
+"""MuJoCo's one-rollout runs whose median scales the targets (2 s of simulated time each)."""
+
+
+def host_scale(anchor: float | None) -> float | None:
+    """How fast this host is against issue 13's: MuJoCo's one rollout here over
+    :data:`MUJOCO_AT_TARGETS` (None without MuJoCo).
+
+    >>> host_scale(134.0), host_scale(None)
+    (0.5, None)
+    """
+    return None if anchor is None else anchor / MUJOCO_AT_TARGETS
 
 
 def _median(runs: list[tuple[float, float]]) -> tuple[float, float]:
@@ -219,8 +244,16 @@ ROWS = ("parallel", "camera", "fast", "rollout", "batch", "simulate")
 """The rows, in order (``--only NAME`` runs one; MuJoCo's anchor runs with every row)."""
 
 
+def _anchor() -> tuple[float, float] | None:
+    """MuJoCo's one rollout: the medians of :data:`ANCHOR_RUNS` runs (None without it)."""
+    runs = [bench_mujoco.single(2.0) for _ in range(ANCHOR_RUNS)]
+    return None if runs[0] is None else _median(runs)
+
+
 def main(only: str | None = None) -> None:
-    rows: list[tuple[str, str, str, str, str, bool]] = []
+    # (what, figure, target, target value, a wall-time target, MuJoCo, load, the figure's
+    # value): the verdicts are taken below, once the anchor is known
+    rows: list[tuple[str, str, str, float, bool, str, str, float]] = []
     want = set(ROWS) if only is None else {only}
     if "parallel" in want:  # the threaded batch first, on every core; then one core
         par = batch_speed(parallel=True)
@@ -228,42 +261,58 @@ def main(only: str | None = None) -> None:
                  else os.cpu_count())
         rows.append((f"1000 rollouts, BatchPlant(parallel=True), "
                      f"{os.environ['NUMBA_NUM_THREADS']} threads on {cores} cores: total sim s"
-                     " / wall s", _x(par, ""), ">= 20,000", "-", _load(), par[0] >= 20000))
+                     " / wall s", _x(par, ""), ">= 20,000", 20000.0, False, "-", _load(),
+                     par[0]))
     pin_one_core()
-    mj_one = bench_mujoco.single()
+    mj_one = _anchor()
     mj_batch = bench_mujoco.batch()
     load_mj = _load()
+    scale = host_scale(None if mj_one is None else mj_one[0])
     if "camera" in want:
         cam = loop_speed(vision=True)
         rows.append(("camera in the loop (50 fps rendered + detected, 500 Hz inner, 1 kHz "
-                     "physics)", _x(cam), ">= 100x", "-", _load(), cam[0] >= 100))
+                     "physics)", _x(cam), ">= 100x", 100.0, False, "-", _load(), cam[0]))
     if "fast" in want:
         fast = fast_speed()
         rows.append(("fast path (SimulatedRig(render=False), TruthLocator, the same Loop; "
                      "its frames in compiled chunks)",
                      f"{fast[0]:,.0f}x ({fast[1]:,.0f}x; frame by frame {fast[2]:,.0f}x; "
-                     f"{100 * fast[3]:.0f} % in chunks)", ">= 1,000x", "-", _load(),
-                     fast[0] >= 1000))
+                     f"{100 * fast[3]:.0f} % in chunks)", ">= 1,000x", 1000.0, False, "-",
+                     _load(), fast[0]))
     if "rollout" in want:
         one = rollout_speed()
         rows.append(("one rollout read every 1 ms (Plant.step_read(v, 1); 1 kHz RK4)", _x(one),
-                     ">= 500x", _x(mj_one), _load(), one[0] >= 500))
+                     ">= 500x", 500.0, False, _x(mj_one), _load(), one[0]))
     if "batch" in want:
         ser = batch_speed(parallel=False)
         rows.append(("1000 rollouts stepped together, BatchPlant, one core: total sim s / "
-                     "wall s", _x(ser, ""), ">= 20,000", _x(mj_batch, ""), _load(),
-                     ser[0] >= 20000))
+                     "wall s", _x(ser, ""), ">= 20,000", 20000.0, False, _x(mj_batch, ""),
+                     _load(), ser[0]))
     if "simulate" in want:
         wall, cpu = simulate_wall()
         rows.append(("`ballplate simulate --duration 600` (camera in the loop, drift watch), "
                      "fresh process: wall s (CPU s), one run", f"{wall:.1f} s ({cpu:.1f} s)",
-                     "< 10 s", "-", _load(), wall < 10.0))
+                     "< 10 s", 10.0, True, "-", _load(), wall))
     print("(simulated s per wall s, per CPU s in brackets (loop rows: and the median frame's "
           "real-time factor); median of 3; MuJoCo: "
           f"bench/bench_mujoco.py, semi-implicit Euler, one thread, load {load_mj} when "
-          f"it ran: one rollout {_x(mj_one)}, 1000 together {_x(mj_batch, '')})")
-    head = ("what was measured", "figure (median)", "target", "MuJoCo", "load", "met")
-    table = [head] + [(*r[:5], "yes" if r[5] else "NO") for r in rows]
+          f"it ran: one rollout {_x(mj_one)} (median of {ANCHOR_RUNS}), 1000 together "
+          f"{_x(mj_batch, '')})")
+    if scale is not None:
+        print(f"(this host against issue 13's: MuJoCo's one rollout {mj_one[0]:,.0f}x here, "
+              f"{MUJOCO_AT_TARGETS:,.0f}x there: x{scale:.2f}; 'on this host' is each target "
+              "scaled by it)")
+    head = ("what was measured", "figure (median)", "target", "on this host", "MuJoCo", "load",
+            "met", "met here")
+    table = [head]
+    for what, fig, target, value, is_time, mj, load, got in rows:
+        here = scaled(value, scale, is_time)
+        met = got < value if is_time else got >= value
+        met_here = None if here is None else (got < here if is_time else got >= here)
+        shown = "-" if here is None else (f"< {here:,.1f} s" if is_time
+                                          else f">= {here:,.0f}")
+        table.append((what, fig, target, shown, mj, load, "yes" if met else "NO",
+                      "-" if met_here is None else ("yes" if met_here else "NO")))
     widths = [max(len(r[i]) for r in table) for i in range(len(head))]
     for k, r in enumerate(table):
         print(" | ".join(c.ljust(w) if i == 0 else c.rjust(w)
