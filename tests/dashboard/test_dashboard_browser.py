@@ -63,6 +63,23 @@ def canvas_rgb(page) -> np.ndarray:
     return img[:, :, ::-1].astype(int)  # BGR -> RGB
 
 
+def drawn(page) -> tuple[np.ndarray, dict]:
+    """The camera canvas (H, W, 3 RGB) and the overlay drawn on it, read together.
+
+    One script reads both: the page draws a frame and sets ``window.__lastMeta`` in one
+    task, so no frame comes between the two (a screenshot then a read of the overlay could
+    pair one frame's pixels with the next frame's overlay, a few pixels apart under load)."""
+    import base64
+
+    import cv2
+
+    got = page.evaluate("(() => ({url: document.getElementById('view').toDataURL('image/png'),"
+                        " overlay: window.__lastMeta.overlay}))()")
+    png = base64.b64decode(got["url"].split(",", 1)[1])
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return img[:, :, ::-1].astype(int), got["overlay"]
+
+
 def near_color(img: np.ndarray, uv, rgb, radius: int = 16, tol: int = 40) -> int:
     """How many pixels within ``radius`` of ``uv`` have colour ``rgb`` (each channel +-tol)."""
     u, v = int(round(uv[0])), int(round(uv[1]))
@@ -84,8 +101,8 @@ def test_page_loads_the_image_updates_and_the_overlay_is_drawn(page, server):
     assert first.shape == (480, 640, 3)
     assert np.abs(first - second).mean() > 0.1  # a new frame (noise, ball, tilt)
     # the overlay is drawn where the geometry puts it: the plate's edge, the ball
-    o = page.evaluate("window.__lastMeta.overlay")
-    img = second
+    img, o = drawn(page)
+    assert img.shape == first.shape
     edge = np.array(o["plate"][0]) * 0.5 + np.array(o["plate"][1]) * 0.5  # middle of an edge
     if 0 <= edge[0] < 640 and 0 <= edge[1] < 480:
         assert near_color(img, edge, COLORS["plate"], radius=4) > 3
@@ -179,12 +196,26 @@ def test_a_trajectory_starts_and_is_drawn(page, server):
     radius = math.hypot(r["x_ref_m"] * 1e3 - c[0], r["y_ref_m"] * 1e3 - c[1])
     assert radius == pytest.approx(25.0, abs=1e-6)  # the reference runs on the circle
     wait_for(lambda: page.evaluate("window.__lastMeta.overlay.path") is not None)
-    o = page.evaluate("window.__lastMeta.overlay")
-    img = canvas_rgb(page)
+    img, o = drawn(page)
     path = np.array(o["path"])
-    hits = sum(near_color(img, p, COLORS["reference"], radius=4, tol=60) > 0 for p in path[::10])
-    # drawn along its length (the ball and its marks cover a part of it)
-    assert hits >= 0.7 * len(path[::10])
+    # drawn along its length where nothing is drawn over it: the estimate's trail (the
+    # last 2 s, a third of this circle, on the path while the ball tracks it) and the
+    # marks (static/app.js: detected circle r 11, estimate cross 7, target 15, the
+    # reference's square) are drawn after the path, and cover it
+    trail = np.array(o["trail"] or np.empty((0, 2)), float).reshape(-1, 2)
+    marks = [(o[k], r) for k, r in (("detected", 12.0), ("estimate", 8.0), ("target", 16.0),
+                                    ("reference", 4.0)) if o[k] is not None]
+
+    def covered(p) -> bool:
+        near_trail = len(trail) and np.min(np.hypot(*(trail - p).T)) <= 6.0
+        return bool(near_trail) or any(np.hypot(*(np.array(c) - p)) <= r + 6.0
+                                       for c, r in marks)
+
+    sample = path[::5]
+    clear = [p for p in sample if not covered(p)]
+    hits = sum(near_color(img, p, COLORS["reference"], radius=4, tol=60) > 0 for p in clear)
+    assert len(clear) >= 0.4 * len(sample), (len(clear), len(sample))
+    assert hits >= 0.9 * len(clear), (hits, len(clear))
     page.click("#btn-traj-stop")
     wait_for(lambda: live.trajectory is None)
 
