@@ -123,6 +123,17 @@ def _f32(x):  # pragma: no cover - compiled
     return np.float64(np.float32(x))
 
 
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _copy_into(dst, src):  # pragma: no cover - compiled
+    """``dst[...] = src`` for two contiguous arrays of one shape, element by element (an
+    array stored into a slice brings numba's shape-mismatch message into the kernel: ~20 s
+    of compiling on a fresh cache, here on a 2-core Xeon, for a check that cannot fail)."""
+    d = dst.reshape(dst.size)
+    f = src.reshape(src.size)
+    for k in range(f.shape[0]):
+        d[k] = f[k]
+
 @_jit
 def _chunk_nb(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv, snaps, tr, ntr, k0,
               htt, hua, off, x, P, xb, score, kc,
@@ -154,32 +165,32 @@ def _chunk_nb(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv, snaps, tr, ntr, k0
     bxb, bsc, bst = xb.copy(), score.copy(), st.copy()
     biv, bfv, bdue, bab = iv.copy(), fv.copy(), pdue.copy(), pab.copy()
     for j in range(n):
-        bs[:] = s
-        bw[:] = w
-        bx[:] = x
-        bP[:] = P
-        bxb[:] = xb
-        bsc[:] = score
-        bst[:] = st
-        biv[:] = iv
-        bfv[:] = fv
-        bdue[:] = pdue
-        bab[:] = pab
+        _copy_into(bs, s)
+        _copy_into(bw, w)
+        _copy_into(bx, x)
+        _copy_into(bP, P)
+        _copy_into(bxb, xb)
+        _copy_into(bsc, score)
+        _copy_into(bst, st)
+        _copy_into(biv, iv)
+        _copy_into(bfv, fv)
+        _copy_into(bdue, pdue)
+        _copy_into(bab, pab)
         if not _frame(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv[j], snaps, tr, ntr, j,
                       htt, hua, off, x, P, xb, score, kc, K, st, ldt, lk, lc, llim, lrate,
                       lband, lrest, ldwell, refs[j], noise[2 * j], noise[2 * j + 1], iv, fv,
                       cv, rows[j], spi, pdt, bel, t0, nb, out):
-            s[:] = bs
-            w[:] = bw
-            x[:] = bx
-            P[:] = bP
-            xb[:] = bxb
-            score[:] = bsc
-            st[:] = bst
-            iv[:] = biv
-            fv[:] = bfv
-            pdue[:] = bdue
-            pab[:] = bab
+            _copy_into(s, bs)
+            _copy_into(w, bw)
+            _copy_into(x, bx)
+            _copy_into(P, bP)
+            _copy_into(xb, bxb)
+            _copy_into(score, bsc)
+            _copy_into(st, bst)
+            _copy_into(iv, biv)
+            _copy_into(fv, bfv)
+            _copy_into(pdue, bdue)
+            _copy_into(pab, bab)
             return j, END_PYTHON
         if rows[j, 0] >= cv[C_DUR]:
             return j + 1, END_DURATION

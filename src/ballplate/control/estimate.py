@@ -1034,7 +1034,9 @@ def _update_nb(tt, ua, off, x, P, xb, score, kc, t_stamp, zx, zy, t_meas, t_last
         P[i, 1, 0] = b1
         P[i, 1, 1] = cc - b * b / si
     if best != sel and score[sel] - score[best] > kc[10]:
-        x[:, :] = xb[best]
+        for i in range(x.shape[0]):  # element by element: see kernels._put_row
+            for j in range(x.shape[1]):
+                x[i, j] = xb[best, i, j]
         return 0, t_cap, nis, best
     return 0, t_cap, nis, sel
 

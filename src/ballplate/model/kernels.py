@@ -793,6 +793,15 @@ def plant_derivative(p, tab, s, v0, v1, out):  # pragma: no cover
         out[S_SPIN] = dw
 
 
+@_jit_inline
+def _put_row(rec, i, s):  # pragma: no cover
+    """``rec[i, :] = s`` element by element (an array stored into a slice brings numba's
+    shape-mismatch message into the kernel: ~20 s of compiling on a fresh cache, here on
+    a 2-core Xeon, for a check that cannot fail)."""
+    for k in range(s.shape[0]):
+        rec[i, k] = s[k]
+
+
 @_jit
 def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
     """Step through ``volts`` (n, 2), one per physics step; rec[i] = state before step i.
@@ -801,11 +810,11 @@ def plant_record(p, tab, s, volts, dt, rec):  # pragma: no cover
     (the run ends there, ``rec[i]`` being the state at the exit)."""
     n = volts.shape[0]
     for i in range(n):
-        rec[i, :] = s
+        _put_row(rec, i, s)
         if s[S_STATUS] != 0.0:
             return i
         plant_steps(p, tab, s, volts[i, 0], volts[i, 1], 1, dt)
-    rec[n, :] = s
+    _put_row(rec, n, s)
     return n
 
 
@@ -1315,7 +1324,7 @@ def ball_rollout(bp, s, bs_all, dt, rec):  # pragma: no cover
     """Ball-only rollout on prescribed stages ``bs_all`` (n, 4, 8); rec[i] = state before step i."""
     n = bs_all.shape[0]
     for i in range(n):
-        rec[i, :] = s
+        _put_row(rec, i, s)
         q = bs_all
         res = _ball_rk4(bp, s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK],
                         (q[i, 0, 0], q[i, 0, 1], q[i, 0, 2], q[i, 0, 3], q[i, 0, 4], q[i, 0, 5],
@@ -1329,9 +1338,9 @@ def ball_rollout(bp, s, bs_all, dt, rec):  # pragma: no cover
                         dt)
         s[S_X], s[S_Y], s[S_VX], s[S_VY], s[S_SPIN], s[S_STUCK], s[S_STATUS] = res
         if s[S_STATUS] != 0.0:
-            rec[i + 1, :] = s
+            _put_row(rec, i + 1, s)
             return i + 1
-    rec[n, :] = s
+    _put_row(rec, n, s)
     return n
 
 

@@ -1481,8 +1481,12 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
             return th, False
         if m > 0:
             Am = A[:m]
-            JTJ[:, :] = np.dot(Am.T, Am)
-            JTr[:] = np.dot(Am.T, y[:m])
+            jtj = np.dot(Am.T, Am)
+            jtr = np.dot(Am.T, y[:m])
+            for i in range(JTr.shape[0]):  # element by element: see kernels._put_row
+                JTr[i] = jtr[i]
+                for j in range(JTJ.shape[1]):
+                    JTJ[i, j] = jtj[i, j]
         else:
             JTJ[:, :] = 0.0
             JTr[:] = 0.0
@@ -1915,8 +1919,9 @@ def _edge_fit_nb(patch, cnt, gx0, gy0, rgrid, wgrid, gu_last, gv_last):  # pragm
     # _EDGE_POINTS of them (the profiles are most of the fit's time)
     step = max(1, n // _EDGE_POINTS)
     P = np.empty(((n + step - 1) // step, 2))
-    P[:, 0] = x[::step]
-    P[:, 1] = y[::step]
+    for k in range(P.shape[0]):  # element by element: see kernels._put_row
+        P[k, 0] = x[k * step]
+        P[k, 1] = y[k * step]
     c0, c1, r0 = _kasa_nb(x, y, np.ones(n, np.bool_))
     Wh = np.eye(2)
     if wgrid.shape[0] > 1:

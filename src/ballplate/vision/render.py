@@ -444,9 +444,13 @@ def _setup(M, H, markers_h, marker_radius, centres, rb):  # pragma: no cover - c
         for i in range(3):
             for j in range(3):
                 f += xc[i] * C[i, j] * xc[j]
-        if f > 0:
-            C = -C
-        conics[k] = C
+        # element by element: an array stored into a slice (``conics[k] = C``) brings
+        # numba's shape-mismatch message into the kernel, ~20 s of compiling on a fresh
+        # cache for a check that cannot fail here
+        sign = -1.0 if f > 0 else 1.0
+        for i in range(3):
+            for j in range(3):
+                conics[k, i, j] = sign * C[i, j]
         hu = math.sqrt(max(D[0, 2] ** 2 - D[0, 0], 0.0))
         hv = math.sqrt(max(D[1, 2] ** 2 - D[1, 1], 0.0))
         sboxes[k, 0] = D[0, 2] - hu - 1.5
