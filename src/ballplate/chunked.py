@@ -123,7 +123,6 @@ def _f32(x):  # pragma: no cover - compiled
     return np.float64(np.float32(x))
 
 
-
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _copy_into(dst, src):  # pragma: no cover - compiled
     """``dst[...] = src`` for two contiguous arrays of one shape, element by element (an
@@ -133,6 +132,7 @@ def _copy_into(dst, src):  # pragma: no cover - compiled
     f = src.reshape(src.size)
     for k in range(f.shape[0]):
         d[k] = f[k]
+
 
 @_jit
 def _chunk_nb(p, tab, s, w, cfg, pdue, pab, caps, ncaps, dlv, snaps, tr, ntr, k0,
