@@ -1481,12 +1481,8 @@ def _shaded_disc(patch, cx, cy, r, Wh, reach):  # pragma: no cover - compiled
             return th, False
         if m > 0:
             Am = A[:m]
-            jtj = np.dot(Am.T, Am)
-            jtr = np.dot(Am.T, y[:m])
-            for i in range(JTr.shape[0]):  # element by element: see kernels._put_row
-                JTr[i] = jtr[i]
-                for j in range(JTJ.shape[1]):
-                    JTJ[i, j] = jtj[i, j]
+            JTJ[:, :] = np.dot(Am.T, Am)
+            JTr[:] = np.dot(Am.T, y[:m])
         else:
             JTJ[:, :] = 0.0
             JTr[:] = 0.0
